@@ -1,0 +1,55 @@
+"""Checks for numpy arrays carried by pydantic records: shape, dtype and range."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def check_array(
+    value: object,
+    name: str,
+    shape: Sequence[int | None],
+    dtype: type | np.dtype,
+    *,
+    finite: bool = False,
+    low: float | None = None,
+    high: float | None = None,
+) -> np.ndarray:
+    """Return ``value`` as a read-only array of ``dtype``, or raise ``ValueError`` naming it.
+
+    ``shape`` holds one entry per axis; ``None`` admits any length. ``low``/``high`` bound every
+    element (inclusive), NaN elements excepted unless ``finite`` is set.
+    """
+    array = np.asarray(value)
+    target = np.dtype(dtype)
+    if array.dtype != target:
+        if array.size and not np.can_cast(array.dtype, target, casting="same_kind"):
+            raise ValueError(f"{name}: dtype {array.dtype} cannot be stored as {target}")
+        array = array.astype(target)
+    if array.ndim != len(shape) or any(
+        want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
+    ):
+        raise ValueError(f"{name}: shape {array.shape} does not match {tuple(shape)}")
+    if finite and array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise ValueError(f"{name}: contains non-finite values")
+    if low is not None and np.any(array < low):
+        raise ValueError(f"{name}: values below {low}")
+    if high is not None and np.any(array > high):
+        raise ValueError(f"{name}: values above {high}")
+    array = array.copy() if array.flags.writeable and array.base is not None else array
+    array.flags.writeable = False
+    return array
+
+
+def check_rigid_transforms(value: np.ndarray, name: str, atol: float = 1e-6) -> None:
+    """Raise ``ValueError`` unless every ``(..., 4, 4)`` matrix is a proper rigid transform."""
+    rotation = value[..., :3, :3]
+    eye = np.eye(3)
+    if not np.allclose(np.swapaxes(rotation, -1, -2) @ rotation, eye, atol=atol):
+        raise ValueError(f"{name}: rotation part is not orthonormal")
+    if not np.allclose(np.linalg.det(rotation), 1.0, atol=atol):
+        raise ValueError(f"{name}: rotation part is not right-handed")
+    if not np.allclose(value[..., 3, :], [0.0, 0.0, 0.0, 1.0]):
+        raise ValueError(f"{name}: last row is not (0, 0, 0, 1)")

@@ -1,0 +1,182 @@
+"""Run configuration for per-object annotation (SPEC §1-§5).
+
+Every number of the SPEC is a field here with the SPEC's value as its default; nothing in
+``workers/`` hard-codes one. Models are frozen and reject unknown keys, so a typo fails loudly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class MeshConfig(_Frozen):
+    """Mesh preparation (SPEC §1)."""
+
+    width_min: float = Field(0.06, gt=0, description="Lower bound of the drawn object width, m.")
+    width_max: float = Field(0.10, gt=0, description="Upper bound of the drawn object width, m.")
+    scale_factor_min: float = Field(
+        1e-4, gt=0, description="Smallest accepted rescale factor (source units to metres)."
+    )
+    scale_factor_max: float = Field(
+        1e2, gt=0, description="Largest accepted rescale factor (source units to metres)."
+    )
+    fuse_dilation: float = Field(
+        1e-3,
+        ge=0,
+        lt=0.05,
+        description=(
+            "Outward offset of each convex piece before the boolean union, as a fraction of "
+            "the source's smallest extent. Convex decompositions touch face to face with gaps "
+            "of a few 1e-5 of their size; without a small overlap the union leaves them apart."
+        ),
+    )
+    max_faces: int = Field(
+        1_000_000,
+        gt=0,
+        description="Sources with more faces are refused (bounded time and memory).",
+    )
+    min_piece_volume: float = Field(
+        1e-9,
+        ge=0,
+        description=(
+            "Pieces of a decomposition whose volume is below this fraction of the bounding box "
+            "volume are dropped as debris (stray triangles, slivers) before fusing."
+        ),
+    )
+
+    @model_validator(mode="after")
+    def _ranges(self) -> MeshConfig:
+        if self.width_min > self.width_max:
+            raise ValueError("mesh.width_min must not exceed mesh.width_max")
+        if self.scale_factor_min > self.scale_factor_max:
+            raise ValueError("mesh.scale_factor_min must not exceed mesh.scale_factor_max")
+        return self
+
+
+class StablePoseConfig(_Frozen):
+    """Stable resting poses on the table (SPEC §2)."""
+
+    min_probability: float = Field(
+        0.01, ge=0, le=1, description="Poses less probable than this are dropped."
+    )
+    max_poses: int = Field(25, gt=0, description="At most this many poses, most probable first.")
+
+
+class SamplingConfig(_Frozen):
+    """Antipodal grasp sampling, best of k axes per contact (SPEC §3)."""
+
+    target_grasps: int = Field(100, gt=0, description="Grasps per object to aim for.")
+    axes_per_contact: int = Field(6, gt=0, description="Candidate closing axes per contact (k).")
+    sampling_friction: float = Field(
+        0.5, ge=0, description="Friction cone half-angle tangent used to draw candidate axes."
+    )
+    search_width: float = Field(
+        0.12, gt=0, description="Full width from which the jaws close onto the object, m."
+    )
+    min_contact_distance: float = Field(
+        0.0005, ge=0, description="Grasps whose contacts are closer than this are rejected, m."
+    )
+    jaw_standoff: float = Field(
+        0.001,
+        ge=0,
+        description=(
+            "How far outside the sampled contact the first jaw starts when the far contact is "
+            "searched, m (so that the sampled point itself is met, not skipped)."
+        ),
+    )
+    points_per_round: int = Field(50, gt=0, description="Surface points drawn per round.")
+    max_rounds: int = Field(6, gt=0, description="Rounds of sampling before giving up.")
+
+
+class ForceClosureConfig(_Frozen):
+    """Robust force closure by Monte Carlo (SPEC §4)."""
+
+    num_draws: int = Field(25, gt=0, description="Monte Carlo draws per grasp.")
+    grasp_translation_sigma: float = Field(0.001, ge=0, description="Grasp pose noise, m/axis.")
+    grasp_rotation_sigma: float = Field(0.001, ge=0, description="Grasp pose noise, rad/axis.")
+    object_translation_sigma: float = Field(0.001, ge=0, description="Object pose noise, m/axis.")
+    object_rotation_sigma: float = Field(0.001, ge=0, description="Object pose noise, rad/axis.")
+    friction_mean: float = Field(0.4, description="Mean of the friction coefficient draw.")
+    friction_variance: float = Field(
+        0.1,
+        ge=0,
+        description="Variance of the friction draw (the authors pass 0.1 as a variance).",
+    )
+    quality_threshold: float = Field(
+        0.5, ge=0, le=1, description="A grasp is positive iff epsilon >= this and collision-free."
+    )
+
+    @property
+    def friction_sigma(self) -> float:
+        """Standard deviation of the friction draw."""
+        return math.sqrt(self.friction_variance)
+
+
+class GripperConfig(_Frozen):
+    """Parallel gripper as boxes in the grasp frame (SPEC §5); defaults are PAL TIAGo's.
+
+    Grasp frame: origin at the grasp centre, +x the closing axis, +z the approach direction.
+    """
+
+    name: str = Field("pal-tiago", description="Label of the gripper model.")
+    opening: float = Field(0.08, gt=0, description="Distance between the open fingers, m.")
+    finger_size: tuple[float, float, float] = Field(
+        (0.010, 0.020, 0.050), description="Finger box extents along grasp x, y, z, m."
+    )
+    fingertip_depth: float = Field(
+        0.010, description="How far the fingertips reach past the grasp centre along +z, m."
+    )
+    palm_size: tuple[float, float, float] = Field(
+        (0.100, 0.040, 0.030), description="Palm box extents along grasp x, y, z, m."
+    )
+    approach_distance: float = Field(
+        0.10, ge=0, description="Length of the approach checked for collisions, along -z, m."
+    )
+    hinge_step_deg: float = Field(
+        15.0, gt=0, le=180, description="Hinge rotation step about the grasp x-axis, degrees."
+    )
+
+    @model_validator(mode="after")
+    def _positive(self) -> GripperConfig:
+        if min(self.finger_size) <= 0 or min(self.palm_size) <= 0:
+            raise ValueError("gripper.finger_size and gripper.palm_size must be positive")
+        if abs(360.0 / self.hinge_step_deg - round(360.0 / self.hinge_step_deg)) > 1e-9:
+            raise ValueError("gripper.hinge_step_deg must divide 360")
+        return self
+
+    @property
+    def num_hinge_steps(self) -> int:
+        """Orientations tested about the grasp axis (24 for 15°)."""
+        return round(360.0 / self.hinge_step_deg)
+
+
+class TableConfig(_Frozen):
+    """The table the object rests on (SPEC §5)."""
+
+    top_z: float = Field(
+        0.0, description="Height of the table's top face in the world frame, m (the authors: -0.005)."
+    )
+
+
+class AnnotationConfig(_Frozen):
+    """Everything ``workers.annotate_object`` needs, SPEC §1-§5."""
+
+    mesh: MeshConfig = MeshConfig()
+    stable_poses: StablePoseConfig = StablePoseConfig()
+    sampling: SamplingConfig = SamplingConfig()
+    force_closure: ForceClosureConfig = ForceClosureConfig()
+    gripper: GripperConfig = GripperConfig()
+    table: TableConfig = TableConfig()
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON of this config (stable across runs and machines)."""
+        text = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()

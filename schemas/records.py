@@ -1,0 +1,245 @@
+"""Records of one annotated object (SPEC §1-§5), validated on construction.
+
+Frames: ``object`` is the prepared mesh (metres, origin at the centre of mass); ``world`` has
+the table top at ``z = table.top_z``; ``grasp`` as SPEC §0.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from schemas.arrays import check_array, check_rigid_transforms
+
+_RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+
+
+class StablePoseTable(BaseModel):
+    """Stable resting poses, most probable first.
+
+    transforms : (P, 4, 4) float64, T_world_object
+    probabilities : (P,) float64 in [0, 1]
+    """
+
+    model_config = _RECORD
+    transforms: Any
+    probabilities: Any
+
+    @field_validator("transforms")
+    @classmethod
+    def _transforms(cls, v: Any) -> np.ndarray:
+        array = check_array(v, "stable_poses.transforms", (None, 4, 4), np.float64, finite=True)
+        check_rigid_transforms(array, "stable_poses.transforms")
+        return array
+
+    @field_validator("probabilities")
+    @classmethod
+    def _probabilities(cls, v: Any) -> np.ndarray:
+        return check_array(
+            v, "stable_poses.probabilities", (None,), np.float64, finite=True, low=0, high=1
+        )
+
+    @model_validator(mode="after")
+    def _lengths(self) -> StablePoseTable:
+        if len(self.transforms) != len(self.probabilities):
+            raise ValueError("stable_poses: transforms and probabilities differ in length")
+        if len(self.transforms) == 0:
+            raise ValueError("stable_poses: at least one pose is required")
+        return self
+
+    def __len__(self) -> int:
+        return len(self.probabilities)
+
+
+class GraspTable(BaseModel):
+    """Grasps in the object frame, one per sampled contact.
+
+    contacts : (G, 2, 3) float64, the two jaw contacts, metres
+    normals : (G, 2, 3) float64, outward unit surface normals at the contacts
+    axes : (G, 3) float64, unit closing axis from contact 0 to contact 1
+    widths : (G,) float64, distance between the contacts, metres, > 0
+    epsilon : (G,) float64, robust force closure in [0, 1]
+    """
+
+    model_config = _RECORD
+    contacts: Any
+    normals: Any
+    axes: Any
+    widths: Any
+    epsilon: Any
+
+    @field_validator("contacts")
+    @classmethod
+    def _contacts(cls, v: Any) -> np.ndarray:
+        return check_array(v, "grasps.contacts", (None, 2, 3), np.float64, finite=True)
+
+    @field_validator("normals")
+    @classmethod
+    def _normals(cls, v: Any) -> np.ndarray:
+        array = check_array(v, "grasps.normals", (None, 2, 3), np.float64, finite=True)
+        if not np.allclose(np.linalg.norm(array, axis=-1), 1.0, atol=1e-6):
+            raise ValueError("grasps.normals: not unit vectors")
+        return array
+
+    @field_validator("axes")
+    @classmethod
+    def _axes(cls, v: Any) -> np.ndarray:
+        array = check_array(v, "grasps.axes", (None, 3), np.float64, finite=True)
+        if not np.allclose(np.linalg.norm(array, axis=-1), 1.0, atol=1e-6):
+            raise ValueError("grasps.axes: not unit vectors")
+        return array
+
+    @field_validator("widths")
+    @classmethod
+    def _widths(cls, v: Any) -> np.ndarray:
+        array = check_array(v, "grasps.widths", (None,), np.float64, finite=True)
+        if np.any(array <= 0):
+            raise ValueError("grasps.widths: must be > 0")
+        return array
+
+    @field_validator("epsilon")
+    @classmethod
+    def _epsilon(cls, v: Any) -> np.ndarray:
+        return check_array(v, "grasps.epsilon", (None,), np.float64, finite=True, low=0, high=1)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> GraspTable:
+        n = len(self.contacts)
+        for name in ("normals", "axes", "widths", "epsilon"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"grasps.{name}: length differs from grasps.contacts ({n})")
+        span = self.contacts[:, 1] - self.contacts[:, 0]
+        if not np.allclose(np.linalg.norm(span, axis=-1), self.widths, atol=1e-9):
+            raise ValueError("grasps.widths: not the distance between the contacts")
+        if n and not np.allclose(span / self.widths[:, None], self.axes, atol=1e-6):
+            raise ValueError("grasps.axes: not the direction from contact 0 to contact 1")
+        return self
+
+    def __len__(self) -> int:
+        return len(self.widths)
+
+    @property
+    def centres(self) -> np.ndarray:
+        """(G, 3) float64 grasp centres (tool centre points), object frame."""
+        return self.contacts.mean(axis=1)
+
+
+class HingeTable(BaseModel):
+    """Hinge collision results per stable pose and grasp (SPEC §5).
+
+    free : (P, G, H) bool, orientation h (angle ``h * step``) meets neither object nor table
+        along the approach; H = 360 / step (24 by default)
+    region_medians_deg : (P, G, R) float64, median angle of each collision-free region in
+        [0, 360), degrees from the grasp's reference orientation; NaN pads unused slots;
+        R = H // 2 (the most regions a circle of H steps can hold). A region covering the
+        whole circle has no median: its slot holds NaN and ``full_circle`` is set.
+    region_counts : (P, G) int16, regions per grasp
+    full_circle : (P, G) bool, every orientation is free
+    collision_free : (P, G) bool, at least one orientation is free
+    positive : (P, G) bool, epsilon >= threshold and collision-free (q = 1)
+    step_deg : hinge step in degrees
+    """
+
+    model_config = _RECORD
+    free: Any
+    region_medians_deg: Any
+    region_counts: Any
+    full_circle: Any
+    collision_free: Any
+    positive: Any
+    step_deg: float = Field(gt=0)
+
+    @field_validator("free", "full_circle", "collision_free", "positive")
+    @classmethod
+    def _bools(cls, v: Any, info) -> np.ndarray:
+        ndim = 3 if info.field_name == "free" else 2
+        return check_array(v, f"hinge.{info.field_name}", (None,) * ndim, np.bool_)
+
+    @field_validator("region_medians_deg")
+    @classmethod
+    def _medians(cls, v: Any) -> np.ndarray:
+        return check_array(
+            v, "hinge.region_medians_deg", (None, None, None), np.float64, low=0, high=360
+        )
+
+    @field_validator("region_counts")
+    @classmethod
+    def _counts(cls, v: Any) -> np.ndarray:
+        return check_array(v, "hinge.region_counts", (None, None), np.int16, low=0)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> HingeTable:
+        p, g, h = self.free.shape
+        if round(360.0 / self.step_deg) != h:
+            raise ValueError(f"hinge.free: {h} orientations do not match a {self.step_deg}° step")
+        if self.region_medians_deg.shape != (p, g, h // 2):
+            raise ValueError("hinge.region_medians_deg: shape does not match hinge.free")
+        for name in ("region_counts", "full_circle", "collision_free", "positive"):
+            if getattr(self, name).shape != (p, g):
+                raise ValueError(f"hinge.{name}: shape does not match hinge.free")
+        if not np.array_equal(self.collision_free, self.free.any(axis=-1)):
+            raise ValueError("hinge.collision_free: disagrees with hinge.free")
+        if not np.array_equal(self.full_circle, self.free.all(axis=-1)):
+            raise ValueError("hinge.full_circle: disagrees with hinge.free")
+        if np.any(self.positive & ~self.collision_free):
+            raise ValueError("hinge.positive: a positive grasp must be collision-free")
+        filled = np.isfinite(self.region_medians_deg).sum(axis=-1)
+        expected = np.where(self.full_circle, 0, self.region_counts)
+        if not np.array_equal(filled, expected):
+            raise ValueError("hinge.region_medians_deg: filled slots disagree with region_counts")
+        return self
+
+
+class ObjectAnnotation(BaseModel):
+    """Everything ``workers.annotate_object`` computes for one object.
+
+    vertices : (V, 3) float64, prepared mesh in the object frame, metres
+    faces : (F, 3) int64, triangles into ``vertices``, outward winding
+    source_scale : (3,) float64, per-axis scale the source (a URDF) applied before preparation
+    center_of_mass : (3,) float64, the centre of mass in the scaled source frame (before
+        rescaling); object frame = (source frame - center_of_mass) * scale
+    """
+
+    model_config = _RECORD
+    object_id: str
+    source: str
+    checksum: str = Field(pattern=r"^[0-9a-f]{64}$")
+    seed: int
+    config_digest: str = Field(pattern=r"^[0-9a-f]{64}$")
+    scale: float = Field(gt=0)
+    source_scale: Any
+    center_of_mass: Any
+    volume: float = Field(gt=0, description="Volume of the prepared mesh, m³.")
+    width: float = Field(gt=0, description="Smallest oriented-bounding-box extent, m.")
+    source_pieces: int = Field(ge=1, description="Connected pieces fused into the body.")
+    vertices: Any
+    faces: Any
+    stable_poses: StablePoseTable
+    grasps: GraspTable
+    hinge: HingeTable
+
+    @field_validator("source_scale", "center_of_mass")
+    @classmethod
+    def _vec3(cls, v: Any, info) -> np.ndarray:
+        return check_array(v, info.field_name, (3,), np.float64, finite=True)
+
+    @field_validator("vertices")
+    @classmethod
+    def _vertices(cls, v: Any) -> np.ndarray:
+        return check_array(v, "vertices", (None, 3), np.float64, finite=True)
+
+    @field_validator("faces")
+    @classmethod
+    def _faces(cls, v: Any) -> np.ndarray:
+        return check_array(v, "faces", (None, 3), np.int64, low=0)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ObjectAnnotation:
+        if len(self.faces) == 0 or self.faces.max() >= len(self.vertices):
+            raise ValueError("faces: empty or index past the vertices")
+        p, g, _ = self.hinge.free.shape
+        if p != len(self.stable_poses) or g != len(self.grasps):
+            raise ValueError("hinge: shape does not match stable_poses x grasps")
+        return self

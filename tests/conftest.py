@@ -1,0 +1,48 @@
+"""Shared shapes and closed-form truths for the tests."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pybullet_data
+import pytest
+import trimesh
+from scipy.stats import norm
+
+from schemas import ForceClosureConfig
+
+CATALOGUE = Path(pybullet_data.getDataPath()) / "random_urdfs"
+
+
+def catalogue_urdf(index: int) -> Path:
+    """The URDF of ``random_urdfs/NNN`` in the embedded default catalogue."""
+    return CATALOGUE / f"{index:03d}" / f"{index:03d}.urdf"
+
+
+def p_friction_at_least(tan_theta: np.ndarray | float, config: ForceClosureConfig) -> np.ndarray:
+    """P(μ >= tan θ) for μ ~ N(mean, sqrt(variance)) clipped at 0 (SPEC §4).
+
+    The clipped draw is 0 with the probability mass below 0, and 0 >= tan θ only for θ = 0
+    exactly, which noise never yields; so for tan θ >= 0 this is the unclipped tail."""
+    tan_theta = np.maximum(np.asarray(tan_theta, dtype=float), 1e-12)
+    return norm.sf((tan_theta - config.friction_mean) / config.friction_sigma)
+
+
+def wedge(alpha: float, half_width: float = 0.03, height: float = 0.04, depth: float = 0.06):
+    """A prism whose two side faces lean by ``alpha`` (rad) from the planes normal to x.
+
+    Cross-section in x-z: half-width ``half_width`` at z = 0, narrowing upwards; extruded
+    along y. A grasp along x through z = 0 meets both faces at contact angle ``alpha``.
+    """
+    h, t = height / 2, math.tan(alpha)
+    section = [(-(half_width + h * t), -h), (half_width + h * t, -h),
+               (half_width - h * t, h), (-(half_width - h * t), h)]
+    points = [(x, y, z) for x, z in section for y in (-depth / 2, depth / 2)]
+    return trimesh.convex.convex_hull(np.array(points))
+
+
+@pytest.fixture(scope="session")
+def catalogue() -> Path:
+    return CATALOGUE

@@ -1,0 +1,96 @@
+"""The per-object entry point: prepare, stable poses, grasps, hinge collisions (SPEC §1-§5)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from schemas.config import AnnotationConfig
+from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
+from workers.antipodal import sample_grasps
+from workers.hinge import free_regions, hinge_frames, object_collisions, table_collisions
+from workers.mesh_io import default_object_id, load_source
+from workers.prepare import prepare_mesh
+from workers.seeding import object_rng
+from workers.stable_poses import stable_poses
+
+log = logging.getLogger(__name__)
+
+
+def annotate_object(
+    source: str | Path | trimesh.Trimesh,
+    config: AnnotationConfig,
+    seed: int,
+    object_id: str | None = None,
+) -> ObjectAnnotation:
+    """Annotate one object; raise :class:`schemas.MeshError` if its mesh cannot be used.
+
+    The same source, config and seed give identical arrays: every random draw comes from
+    generators seeded by (seed, source checksum, stage).
+    """
+    oid = object_id if object_id is not None else default_object_id(source)
+    raw = load_source(source, oid)
+    log.debug("%s: read %d faces from %s", oid, len(raw.faces), raw.source)
+
+    prepared = prepare_mesh(raw, config.mesh, object_rng(seed, raw.checksum, "prepare"))
+    mesh = prepared.mesh
+    log.debug("%s: prepared, scale %.4g, %d faces", oid, prepared.scale, len(mesh.faces))
+
+    T_world_object, probabilities = stable_poses(
+        mesh, config.stable_poses, config.table.top_z, oid
+    )
+    log.debug("%s: %d stable poses", oid, len(probabilities))
+
+    grasps = sample_grasps(
+        mesh, config.sampling, config.force_closure, object_rng(seed, raw.checksum, "grasps")
+    )
+    log.debug("%s: %d grasps", oid, len(grasps.epsilon))
+
+    span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
+    widths = np.linalg.norm(span, axis=-1)
+    axes = span / widths[:, None]
+    frames = hinge_frames(grasps.contacts.mean(axis=1), axes, config.gripper.num_hinge_steps)
+    blocked = object_collisions(mesh, frames, config.gripper)[None] | table_collisions(
+        frames, T_world_object, config.gripper, config.table.top_z
+    )
+    free = ~blocked
+    medians, counts, full = free_regions(free, config.gripper.hinge_step_deg)
+    collision_free = free.any(axis=-1)
+    positive = collision_free & (grasps.epsilon >= config.force_closure.quality_threshold)[None]
+    log.debug("%s: %d of %d pose-grasps positive", oid, positive.sum(), positive.size)
+
+    return ObjectAnnotation(
+        object_id=oid,
+        source=raw.source,
+        checksum=raw.checksum,
+        seed=seed,
+        config_digest=config.digest(),
+        scale=prepared.scale,
+        source_scale=raw.source_scale,
+        center_of_mass=prepared.center_of_mass,
+        volume=float(mesh.volume),
+        width=prepared.width,
+        source_pieces=prepared.source_pieces,
+        vertices=mesh.vertices,
+        faces=mesh.faces,
+        stable_poses=StablePoseTable(transforms=T_world_object, probabilities=probabilities),
+        grasps=GraspTable(
+            contacts=grasps.contacts,
+            normals=grasps.normals,
+            axes=axes,
+            widths=widths,
+            epsilon=grasps.epsilon,
+        ),
+        hinge=HingeTable(
+            free=free,
+            region_medians_deg=medians,
+            region_counts=counts,
+            full_circle=full,
+            collision_free=collision_free,
+            positive=positive,
+            step_deg=config.gripper.hinge_step_deg,
+        ),
+    )

@@ -1,0 +1,38 @@
+"""Small batched vector and rotation helpers shared by the geometry modules."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def normalize(vectors: np.ndarray, eps: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors along the last axis and a validity mask (norm > ``eps``).
+
+    vectors : (..., 3) float64. Returns ``(unit (..., 3), valid (...))``; invalid rows are zero.
+    """
+    norm = np.linalg.norm(vectors, axis=-1)
+    valid = norm > eps
+    unit = np.where(valid[..., None], vectors / np.where(valid, norm, 1.0)[..., None], 0.0)
+    return unit, valid
+
+
+def tangent_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents ``t1, t2`` (n, 3) with ``(t1, t2, normal)`` right-handed."""
+    helper = np.where(
+        (np.abs(normals[:, 0]) < 0.9)[:, None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    )
+    t1, _ = normalize(np.cross(helper, normals))
+    t2 = np.cross(normals, t1)
+    return t1, t2
+
+
+def rotations_from_vectors(rotvecs: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) from rotation vectors (..., 3) (axis times angle, rad)."""
+    flat = rotvecs.reshape(-1, 3)
+    return Rotation.from_rotvec(flat).as_matrix().reshape(*rotvecs.shape[:-1], 3, 3)
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle in radians between unit vectors along the last axis."""
+    return np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0))

@@ -1,0 +1,35 @@
+"""The parallel gripper as axis-aligned boxes in the grasp frame (SPEC §5)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from schemas.config import GripperConfig
+
+
+def gripper_boxes(config: GripperConfig, sweep: float = 0.0) -> np.ndarray:
+    """Finger and palm boxes of the open gripper, lengthened by ``sweep`` along -z.
+
+    A box translated along its own z-axis sweeps exactly a longer box, so ``sweep =
+    config.approach_distance`` gives the whole approach as three boxes.
+    Returns (3, 2, 3) float64: per box (left finger, right finger, palm) its min and max
+    corner in the grasp frame (x closing, z approach, origin at the grasp centre), metres.
+    """
+    fx, fy, fz = config.finger_size
+    px, py, pz = config.palm_size
+    tip = config.fingertip_depth
+    inner = 0.5 * config.opening
+    base = tip - fz
+    return np.array(
+        [
+            [[-inner - fx, -fy / 2, base - sweep], [-inner, fy / 2, tip]],
+            [[inner, -fy / 2, base - sweep], [inner + fx, fy / 2, tip]],
+            [[-px / 2, -py / 2, base - pz - sweep], [px / 2, py / 2, base]],
+        ]
+    )
+
+
+def box_corners(boxes: np.ndarray) -> np.ndarray:
+    """The 8 corners (B, 8, 3) of boxes given as (B, 2, 3) min/max corners."""
+    bits = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
+    return np.where(bits[None].astype(bool), boxes[:, None, 1], boxes[:, None, 0])

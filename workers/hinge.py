@@ -1,0 +1,126 @@
+"""Hinge orientations about the grasp axis and their collisions (SPEC §5).
+
+Orientation h of a grasp turns the approach by ``h * step`` about the grasp x-axis from a
+reference fixed in the object frame, so the same orientations serve every stable pose: the
+gripper is tested against the object once (python-fcl) and against the table per pose in
+closed form.
+"""
+
+from __future__ import annotations
+
+import fcl
+import numpy as np
+import trimesh
+
+from schemas.config import GripperConfig
+from workers.frames import normalize
+from workers.gripper import box_corners, gripper_boxes
+
+
+def reference_approach(axes: np.ndarray) -> np.ndarray:
+    """Approach at angle 0 (G, 3): the direction perpendicular to the axis closest to the
+    object frame's -z, or to +x (then +y) where the axis is vertical."""
+    references = []
+    for ref in ([0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]):
+        ref = np.array(ref)
+        unit, valid = normalize(ref - np.sum(axes * ref, axis=-1, keepdims=True) * axes, 1e-6)
+        references.append((unit, valid))
+    (z0, ok0), (z1, ok1), (z2, _) = references
+    return np.where(ok0[:, None], z0, np.where(ok1[:, None], z1, z2))
+
+
+def hinge_frames(centres: np.ndarray, axes: np.ndarray, steps: int) -> np.ndarray:
+    """``T_object_grasp`` (G, H, 4, 4) for H hinge steps of 360/H degrees.
+
+    centres, axes : (G, 3) float64, object frame. Grasp x = axis, z = approach, y = z x x.
+    """
+    z0 = reference_approach(axes)
+    y0 = np.cross(z0, axes)
+    angles = np.arange(steps) * (2.0 * np.pi / steps)
+    c, s = np.cos(angles)[None, :, None], np.sin(angles)[None, :, None]
+    # turning by +angle about x carries z0 towards x × z0 = -y0
+    z = c * z0[:, None] - s * y0[:, None]
+    x = np.broadcast_to(axes[:, None], z.shape)
+    y = np.cross(z, x)
+    frames = np.zeros((len(axes), steps, 4, 4))
+    frames[..., :3, 0], frames[..., :3, 1], frames[..., :3, 2] = x, y, z
+    frames[..., :3, 3] = centres[:, None]
+    frames[..., 3, 3] = 1.0
+    return frames
+
+
+def object_collisions(
+    mesh: trimesh.Trimesh, frames: np.ndarray, gripper: GripperConfig
+) -> np.ndarray:
+    """Whether the gripper, swept along its approach, meets the object: (G, H) bool.
+
+    Each swept box is tested against the mesh with python-fcl (box against triangles); a box
+    wholly inside the object or an object wholly inside a box touches no triangle, so those
+    two cases are caught by point-containment tests.
+    """
+    boxes = gripper_boxes(gripper, gripper.approach_distance)  # (B, 2, 3) grasp frame
+    extents = boxes[:, 1] - boxes[:, 0]
+    local_centres = boxes.mean(axis=1)
+    rotation = frames[..., :3, :3]  # (G, H, 3, 3)
+    centres = frames[..., None, :3, 3] + np.einsum("ghij,bj->ghbi", rotation, local_centres)
+    hits = np.zeros(centres.shape[:3], dtype=bool)
+    if hits.size == 0:
+        return hits.any(axis=-1)
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(mesh.vertices, mesh.faces)
+    bvh.endModel()
+    target = fcl.CollisionObject(bvh, fcl.Transform())
+    request = fcl.CollisionRequest()
+    probes = [fcl.CollisionObject(fcl.Box(*e), fcl.Transform()) for e in extents]
+    for g, h, b in np.ndindex(hits.shape):  # the narrow phase runs in C++: ~8 µs a box
+        probes[b].setTransform(fcl.Transform(rotation[g, h], centres[g, h, b]))
+        hits[g, h, b] = fcl.collide(probes[b], target, request, fcl.CollisionResult()) > 0
+    hits |= mesh.contains(centres.reshape(-1, 3)).reshape(hits.shape)
+    inside = np.einsum("ghji,ghbj->ghbi", rotation, mesh.vertices[0] - centres)
+    hits |= np.all(np.abs(inside - local_centres) <= extents / 2, axis=-1)
+    return hits.any(axis=-1)
+
+
+def table_collisions(
+    frames: np.ndarray, T_world_object: np.ndarray, gripper: GripperConfig, table_z: float
+) -> np.ndarray:
+    """Whether the swept gripper reaches below the table top: (P, G, H) bool.
+
+    frames : (G, H, 4, 4) T_object_grasp; T_world_object : (P, 4, 4). Closed form: the lowest
+    corner of the swept boxes against ``z = table_z``.
+    """
+    corners = box_corners(gripper_boxes(gripper, gripper.approach_distance)).reshape(-1, 3)
+    # world z of a grasp-frame point p: row 2 of T_world_object @ T_object_grasp
+    row = np.einsum("pj,ghjk->pghk", T_world_object[:, 2, :], frames)  # (P, G, H, 4)
+    lowest = (row[..., None, :3] @ corners.T)[..., 0, :].min(axis=-1) + row[..., 3]
+    return lowest < table_z
+
+
+def free_regions(free: np.ndarray, step_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Circular runs of collision-free orientations and their median angles.
+
+    free : (..., H) bool. Returns ``medians (..., H // 2) float64`` in [0, 360) degrees,
+    NaN-padded and in order of their first orientation; ``counts (...) int16``; and
+    ``full (...) bool`` (every orientation free: one region with no median, its slot NaN).
+    A run that wraps past 360° is one region; its median is taken along the run.
+    """
+    h = free.shape[-1]
+    lead = free.shape[:-1]
+    flat = free.reshape(-1, h)
+    starts = flat & ~np.roll(flat, 1, axis=-1)  # free here, occupied just before
+    # run length from each index: distance to the next occupied index on the doubled circle
+    doubled = np.concatenate([flat, flat, np.zeros((len(flat), 1), dtype=bool)], axis=-1)
+    index = np.arange(2 * h + 1)
+    blocked = np.where(~doubled, index, 2 * h + 1)
+    next_blocked = np.minimum.accumulate(blocked[:, ::-1], axis=-1)[:, ::-1][:, :h]
+    length = next_blocked - index[:h]
+    median = np.mod((index[:h] + (length - 1) / 2.0) * step_deg, 360.0)
+    medians = np.full((len(flat), h // 2), np.nan)
+    row, col = np.nonzero(starts)
+    slot = np.cumsum(starts, axis=-1)[row, col] - 1
+    medians[row, slot] = median[row, col]
+    counts = starts.sum(axis=-1)
+    full = flat.all(axis=-1)
+    counts = np.where(full, 1, counts).astype(np.int16)
+    return medians.reshape(*lead, h // 2), counts.reshape(lead), full.reshape(lead)

@@ -1,0 +1,123 @@
+"""Mesh preparation (SPEC §1): repair, fuse, check, rescale to a drawn width, centre."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from schemas.config import MeshConfig
+from schemas.errors import MeshError
+from workers.fuse import fuse_pieces
+from workers.mesh_io import RawMesh
+
+
+@dataclass(frozen=True)
+class PreparedMesh:
+    """A single watertight body in the object frame (metres, origin at the centre of mass).
+
+    center_of_mass : (3,) float64, in the scaled source frame
+    """
+
+    mesh: trimesh.Trimesh
+    scale: float
+    center_of_mass: np.ndarray
+    width: float
+    source_pieces: int
+
+
+def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> PreparedMesh:
+    """Turn a raw source into the prepared body, or raise :class:`MeshError` saying why."""
+    oid = raw.object_id
+    if len(raw.faces) == 0:
+        raise MeshError("the mesh has no faces", oid, "no_faces")
+    if len(raw.faces) > config.max_faces:
+        raise MeshError(
+            f"{len(raw.faces)} faces exceed mesh.max_faces={config.max_faces}; simplify it first",
+            oid,
+            "too_many_faces",
+        )
+    if not np.isfinite(raw.vertices).all():
+        bad = int((~np.isfinite(raw.vertices)).any(axis=1).sum())
+        raise MeshError(f"{bad} vertices are NaN or infinite", oid, "non_finite_vertices")
+    if raw.faces.min() < 0 or raw.faces.max() >= len(raw.vertices):
+        raise MeshError("faces index vertices that do not exist", oid, "unreadable")
+    body, pieces = _single_body(_clean(raw.vertices, raw.faces, oid), config, oid)
+    width = float(np.min(body.bounding_box_oriented.primitive.extents))
+    target = rng.uniform(config.width_min, config.width_max)
+    scale = target / width if width > 0 else np.inf
+    if not config.scale_factor_min <= scale <= config.scale_factor_max:
+        raise MeshError(
+            f"rescaling a {width:.3g}-unit-wide source to {target:.3g} m needs a factor of "
+            f"{scale:.3g}, outside [{config.scale_factor_min:g}, {config.scale_factor_max:g}] "
+            "(check the file's units)",
+            oid,
+            "scale_out_of_range",
+        )
+    com = np.asarray(body.center_mass, dtype=np.float64)
+    vertices = (body.vertices - com) * scale
+    prepared = trimesh.Trimesh(vertices, body.faces, process=False)
+    return PreparedMesh(prepared, float(scale), com, float(target), pieces)
+
+
+def _clean(vertices: np.ndarray, faces: np.ndarray, oid: str) -> trimesh.Trimesh:
+    """Positions and faces only, duplicate vertices merged, degenerate faces dropped."""
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    mesh.update_faces(mesh.nondegenerate_faces() & mesh.unique_faces())
+    mesh.remove_unreferenced_vertices()
+    if len(mesh.faces) == 0:
+        raise MeshError("no faces left after removing degenerate ones", oid, "no_faces")
+    return mesh
+
+
+def _single_body(
+    mesh: trimesh.Trimesh, config: MeshConfig, oid: str
+) -> tuple[trimesh.Trimesh, int]:
+    """The one watertight body of positive volume the mesh makes, and how many pieces it had."""
+    pieces = mesh.split(only_watertight=False)
+    box_volume = float(np.prod(np.maximum(mesh.extents, 1e-300)))
+    solid = [p for p in pieces if _volume(p) > config.min_piece_volume * box_volume]
+    if not solid:
+        raise MeshError(
+            "no piece encloses a volume (an open surface or flat sheet?)", oid, "non_positive_volume"
+        )
+    for index, piece in enumerate(solid):
+        if not piece.is_watertight:
+            trimesh.repair.fill_holes(piece)
+        if not piece.is_watertight and len(solid) > 1:
+            # a piece of a convex decomposition with a hole: its hull is the piece it meant
+            solid[index] = piece = piece.convex_hull
+        if not piece.is_watertight:
+            raise MeshError(
+                f"a piece of {len(piece.faces)} faces has holes that could not be closed",
+                oid,
+                "not_watertight",
+            )
+        trimesh.repair.fix_normals(piece)
+    if len(solid) == 1:
+        body = solid[0]
+    else:
+        bodies = fuse_pieces(solid, config.fuse_dilation * float(mesh.extents.min()))
+        if len(bodies) != 1:
+            volumes = ", ".join(f"{b.volume / bodies[0].volume:.2%}" for b in bodies[1:6])
+            raise MeshError(
+                f"{len(solid)} pieces fuse into {len(bodies)} separate bodies (the others hold "
+                f"{volumes} of the largest one's volume)",
+                oid,
+                "multiple_bodies",
+            )
+        body = bodies[0]
+    if not body.is_watertight:
+        raise MeshError("the fused body is not watertight", oid, "not_watertight")
+    if not body.volume > 0:
+        raise MeshError(f"volume {body.volume:.3g} is not positive", oid, "non_positive_volume")
+    return body, len(solid)
+
+
+def _volume(piece: trimesh.Trimesh) -> float:
+    """Enclosed volume, whatever the winding; 0 for a sheet."""
+    if len(piece.faces) < 4:
+        return 0.0
+    return abs(float(piece.volume))
