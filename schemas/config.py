@@ -162,7 +162,8 @@ class TableConfig(_Frozen):
     """The table the object rests on (SPEC §5)."""
 
     top_z: float = Field(
-        0.0, description="Height of the table's top face in the world frame, m (the authors: -0.005)."
+        0.0,
+        description="Height of the table's top face in the world frame, m (the authors: -0.005).",
     )
 
 

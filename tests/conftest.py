@@ -37,8 +37,12 @@ def wedge(alpha: float, half_width: float = 0.03, height: float = 0.04, depth: f
     along y. A grasp along x through z = 0 meets both faces at contact angle ``alpha``.
     """
     h, t = height / 2, math.tan(alpha)
-    section = [(-(half_width + h * t), -h), (half_width + h * t, -h),
-               (half_width - h * t, h), (-(half_width - h * t), h)]
+    section = [
+        (-(half_width + h * t), -h),
+        (half_width + h * t, -h),
+        (half_width - h * t, h),
+        (-(half_width - h * t), h),
+    ]
     points = [(x, y, z) for x, z in section for y in (-depth / 2, depth / 2)]
     return trimesh.convex.convex_hull(np.array(points))
 

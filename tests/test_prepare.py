@@ -95,8 +95,10 @@ def test_nan_vertex_mesh_is_rejected():
     [
         (lambda p: p.with_suffix(".obj").write_bytes(b""), "no_faces"),
         (lambda p: p.with_suffix(".obj").write_bytes(bytes(range(256)) * 8), "no_faces"),
-        (lambda p: p.with_suffix(".obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
-         "non_positive_volume"),
+        (
+            lambda p: p.with_suffix(".obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+            "non_positive_volume",
+        ),
         (lambda p: p.with_suffix(".xyz").write_text("1 2 3\n"), "unsupported_format"),
     ],
     ids=["empty", "random-bytes", "single-triangle", "unsupported"],
@@ -158,7 +160,7 @@ def test_known_disconnected_objects_are_rejected_as_several_bodies():
 
 @pytest.mark.slow
 def test_catalogue_sample_prepares_into_single_watertight_bodies():
-    sample = np.random.default_rng(7).choice(1000, 40, replace=False)
+    sample = np.random.default_rng(7).choice(1000, 150, replace=False)
     for index in sorted(int(i) for i in sample):
         key = f"{index:03d}"
         if key in REJECTS:

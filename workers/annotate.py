@@ -39,9 +39,7 @@ def annotate_object(
     mesh = prepared.mesh
     log.debug("%s: prepared, scale %.4g, %d faces", oid, prepared.scale, len(mesh.faces))
 
-    T_world_object, probabilities = stable_poses(
-        mesh, config.stable_poses, config.table.top_z, oid
-    )
+    T_world_object, probabilities = stable_poses(mesh, config.stable_poses, config.table.top_z, oid)
     log.debug("%s: %d stable poses", oid, len(probabilities))
 
     grasps = sample_grasps(

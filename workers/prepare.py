@@ -81,7 +81,9 @@ def _single_body(
     solid = [p for p in pieces if _volume(p) > config.min_piece_volume * box_volume]
     if not solid:
         raise MeshError(
-            "no piece encloses a volume (an open surface or flat sheet?)", oid, "non_positive_volume"
+            "no piece encloses a volume (an open surface or flat sheet?)",
+            oid,
+            "non_positive_volume",
         )
     for index, piece in enumerate(solid):
         if not piece.is_watertight:

@@ -17,7 +17,8 @@ def stable_poses(
     ``mesh`` is in the object frame with its centre of mass at the origin.
     Returns ``T_world_object`` (P, 4, 4) float64 (lowest point on ``z = table_z``, centre of
     mass above the world origin) and probabilities (P,) float64, most probable first;
-    P <= ``config.max_poses``, every probability >= ``config.min_probability``.
+    P <= ``config.max_poses``, every probability >= ``config.min_probability`` (when no pose
+    reaches it, the single most probable one).
     """
     transforms, probabilities = trimesh.poses.compute_stable_poses(
         mesh, center_mass=np.zeros(3), sigma=0.0, n_samples=1
@@ -27,8 +28,12 @@ def stable_poses(
     # stable sort on -p keeps trimesh's deterministic order among ties
     order = np.argsort(-probabilities, kind="stable")
     keep = order[probabilities[order] >= config.min_probability][: config.max_poses]
+    if keep.size == 0 and order.size:
+        # a near-sphere spreads its probability over many facets, none above the threshold;
+        # it still rests somewhere, so keep its most probable pose rather than lose it
+        keep = order[:1]
     if keep.size == 0:
-        raise MeshError("no stable pose reaches the minimum probability", object_id, "no_stable_pose")
+        raise MeshError("the convex hull yields no resting pose", object_id, "no_stable_pose")
     transforms = transforms[keep].copy()
     hull = mesh.convex_hull.vertices
     lowest = np.einsum("pij,nj->pni", transforms[:, :3, :3], hull)[..., 2].min(axis=1)

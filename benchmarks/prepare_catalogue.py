@@ -1,0 +1,52 @@
+"""Prepare every object of the embedded catalogue and count what comes out, with reasons.
+
+    python benchmarks/prepare_catalogue.py [--json out.json]
+
+The rejects found here are the ones listed in ``tests/data/random_urdfs_rejects.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import pybullet_data
+
+from schemas import MeshConfig, MeshError
+from workers.mesh_io import load_source
+from workers.prepare import prepare_mesh
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    catalogue = sorted((Path(pybullet_data.getDataPath()) / "random_urdfs").glob("*/*.urdf"))
+    config = MeshConfig()
+    counts: collections.Counter[str] = collections.Counter()
+    rejects: dict[str, str] = {}
+    seconds = []
+    for path in catalogue:
+        start = time.perf_counter()
+        try:
+            prepared = prepare_mesh(load_source(path, path.stem), config, np.random.default_rng(0))
+            ok = prepared.mesh.is_watertight and prepared.mesh.body_count == 1
+            counts["single watertight body" if ok else "BROKEN"] += 1
+        except MeshError as err:
+            counts[str(err.reason)] += 1
+            rejects[path.stem] = str(err.reason)
+            print(err)
+        seconds.append(time.perf_counter() - start)
+    print(f"{len(catalogue)} objects: {dict(counts)}")
+    print(f"seconds per object: median {statistics.median(seconds):.3f}, max {max(seconds):.3f}")
+    if args.json:
+        args.json.write_text(json.dumps({"counts": counts, "rejects": rejects}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

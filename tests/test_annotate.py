@@ -1,0 +1,116 @@
+"""annotate_object end to end on catalogue objects: records, determinism, schema checks."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import trimesh
+from pydantic import BaseModel, ValidationError
+
+from conftest import catalogue_urdf
+from schemas import AnnotationConfig, GraspTable, MeshError, ObjectAnnotation
+from workers import annotate_object
+
+CONFIG = AnnotationConfig()
+
+
+@pytest.fixture(scope="module")
+def record() -> ObjectAnnotation:
+    return annotate_object(catalogue_urdf(1), CONFIG, seed=5)
+
+
+def arrays(rec: ObjectAnnotation) -> dict[str, np.ndarray]:
+    out = {}
+    for name, value in rec:
+        if isinstance(value, np.ndarray):
+            out[name] = value
+        elif isinstance(value, BaseModel):
+            out.update({f"{name}.{k}": v for k, v in value if isinstance(v, np.ndarray)})
+    return out
+
+
+def test_record_of_a_catalogue_object(record):
+    assert record.object_id == "001" and record.source.endswith("001.urdf")
+    np.testing.assert_allclose(record.source_scale, 0.015)
+    assert 0.06 <= record.width <= 0.10 and record.source_pieces == 5
+    mesh = trimesh.Trimesh(record.vertices, record.faces)
+    assert mesh.is_watertight and mesh.volume == pytest.approx(record.volume)
+    assert 1 <= len(record.stable_poses) <= 25
+    assert record.stable_poses.probabilities.sum() <= 1.0 + 1e-9
+    assert len(record.grasps) == 100
+    g = record.grasps
+    # contacts lie on the surface, normals are the surface's outward normals there
+    _, distance, face = trimesh.proximity.closest_point(mesh, g.contacts.reshape(-1, 3))
+    assert np.max(distance) < 1e-6
+    assert np.all(g.widths <= CONFIG.sampling.search_width)
+    assert np.all(g.widths >= CONFIG.sampling.min_contact_distance)
+    p, n, h = record.hinge.free.shape
+    assert (p, n, h) == (len(record.stable_poses), 100, 24)
+    assert record.hinge.positive.any() and not record.hinge.positive.all()
+    np.testing.assert_array_equal(
+        record.hinge.positive, record.hinge.collision_free & (g.epsilon >= 0.5)[None]
+    )
+
+
+def test_same_seed_same_arrays_other_seed_other_arrays(record):
+    again = annotate_object(catalogue_urdf(1), CONFIG, seed=5)
+    other = annotate_object(catalogue_urdf(1), CONFIG, seed=6)
+    first, second, third = arrays(record), arrays(again), arrays(other)
+    assert first.keys() == second.keys()
+    for key in first:
+        np.testing.assert_array_equal(first[key], second[key], err_msg=key)
+    assert not np.array_equal(first["grasps.contacts"], third["grasps.contacts"])
+
+
+def test_record_survives_pickling_across_a_task_boundary(record):
+    clone = pickle.loads(pickle.dumps(record))
+    for key, value in arrays(record).items():
+        np.testing.assert_array_equal(value, arrays(clone)[key], err_msg=key)
+
+
+def test_arrays_are_read_only(record):
+    with pytest.raises(ValueError):
+        record.grasps.epsilon[0] = 1.0
+
+
+def test_mesh_error_carries_the_object_and_pickles():
+    with pytest.raises(MeshError) as info:
+        annotate_object(catalogue_urdf(168), CONFIG, seed=0)
+    error = pickle.loads(pickle.dumps(info.value))
+    assert error.object_id == "168" and error.reason == "non_finite_vertices"
+
+
+@pytest.mark.parametrize(
+    ("field", "bad"),
+    [
+        ("epsilon", lambda g: np.where(np.arange(len(g.epsilon)) == 0, 1.5, g.epsilon)),
+        ("widths", lambda g: -g.widths),
+        ("normals", lambda g: g.normals * 2.0),
+        ("axes", lambda g: -g.axes),
+        ("contacts", lambda g: g.contacts[:, :, :2]),
+    ],
+)
+def test_grasp_table_rejects_bad_arrays(record, field, bad):
+    values = {k: v for k, v in record.grasps}
+    values[field] = bad(record.grasps)
+    with pytest.raises(ValidationError, match=field):
+        GraspTable(**values)
+
+
+def test_hinge_table_rejects_inconsistent_flags(record):
+    values = {k: v for k, v in record.hinge}
+    values["positive"] = np.ones_like(record.hinge.positive)
+    if record.hinge.collision_free.all():
+        pytest.fail("fixture object has no colliding grasp")
+    with pytest.raises(ValidationError, match="positive"):
+        type(record.hinge)(**values)
+
+
+def test_config_change_is_a_different_gripper(record):
+    wide = AnnotationConfig(gripper={"opening": 0.14, "name": "wide"})
+    other = annotate_object(catalogue_urdf(1), wide, seed=5)
+    np.testing.assert_array_equal(other.grasps.contacts, record.grasps.contacts)
+    assert other.config_digest != record.config_digest
+    assert other.hinge.collision_free.mean() != record.hinge.collision_free.mean()

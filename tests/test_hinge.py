@@ -1,0 +1,146 @@
+"""Hinge orientations, collision-free regions and their medians (SPEC §5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from schemas import GripperConfig
+from workers.gripper import gripper_boxes
+from workers.hinge import (
+    free_regions,
+    hinge_frames,
+    object_collisions,
+    reference_approach,
+    table_collisions,
+)
+
+GRIPPER = GripperConfig()
+STEP = GRIPPER.hinge_step_deg
+
+
+def flags(*free_indices, h=24):
+    free = np.zeros(h, dtype=bool)
+    free[list(free_indices)] = True
+    return free
+
+
+def test_gripper_boxes_follow_the_spec_dimensions():
+    left, right, palm = gripper_boxes(GRIPPER)
+    np.testing.assert_allclose(right, [[0.04, -0.01, -0.04], [0.05, 0.01, 0.01]])
+    np.testing.assert_allclose(left, [[-0.05, -0.01, -0.04], [-0.04, 0.01, 0.01]])
+    np.testing.assert_allclose(palm, [[-0.05, -0.02, -0.07], [0.05, 0.02, -0.04]])
+    swept = gripper_boxes(GRIPPER, GRIPPER.approach_distance)
+    np.testing.assert_allclose(swept[:, 0, 2], [-0.14, -0.14, -0.17])
+
+
+def test_frames_are_right_handed_and_turn_about_the_axis():
+    axes = np.array([[1.0, 0, 0], [0, 0, 1.0], [0.6, 0, 0.8]])
+    frames = hinge_frames(np.zeros((3, 3)), axes, 24)
+    rotation = frames[..., :3, :3]
+    np.testing.assert_allclose(np.linalg.det(rotation), 1.0)
+    np.testing.assert_allclose(rotation[..., 0], np.broadcast_to(axes[:, None], (3, 24, 3)))
+    # reference approach: towards object -z for a horizontal axis; a fixed tangent if vertical
+    np.testing.assert_allclose(reference_approach(axes[:1]), [[0, 0, -1.0]])
+    np.testing.assert_allclose(reference_approach(axes[1:2]), [[1.0, 0, 0]])
+    # consecutive orientations differ by the step
+    cos = np.sum(rotation[:, 1:, :, 2] * rotation[:, :-1, :, 2], axis=-1)
+    np.testing.assert_allclose(cos, np.cos(np.radians(STEP)))
+
+
+def test_region_medians_including_one_that_wraps_past_360():
+    medians, counts, full = free_regions(flags(22, 23, 0, 1, 2), STEP)
+    assert counts == 1 and not full
+    assert medians[0] == pytest.approx(0.0)
+    medians, counts, _ = free_regions(flags(23, 0), STEP)
+    assert medians[0] == pytest.approx(352.5)  # between 345° and 0°
+    medians, counts, _ = free_regions(flags(3, 4, 5, 10, 20, 21), STEP)
+    assert counts == 3
+    np.testing.assert_allclose(medians[:3], [60.0, 150.0, 307.5])
+    assert np.isnan(medians[3:]).all()
+
+
+def test_full_and_empty_circles():
+    medians, counts, full = free_regions(np.ones(24, dtype=bool), STEP)
+    assert full and counts == 1 and np.isnan(medians).all()
+    medians, counts, full = free_regions(np.zeros(24, dtype=bool), STEP)
+    assert not full and counts == 0 and np.isnan(medians).all()
+
+
+def test_regions_are_vectorised_over_leading_axes():
+    rng = np.random.default_rng(0)
+    free = rng.uniform(size=(5, 7, 24)) < 0.5
+    medians, counts, _ = free_regions(free, STEP)
+    assert medians.shape == (5, 7, 12) and counts.shape == (5, 7)
+    for index in np.ndindex(5, 7):
+        one, count, _ = free_regions(free[index], STEP)
+        assert count == counts[index]
+        np.testing.assert_array_equal(one, medians[index])
+
+
+def flat_box_grasp():
+    """A 6 x 10 x 3 cm box lying on the table, grasped across x through its centre."""
+    box = trimesh.creation.box((0.06, 0.10, 0.03))
+    T_world_object = np.eye(4)
+    T_world_object[2, 3] = 0.015
+    centre = np.zeros((1, 3))
+    axis = np.array([[1.0, 0.0, 0.0]])
+    return box, T_world_object[None], hinge_frames(centre, axis, GRIPPER.num_hinge_steps)
+
+
+def test_flat_box_on_the_table_is_free_around_top_down():
+    box, poses, frames = flat_box_grasp()
+    # object frame = world orientation here, so angle 0 (approach along object -z) is
+    # top-down, and the free region wraps past 360°
+    approach = frames[0, :, :3, 2]
+    top_down = int(np.argmin(approach[:, 2]))
+    assert top_down == 0
+    blocked = object_collisions(box, frames, GRIPPER)[None] | table_collisions(
+        frames, poses, GRIPPER, 0.0
+    )
+    free = ~blocked[0, 0]
+    medians, counts, _ = free_regions(free, STEP)
+    assert counts == 1 and free[top_down]
+    assert medians[0] == pytest.approx(0.0)
+    assert free[23] and free[1]  # symmetric about top-down
+    assert not free[12]  # from below, through the table
+    assert 3 <= free.sum() < 24
+
+
+def test_gripper_against_object_matches_the_geometry():
+    cube = trimesh.creation.box((0.06, 0.06, 0.06))
+    axis = np.array([[1.0, 0.0, 0.0]])
+    frames = hinge_frames(np.zeros((1, 3)), axis, 24)
+    hits = object_collisions(cube, frames, GRIPPER)[0]
+    # approaching square to a face the palm stays 4 cm out, clear of the 3 cm half-width;
+    # at 45° the cube's 4.24 cm half-diagonal reaches the palm
+    angles = np.arange(24) * STEP
+    assert not hits[np.isin(angles % 90, [0])].any()
+    assert hits[np.isin(angles % 90, [45])].all()
+    # a cube wider than the opening: the open fingers hit it from every side
+    wide = trimesh.creation.box((0.09, 0.06, 0.06))
+    assert object_collisions(wide, frames, GRIPPER).all()
+    # another gripper is a config change: a 0.12 m opening clears it again
+    wider = GRIPPER.model_copy(update={"opening": 0.12})
+    assert not object_collisions(wide, frames, wider)[0, 0]
+
+
+def test_a_box_inside_the_object_is_a_collision():
+    # a grasp centred deep inside a large block: the swept boxes lie wholly inside it
+    block = trimesh.creation.box((1.0, 1.0, 1.0))
+    frames = hinge_frames(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), 24)
+    assert object_collisions(block, frames, GRIPPER).all()
+    # and an object wholly inside a finger's swept box
+    pebble = trimesh.creation.box((0.002, 0.002, 0.002))
+    pebble.apply_translation([0.045, 0.0, -0.05])
+    assert object_collisions(pebble, frames, GRIPPER)[0, 12]
+
+
+def test_grasp_touching_the_table_from_below_has_no_free_orientation():
+    frames = hinge_frames(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), 24)
+    T_world_object = np.eye(4)
+    T_world_object[2, 3] = -0.002  # the grasp centre 2 mm under the table top
+    assert table_collisions(frames, T_world_object[None], GRIPPER, 0.0).all()
+    T_world_object[2, 3] = 0.5  # far above the table nothing is blocked
+    assert not table_collisions(frames, T_world_object[None], GRIPPER, 0.0).any()
