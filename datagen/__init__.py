@@ -1,1 +1,1 @@
-"""(not yet built)"""
+"""Orchestration: the command line (and, later, the Ray driver and the per-object task)."""
