@@ -38,8 +38,9 @@ def check_array(
         raise ValueError(f"{name}: values below {low}")
     if high is not None and np.any(array > high):
         raise ValueError(f"{name}: values above {high}")
-    array = array.copy() if array.flags.writeable and array.base is not None else array
-    array.flags.writeable = False
+    if array.flags.writeable:  # freeze a copy, never the caller's array
+        array = array.copy()
+        array.flags.writeable = False
     return array
 
 

@@ -114,3 +114,31 @@ def test_config_change_is_a_different_gripper(record):
     np.testing.assert_array_equal(other.grasps.contacts, record.grasps.contacts)
     assert other.config_digest != record.config_digest
     assert other.hinge.collision_free.mean() != record.hinge.collision_free.mean()
+
+
+class CountingRays:
+    """Forwards to the mesh's real ray intersector, counting the calls and the rays."""
+
+    def __init__(self, inner):
+        self.inner, self.calls, self.rays = inner, 0, 0
+
+    def intersects_first(self, origins, directions):
+        self.calls += 1
+        self.rays += len(origins)
+        return self.inner.intersects_first(origins, directions)
+
+
+def test_ray_casts_are_batched_per_round():
+    from schemas import ForceClosureConfig, SamplingConfig
+    from workers.antipodal import sample_grasps
+
+    mesh = trimesh.creation.box((0.06, 0.07, 0.08))
+    counter = CountingRays(mesh.ray)
+    mesh.ray = counter
+    sampling, closure = SamplingConfig(), ForceClosureConfig()
+    grasps = sample_grasps(mesh, sampling, closure, np.random.default_rng(0))
+    assert len(grasps.epsilon) == sampling.target_grasps
+    rounds = counter.calls // 3  # far jaw, both jaws, every Monte Carlo draw: 3 calls a round
+    assert counter.calls == 3 * rounds and rounds <= sampling.max_rounds
+    per_round = sampling.points_per_round * sampling.axes_per_contact
+    assert counter.rays >= rounds * per_round * 2 * closure.num_draws
