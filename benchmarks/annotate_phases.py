@@ -93,7 +93,9 @@ def main() -> None:
             "share": share,
         }
         s = summary[phase]
-        print(f"{phase:<18}{s['median_s']:>10.3f}{s['p90_s']:>10.3f}{s['max_s']:>10.3f}{share:>8.1%}")
+        print(
+            f"{phase:<18}{s['median_s']:>10.3f}{s['p90_s']:>10.3f}{s['max_s']:>10.3f}{share:>8.1%}"
+        )
     median_total = summary["total"]["median_s"]
     print(
         f"median grasps {statistics.median(r['grasps'] for r in rows):.0f}, "

@@ -9,7 +9,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from schemas.arrays import check_array, check_rigid_transforms
 
@@ -75,20 +82,14 @@ class GraspTable(BaseModel):
     def _contacts(cls, v: Any) -> np.ndarray:
         return check_array(v, "grasps.contacts", (None, 2, 3), np.float64, finite=True)
 
-    @field_validator("normals")
+    @field_validator("normals", "axes")
     @classmethod
-    def _normals(cls, v: Any) -> np.ndarray:
-        array = check_array(v, "grasps.normals", (None, 2, 3), np.float64, finite=True)
+    def _units(cls, v: Any, info: ValidationInfo) -> np.ndarray:
+        shape = (None, 2, 3) if info.field_name == "normals" else (None, 3)
+        name = f"grasps.{info.field_name}"
+        array = check_array(v, name, shape, np.float64, finite=True)
         if not np.allclose(np.linalg.norm(array, axis=-1), 1.0, atol=1e-6):
-            raise ValueError("grasps.normals: not unit vectors")
-        return array
-
-    @field_validator("axes")
-    @classmethod
-    def _axes(cls, v: Any) -> np.ndarray:
-        array = check_array(v, "grasps.axes", (None, 3), np.float64, finite=True)
-        if not np.allclose(np.linalg.norm(array, axis=-1), 1.0, atol=1e-6):
-            raise ValueError("grasps.axes: not unit vectors")
+            raise ValueError(f"{name}: not unit vectors")
         return array
 
     @field_validator("widths")
@@ -153,7 +154,7 @@ class HingeTable(BaseModel):
 
     @field_validator("free", "full_circle", "collision_free", "positive")
     @classmethod
-    def _bools(cls, v: Any, info) -> np.ndarray:
+    def _bools(cls, v: Any, info: ValidationInfo) -> np.ndarray:
         ndim = 3 if info.field_name == "free" else 2
         return check_array(v, f"hinge.{info.field_name}", (None,) * ndim, np.bool_)
 
@@ -222,8 +223,8 @@ class ObjectAnnotation(BaseModel):
 
     @field_validator("source_scale", "center_of_mass")
     @classmethod
-    def _vec3(cls, v: Any, info) -> np.ndarray:
-        return check_array(v, info.field_name, (3,), np.float64, finite=True)
+    def _vec3(cls, v: Any, info: ValidationInfo) -> np.ndarray:
+        return check_array(v, str(info.field_name), (3,), np.float64, finite=True)
 
     @field_validator("vertices")
     @classmethod
