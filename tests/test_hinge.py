@@ -144,3 +144,68 @@ def test_grasp_touching_the_table_from_below_has_no_free_orientation():
     assert table_collisions(frames, T_world_object[None], GRIPPER, 0.0).all()
     T_world_object[2, 3] = 0.5  # far above the table nothing is blocked
     assert not table_collisions(frames, T_world_object[None], GRIPPER, 0.0).any()
+
+
+def random_grasps(n, rng, spread=0.05):
+    centres = rng.uniform(-spread, spread, (n, 3))
+    axes = rng.normal(size=(n, 3))
+    return centres, axes / np.linalg.norm(axes, axis=-1, keepdims=True)
+
+
+def swept_fcl_objects(frames):
+    """python-fcl boxes of the swept gripper for every (grasp, orientation)."""
+    import fcl
+
+    boxes = gripper_boxes(GRIPPER, GRIPPER.approach_distance)
+    out = np.empty(frames.shape[:2], dtype=object)
+    for g, h in np.ndindex(out.shape):
+        R, t = frames[g, h, :3, :3], frames[g, h, :3, 3]
+        out[g, h] = [
+            fcl.CollisionObject(fcl.Box(*(b[1] - b[0])), fcl.Transform(R, t + R @ b.mean(axis=0)))
+            for b in boxes
+        ]
+    return out
+
+
+def test_closed_form_table_check_agrees_with_fcl_against_a_table_box():
+    import fcl
+
+    rng = np.random.default_rng(4)
+    frames = hinge_frames(*random_grasps(30, rng), GRIPPER.num_hinge_steps)
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, :3, :3] = trimesh.transformations.random_rotation_matrix(rng.uniform(size=3))[:3, :3]
+    poses[1, :3, :3] = np.eye(3)
+    poses[:, 2, 3] = [0.03, 0.08, 0.12]
+    closed_form = table_collisions(frames, poses, GRIPPER, table_z=0.0)
+    table = fcl.CollisionObject(fcl.Box(10.0, 10.0, 1.0), fcl.Transform(np.array([0, 0, -0.5])))
+    for p, T in enumerate(poses):
+        world = np.einsum("ij,ghjk->ghik", T, frames)
+        for (g, h), boxes in np.ndenumerate(swept_fcl_objects(world)):
+            hit = any(
+                fcl.collide(b, table, fcl.CollisionRequest(), fcl.CollisionResult()) for b in boxes
+            )
+            assert hit == closed_form[p, g, h], (p, g, h)
+    assert 0.05 < closed_form.mean() < 0.95  # both outcomes are exercised
+
+
+def test_object_check_agrees_with_points_sampled_in_the_boxes():
+    from conftest import catalogue_urdf
+    from schemas import MeshConfig
+    from workers.mesh_io import load_source
+    from workers.prepare import prepare_mesh
+
+    mesh = prepare_mesh(
+        load_source(catalogue_urdf(3), "003"), MeshConfig(), np.random.default_rng(0)
+    ).mesh
+    rng = np.random.default_rng(5)
+    frames = hinge_frames(*random_grasps(20, rng, 0.09), GRIPPER.num_hinge_steps)
+    hits = object_collisions(mesh, frames, GRIPPER)
+    boxes = gripper_boxes(GRIPPER, GRIPPER.approach_distance)
+    # points filling each swept box, in the grasp frame
+    u = rng.uniform(size=(400, 3))
+    local = np.concatenate([b[0] + u * (b[1] - b[0]) for b in boxes])
+    world = np.einsum("ghij,nj->ghni", frames[..., :3, :3], local) + frames[..., None, :3, 3]
+    inside = mesh.contains(world.reshape(-1, 3)).reshape(world.shape[:3]).any(axis=-1)
+    assert np.all(hits[inside])  # a box holding object points collides
+    assert inside.sum() >= 0.8 * hits.sum()  # and the sampled points find most collisions
+    assert 0.05 < hits.mean() < 0.95
