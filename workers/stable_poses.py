@@ -20,9 +20,16 @@ def stable_poses(
     P <= ``config.max_poses``, every probability >= ``config.min_probability`` (when no pose
     reaches it, the single most probable one).
     """
+    # trimesh builds each kept pose with a mesh copy in a Python loop: let it drop the
+    # improbable ones first (it keeps p > threshold, so stay just under the SPEC's p >= min)
+    threshold = config.min_probability * (1.0 - 1e-9)
     transforms, probabilities = trimesh.poses.compute_stable_poses(
-        mesh, center_mass=np.zeros(3), sigma=0.0, n_samples=1
+        mesh, center_mass=np.zeros(3), sigma=0.0, n_samples=1, threshold=threshold
     )
+    if len(probabilities) == 0:  # a near-sphere: the slow path, every facet a pose
+        transforms, probabilities = trimesh.poses.compute_stable_poses(
+            mesh, center_mass=np.zeros(3), sigma=0.0, n_samples=1
+        )
     transforms = np.asarray(transforms, dtype=np.float64).reshape(-1, 4, 4)
     probabilities = np.asarray(probabilities, dtype=np.float64).reshape(-1)
     # stable sort on -p keeps trimesh's deterministic order among ties
