@@ -142,3 +142,33 @@ def test_ray_casts_are_batched_per_round():
     assert counter.calls == 3 * rounds and rounds <= sampling.max_rounds
     per_round = sampling.points_per_round * sampling.axes_per_contact
     assert counter.rays >= rounds * per_round * 2 * closure.num_draws
+
+
+SAMPLE = sorted(int(i) for i in np.random.default_rng(21).choice(1000, 6, replace=False))
+
+
+@pytest.mark.parametrize("index", SAMPLE)
+def test_catalogue_objects_annotate_into_consistent_records(index):
+    import json
+    from pathlib import Path
+
+    rejects = json.loads((Path(__file__).parent / "data" / "random_urdfs_rejects.json").read_text())
+    if f"{index:03d}" in rejects:
+        with pytest.raises(MeshError):
+            annotate_object(catalogue_urdf(index), CONFIG, seed=1)
+        return
+    rec = annotate_object(catalogue_urdf(index), CONFIG, seed=1)
+    mesh = trimesh.Trimesh(rec.vertices, rec.faces)
+    assert mesh.is_watertight and mesh.body_count == 1
+    _, distance, _ = trimesh.proximity.closest_point(mesh, rec.grasps.contacts.reshape(-1, 3))
+    assert distance.max() < 1e-6
+    # every stable pose rests on the table
+    for T in rec.stable_poses.transforms:
+        assert trimesh.transform_points(rec.vertices, T)[:, 2].min() == pytest.approx(0, abs=1e-9)
+    assert 0 < len(rec.grasps) <= CONFIG.sampling.target_grasps
+    # a contact between the open finger's inner and outer face lies inside that finger's box
+    g = CONFIG.gripper
+    inside = np.abs(rec.grasps.widths / 2 - (g.opening / 2 + g.finger_size[0] / 2)) < (
+        g.finger_size[0] / 2
+    )
+    assert not rec.hinge.collision_free[:, inside].any()
