@@ -38,7 +38,7 @@ def check_array(
         raise ValueError(f"{name}: values below {low}")
     if high is not None and np.any(array > high):
         raise ValueError(f"{name}: values above {high}")
-    if array.flags.writeable:  # freeze a copy, never the caller's array
+    if array.flags.writeable or array.base is not None:  # freeze a copy, never the caller's
         array = array.copy()
         array.flags.writeable = False
     return array

@@ -54,6 +54,10 @@ class StablePoseTable(BaseModel):
             raise ValueError("stable_poses: transforms and probabilities differ in length")
         if len(self.transforms) == 0:
             raise ValueError("stable_poses: at least one pose is required")
+        if np.any(np.diff(self.probabilities) > 1e-12):
+            raise ValueError("stable_poses.probabilities: not most probable first")
+        if self.probabilities.sum() > 1.0 + 1e-6:
+            raise ValueError("stable_poses.probabilities: sum above 1")
         return self
 
     def __len__(self) -> int:
@@ -161,9 +165,10 @@ class HingeTable(BaseModel):
     @field_validator("region_medians_deg")
     @classmethod
     def _medians(cls, v: Any) -> np.ndarray:
-        return check_array(
-            v, "hinge.region_medians_deg", (None, None, None), np.float64, low=0, high=360
-        )
+        array = check_array(v, "hinge.region_medians_deg", (None, None, None), np.float64, low=0)
+        if np.any(array >= 360.0):
+            raise ValueError("hinge.region_medians_deg: values must lie in [0, 360)")
+        return array
 
     @field_validator("region_counts")
     @classmethod
@@ -186,6 +191,9 @@ class HingeTable(BaseModel):
             raise ValueError("hinge.full_circle: disagrees with hinge.free")
         if np.any(self.positive & ~self.collision_free):
             raise ValueError("hinge.positive: a positive grasp must be collision-free")
+        starts = (self.free & ~np.roll(self.free, 1, axis=-1)).sum(axis=-1)
+        if not np.array_equal(np.where(self.full_circle, 1, starts), self.region_counts):
+            raise ValueError("hinge.region_counts: disagrees with the runs of hinge.free")
         filled = np.isfinite(self.region_medians_deg).sum(axis=-1)
         expected = np.where(self.full_circle, 0, self.region_counts)
         if not np.array_equal(filled, expected):
@@ -215,6 +223,7 @@ class ObjectAnnotation(BaseModel):
     volume: float = Field(gt=0, description="Volume of the prepared mesh, m³.")
     width: float = Field(gt=0, description="Smallest oriented-bounding-box extent, m.")
     source_pieces: int = Field(ge=1, description="Connected pieces fused into the body.")
+    quality_threshold: float = Field(ge=0, le=1, description="δ: positive iff ε >= δ and free.")
     vertices: Any
     faces: Any
     stable_poses: StablePoseTable
@@ -243,4 +252,7 @@ class ObjectAnnotation(BaseModel):
         p, g, _ = self.hinge.free.shape
         if p != len(self.stable_poses) or g != len(self.grasps):
             raise ValueError("hinge: shape does not match stable_poses x grasps")
+        good = self.grasps.epsilon >= self.quality_threshold
+        if not np.array_equal(self.hinge.positive, self.hinge.collision_free & good[None]):
+            raise ValueError("hinge.positive: is not collision_free & (epsilon >= threshold)")
         return self

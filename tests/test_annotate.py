@@ -172,3 +172,31 @@ def test_catalogue_objects_annotate_into_consistent_records(index):
         g.finger_size[0] / 2
     )
     assert not rec.hinge.collision_free[:, inside].any()
+
+
+def test_records_reject_unordered_poses_and_wrong_region_counts(record):
+    from schemas import StablePoseTable
+
+    poses = record.stable_poses
+    if len(poses) > 1 and poses.probabilities[0] > poses.probabilities[-1]:
+        with pytest.raises(ValidationError, match="most probable first"):
+            StablePoseTable(transforms=poses.transforms, probabilities=poses.probabilities[::-1])
+    values = {k: v for k, v in record.hinge}
+    values["region_counts"] = record.hinge.region_counts + 1
+    with pytest.raises(ValidationError, match="region_counts"):
+        type(record.hinge)(**values)
+    values = {k: v for k, v in record}
+    values["quality_threshold"] = 0.99
+    with pytest.raises(ValidationError, match="positive"):
+        ObjectAnnotation(**values)
+
+
+def test_record_arrays_do_not_follow_the_callers_buffer():
+    from schemas.arrays import check_array
+
+    base = np.zeros(3)
+    view = base[:]
+    view.flags.writeable = False
+    frozen = check_array(view, "v", (3,), np.float64)
+    base[0] = 1.0
+    assert frozen[0] == 0.0

@@ -209,3 +209,21 @@ def test_object_check_agrees_with_points_sampled_in_the_boxes():
     assert np.all(hits[inside])  # a box holding object points collides
     assert inside.sum() >= 0.8 * hits.sum()  # and the sampled points find most collisions
     assert 0.05 < hits.mean() < 0.95
+
+
+def test_hinge_turns_right_handed_about_the_grasp_axis():
+    frames = hinge_frames(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), 24)
+    s, c = np.sin(np.radians(STEP)), np.cos(np.radians(STEP))
+    # R_x(15°) applied to the reference approach (0, 0, -1)
+    np.testing.assert_allclose(frames[0, 1, :3, 2], [0.0, s, -c], atol=1e-12)
+
+
+def test_object_just_outside_every_box_does_not_collide():
+    # regression: a pebble at twice a box's offset from the grasp centre was taken as inside
+    frames = hinge_frames(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), 24)
+    boxes = gripper_boxes(GRIPPER, GRIPPER.approach_distance)
+    for box in boxes:
+        pebble = trimesh.creation.box((0.002, 0.002, 0.002))
+        local = 2.0 * box.mean(axis=0)
+        pebble.apply_translation(frames[0, 0, :3, :3] @ local)
+        assert not object_collisions(pebble, frames[:, :1], GRIPPER).any()

@@ -169,3 +169,14 @@ def test_catalogue_sample_prepares_into_single_watertight_bodies():
             assert info.value.reason == REJECTS[key], key
         else:
             check_body(prepare(catalogue_urdf(index)))
+
+
+def test_urdf_with_several_meshes_is_refused_not_half_read(tmp_path):
+    trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "a.stl")
+    part = '<collision><geometry><mesh filename="a.stl"/></geometry></collision>'
+    (tmp_path / "two.urdf").write_text(
+        f'<robot name="t"><link name="l">{part}{part}</link></robot>'
+    )
+    with pytest.raises(MeshError, match="2 meshes") as info:
+        prepare(tmp_path / "two.urdf")
+    assert info.value.reason == "unsupported_format"

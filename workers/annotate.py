@@ -72,6 +72,7 @@ def annotate_object(
         volume=float(mesh.volume),
         width=prepared.width,
         source_pieces=prepared.source_pieces,
+        quality_threshold=config.force_closure.quality_threshold,
         vertices=mesh.vertices,
         faces=mesh.faces,
         stable_poses=StablePoseTable(transforms=T_world_object, probabilities=probabilities),

@@ -54,9 +54,9 @@ def object_collisions(
 ) -> np.ndarray:
     """Whether the gripper, swept along its approach, meets the object: (G, H) bool.
 
-    Each swept box is tested against the mesh with python-fcl (box against triangles); a box
-    wholly inside the object or an object wholly inside a box touches no triangle, so those
-    two cases are caught by point-containment tests.
+    Each swept box is tested against the mesh with python-fcl, box against triangles (the box
+    is solid, so an object wholly inside it collides); a box wholly inside the object meets
+    no triangle, so box centres are also tested for containment in the mesh.
     """
     boxes = gripper_boxes(gripper, gripper.approach_distance)  # (B, 2, 3) grasp frame
     extents = boxes[:, 1] - boxes[:, 0]
@@ -76,9 +76,8 @@ def object_collisions(
     for g, h, b in np.ndindex(hits.shape):  # the narrow phase runs in C++: ~8 µs a box
         probes[b].setTransform(fcl.Transform(rotation[g, h], centres[g, h, b]))
         hits[g, h, b] = fcl.collide(probes[b], target, request, fcl.CollisionResult()) > 0
+    # a box wholly inside the object meets no triangle: its centre is then inside the mesh
     hits |= mesh.contains(centres.reshape(-1, 3)).reshape(hits.shape)
-    inside = np.einsum("ghji,ghbj->ghbi", rotation, mesh.vertices[0] - centres)
-    hits |= np.all(np.abs(inside - local_centres) <= extents / 2, axis=-1)
     return hits.any(axis=-1)
 
 

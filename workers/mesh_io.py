@@ -99,6 +99,13 @@ def _urdf_mesh(path: Path, object_id: str) -> tuple[Path, np.ndarray]:
     meshes = root.findall(".//collision/geometry/mesh") or root.findall(".//visual/geometry/mesh")
     if not meshes or not meshes[0].get("filename"):
         raise MeshError("URDF names no mesh file", object_id, "unreadable")
+    if len(meshes) > 1:
+        raise MeshError(
+            f"URDF lists {len(meshes)} meshes; only single-mesh URDFs are read (fuse the "
+            "pieces into one mesh file, or pass the mesh itself)",
+            object_id,
+            "unsupported_format",
+        )
     element = meshes[0]
     filename = element.get("filename", "").removeprefix("file://")
     if filename.startswith("package://"):
