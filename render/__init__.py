@@ -1,1 +1,5 @@
-"""(not yet built)"""
+"""Views of annotated objects: cameras, depth and mask rendering, sparse label rows."""
+
+from render.views import render_views
+
+__all__ = ["render_views"]

@@ -2,9 +2,11 @@
 
 from schemas.config import (
     AnnotationConfig,
+    CameraConfig,
     ForceClosureConfig,
     GripperConfig,
     MeshConfig,
+    RenderConfig,
     SamplingConfig,
     StablePoseConfig,
     TableConfig,
@@ -14,6 +16,7 @@ from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePose
 
 __all__ = [
     "AnnotationConfig",
+    "CameraConfig",
     "ConfigError",
     "DatagenError",
     "ForceClosureConfig",
@@ -24,6 +27,7 @@ __all__ = [
     "MeshError",
     "MeshErrorReason",
     "ObjectAnnotation",
+    "RenderConfig",
     "SamplingConfig",
     "StablePoseConfig",
     "StablePoseTable",

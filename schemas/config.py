@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -165,6 +166,74 @@ class TableConfig(_Frozen):
         0.0,
         description="Height of the table's top face in the world frame, m (the authors: -0.005).",
     )
+
+
+class CameraConfig(_Frozen):
+    """Camera sampling as in VGQ-CNN and the intrinsics of the rendered views (SPEC §6)."""
+
+    views_per_pose: int = Field(20, gt=0, description="Views rendered per stable pose (n).")
+    distance_min: float = Field(0.4, gt=0, description="Camera distance to the look-at point, m.")
+    distance_max: float = Field(1.1, gt=0, description="Camera distance to the look-at point, m.")
+    polar_min_deg: float = Field(0.0, ge=0, lt=90, description="Angle from the table normal.")
+    polar_max_deg: float = Field(70.0, ge=0, lt=90, description="Angle from the table normal.")
+    azimuth_min_deg: float = Field(0.0, description="Azimuth about the table normal, degrees.")
+    azimuth_max_deg: float = Field(360.0, description="Azimuth about the table normal, degrees.")
+    lookat_offset: float = Field(
+        0.1, ge=0, description="Look-at point within ±this of the object's origin in x and y, m."
+    )
+    width: int = Field(640, gt=0, description="Image width, pixels.")
+    height: int = Field(480, gt=0, description="Image height, pixels.")
+    focal_min: float = Field(525.0, gt=0, description="fx = fy lower bound, pixels.")
+    focal_max: float = Field(535.0, gt=0, description="fx = fy upper bound, pixels.")
+    cx_min: float = Field(318.0, description="Principal point x lower bound, pixels.")
+    cx_max: float = Field(322.0, description="Principal point x upper bound, pixels.")
+    cy_min: float = Field(238.0, description="Principal point y lower bound, pixels.")
+    cy_max: float = Field(242.0, description="Principal point y upper bound, pixels.")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> CameraConfig:
+        for low, high in (
+            ("distance_min", "distance_max"),
+            ("polar_min_deg", "polar_max_deg"),
+            ("azimuth_min_deg", "azimuth_max_deg"),
+            ("focal_min", "focal_max"),
+            ("cx_min", "cx_max"),
+            ("cy_min", "cy_max"),
+        ):
+            if getattr(self, low) > getattr(self, high):
+                raise ValueError(f"camera.{low} must not exceed camera.{high}")
+        return self
+
+
+class RenderConfig(_Frozen):
+    """Depth rendering and label projection (SPEC §6-§7)."""
+
+    renderer: Literal["fast", "tinyrenderer"] = Field(
+        "fast",
+        description=(
+            "'fast': embree rays over the object's projected bounds, the table in closed form; "
+            "'tinyrenderer': pybullet's software rasteriser (the reference)."
+        ),
+    )
+    table_size: tuple[float, float] = Field(
+        (2.0, 2.0), description="Extent of the table top along world x and y, m, centred at 0."
+    )
+    near: float = Field(0.05, gt=0, description="Near clipping plane of the rasteriser, m.")
+    far: float = Field(10.0, gt=0, description="Far clipping plane of the rasteriser, m.")
+    visibility_tolerance: float = Field(
+        0.003,
+        ge=0,
+        description=(
+            "A contact is visible when the rendered depth at its pixel is at least its own "
+            "depth minus this, m (the surface is sampled at the pixel centre, not the contact)."
+        ),
+    )
+
+    @model_validator(mode="after")
+    def _planes(self) -> RenderConfig:
+        if self.near >= self.far:
+            raise ValueError("render.near must be below render.far")
+        return self
 
 
 class AnnotationConfig(_Frozen):

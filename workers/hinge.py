@@ -29,17 +29,23 @@ def reference_approach(axes: np.ndarray) -> np.ndarray:
     return np.where(ok0[:, None], z0, np.where(ok1[:, None], z1, z2))
 
 
+def approach_directions(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Approach (grasp z) (G, K, 3) after turning the reference by ``angles`` (G, K) or (K,)
+    radians, right-handed about each axis (G, 3); object frame."""
+    z0 = reference_approach(axes)
+    y0 = np.cross(z0, axes)
+    angles = np.broadcast_to(angles, (len(axes), np.shape(angles)[-1]))
+    c, s = np.cos(angles)[..., None], np.sin(angles)[..., None]
+    # turning by +angle about x carries z0 towards x × z0 = -y0
+    return c * z0[:, None] - s * y0[:, None]
+
+
 def hinge_frames(centres: np.ndarray, axes: np.ndarray, steps: int) -> np.ndarray:
     """``T_object_grasp`` (G, H, 4, 4) for H hinge steps of 360/H degrees.
 
     centres, axes : (G, 3) float64, object frame. Grasp x = axis, z = approach, y = z x x.
     """
-    z0 = reference_approach(axes)
-    y0 = np.cross(z0, axes)
-    angles = np.arange(steps) * (2.0 * np.pi / steps)
-    c, s = np.cos(angles)[None, :, None], np.sin(angles)[None, :, None]
-    # turning by +angle about x carries z0 towards x × z0 = -y0
-    z = c * z0[:, None] - s * y0[:, None]
+    z = approach_directions(axes, np.arange(steps) * (2.0 * np.pi / steps))
     x = np.broadcast_to(axes[:, None], z.shape)
     y = np.cross(z, x)
     frames = np.zeros((len(axes), steps, 4, 4))

@@ -1,0 +1,88 @@
+"""Camera poses and intrinsics as VGQ-CNN samples them (SPEC §6)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.config import CameraConfig
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera, OpenCV convention.
+
+    intrinsics : (3, 3) float64; T_world_camera : (4, 4) float64; width, height in pixels.
+    """
+
+    intrinsics: np.ndarray
+    T_world_camera: np.ndarray
+    width: int
+    height: int
+
+    @property
+    def T_camera_world(self) -> np.ndarray:
+        """(4, 4) float64 inverse of the camera pose."""
+        inverse = np.eye(4)
+        rotation = self.T_world_camera[:3, :3]
+        inverse[:3, :3] = rotation.T
+        inverse[:3, 3] = -rotation.T @ self.T_world_camera[:3, 3]
+        return inverse
+
+
+def look_at_pose(position: np.ndarray, target: np.ndarray, azimuth: float) -> np.ndarray:
+    """``T_world_camera`` (4, 4) looking from ``position`` at ``target`` with no roll.
+
+    The image x-axis stays horizontal, (-sin φ, cos φ, 0) for azimuth φ, so the pose is also
+    defined looking straight down; the image y-axis then points away from the table normal.
+    """
+    z, _ = _unit(target - position)
+    x = np.array([-np.sin(azimuth), np.cos(azimuth), 0.0])
+    x = x - np.dot(x, z) * z
+    x, _ = _unit(x)
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, np.cross(z, x), z, position
+    return pose
+
+
+def sample_camera(
+    config: CameraConfig, rng: np.random.Generator, origin_xy: np.ndarray, table_z: float
+) -> Camera:
+    """One camera: distance, polar angle, azimuth, a look-at point on the table within
+    ``lookat_offset`` of the object's origin ``origin_xy`` (2,), and jittered intrinsics."""
+    distance = rng.uniform(config.distance_min, config.distance_max)
+    polar = np.radians(rng.uniform(config.polar_min_deg, config.polar_max_deg))
+    azimuth = np.radians(rng.uniform(config.azimuth_min_deg, config.azimuth_max_deg))
+    offset = rng.uniform(-config.lookat_offset, config.lookat_offset, 2)
+    target = np.array([*(origin_xy + offset), table_z])
+    direction = np.array(
+        [np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)]
+    )
+    focal = rng.uniform(config.focal_min, config.focal_max)
+    intrinsics = np.array(
+        [
+            [focal, 0.0, rng.uniform(config.cx_min, config.cx_max)],
+            [0.0, focal, rng.uniform(config.cy_min, config.cy_max)],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    pose = look_at_pose(target + distance * direction, target, azimuth)
+    return Camera(intrinsics, pose, config.width, config.height)
+
+
+def project(points_camera: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+    """Pixel coordinates (n, 2) float64 of camera-frame points (n, 3) with z > 0."""
+    uvw = points_camera @ intrinsics.T
+    return uvw[:, :2] / uvw[:, 2:3]
+
+
+def pixel_rays(camera: Camera, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Camera-frame ray directions (n, 3) through pixel centres (u, v), scaled to z = 1."""
+    k = camera.intrinsics.astype(u.dtype)
+    return np.stack([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], np.ones_like(u)], -1)
+
+
+def _unit(v: np.ndarray) -> tuple[np.ndarray, float]:
+    norm = float(np.linalg.norm(v))
+    return v / norm, norm

@@ -1,0 +1,124 @@
+"""Depth renderers behind one interface: ``render(scene, camera) -> (depth, mask)``.
+
+depth : (H, W) float32, metres along the optical axis (camera z), 0 where nothing is hit;
+mask : (H, W) bool, pixels where the object is the nearest surface.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import trimesh
+
+from render.cameras import Camera, pixel_rays, project
+from render.raycaster import DepthCaster
+from render.scene import Scene
+
+
+class DepthRenderer(Protocol):
+    """Anything that renders a scene's depth and object mask for a camera."""
+
+    def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class RayCastRenderer:
+    """Embree rays for the pixels inside the object's projected bounds; the table plane in
+    closed form for every pixel. Exact for a pinhole camera (no rasterisation)."""
+
+    def __init__(self) -> None:
+        self._casters: dict[int, tuple[trimesh.Trimesh, DepthCaster]] = {}
+
+    def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        h, w = camera.height, camera.width
+        T_camera_object = camera.T_camera_world @ scene.T_world_object
+        depth = _table_depth(scene, camera)
+        mask = np.zeros((h, w), dtype=bool)
+        box = _projected_bounds(scene.mesh.vertices, T_camera_object, camera)
+        if box is None:
+            return depth, mask
+        u0, u1, v0, v1 = box
+        v, u = np.mgrid[v0:v1, u0:u1].astype(np.float32)
+        rays = pixel_rays(camera, u.ravel(), v.ravel())
+        T_object_camera = np.linalg.inv(T_camera_object)
+        directions = rays @ T_object_camera[:3, :3].T.astype(np.float32)
+        scale = np.linalg.norm(directions, axis=-1)
+        origins = np.broadcast_to(T_object_camera[:3, 3].astype(np.float32), directions.shape)
+        distance = self._caster(scene.mesh).distances(origins, directions / scale[:, None])
+        z = distance / scale  # rays have camera z = 1 per unit of their unscaled length
+        window = depth[v0:v1, u0:u1].ravel()
+        nearer = np.isfinite(z) & ((window <= 0) | (z < window))
+        depth[v0:v1, u0:u1] = np.where(nearer, z, window).reshape(v.shape)
+        mask[v0:v1, u0:u1] = nearer.reshape(v.shape)
+        return depth, mask
+
+    def _caster(self, mesh: trimesh.Trimesh) -> DepthCaster:
+        key = id(mesh)
+        if key not in self._casters:  # keep the mesh referenced so its id stays unique
+            self._casters = {key: (mesh, DepthCaster(mesh))}
+        return self._casters[key][1]
+
+
+def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
+    """Depth (H, W) float32 of the table top alone, 0 off the table or above the horizon.
+
+    For the ray (x, y, 1) of pixel (u, v), 1 / depth and the hit's world x / depth and
+    y / depth are affine in (u, v). Each condition for lying on the table top is then linear
+    in u along a row, so every row's table pixels are one interval, found per row.
+    """
+    k = camera.intrinsics
+    rotation, position = camera.T_world_camera[:3, :3], camera.T_world_camera[:3, 3]
+    height = scene.table_z - position[2]  # < 0 for a camera above the table
+    hx, hy = scene.table_size[0] / 2, scene.table_size[1] / 2
+    inverse = rotation[2] / height  # 1 / depth = inverse · (x, y, 1)
+    x_row = rotation[0] + position[0] * inverse  # world x / depth
+    y_row = rotation[1] + position[1] * inverse
+    # conditions g · (x, y, 1) >= 0: in front of the camera, and inside the table's edges
+    conditions = np.stack(
+        [
+            inverse,
+            hx * inverse - x_row,
+            hx * inverse + x_row,
+            hy * inverse - y_row,
+            hy * inverse + y_row,
+        ]
+    )
+    y = (np.arange(camera.height) - k[1, 2]) / k[1, 1]
+    a = conditions[:, 0][:, None]  # coefficient of x, per condition
+    c = conditions[:, 1][:, None] * y[None] + conditions[:, 2][:, None]  # (5, H)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -c / a
+    low = np.where(a > 0, bound, -np.inf).max(axis=0)
+    high = np.where(a < 0, bound, np.inf).min(axis=0)
+    flat_ok = np.where(a == 0, c >= 0, True).all(axis=0)
+    # pixel columns j with low <= (j - cx) / fx <= high
+    first = np.ceil(np.clip(low * k[0, 0] + k[0, 2], -1, camera.width + 1)).astype(int)
+    last = np.floor(np.clip(high * k[0, 0] + k[0, 2], -1, camera.width + 1)).astype(int)
+    first, last = np.maximum(first, 0), np.where(flat_ok, np.minimum(last, camera.width - 1), -1)
+    columns = np.arange(camera.width)
+    on_table = (columns[None] >= first[:, None]) & (columns[None] <= last[:, None])
+    x = ((columns - k[0, 2]) / k[0, 0]).astype(np.float32)
+    inv = (np.float32(inverse[0]) * x)[None] + (inverse[1] * y + inverse[2]).astype(np.float32)[
+        :, None
+    ]
+    with np.errstate(divide="ignore"):
+        return np.where(on_table, np.float32(1.0) / inv, np.float32(0.0))
+
+
+def _projected_bounds(
+    vertices: np.ndarray, T_camera_object: np.ndarray, camera: Camera
+) -> tuple[int, int, int, int] | None:
+    """Pixel window (u0, u1, v0, v1), end exclusive, that holds the object's projection."""
+    points = vertices @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    if np.all(points[:, 2] <= 0):
+        return None
+    if np.any(points[:, 2] <= 0):  # the camera is inside the object's extent: cast them all
+        return 0, camera.width, 0, camera.height
+    uv = project(points, camera.intrinsics)
+    u0, v0 = np.floor(uv.min(axis=0)).astype(int) - 1
+    u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 2
+    u0, u1 = max(u0, 0), min(u1, camera.width)
+    v0, v1 = max(v0, 0), min(v1, camera.height)
+    if u0 >= u1 or v0 >= v1:
+        return None
+    return int(u0), int(u1), int(v0), int(v1)

@@ -1,0 +1,30 @@
+"""A bare embree scene for depth rays: distances only, in float32, no per-call conversions."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+
+class DepthCaster:
+    """Embree scene of one mesh (its own frame). ``distances`` gives the first-hit distance
+    of each ray (inf where it misses); directions must be unit."""
+
+    def __init__(self, mesh: trimesh.Trimesh) -> None:
+        from embreex import mesh_construction, rtcore_scene
+
+        self._scene = rtcore_scene.EmbreeScene()
+        mesh_construction.TriangleMesh(
+            self._scene,
+            np.ascontiguousarray(mesh.vertices, dtype=np.float32),
+            np.ascontiguousarray(mesh.faces, dtype=np.int32),
+        )
+
+    def distances(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """(n,) float32 distances along unit ``directions`` (n, 3) from ``origins`` (n, 3)."""
+        result = self._scene.run(
+            np.ascontiguousarray(origins, dtype=np.float32),
+            np.ascontiguousarray(directions, dtype=np.float32),
+            output=1,
+        )
+        return np.where(result["primID"] >= 0, result["tfar"], np.float32(np.inf))

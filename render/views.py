@@ -1,0 +1,65 @@
+"""Views of an annotated object: cameras, depth and mask, label rows (SPEC §6-§7)."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import trimesh
+
+from render.cameras import sample_camera
+from render.depth import DepthRenderer, RayCastRenderer
+from render.labels import project_labels
+from render.scene import Scene
+from render.tinyrenderer import TinyRenderer
+from schemas.config import CameraConfig, RenderConfig
+from schemas.records import ObjectAnnotation
+from schemas.views import ViewRecord
+from workers.seeding import object_rng
+
+log = logging.getLogger(__name__)
+
+
+def view_rng(seed: int, checksum: str, pose_index: int, view_index: int) -> np.random.Generator:
+    """The generator of one view: any view can be rebuilt alone, in any order."""
+    return object_rng(seed, checksum, f"view/{pose_index}/{view_index}")
+
+
+def render_views(
+    record: ObjectAnnotation,
+    cameras: CameraConfig,
+    config: RenderConfig,
+    seed: int,
+    table_z: float,
+) -> list[ViewRecord]:
+    """``cameras.views_per_pose`` validated views for every stable pose of ``record``."""
+    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
+    renderer: DepthRenderer
+    tiny = TinyRenderer(config.near, config.far) if config.renderer == "tinyrenderer" else None
+    renderer = tiny if tiny is not None else RayCastRenderer()
+    views = []
+    try:
+        for pose_index, T_world_object in enumerate(record.stable_poses.transforms):
+            scene = Scene(mesh, T_world_object, table_z, config.table_size)
+            for view_index in range(cameras.views_per_pose):
+                rng = view_rng(seed, record.checksum, pose_index, view_index)
+                camera = sample_camera(cameras, rng, T_world_object[:2, 3], table_z)
+                depth, mask = renderer.render(scene, camera)
+                labels = project_labels(record, pose_index, camera, depth, mask, config)
+                views.append(
+                    ViewRecord(
+                        object_id=record.object_id,
+                        pose_index=pose_index,
+                        view_index=view_index,
+                        depth=depth,
+                        mask=mask,
+                        intrinsics=camera.intrinsics,
+                        T_world_camera=camera.T_world_camera,
+                        labels=labels,
+                    )
+                )
+            log.debug("%s: pose %d rendered", record.object_id, pose_index)
+    finally:
+        if tiny is not None:
+            tiny.close()
+    return views

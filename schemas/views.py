@@ -1,0 +1,146 @@
+"""Records of one rendered view and its sparse label rows (SPEC §6-§7), validated.
+
+Camera frame: OpenCV (+z along the optical axis, +x right, +y down); pixels (u, v) are
+(column, row), the centre of pixel (u, v) at those coordinates.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+
+from schemas.arrays import check_array, check_rigid_transforms
+
+_RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+
+_ROW_FIELDS: dict[str, tuple[tuple[int | None, ...], type]] = {
+    "uv": ((None, 2), np.int32),
+    "q": ((None,), np.uint8),
+    "epsilon": ((None,), np.float32),
+    "collision_free": ((None,), np.bool_),
+    "quaternion": ((None, 4), np.float32),
+    "width": ((None,), np.float32),
+    "contact_depth": ((None,), np.float32),
+    "grasp_id": ((None,), np.int32),
+    "tcp_uv": ((None, 2), np.float32),
+    "tcp_depth": ((None,), np.float32),
+}
+
+
+class LabelRows(BaseModel):
+    """One row per labelled pixel (at most one grasp a pixel), sorted by (v, u).
+
+    uv : (R, 2) int32 pixel of the visible contact; q : (R,) uint8 in {0, 1};
+    epsilon : (R,) float32 in [0, 1]; collision_free : (R,) bool;
+    quaternion : (R, 4) float32 (w, x, y, z), unit, w >= 0, grasp frame in the camera frame
+    (x from the visible contact to the other, z the approach);
+    width : (R,) float32 > 0, metres between the contacts; contact_depth : (R,) float32,
+    camera z of the visible contact; grasp_id : (R,) int32 row of the object's grasp table;
+    tcp_uv : (R, 2) float32 and tcp_depth : (R,) float32, the grasp centre's pixel and depth.
+    """
+
+    model_config = _RECORD
+    uv: Any
+    q: Any
+    epsilon: Any
+    collision_free: Any
+    quaternion: Any
+    width: Any
+    contact_depth: Any
+    grasp_id: Any
+    tcp_uv: Any
+    tcp_depth: Any
+
+    @field_validator(*_ROW_FIELDS)
+    @classmethod
+    def _arrays(cls, v: Any, info: ValidationInfo) -> np.ndarray:
+        name = str(info.field_name)
+        shape, dtype = _ROW_FIELDS[name]
+        return check_array(v, f"labels.{name}", shape, dtype, finite=True)
+
+    @model_validator(mode="after")
+    def _rows(self) -> LabelRows:
+        n = len(self.uv)
+        for name in _ROW_FIELDS:
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"labels.{name}: {len(getattr(self, name))} rows, not {n}")
+        if np.any(self.q > 1):
+            raise ValueError("labels.q: values must be 0 or 1")
+        if np.any((self.epsilon < 0) | (self.epsilon > 1)):
+            raise ValueError("labels.epsilon: values must lie in [0, 1]")
+        if np.any(self.q.astype(bool) & ~self.collision_free):
+            raise ValueError("labels.q: a positive row must be collision-free")
+        if not np.allclose(np.linalg.norm(self.quaternion, axis=-1), 1.0, atol=1e-4):
+            raise ValueError("labels.quaternion: not unit")
+        if np.any(self.quaternion[:, 0] < 0):
+            raise ValueError("labels.quaternion: w must be >= 0")
+        if np.any(self.width <= 0) or np.any(self.contact_depth <= 0):
+            raise ValueError("labels.width and labels.contact_depth must be > 0")
+        keys = self.uv[:, 1].astype(np.int64) * (1 << 20) + self.uv[:, 0]
+        if np.any(np.diff(keys) <= 0):
+            raise ValueError("labels.uv: rows must be sorted by (v, u), one per pixel")
+        return self
+
+    def __len__(self) -> int:
+        return len(self.uv)
+
+
+class ViewRecord(BaseModel):
+    """One rendered view of an object in one stable pose.
+
+    depth : (H, W) float32, metres along the optical axis, 0 where nothing was hit
+    mask : (H, W) bool, the object's pixels
+    intrinsics : (3, 3) float64 pinhole matrix; T_world_camera : (4, 4) float64
+    """
+
+    model_config = _RECORD
+    object_id: str
+    pose_index: int = Field(ge=0)
+    view_index: int = Field(ge=0)
+    depth: Any
+    mask: Any
+    intrinsics: Any
+    T_world_camera: Any
+    labels: LabelRows
+
+    @field_validator("depth")
+    @classmethod
+    def _depth(cls, v: Any) -> np.ndarray:
+        return check_array(v, "depth", (None, None), np.float32, finite=True, low=0)
+
+    @field_validator("mask")
+    @classmethod
+    def _mask(cls, v: Any) -> np.ndarray:
+        return check_array(v, "mask", (None, None), np.bool_)
+
+    @field_validator("intrinsics")
+    @classmethod
+    def _intrinsics(cls, v: Any) -> np.ndarray:
+        k = check_array(v, "intrinsics", (3, 3), np.float64, finite=True)
+        if k[0, 0] <= 0 or k[1, 1] <= 0 or not np.allclose(k[2], [0, 0, 1]) or k[1, 0] != 0:
+            raise ValueError("intrinsics: not a pinhole matrix")
+        return k
+
+    @field_validator("T_world_camera")
+    @classmethod
+    def _pose(cls, v: Any) -> np.ndarray:
+        t = check_array(v, "T_world_camera", (4, 4), np.float64, finite=True)
+        check_rigid_transforms(t, "T_world_camera")
+        return t
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ViewRecord:
+        h, w = self.depth.shape
+        if self.mask.shape != (h, w):
+            raise ValueError("mask: shape differs from depth")
+        if np.any(self.depth[self.mask] <= 0):
+            raise ValueError("depth: an object pixel has no depth")
+        uv = self.labels.uv
+        if len(uv):
+            if uv.min() < 0 or np.any(uv[:, 0] >= w) or np.any(uv[:, 1] >= h):
+                raise ValueError("labels.uv: pixel outside the image")
+            if not self.mask[uv[:, 1], uv[:, 0]].all():
+                raise ValueError("labels.uv: a labelled pixel is off the object mask")
+        return self
