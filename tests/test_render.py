@@ -1,0 +1,265 @@
+"""Cameras, depth renderers and label projection (SPEC §6-§7)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import catalogue_urdf
+from render import render_views
+from render.cameras import Camera, look_at_pose, pixel_rays, project, sample_camera
+from render.depth import RayCastRenderer
+from render.labels import project_labels
+from render.scene import Scene
+from render.tinyrenderer import TinyRenderer
+from schemas import AnnotationConfig, CameraConfig, GraspTable, ObjectAnnotation, RenderConfig
+from workers import annotate_object
+from workers.hinge import approach_directions
+
+CAMERAS = CameraConfig()
+RENDER = RenderConfig()
+
+
+@pytest.fixture(scope="module")
+def record() -> ObjectAnnotation:
+    return annotate_object(catalogue_urdf(1), AnnotationConfig(), seed=3)
+
+
+@pytest.fixture(scope="module")
+def views(record):
+    return render_views(record, CAMERAS.model_copy(update={"views_per_pose": 3}), RENDER, 3, 0.0)
+
+
+def camera_of(view) -> Camera:
+    return Camera(view.intrinsics, view.T_world_camera, view.depth.shape[1], view.depth.shape[0])
+
+
+def test_cameras_follow_vgq_cnn_sampling():
+    rng = np.random.default_rng(0)
+    origin = np.array([0.02, -0.01])
+    for _ in range(200):
+        cam = sample_camera(CAMERAS, rng, origin, table_z=0.0)
+        pose = cam.T_world_camera
+        position, axis = pose[:3, 3], pose[:3, 2]
+        target = position + axis * (-position[2] / axis[2])  # optical axis meets the table
+        assert np.all(np.abs(target[:2] - origin) <= CAMERAS.lookat_offset + 1e-12)
+        assert 0.4 <= np.linalg.norm(position - target) <= 1.1
+        polar = math.degrees(math.acos((position - target)[2] / np.linalg.norm(position - target)))
+        assert 0.0 <= polar <= 70.0 + 1e-9
+        assert abs(pose[2, 0]) < 1e-12  # no roll: the image x-axis stays horizontal
+        assert pose[2, 1] <= 1e-12  # image y points down, away from the table normal
+        np.testing.assert_allclose(pose[:3, :3].T @ pose[:3, :3], np.eye(3), atol=1e-12)
+        assert np.linalg.det(pose[:3, :3]) == pytest.approx(1.0)
+        k = cam.intrinsics
+        assert k[0, 0] == k[1, 1] and 525 <= k[0, 0] <= 535
+        assert 318 <= k[0, 2] <= 322 and 238 <= k[1, 2] <= 242
+        assert (cam.width, cam.height) == (640, 480)
+    same = [sample_camera(CAMERAS, np.random.default_rng(9), origin, 0.0) for _ in range(2)]
+    np.testing.assert_array_equal(same[0].T_world_camera, same[1].T_world_camera)
+
+
+def test_pinhole_projection_by_hand():
+    k = np.array([[530.0, 0, 320.5], [0, 530.0, 240.25], [0, 0, 1]])
+    point = np.array([[0.1, -0.05, 0.8]])
+    np.testing.assert_allclose(project(point, k), [[320.5 + 530 * 0.125, 240.25 - 530 * 0.0625]])
+    cam = Camera(k, np.eye(4), 640, 480)
+    ray = pixel_rays(cam, np.array([320.5 + 66.25]), np.array([240.25 - 33.125]))
+    np.testing.assert_allclose(ray[0] * 0.8, point[0])
+
+
+def test_fast_renderer_by_hand_top_down_over_a_box():
+    box = trimesh.creation.box((0.05, 0.05, 0.04))
+    T_world_object = np.eye(4)
+    T_world_object[2, 3] = 0.02
+    k = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    pose = look_at_pose(np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0)
+    depth, mask = RayCastRenderer().render(
+        Scene(box, T_world_object, 0.0, (2.0, 2.0)), Camera(k, pose, 640, 480)
+    )
+    assert depth[240, 320] == pytest.approx(0.96, abs=1e-6)  # box top 4 cm above the table
+    assert depth[10, 10] == pytest.approx(1.0, abs=1e-6)  # the table
+    side = 500 * 0.05 / 0.96  # the box top spans 26 pixels
+    assert abs(mask.sum() - side**2) < 4 * side
+    assert not mask[10, 10] and mask[240, 320]
+
+
+def test_the_two_renderers_agree_on_catalogue_objects():
+    rng = np.random.default_rng(1)
+    fast = RayCastRenderer()
+    worst_depth, worst_iou = 1.0, 1.0
+    with TinyRenderer(RENDER.near, RENDER.far) as tiny:
+        for index in (0, 5, 13, 42):
+            rec = annotate_object(catalogue_urdf(index), AnnotationConfig(), seed=0)
+            mesh = trimesh.Trimesh(rec.vertices, rec.faces, process=False)
+            for _ in range(3):
+                pose = rec.stable_poses.transforms[rng.integers(len(rec.stable_poses))]
+                scene = Scene(mesh, pose, 0.0, RENDER.table_size)
+                cam = sample_camera(CAMERAS, rng, pose[:2, 3], 0.0)
+                d_fast, m_fast = fast.render(scene, cam)
+                d_tiny, m_tiny = tiny.render(scene, cam)
+                assert m_fast.sum() > 500  # the object is in view
+                worst_depth = min(worst_depth, np.mean(np.abs(d_fast - d_tiny) <= 1e-3))
+                worst_iou = min(worst_iou, (m_fast & m_tiny).sum() / (m_fast | m_tiny).sum())
+    assert worst_depth >= 0.99
+    assert worst_iou >= 0.97
+
+
+def contact_pixels(record, view):
+    cam = camera_of(view)
+    T = cam.T_camera_world @ record.stable_poses.transforms[view.pose_index]
+    contacts = record.grasps.contacts @ T[:3, :3].T + T[:3, 3]
+    return contacts, project(contacts.reshape(-1, 3), cam.intrinsics).reshape(-1, 2, 2)
+
+
+def test_rows_back_project_onto_their_contacts(record, views):
+    assert sum(len(v.labels) for v in views) > 100
+    for view in views:
+        labels = view.labels
+        contacts, uv = contact_pixels(record, view)
+        k_inv = np.linalg.inv(view.intrinsics)
+        pixel = np.c_[labels.uv, np.ones(len(labels))].astype(np.float64)
+        back = (pixel @ k_inv.T) * labels.contact_depth[:, None]
+        ends = contacts[labels.grasp_id]  # (R, 2, 3)
+        distance = np.linalg.norm(ends - back[:, None], axis=-1).min(axis=1)
+        assert np.all(distance <= 0.002)
+        px = np.linalg.norm(uv[labels.grasp_id] - labels.uv[:, None], axis=-1).min(axis=1)
+        assert np.all(px <= 1.0)
+        assert view.mask[labels.uv[:, 1], labels.uv[:, 0]].all()
+        # the TCP columns are the grasp centre's projection and depth
+        centre = contacts[labels.grasp_id].mean(axis=1)
+        np.testing.assert_allclose(labels.tcp_depth, centre[:, 2], rtol=1e-5)
+        np.testing.assert_allclose(labels.tcp_uv, project(centre, view.intrinsics), atol=1e-3)
+
+
+def mushroom():
+    """A wide cap on a narrow stem: the stem's contacts hide under the cap from above."""
+    stem = trimesh.creation.box((0.03, 0.03, 0.06))
+    cap = trimesh.creation.box((0.10, 0.10, 0.02))
+    cap.apply_translation([0, 0, 0.04])
+    return trimesh.util.concatenate([stem, cap])
+
+
+def test_hidden_contacts_and_contacts_outside_the_image_get_no_row():
+    rec = annotate_object(mushroom(), AnnotationConfig(), seed=4)
+    mesh = trimesh.Trimesh(rec.vertices, rec.faces, process=False)
+    upright = int(np.argmax(rec.stable_poses.transforms[:, 2, 2]))  # cap on top
+    pose = rec.stable_poses.transforms[upright]
+    scene = Scene(mesh, pose, 0.0, RENDER.table_size)
+    k = np.array([[530.0, 0, 320], [0, 530.0, 240], [0, 0, 1]])
+    hidden_seen = outside_seen = 0
+    for target_x in (0.0, 0.36):  # at the object, then with it on the image edge
+        position = np.array([target_x, 0.0, 0.6])
+        cam = Camera(k, look_at_pose(position, np.array([target_x, 0, 0]), 0.0), 640, 480)
+        depth, mask = RayCastRenderer().render(scene, cam)
+        labels = project_labels(rec, upright, cam, depth, mask, RENDER)
+        T = cam.T_camera_world @ pose
+        contacts = rec.grasps.contacts @ T[:3, :3].T + T[:3, 3]
+        uv = np.round(project(contacts.reshape(-1, 3), k)).reshape(-1, 2, 2)
+        inside = np.all((uv >= 0) & (uv < [640, 480]), axis=-1)
+        # independent truth: a ray from the camera meets the surface before the contact
+        world = trimesh.transform_points(contacts.reshape(-1, 3), cam.T_world_camera)
+        posed = mesh.copy()
+        posed.apply_transform(pose)
+        directions = world - position
+        length = np.linalg.norm(directions, axis=-1)
+        hits, ray_ids, _ = posed.ray.intersects_location(
+            np.tile(position, (len(world), 1)), directions / length[:, None]
+        )
+        first = np.full(len(world), np.inf)
+        np.minimum.at(first, ray_ids, np.linalg.norm(hits - position, axis=-1))
+        hidden = (first < length - 0.005).reshape(-1, 2)
+        anchored = np.zeros_like(hidden)
+        for row, g in enumerate(labels.grasp_id):  # both ends may share a pixel: match depth
+            gap = np.abs(uv[g] - labels.uv[row]).sum(axis=-1)
+            end = np.argmin(gap + 1e3 * np.abs(contacts[g, :, 2] - labels.contact_depth[row]))
+            anchored[g, end] = True
+        assert not np.any(anchored & hidden)
+        assert not np.any(anchored & ~inside)
+        hidden_seen += int((hidden & inside).sum())
+        outside_seen += int((~inside).sum())
+    assert hidden_seen > 10 and outside_seen > 10  # both cases were exercised
+
+
+def test_row_orientation_is_the_grasp_frame_in_the_camera(record, views):
+    from scipy.spatial.transform import Rotation
+
+    for view in views:
+        labels = view.labels
+        cam = camera_of(view)
+        R_wo = record.stable_poses.transforms[view.pose_index, :3, :3]
+        quat = labels.quaternion.astype(np.float64)
+        R_cg = Rotation.from_quat(quat[:, [1, 2, 3, 0]]).as_matrix()
+        np.testing.assert_allclose(np.linalg.det(R_cg), 1.0, atol=1e-5)
+        R_wg = cam.T_world_camera[:3, :3] @ R_cg
+        contacts, uv = contact_pixels(record, view)
+        for row, g in enumerate(labels.grasp_id):
+            gap = np.linalg.norm(uv[g] - labels.uv[row], axis=-1)
+            end = np.argmin(gap + 1e3 * np.abs(contacts[g, :, 2] - labels.contact_depth[row]))
+            span = record.grasps.contacts[g, 1 - end] - record.grasps.contacts[g, end]
+            x_world = R_wo @ span / np.linalg.norm(span)
+            np.testing.assert_allclose(R_wg[row][:, 0], x_world, atol=1e-5)
+            # z is the chosen approach: a free region's median most aligned with the view
+            z_object = R_wo.T @ R_wg[row][:, 2]
+            hinge = record.hinge
+            p = view.pose_index
+            if hinge.collision_free[p, g] and not hinge.full_circle[p, g]:
+                medians = np.radians(hinge.region_medians_deg[p, g])
+                medians = medians[np.isfinite(medians)]
+                options = approach_directions(record.grasps.axes[g : g + 1], medians)[0]
+                ray = R_wo.T @ cam.T_world_camera[:3, 2]
+                best = options[np.argmax(options @ ray)]
+                np.testing.assert_allclose(z_object, best, atol=1e-5)
+            elif not hinge.collision_free[p, g]:
+                # fallback: as close to straight down onto the table as the axis allows
+                assert R_wg[row][2, 2] <= 0
+
+
+def duplicated(record, epsilon_b, free_b):
+    """The record with every grasp twice: copies B get their own ε and hinge flags."""
+    g = record.grasps
+    grasps = GraspTable(
+        contacts=np.concatenate([g.contacts, g.contacts]),
+        normals=np.concatenate([g.normals, g.normals]),
+        axes=np.concatenate([g.axes, g.axes]),
+        widths=np.concatenate([g.widths, g.widths]),
+        epsilon=np.concatenate([g.epsilon, epsilon_b]),
+    )
+    from workers.hinge import free_regions
+
+    free = np.concatenate([record.hinge.free, free_b], axis=1)
+    medians, counts, full = free_regions(free, record.hinge.step_deg)
+    cf = free.any(axis=-1)
+    hinge = type(record.hinge)(
+        free=free,
+        region_medians_deg=medians,
+        region_counts=counts,
+        full_circle=full,
+        collision_free=cf,
+        positive=cf & (grasps.epsilon >= record.quality_threshold)[None],
+        step_deg=record.hinge.step_deg,
+    )
+    values = dict(record)
+    values.update(grasps=grasps, hinge=hinge)
+    return ObjectAnnotation(**values)
+
+
+@pytest.mark.parametrize("case", ["lower-epsilon", "colliding"])
+def test_one_row_per_pixel_keeps_the_highest_epsilon_times_collision_free(record, views, case):
+    n = len(record.grasps)
+    if case == "lower-epsilon":
+        twin = duplicated(record, record.grasps.epsilon / 2, record.hinge.free)
+    else:  # copies B are surer but collide in every orientation: they must lose
+        eps = np.minimum(record.grasps.epsilon + 0.3, 1.0)
+        twin = duplicated(record, eps, np.zeros_like(record.hinge.free))
+    score = twin.grasps.epsilon[None] * twin.hinge.collision_free
+    for view in views:
+        cam = camera_of(view)
+        labels = project_labels(twin, view.pose_index, cam, view.depth, view.mask, RENDER)
+        assert len(labels) == len(view.labels)  # the twins share their pixels
+        ids = labels.grasp_id
+        partner = np.where(ids < n, ids + n, ids - n)
+        s, t = score[view.pose_index, ids], score[view.pose_index, partner]
+        assert np.all((s > t) | ((s == t) & (ids < partner)))
