@@ -263,3 +263,30 @@ def test_one_row_per_pixel_keeps_the_highest_epsilon_times_collision_free(record
         partner = np.where(ids < n, ids + n, ids - n)
         s, t = score[view.pose_index, ids], score[view.pose_index, partner]
         assert np.all((s > t) | ((s == t) & (ids < partner)))
+
+
+def test_views_are_seeded_per_view_and_renderers_interchangeable(record, views):
+    config = CAMERAS.model_copy(update={"views_per_pose": 3})
+    again = render_views(record, config, RENDER, 3, 0.0)
+    for a, b in zip(views, again, strict=True):
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.labels.quaternion, b.labels.quaternion)
+    # a view depends on (seed, object, pose, view) only, not on how many views are made
+    fewer = render_views(record, config.model_copy(update={"views_per_pose": 1}), RENDER, 3, 0.0)
+    firsts = [v for v in views if v.view_index == 0]
+    for a, b in zip(firsts, fewer, strict=True):
+        np.testing.assert_array_equal(a.T_world_camera, b.T_world_camera)
+    other = render_views(record, config, RENDER, 4, 0.0)
+    assert not np.array_equal(other[0].T_world_camera, views[0].T_world_camera)
+    # the reference renderer through the same entry point gives the same labels
+    tiny = render_views(
+        record,
+        config.model_copy(update={"views_per_pose": 1}),
+        RENDER.model_copy(update={"renderer": "tinyrenderer"}),
+        3,
+        0.0,
+    )
+    for a, b in zip(firsts, tiny, strict=True):
+        assert np.mean(np.abs(a.depth - b.depth) <= 1e-3) >= 0.99
+        same = np.intersect1d(a.labels.grasp_id, b.labels.grasp_id)
+        assert len(same) >= 0.9 * max(len(a.labels), 1)
