@@ -250,3 +250,16 @@ class AnnotationConfig(_Frozen):
         """SHA-256 of the canonical JSON of this config (stable across runs and machines)."""
         text = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+class RunConfig(_Frozen):
+    """Everything a run needs: per-object annotation, cameras and rendering."""
+
+    annotation: AnnotationConfig = AnnotationConfig()
+    cameras: CameraConfig = CameraConfig()
+    render: RenderConfig = RenderConfig()
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON of this config."""
+        text = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()

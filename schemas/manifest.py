@@ -1,0 +1,53 @@
+"""What a store says about itself: the run manifest and one commit record per object."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.config import RunConfig
+
+SCHEMA_VERSION = 1
+
+
+class RunManifest(BaseModel):
+    """Root attributes of a store: the full validated config, its hash, seed and versions."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    schema_version: int = SCHEMA_VERSION
+    package_version: str
+    seed: int = Field(ge=0)
+    config: RunConfig
+    config_digest: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+class ArrayDigest(BaseModel):
+    """Shape, dtype and SHA-256 of one array's decoded bytes, to find silent corruption."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    shape: tuple[int, ...]
+    dtype: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+class ObjectCommit(BaseModel):
+    """Written last, as one small file: an object's output is visible iff this exists.
+
+    ``status`` "ok": the object's arrays are complete; "failed": the mesh was rejected and
+    ``reason``/``message`` say why (no arrays).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    object_id: str
+    status: Literal["ok", "failed"]
+    source: str
+    checksum: str = ""
+    reason: str = ""
+    message: str = ""
+    stable_poses: int = Field(0, ge=0)
+    grasps: int = Field(0, ge=0)
+    views: int = Field(0, ge=0)
+    label_rows: int = Field(0, ge=0)
+    positive_rows: int = Field(0, ge=0)
+    arrays: dict[str, ArrayDigest] = {}

@@ -1,0 +1,61 @@
+"""Opening a store by URL and the few key-value operations the writer and reader need."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import zarr
+import zarr.storage
+from zarr.abc.store import Store
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
+
+
+def open_store(url: str | Path, read_only: bool = False, **storage_options: Any) -> Store:
+    """A zarr store for a local path or any fsspec URL (``s3://``, ``memory://``, ...).
+
+    ``memory://`` lives in this process only: worker processes cannot share it.
+    """
+    text = str(url)
+    if "://" not in text or text.startswith("file://"):
+        return zarr.storage.LocalStore(Path(text.removeprefix("file://")), read_only=read_only)
+    return zarr.storage.FsspecStore.from_url(
+        text, storage_options=storage_options or None, read_only=read_only
+    )
+
+
+def get_bytes(store: Store, key: str) -> bytes | None:
+    """The value at ``key``, or ``None`` where there is none."""
+    value = sync(store.get(key, prototype=default_buffer_prototype()))
+    return None if value is None else value.to_bytes()
+
+
+def set_bytes(store: Store, key: str, data: bytes) -> None:
+    """Write ``key`` in one operation (an atomic rename locally, one PUT on object stores)."""
+    sync(store.set(key, default_buffer_prototype().buffer.from_bytes(data)))
+
+
+def delete_key(store: Store, key: str) -> None:
+    """Remove ``key`` if present."""
+    sync(store.delete(key))
+
+
+def delete_prefix(store: Store, prefix: str) -> None:
+    """Remove every key under ``prefix`` (a folder)."""
+    sync(store.delete_dir(prefix.rstrip("/")))
+
+
+def list_prefix(store: Store, prefix: str) -> list[str]:
+    """Sorted keys under ``prefix``."""
+
+    async def collect(keys: AsyncIterator[str]) -> list[str]:
+        return [key async for key in keys]
+
+    return sorted(sync(collect(store.list_prefix(prefix))))
+
+
+def size_of(store: Store, prefix: str = "") -> int:
+    """Bytes stored under ``prefix``."""
+    return int(sync(store.getsize_prefix(prefix)))

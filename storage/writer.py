@@ -1,0 +1,257 @@
+"""Writing a run's store: the root manifest once, then one object at a time, committed last.
+
+Each object is written by exactly one task into its own group (its own chunks and shards, so
+no two tasks ever share a file), and becomes visible only when its commit file is written,
+in a single atomic operation, after every array. A re-run first removes the commit, then
+the group, then writes the same bytes again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from zarr.abc.store import Store
+
+from schemas.config import RunConfig
+from schemas.manifest import ArrayDigest, ObjectCommit, RunManifest
+from schemas.records import ObjectAnnotation
+from schemas.views import ViewRecord
+from storage.layout import (
+    DEPTH_MAX,
+    DEPTH_UNIT,
+    FLOAT_COLUMNS,
+    INT_COLUMNS,
+    ROOT_KEY,
+    ROW_CHUNK,
+    commit_key,
+    compressors,
+    object_path,
+)
+from storage.store import delete_key, delete_prefix, get_bytes, open_store, set_bytes
+
+
+class StoreError(ValueError):
+    """The store cannot be used as asked (another run's config, not a store, unwritable)."""
+
+
+def package_version() -> str:
+    try:
+        return metadata.version("gpnet-datagen")
+    except metadata.PackageNotFoundError:  # running from a source tree
+        return "0+unknown"
+
+
+def create_store(url: str | Path, config: RunConfig, seed: int) -> Store:
+    """Create the store at ``url`` with its manifest, or reopen one made with the same config
+    and seed; refuse, saying why, a store of another run."""
+    store = open_store(url)
+    manifest = RunManifest(
+        package_version=package_version(), seed=seed, config=config, config_digest=config.digest()
+    )
+    existing = read_manifest(store)
+    if existing is not None:
+        if existing.config_digest != manifest.config_digest or existing.seed != seed:
+            raise StoreError(
+                f"{url} holds a run with config {existing.config_digest[:12]} and seed "
+                f"{existing.seed}, not {manifest.config_digest[:12]} and {seed}"
+            )
+        return store
+    if get_bytes(store, "zarr.json") is not None:
+        raise StoreError(f"{url} is a zarr store but not one of gpnet-datagen")
+    root = zarr.open_group(store, mode="w")
+    root.attrs[ROOT_KEY] = manifest.model_dump(mode="json")
+    root.create_group("objects")
+    return store
+
+
+def read_manifest(store: Store) -> RunManifest | None:
+    """The run manifest of a store, or ``None`` where it holds none."""
+    raw = get_bytes(store, "zarr.json")
+    if raw is None:
+        return None
+    attrs = json.loads(raw).get("attributes", {})
+    return RunManifest.model_validate(attrs[ROOT_KEY]) if ROOT_KEY in attrs else None
+
+
+def write_object(store: Store, record: ObjectAnnotation, views: list[ViewRecord]) -> ObjectCommit:
+    """Replace the object's output with ``record`` and its ``views``, then commit."""
+    oid = record.object_id
+    if any(v.object_id != oid for v in views):
+        raise ValueError(f"views of another object given with {oid}")
+    _uncommit(store, oid)
+    group = zarr.open_group(store, path=object_path(oid), mode="w")
+    group.attrs["record"] = _scalars(record)
+    arrays = _object_arrays(record) | _view_arrays(views)
+    digests = {}
+    for name, (array, chunks, shards) in arrays.items():
+        group.create_array(
+            name,
+            shape=array.shape,
+            dtype=array.dtype,
+            chunks=chunks,
+            shards=shards,
+            compressors=compressors(),
+            fill_value=0,
+        )[...] = array
+        digests[name] = digest(array)
+    offsets = arrays["labels/offsets"][0]
+    positive = arrays["labels/floats"][0][:, FLOAT_COLUMNS.index("q")] > 0.5
+    commit = ObjectCommit(
+        object_id=oid,
+        status="ok",
+        source=record.source,
+        checksum=record.checksum,
+        stable_poses=len(record.stable_poses),
+        grasps=len(record.grasps),
+        views=len(views),
+        label_rows=int(offsets[-1]),
+        positive_rows=int(positive.sum()),
+        arrays=digests,
+    )
+    set_bytes(store, commit_key(oid), commit.model_dump_json().encode())
+    return commit
+
+
+def write_failure(
+    store: Store, object_id: str, source: str, reason: str, message: str
+) -> ObjectCommit:
+    """Record a rejected object: a commit with its reason and no arrays."""
+    _uncommit(store, object_id)
+    commit = ObjectCommit(
+        object_id=object_id, status="failed", source=source, reason=reason, message=message
+    )
+    set_bytes(store, commit_key(object_id), commit.model_dump_json().encode())
+    return commit
+
+
+def digest(array: np.ndarray) -> ArrayDigest:
+    data = np.ascontiguousarray(array)
+    return ArrayDigest(
+        shape=data.shape, dtype=str(data.dtype), sha256=hashlib.sha256(data.tobytes()).hexdigest()
+    )
+
+
+def encode_depth(depth: np.ndarray) -> np.ndarray:
+    """Metres (..., H, W) float32 to 0.1 mm steps uint16; beyond 6.55 m becomes 0 (no return)."""
+    steps = np.multiply(depth, np.float32(1.0 / DEPTH_UNIT), dtype=np.float32)
+    steps[steps > DEPTH_MAX / DEPTH_UNIT] = 0.0
+    steps += np.float32(0.5)
+    return steps.astype(np.uint16)
+
+
+def _uncommit(store: Store, oid: str) -> None:
+    """Hide the object first, then remove what a previous attempt left."""
+    delete_key(store, commit_key(oid))
+    delete_prefix(store, object_path(oid))
+
+
+def _scalars(record: ObjectAnnotation) -> dict[str, Any]:
+    return {
+        "object_id": record.object_id,
+        "source": record.source,
+        "checksum": record.checksum,
+        "seed": record.seed,
+        "config_digest": record.config_digest,
+        "scale": record.scale,
+        "source_scale": record.source_scale.tolist(),
+        "center_of_mass": record.center_of_mass.tolist(),
+        "volume": record.volume,
+        "width": record.width,
+        "source_pieces": record.source_pieces,
+        "quality_threshold": record.quality_threshold,
+        "hinge_step_deg": record.hinge.step_deg,
+    }
+
+
+def _whole(array: np.ndarray) -> tuple[np.ndarray, tuple[int, ...], None]:
+    return array, tuple(max(n, 1) for n in array.shape), None
+
+
+def _object_arrays(record: ObjectAnnotation) -> dict[str, tuple]:
+    out = {
+        "mesh/vertices": _whole(record.vertices),
+        "mesh/faces": _whole(record.faces),
+        "stable_poses/transforms": _whole(record.stable_poses.transforms),
+        "stable_poses/probabilities": _whole(record.stable_poses.probabilities),
+    }
+    for name in ("contacts", "normals", "axes", "widths", "epsilon"):
+        out[f"grasps/{name}"] = _whole(getattr(record.grasps, name))
+    for name in (
+        "free",
+        "region_medians_deg",
+        "region_counts",
+        "full_circle",
+        "collision_free",
+        "positive",
+    ):
+        out[f"hinge/{name}"] = _whole(getattr(record.hinge, name))
+    return out
+
+
+def _view_arrays(views: list[ViewRecord]) -> dict[str, tuple]:
+    if views:
+        h, w = views[0].depth.shape
+    else:
+        h, w = 0, 0
+    n = len(views)
+    image_chunks, image_shards = (1, max(h, 1), max(w, 1)), (max(n, 1), max(h, 1), max(w, 1))
+    depth = np.zeros((n, h, w), np.uint16)
+    mask = np.zeros((n, h, w), bool)
+    for i, view in enumerate(views):  # one image at a time keeps the temporaries small
+        depth[i] = encode_depth(view.depth)
+        mask[i] = view.mask
+    counts = np.array([len(v.labels) for v in views], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    ints, floats = _rows(views)
+    rows = max(len(ints), 1)
+    row_shard = -(-rows // ROW_CHUNK) * ROW_CHUNK
+    return {
+        "views/depth": (depth, image_chunks, image_shards),
+        "views/mask": (mask, image_chunks, image_shards),
+        "views/intrinsics": _whole(_stack([v.intrinsics for v in views], (0, 3, 3))),
+        "views/T_world_camera": _whole(_stack([v.T_world_camera for v in views], (0, 4, 4))),
+        "views/pose_index": _whole(np.array([v.pose_index for v in views], dtype=np.int32)),
+        "views/view_index": _whole(np.array([v.view_index for v in views], dtype=np.int32)),
+        "labels/offsets": _whole(offsets),
+        "labels/ints": (ints, (ROW_CHUNK, len(INT_COLUMNS)), (row_shard, len(INT_COLUMNS))),
+        "labels/floats": (
+            floats,
+            (ROW_CHUNK, len(FLOAT_COLUMNS)),
+            (row_shard, len(FLOAT_COLUMNS)),
+        ),
+    }
+
+
+def _stack(items: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:
+    return np.stack(items) if items else np.zeros(empty)
+
+
+def _rows(views: list[ViewRecord]) -> tuple[np.ndarray, np.ndarray]:
+    """All label rows of the object packed as (R, 3) int32 and (R, 12) float32 columns."""
+    if not views:
+        return np.zeros((0, len(INT_COLUMNS)), np.int32), np.zeros((0, len(FLOAT_COLUMNS)), "f4")
+    labels = [v.labels for v in views]
+    cat = {
+        name: np.concatenate([getattr(lab, name) for lab in labels])
+        for name in labels[0].model_fields
+    }
+    ints = np.column_stack([cat["uv"][:, 0], cat["uv"][:, 1], cat["grasp_id"]]).astype(np.int32)
+    floats = np.column_stack(
+        [
+            cat["q"],
+            cat["epsilon"],
+            cat["collision_free"],
+            cat["quaternion"],
+            cat["width"],
+            cat["contact_depth"],
+            cat["tcp_uv"],
+            cat["tcp_depth"],
+        ]
+    ).astype(np.float32)
+    return ints.reshape(-1, len(INT_COLUMNS)), floats.reshape(-1, len(FLOAT_COLUMNS))
