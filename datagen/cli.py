@@ -1,9 +1,13 @@
 """``datagen``: the command line.
 
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
+                     [--output URL]
+    datagen validate URL
+    datagen info URL [--json]
 
-``annotate`` runs the per-object geometry (SPEC §1-§5) in this process and prints a summary
-per object; mesh errors are reported with their reason and the rest carries on.
+``annotate`` runs the per-object pipeline (SPEC §1-§7) in this process and prints a summary
+per object; with ``--output`` it renders the views and writes them to a store. Mesh errors are
+reported (and recorded in the store) with their reason and the rest carries on.
 """
 
 from __future__ import annotations
@@ -18,14 +22,15 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from datagen.catalogue import resolve_catalogue
-from schemas import AnnotationConfig, MeshError
+from schemas import MeshError
+from schemas.config import RunConfig
 from workers import annotate_object
 
 
-def load_config(path: Path | None) -> AnnotationConfig:
-    """The config in a YAML or JSON file (defaults for what it leaves out)."""
+def load_config(path: Path | None) -> RunConfig:
+    """The run config in a YAML or JSON file (defaults for what it leaves out)."""
     if path is None:
-        return AnnotationConfig()
+        return RunConfig()
     text = path.read_text()
     if path.suffix.lower() in (".yaml", ".yml"):
         import yaml
@@ -33,7 +38,7 @@ def load_config(path: Path | None) -> AnnotationConfig:
         data = yaml.safe_load(text) or {}
     else:
         data = json.loads(text)
-    return AnnotationConfig.model_validate(data)
+    return RunConfig.model_validate(data)
 
 
 def _annotate(args: argparse.Namespace) -> int:
@@ -46,23 +51,80 @@ def _annotate(args: argparse.Namespace) -> int:
         print(f"datagen: invalid config {args.config}: {fields}", file=sys.stderr)
         return 2
     sources = resolve_catalogue(args.catalogue)[: args.max_objects]
-    print(f"{'object':<12}{'poses':>6}{'grasps':>7}{'eps>=0.5':>9}{'positive':>9}{'seconds':>8}")
+    store = None
+    if args.output:
+        from storage.writer import StoreError, create_store
+
+        try:
+            store = create_store(args.output, config, args.seed)
+        except (StoreError, OSError) as err:
+            print(f"datagen: cannot use {args.output}: {err}", file=sys.stderr)
+            return 2
+    print(
+        f"{'object':<12}{'poses':>6}{'grasps':>7}{'eps>=0.5':>9}{'positive':>9}{'views':>6}"
+        f"{'rows':>7}{'seconds':>8}"
+    )
     failures = 0
     for source in sources:
         start = time.perf_counter()
         try:
-            record = annotate_object(source, config, args.seed)
+            record = annotate_object(source, config.annotation, args.seed)
         except MeshError as err:
             failures += 1
             print(f"{source.stem:<12} rejected: {err.reason}: {err.message}")
+            if store is not None:
+                from storage.writer import write_failure
+
+                write_failure(store, err.object_id, str(source), str(err.reason), err.message)
             continue
-        good = (record.grasps.epsilon >= config.force_closure.quality_threshold).mean()
+        views, rows = 0, 0
+        if store is not None:
+            from render import render_views
+            from storage.writer import write_object
+
+            rendered = render_views(
+                record, config.cameras, config.render, args.seed, config.annotation.table.top_z
+            )
+            commit = write_object(store, record, rendered)
+            views, rows = commit.views, commit.label_rows
+        good = (record.grasps.epsilon >= config.annotation.force_closure.quality_threshold).mean()
         print(
             f"{record.object_id:<12}{len(record.stable_poses):>6}{len(record.grasps):>7}"
-            f"{good:>9.0%}{record.hinge.positive.mean():>9.0%}"
+            f"{good:>9.0%}{record.hinge.positive.mean():>9.0%}{views:>6}{rows:>7}"
             f"{time.perf_counter() - start:>8.2f}"
         )
-    print(f"{len(sources) - failures} annotated, {failures} rejected")
+    print(
+        f"{len(sources) - failures} annotated, {failures} rejected"
+        + (f"; store: {args.output}" if args.output else "")
+    )
+    return 0
+
+
+def _validate(args: argparse.Namespace) -> int:
+    from storage.validate import validate_store
+
+    problems = validate_store(args.url)
+    for problem in problems:
+        print(problem)
+    print(f"{len(problems)} problem(s) in {args.url}" if problems else f"{args.url}: valid")
+    return 1 if problems else 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from storage.info import store_info
+
+    info = store_info(args.url)
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    for key, value in info.items():
+        if key == "failures":
+            for failure in value:
+                print(f"  failed {failure['object']}: {failure['reason']}")
+        elif key == "bytes_per_view":
+            print(f"{key:<16}{value:,.0f}")
+        else:
+            print(f"{key:<16}{value:,}")
     return 0
 
 
@@ -75,7 +137,15 @@ def main(argv: list[str] | None = None) -> int:
     annotate.add_argument("--max-objects", type=int, default=8)
     annotate.add_argument("--seed", type=int, default=0)
     annotate.add_argument("--config", type=Path, help="YAML or JSON run configuration")
+    annotate.add_argument("--output", help="store URL: also render views and write them")
     annotate.set_defaults(run=_annotate)
+    validate = commands.add_parser("validate", help="check every committed record of a store")
+    validate.add_argument("url")
+    validate.set_defaults(run=_validate)
+    info = commands.add_parser("info", help="counts and sizes of a store")
+    info.add_argument("url")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(run=_info)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
     return args.run(args)

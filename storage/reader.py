@@ -1,0 +1,201 @@
+"""Reading a store: committed objects only, random access to views, splits by object."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from pydantic import ValidationError
+from zarr.abc.store import Store
+from zarr.core.sync import sync
+
+from schemas.manifest import ObjectCommit, RunManifest
+from storage.layout import (
+    COMMITS,
+    DEPTH_UNIT,
+    FLOAT_COLUMNS,
+    INT_COLUMNS,
+    object_path,
+)
+from storage.store import get_bytes, list_prefix, open_store
+from storage.writer import read_manifest
+
+
+@dataclass(frozen=True)
+class ViewSample:
+    """One view as training code sees it.
+
+    depth : (H, W) float32 metres (0 = no return); mask : (H, W) bool object pixels;
+    intrinsics : (3, 3) float64; T_world_camera : (4, 4) float64;
+    labels : row arrays by name: uv (R, 2) int32, grasp_id (R,) int32, q (R,) uint8,
+    collision_free (R,) bool, epsilon, width, contact_depth, tcp_depth (R,) float32,
+    quaternion (R, 4) float32 (w, x, y, z), tcp_uv (R, 2) float32
+    """
+
+    object_id: str
+    pose_index: int
+    view_index: int
+    depth: np.ndarray
+    mask: np.ndarray
+    intrinsics: np.ndarray
+    T_world_camera: np.ndarray
+    labels: dict[str, np.ndarray]
+
+
+def read_commits(store: Store) -> list[ObjectCommit]:
+    """Every readable commit, sorted by object id; a half-written one counts as none."""
+    commits = []
+    for key in list_prefix(store, f"{COMMITS}/"):
+        raw = get_bytes(store, key)
+        try:
+            commits.append(ObjectCommit.model_validate_json(raw or b""))
+        except ValidationError:
+            continue
+    return sorted(commits, key=lambda c: c.object_id)
+
+
+def unpack_rows(ints: np.ndarray, floats: np.ndarray) -> dict[str, np.ndarray]:
+    """Row arrays by name from the packed (R, 3) int32 and (R, 12) float32 columns."""
+    f = {name: floats[:, i] for i, name in enumerate(FLOAT_COLUMNS)}
+    i = {name: ints[:, k] for k, name in enumerate(INT_COLUMNS)}
+    return {
+        "uv": np.ascontiguousarray(ints[:, :2]),
+        "grasp_id": np.ascontiguousarray(i["grasp_id"]),
+        "q": f["q"].astype(np.uint8),
+        "epsilon": np.ascontiguousarray(f["epsilon"]),
+        "collision_free": f["collision_free"] > 0.5,
+        "quaternion": np.ascontiguousarray(floats[:, 3:7]),
+        "width": np.ascontiguousarray(f["width"]),
+        "contact_depth": np.ascontiguousarray(f["contact_depth"]),
+        "tcp_uv": np.ascontiguousarray(floats[:, 9:11]),
+        "tcp_depth": np.ascontiguousarray(f["tcp_depth"]),
+    }
+
+
+class _ObjectViews:
+    """Open arrays and the small per-view tables of one object."""
+
+    def __init__(self, store: Store, object_id: str) -> None:
+        group = zarr.open_group(store, path=object_path(object_id), mode="r")
+        self.group = group
+        self.depth = group["views/depth"]
+        self.mask = group["views/mask"]
+        self.ints = group["labels/ints"]
+        self.floats = group["labels/floats"]
+        self.offsets = group["labels/offsets"][...]
+        self.intrinsics = group["views/intrinsics"][...]
+        self.T_world_camera = group["views/T_world_camera"][...]
+        self.pose_index = group["views/pose_index"][...]
+        self.view_index = group["views/view_index"][...]
+
+    def read(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Depth steps, mask and packed rows of view ``j``, fetched concurrently."""
+        a, b = int(self.offsets[j]), int(self.offsets[j + 1])
+
+        async def fetch() -> list[Any]:
+            return await asyncio.gather(
+                self.depth.async_array.getitem(j),
+                self.mask.async_array.getitem(j),
+                self.ints.async_array.getitem(slice(a, b)),
+                self.floats.async_array.getitem(slice(a, b)),
+            )
+
+        depth, mask, ints, floats = sync(fetch())
+        return depth, mask, ints, floats
+
+
+class Dataset:
+    """The committed views of a store, in a fixed order (object id, then view).
+
+    ``len(ds)`` views; ``ds[i]`` a :class:`ViewSample`; ``ds.dense_targets(i)`` the training
+    maps of SPEC §8; ``ds.split(seed)`` view indices split by object.
+    """
+
+    def __init__(self, store: Store, manifest: RunManifest, commits: list[ObjectCommit]):
+        self.store = store
+        self.manifest = manifest
+        self.commits = commits
+        self.objects = [c for c in commits if c.status == "ok"]
+        self.failures = [c for c in commits if c.status == "failed"]
+        counts = np.array([c.views for c in self.objects], dtype=np.int64)
+        self._starts = np.concatenate([[0], np.cumsum(counts)])
+        self._handle = lru_cache(maxsize=128)(self._open_object)
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def locate(self, index: int) -> tuple[str, int]:
+        """(object id, view number within the object) of global view ``index``."""
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"view {index} out of range for {len(self)} views")
+        index %= len(self)
+        k = int(np.searchsorted(self._starts, index, side="right")) - 1
+        return self.objects[k].object_id, index - int(self._starts[k])
+
+    def __getitem__(self, index: int) -> ViewSample:
+        object_id, j = self.locate(index)
+        handle = self._handle(object_id)
+        steps, mask, ints, floats = handle.read(j)
+        return ViewSample(
+            object_id=object_id,
+            pose_index=int(handle.pose_index[j]),
+            view_index=int(handle.view_index[j]),
+            depth=steps.astype(np.float32) * np.float32(DEPTH_UNIT),
+            mask=mask,
+            intrinsics=handle.intrinsics[j],
+            T_world_camera=handle.T_world_camera[j],
+            labels=unpack_rows(ints, floats),
+        )
+
+    def dense_targets(self, index: int) -> dict[str, np.ndarray]:
+        """SPEC §8 training maps of view ``index`` (see :func:`storage.targets.dense_targets`)."""
+        from storage.targets import dense_targets
+
+        return dense_targets(self[index])
+
+    def object_views(self, object_id: str) -> range:
+        """Global indices of the views of ``object_id``."""
+        k = [c.object_id for c in self.objects].index(object_id)
+        return range(int(self._starts[k]), int(self._starts[k + 1]))
+
+    def object_group(self, object_id: str) -> zarr.Group:
+        """The zarr group of a committed object (its record arrays and mesh)."""
+        return self._handle(object_id).group
+
+    def split(
+        self, seed: int, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    ) -> dict[str, np.ndarray]:
+        """Train/val/test view indices, whole objects to one split (seeded shuffle of ids)."""
+        if len(fractions) != 3 or abs(sum(fractions) - 1.0) > 1e-9 or min(fractions) < 0:
+            raise ValueError(f"fractions must be three non-negative numbers summing to 1, got {fractions}")
+        ids = sorted(c.object_id for c in self.objects)
+        order = np.random.default_rng(seed).permutation(len(ids))
+        bounds = np.round(np.cumsum(fractions) * len(ids)).astype(int)
+        parts = np.split(order, bounds[:-1])
+        out = {}
+        for name, part in zip(("train", "val", "test"), parts, strict=True):
+            views = [np.arange(r.start, r.stop) for r in (self.object_views(ids[k]) for k in sorted(part))]
+            out[name] = np.concatenate(views) if views else np.zeros(0, dtype=np.int64)
+        return out
+
+    def _open_object(self, object_id: str) -> _ObjectViews:
+        return _ObjectViews(self.store, object_id)
+
+
+def open_dataset(url: str | Path, **storage_options: Any) -> Dataset:
+    """Open a store written by gpnet-datagen for reading; only committed objects are seen."""
+    store = open_store(url, read_only=True, **storage_options)
+    manifest = read_manifest(store)
+    if manifest is None:
+        raise FileNotFoundError(f"{url} is not a gpnet-datagen store (no run manifest)")
+    return Dataset(store, manifest, read_commits(store))
+
+
+def manifest_json(dataset: Dataset) -> str:
+    return json.dumps(dataset.manifest.model_dump(mode="json"), indent=1)

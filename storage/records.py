@@ -1,0 +1,69 @@
+"""Rebuilding validated records from what a store holds."""
+
+from __future__ import annotations
+
+import numpy as np
+import zarr
+
+from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
+from schemas.views import LabelRows, ViewRecord
+from storage.layout import DEPTH_UNIT
+
+
+def object_record(group: zarr.Group) -> ObjectAnnotation:
+    """The :class:`ObjectAnnotation` stored in an object's group (validated again)."""
+    attrs = dict(group.attrs["record"])
+    step = attrs.pop("hinge_step_deg")
+
+    def read(name: str) -> np.ndarray:
+        return group[name][...]
+
+    return ObjectAnnotation(
+        **attrs,
+        vertices=read("mesh/vertices"),
+        faces=read("mesh/faces"),
+        stable_poses=StablePoseTable(
+            transforms=read("stable_poses/transforms"),
+            probabilities=read("stable_poses/probabilities"),
+        ),
+        grasps=GraspTable(
+            **{k: read(f"grasps/{k}") for k in ("contacts", "normals", "axes", "widths", "epsilon")}
+        ),
+        hinge=HingeTable(
+            **{
+                k: read(f"hinge/{k}")
+                for k in (
+                    "free",
+                    "region_medians_deg",
+                    "region_counts",
+                    "full_circle",
+                    "collision_free",
+                    "positive",
+                )
+            },
+            step_deg=step,
+        ),
+    )
+
+
+def view_record(
+    object_id: str,
+    pose_index: int,
+    view_index: int,
+    depth_steps: np.ndarray,
+    mask: np.ndarray,
+    intrinsics: np.ndarray,
+    T_world_camera: np.ndarray,
+    rows: dict[str, np.ndarray],
+) -> ViewRecord:
+    """A :class:`ViewRecord` from one stored view (validated again)."""
+    return ViewRecord(
+        object_id=object_id,
+        pose_index=pose_index,
+        view_index=view_index,
+        depth=depth_steps.astype(np.float32) * np.float32(DEPTH_UNIT),
+        mask=mask,
+        intrinsics=intrinsics,
+        T_world_camera=T_world_camera,
+        labels=LabelRows(**rows),
+    )

@@ -1,0 +1,125 @@
+"""Checking a store: every committed object and view against the schemas and the commits."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from pydantic import ValidationError
+
+from schemas.manifest import ObjectCommit
+from storage.layout import object_path
+from storage.reader import read_commits, unpack_rows
+from storage.records import object_record, view_record
+from storage.store import open_store
+from storage.writer import read_manifest
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One bad record: the object, the view (``None`` for the object itself) and what."""
+
+    object_id: str
+    view: int | None
+    message: str
+
+    def __str__(self) -> str:
+        where = self.object_id if self.view is None else f"{self.object_id} view {self.view}"
+        return f"{where}: {self.message}"
+
+
+def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
+    """Every problem found in the store at ``url``; an empty list means it is sound."""
+    store = open_store(url, read_only=True, **storage_options)
+    try:
+        manifest = read_manifest(store)
+    except (ValidationError, ValueError) as err:
+        return [Problem("<store>", None, f"run manifest does not validate: {err}")]
+    if manifest is None:
+        return [Problem("<store>", None, "no run manifest: not a gpnet-datagen store")]
+    problems: list[Problem] = []
+    for commit in read_commits(store):
+        if commit.status == "ok":
+            problems += _check_object(store, commit)
+    return problems
+
+
+def _check_object(store: Any, commit: ObjectCommit) -> list[Problem]:
+    oid = commit.object_id
+    try:
+        group = zarr.open_group(store, path=object_path(oid), mode="r")
+    except (FileNotFoundError, KeyError, ValueError) as err:
+        return [Problem(oid, None, f"committed but its group cannot be opened: {err}")]
+    problems = _check_views(oid, group, commit)
+    for name, expected in commit.arrays.items():
+        if name in ("views/depth", "views/mask"):
+            continue  # read view by view above
+        try:
+            data = group[name][...]
+        except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
+            problems.append(Problem(oid, None, f"{name}: cannot be read ({_brief(err)})"))
+            continue
+        problems += _compare(oid, None, name, data, expected)
+    if not any(p.view is None for p in problems):
+        try:
+            record = object_record(group)
+        except (ValidationError, KeyError, ValueError) as err:
+            problems.append(Problem(oid, None, f"object record: {_brief(err)}"))
+        else:
+            if len(record.grasps) != commit.grasps or len(record.stable_poses) != commit.stable_poses:
+                problems.append(Problem(oid, None, "grasp or pose counts differ from the commit"))
+    return problems
+
+
+def _check_views(oid: str, group: zarr.Group, commit: ObjectCommit) -> list[Problem]:
+    problems: list[Problem] = []
+    try:
+        offsets = group["labels/offsets"][...]
+        ints, floats = group["labels/ints"][...], group["labels/floats"][...]
+        intrinsics = group["views/intrinsics"][...]
+        poses = group["views/T_world_camera"][...]
+        pose_index, view_index = group["views/pose_index"][...], group["views/view_index"][...]
+    except Exception as err:
+        return [Problem(oid, None, f"view tables cannot be read ({_brief(err)})")]
+    if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
+        problems.append(Problem(oid, None, "label offsets disagree with the commit"))
+        return problems
+    depth_hash, mask_hash = hashlib.sha256(), hashlib.sha256()
+    for j in range(commit.views):
+        try:
+            steps, mask = group["views/depth"][j], group["views/mask"][j]
+        except Exception as err:
+            problems.append(Problem(oid, j, f"image chunk cannot be read ({_brief(err)})"))
+            continue
+        depth_hash.update(np.ascontiguousarray(steps).tobytes())
+        mask_hash.update(np.ascontiguousarray(mask).tobytes())
+        rows = unpack_rows(ints[offsets[j] : offsets[j + 1]], floats[offsets[j] : offsets[j + 1]])
+        try:
+            view_record(
+                oid, int(pose_index[j]), int(view_index[j]), steps, mask, intrinsics[j], poses[j],
+                rows,
+            )
+        except ValidationError as err:
+            problems.append(Problem(oid, j, _brief(err)))
+    if not any(p.view is not None for p in problems):
+        for name, h in (("views/depth", depth_hash), ("views/mask", mask_hash)):
+            if h.hexdigest() != commit.arrays[name].sha256:
+                problems.append(Problem(oid, None, f"{name}: content differs from its commit"))
+    return problems
+
+
+def _compare(oid: str, view: int | None, name: str, data: np.ndarray, expected) -> list[Problem]:
+    if tuple(data.shape) != tuple(expected.shape) or str(data.dtype) != expected.dtype:
+        return [Problem(oid, view, f"{name}: shape or dtype differs from its commit")]
+    if hashlib.sha256(np.ascontiguousarray(data).tobytes()).hexdigest() != expected.sha256:
+        return [Problem(oid, view, f"{name}: content differs from its commit")]
+    return []
+
+
+def _brief(err: Exception) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {' '.join(text[:3])[:300]}"
