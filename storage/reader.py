@@ -23,7 +23,7 @@ from storage.layout import (
     INT_COLUMNS,
     object_path,
 )
-from storage.store import get_bytes, list_prefix, open_store
+from storage.store import array, get_bytes, list_prefix, open_store, read
 from storage.writer import read_manifest
 
 
@@ -84,22 +84,22 @@ class _ObjectViews:
     def __init__(self, store: Store, object_id: str) -> None:
         group = zarr.open_group(store, path=object_path(object_id), mode="r")
         self.group = group
-        self.depth = group["views/depth"]
-        self.mask = group["views/mask"]
-        self.ints = group["labels/ints"]
-        self.floats = group["labels/floats"]
-        self.offsets = group["labels/offsets"][...]
-        self.intrinsics = group["views/intrinsics"][...]
-        self.T_world_camera = group["views/T_world_camera"][...]
-        self.pose_index = group["views/pose_index"][...]
-        self.view_index = group["views/view_index"][...]
+        self.depth = array(group, "views/depth")
+        self.mask = array(group, "views/mask")
+        self.ints = array(group, "labels/ints")
+        self.floats = array(group, "labels/floats")
+        self.offsets = read(group, "labels/offsets")
+        self.intrinsics = read(group, "views/intrinsics")
+        self.T_world_camera = read(group, "views/T_world_camera")
+        self.pose_index = read(group, "views/pose_index")
+        self.view_index = read(group, "views/view_index")
 
     def read(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Depth steps, mask and packed rows of view ``j``, fetched concurrently."""
         a, b = int(self.offsets[j]), int(self.offsets[j + 1])
 
         async def fetch() -> list[Any]:
-            return await asyncio.gather(
+            return await asyncio.gather(  # type: ignore[return-value]
                 self.depth.async_array.getitem(j),
                 self.mask.async_array.getitem(j),
                 self.ints.async_array.getitem(slice(a, b)),
@@ -173,14 +173,19 @@ class Dataset:
     ) -> dict[str, np.ndarray]:
         """Train/val/test view indices, whole objects to one split (seeded shuffle of ids)."""
         if len(fractions) != 3 or abs(sum(fractions) - 1.0) > 1e-9 or min(fractions) < 0:
-            raise ValueError(f"fractions must be three non-negative numbers summing to 1, got {fractions}")
+            raise ValueError(
+                f"fractions must be three non-negative numbers summing to 1, got {fractions}"
+            )
         ids = sorted(c.object_id for c in self.objects)
         order = np.random.default_rng(seed).permutation(len(ids))
         bounds = np.round(np.cumsum(fractions) * len(ids)).astype(int)
         parts = np.split(order, bounds[:-1])
         out = {}
         for name, part in zip(("train", "val", "test"), parts, strict=True):
-            views = [np.arange(r.start, r.stop) for r in (self.object_views(ids[k]) for k in sorted(part))]
+            views = [
+                np.arange(r.start, r.stop)
+                for r in (self.object_views(ids[k]) for k in sorted(part))
+            ]
             out[name] = np.concatenate(views) if views else np.zeros(0, dtype=np.int64)
         return out
 
@@ -190,8 +195,11 @@ class Dataset:
 
 def open_dataset(url: str | Path, **storage_options: Any) -> Dataset:
     """Open a store written by gpnet-datagen for reading; only committed objects are seen."""
-    store = open_store(url, read_only=True, **storage_options)
-    manifest = read_manifest(store)
+    try:
+        store = open_store(url, read_only=True, **storage_options)
+        manifest = read_manifest(store)
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f"{url} is not a gpnet-datagen store: it does not exist") from err
     if manifest is None:
         raise FileNotFoundError(f"{url} is not a gpnet-datagen store (no run manifest)")
     return Dataset(store, manifest, read_commits(store))

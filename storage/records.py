@@ -2,21 +2,24 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import zarr
 
 from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
 from schemas.views import LabelRows, ViewRecord
 from storage.layout import DEPTH_UNIT
+from storage.store import read as read_array
 
 
 def object_record(group: zarr.Group) -> ObjectAnnotation:
     """The :class:`ObjectAnnotation` stored in an object's group (validated again)."""
-    attrs = dict(group.attrs["record"])
+    attrs: dict[str, Any] = dict(group.attrs["record"])  # type: ignore[arg-type]
     step = attrs.pop("hinge_step_deg")
 
     def read(name: str) -> np.ndarray:
-        return group[name][...]
+        return read_array(group, name)
 
     return ObjectAnnotation(
         **attrs,

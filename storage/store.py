@@ -6,6 +6,7 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zarr
 import zarr.storage
 from zarr.abc.store import Store
@@ -59,3 +60,16 @@ def list_prefix(store: Store, prefix: str) -> list[str]:
 def size_of(store: Store, prefix: str = "") -> int:
     """Bytes stored under ``prefix``."""
     return int(sync(store.getsize_prefix(prefix)))
+
+
+def array(group: zarr.Group, name: str) -> zarr.Array:
+    """The array ``name`` of ``group``; ``KeyError`` when it is missing or a group."""
+    node = group[name]
+    if not isinstance(node, zarr.Array):
+        raise KeyError(f"{name} is not an array")
+    return node
+
+
+def read(group: zarr.Group, name: str, selection: Any = Ellipsis) -> np.ndarray:
+    """``group[name][selection]`` as a numpy array."""
+    return np.asarray(array(group, name)[selection])

@@ -15,7 +15,7 @@ from schemas.manifest import ObjectCommit
 from storage.layout import object_path
 from storage.reader import read_commits, unpack_rows
 from storage.records import object_record, view_record
-from storage.store import open_store
+from storage.store import open_store, read
 from storage.writer import read_manifest
 
 
@@ -34,9 +34,11 @@ class Problem:
 
 def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
     """Every problem found in the store at ``url``; an empty list means it is sound."""
-    store = open_store(url, read_only=True, **storage_options)
     try:
+        store = open_store(url, read_only=True, **storage_options)
         manifest = read_manifest(store)
+    except FileNotFoundError:
+        return [Problem("<store>", None, "no run manifest: the store does not exist")]
     except (ValidationError, ValueError) as err:
         return [Problem("<store>", None, f"run manifest does not validate: {err}")]
     if manifest is None:
@@ -59,7 +61,7 @@ def _check_object(store: Any, commit: ObjectCommit) -> list[Problem]:
         if name in ("views/depth", "views/mask"):
             continue  # read view by view above
         try:
-            data = group[name][...]
+            data = read(group, name)
         except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
             problems.append(Problem(oid, None, f"{name}: cannot be read ({_brief(err)})"))
             continue
@@ -70,7 +72,10 @@ def _check_object(store: Any, commit: ObjectCommit) -> list[Problem]:
         except (ValidationError, KeyError, ValueError) as err:
             problems.append(Problem(oid, None, f"object record: {_brief(err)}"))
         else:
-            if len(record.grasps) != commit.grasps or len(record.stable_poses) != commit.stable_poses:
+            if (
+                len(record.grasps) != commit.grasps
+                or len(record.stable_poses) != commit.stable_poses
+            ):
                 problems.append(Problem(oid, None, "grasp or pose counts differ from the commit"))
     return problems
 
@@ -78,11 +83,11 @@ def _check_object(store: Any, commit: ObjectCommit) -> list[Problem]:
 def _check_views(oid: str, group: zarr.Group, commit: ObjectCommit) -> list[Problem]:
     problems: list[Problem] = []
     try:
-        offsets = group["labels/offsets"][...]
-        ints, floats = group["labels/ints"][...], group["labels/floats"][...]
-        intrinsics = group["views/intrinsics"][...]
-        poses = group["views/T_world_camera"][...]
-        pose_index, view_index = group["views/pose_index"][...], group["views/view_index"][...]
+        offsets = read(group, "labels/offsets")
+        ints, floats = read(group, "labels/ints"), read(group, "labels/floats")
+        intrinsics = read(group, "views/intrinsics")
+        poses = read(group, "views/T_world_camera")
+        pose_index, view_index = read(group, "views/pose_index"), read(group, "views/view_index")
     except Exception as err:
         return [Problem(oid, None, f"view tables cannot be read ({_brief(err)})")]
     if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
@@ -91,7 +96,7 @@ def _check_views(oid: str, group: zarr.Group, commit: ObjectCommit) -> list[Prob
     depth_hash, mask_hash = hashlib.sha256(), hashlib.sha256()
     for j in range(commit.views):
         try:
-            steps, mask = group["views/depth"][j], group["views/mask"][j]
+            steps, mask = read(group, "views/depth", j), read(group, "views/mask", j)
         except Exception as err:
             problems.append(Problem(oid, j, f"image chunk cannot be read ({_brief(err)})"))
             continue
@@ -100,7 +105,13 @@ def _check_views(oid: str, group: zarr.Group, commit: ObjectCommit) -> list[Prob
         rows = unpack_rows(ints[offsets[j] : offsets[j + 1]], floats[offsets[j] : offsets[j + 1]])
         try:
             view_record(
-                oid, int(pose_index[j]), int(view_index[j]), steps, mask, intrinsics[j], poses[j],
+                oid,
+                int(pose_index[j]),
+                int(view_index[j]),
+                steps,
+                mask,
+                intrinsics[j],
+                poses[j],
                 rows,
             )
         except ValidationError as err:

@@ -239,7 +239,7 @@ def _rows(views: list[ViewRecord]) -> tuple[np.ndarray, np.ndarray]:
     labels = [v.labels for v in views]
     cat = {
         name: np.concatenate([getattr(lab, name) for lab in labels])
-        for name in labels[0].model_fields
+        for name in type(labels[0]).model_fields
     }
     ints = np.column_stack([cat["uv"][:, 0], cat["uv"][:, 1], cat["grasp_id"]]).astype(np.int32)
     floats = np.column_stack(

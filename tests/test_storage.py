@@ -1,0 +1,272 @@
+"""The Zarr store: layout, atomic commits, validation, reading, targets and transforms."""
+
+from __future__ import annotations
+
+import json
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import catalogue_urdf
+from render import render_views
+from schemas import MeshError
+from schemas.config import RunConfig
+from storage.info import store_info
+from storage.layout import DEPTH_UNIT
+from storage.reader import open_dataset
+from storage.records import object_record
+from storage.store import open_store
+from storage.targets import dense_targets
+from storage.transforms import jet, kinect_noise
+from storage.validate import validate_store
+from storage.writer import StoreError, create_store, write_failure, write_object
+from workers import annotate_object
+
+CONFIG = RunConfig.model_validate(
+    {
+        "annotation": {"sampling": {"target_grasps": 40}, "stable_poses": {"max_poses": 2}},
+        "cameras": {"views_per_pose": 3},
+    }
+)
+
+
+def annotated(index: int, seed: int = 0):
+    record = annotate_object(catalogue_urdf(index), CONFIG.annotation, seed)
+    views = render_views(record, CONFIG.cameras, CONFIG.render, seed, 0.0)
+    return record, views
+
+
+@pytest.fixture(scope="module")
+def objects():
+    return [annotated(1), annotated(3)]
+
+
+@pytest.fixture(params=["local", "memory"])
+def url(request, tmp_path) -> str:
+    if request.param == "local":
+        return str(tmp_path / "run.zarr")
+    return f"memory://test-{uuid.uuid4().hex}"
+
+
+def write_all(url, objects, seed=0):
+    store = create_store(url, CONFIG, seed)
+    commits = [write_object(store, record, views) for record, views in objects]
+    return store, commits
+
+
+def test_round_trip_of_views_labels_and_records(url, objects):
+    store, commits = write_all(url, objects)
+    ds = open_dataset(url)
+    assert len(ds) == sum(len(views) for _, views in objects)
+    assert [c.object_id for c in ds.objects] == ["001", "003"]
+    i = 0
+    for record, views in objects:
+        for view in views:
+            sample = ds[i]
+            i += 1
+            assert (sample.object_id, sample.pose_index, sample.view_index) == (
+                view.object_id,
+                view.pose_index,
+                view.view_index,
+            )
+            assert sample.depth.dtype == np.float32
+            assert np.max(np.abs(sample.depth - view.depth)) <= DEPTH_UNIT / 2 + 1e-6
+            np.testing.assert_array_equal(sample.mask, view.mask)
+            np.testing.assert_array_equal(sample.intrinsics, view.intrinsics)
+            np.testing.assert_array_equal(sample.T_world_camera, view.T_world_camera)
+            for name, value in view.labels:
+                np.testing.assert_array_equal(sample.labels[name], value, err_msg=name)
+        stored = object_record(ds.object_group(record.object_id))
+        for name in ("vertices", "faces"):
+            np.testing.assert_array_equal(getattr(stored, name), getattr(record, name))
+        np.testing.assert_array_equal(stored.grasps.contacts, record.grasps.contacts)
+        np.testing.assert_array_equal(stored.hinge.free, record.hinge.free)
+        assert stored.checksum == record.checksum and stored.scale == record.scale
+    assert ds[-1].object_id == "003"
+    with pytest.raises(IndexError):
+        ds[len(ds)]
+
+
+def test_root_attributes_hold_the_run(url, objects):
+    write_all(url, objects[:1], seed=7)
+    manifest = open_dataset(url).manifest
+    assert manifest.seed == 7 and manifest.schema_version == 1
+    assert manifest.config == CONFIG and manifest.config_digest == CONFIG.digest()
+    assert manifest.package_version
+
+
+def test_store_of_another_run_is_refused(url, objects):
+    write_all(url, objects[:1])
+    create_store(url, CONFIG, 0)  # the same run reopens
+    with pytest.raises(StoreError, match="config"):
+        create_store(url, RunConfig(), 0)
+    with pytest.raises(StoreError, match="seed"):
+        create_store(url, CONFIG, 1)
+
+
+def test_only_committed_objects_are_seen(url, objects):
+    store, _ = write_all(url, objects)
+    from storage.layout import commit_key
+    from storage.store import delete_key
+
+    delete_key(store, commit_key("003"))  # as if the task died before its commit
+    ds = open_dataset(url)
+    assert [c.object_id for c in ds.objects] == ["001"]
+    assert store_info(url)["objects_ok"] == 1
+    assert validate_store(url) == []
+
+
+def test_rewriting_an_object_gives_identical_bytes(tmp_path, objects):
+    url = tmp_path / "a.zarr"
+    store, _ = write_all(url, objects)
+
+    def snapshot(root: Path) -> dict[str, bytes]:
+        return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+    before = snapshot(url)
+    write_object(store, *objects[0])  # a re-run of the task
+    assert snapshot(url) == before
+    other = tmp_path / "b.zarr"
+    write_all(other, objects[::-1])  # another order, same bytes
+    assert snapshot(other) == before
+
+
+def test_failures_are_recorded_with_their_reason(url, objects):
+    store, _ = write_all(url, objects[:1])
+    with pytest.raises(MeshError) as info:
+        annotate_object(catalogue_urdf(168), CONFIG.annotation, 0)
+    err = info.value
+    write_failure(store, err.object_id, str(catalogue_urdf(168)), str(err.reason), err.message)
+    summary = store_info(url)
+    assert summary["objects_failed"] == 1
+    assert summary["failures"] == [{"object": "168", "reason": "non_finite_vertices"}]
+    assert len(open_dataset(url).failures) == 1
+
+
+def test_info_keys_counts_and_size(tmp_path, objects):
+    url = tmp_path / "s.zarr"
+    _, commits = write_all(url, objects)
+    info = store_info(url)
+    assert list(info) == [
+        "objects_ok",
+        "objects_failed",
+        "failures",
+        "stable_poses",
+        "grasps",
+        "views",
+        "label_rows",
+        "positive_rows",
+        "bytes",
+        "bytes_per_view",
+    ]
+    views = [v for _, vs in objects for v in vs]
+    assert info["views"] == len(views)
+    assert info["label_rows"] == sum(len(v.labels) for v in views)
+    assert info["positive_rows"] == sum(int(v.labels.q.sum()) for v in views)
+    assert info["grasps"] == sum(len(r.grasps) for r, _ in objects)
+    assert info["bytes_per_view"] <= 250_000
+    files = [p for p in (url / "objects" / "001").rglob("*") if p.is_file()]
+    assert len(files) <= 60  # shards: files per object do not grow with its views
+
+
+def test_validate_names_the_view_of_a_flipped_byte_and_a_truncated_shard(tmp_path, objects):
+    url = tmp_path / "v.zarr"
+    write_all(url, objects)
+    assert validate_store(url) == []
+    shard = url / "objects" / "003" / "views" / "depth" / "c" / "0" / "0" / "0"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0x40
+    shard.write_bytes(bytes(data))
+    problems = validate_store(url)
+    assert problems and all(p.object_id == "003" for p in problems)
+    assert any(p.view is not None for p in problems)
+    mask = url / "objects" / "001" / "views" / "mask" / "c" / "0" / "0" / "0"
+    mask.write_bytes(mask.read_bytes()[: mask.stat().st_size // 3])
+    problems = validate_store(url)
+    assert {p.object_id for p in problems} == {"001", "003"}
+    assert any(p.object_id == "001" and p.view is not None for p in problems)
+
+
+def test_validate_finds_a_record_that_breaks_the_schema(tmp_path, objects):
+    url = tmp_path / "bad.zarr"
+    store, _ = write_all(url, objects[:1])
+    import zarr
+
+    floats = zarr.open_array(store, path="objects/001/labels/floats", mode="r+")
+    column = floats[...]
+    column[0, 1] = 1.5  # epsilon out of [0, 1]
+    floats[...] = column
+    problems = validate_store(url)
+    assert any(p.view == 0 and "epsilon" in p.message for p in problems)
+
+
+def test_dense_targets_follow_the_rows_and_mark_off_object_pixels_negative(tmp_path, objects):
+    url = tmp_path / "t.zarr"
+    write_all(url, objects[:1])
+    ds = open_dataset(url)
+    sample = ds[1]
+    maps = dense_targets(sample)
+    u, v = sample.labels["uv"][:, 0], sample.labels["uv"][:, 1]
+    assert maps["has_label"][v, u].all()
+    assert maps["has_label"][~sample.mask].all() and (maps["q"][~sample.mask] == 0).all()
+    np.testing.assert_array_equal(maps["q"][v, u], sample.labels["q"])
+    np.testing.assert_array_equal(maps["quaternion"][v, u], sample.labels["quaternion"])
+    np.testing.assert_array_equal(maps["width"][v, u], sample.labels["width"])
+    unlabelled = sample.mask.copy()
+    unlabelled[v, u] = False
+    assert not maps["has_label"][unlabelled].any()
+    assert maps["quaternion"].shape == (*sample.mask.shape, 4)
+
+
+def test_splits_are_by_object_seeded_and_cover_every_view(tmp_path, objects):
+    url = tmp_path / "p.zarr"
+    write_all(url, objects)
+    ds = open_dataset(url)
+    parts = ds.split(seed=3, fractions=(0.5, 0.5, 0.0))
+    assert sorted(np.concatenate(list(parts.values())).tolist()) == list(range(len(ds)))
+    owners = {name: {ds.locate(int(i))[0] for i in idx} for name, idx in parts.items()}
+    assert not owners["train"] & owners["val"] and len(parts["test"]) == 0
+    again = ds.split(seed=3, fractions=(0.5, 0.5, 0.0))
+    assert all(np.array_equal(parts[k], again[k]) for k in parts)
+    with pytest.raises(ValueError, match="fractions"):
+        ds.split(seed=0, fractions=(0.5, 0.6, 0.0))
+
+
+def test_jet_uses_the_spec_bounds():
+    import cv2
+
+    depth = np.array([[0.1, 0.4, 0.65, 1.4, 3.0]], dtype=np.float32)
+    image = jet(depth)
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[None], cv2.COLORMAP_JET)[0]
+    np.testing.assert_array_equal(image[0], lut[[0, 0, 64, 255, 255]])
+
+
+def test_kinect_noise_is_seeded_and_quantised_like_the_model():
+    depth = np.full((60, 80), 1.0, dtype=np.float32)
+    a = kinect_noise(depth, np.random.default_rng(0))
+    assert np.array_equal(a, kinect_noise(depth, np.random.default_rng(0)))
+    assert not np.array_equal(a, kinect_noise(depth, np.random.default_rng(1)))
+    measured = a[a > 0]
+    assert measured.size > 0.7 * a.size
+    # final depths sit on the model's bands 35130 / k / 100
+    k = 35130.0 / (measured.astype(np.float64) * 100.0)
+    np.testing.assert_allclose(k, np.round(k), atol=1e-3)
+    assert abs(np.median(measured) - 1.0) < 0.01
+
+
+def test_open_dataset_refuses_what_is_not_a_store(tmp_path):
+    with pytest.raises(FileNotFoundError, match="not a gpnet-datagen store"):
+        open_dataset(tmp_path / "nothing.zarr")
+    assert "no run manifest" in str(validate_store(tmp_path / "nothing.zarr")[0])
+
+
+def test_unsafe_object_ids_are_refused(tmp_path, objects):
+    record, views = objects[0]
+    store = create_store(tmp_path / "u.zarr", CONFIG, 0)
+    bad = record.model_copy(update={"object_id": "../escape"})
+    with pytest.raises(ValueError, match="safe"):
+        write_object(store, bad, [])
+    assert json.loads((tmp_path / "u.zarr" / "zarr.json").read_text())["node_type"] == "group"
+    _ = open_store  # the URL helper is exercised by every test above
