@@ -16,11 +16,13 @@ from zarr.abc.store import Store
 from zarr.core.sync import sync
 
 from schemas.manifest import ObjectCommit, RunManifest
+from storage.chunks import ChunkReader, rows
 from storage.layout import (
     COMMITS,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
     INT_COLUMNS,
+    ROW_CHUNK,
     object_path,
 )
 from storage.store import array, get_bytes, list_prefix, open_store, read
@@ -84,10 +86,10 @@ class _ObjectViews:
     def __init__(self, store: Store, object_id: str) -> None:
         group = zarr.open_group(store, path=object_path(object_id), mode="r")
         self.group = group
-        self.depth = array(group, "views/depth")
-        self.mask = array(group, "views/mask")
-        self.ints = array(group, "labels/ints")
-        self.floats = array(group, "labels/floats")
+        self._depth = ChunkReader(store, array(group, "views/depth"))
+        self._mask = ChunkReader(store, array(group, "views/mask"))
+        self._ints = ChunkReader(store, array(group, "labels/ints"))
+        self._floats = ChunkReader(store, array(group, "labels/floats"))
         self.offsets = read(group, "labels/offsets")
         self.intrinsics = read(group, "views/intrinsics")
         self.T_world_camera = read(group, "views/T_world_camera")
@@ -98,16 +100,15 @@ class _ObjectViews:
         """Depth steps, mask and packed rows of view ``j``, fetched concurrently."""
         a, b = int(self.offsets[j]), int(self.offsets[j + 1])
 
-        async def fetch() -> list[Any]:
-            return await asyncio.gather(  # type: ignore[return-value]
-                self.depth.async_array.getitem(j),
-                self.mask.async_array.getitem(j),
-                self.ints.async_array.getitem(slice(a, b)),
-                self.floats.async_array.getitem(slice(a, b)),
+        async def fetch() -> tuple[Any, ...]:
+            depth, mask, labels = await asyncio.gather(
+                self._depth.chunk(j),
+                self._mask.chunk(j),
+                rows((self._ints, self._floats), a, b, ROW_CHUNK),
             )
+            return depth[0], mask[0], labels[0], labels[1]
 
-        depth, mask, ints, floats = sync(fetch())
-        return depth, mask, ints, floats
+        return sync(fetch())
 
 
 class Dataset:

@@ -270,3 +270,56 @@ def test_unsafe_object_ids_are_refused(tmp_path, objects):
         write_object(store, bad, [])
     assert json.loads((tmp_path / "u.zarr" / "zarr.json").read_text())["node_type"] == "group"
     _ = open_store  # the URL helper is exercised by every test above
+
+
+def test_chunk_reader_falls_back_to_zarr_for_other_codecs(tmp_path):
+    import zarr
+    from zarr.codecs import ZstdCodec
+    from zarr.core.sync import sync
+
+    from storage.chunks import ChunkReader
+
+    store = open_store(tmp_path / "other.zarr")
+    data = np.arange(4 * 5 * 6, dtype=np.uint16).reshape(4, 5, 6)
+    plain = zarr.create_array(
+        store,
+        name="plain",
+        shape=data.shape,
+        chunks=(1, 5, 6),
+        dtype=data.dtype,
+        compressors=[ZstdCodec()],
+    )
+    plain[...] = data
+    reader = ChunkReader(store, plain)
+    assert not reader.direct
+    np.testing.assert_array_equal(sync(reader.chunk(2))[0], data[2])
+
+
+def test_a_corrupt_chunk_fails_loudly_in_the_loader(tmp_path, objects):
+    url = tmp_path / "c.zarr"
+    write_all(url, objects[:1])
+    shard = url / "objects" / "001" / "views" / "depth" / "c" / "0" / "0" / "0"
+    data = bytearray(shard.read_bytes())
+    data[100] ^= 0x01
+    shard.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="checksum"):
+        open_dataset(url)[0]
+
+
+def test_torch_adapter_with_a_multi_worker_loader(tmp_path, objects):
+    torch = pytest.importorskip(
+        "torch", reason="PyTorch is not installed (optional extra: gpnet-datagen[torch])"
+    )
+    from storage.torch_adapter import torch_views
+
+    url = tmp_path / "torch.zarr"
+    write_all(url, objects)
+    ds = open_dataset(url)
+    split = ds.split(seed=0, fractions=(0.5, 0.5, 0.0))
+    views = torch_views(url, indices=split["train"])
+    loader = torch.utils.data.DataLoader(views, batch_size=2, num_workers=2)
+    batches = list(loader)
+    assert sum(len(b["depth"]) for b in batches) == len(split["train"])
+    first = batches[0]
+    assert first["depth"].shape == (2, 480, 640) and first["quaternion"].shape == (2, 480, 640, 4)
+    np.testing.assert_array_equal(first["depth"][0].numpy(), ds[int(split["train"][0])].depth)

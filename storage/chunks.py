@@ -1,0 +1,109 @@
+"""Direct reads of single chunks of the sharded arrays this package writes.
+
+zarr-python's generic read path costs about 1.5 ms per sharded read; a training loader needs a
+view in well under that. The writer's arrays use one fixed codec chain (sharding, then per
+chunk: little-endian bytes, blosc, crc32c; the shard index: bytes, crc32c, at the end), so a
+chunk is one ranged read of its shard, a CRC check and a blosc decompress, following the zarr
+v3 sharding specification. Arrays with any other chain are read through zarr instead.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import google_crc32c
+import numpy as np
+import zarr
+from numcodecs import blosc
+from zarr.abc.store import RangeByteRequest, Store, SuffixByteRequest
+from zarr.core.buffer import default_buffer_prototype
+
+_EMPTY = np.uint64(2**64 - 1)
+_EXPECTED_INNER = ["bytes", "blosc", "crc32c"]
+_EXPECTED_INDEX = ["bytes", "crc32c"]
+
+
+class ChunkReader:
+    """Reads chunk ``k`` along the first axis of a sharded array (one chunk = one item)."""
+
+    def __init__(self, store: Store, array: zarr.Array) -> None:
+        self.store = store
+        self.array = array
+        codecs = array.metadata.to_dict()["codecs"]
+        config = codecs[0].get("configuration", {}) if len(codecs) == 1 else {}
+        inner = [c["name"] for c in config.get("codecs", [])]
+        index = [c["name"] for c in config.get("index_codecs", [])]
+        endian = config.get("codecs", [{}])[0].get("configuration", {}).get("endian", "little")
+        self.direct = (
+            codecs[0]["name"] == "sharding_indexed"
+            and inner == _EXPECTED_INNER
+            and index == _EXPECTED_INDEX
+            and config.get("index_location", "end") == "end"
+            and endian == "little"
+            and array.metadata.chunk_key_encoding.to_dict()["configuration"]["separator"] == "/"
+        )
+        self.chunk_shape = tuple(config.get("chunk_shape", array.chunks))
+        self.shard_shape = tuple(array.shards or array.chunks)
+        self.per_shard = tuple(
+            s // c for s, c in zip(self.shard_shape, self.chunk_shape, strict=True)
+        )
+        self.dtype = np.dtype(array.dtype).newbyteorder("<")
+        self._index: dict[tuple[int, ...], np.ndarray] = {}
+
+    async def chunk(self, k: int) -> np.ndarray:
+        """Chunk ``k`` along axis 0 (all of its other axes), as an array of chunk shape."""
+        if not self.direct:
+            lo = k * self.chunk_shape[0]
+            return np.asarray(
+                await self.array.async_array.getitem(slice(lo, lo + self.chunk_shape[0]))
+            )
+        shard = (k // self.per_shard[0],) + (0,) * (len(self.shard_shape) - 1)
+        within = k % self.per_shard[0]
+        key = self._shard_key(shard)
+        index = await self._shard_index(shard, key)
+        offset, nbytes = index[within * int(np.prod(self.per_shard[1:]))]
+        if offset == _EMPTY:
+            return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
+        raw = await self.store.get(
+            key, default_buffer_prototype(), RangeByteRequest(int(offset), int(offset + nbytes))
+        )
+        if raw is None:
+            raise FileNotFoundError(f"shard {key} is missing")
+        data = _checked(raw.to_bytes(), key)
+        out = np.empty(self.chunk_shape, dtype=self.dtype)
+        blosc.decompress(data, out)
+        return out
+
+    def _shard_key(self, shard: tuple[int, ...]) -> str:
+        return f"{self.array.path}/c/" + "/".join(str(i) for i in shard)
+
+    async def _shard_index(self, shard: tuple[int, ...], key: str) -> np.ndarray:
+        if shard not in self._index:
+            n = int(np.prod(self.per_shard))
+            raw = await self.store.get(
+                key, default_buffer_prototype(), SuffixByteRequest(16 * n + 4)
+            )
+            if raw is None:
+                raise FileNotFoundError(f"shard {key} is missing")
+            self._index[shard] = np.frombuffer(_checked(raw.to_bytes(), key), "<u8").reshape(n, 2)
+        return self._index[shard]
+
+
+def _checked(data: bytes, key: str) -> bytes:
+    body, stored = data[:-4], data[-4:]
+    if np.uint32(google_crc32c.value(body)).tobytes() != stored:
+        raise ValueError(f"checksum mismatch in {key}: the stored bytes are corrupt")
+    return body
+
+
+async def rows(readers: tuple[ChunkReader, ...], a: int, b: int, chunk: int) -> list[Any]:
+    """Rows ``a:b`` of row-chunked arrays (every reader's chunks hold ``chunk`` rows)."""
+    if b <= a:
+        return [np.zeros((0, *r.chunk_shape[1:]), r.dtype) for r in readers]
+    first, last = a // chunk, (b - 1) // chunk
+    out = []
+    for reader in readers:
+        parts = [await reader.chunk(k) for k in range(first, last + 1)]
+        block = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        out.append(block[a - first * chunk : b - first * chunk])
+    return out
