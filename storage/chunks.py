@@ -29,7 +29,8 @@ class ChunkReader:
     def __init__(self, store: Store, array: zarr.Array) -> None:
         self.store = store
         self.array = array
-        codecs = array.metadata.to_dict()["codecs"]
+        metadata: Any = array.metadata.to_dict()
+        codecs = metadata["codecs"]
         config = codecs[0].get("configuration", {}) if len(codecs) == 1 else {}
         inner = [c["name"] for c in config.get("codecs", [])]
         index = [c["name"] for c in config.get("index_codecs", [])]
@@ -40,7 +41,7 @@ class ChunkReader:
             and index == _EXPECTED_INDEX
             and config.get("index_location", "end") == "end"
             and endian == "little"
-            and array.metadata.chunk_key_encoding.to_dict()["configuration"]["separator"] == "/"
+            and metadata["chunk_key_encoding"]["configuration"]["separator"] == "/"
         )
         self.chunk_shape = tuple(config.get("chunk_shape", array.chunks))
         self.shard_shape = tuple(array.shards or array.chunks)
