@@ -47,10 +47,10 @@ def package_version() -> str:
         return "0+unknown"
 
 
-def create_store(url: str | Path, config: RunConfig, seed: int) -> Store:
+def create_store(url: str | Path, config: RunConfig, seed: int, **storage_options: Any) -> Store:
     """Create the store at ``url`` with its manifest, or reopen one made with the same config
     and seed; refuse, saying why, a store of another run."""
-    store = open_store(url)
+    store = open_store(url, **storage_options)
     manifest = RunManifest(
         package_version=package_version(), seed=seed, config=config, config_digest=config.digest()
     )

@@ -1,0 +1,104 @@
+"""A store on S3 (moto's server on loopback), written by Ray workers in separate processes."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from conftest import catalogue_urdf
+from datagen.task import process_object
+from schemas.config import RunConfig
+from storage.info import store_info
+from storage.reader import open_dataset
+from storage.validate import validate_store
+from storage.writer import create_store
+
+CONFIG = RunConfig.model_validate(
+    {
+        "annotation": {"sampling": {"target_grasps": 20}, "stable_poses": {"max_poses": 1}},
+        "cameras": {"views_per_pose": 2},
+    }
+)
+OBJECTS = [(catalogue_urdf(i), f"{i:03d}") for i in (1, 5, 168)]
+
+
+def worker_pid() -> int:
+    return os.getpid()
+
+
+@pytest.fixture
+def s3(monkeypatch):
+    from moto.server import ThreadedMotoServer
+
+    for name, value in (
+        ("AWS_ACCESS_KEY_ID", "test"),
+        ("AWS_SECRET_ACCESS_KEY", "test"),
+        ("AWS_DEFAULT_REGION", "us-east-1"),
+    ):
+        monkeypatch.setenv(name, value)
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    try:
+        endpoint = f"http://127.0.0.1:{server._server.server_port}"
+        options = {
+            "key": "test",
+            "secret": "test",
+            "client_kwargs": {"endpoint_url": endpoint},
+        }
+        import s3fs
+
+        s3fs.S3FileSystem(**options).mkdir("datagen")
+        yield options
+    finally:
+        server.stop()
+
+
+@pytest.fixture
+def ray_cluster():
+    import ray
+
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        log_to_driver=False,
+        configure_logging=False,
+    )
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def test_ray_workers_write_one_s3_store(s3, ray_cluster, tmp_path):
+    url = "s3://datagen/run.zarr"
+    create_store(url, CONFIG, 0, **s3)
+    import sys
+
+    ray_cluster.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    task = ray_cluster.remote(process_object)
+    refs = [task.remote(str(src), oid, CONFIG, 0, url, s3) for src, oid in OBJECTS]
+    commits = ray_cluster.get(refs)
+    pids = ray_cluster.get([ray_cluster.remote(worker_pid).remote() for _ in range(4)])
+    assert os.getpid() not in pids  # the writers were other processes
+    assert [c.status for c in commits] == ["ok", "ok", "failed"]
+    assert validate_store(url, **s3) == []
+    info = store_info(url, **s3)
+    assert info["objects_ok"] == 2 and info["failures"] == [
+        {"object": "168", "reason": "non_finite_vertices"}
+    ]
+    # the same objects written here, serially, to a local store read back the same
+    local = tmp_path / "local.zarr"
+    create_store(local, CONFIG, 0)
+    for src, oid in OBJECTS:
+        process_object(src, oid, CONFIG, 0, str(local))
+    remote, here = open_dataset(url, **s3), open_dataset(local)
+    assert len(remote) == len(here) == info["views"]
+    for i in range(len(here)):
+        a, b = remote[i], here[i]
+        np.testing.assert_array_equal(a.depth, b.depth)
+        for name in a.labels:
+            np.testing.assert_array_equal(a.labels[name], b.labels[name])
