@@ -147,7 +147,7 @@ class Dataset:
             object_id=object_id,
             pose_index=int(handle.pose_index[j]),
             view_index=int(handle.view_index[j]),
-            depth=steps.astype(np.float32) * np.float32(DEPTH_UNIT),
+            depth=np.multiply(steps, np.float32(DEPTH_UNIT), dtype=np.float32),
             mask=mask,
             intrinsics=handle.intrinsics[j],
             T_world_camera=handle.T_world_camera[j],
