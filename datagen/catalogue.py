@@ -30,3 +30,31 @@ def resolve_catalogue(spec: str | None) -> list[Path]:
     if not matches:
         raise FileNotFoundError(f"catalogue {spec!r} matches no file")
     return matches
+
+
+def object_ids(paths: list[Path]) -> list[str]:
+    """A unique, store-safe id per source: its file stem, prefixed by as many parent folder
+    names as it takes to tell apart sources that share a stem."""
+    import re
+
+    def safe(parts: tuple[str, ...]) -> str:
+        text = "-".join(parts)
+        return re.sub(r"[^A-Za-z0-9._-]", "_", text).lstrip("._-")[:128] or "object"
+
+    depth = {p: 0 for p in paths}
+    while True:
+        ids = {p: safe((*p.parent.parts[len(p.parent.parts) - depth[p] :], p.stem)) for p in paths}
+        seen: dict[str, list[Path]] = {}
+        for p, i in ids.items():
+            seen.setdefault(i, []).append(p)
+        clashes = [group for group in seen.values() if len(group) > 1]
+        if not clashes:
+            return [ids[p] for p in paths]
+        grown = False
+        for group in clashes:
+            for p in group:
+                if depth[p] < len(p.parent.parts):
+                    depth[p] += 1
+                    grown = True
+        if not grown:  # the same path twice
+            raise ValueError(f"catalogue lists {clashes[0][0]} more than once")

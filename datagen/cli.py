@@ -1,5 +1,8 @@
 """``datagen``: the command line.
 
+    datagen run [--catalogue PATH|GLOB] [--output URL] [--config FILE] [--preset mini|paper]
+                [--max-objects N] [--seed S] [--num-cpus N] [--address ADDR] [--resume] [-v]
+
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
                      [--output URL]
     datagen validate URL
@@ -100,6 +103,71 @@ def _annotate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run(args: argparse.Namespace) -> int:
+    from datagen.catalogue import object_ids
+    from datagen.driver import run
+    from datagen.lease import LeaseHeld
+    from datagen.presets import PRESET_MAX_OBJECTS, build_config
+    from storage.writer import StoreError
+
+    try:
+        config = build_config(args.preset, args.config)
+    except ValidationError as err:
+        fields = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in err.errors()
+        )
+        print(f"datagen: invalid config {args.config}: {fields}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as err:
+        print(f"datagen: cannot read config {args.config}: {err}", file=sys.stderr)
+        return 2
+    if args.seed < 0:
+        print("datagen: --seed must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        sources = resolve_catalogue(args.catalogue)
+    except FileNotFoundError as err:
+        print(f"datagen: {err}", file=sys.stderr)
+        return 2
+    limit = args.max_objects if args.max_objects is not None else PRESET_MAX_OBJECTS[args.preset]
+    sources = sources[:limit] if limit is not None else sources
+    try:
+        ids = object_ids(sources)
+        summary = run(
+            sources,
+            ids,
+            config,
+            args.seed,
+            args.output,
+            resume=args.resume,
+            num_cpus=args.num_cpus,
+            address=args.address,
+            progress=not args.quiet,
+        )
+    except (StoreError, LeaseHeld, ValueError, OSError) as err:
+        print(f"datagen: {err}", file=sys.stderr)
+        return 2
+    rate = summary.views / summary.seconds if summary.seconds else 0.0
+    print(f"\n{'objects':<22}{len(sources):>10}")
+    for label, value in (
+        ("already committed", summary.skipped),
+        ("annotated", summary.ok),
+        ("rejected meshes", summary.failed),
+        ("task errors", len(summary.errors)),
+        ("views", summary.views),
+        ("label rows", summary.label_rows),
+        ("positive rows", summary.positive_rows),
+    ):
+        print(f"{label:<22}{value:>10,}")
+    print(f"{'seconds':<22}{summary.seconds:>10.1f}\n{'views per second':<22}{rate:>10.1f}")
+    for oid, reason in summary.failures:
+        print(f"  rejected {oid}: {reason}")
+    for oid, reason in summary.errors:
+        print(f"  error {oid}: {reason} (not committed: --resume retries it)")
+    print(f"store: {summary.url}")
+    return 1 if summary.errors else 0
+
+
 def _validate(args: argparse.Namespace) -> int:
     from storage.validate import validate_store
 
@@ -132,6 +200,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="datagen", description="GP-net training data.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every stage")
     commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="the whole pipeline on Ray, into a store")
+    run.add_argument("--catalogue", help="mesh file, folder or glob (default: embedded)")
+    run.add_argument("--output", default="datagen-out.zarr", help="store path or URL")
+    run.add_argument("--config", type=Path, help="YAML or JSON laid over the preset")
+    run.add_argument("--preset", choices=("mini", "paper"), default="mini")
+    run.add_argument("--max-objects", type=int, help="default: 8 for mini, all for paper")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--num-cpus", type=int, help="CPUs of a local Ray instance")
+    run.add_argument("--address", help="an existing Ray cluster ('auto', or RAY_ADDRESS)")
+    run.add_argument("--resume", action="store_true", help="finish a stopped run")
+    run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(run=_run)
     annotate = commands.add_parser("annotate", help="annotate objects and print a summary")
     annotate.add_argument("--catalogue", help="mesh file, folder or glob (default: embedded)")
     annotate.add_argument("--max-objects", type=int, default=8)

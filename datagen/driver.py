@@ -1,0 +1,149 @@
+"""The Ray driver: one task per object, a bounded number in flight, resumable."""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from schemas.config import RunConfig
+from schemas.manifest import ObjectCommit
+from storage.reader import read_commits
+from storage.store import open_store
+from storage.writer import StoreError, create_store, read_manifest
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunSummary:
+    """What a run did; ``errors`` lists objects whose task failed for another reason than
+    their mesh (they are not committed, so ``--resume`` tries them again)."""
+
+    url: str
+    skipped: int = 0
+    ok: int = 0
+    failed: int = 0
+    views: int = 0
+    label_rows: int = 0
+    positive_rows: int = 0
+    seconds: float = 0.0
+    failures: list[tuple[str, str]] = field(default_factory=list)
+    errors: list[tuple[str, str]] = field(default_factory=list)
+
+
+def prepare_store(url: str, config: RunConfig, seed: int, resume: bool) -> Any:
+    """Create the run's store, or reopen it for ``resume``; refuse another run's store, a
+    store that exists without ``resume``, and an output that is not a store."""
+    path = Path(url) if "://" not in url else None
+    if path is not None and path.exists() and not path.is_dir():
+        raise StoreError(f"{url} exists and is a file, not a store")
+    store = open_store(url)
+    existing = read_manifest(store) if path is None or path.exists() else None
+    if existing is not None and not resume:
+        raise StoreError(f"{url} already holds a run; pass --resume to finish it")
+    return create_store(url, config, seed)
+
+
+def run(
+    sources: list[Path],
+    ids: list[str],
+    config: RunConfig,
+    seed: int,
+    url: str,
+    *,
+    resume: bool = False,
+    num_cpus: int | None = None,
+    address: str | None = None,
+    progress: bool = True,
+    max_retries: int = 3,
+) -> RunSummary:
+    """Annotate, render and write every source not yet committed in the store at ``url``."""
+    import ray
+
+    from datagen.lease import Lease
+    from datagen.task import process_object
+
+    start = time.perf_counter()
+    store = prepare_store(url, config, seed, resume)
+    lease = Lease(store)
+    lease.acquire()
+    summary = RunSummary(url=url)
+    try:
+        done = {c.object_id for c in read_commits(store)}
+        pending = [(s, i) for s, i in zip(sources, ids, strict=True) if i not in done]
+        summary.skipped = len(sources) - len(pending)
+        if not pending:
+            return summary
+        _start_ray(ray, num_cpus, address)
+        try:
+            task = ray.remote(process_object).options(
+                max_retries=max_retries, retry_exceptions=False
+            )
+            in_flight_cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
+            _drive(ray, task, pending, config, seed, url, in_flight_cap, lease, summary, progress)
+        finally:
+            if address is None and not os.environ.get("RAY_ADDRESS"):
+                ray.shutdown()
+    finally:
+        lease.release()
+        summary.seconds = time.perf_counter() - start
+    return summary
+
+
+def _start_ray(ray: Any, num_cpus: int | None, address: str | None) -> None:
+    options: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING}
+    target = address or os.environ.get("RAY_ADDRESS")
+    if target:
+        ray.init(address=target, **options)
+    else:
+        ray.init(num_cpus=num_cpus, include_dashboard=False, **options)
+
+
+def _drive(ray, task, pending, config, seed, url, cap, lease, summary, progress) -> None:
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(pending), unit="obj", disable=not progress, dynamic_ncols=True)
+    queue = list(pending)
+    running: dict[Any, str] = {}
+    renewed = time.monotonic()
+    while queue or running:
+        while queue and len(running) < cap:
+            source, oid = queue.pop(0)
+            running[task.remote(str(source), oid, config, seed, url)] = oid
+        ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
+        if time.monotonic() - renewed > lease.timeout / 4:
+            lease.renew()
+            renewed = time.monotonic()
+        for ref in ready:
+            oid = running.pop(ref)
+            try:
+                commit: ObjectCommit = ray.get(ref)
+            except Exception as err:  # the task raised, or its worker died past its retries
+                summary.errors.append((oid, f"{type(err).__name__}: {err}".splitlines()[0]))
+                log.warning("%s: task failed: %s", oid, err)
+            else:
+                _count(summary, commit)
+            bar.update(1)
+            bar.set_postfix(
+                ok=summary.ok,
+                failed=summary.failed + len(summary.errors),
+                views=summary.views,
+                rows=summary.label_rows,
+                refresh=False,
+            )
+    bar.close()
+
+
+def _count(summary: RunSummary, commit: ObjectCommit) -> None:
+    if commit.status == "ok":
+        summary.ok += 1
+        summary.views += commit.views
+        summary.label_rows += commit.label_rows
+        summary.positive_rows += commit.positive_rows
+    else:
+        summary.failed += 1
+        summary.failures.append((commit.object_id, commit.reason))

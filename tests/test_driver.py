@@ -1,0 +1,175 @@
+"""`datagen run` on a real local Ray: end to end, resume, refusals."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import CATALOGUE
+from datagen.cli import main
+from datagen.lease import Lease
+from storage.info import store_info
+from storage.reader import open_dataset
+from storage.store import open_store
+
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+
+
+@pytest.fixture(scope="module")
+def catalogue(tmp_path_factory) -> Path:
+    """Four default-catalogue objects, one of them the NaN-vertex mesh."""
+    folder = tmp_path_factory.mktemp("catalogue")
+    for name in ("000", "001", "003", "168"):
+        shutil.copytree(CATALOGUE / name, folder / name)
+    return folder
+
+
+def run_cli(*args: str) -> int:
+    return main(["run", "--num-cpus", "2", "--quiet", *args])
+
+
+def arrays(url) -> dict[str, np.ndarray]:
+    ds = open_dataset(url)
+    out = {}
+    for i in range(len(ds)):
+        sample = ds[i]
+        out[f"{i}/depth"] = sample.depth
+        out.update({f"{i}/{k}": v for k, v in sample.labels.items()})
+    return out
+
+
+def test_mini_run_end_to_end_then_validate(catalogue, tmp_path, capsys):
+    url = str(tmp_path / "mini.zarr")
+    assert run_cli("--catalogue", str(catalogue), "--output", url) == 0
+    out = capsys.readouterr().out
+    assert "rejected 168: non_finite_vertices" in out and f"store: {url}" in out
+    info = store_info(url)
+    assert info["objects_ok"] == 3 and info["objects_failed"] == 1
+    assert info["views"] == sum(c.views for c in open_dataset(url).objects) > 0
+    manifest = open_dataset(url).manifest
+    assert manifest.config.cameras.views_per_pose == 5
+    assert manifest.config.annotation.sampling.target_grasps == 50
+    assert main(["validate", url]) == 0
+    # the same run with one worker gives the same arrays: seeds follow the objects
+    other = str(tmp_path / "one.zarr")
+    assert (
+        main(
+            ["run", "--num-cpus", "1", "--quiet", "--catalogue", str(catalogue), "--output", other]
+        )
+        == 0
+    )
+    a, b = arrays(url), arrays(other)
+    assert a.keys() == b.keys()
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_resume_after_a_stopped_run(catalogue, tmp_path):
+    url = str(tmp_path / "resume.zarr")
+    command = [
+        sys.executable,
+        "-m",
+        "datagen.cli",
+        "run",
+        "--num-cpus",
+        "1",
+        "--quiet",
+        "--catalogue",
+        str(catalogue),
+        "--output",
+        url,
+    ]
+    driver = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    commits = Path(url) / "commits"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(commits.glob("*.json"))) < 1:
+        time.sleep(0.2)
+    os.killpg(driver.pid, signal.SIGINT)  # the user presses Ctrl-C
+    driver.wait(timeout=60)
+    _stop_ray_of(driver.pid)
+    done = len(list(commits.glob("*.json")))
+    assert 1 <= done < 4
+    # rerunning without --resume refuses; with it, only the rest is computed
+    assert run_cli("--catalogue", str(catalogue), "--output", url) == 2
+    assert run_cli("--catalogue", str(catalogue), "--output", url, "--resume") == 0
+    assert store_info(url)["objects_ok"] + store_info(url)["objects_failed"] == 4
+    reference = str(tmp_path / "reference.zarr")
+    assert run_cli("--catalogue", str(catalogue), "--output", reference) == 0
+    a, b = arrays(url), arrays(reference)
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_changed_config_is_refused_naming_the_reason(catalogue, tmp_path, capsys):
+    url = str(tmp_path / "c.zarr")
+    assert run_cli("--catalogue", str(catalogue / "000"), "--output", url) == 0
+    changed = tmp_path / "changed.yaml"
+    changed.write_text("cameras:\n  views_per_pose: 2\n")
+    code = run_cli(
+        "--catalogue", str(catalogue), "--output", url, "--resume", "--config", str(changed)
+    )
+    assert code == 2 and "config" in capsys.readouterr().err
+
+
+def test_a_second_run_on_the_same_output_refuses(catalogue, tmp_path, capsys):
+    url = str(tmp_path / "busy.zarr")
+    assert run_cli("--catalogue", str(catalogue / "000"), "--output", url) == 0
+    lease = Lease(open_store(url))
+    lease.acquire()  # a live run holds the store
+    try:
+        code = run_cli("--catalogue", str(catalogue), "--output", url, "--resume")
+        assert code == 2 and "another run" in capsys.readouterr().err
+    finally:
+        lease.release()
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("annotation:\n  sampling:\n    target_grasps: many\n", "target_grasps"),
+        ("sampling:\n  target_grasps: 3\n", "sampling"),
+        ("annotation:\n  sampling:\n    target_grasps: -3\n", "target_grasps"),
+        ("annotation:\n  sampling:\n    grasp_cout: 3\n", "grasp_cout"),
+        ("annotation:\n  mesh:\n    width_min: 0.2\n", "width_min"),
+    ],
+)
+def test_bad_configs_exit_before_ray_naming_the_field(tmp_path, capsys, text, field):
+    config = tmp_path / "bad.yaml"
+    config.write_text(text)
+    assert run_cli("--config", str(config), "--output", str(tmp_path / "x.zarr")) == 2
+    assert field in capsys.readouterr().err
+    assert not (tmp_path / "x.zarr").exists()
+
+
+def test_an_output_that_is_a_file_is_refused(tmp_path, capsys):
+    target = tmp_path / "file.zarr"
+    target.write_text("not a store")
+    assert run_cli("--output", str(target), "--max-objects", "1") == 2
+    assert "is a file" in capsys.readouterr().err
+
+
+def _stop_ray_of(pid: int) -> None:
+    """Stop Ray processes a killed driver may have left (by process id, nothing else)."""
+    out = subprocess.run(["ps", "-eo", "pid,ppid,args"], capture_output=True, text=True).stdout
+    for line in out.splitlines()[1:]:
+        child, parent, *args = line.split(None, 2)
+        if int(parent) == pid and "ray" in " ".join(args):
+            os.kill(int(child), signal.SIGKILL)
+
+
+def test_info_json_is_machine_readable(catalogue, tmp_path, capsys):
+    url = str(tmp_path / "i.zarr")
+    assert run_cli("--catalogue", str(catalogue / "168"), "--output", url) == 0
+    capsys.readouterr()
+    assert main(["info", url, "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["objects_failed"] == 1 and info["views"] == 0
