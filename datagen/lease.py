@@ -35,8 +35,8 @@ class Lease:
             age = time.time() - float(current.get("renewed", 0))
             raise LeaseHeld(
                 f"another run (pid {current.get('pid')} on {current.get('host')}) is writing this "
-                f"store; it renewed its lease {age:.0f} s ago. If it died, wait {self.timeout:.0f} s "
-                f"or delete {LEASE_KEY} in the store"
+                f"store; it renewed its lease {age:.0f} s ago. If it died, wait "
+                f"{self.timeout:.0f} s or delete {LEASE_KEY} in the store"
             )
         self.owner = self.owner or uuid.uuid4().hex
         self.renew()
