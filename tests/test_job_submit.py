@@ -1,0 +1,105 @@
+"""The cluster path: a Ray head on loopback with token auth, a job submitted with the job API."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from storage.info import store_info
+from storage.validate import validate_store
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def processes_under(marker: str) -> list[int]:
+    """Processes whose command line names ``marker``, and all their descendants."""
+    parents, matched = {}, set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="ignore")
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        parents[int(entry.name)] = ppid
+        if marker in cmdline and int(entry.name) != os.getpid():
+            matched.add(int(entry.name))
+    grown = True
+    while grown:
+        extra = {pid for pid, ppid in parents.items() if ppid in matched and pid not in matched}
+        matched |= extra
+        grown = bool(extra)
+    return sorted(matched)
+
+
+@pytest.fixture
+def ray_head():
+    env = os.environ | {"RAY_USAGE_STATS_ENABLED": "0"}
+    subprocess.run(
+        ["ray", "get-auth-token", "--generate"], env=env, check=True, capture_output=True
+    )
+    temp = tempfile.mkdtemp(prefix="rayt-", dir="/tmp")  # short: it holds unix sockets
+    gcs, dashboard = free_port(), free_port()
+    subprocess.run(
+        [
+            "ray",
+            "start",
+            "--head",
+            "--node-ip-address=127.0.0.1",
+            f"--port={gcs}",
+            "--include-dashboard=true",
+            "--dashboard-host=127.0.0.1",
+            f"--dashboard-port={dashboard}",
+            "--num-cpus=2",
+            "--disable-usage-stats",
+            f"--temp-dir={temp}",
+        ],
+        env=env,
+        check=True,
+        capture_output=True,
+        timeout=180,
+    )
+    try:
+        yield f"http://127.0.0.1:{dashboard}"
+    finally:
+        for pid in processes_under(temp):  # only the processes of this head
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def test_job_submission_writes_a_valid_store(ray_head, tmp_path):
+    from ray.job_submission import JobStatus, JobSubmissionClient
+
+    client = JobSubmissionClient(ray_head)
+    url = tmp_path / "job.zarr"
+    job = client.submit_job(
+        entrypoint=f"datagen run --preset mini --max-objects 2 --output {url} --address auto -q",
+        runtime_env={"working_dir": str(REPO), "excludes": [".venv", ".git", "*.zarr"]},
+    )
+    deadline = time.monotonic() + 300
+    status = client.get_job_status(job)
+    while status not in {JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.STOPPED}:
+        assert time.monotonic() < deadline, "the job did not finish in 5 minutes"
+        time.sleep(1.0)
+        status = client.get_job_status(job)
+    logs = client.get_job_logs(job)
+    assert status == JobStatus.SUCCEEDED, logs
+    assert "store:" in logs
+    assert store_info(url)["objects_ok"] == 2
+    assert validate_store(url) == []
