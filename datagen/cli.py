@@ -196,7 +196,8 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``datagen`` argument parser."""
     parser = argparse.ArgumentParser(prog="datagen", description="GP-net training data.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every stage")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -226,7 +227,11 @@ def main(argv: list[str] | None = None) -> int:
     info.add_argument("url")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(run=_info)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
     return args.run(args)
 
