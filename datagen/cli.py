@@ -143,6 +143,7 @@ def _run(args: argparse.Namespace) -> int:
             num_cpus=args.num_cpus,
             address=args.address,
             progress=not args.quiet,
+            verbose=args.verbose,
         )
     except (StoreError, LeaseHeld, ValueError, OSError) as err:
         print(f"datagen: {err}", file=sys.stderr)

@@ -60,6 +60,7 @@ def run(
     address: str | None = None,
     progress: bool = True,
     max_retries: int = 3,
+    verbose: bool = False,
 ) -> RunSummary:
     """Annotate, render and write every source not yet committed in the store at ``url``."""
     import ray
@@ -78,7 +79,7 @@ def run(
         summary.skipped = len(sources) - len(pending)
         if not pending:
             return summary
-        _start_ray(ray, num_cpus, address)
+        _start_ray(ray, num_cpus, address, verbose)
         try:
             task = ray.remote(process_object).options(
                 max_retries=max_retries, retry_exceptions=False
@@ -94,8 +95,11 @@ def run(
     return summary
 
 
-def _start_ray(ray: Any, num_cpus: int | None, address: str | None) -> None:
-    options: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING}
+def _start_ray(ray: Any, num_cpus: int | None, address: str | None, verbose: bool) -> None:
+    options: dict[str, Any] = {
+        "log_to_driver": verbose,
+        "logging_level": logging.INFO if verbose else logging.WARNING,
+    }
     target = address or os.environ.get("RAY_ADDRESS")
     if target:
         ray.init(address=target, **options)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,12 @@ from scipy.stats import norm
 from schemas import ForceClosureConfig
 
 CATALOGUE = Path(pybullet_data.getDataPath()) / "random_urdfs"
+
+# Ray in tests: no usage reports, and every node address on loopback. Ray turns 127.0.0.1 into
+# the machine's reachable address unless clusters are off, which pins a single node to
+# loopback (its ports then listen on 127.0.0.1 only). Token authentication stays on.
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
 def catalogue_urdf(index: int) -> Path:

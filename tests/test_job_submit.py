@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -74,19 +75,32 @@ def ray_head():
         timeout=180,
     )
     try:
-        yield f"http://127.0.0.1:{dashboard}"
+        yield f"http://127.0.0.1:{dashboard}", (temp, f":{gcs} ")
     finally:
-        for pid in processes_under(temp):  # only the processes of this head
+        # only the processes of this head: its session folder or its GCS port name them
+        for pid in sorted(set(processes_under(temp)) | set(processes_under(f":{gcs} "))):
             try:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
 
 
+def listening_addresses(pids: set[int]) -> set[str]:
+    """Addresses on which the processes ``pids`` accept TCP connections."""
+    out = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True).stdout
+    found = set()
+    for line in out.splitlines():
+        owners = {int(p) for p in re.findall(r"pid=(\d+)", line)}
+        if owners & pids:
+            found.add(line.split()[3].rsplit(":", 1)[0])
+    return found
+
+
 def test_job_submission_writes_a_valid_store(ray_head, tmp_path):
+    head_url, markers = ray_head
     from ray.job_submission import JobStatus, JobSubmissionClient
 
-    client = JobSubmissionClient(ray_head)
+    client = JobSubmissionClient(head_url)
     url = tmp_path / "job.zarr"
     job = client.submit_job(
         entrypoint=f"datagen run --preset mini --max-objects 2 --output {url} --address auto -q",
@@ -103,3 +117,7 @@ def test_job_submission_writes_a_valid_store(ray_head, tmp_path):
     assert "store:" in logs
     assert store_info(url)["objects_ok"] == 2
     assert validate_store(url) == []
+    # every port the cluster opened listens on loopback only
+    pids = {pid for marker in markers for pid in processes_under(marker)}
+    addresses = listening_addresses(pids)
+    assert addresses and addresses <= {"127.0.0.1", "[::ffff:127.0.0.1]", "[::1]"}, addresses
