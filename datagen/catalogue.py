@@ -16,16 +16,20 @@ def default_catalogue() -> Path:
 
 
 def resolve_catalogue(spec: str | None) -> list[Path]:
-    """Sorted mesh sources named by ``spec``: a file, a folder (searched recursively for
-    URDFs, else meshes) or a glob; ``None`` is the embedded default."""
+    """Sorted mesh sources named by ``spec``: a file, a folder (searched recursively: URDFs,
+    and meshes that are not a URDF's own) or a glob; ``None`` is the embedded default."""
     if spec is None:
         return sorted(default_catalogue().glob("*/*.urdf"))
     path = Path(spec)
     if path.is_file():
         return [path]
     if path.is_dir():
-        urdfs = sorted(path.rglob("*.urdf"))
-        return urdfs or sorted(p for p in path.rglob("*") if p.suffix.lower() in SUFFIXES)
+        entries = sorted(p for p in path.rglob("*") if p.suffix.lower() in SUFFIXES)
+        urdfs = {(p.parent, p.stem) for p in entries if p.suffix.lower() == ".urdf"}
+        # a mesh beside a URDF of the same name is that URDF's mesh, not an object of its own
+        return [
+            p for p in entries if p.suffix.lower() == ".urdf" or (p.parent, p.stem) not in urdfs
+        ]
     matches = sorted(Path(p) for p in glob.glob(spec, recursive=True))
     if not matches:
         raise FileNotFoundError(f"catalogue {spec!r} matches no file")

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import os
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -28,14 +30,53 @@ def process_object(
     """Everything for one object, ending in its commit; a mesh error is committed as a
     failure with its reason, any other error propagates (so that the task is retried)."""
     store = open_store(url, **(storage_options or {}))
+    fault = Fault.from_environment(object_id)
     try:
         record = annotate_object(source, config.annotation, seed, object_id=object_id)
     except MeshError as err:
         log.info("%s: rejected: %s", object_id, err)
         return write_failure(store, object_id, str(source), str(err.reason), err.message)
     log.info("%s: %d poses, %d grasps", object_id, len(record.stable_poses), len(record.grasps))
+    fault.at("annotated")
     views = render_views(record, config.cameras, config.render, seed, config.annotation.table.top_z)
     log.info("%s: %d views rendered", object_id, len(views))
-    commit = write_object(store, record, views)
+    fault.at("rendered")
+    written = 0
+
+    def on_array(name: str) -> None:
+        nonlocal written
+        written += 1
+        if written == 8:  # half-way through the object's arrays
+            fault.at("writing")
+
+    commit = write_object(store, record, views, on_array)
     log.info("%s: committed %d views, %d rows", object_id, commit.views, commit.label_rows)
     return commit
+
+
+class Fault:
+    """Opt-in fault injection for reliability tests: ``DATAGEN_FAULT=object:phase:marker``
+    makes the worker running ``object`` kill itself (SIGKILL) at ``phase`` ("annotated",
+    "rendered" or "writing"), once: it first creates the file ``marker``, and a retry that
+    finds it carries on."""
+
+    def __init__(self, phase: str | None, marker: Path | None) -> None:
+        self.phase, self.marker = phase, marker
+
+    @classmethod
+    def from_environment(cls, object_id: str) -> Fault:
+        spec = os.environ.get("DATAGEN_FAULT", "")
+        parts = spec.split(":", 2)
+        if len(parts) == 3 and parts[0] == object_id:
+            return cls(parts[1], Path(parts[2]))
+        return cls(None, None)
+
+    def at(self, phase: str) -> None:
+        if phase != self.phase or self.marker is None:
+            return
+        try:
+            self.marker.touch(exist_ok=False)
+        except FileExistsError:
+            return
+        log.warning("fault injection: killing this worker at %s", phase)
+        os.kill(os.getpid(), signal.SIGKILL)

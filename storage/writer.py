@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -79,8 +80,16 @@ def read_manifest(store: Store) -> RunManifest | None:
     return RunManifest.model_validate(attrs[ROOT_KEY]) if ROOT_KEY in attrs else None
 
 
-def write_object(store: Store, record: ObjectAnnotation, views: list[ViewRecord]) -> ObjectCommit:
-    """Replace the object's output with ``record`` and its ``views``, then commit."""
+def write_object(
+    store: Store,
+    record: ObjectAnnotation,
+    views: list[ViewRecord],
+    on_array: Callable[[str], None] | None = None,
+) -> ObjectCommit:
+    """Replace the object's output with ``record`` and its ``views``, then commit.
+
+    ``on_array`` is called with each array's name once it is written (progress, fault tests).
+    """
     oid = record.object_id
     if any(v.object_id != oid for v in views):
         raise ValueError(f"views of another object given with {oid}")
@@ -100,6 +109,8 @@ def write_object(store: Store, record: ObjectAnnotation, views: list[ViewRecord]
             fill_value=0,
         )[...] = array
         digests[name] = digest(array)
+        if on_array is not None:
+            on_array(name)
     offsets = arrays["labels/offsets"][0]
     positive = arrays["labels/floats"][0][:, FLOAT_COLUMNS.index("q")] > 0.5
     commit = ObjectCommit(

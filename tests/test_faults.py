@@ -1,0 +1,232 @@
+"""Faults injected for real on a local Ray: killed workers and drivers, bad inputs."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import CATALOGUE
+from datagen.cli import main
+from storage.info import store_info
+from storage.reader import open_dataset
+from storage.validate import validate_store
+
+
+def run_cli(*args: str) -> int:
+    return main(["run", "--num-cpus", "2", "--quiet", *args])
+
+
+def same_store(a: str, b: str) -> None:
+    """The two stores hold the same objects and, array by array, the same views."""
+    x, y = open_dataset(a), open_dataset(b)
+    assert [(c.object_id, c.status, c.views) for c in x.commits] == [
+        (c.object_id, c.status, c.views) for c in y.commits
+    ]
+    assert [c.arrays for c in x.objects] == [c.arrays for c in y.objects]  # SHA-256 per array
+    for i in range(len(x)):
+        p, q = x[i], y[i]
+        np.testing.assert_array_equal(p.depth, q.depth)
+        for name in p.labels:
+            np.testing.assert_array_equal(p.labels[name], q.labels[name])
+
+
+@pytest.fixture(scope="module")
+def catalogue(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("catalogue")
+    for name in ("000", "001", "003", "168"):
+        shutil.copytree(CATALOGUE / name, folder / name)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def undisturbed(catalogue, tmp_path_factory) -> str:
+    url = str(tmp_path_factory.mktemp("reference") / "reference.zarr")
+    assert run_cli("--catalogue", str(catalogue), "--output", url) == 0
+    return url
+
+
+@pytest.mark.parametrize("phase", ["annotated", "writing"])
+def test_a_worker_killed_mid_task_is_retried_and_loses_nothing(
+    catalogue, undisturbed, tmp_path, monkeypatch, phase
+):
+    marker = tmp_path / "died"
+    monkeypatch.setenv("DATAGEN_FAULT", f"001:{phase}:{marker}")
+    url = str(tmp_path / "faulty.zarr")
+    assert run_cli("--catalogue", str(catalogue), "--output", url) == 0
+    assert marker.exists()  # the worker did die once
+    assert validate_store(url) == []
+    same_store(url, undisturbed)
+
+
+def _descendants(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-eo", "pid,ppid"], capture_output=True, text=True).stdout
+    children: dict[int, list[int]] = {}
+    for line in out.splitlines()[1:]:
+        child, parent = (int(x) for x in line.split())
+        children.setdefault(parent, []).append(child)
+    found, stack = [], [pid]
+    while stack:
+        for child in children.get(stack.pop(), []):
+            found.append(child)
+            stack.append(child)
+    return found
+
+
+def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, tmp_path):
+    url = str(tmp_path / "killed.zarr")
+    command = [
+        sys.executable,
+        "-m",
+        "datagen.cli",
+        "run",
+        "--num-cpus",
+        "1",
+        "--quiet",
+        "--catalogue",
+        str(catalogue),
+        "--output",
+        url,
+    ]
+    driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    commits = Path(url) / "commits"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(commits.glob("*.json"))) < 2:
+        time.sleep(0.1)
+    tree = _descendants(driver.pid)
+    os.kill(driver.pid, signal.SIGKILL)
+    driver.wait(timeout=30)
+    for pid in tree:  # its Ray processes, by process id
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    committed = len(list(commits.glob("*.json")))
+    assert 2 <= committed < 4
+    from datagen.catalogue import object_ids, resolve_catalogue
+    from datagen.driver import run
+    from datagen.presets import build_config
+
+    sources = resolve_catalogue(str(catalogue))
+    summary = run(
+        sources,
+        object_ids(sources),
+        build_config("mini", None),
+        0,
+        url,
+        resume=True,
+        num_cpus=2,
+        progress=False,
+    )
+    assert summary.skipped == committed  # committed objects were not computed again
+    assert summary.ok + summary.failed == 4 - committed
+    assert validate_store(url) == []
+    same_store(url, undisturbed)
+
+
+def test_same_seed_same_store_other_seed_other_store(catalogue, undisturbed, tmp_path):
+    other = str(tmp_path / "seed1.zarr")
+    assert run_cli("--catalogue", str(catalogue / "001"), "--output", other, "--seed", "1") == 0
+    a, b = open_dataset(undisturbed), open_dataset(other)
+    k = [c.object_id for c in a.objects].index("001")
+    assert a.objects[k].checksum == b.objects[0].checksum
+    assert a.objects[k].arrays["grasps/contacts"] != b.objects[0].arrays["grasps/contacts"]
+
+
+def bad_catalogue(folder: Path) -> dict[str, str]:
+    """Broken inputs next to a good one; returns object id -> expected reason."""
+    folder.mkdir()
+    shutil.copytree(CATALOGUE / "168", folder / "nan")
+    shutil.copytree(CATALOGUE / "000", folder / "good")
+    (folder / "empty.obj").write_bytes(b"")
+    whole = trimesh.exchange.obj.export_obj(trimesh.creation.icosphere(3))
+    (folder / "truncated.obj").write_text(whole[: int(len(whole) * 0.7)])  # cut mid-faces
+    (folder / "noise.obj").write_bytes(np.random.default_rng(0).bytes(4096))
+    (folder / "triangle.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    sphere = trimesh.creation.icosphere(2)
+    bowl = trimesh.Trimesh(sphere.vertices, sphere.faces[sphere.triangles_center[:, 2] < 0.3])
+    bowl.export(folder / "bowl.stl")
+    trimesh.creation.box((1e-5, 1.2e-5, 1.4e-5)).export(folder / "micro.stl")
+    trimesh.creation.box((10.0, 12.0, 14.0)).export(folder / "huge.stl")
+    _write_big_stl(folder / "big.stl", 2_000_000)
+    (folder / "points.xyz").write_text("0 0 0\n")
+    (folder / "gone.obj").symlink_to(folder / "nowhere.obj")
+    (folder / "folder.obj").mkdir()  # unreadable as a file
+    (folder / "lost.urdf").write_text(
+        '<robot name="l"><link name="l"><visual><geometry><mesh filename="lost.obj"/>'
+        "</geometry></visual></link></robot>"
+    )
+    return {
+        "168": "non_finite_vertices",
+        "empty": "no_faces",
+        "truncated": "not_watertight",
+        "noise": "no_faces",
+        "triangle": "non_positive_volume",
+        "bowl": "not_watertight",
+        "micro": "scale_out_of_range",
+        "big": "too_many_faces",
+        "gone": "missing_file",
+        "folder": "unreadable",
+        "lost": "missing_file",
+    }
+
+
+def _write_big_stl(path: Path, faces: int) -> None:
+    """A binary STL of ``faces`` small triangles (a 2 M-face mesh without 2 M Python calls)."""
+    rng = np.random.default_rng(1)
+    record = np.zeros(faces, dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    record["v"] = rng.uniform(0, 1, (faces, 3, 3)).astype(np.float32)
+    with path.open("wb") as f:
+        f.write(b"\0" * 80 + struct.pack("<I", faces))
+        f.write(record.tobytes())
+
+
+def test_bad_inputs_are_recorded_with_their_reason_and_the_rest_succeeds(tmp_path):
+    folder = tmp_path / "bad"
+    expected = bad_catalogue(folder)
+    url = str(tmp_path / "bad.zarr")
+    main(
+        [
+            "run",
+            "--num-cpus",
+            "2",
+            "--quiet",
+            "--catalogue",
+            str(folder),
+            "--output",
+            url,
+            "--max-objects",
+            "100",
+        ]
+    )
+    info = store_info(url)
+    reasons = {f["object"]: f["reason"] for f in info["failures"]}
+    assert reasons == expected
+    ok = {c.object_id for c in open_dataset(url).objects}
+    assert ok == {"000", "huge"}  # the 10 m box is rescaled like any other
+    assert validate_store(url) == []
+    ds = open_dataset(url)
+    record = ds.object_group("huge").attrs["record"]
+    assert record["scale"] == pytest.approx(record["width"] / 10.0)
+    # a folder lists only mesh and URDF files; a file named on its own is tried and recorded
+    assert run_cli("--catalogue", str(folder / "points.xyz"), "--output", url, "--resume") == 0
+    reasons = {f["object"]: f["reason"] for f in store_info(url)["failures"]}
+    assert reasons["points"] == "unsupported_format"
+
+
+def test_unusable_outputs_are_refused_before_anything_runs(tmp_path, capsys):
+    inside_a_file = tmp_path / "plain.txt"
+    inside_a_file.write_text("x")
+    assert run_cli("--output", str(inside_a_file / "run.zarr"), "--max-objects", "1") == 2
+    assert run_cli("--output", "/proc/datagen-run.zarr", "--max-objects", "1") == 2
+    err = capsys.readouterr().err
+    assert err.count("datagen:") == 2
