@@ -60,9 +60,13 @@ def run(
     address: str | None = None,
     progress: bool = True,
     max_retries: int = 3,
+    max_calls: int = 25,
     verbose: bool = False,
 ) -> RunSummary:
-    """Annotate, render and write every source not yet committed in the store at ``url``."""
+    """Annotate, render and write every source not yet committed in the store at ``url``.
+
+    A task whose worker dies is retried ``max_retries`` times; worker processes are replaced
+    after ``max_calls`` objects."""
     import ray
 
     from datagen.lease import Lease
@@ -81,8 +85,10 @@ def run(
             return summary
         _start_ray(ray, num_cpus, address, verbose)
         try:
-            task = ray.remote(process_object).options(
-                max_retries=max_retries, retry_exceptions=False
+            # a fresh worker process every ``max_calls`` objects bounds what pybullet, trimesh
+            # and embree may keep between objects
+            task = ray.remote(max_retries=max_retries, retry_exceptions=False, max_calls=max_calls)(
+                process_object
             )
             in_flight_cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
             _drive(ray, task, pending, config, seed, url, in_flight_cap, lease, summary, progress)
