@@ -230,3 +230,28 @@ def test_unusable_outputs_are_refused_before_anything_runs(tmp_path, capsys):
     assert run_cli("--output", "/proc/datagen-run.zarr", "--max-objects", "1") == 2
     err = capsys.readouterr().err
     assert err.count("datagen:") == 2
+
+
+def test_a_task_that_dies_while_writing_leaves_nothing_visible(catalogue, tmp_path, monkeypatch):
+    from datagen.catalogue import object_ids, resolve_catalogue
+    from datagen.driver import run
+    from datagen.presets import build_config
+
+    marker = tmp_path / "died"
+    monkeypatch.setenv("DATAGEN_FAULT", f"001:writing:{marker}")
+    url = str(tmp_path / "partial.zarr")
+    sources = resolve_catalogue(str(catalogue / "001"))
+    summary = run(
+        sources,
+        object_ids(sources),
+        build_config("mini", None),
+        0,
+        url,
+        num_cpus=1,
+        progress=False,
+        max_retries=0,
+    )
+    assert marker.exists() and [oid for oid, _ in summary.errors] == ["001"]
+    assert (Path(url) / "objects" / "001").is_dir()  # half of its arrays are on disk...
+    assert len(open_dataset(url)) == 0  # ...but no reader sees them
+    assert store_info(url)["objects_ok"] == 0 and validate_store(url) == []
