@@ -228,10 +228,19 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("url")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(run=_info)
+    bench = commands.add_parser(
+        "bench", help="measure the service (see datagen/bench.py)", add_help=False
+    )
+    bench.set_defaults(run=None)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["bench"]:
+        from datagen.bench import main as bench
+
+        return bench(argv[1:])
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
     return args.run(args)

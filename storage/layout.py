@@ -49,8 +49,9 @@ _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
 
 def compressors() -> list:
-    """Blosc zstd with byte shuffle, then a CRC32C so that a flipped byte fails loudly."""
-    return [BloscCodec(cname="zstd", clevel=5, shuffle="shuffle"), Crc32cCodec()]
+    """Blosc zstd (level 1: fast, and far under the size budget) with byte shuffle, then a CRC32C
+    so that a flipped byte fails loudly."""
+    return [BloscCodec(cname="zstd", clevel=1, shuffle="shuffle"), Crc32cCodec()]
 
 
 def check_object_id(object_id: str) -> str:

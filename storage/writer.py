@@ -143,9 +143,8 @@ def write_failure(
 
 def digest(array: np.ndarray) -> ArrayDigest:
     data = np.ascontiguousarray(array)
-    return ArrayDigest(
-        shape=data.shape, dtype=str(data.dtype), sha256=hashlib.sha256(data.tobytes()).hexdigest()
-    )
+    sha = hashlib.sha256(memoryview(data).cast("B") if data.size else b"").hexdigest()
+    return ArrayDigest(shape=data.shape, dtype=str(data.dtype), sha256=sha)
 
 
 def encode_depth(depth: np.ndarray) -> np.ndarray:

@@ -1,0 +1,359 @@
+"""``datagen bench`` (also ``benchmarks/run.py``): the whole service measured on this machine,
+every figure beside its baseline from the same run.
+
+    datagen bench [--quick] [--objects N] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from datagen.catalogue import default_catalogue
+from render.cameras import sample_camera
+from render.depth import RayCastRenderer
+from render.labels import project_labels
+from render.scene import Scene
+from render.tinyrenderer import TinyRenderer
+from render.views import view_rng
+from schemas import MeshError
+from schemas.config import RunConfig
+from schemas.views import ViewRecord
+from storage.info import store_info
+from storage.reader import open_dataset
+from storage.targets import dense_targets
+from storage.writer import create_store, write_object
+from workers.antipodal import sample_grasps
+from workers.force_closure import draw_perturbations, robust_epsilon
+from workers.hinge import free_regions, hinge_frames, object_collisions, table_collisions
+from workers.mesh_io import load_source
+from workers.prepare import prepare_mesh
+from workers.seeding import object_rng
+from workers.stable_poses import stable_poses
+
+PAPER_OBJECTS, PAPER_VIEWS = 1_400, 260_340
+PHASES = (
+    "prepare",
+    "stable_poses",
+    "sampling_epsilon",
+    "collision_hinge",
+    "render",
+    "label_projection",
+    "validate_write",
+)
+
+
+def pipeline(
+    path: Path, config: RunConfig, seed: int, store: Any, renderer: Any
+) -> tuple[dict, int]:
+    """One object through every stage, timed; returns (seconds per phase, views)."""
+    from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
+
+    a = config.annotation
+    t: dict[str, float] = dict.fromkeys(PHASES, 0.0)
+    clock = time.perf_counter()
+    raw = load_source(path, path.parent.name)
+    prepared = prepare_mesh(raw, a.mesh, object_rng(seed, raw.checksum, "prepare"))
+    mesh = prepared.mesh
+    t["prepare"], clock = time.perf_counter() - clock, time.perf_counter()
+    poses, probabilities = stable_poses(mesh, a.stable_poses, a.table.top_z)
+    t["stable_poses"], clock = time.perf_counter() - clock, time.perf_counter()
+    grasps = sample_grasps(
+        mesh, a.sampling, a.force_closure, object_rng(seed, raw.checksum, "grasps")
+    )
+    t["sampling_epsilon"], clock = time.perf_counter() - clock, time.perf_counter()
+    span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
+    widths = np.linalg.norm(span, axis=-1)
+    axes = span / widths[:, None]
+    frames = hinge_frames(grasps.contacts.mean(axis=1), axes, a.gripper.num_hinge_steps)
+    free = ~(
+        object_collisions(mesh, frames, a.gripper)[None]
+        | table_collisions(frames, poses, a.gripper, a.table.top_z)
+    )
+    medians, counts, full = free_regions(free, a.gripper.hinge_step_deg)
+    t["collision_hinge"], clock = time.perf_counter() - clock, time.perf_counter()
+    cf = free.any(axis=-1)
+    record = ObjectAnnotation(
+        object_id=path.parent.name,
+        source=raw.source,
+        checksum=raw.checksum,
+        seed=seed,
+        config_digest=a.digest(),
+        scale=prepared.scale,
+        source_scale=raw.source_scale,
+        center_of_mass=prepared.center_of_mass,
+        volume=float(mesh.volume),
+        width=prepared.width,
+        source_pieces=prepared.source_pieces,
+        quality_threshold=a.force_closure.quality_threshold,
+        vertices=mesh.vertices,
+        faces=mesh.faces,
+        stable_poses=StablePoseTable(transforms=poses, probabilities=probabilities),
+        grasps=GraspTable(
+            contacts=grasps.contacts,
+            normals=grasps.normals,
+            axes=axes,
+            widths=widths,
+            epsilon=grasps.epsilon,
+        ),
+        hinge=HingeTable(
+            free=free,
+            region_medians_deg=medians,
+            region_counts=counts,
+            full_circle=full,
+            collision_free=cf,
+            positive=cf & (grasps.epsilon >= a.force_closure.quality_threshold)[None],
+            step_deg=a.gripper.hinge_step_deg,
+        ),
+    )
+    views = []
+    for p, T in enumerate(poses):
+        scene = Scene(mesh, T, a.table.top_z, config.render.table_size)
+        for v in range(config.cameras.views_per_pose):
+            camera = sample_camera(
+                config.cameras, view_rng(seed, raw.checksum, p, v), T[:2, 3], a.table.top_z
+            )
+            clock = time.perf_counter()
+            depth, mask = renderer.render(scene, camera)
+            t["render"] += time.perf_counter() - clock
+            clock = time.perf_counter()
+            labels = project_labels(record, p, camera, depth, mask, config.render)
+            t["label_projection"] += time.perf_counter() - clock
+            clock = time.perf_counter()
+            views.append(
+                ViewRecord(
+                    object_id=record.object_id,
+                    pose_index=p,
+                    view_index=v,
+                    depth=depth,
+                    mask=mask,
+                    intrinsics=camera.intrinsics,
+                    T_world_camera=camera.T_world_camera,
+                    labels=labels,
+                )
+            )
+            t["validate_write"] += time.perf_counter() - clock
+    clock = time.perf_counter()
+    write_object(store, record, views)
+    t["validate_write"] += time.perf_counter() - clock
+    return t, len(views)
+
+
+def end_to_end(paths: list[Path], config: RunConfig, renderer: Any, folder: Path, name: str):
+    store = create_store(folder / f"{name}.zarr", config, 0)
+    totals, views = dict.fromkeys(PHASES, 0.0), 0
+    cpu = time.process_time()
+    for path in paths:
+        phase, n = pipeline(path, config, 0, store, renderer)
+        views += n
+        for k in PHASES:
+            totals[k] += phase[k]
+    cpu = time.process_time() - cpu
+    return views, cpu, totals, folder / f"{name}.zarr"
+
+
+def epsilon_speedup(path: Path, config: RunConfig) -> tuple[float, float, float]:
+    """Seconds for ε of the same grasps: one batch, and one call per grasp (baseline)."""
+    a = config.annotation
+    raw = load_source(path, "bench")
+    mesh = prepare_mesh(raw, a.mesh, np.random.default_rng(0)).mesh
+    grasps = sample_grasps(mesh, a.sampling, a.force_closure, np.random.default_rng(0))
+    centres, span = grasps.contacts.mean(axis=1), grasps.contacts[:, 1] - grasps.contacts[:, 0]
+    axes = span / np.linalg.norm(span, axis=-1, keepdims=True)
+    draws = draw_perturbations(a.force_closure, len(axes), np.random.default_rng(1))
+    group = np.arange(len(axes))
+    w, d = a.sampling.search_width, a.sampling.min_contact_distance
+    start = time.perf_counter()
+    batch = robust_epsilon(mesh, centres, axes, draws, group, w, d)
+    batched = time.perf_counter() - start
+    start = time.perf_counter()
+    loop = [
+        robust_epsilon(mesh, centres[i : i + 1], axes[i : i + 1], draws, group[i : i + 1], w, d)[0]
+        for i in range(len(axes))
+    ]
+    looped = time.perf_counter() - start
+    assert np.allclose(batch, loop), "the batch and the loop must agree"
+    return batched, looped, looped / batched
+
+
+def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, float, float]:
+    """Wall seconds of the same objects on 1 and 2 Ray workers (Ray start-up excluded), and the
+    largest worker RSS seen (MB)."""
+    import ray
+
+    from datagen.task import process_object
+
+    peak = 0.0
+    stop = threading.Event()
+
+    def sample() -> None:
+        nonlocal peak
+        while not stop.is_set():
+            out = subprocess.run(["ps", "-eo", "rss,args"], capture_output=True, text=True).stdout
+            for line in out.splitlines()[1:]:
+                rss, _, args = line.strip().partition(" ")
+                if args.startswith("ray::"):
+                    peak = max(peak, int(rss) / 1024)
+            time.sleep(0.2)
+
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    seconds = []
+    try:
+        for cpus in (1, 2):
+            url = str(folder / f"scale{cpus}.zarr")
+            create_store(url, config, 0)
+            ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False)
+            try:
+                task = ray.remote(process_object)
+                # start every worker before the clock: one warm-up object per CPU at once
+                ray.get(
+                    [task.remote(str(paths[0]), f"warmup{i}", config, 0, url) for i in range(cpus)]
+                )
+                start = time.perf_counter()
+                ray.get([task.remote(str(p), p.parent.name, config, 0, url) for p in paths])
+                seconds.append(time.perf_counter() - start)
+            finally:
+                ray.shutdown()
+    finally:
+        stop.set()
+        sampler.join()
+    return seconds[0], seconds[1], peak
+
+
+def loader_rate(url: Path, reads: int) -> float:
+    ds = open_dataset(url)
+    order = np.random.default_rng(0).integers(0, len(ds), reads)
+    start = time.perf_counter()
+    for i in order:
+        dense_targets(ds[int(i)])
+    return reads / (time.perf_counter() - start)
+
+
+def usable(count: int, skip: int = 0) -> list[Path]:
+    """The first ``count`` default-catalogue objects whose mesh prepares."""
+    from schemas import MeshConfig
+
+    out = []
+    for path in sorted(default_catalogue().glob("*/*.urdf"))[skip:]:
+        try:
+            prepare_mesh(load_source(path, "x"), MeshConfig(), np.random.default_rng(0))
+        except MeshError:
+            continue
+        out.append(path)
+        if len(out) == count:
+            break
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="datagen bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="a smaller run (about 2 minutes)")
+    parser.add_argument("--objects", type=int, help="objects end to end (default 10; quick 3)")
+    parser.add_argument("--json", type=Path, help="write the figures to this file")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    n = args.objects or (3 if args.quick else 10)
+    paper = RunConfig()
+    if args.quick:  # fewer poses per object, the paper's numbers otherwise
+        paper = RunConfig.model_validate({"annotation": {"stable_poses": {"max_poses": 4}}})
+    mini = RunConfig.model_validate(
+        {
+            "annotation": {"stable_poses": {"max_poses": 2}, "sampling": {"target_grasps": 50}},
+            "cameras": {"views_per_pose": 5},
+        }
+    )
+    paths = usable(n)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        t0, driver_rss = time.perf_counter(), 0.0
+        one, two, worker_rss = scaling(usable(6 if args.quick else 12, skip=n), mini, folder)
+        driver_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        views, cpu, phases, url = end_to_end(paths, paper, RayCastRenderer(), folder, "fast")
+        with TinyRenderer(paper.render.near, paper.render.far) as tiny:
+            tiny_paths = paths[: max(1, n // 3)]
+            tiny_views, tiny_cpu, _, _ = end_to_end(tiny_paths, paper, tiny, folder, "tiny")
+        batched, looped, eps_speedup = epsilon_speedup(paths[0], paper)
+        info = store_info(url)
+        loader = loader_rate(url, 200 if args.quick else 500)
+        worker_rss = max(worker_rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+        elapsed = time.perf_counter() - t0
+    rate, tiny_rate = views / cpu, tiny_views / tiny_cpu
+    total = sum(phases.values())
+    figures = {
+        "views_per_core_second": rate,
+        "views_per_core_second_tinyrenderer": tiny_rate,
+        "speedup_vs_tinyrenderer": rate / tiny_rate,
+        "epsilon_batch_speedup": eps_speedup,
+        "scaling_efficiency": (one / two) / 2,
+        "worker_peak_rss_mb": worker_rss,
+        "driver_peak_rss_mb": driver_rss,
+        "bytes_per_view": info["bytes_per_view"],
+        "loader_views_per_second": loader,
+        "paper_scale_cpu_hours": PAPER_VIEWS / rate / 3600,
+        "phases": {
+            k: {
+                "seconds": v,
+                "share": v / total,
+                "ms_per_view": 1e3 * v / views,
+                "seconds_per_object": v / len(paths),
+            }
+            for k, v in phases.items()
+        },
+        "objects": len(paths),
+        "views": views,
+        "quick": args.quick,
+        "seconds": elapsed,
+    }
+    _print(figures, batched, looped, one, two, len(paths), len(tiny_paths))
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=1))
+    return 0
+
+
+def _print(f: dict, batched: float, looped: float, one: float, two: float, n: int, nt: int) -> None:
+    rows = [
+        ("labelled views per core-second", f"{f['views_per_core_second']:.1f}", ">= 25"),
+        ("  same with TinyRenderer", f"{f['views_per_core_second_tinyrenderer']:.1f}", "baseline"),
+        ("  speed-up vs TinyRenderer", f"{f['speedup_vs_tinyrenderer']:.2f}x", ">= 3x"),
+        (
+            "epsilon: batch vs per-grasp loop",
+            f"{f['epsilon_batch_speedup']:.1f}x",
+            f"{batched * 1e3:.0f} vs {looped * 1e3:.0f} ms",
+        ),
+        (
+            "scaling 1 -> 2 workers",
+            f"{f['scaling_efficiency']:.2f}",
+            f">= 0.85 ({one:.1f} s vs {two:.1f} s)",
+        ),
+        ("worker peak RSS", f"{f['worker_peak_rss_mb']:.0f} MB", "<= 1500 MB"),
+        ("driver peak RSS", f"{f['driver_peak_rss_mb']:.0f} MB", ""),
+        ("bytes per view", f"{f['bytes_per_view'] / 1e3:.1f} kB", "<= 250 kB"),
+        ("loader, dense targets", f"{f['loader_views_per_second']:.0f} views/s", ">= 300"),
+        ("paper scale (260,340 views)", f"{f['paper_scale_cpu_hours']:.2f} CPU-hours", "< 3"),
+    ]
+    print(
+        f"{n} objects, {f['views']} views end to end (TinyRenderer on {nt}); "
+        f"{f['seconds']:.0f} s in all"
+    )
+    for name, value, target in rows:
+        print(f"{name:<36}{value:>20}   {target}")
+    print(f"\n{'phase':<20}{'share':>8}{'ms/view':>10}{'s/object':>10}")
+    for name, p in f["phases"].items():
+        print(
+            f"{name:<20}{p['share']:>8.1%}{p['ms_per_view']:>10.2f}{p['seconds_per_object']:>10.3f}"
+        )
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
