@@ -45,6 +45,8 @@ def object_ids(paths: list[Path]) -> list[str]:
         text = "-".join(parts)
         return re.sub(r"[^A-Za-z0-9._-]", "_", text).lstrip("._-")[:128] or "object"
 
+    if len(set(paths)) < len(paths):
+        raise ValueError("the catalogue lists a source more than once")
     depth = {p: 0 for p in paths}
     while True:
         ids = {p: safe((*p.parent.parts[len(p.parent.parts) - depth[p] :], p.stem)) for p in paths}
@@ -60,5 +62,13 @@ def object_ids(paths: list[Path]) -> list[str]:
                 if depth[p] < len(p.parent.parts):
                     depth[p] += 1
                     grown = True
-        if not grown:  # the same path twice
-            raise ValueError(f"catalogue lists {clashes[0][0]} more than once")
+        if not grown:  # names that clean up alike, or the same path twice: add a path hash
+            import hashlib
+
+            for group in clashes:
+                if len(set(group)) < len(group):
+                    raise ValueError(f"catalogue lists {group[0]} more than once")
+                for p in group:
+                    tag = hashlib.sha256(str(p).encode()).hexdigest()[:8]
+                    ids[p] = f"{ids[p][:119]}-{tag}"
+            return [ids[p] for p in paths]

@@ -129,10 +129,16 @@ def _run(args: argparse.Namespace) -> int:
     except FileNotFoundError as err:
         print(f"datagen: {err}", file=sys.stderr)
         return 2
+    for name in ("max_objects", "num_cpus"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            print(f"datagen: --{name.replace('_', '-')} must be >= 1, got {value}", file=sys.stderr)
+            return 2
     limit = args.max_objects if args.max_objects is not None else PRESET_MAX_OBJECTS[args.preset]
-    sources = sources[:limit] if limit is not None else sources
     try:
-        ids = object_ids(sources)
+        ids = object_ids(sources)  # from the whole catalogue: an id never depends on the cut
+        if limit is not None:
+            sources, ids = sources[:limit], ids[:limit]
         summary = run(
             sources,
             ids,
@@ -179,10 +185,23 @@ def _validate(args: argparse.Namespace) -> int:
     return 1 if problems else 0
 
 
+def _is_store(url: str) -> bool:
+    from storage.store import open_store
+    from storage.writer import read_manifest
+
+    try:
+        return read_manifest(open_store(url, read_only=True)) is not None
+    except (FileNotFoundError, ValueError):
+        return False
+
+
 def _info(args: argparse.Namespace) -> int:
     from storage.info import store_info
 
     info = store_info(args.url)
+    if not info["objects_ok"] and not info["objects_failed"] and not _is_store(args.url):
+        print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(info, indent=1))
         return 0

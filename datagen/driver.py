@@ -35,17 +35,17 @@ class RunSummary:
     errors: list[tuple[str, str]] = field(default_factory=list)
 
 
-def prepare_store(url: str, config: RunConfig, seed: int, resume: bool) -> Any:
-    """Create the run's store, or reopen it for ``resume``; refuse another run's store, a
-    store that exists without ``resume``, and an output that is not a store."""
+def check_output(url: str, resume: bool) -> None:
+    """Refuse an output that is a file, or that holds a run while ``resume`` is not set
+    (reads only: nothing is written before the lease is held)."""
     path = Path(url) if "://" not in url else None
     if path is not None and path.exists() and not path.is_dir():
         raise StoreError(f"{url} exists and is a file, not a store")
-    store = open_store(url)
-    existing = read_manifest(store) if path is None or path.exists() else None
+    if path is not None and not path.exists():
+        return
+    existing = read_manifest(open_store(url))
     if existing is not None and not resume:
         raise StoreError(f"{url} already holds a run; pass --resume to finish it")
-    return create_store(url, config, seed)
 
 
 def run(
@@ -73,11 +73,12 @@ def run(
     from datagen.task import process_object
 
     start = time.perf_counter()
-    store = prepare_store(url, config, seed, resume)
-    lease = Lease(store)
-    lease.acquire()
+    check_output(url, resume)
+    lease = Lease(open_store(url))
+    lease.acquire(keep_alive=True)  # before anything is written to the store
     summary = RunSummary(url=url)
     try:
+        store = create_store(url, config, seed)
         done = {c.object_id for c in read_commits(store)}
         pending = [(s, i) for s, i in zip(sources, ids, strict=True) if i not in done]
         summary.skipped = len(sources) - len(pending)
@@ -91,7 +92,7 @@ def run(
                 process_object
             )
             in_flight_cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-            _drive(ray, task, pending, config, seed, url, in_flight_cap, lease, summary, progress)
+            _drive(ray, task, pending, config, seed, url, in_flight_cap, summary, progress)
         finally:
             if address is None and not os.environ.get("RAY_ADDRESS"):
                 ray.shutdown()
@@ -113,21 +114,17 @@ def _start_ray(ray: Any, num_cpus: int | None, address: str | None, verbose: boo
         ray.init(num_cpus=num_cpus, include_dashboard=False, **options)
 
 
-def _drive(ray, task, pending, config, seed, url, cap, lease, summary, progress) -> None:
+def _drive(ray, task, pending, config, seed, url, cap, summary, progress) -> None:
     from tqdm import tqdm
 
     bar = tqdm(total=len(pending), unit="obj", disable=not progress, dynamic_ncols=True)
     queue = list(pending)
     running: dict[Any, str] = {}
-    renewed = time.monotonic()
     while queue or running:
         while queue and len(running) < cap:
             source, oid = queue.pop(0)
             running[task.remote(str(source), oid, config, seed, url)] = oid
         ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
-        if time.monotonic() - renewed > lease.timeout / 4:
-            lease.renew()
-            renewed = time.monotonic()
         for ref in ready:
             oid = running.pop(ref)
             try:

@@ -5,11 +5,14 @@ from __future__ import annotations
 import json
 import os
 import socket
+import threading
 import time
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from zarr.abc.store import Store
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
 
 from storage.store import delete_key, get_bytes, set_bytes
 
@@ -28,8 +31,12 @@ class Lease:
     store: Store
     timeout: float = 60.0
     owner: str = ""
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _thread: threading.Thread | None = None
 
-    def acquire(self) -> None:
+    def acquire(self, keep_alive: bool = False) -> None:
+        """Take the lease (or refuse, saying whose it is); with ``keep_alive`` a background
+        thread renews it every ``timeout / 4`` s until :meth:`release`."""
         current = self._read()
         if current and current.get("owner") != self.owner and not self._stale(current):
             age = time.time() - float(current.get("renewed", 0))
@@ -39,18 +46,43 @@ class Lease:
                 f"{self.timeout:.0f} s or delete {LEASE_KEY} in the store"
             )
         self.owner = self.owner or uuid.uuid4().hex
-        self.renew()
+        if current is None:  # exclusive where the store can: two drivers never both win
+            data = default_buffer_prototype().buffer.from_bytes(self._record())
+            sync(self.store.set_if_not_exists(LEASE_KEY, data))
+        else:
+            set_bytes(self.store, LEASE_KEY, self._record())
+        if (self._read() or {}).get("owner") != self.owner:
+            raise LeaseHeld("another run took this store's lease at the same moment")
+        if keep_alive:
+            self._thread = threading.Thread(target=self._keep_alive, daemon=True)
+            self._thread.start()
 
     def renew(self) -> None:
+        """Renew the lease; ``LeaseHeld`` if another run has taken it meanwhile."""
+        current = self._read()
+        if current and current.get("owner") != self.owner:
+            raise LeaseHeld(
+                f"this run lost its lease to pid {current.get('pid')} on {current.get('host')}"
+            )
+        set_bytes(self.store, LEASE_KEY, self._record())
+
+    def _keep_alive(self) -> None:
+        while not self._stop.wait(self.timeout / 4):
+            self.renew()
+
+    def _record(self) -> bytes:
         record = {
             "owner": self.owner,
             "host": socket.gethostname(),
             "pid": os.getpid(),
             "renewed": time.time(),
         }
-        set_bytes(self.store, LEASE_KEY, json.dumps(record).encode())
+        return json.dumps(record).encode()
 
     def release(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
         current = self._read()
         if current and current.get("owner") == self.owner:
             delete_key(self.store, LEASE_KEY)

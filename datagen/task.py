@@ -32,10 +32,14 @@ def process_object(
     store = open_store(url, **(storage_options or {}))
     fault = Fault.from_environment(object_id)
     try:
-        record = annotate_object(source, config.annotation, seed, object_id=object_id)
+        return _pipeline(store, source, object_id, config, seed, fault)
     except MeshError as err:
         log.info("%s: rejected: %s", object_id, err)
         return write_failure(store, object_id, str(source), str(err.reason), err.message)
+
+
+def _pipeline(store, source, object_id, config, seed, fault) -> ObjectCommit:
+    record = annotate_object(source, config.annotation, seed, object_id=object_id)
     log.info("%s: %d poses, %d grasps", object_id, len(record.stable_poses), len(record.grasps))
     fault.at("annotated")
     views = render_views(record, config.cameras, config.render, seed, config.annotation.table.top_z)

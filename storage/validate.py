@@ -12,10 +12,10 @@ import zarr
 from pydantic import ValidationError
 
 from schemas.manifest import ObjectCommit
-from storage.layout import object_path
+from storage.layout import commit_key, object_path
 from storage.reader import read_commits, unpack_rows
 from storage.records import object_record, view_record
-from storage.store import open_store, read
+from storage.store import list_prefix, open_store, read
 from storage.writer import read_manifest
 
 
@@ -44,7 +44,13 @@ def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
     if manifest is None:
         return [Problem("<store>", None, "no run manifest: not a gpnet-datagen store")]
     problems: list[Problem] = []
-    for commit in read_commits(store):
+    commits = read_commits(store)
+    readable = {commit_key(c.object_id) for c in commits}
+    for key in list_prefix(store, "commits/"):
+        if key not in readable:  # commits are written in one operation: this one is damaged
+            oid = key.removeprefix("commits/").removesuffix(".json")
+            problems.append(Problem(oid, None, f"{key} does not parse as a commit record"))
+    for commit in commits:
         if commit.status == "ok":
             problems += _check_object(store, commit)
     return problems

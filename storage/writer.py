@@ -34,7 +34,14 @@ from storage.layout import (
     compressors,
     object_path,
 )
-from storage.store import delete_key, delete_prefix, get_bytes, open_store, set_bytes
+from storage.store import (
+    delete_key,
+    delete_prefix,
+    get_bytes,
+    list_prefix,
+    open_store,
+    set_bytes,
+)
 
 
 class StoreError(ValueError):
@@ -65,7 +72,12 @@ def create_store(url: str | Path, config: RunConfig, seed: int, **storage_option
         return store
     if get_bytes(store, "zarr.json") is not None:
         raise StoreError(f"{url} is a zarr store but not one of gpnet-datagen")
-    root = zarr.open_group(store, mode="w")
+    foreign = [key for key in list_prefix(store, "") if key != "run.lock"]
+    if foreign:
+        raise StoreError(
+            f"{url} is not empty and holds no run ({foreign[0]}, ...): choose a new location"
+        )
+    root = zarr.open_group(store, mode="a")  # never "w": that would clear the location
     root.attrs[ROOT_KEY] = manifest.model_dump(mode="json")
     root.create_group("objects")
     return store
@@ -107,6 +119,8 @@ def write_object(
             shards=shards,
             compressors=compressors(),
             fill_value=0,
+            # every chunk and shard is written, so that a missing file means damage
+            config={"write_empty_chunks": True},
         )[...] = array
         digests[name] = digest(array)
         if on_array is not None:
@@ -143,7 +157,7 @@ def write_failure(
 
 def digest(array: np.ndarray) -> ArrayDigest:
     data = np.ascontiguousarray(array)
-    sha = hashlib.sha256(memoryview(data).cast("B") if data.size else b"").hexdigest()
+    sha = hashlib.sha256(memoryview(data).cast("B") if data.size else b"").hexdigest()  # type: ignore[arg-type]
     return ArrayDigest(shape=data.shape, dtype=str(data.dtype), sha256=sha)
 
 

@@ -323,3 +323,39 @@ def test_torch_adapter_with_a_multi_worker_loader(tmp_path, objects):
     first = batches[0]
     assert first["depth"].shape == (2, 480, 640) and first["quaternion"].shape == (2, 480, 640, 4)
     np.testing.assert_array_equal(first["depth"][0].numpy(), ds[int(split["train"][0])].depth)
+
+
+def test_a_damaged_commit_file_is_reported_not_skipped(tmp_path, objects):
+    url = tmp_path / "dc.zarr"
+    write_all(url, objects[:1])
+    commit = url / "commits" / "001.json"
+    commit.write_bytes(commit.read_bytes()[:-7])
+    problems = validate_store(url)
+    assert [p.object_id for p in problems] == ["001"] and "commit" in problems[0].message
+
+
+def test_a_folder_that_is_not_a_store_is_never_cleared(tmp_path):
+    folder = tmp_path / "user-data"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("keep me")
+    with pytest.raises(StoreError, match="not empty"):
+        create_store(folder, CONFIG, 0)
+    assert (folder / "notes.txt").read_text() == "keep me"
+
+
+def test_an_object_of_empty_masks_reads_back(tmp_path, objects):
+    record, views = objects[0]
+    blank = [
+        v.model_copy(
+            update={
+                "mask": np.zeros_like(v.mask),
+                "labels": v.labels.model_copy(update={name: value[:0] for name, value in v.labels}),
+            }
+        )
+        for v in views
+    ]
+    url = tmp_path / "blank.zarr"
+    store = create_store(url, CONFIG, 0)
+    write_object(store, record, blank)
+    assert not open_dataset(url)[0].mask.any()
+    assert validate_store(url) == []
