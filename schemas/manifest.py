@@ -51,3 +51,4 @@ class ObjectCommit(BaseModel):
     label_rows: int = Field(0, ge=0)
     positive_rows: int = Field(0, ge=0)
     arrays: dict[str, ArrayDigest] = {}
+    record_sha256: str = Field("", description="SHA-256 of the record's scalar attributes.")

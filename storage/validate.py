@@ -16,7 +16,7 @@ from storage.layout import commit_key, object_path
 from storage.reader import read_commits, unpack_rows
 from storage.records import object_record, view_record
 from storage.store import list_prefix, open_store, read
-from storage.writer import read_manifest
+from storage.writer import read_manifest, scalars_digest
 
 
 @dataclass(frozen=True)
@@ -72,6 +72,9 @@ def _check_object(store: Any, commit: ObjectCommit) -> list[Problem]:
             problems.append(Problem(oid, None, f"{name}: cannot be read ({_brief(err)})"))
             continue
         problems += _compare(oid, None, name, data, expected)
+    stored: Any = group.attrs.get("record", {})
+    if scalars_digest(dict(stored)) != commit.record_sha256:
+        problems.append(Problem(oid, None, "record attributes differ from their commit"))
     if not any(p.view is None for p in problems):
         try:
             record = object_record(group)

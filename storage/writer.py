@@ -107,7 +107,8 @@ def write_object(
         raise ValueError(f"views of another object given with {oid}")
     _uncommit(store, oid)
     group = zarr.open_group(store, path=object_path(oid), mode="w")
-    group.attrs["record"] = _scalars(record)
+    scalars = _scalars(record)
+    group.attrs["record"] = scalars
     arrays = _object_arrays(record) | _view_arrays(views)
     digests = {}
     for name, (array, chunks, shards) in arrays.items():
@@ -138,6 +139,7 @@ def write_object(
         label_rows=int(offsets[-1]),
         positive_rows=int(positive.sum()),
         arrays=digests,
+        record_sha256=scalars_digest(scalars),
     )
     set_bytes(store, commit_key(oid), commit.model_dump_json().encode())
     return commit
@@ -153,6 +155,12 @@ def write_failure(
     )
     set_bytes(store, commit_key(object_id), commit.model_dump_json().encode())
     return commit
+
+
+def scalars_digest(scalars: dict[str, Any]) -> str:
+    """SHA-256 of a record's scalar attributes in canonical JSON."""
+    text = json.dumps(scalars, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def digest(array: np.ndarray) -> ArrayDigest:

@@ -359,3 +359,14 @@ def test_an_object_of_empty_masks_reads_back(tmp_path, objects):
     write_object(store, record, blank)
     assert not open_dataset(url)[0].mask.any()
     assert validate_store(url) == []
+
+
+def test_a_changed_record_attribute_is_found(tmp_path, objects):
+    url = tmp_path / "attr.zarr"
+    write_all(url, objects[:1])
+    meta = url / "objects" / "001" / "zarr.json"
+    data = json.loads(meta.read_text())
+    data["attributes"]["record"]["scale"] *= 1.001  # still a valid record, but not the same
+    meta.write_text(json.dumps(data))
+    problems = validate_store(url)
+    assert any(p.object_id == "001" and "record attributes" in p.message for p in problems)
