@@ -24,13 +24,9 @@ import numpy as np  # noqa: E402
 import pybullet_data  # noqa: E402
 
 from schemas import AnnotationConfig, MeshError  # noqa: E402
+from workers.annotate import hinge_free  # noqa: E402
 from workers.antipodal import sample_grasps  # noqa: E402
-from workers.hinge import (  # noqa: E402
-    free_regions,
-    hinge_frames,
-    object_collisions,
-    table_collisions,
-)
+from workers.hinge import free_regions  # noqa: E402
 from workers.mesh_io import load_source  # noqa: E402
 from workers.prepare import prepare_mesh  # noqa: E402
 from workers.seeding import object_rng  # noqa: E402
@@ -50,13 +46,8 @@ def time_object(path: Path, config: AnnotationConfig, seed: int) -> dict[str, fl
     rng = object_rng(seed, raw.checksum, "grasps")
     grasps = sample_grasps(prepared.mesh, config.sampling, config.force_closure, rng)
     t.append(time.perf_counter())
-    span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
-    axes = span / np.linalg.norm(span, axis=-1, keepdims=True)
-    frames = hinge_frames(grasps.contacts.mean(axis=1), axes, config.gripper.num_hinge_steps)
-    blocked = object_collisions(prepared.mesh, frames, config.gripper)[None] | table_collisions(
-        frames, poses, config.gripper, config.table.top_z
-    )
-    free_regions(~blocked, config.gripper.hinge_step_deg)
+    free = hinge_free(prepared.mesh, grasps.contacts, poses, config)
+    free_regions(free, config.gripper.hinge_step_deg)
     t.append(time.perf_counter())
     times = dict(zip(PHASES, np.diff(t), strict=True))
     times["total"] = t[-1] - t[0]

@@ -33,9 +33,9 @@ from storage.info import store_info
 from storage.reader import open_dataset
 from storage.targets import dense_targets
 from storage.writer import create_store, write_object
+from workers.annotate import assemble_record, hinge_free
 from workers.antipodal import sample_grasps
 from workers.force_closure import draw_perturbations, robust_epsilon
-from workers.hinge import free_regions, hinge_frames, object_collisions, table_collisions
 from workers.mesh_io import load_source
 from workers.prepare import prepare_mesh
 from workers.seeding import object_rng
@@ -57,8 +57,6 @@ def pipeline(
     path: Path, config: RunConfig, seed: int, store: Any, renderer: Any
 ) -> tuple[dict, int]:
     """One object through every stage, timed; returns (seconds per phase, views)."""
-    from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
-
     a = config.annotation
     t: dict[str, float] = dict.fromkeys(PHASES, 0.0)
     clock = time.perf_counter()
@@ -72,49 +70,10 @@ def pipeline(
         mesh, a.sampling, a.force_closure, object_rng(seed, raw.checksum, "grasps")
     )
     t["sampling_epsilon"], clock = time.perf_counter() - clock, time.perf_counter()
-    span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
-    widths = np.linalg.norm(span, axis=-1)
-    axes = span / widths[:, None]
-    frames = hinge_frames(grasps.contacts.mean(axis=1), axes, a.gripper.num_hinge_steps)
-    free = ~(
-        object_collisions(mesh, frames, a.gripper)[None]
-        | table_collisions(frames, poses, a.gripper, a.table.top_z)
-    )
-    medians, counts, full = free_regions(free, a.gripper.hinge_step_deg)
+    free = hinge_free(mesh, grasps.contacts, poses, a)
     t["collision_hinge"], clock = time.perf_counter() - clock, time.perf_counter()
-    cf = free.any(axis=-1)
-    record = ObjectAnnotation(
-        object_id=path.parent.name,
-        source=raw.source,
-        checksum=raw.checksum,
-        seed=seed,
-        config_digest=a.digest(),
-        scale=prepared.scale,
-        source_scale=raw.source_scale,
-        center_of_mass=prepared.center_of_mass,
-        volume=float(mesh.volume),
-        width=prepared.width,
-        source_pieces=prepared.source_pieces,
-        quality_threshold=a.force_closure.quality_threshold,
-        vertices=mesh.vertices,
-        faces=mesh.faces,
-        stable_poses=StablePoseTable(transforms=poses, probabilities=probabilities),
-        grasps=GraspTable(
-            contacts=grasps.contacts,
-            normals=grasps.normals,
-            axes=axes,
-            widths=widths,
-            epsilon=grasps.epsilon,
-        ),
-        hinge=HingeTable(
-            free=free,
-            region_medians_deg=medians,
-            region_counts=counts,
-            full_circle=full,
-            collision_free=cf,
-            positive=cf & (grasps.epsilon >= a.force_closure.quality_threshold)[None],
-            step_deg=a.gripper.hinge_step_deg,
-        ),
+    record = assemble_record(
+        path.parent.name, raw, prepared, poses, probabilities, grasps, free, a, seed
     )
     views = []
     for p, T in enumerate(poses):

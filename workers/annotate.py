@@ -10,10 +10,10 @@ import trimesh
 
 from schemas.config import AnnotationConfig
 from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
-from workers.antipodal import sample_grasps
+from workers.antipodal import SampledGrasps, sample_grasps
 from workers.hinge import free_regions, hinge_frames, object_collisions, table_collisions
-from workers.mesh_io import default_object_id, load_source
-from workers.prepare import prepare_mesh
+from workers.mesh_io import RawMesh, default_object_id, load_source
+from workers.prepare import PreparedMesh, prepare_mesh
 from workers.seeding import object_rng
 from workers.stable_poses import stable_poses
 
@@ -47,19 +47,53 @@ def annotate_object(
     )
     log.debug("%s: %d grasps", oid, len(grasps.epsilon))
 
-    span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
-    widths = np.linalg.norm(span, axis=-1)
-    axes = span / widths[:, None]
-    frames = hinge_frames(grasps.contacts.mean(axis=1), axes, config.gripper.num_hinge_steps)
+    free = hinge_free(mesh, grasps.contacts, T_world_object, config)
+    record = assemble_record(
+        oid, raw, prepared, T_world_object, probabilities, grasps, free, config, seed
+    )
+    log.debug(
+        "%s: %d of %d pose-grasps positive",
+        oid,
+        record.hinge.positive.sum(),
+        record.hinge.positive.size,
+    )
+    return record
+
+
+def hinge_free(
+    mesh: trimesh.Trimesh,
+    contacts: np.ndarray,
+    T_world_object: np.ndarray,
+    config: AnnotationConfig,
+) -> np.ndarray:
+    """Collision-free hinge orientations (P, G, H) bool: object once, table per pose."""
+    span = contacts[:, 1] - contacts[:, 0]
+    axes = span / np.linalg.norm(span, axis=-1, keepdims=True)
+    frames = hinge_frames(contacts.mean(axis=1), axes, config.gripper.num_hinge_steps)
     blocked = object_collisions(mesh, frames, config.gripper)[None] | table_collisions(
         frames, T_world_object, config.gripper, config.table.top_z
     )
-    free = ~blocked
+    return ~blocked
+
+
+def assemble_record(
+    oid: str,
+    raw: RawMesh,
+    prepared: PreparedMesh,
+    T_world_object: np.ndarray,
+    probabilities: np.ndarray,
+    grasps: SampledGrasps,
+    free: np.ndarray,
+    config: AnnotationConfig,
+    seed: int,
+) -> ObjectAnnotation:
+    """The validated record of one object from its stages' results."""
+    mesh = prepared.mesh
+    span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
+    widths = np.linalg.norm(span, axis=-1)
     medians, counts, full = free_regions(free, config.gripper.hinge_step_deg)
     collision_free = free.any(axis=-1)
     positive = collision_free & (grasps.epsilon >= config.force_closure.quality_threshold)[None]
-    log.debug("%s: %d of %d pose-grasps positive", oid, positive.sum(), positive.size)
-
     return ObjectAnnotation(
         object_id=oid,
         source=raw.source,
@@ -79,7 +113,7 @@ def annotate_object(
         grasps=GraspTable(
             contacts=grasps.contacts,
             normals=grasps.normals,
-            axes=axes,
+            axes=span / widths[:, None],
             widths=widths,
             epsilon=grasps.epsilon,
         ),
