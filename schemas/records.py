@@ -21,6 +21,15 @@ from pydantic import (
 from schemas.arrays import check_array, check_rigid_transforms
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+GRASP_ARRAYS = ("contacts", "normals", "axes", "widths", "epsilon")
+HINGE_ARRAYS = (
+    "free",
+    "region_medians_deg",
+    "region_counts",
+    "full_circle",
+    "collision_free",
+    "positive",
+)
 
 
 class StablePoseTable(BaseModel):

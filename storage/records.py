@@ -7,7 +7,14 @@ from typing import Any
 import numpy as np
 import zarr
 
-from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
+from schemas.records import (
+    GRASP_ARRAYS,
+    HINGE_ARRAYS,
+    GraspTable,
+    HingeTable,
+    ObjectAnnotation,
+    StablePoseTable,
+)
 from schemas.views import LabelRows, ViewRecord
 from storage.layout import DEPTH_UNIT
 from storage.store import read as read_array
@@ -29,21 +36,9 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
             transforms=read("stable_poses/transforms"),
             probabilities=read("stable_poses/probabilities"),
         ),
-        grasps=GraspTable(
-            **{k: read(f"grasps/{k}") for k in ("contacts", "normals", "axes", "widths", "epsilon")}
-        ),
+        grasps=GraspTable(**{k: read(f"grasps/{k}") for k in GRASP_ARRAYS}),
         hinge=HingeTable(
-            **{
-                k: read(f"hinge/{k}")
-                for k in (
-                    "free",
-                    "region_medians_deg",
-                    "region_counts",
-                    "full_circle",
-                    "collision_free",
-                    "positive",
-                )
-            },
+            **{k: read(f"hinge/{k}") for k in HINGE_ARRAYS},
             step_deg=step,
         ),
     )

@@ -21,7 +21,7 @@ from zarr.abc.store import Store
 
 from schemas.config import RunConfig
 from schemas.manifest import ArrayDigest, ObjectCommit, RunManifest
-from schemas.records import ObjectAnnotation
+from schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnnotation
 from schemas.views import ViewRecord
 from storage.layout import (
     DEPTH_MAX,
@@ -212,16 +212,9 @@ def _object_arrays(record: ObjectAnnotation) -> dict[str, tuple]:
         "stable_poses/transforms": _whole(record.stable_poses.transforms),
         "stable_poses/probabilities": _whole(record.stable_poses.probabilities),
     }
-    for name in ("contacts", "normals", "axes", "widths", "epsilon"):
+    for name in GRASP_ARRAYS:
         out[f"grasps/{name}"] = _whole(getattr(record.grasps, name))
-    for name in (
-        "free",
-        "region_medians_deg",
-        "region_counts",
-        "full_circle",
-        "collision_free",
-        "positive",
-    ):
+    for name in HINGE_ARRAYS:
         out[f"hinge/{name}"] = _whole(getattr(record.hinge, name))
     return out
 
