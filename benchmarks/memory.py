@@ -14,11 +14,12 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import pybullet_data
+
+from datagen.bench import WorkerMemory
 
 SOURCE = Path(pybullet_data.getDataPath()) / "random_urdfs" / "000"
 
@@ -56,21 +57,8 @@ def catalogue_of(folder: Path, entries: int) -> Path:
 
 
 def worker_peak_mb(objects: int, output: Path) -> float:
-    peak = 0.0
-    done = threading.Event()
-
-    def sample() -> None:
-        nonlocal peak
-        while not done.is_set():
-            out = subprocess.run(["ps", "-eo", "rss,args"], capture_output=True, text=True).stdout
-            for line in out.splitlines()[1:]:
-                rss, _, args = line.strip().partition(" ")
-                if "ray::process_object" in args or "ray::IDLE" in args:
-                    peak = max(peak, int(rss) / 1024)
-            time.sleep(0.2)
-
-    thread = threading.Thread(target=sample)
-    thread.start()
+    sampler = WorkerMemory()
+    sampler.start()
     try:
         subprocess.run(
             [
@@ -93,9 +81,8 @@ def worker_peak_mb(objects: int, output: Path) -> float:
             stderr=subprocess.DEVNULL,
         )
     finally:
-        done.set()
-        thread.join()
-    return peak
+        sampler.stop()
+    return sampler.peak_mb
 
 
 def main() -> None:

@@ -145,6 +145,32 @@ def epsilon_speedup(path: Path, config: RunConfig) -> tuple[float, float, float]
     return batched, looped, looped / batched
 
 
+class WorkerMemory:
+    """The largest RSS (MB) of any Ray worker process (``ray::...``), sampled every 0.2 s
+    in a thread between :meth:`start` and :meth:`stop`."""
+
+    def __init__(self) -> None:
+        self.peak_mb = 0.0
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join()
+
+    def _sample(self) -> None:
+        while not self._done.is_set():
+            out = subprocess.run(["ps", "-eo", "rss,args"], capture_output=True, text=True).stdout
+            for line in out.splitlines()[1:]:
+                rss, _, args = line.strip().partition(" ")
+                if args.startswith("ray::"):
+                    self.peak_mb = max(self.peak_mb, int(rss) / 1024)
+            time.sleep(0.2)
+
+
 def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, float, float]:
     """Wall seconds of the same objects on 1 and 2 Ray workers (Ray start-up excluded), and the
     largest worker RSS seen (MB)."""
@@ -152,20 +178,7 @@ def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, 
 
     from datagen.task import process_object
 
-    peak = 0.0
-    stop = threading.Event()
-
-    def sample() -> None:
-        nonlocal peak
-        while not stop.is_set():
-            out = subprocess.run(["ps", "-eo", "rss,args"], capture_output=True, text=True).stdout
-            for line in out.splitlines()[1:]:
-                rss, _, args = line.strip().partition(" ")
-                if args.startswith("ray::"):
-                    peak = max(peak, int(rss) / 1024)
-            time.sleep(0.2)
-
-    sampler = threading.Thread(target=sample)
+    sampler = WorkerMemory()
     sampler.start()
     seconds = []
     try:
@@ -185,9 +198,8 @@ def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, 
             finally:
                 ray.shutdown()
     finally:
-        stop.set()
-        sampler.join()
-    return seconds[0], seconds[1], peak
+        sampler.stop()
+    return seconds[0], seconds[1], sampler.peak_mb
 
 
 def loader_rate(url: Path, reads: int) -> float:

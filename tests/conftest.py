@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -57,3 +60,43 @@ def wedge(alpha: float, half_width: float = 0.03, height: float = 0.04, depth: f
 @pytest.fixture(scope="session")
 def catalogue() -> Path:
     return CATALOGUE
+
+
+def driver_command(catalogue: Path, url: str) -> list[str]:
+    """``datagen run`` on one CPU as a separate driver process."""
+    return [
+        sys.executable,
+        "-m",
+        "datagen.cli",
+        "run",
+        "--num-cpus",
+        "1",
+        "--quiet",
+        "--catalogue",
+        str(catalogue),
+        "--output",
+        url,
+    ]
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (take it before killing ``pid``: orphans are re-parented)."""
+    out = subprocess.run(["ps", "-eo", "pid,ppid"], capture_output=True, text=True).stdout
+    children: dict[int, list[int]] = {}
+    for line in out.splitlines()[1:]:
+        child, parent = (int(x) for x in line.split())
+        children.setdefault(parent, []).append(child)
+    found, stack = [], [pid]
+    while stack:
+        for child in children.get(stack.pop(), []):
+            found.append(child)
+            stack.append(child)
+    return found
+
+
+def kill_all(pids: list[int]) -> None:
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

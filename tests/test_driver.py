@@ -7,14 +7,13 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import CATALOGUE
+from conftest import CATALOGUE, descendants, driver_command, kill_all
 from datagen.cli import main
 from datagen.lease import Lease
 from storage.info import store_info
@@ -74,19 +73,7 @@ def test_mini_run_end_to_end_then_validate(catalogue, tmp_path, capsys):
 
 def test_resume_after_a_stopped_run(catalogue, tmp_path):
     url = str(tmp_path / "resume.zarr")
-    command = [
-        sys.executable,
-        "-m",
-        "datagen.cli",
-        "run",
-        "--num-cpus",
-        "1",
-        "--quiet",
-        "--catalogue",
-        str(catalogue),
-        "--output",
-        url,
-    ]
+    command = driver_command(catalogue, url)
     driver = subprocess.Popen(
         command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )
@@ -94,9 +81,10 @@ def test_resume_after_a_stopped_run(catalogue, tmp_path):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(commits.glob("*.json"))) < 1:
         time.sleep(0.2)
+    tree = descendants(driver.pid)
     os.killpg(driver.pid, signal.SIGINT)  # the user presses Ctrl-C
     driver.wait(timeout=60)
-    _stop_ray_of(driver.pid)
+    kill_all(tree)  # whatever of its Ray processes did not stop with it
     done = len(list(commits.glob("*.json")))
     assert 1 <= done < 4
     # rerunning without --resume refuses; with it, only the rest is computed
@@ -155,15 +143,6 @@ def test_an_output_that_is_a_file_is_refused(tmp_path, capsys):
     target.write_text("not a store")
     assert run_cli("--output", str(target), "--max-objects", "1") == 2
     assert "is a file" in capsys.readouterr().err
-
-
-def _stop_ray_of(pid: int) -> None:
-    """Stop Ray processes a killed driver may have left (by process id, nothing else)."""
-    out = subprocess.run(["ps", "-eo", "pid,ppid,args"], capture_output=True, text=True).stdout
-    for line in out.splitlines()[1:]:
-        child, parent, *args = line.split(None, 2)
-        if int(parent) == pid and "ray" in " ".join(args):
-            os.kill(int(child), signal.SIGKILL)
 
 
 def test_info_json_is_machine_readable(catalogue, tmp_path, capsys):

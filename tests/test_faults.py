@@ -7,7 +7,6 @@ import shutil
 import signal
 import struct
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -15,7 +14,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import CATALOGUE
+from conftest import CATALOGUE, descendants, driver_command, kill_all
 from datagen.cli import main
 from storage.info import store_info
 from storage.reader import open_dataset
@@ -68,48 +67,18 @@ def test_a_worker_killed_mid_task_is_retried_and_loses_nothing(
     same_store(url, undisturbed)
 
 
-def _descendants(pid: int) -> list[int]:
-    out = subprocess.run(["ps", "-eo", "pid,ppid"], capture_output=True, text=True).stdout
-    children: dict[int, list[int]] = {}
-    for line in out.splitlines()[1:]:
-        child, parent = (int(x) for x in line.split())
-        children.setdefault(parent, []).append(child)
-    found, stack = [], [pid]
-    while stack:
-        for child in children.get(stack.pop(), []):
-            found.append(child)
-            stack.append(child)
-    return found
-
-
 def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, tmp_path):
     url = str(tmp_path / "killed.zarr")
-    command = [
-        sys.executable,
-        "-m",
-        "datagen.cli",
-        "run",
-        "--num-cpus",
-        "1",
-        "--quiet",
-        "--catalogue",
-        str(catalogue),
-        "--output",
-        url,
-    ]
+    command = driver_command(catalogue, url)
     driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     commits = Path(url) / "commits"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(commits.glob("*.json"))) < 2:
         time.sleep(0.1)
-    tree = _descendants(driver.pid)
+    tree = descendants(driver.pid)
     os.kill(driver.pid, signal.SIGKILL)
     driver.wait(timeout=30)
-    for pid in tree:  # its Ray processes, by process id
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+    kill_all(tree)  # its Ray processes, by process id
     committed = len(list(commits.glob("*.json")))
     assert 2 <= committed < 4
     from datagen.catalogue import object_ids, resolve_catalogue
