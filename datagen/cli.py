@@ -7,6 +7,7 @@
                      [--output URL]
     datagen validate URL
     datagen info URL [--json]
+    datagen audit URL [--sample N] [--seed S] [--config FILE] [--json] [--out FILE]
 
 ``annotate`` runs the per-object pipeline (SPEC §1-§7) in this process and prints a summary
 per object; with ``--output`` it renders the views and writes them to a store. Mesh errors are
@@ -44,15 +45,18 @@ def load_config(path: Path | None) -> RunConfig:
     return RunConfig.model_validate(data)
 
 
+def _invalid_config(path: Path | None, err: ValidationError) -> int:
+    """Report a config that does not validate, naming each bad field; exit status 2."""
+    fields = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in err.errors())
+    print(f"datagen: invalid config {path}: {fields}", file=sys.stderr)
+    return 2
+
+
 def _annotate(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config)
     except ValidationError as err:
-        fields = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in err.errors()
-        )
-        print(f"datagen: invalid config {args.config}: {fields}", file=sys.stderr)
-        return 2
+        return _invalid_config(args.config, err)
     sources = resolve_catalogue(args.catalogue)[: args.max_objects]
     store = None
     if args.output:
@@ -113,11 +117,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         config = build_config(args.preset, args.config)
     except ValidationError as err:
-        fields = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in err.errors()
-        )
-        print(f"datagen: invalid config {args.config}: {fields}", file=sys.stderr)
-        return 2
+        return _invalid_config(args.config, err)
     except (OSError, ValueError) as err:
         print(f"datagen: cannot read config {args.config}: {err}", file=sys.stderr)
         return 2
@@ -216,6 +216,38 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _audit(args: argparse.Namespace) -> int:
+    from datagen.audit import format_table, run_audit
+    from datagen.presets import read_config_file
+    from schemas.audit import AuditConfig
+
+    try:
+        config = AuditConfig.model_validate(read_config_file(args.config) if args.config else {})
+    except ValidationError as err:
+        return _invalid_config(args.config, err)
+    except (OSError, ValueError) as err:
+        print(f"datagen: cannot read config {args.config}: {err}", file=sys.stderr)
+        return 2
+    if args.sample < 1 or args.seed < 0:
+        print("datagen: --sample must be >= 1 and --seed >= 0", file=sys.stderr)
+        return 2
+    if not _is_store(args.url):
+        print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
+        return 1
+    report = run_audit(args.url, args.sample, args.seed, config, progress=not args.quiet)
+    text = report.model_dump_json(indent=1)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    if args.json:
+        print(text)
+    else:
+        print(format_table(report))
+        print(f"{len(report.trials)} lift tests in {report.seconds:.1f} s")
+        if args.out:
+            print(f"audit: {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``datagen`` argument parser."""
     parser = argparse.ArgumentParser(prog="datagen", description="GP-net training data.")
@@ -247,6 +279,17 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("url")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(run=_info)
+    audit = commands.add_parser(
+        "audit", help="lift-test sampled label rows in pybullet (success rate per stratum)"
+    )
+    audit.add_argument("url")
+    audit.add_argument("--sample", type=int, default=150, help="rows, split over 3 strata")
+    audit.add_argument("--seed", type=int, default=0)
+    audit.add_argument("--config", type=Path, help="YAML or JSON of schemas.audit.AuditConfig")
+    audit.add_argument("--json", action="store_true", help="print the full report as JSON")
+    audit.add_argument("--out", help="also write the JSON report here (for datagen report)")
+    audit.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    audit.set_defaults(run=_audit)
     bench = commands.add_parser(
         "bench", help="measure the service (see datagen/bench.py)", add_help=False
     )

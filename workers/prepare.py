@@ -43,7 +43,7 @@ def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> 
         raise MeshError(f"{bad} vertices are NaN or infinite", oid, "non_finite_vertices")
     if raw.faces.min() < 0 or raw.faces.max() >= len(raw.vertices):
         raise MeshError("faces index vertices that do not exist", oid, "unreadable")
-    body, pieces = _single_body(_clean(raw.vertices, raw.faces, oid), config, oid)
+    body, pieces = _single_body(clean_mesh(raw.vertices, raw.faces, oid), config, oid)
     width = float(np.min(body.bounding_box_oriented.primitive.extents))
     target = rng.uniform(config.width_min, config.width_max)
     scale = target / width if width > 0 else np.inf
@@ -61,7 +61,7 @@ def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> 
     return PreparedMesh(prepared, float(scale), com, float(target), pieces)
 
 
-def _clean(vertices: np.ndarray, faces: np.ndarray, oid: str) -> trimesh.Trimesh:
+def clean_mesh(vertices: np.ndarray, faces: np.ndarray, oid: str) -> trimesh.Trimesh:
     """Positions and faces only, duplicate vertices merged, degenerate faces dropped."""
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     mesh.merge_vertices(merge_tex=True, merge_norm=True)
@@ -72,10 +72,12 @@ def _clean(vertices: np.ndarray, faces: np.ndarray, oid: str) -> trimesh.Trimesh
     return mesh
 
 
-def _single_body(
-    mesh: trimesh.Trimesh, config: MeshConfig, oid: str
-) -> tuple[trimesh.Trimesh, int]:
-    """The one watertight body of positive volume the mesh makes, and how many pieces it had."""
+def solid_pieces(mesh: trimesh.Trimesh, config: MeshConfig, oid: str) -> list[trimesh.Trimesh]:
+    """The watertight pieces of a cleaned source that enclose a volume (debris dropped).
+
+    A piece of a convex decomposition with holes is replaced by its hull. Raises
+    :class:`MeshError` when no piece encloses a volume or a piece cannot be closed.
+    """
     pieces = mesh.split(only_watertight=False)
     box_volume = float(np.prod(np.maximum(mesh.extents, 1e-300)))
     solid = [p for p in pieces if _volume(p) > config.min_piece_volume * box_volume]
@@ -98,6 +100,14 @@ def _single_body(
                 "not_watertight",
             )
         trimesh.repair.fix_normals(piece)
+    return solid
+
+
+def _single_body(
+    mesh: trimesh.Trimesh, config: MeshConfig, oid: str
+) -> tuple[trimesh.Trimesh, int]:
+    """The one watertight body of positive volume the mesh makes, and how many pieces it had."""
+    solid = solid_pieces(mesh, config, oid)
     if len(solid) == 1:
         body = solid[0]
     else:

@@ -1,0 +1,138 @@
+"""Physics audit of stored labels: its settings and its results.
+
+The audit replays sampled label rows as lift tests in pybullet (``workers.lift``). Its settings
+do not change a dataset, so they are not part of :class:`schemas.config.RunConfig`; the
+gripper's geometry and the table come from the store's own run config.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+STRATA = ("positive", "free_negative", "colliding_negative")
+Stratum = Literal["positive", "free_negative", "colliding_negative"]
+Outcome = Literal["lifted", "pregrasp_contact", "dropped", "not_lifted"]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class AuditConfig(_Frozen):
+    """Lift-test physics. Defaults give a light object and the SPEC's mean friction."""
+
+    object_mass: float = Field(
+        0.1, gt=0, description="Mass of the object, kg, spread uniformly over its convex pieces."
+    )
+    friction: float = Field(
+        0.4,
+        ge=0,
+        description=(
+            "Coulomb friction between object and fingers, and between object and table "
+            "(SPEC §4's mean μ, so that physics and labels assume the same contact)."
+        ),
+    )
+    torsional_friction: float = Field(
+        0.003,
+        ge=0,
+        description=(
+            "Soft-finger torsional friction, m: the largest torque about the contact normal "
+            "is this times the normal force (SPEC §4 assumes soft fingers; a 3 mm pad)."
+        ),
+    )
+    grip_force: float = Field(20.0, gt=0, description="Largest closing force per finger, N.")
+    gripper_mass: float = Field(0.5, gt=0, description="Mass of the palm, kg.")
+    finger_mass: float = Field(0.05, gt=0, description="Mass of each finger, kg.")
+    arm_force: float = Field(
+        200.0, gt=0, description="Largest force the arm applies to move the palm, N."
+    )
+    pregrasp_distance: float = Field(
+        0.05, gt=0, description="Pre-grasp stand-off back along the approach (-z), m."
+    )
+    lift_height: float = Field(0.10, gt=0, description="Height of the lift, world +z, m.")
+    speed: float = Field(0.1, gt=0, description="Speed of approach, closing and lift, m/s.")
+    hold_time: float = Field(0.5, ge=0, description="Time held after the lift, s.")
+    success_rise: float = Field(
+        0.5,
+        gt=0,
+        le=1,
+        description=(
+            "Success iff the object's centre of mass rose by at least this fraction of the "
+            "lift and it still touches both fingers."
+        ),
+    )
+    time_step: float = Field(1.0 / 240.0, gt=0, le=0.01, description="Simulation step, s.")
+    solver_iterations: int = Field(100, gt=0, description="Constraint solver iterations.")
+    convex_tolerance: float = Field(
+        0.02,
+        ge=0,
+        le=1,
+        description=(
+            "A mesh whose convex hull exceeds its volume by at most this fraction is simulated "
+            "as its hull; others are split into convex pieces (V-HACD)."
+        ),
+    )
+    vhacd_resolution: int = Field(
+        100_000, ge=10_000, description="Voxel resolution of the V-HACD decomposition."
+    )
+
+
+class Trial(_Frozen):
+    """One audited label row and what the lift test made of it."""
+
+    object_id: str
+    view: int = Field(ge=0, description="View number within the object.")
+    row: int = Field(ge=0, description="Row number within the view.")
+    grasp_id: int = Field(ge=0)
+    pose_index: int = Field(ge=0)
+    stratum: Stratum
+    epsilon: float = Field(ge=0, le=1)
+    outcome: Outcome
+    success: bool
+    rise: float = Field(description="Rise of the object's centre of mass, m.")
+    approach_contact: bool = Field(
+        description="The gripper touched the object on its way from pre-grasp to grasp."
+    )
+
+
+class StratumResult(_Frozen):
+    """Success rate of one stratum with its Wilson 95 % interval."""
+
+    stratum: Stratum
+    trials: int = Field(ge=0)
+    successes: int = Field(ge=0)
+    rate: float | None = Field(description="successes / trials; None without trials.")
+    ci_low: float | None
+    ci_high: float | None
+    outcomes: dict[str, int] = Field(description="Trials per outcome.")
+
+
+class CalibrationBin(_Frozen):
+    """Success of the collision-free trials whose ε lies in [low, high)."""
+
+    low: float
+    high: float
+    trials: int = Field(ge=0)
+    successes: int = Field(ge=0)
+    rate: float | None
+
+
+class AuditReport(_Frozen):
+    """Everything ``datagen audit`` prints and writes."""
+
+    store: str
+    config_digest: str = Field(description="Digest of the store's run config.")
+    seed: int
+    sample: int = Field(ge=0, description="Rows asked for, split evenly over the strata.")
+    audit: AuditConfig
+    strata: list[StratumResult]
+    calibration: list[CalibrationBin] = Field(
+        description="Success against ε, collision-free trials only (10 bins, the last closed)."
+    )
+    trials: list[Trial]
+    collision_models: dict[str, str] = Field(
+        description="Per audited object, how it was split into convex pieces (workers.lift)."
+    )
+    seconds: float = Field(ge=0)

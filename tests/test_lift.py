@@ -1,0 +1,188 @@
+"""Lift tests in pybullet on hand-built grasps whose outcome is known (cube, cylinder, sphere)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import catalogue_urdf
+from schemas.audit import AuditConfig
+from schemas.config import AnnotationConfig, GripperConfig, MeshConfig, TableConfig
+from workers import annotate_object
+from workers.lift import LiftSimulator, collision_model
+
+AUDIT = AuditConfig()
+
+
+def grasp(centre, closing=(1.0, 0.0, 0.0), approach=(0.0, 0.0, -1.0)) -> np.ndarray:
+    """T_world_grasp: x the closing axis, z the approach direction."""
+    x, z = np.asarray(closing, float), np.asarray(approach, float)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, centre
+    return T
+
+
+def resting(height: float, rotation: np.ndarray | None = None) -> np.ndarray:
+    """T_world_object with the centre of mass ``height`` above the table."""
+    T = np.eye(4)
+    if rotation is not None:
+        T[:3, :3] = rotation
+    T[2, 3] = height
+    return T
+
+
+def simulate(mesh: trimesh.Trimesh, T_world_object, T_world_grasp, config=AUDIT):
+    mesh = mesh.copy()
+    mesh.apply_translation(-mesh.center_mass)
+    with LiftSimulator(
+        [np.asarray(mesh.convex_hull.vertices)], GripperConfig(), TableConfig(), config
+    ) as simulator:
+        return simulator.run(T_world_object, T_world_grasp)
+
+
+CUBE = trimesh.creation.box((0.05, 0.05, 0.05))
+BIG_CUBE = trimesh.creation.box((0.10, 0.10, 0.10))
+CYLINDER = trimesh.creation.cylinder(radius=0.025, height=0.08, sections=48)
+LONG_CYLINDER = trimesh.creation.cylinder(radius=0.025, height=0.12, sections=48)
+SPHERE = trimesh.creation.icosphere(subdivisions=4, radius=0.03)
+LYING = trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0))[:3, :3]
+
+
+@pytest.mark.parametrize(
+    ("name", "mesh", "T_object", "T_grasp"),
+    [
+        ("cube, top-down through the centre", CUBE, resting(0.025), grasp((0, 0, 0.025))),
+        (
+            "cube, from the side",
+            CUBE,
+            resting(0.025),
+            grasp((0, 0, 0.025), approach=(0, 1, 0)),
+        ),
+        ("cube, near the top face", CUBE, resting(0.025), grasp((0, 0, 0.045))),
+        (
+            "standing cylinder, across the diameter",
+            CYLINDER,
+            resting(0.04),
+            grasp((0, 0, 0.06)),
+        ),
+        (
+            "lying cylinder, across the diameter",
+            CYLINDER,
+            resting(0.025, LYING),
+            grasp((0, 0, 0.025), closing=(0, 1, 0)),
+        ),
+        ("sphere, through the centre", SPHERE, resting(0.03), grasp((0, 0, 0.03))),
+    ],
+)
+def test_good_grasps_lift(name, mesh, T_object, T_grasp):
+    result = simulate(mesh, T_object, T_grasp)
+    assert result.success, (name, result)
+    assert result.rise == pytest.approx(AUDIT.lift_height, abs=0.01)
+    assert not result.approach_contact
+
+
+@pytest.mark.parametrize(
+    ("name", "mesh", "T_object", "T_grasp", "outcomes"),
+    [
+        (
+            "cube wider than the opening: the open fingers start inside it",
+            BIG_CUBE,
+            resting(0.05),
+            grasp((0, 0, 0.05)),
+            {"pregrasp_contact"},
+        ),
+        (
+            "closing on air beside the cube",
+            CUBE,
+            resting(0.025),
+            grasp((0.1, 0, 0.025)),
+            {"dropped", "not_lifted"},
+        ),
+        (
+            "lying cylinder along its 12 cm axis: the fingers land on it",
+            LONG_CYLINDER,
+            resting(0.025, LYING),
+            grasp((0, 0, 0.025)),
+            {"dropped", "not_lifted"},
+        ),
+        (
+            "pre-grasp under the table",
+            CUBE,
+            resting(0.025),
+            grasp((0, 0, -0.02), approach=(0, 0, 1)),
+            {"pregrasp_contact"},
+        ),
+        (
+            "sphere, closing line 2.5 cm off its centre (contacts 30° outside the cone)",
+            SPHERE,
+            resting(0.03),
+            grasp((0, 0.025, 0.03)),
+            {"dropped", "not_lifted"},
+        ),
+    ],
+)
+def test_bad_grasps_fail(name, mesh, T_object, T_grasp, outcomes):
+    result = simulate(mesh, T_object, T_grasp)
+    assert not result.success, (name, result)
+    assert result.outcome in outcomes, (name, result)
+
+
+@pytest.mark.parametrize("mesh", [CUBE, CYLINDER, SPHERE], ids=["cube", "cylinder", "sphere"])
+def test_friction_is_what_holds_the_object(mesh):
+    """The same centre grasp lifts with the default friction and cannot without friction."""
+    height = 0.5 * mesh.extents[2]
+    T_object, T_grasp = resting(height), grasp((0, 0, height + 0.01))
+    assert simulate(mesh, T_object, T_grasp).success
+    slippery = AUDIT.model_copy(update={"friction": 0.0})
+    result = simulate(mesh, T_object, T_grasp, slippery)
+    assert result.outcome == "not_lifted" and result.rise < 0.01
+
+
+def test_grip_force_bounds_the_weight_held():
+    """2 μ F must carry m g: a 5 kg cube slips from 20 N per finger at μ = 0.4, 1 kg does not."""
+    T_object, T_grasp = resting(0.025), grasp((0, 0, 0.025))
+    heavy = AUDIT.model_copy(update={"object_mass": 5.0})
+    light = AUDIT.model_copy(update={"object_mass": 1.0})
+    assert not simulate(CUBE, T_object, T_grasp, heavy).success
+    assert simulate(CUBE, T_object, T_grasp, light).success
+
+
+def test_lift_results_are_deterministic():
+    T_object, T_grasp = resting(0.03), grasp((0, 0.012, 0.03))
+    assert simulate(SPHERE, T_object, T_grasp) == simulate(SPHERE, T_object, T_grasp)
+
+
+def test_collision_model_of_a_decomposed_source_is_its_own_pieces():
+    """A catalogue object is fused from convex pieces: the audit simulates those pieces, which
+    lie on the prepared surface (within the fusing dilation), not a voxel approximation."""
+    config = AnnotationConfig(sampling={"target_grasps": 5}, stable_poses={"max_poses": 1})
+    record = annotate_object(catalogue_urdf(1), config, 0)
+    model = collision_model(record, config.mesh, AUDIT)
+    assert model.method == "source_pieces" and len(model.pieces) == record.source_pieces
+    mesh = trimesh.Trimesh(record.vertices, record.faces)
+    outside = -trimesh.proximity.signed_distance(mesh, np.concatenate(model.pieces))
+    assert outside.max() < 2 * config.mesh.fuse_dilation * record.width + 1e-5
+
+
+def test_collision_model_of_a_concave_single_piece_is_decomposed(tmp_path):
+    """An L-shaped block, one piece and far from convex, is split by V-HACD."""
+    block = trimesh.util.concatenate(
+        [
+            trimesh.creation.box(
+                (0.08, 0.02, 0.02), trimesh.transformations.translation_matrix((0.0, 0.0, 0.0))
+            ),
+            trimesh.creation.box(
+                (0.02, 0.06, 0.02), trimesh.transformations.translation_matrix((0.03, 0.04, 0.0))
+            ),
+        ]
+    )
+    body = trimesh.boolean.union([*block.split()], engine="manifold")
+    path = tmp_path / "ell.obj"
+    body.export(path)
+    config = AnnotationConfig(
+        mesh=MeshConfig(), sampling={"target_grasps": 5}, stable_poses={"max_poses": 1}
+    )
+    record = annotate_object(path, config, 0)
+    model = collision_model(record, config.mesh, AUDIT)
+    assert model.method == "vhacd" and len(model.pieces) >= 2

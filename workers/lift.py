@@ -1,0 +1,401 @@
+"""Lift tests in pybullet: does a grasp pick the object up off the table?
+
+World frame as SPEC §0: the table top at ``z = table.top_z``, gravity along -z. Grasp frame as
+SPEC §5: origin at the grasp centre, +x the closing axis, +z the approach direction. The gripper
+is the box model of :func:`workers.gripper.gripper_boxes`: the palm is the base of a multibody
+held by a fixed constraint (the arm, with a bounded force), the fingers ride on prismatic
+joints along x and close under a bounded force.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import trimesh
+
+from schemas.audit import AuditConfig, Outcome
+from schemas.config import GripperConfig, MeshConfig, TableConfig
+from schemas.errors import MeshError
+from schemas.records import ObjectAnnotation
+from workers.gripper import gripper_boxes
+from workers.mesh_io import load_source
+from workers.prepare import clean_mesh, solid_pieces
+
+
+@dataclass(frozen=True)
+class LiftResult:
+    """Outcome of one lift test.
+
+    rise : metres the object's centre of mass rose, end of hold minus start
+    approach_contact : whether the gripper touched the object between pre-grasp and grasp
+    """
+
+    outcome: Outcome
+    rise: float
+    approach_contact: bool
+
+    @property
+    def success(self) -> bool:
+        return self.outcome == "lifted"
+
+
+@dataclass(frozen=True)
+class CollisionModel:
+    """Convex pieces that stand in for a prepared mesh in the simulation.
+
+    pieces : list of (n, 3) float64 vertex arrays in the object frame, metres
+    method : "hull" (the mesh is close to convex), "source_pieces" (the hulls of the source's
+    own convex pieces, scaled as the mesh was: exact up to the fusing dilation) or "vhacd"
+    (pybullet's voxel decomposition, which swells the surface by about a voxel, 1-3 mm)
+    """
+
+    pieces: list[np.ndarray]
+    method: Literal["hull", "source_pieces", "vhacd"]
+
+
+def collision_model(
+    record: ObjectAnnotation, mesh_config: MeshConfig, config: AuditConfig
+) -> CollisionModel:
+    """The convex pieces to simulate an annotated object with (see :class:`CollisionModel`)."""
+    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
+    hull = mesh.convex_hull
+    if hull.volume <= mesh.volume * (1.0 + config.convex_tolerance):
+        return CollisionModel([np.asarray(hull.vertices, dtype=np.float64)], "hull")
+    pieces = _source_pieces(record, mesh_config)
+    if pieces is not None:
+        return CollisionModel(pieces, "source_pieces")
+    return CollisionModel(_vhacd(mesh, config), "vhacd")
+
+
+def _source_pieces(record: ObjectAnnotation, mesh_config: MeshConfig) -> list[np.ndarray] | None:
+    """Hulls of the source's convex pieces in the object frame, or None.
+
+    None when the source is gone or changed (checksum), has one piece, or a piece is not
+    convex: then its hull would not be the piece.
+    """
+    if record.source_pieces < 2:
+        return None
+    try:
+        raw = load_source(record.source, record.object_id)
+        if raw.checksum != record.checksum:
+            return None
+        pieces = solid_pieces(
+            clean_mesh(raw.vertices, raw.faces, record.object_id), mesh_config, record.object_id
+        )
+    except (MeshError, OSError):
+        return None
+    if len(pieces) != record.source_pieces or not all(p.is_convex for p in pieces):
+        return None
+    com = np.asarray(record.center_of_mass, dtype=np.float64)
+    return [(np.asarray(p.convex_hull.vertices) - com) * record.scale for p in pieces]
+
+
+def _vhacd(mesh: trimesh.Trimesh, config: AuditConfig) -> list[np.ndarray]:
+    import pybullet
+
+    with tempfile.TemporaryDirectory(prefix="datagen-vhacd-") as folder:
+        source, target = Path(folder, "in.obj"), Path(folder, "out.obj")
+        mesh.export(source)
+        client = pybullet.connect(pybullet.DIRECT)
+        try:
+            with _silenced_stdout():
+                pybullet.vhacd(
+                    str(source),
+                    str(target),
+                    os.devnull,
+                    resolution=config.vhacd_resolution,
+                    physicsClientId=client,
+                )
+        finally:
+            pybullet.disconnect(client)
+        pieces = _obj_pieces(target.read_text())
+    return pieces or [np.asarray(mesh.convex_hull.vertices, dtype=np.float64)]
+
+
+@contextlib.contextmanager
+def _silenced_stdout() -> Iterator[None]:
+    """V-HACD prints its progress from C; send file descriptor 1 to /dev/null meanwhile."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def write_pieces_obj(pieces: list[np.ndarray], path: Path) -> None:
+    """One OBJ with an ``o`` object per convex hull; pybullet loads it as a compound shape."""
+    lines, offset = [], 1
+    for k, piece in enumerate(pieces):
+        hull = trimesh.convex.convex_hull(piece)
+        lines.append(f"o piece{k}")
+        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in hull.vertices]
+        lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in hull.faces]
+        offset += len(hull.vertices)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _obj_pieces(text: str) -> list[np.ndarray]:
+    """Vertices of each ``o`` object of a V-HACD OBJ file (vertex indices are global)."""
+    vertices: list[list[float]] = []
+    pieces: list[set[int]] = []
+    for line in text.splitlines():
+        if line.startswith("o "):
+            pieces.append(set())
+        elif line.startswith("v "):
+            vertices.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f ") and pieces:
+            pieces[-1].update(int(t.split("/")[0]) - 1 for t in line.split()[1:])
+    points = np.asarray(vertices, dtype=np.float64)
+    return [points[sorted(p)] for p in pieces if len(p) >= 4]
+
+
+class LiftSimulator:
+    """A pybullet client that runs lift tests of one gripper on one object.
+
+    Each test resets the whole simulation, so tests do not depend on one another.
+    """
+
+    def __init__(
+        self,
+        pieces: list[np.ndarray],
+        gripper: GripperConfig,
+        table: TableConfig,
+        config: AuditConfig,
+    ) -> None:
+        import pybullet
+
+        self._p = pybullet
+        self.pieces = pieces
+        self.gripper = gripper
+        self.table = table
+        self.config = config
+        self._folder = tempfile.TemporaryDirectory(prefix="datagen-lift-")
+        self._pieces_file = Path(self._folder.name, "object.obj")
+        if len(pieces) > 1:
+            write_pieces_obj(pieces, self._pieces_file)
+        self.client = pybullet.connect(pybullet.DIRECT)
+
+    def close(self) -> None:
+        if self.client >= 0:
+            self._p.disconnect(self.client)
+            self.client = -1
+        self._folder.cleanup()
+
+    def __enter__(self) -> LiftSimulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def run(self, T_world_object: np.ndarray, T_world_grasp: np.ndarray) -> LiftResult:
+        """Pre-grasp, approach, close, lift and hold; (4, 4) float64 poses in the world frame."""
+        p, c, cfg = self._p, self.client, self.config
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=cfg.time_step,
+            numSolverIterations=cfg.solver_iterations,
+            physicsClientId=c,
+        )
+        table = self._table()
+        body = self._object(T_world_object)
+        T_pre = T_world_grasp @ _translation(0.0, 0.0, -cfg.pregrasp_distance)
+        gripper, arm = self._gripper(T_pre)
+        start = self._com(body)
+
+        p.performCollisionDetection(physicsClientId=c)
+        if self._touching(gripper, body) or self._touching(gripper, table):
+            return LiftResult("pregrasp_contact", 0.0, False)
+
+        approach_contact = False
+        for pose in _path(T_pre, T_world_grasp, cfg.pregrasp_distance, cfg):
+            self._move(arm, pose)
+            p.stepSimulation(physicsClientId=c)
+            approach_contact = approach_contact or self._touching(gripper, body)
+
+        closed = 0.5 * self.gripper.opening
+        for joint in (0, 1):
+            p.setJointMotorControl2(
+                gripper,
+                joint,
+                p.POSITION_CONTROL,
+                targetPosition=closed,
+                force=cfg.grip_force,
+                maxVelocity=cfg.speed,
+                physicsClientId=c,
+            )
+        self._settle(closed / cfg.speed + 0.25)
+
+        T_lift = _translation(0.0, 0.0, cfg.lift_height) @ T_world_grasp
+        for pose in _path(T_world_grasp, T_lift, cfg.lift_height, cfg):
+            self._move(arm, pose)
+            p.stepSimulation(physicsClientId=c)
+        self._settle(cfg.hold_time)
+
+        rise = float(self._com(body)[2] - start[2])
+        fingers = {
+            contact[3]
+            for contact in p.getContactPoints(gripper, body, physicsClientId=c)
+            if contact[8] < 1e-3
+        }
+        if rise >= cfg.success_rise * cfg.lift_height and {0, 1} <= fingers:
+            return LiftResult("lifted", rise, approach_contact)
+        outcome: Outcome = "dropped" if rise > 0.2 * cfg.lift_height else "not_lifted"
+        return LiftResult(outcome, rise, approach_contact)
+
+    def _table(self) -> int:
+        p, c = self._p, self.client
+        half = (*(0.5 * s for s in (2.0, 2.0)), 0.05)
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        body = p.createMultiBody(
+            0.0,
+            shape,
+            basePosition=(0.0, 0.0, self.table.top_z - half[2]),
+            physicsClientId=c,
+        )
+        p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)
+        return int(body)
+
+    def _object(self, T_world_object: np.ndarray) -> int:
+        p, c = self._p, self.client
+        if len(self.pieces) == 1:
+            shape = p.createCollisionShape(
+                p.GEOM_MESH, vertices=self.pieces[0].tolist(), physicsClientId=c
+            )
+        else:
+            shape = p.createCollisionShape(
+                p.GEOM_MESH, fileName=str(self._pieces_file), physicsClientId=c
+            )
+        body = p.createMultiBody(
+            self.config.object_mass,
+            shape,
+            basePosition=T_world_object[:3, 3].tolist(),
+            baseOrientation=_quaternion_xyzw(T_world_object[:3, :3]),
+            physicsClientId=c,
+        )
+        p.changeDynamics(
+            body,
+            -1,
+            lateralFriction=self.config.friction,
+            spinningFriction=1.0,
+            physicsClientId=c,
+        )
+        return int(body)
+
+    def _gripper(self, T_world_grasp: np.ndarray) -> tuple[int, int]:
+        """The open gripper at a grasp pose; returns (body, arm constraint)."""
+        p, c, cfg = self._p, self.client, self.config
+        boxes = gripper_boxes(self.gripper)
+        centres, halves = boxes.mean(axis=1), 0.5 * (boxes[:, 1] - boxes[:, 0])
+        palm = p.createCollisionShape(
+            p.GEOM_BOX,
+            halfExtents=halves[2].tolist(),
+            collisionFramePosition=centres[2].tolist(),
+            physicsClientId=c,
+        )
+        fingers = [
+            p.createCollisionShape(p.GEOM_BOX, halfExtents=halves[k].tolist(), physicsClientId=c)
+            for k in (0, 1)
+        ]
+        body = p.createMultiBody(
+            cfg.gripper_mass,
+            palm,
+            basePosition=T_world_grasp[:3, 3].tolist(),
+            baseOrientation=_quaternion_xyzw(T_world_grasp[:3, :3]),
+            linkMasses=[cfg.finger_mass] * 2,
+            linkCollisionShapeIndices=fingers,
+            linkVisualShapeIndices=[-1, -1],
+            linkPositions=[centres[0].tolist(), centres[1].tolist()],
+            linkOrientations=[(0, 0, 0, 1)] * 2,
+            linkInertialFramePositions=[(0, 0, 0)] * 2,
+            linkInertialFrameOrientations=[(0, 0, 0, 1)] * 2,
+            linkParentIndices=[0, 0],
+            linkJointTypes=[p.JOINT_PRISMATIC] * 2,
+            linkJointAxis=[(1, 0, 0), (-1, 0, 0)],
+            physicsClientId=c,
+        )
+        for link in (-1, 0, 1):
+            p.changeDynamics(
+                body,
+                link,
+                lateralFriction=1.0,
+                spinningFriction=cfg.torsional_friction,
+                physicsClientId=c,
+            )
+        for joint in (0, 1):
+            p.setJointMotorControl2(
+                body,
+                joint,
+                p.POSITION_CONTROL,
+                targetPosition=0.0,
+                force=cfg.grip_force,
+                physicsClientId=c,
+            )
+        arm = p.createConstraint(
+            body,
+            -1,
+            -1,
+            -1,
+            p.JOINT_FIXED,
+            (0, 0, 0),
+            (0, 0, 0),
+            T_world_grasp[:3, 3].tolist(),
+            childFrameOrientation=_quaternion_xyzw(T_world_grasp[:3, :3]),
+            physicsClientId=c,
+        )
+        p.changeConstraint(arm, maxForce=cfg.arm_force, physicsClientId=c)
+        return int(body), int(arm)
+
+    def _move(self, arm: int, pose: np.ndarray) -> None:
+        self._p.changeConstraint(
+            arm,
+            jointChildPivot=pose[:3, 3].tolist(),
+            jointChildFrameOrientation=_quaternion_xyzw(pose[:3, :3]),
+            maxForce=self.config.arm_force,
+            physicsClientId=self.client,
+        )
+
+    def _settle(self, seconds: float) -> None:
+        for _ in range(int(np.ceil(seconds / self.config.time_step))):
+            self._p.stepSimulation(physicsClientId=self.client)
+
+    def _touching(self, a: int, b: int) -> bool:
+        points = self._p.getClosestPoints(a, b, 0.0, physicsClientId=self.client)
+        return any(point[8] < 0.0 for point in points)
+
+    def _com(self, body: int) -> np.ndarray:
+        return np.asarray(self._p.getBasePositionAndOrientation(body, self.client)[0])
+
+
+def _path(start: np.ndarray, end: np.ndarray, length: float, config: AuditConfig):
+    """Poses from ``start`` to ``end`` (same rotation) at ``config.speed``, one per step."""
+    steps = max(1, int(np.ceil(length / config.speed / config.time_step)))
+    for t in np.linspace(0.0, 1.0, steps + 1)[1:]:
+        pose = start.copy()
+        pose[:3, 3] = (1 - t) * start[:3, 3] + t * end[:3, 3]
+        yield pose
+
+
+def _translation(x: float, y: float, z: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def _quaternion_xyzw(rotation: np.ndarray) -> list[float]:
+    T = np.eye(4)
+    T[:3, :3] = rotation
+    w, x, y, z = trimesh.transformations.quaternion_from_matrix(T)
+    return [float(x), float(y), float(z), float(w)]
