@@ -8,6 +8,7 @@
     datagen validate URL
     datagen info URL [--json]
     datagen audit URL [--sample N] [--seed S] [--config FILE] [--json] [--out FILE]
+    datagen report URL --out DIR [--audit FILE] [--views N] [--seed S]
 
 ``annotate`` runs the per-object pipeline (SPEC §1-§7) in this process and prints a summary
 per object; with ``--output`` it renders the views and writes them to a store. Mesh errors are
@@ -248,6 +249,28 @@ def _audit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report(args: argparse.Namespace) -> int:
+    from datagen.report import write_report
+    from schemas.audit import AuditReport
+
+    if not _is_store(args.url):
+        print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
+        return 1
+    audit = None
+    if args.audit:
+        try:
+            audit = AuditReport.model_validate_json(Path(args.audit).read_text())
+        except (OSError, ValidationError) as err:
+            print(f"datagen: cannot read audit {args.audit}: {err}", file=sys.stderr)
+            return 2
+    if args.views < 1:
+        print("datagen: --views must be >= 1", file=sys.stderr)
+        return 2
+    page = write_report(args.url, args.out, audit, views=args.views, seed=args.seed)
+    print(f"report: {page}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``datagen`` argument parser."""
     parser = argparse.ArgumentParser(prog="datagen", description="GP-net training data.")
@@ -290,6 +313,13 @@ def build_parser() -> argparse.ArgumentParser:
     audit.add_argument("--out", help="also write the JSON report here (for datagen report)")
     audit.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     audit.set_defaults(run=_audit)
+    report = commands.add_parser("report", help="an offline HTML page with figures of a store")
+    report.add_argument("url")
+    report.add_argument("--out", required=True, help="folder for index.html and its figures")
+    report.add_argument("--audit", help="a report written by datagen audit --out")
+    report.add_argument("--views", type=int, default=12, help="sample views in the grid")
+    report.add_argument("--seed", type=int, default=0, help="which sample views")
+    report.set_defaults(run=_report)
     bench = commands.add_parser(
         "bench", help="measure the service (see datagen/bench.py)", add_help=False
     )

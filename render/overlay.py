@@ -1,0 +1,117 @@
+"""Pictures of a labelled view: jet depth, mask outline, label pixels by q, gripper outlines.
+
+Images are (H, W, 3) uint8 BGR, as OpenCV writes them.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from render.cameras import project
+from schemas.config import GripperConfig
+from storage.reader import ViewSample
+from storage.transforms import jet
+from workers.gripper import box_corners, gripper_boxes
+
+POSITIVE = (0, 200, 0)
+NEGATIVE = (0, 0, 230)
+OUTLINE = (255, 255, 255)
+# the 12 edges of a box, as pairs of corner numbers of workers.gripper.box_corners
+_EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+
+
+def draw_view(
+    sample: ViewSample, gripper: GripperConfig | None = None, rows: np.ndarray | None = None
+) -> np.ndarray:
+    """The view's depth in jet, the mask outline, every label pixel (green q = 1, red q = 0)
+    and, for each row number in ``rows``, the open gripper at that row's grasp."""
+    image = jet(sample.depth)
+    outline, _ = cv2.findContours(
+        sample.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+    )
+    cv2.drawContours(image, outline, -1, OUTLINE, 1)
+    labels = sample.labels
+    for (u, v), q in zip(labels["uv"], labels["q"], strict=True):
+        cv2.circle(image, (int(u), int(v)), 2, POSITIVE if q else NEGATIVE, -1)
+    if gripper is not None and rows is not None:
+        for r in rows:
+            draw_gripper(image, sample, gripper, int(r))
+    return image
+
+
+def gripper_outline(sample: ViewSample, gripper: GripperConfig, row: int) -> np.ndarray:
+    """Pixel segments (36, 2, 2) float64 of the open gripper's 3 boxes at label row ``row``.
+
+    The grasp frame is the row's: its centre back-projected from (tcp_uv, tcp_depth), its
+    orientation the stored quaternion (camera frame, w x y z).
+    """
+    labels = sample.labels
+    k = sample.intrinsics
+    (u, v), depth = labels["tcp_uv"][row].astype(np.float64), float(labels["tcp_depth"][row])
+    centre = np.array([(u - k[0, 2]) / k[0, 0] * depth, (v - k[1, 2]) / k[1, 1] * depth, depth])
+    w, x, y, z = labels["quaternion"][row].astype(np.float64)
+    R_camera_grasp = Rotation.from_quat([x, y, z, w]).as_matrix()
+    corners = box_corners(gripper_boxes(gripper)) @ R_camera_grasp.T + centre  # (3, 8, 3)
+    corners[..., 2] = np.maximum(corners[..., 2], 1e-3)
+    pixels = project(corners.reshape(-1, 3), k).reshape(3, 8, 2)
+    edges = np.array(_EDGES)
+    return pixels[:, edges].reshape(-1, 2, 2)
+
+
+def draw_gripper(image: np.ndarray, sample: ViewSample, gripper: GripperConfig, row: int) -> None:
+    """Draw the gripper outline of label row ``row`` onto ``image`` in place."""
+    colour = POSITIVE if sample.labels["q"][row] else NEGATIVE
+    for a, b in gripper_outline(sample, gripper, row):
+        cv2.line(
+            image,
+            (int(round(a[0])), int(round(a[1]))),
+            (int(round(b[0])), int(round(b[1]))),
+            (0, 0, 0),
+            3,
+            cv2.LINE_AA,
+        )
+        cv2.line(
+            image,
+            (int(round(a[0])), int(round(a[1]))),
+            (int(round(b[0])), int(round(b[1]))),
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
+
+
+def pick_rows(sample: ViewSample, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Up to ``count`` row numbers of distinct grasps to draw: positives first, then others."""
+    labels = sample.labels
+    _, first = np.unique(labels["grasp_id"], return_index=True)
+    positives = first[labels["q"][first] == 1]
+    negatives = first[labels["q"][first] == 0]
+    take_pos = min(len(positives), max(count - 1, 0) if len(negatives) else count)
+    chosen = list(rng.choice(positives, size=take_pos, replace=False)) if take_pos else []
+    rest = min(len(negatives), count - len(chosen))
+    if rest:
+        chosen += list(rng.choice(negatives, size=rest, replace=False))
+    return np.array(sorted(int(c) for c in chosen), dtype=np.int64)
+
+
+def object_crop(image: np.ndarray, mask: np.ndarray, pad: int, aspect: float) -> np.ndarray:
+    """The part of ``image`` around the mask (plus ``pad`` pixels), widened to ``aspect`` w/h.
+
+    The whole image when the mask is empty.
+    """
+    ys, xs = np.nonzero(mask)
+    h, w = mask.shape
+    if len(ys) == 0:
+        return image
+    top, bottom = max(int(ys.min()) - pad, 0), min(int(ys.max()) + pad + 1, h)
+    left, right = max(int(xs.min()) - pad, 0), min(int(xs.max()) + pad + 1, w)
+    height, width = bottom - top, right - left
+    if width < aspect * height:
+        grow = int(aspect * height) - width
+        left, right = max(left - grow // 2, 0), min(right + grow - grow // 2, w)
+    else:
+        grow = int(width / aspect) - height
+        top, bottom = max(top - grow // 2, 0), min(bottom + grow - grow // 2, h)
+    return image[top:bottom, left:right]

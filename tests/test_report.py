@@ -1,0 +1,159 @@
+"""``datagen report``: an offline HTML page with figures, opened in a real headless Chromium."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import catalogue_urdf
+from datagen.cli import main
+from render import render_views
+from render.overlay import gripper_outline
+from schemas.config import RunConfig
+from storage.info import store_info
+from storage.reader import open_dataset
+from storage.writer import create_store, write_failure, write_object
+from workers import annotate_object
+
+CONFIG = RunConfig.model_validate(
+    {
+        "annotation": {"sampling": {"target_grasps": 40}, "stable_poses": {"max_poses": 2}},
+        "cameras": {"views_per_pose": 3},
+    }
+)
+WINDOW = (1500, 1700)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> str:
+    url = str(tmp_path_factory.mktemp("report") / "run.zarr")
+    handle = create_store(url, CONFIG, 0)
+    for index in (3, 8):
+        record = annotate_object(catalogue_urdf(index), CONFIG.annotation, 0)
+        write_object(handle, record, render_views(record, CONFIG.cameras, CONFIG.render, 0, 0.0))
+    write_failure(handle, "broken", "broken.obj", "non_finite_vertices", "9 vertices are NaN")
+    return url
+
+
+@pytest.fixture(scope="module")
+def report(store, tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("page")
+    audit = folder / "audit.json"
+    assert main(["audit", store, "--sample", "6", "-q", "--out", str(audit)]) == 0
+    assert main(["report", store, "--out", str(folder / "site"), "--audit", str(audit)]) == 0
+    return folder / "site"
+
+
+def test_report_writes_the_page_and_its_figures(store, report):
+    page = (report / "index.html").read_text()
+    sources = re.findall(r'src="([^"]+)"', page)
+    assert sorted(sources) == sorted(
+        [
+            "views.png",
+            "epsilon.png",
+            "rows_per_view.png",
+            "positive_fraction.png",
+            "audit.png",
+            "calibration.png",
+        ]
+    )
+    for name in sources:
+        image = cv2.imread(str(report / name))
+        assert image is not None and image.shape[0] > 100 and image.shape[1] > 300, name
+    # offline: nothing outside the folder is referenced
+    assert not re.search(r"(https?:)?//", page.replace("<!doctype html>", ""))
+    info = store_info(store)
+    for key in ("views", "label_rows", "grasps", "stable_poses"):
+        assert f"<td>{info[key]:,}</td>" in page, key
+    assert "non_finite_vertices" in page and "Physics audit" in page
+    for stratum in ("positive", "free_negative", "colliding_negative"):
+        assert f"<th>{stratum}</th>" in page
+
+
+def test_view_grid_has_a_tile_per_sample_view(store, tmp_path):
+    assert main(["report", store, "--out", str(tmp_path), "--views", "5"]) == 0
+    grid = cv2.imread(str(tmp_path / "views.png"))
+    assert grid.shape[:2] == (2 * 270 + 4, 4 * 360 + 3 * 4)  # 5 tiles on 4 columns
+    assert not (tmp_path / "audit.png").exists()
+
+
+def test_gripper_outline_is_centred_on_the_grasp(store):
+    """The drawn gripper's fingers straddle the row's grasp centre, 8 cm apart in space."""
+    ds = open_dataset(store)
+    gripper = CONFIG.annotation.gripper
+    sample = ds[0]
+    for row in range(min(10, len(sample.labels["q"]))):
+        segments = gripper_outline(sample, gripper, row)
+        assert segments.shape == (36, 2, 2)
+        fingers = segments[:24].reshape(2, -1, 2).mean(axis=1)  # centre of each finger's edges
+        centre = sample.labels["tcp_uv"][row]
+        assert np.allclose(fingers.mean(axis=0), centre, atol=25.0)
+
+
+def test_report_refuses_bad_input(store, tmp_path, capsys):
+    assert main(["report", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 1
+    assert "not a gpnet-datagen store" in capsys.readouterr().err
+    bad = tmp_path / "audit.json"
+    bad.write_text("{}")
+    assert main(["report", store, "--out", str(tmp_path / "o"), "--audit", str(bad)]) == 2
+    assert "cannot read audit" in capsys.readouterr().err
+
+
+def _chromium() -> str:
+    for name in ("chromium", "chromium-browser"):
+        path = shutil.which(name)
+        if path:
+            return path
+    if os.environ.get("DATAGEN_REQUIRE_CHROMIUM"):
+        pytest.fail("DATAGEN_REQUIRE_CHROMIUM is set but no chromium is on PATH")
+    pytest.skip("needs the system package chromium (Debian: apt-get install chromium)")
+
+
+def _headless(chromium: str, profile: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [
+            chromium,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--hide-scrollbars",
+            "--host-resolver-rules=MAP * ~NOTFOUND",
+            f"--user-data-dir={profile}",
+            f"--window-size={WINDOW[0]},{WINDOW[1]}",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_report_opens_offline_in_chromium_and_shows_the_grid(report, tmp_path):
+    chromium = _chromium()
+    url = (report / "index.html").as_uri()
+    dom = _headless(chromium, tmp_path / "profile", "--dump-dom", url)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    loaded = re.search(r'data-images-loaded="(\d+)"', dom.stdout)
+    assert loaded and int(loaded.group(1)) == 6, dom.stdout[:500]
+
+    shot = tmp_path / "screenshot.png"
+    run = _headless(chromium, tmp_path / "profile", f"--screenshot={shot}", url)
+    assert run.returncode == 0 and shot.exists(), run.stderr[-2000:]
+    screen = cv2.imread(str(shot))
+    assert screen.shape[:2] == (WINDOW[1], WINDOW[0])
+    grid = cv2.imread(str(report / "views.png"))
+    first_tile = grid[:270, :360]  # drawn at its natural size in a 1500 px window
+    match = cv2.matchTemplate(screen, first_tile, cv2.TM_CCOEFF_NORMED)
+    assert match.max() > 0.9, match.max()
+    shutil.copy(shot, report / "screenshot.png")
