@@ -13,19 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from render.overlay import draw_view
 from storage.reader import open_dataset
-from storage.transforms import jet
-
-
-def draw(sample) -> np.ndarray:
-    image = jet(sample.depth)
-    outline, _ = cv2.findContours(
-        sample.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
-    )
-    cv2.drawContours(image, outline, -1, (255, 255, 255), 1)
-    for (u, v), q in zip(sample.labels["uv"], sample.labels["q"], strict=True):
-        cv2.circle(image, (int(u), int(v)), 2, (0, 200, 0) if q else (0, 0, 230), -1)
-    return image
 
 
 def main() -> None:
@@ -36,7 +25,7 @@ def main() -> None:
     args = parser.parse_args()
     ds = open_dataset(args.store)
     sample = ds[args.view]
-    image = draw(sample)
+    image = draw_view(sample)
     h, w = sample.mask.shape
     ys, xs = np.nonzero(sample.mask)
     pad = 60
