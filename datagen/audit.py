@@ -1,19 +1,24 @@
 """``datagen audit``: replay sampled label rows as pybullet lift tests.
 
 Rows are drawn per stratum (positives; collision-free negatives, ε below δ; colliding
-negatives), uniformly over the store's rows, with a seeded generator. Each row becomes a grasp
-in the world: the object in the row's stable pose, the grasp centre from the grasp table, and
-the orientation the row stores (camera frame) turned into the world by the view's camera pose.
+negatives) with a seeded generator: first a (object, stable pose, grasp) uniformly among those
+of the stratum that have rows, then one of its rows. Rows of one grasp in one pose are nearly
+the same physical test, so drawing pairs first keeps the trials apart.
+
+Each row becomes a grasp in the world: the object in the row's stable pose, the grasp centre
+from the grasp table, and the orientation the row stores (camera frame) turned into the world
+by the view's camera pose.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from schemas.audit import (
     STRATA,
@@ -24,9 +29,10 @@ from schemas.audit import (
     Trial,
 )
 from storage.layout import FLOAT_COLUMNS, INT_COLUMNS
-from storage.reader import Dataset, open_dataset
+from storage.reader import Dataset, open_dataset, unpack_rows
 from storage.records import object_record
 from storage.store import read
+from workers.frames import matrix_from_wxyz
 from workers.lift import LiftSimulator, collision_model
 
 Z95 = 1.959963984540054
@@ -45,38 +51,42 @@ def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float,
 
 @dataclass(frozen=True)
 class _Rows:
-    """Every label row of the store: object number, view, row within the view, stratum."""
+    """Every label row of the store, (R,) each: object number, view, row within the view,
+    stable pose, grasp id and stratum (an index into ``STRATA``)."""
 
     objects: np.ndarray
     views: np.ndarray
     rows: np.ndarray
+    poses: np.ndarray
+    grasps: np.ndarray
     strata: np.ndarray
 
 
 def _all_rows(dataset: Dataset) -> _Rows:
     q_col, free_col = FLOAT_COLUMNS.index("q"), FLOAT_COLUMNS.index("collision_free")
+    grasp_col = INT_COLUMNS.index("grasp_id")
     parts: list[tuple[np.ndarray, ...]] = []
     for k, commit in enumerate(dataset.objects):
         group = dataset.object_group(commit.object_id)
         offsets = read(group, "labels/offsets")
         floats = read(group, "labels/floats")
+        grasps = read(group, "labels/ints")[:, grasp_col]
         views = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
         within = np.arange(len(floats)) - offsets[views]
-        strata = np.where(
-            floats[:, q_col] > 0.5, 0, np.where(floats[:, free_col] > 0.5, 1, 2)
-        ).astype(np.int8)
-        parts.append((np.full(len(floats), k, np.int32), views, within, strata))
+        poses = read(group, "views/pose_index")[views]
+        strata = np.where(floats[:, q_col] > 0.5, 0, np.where(floats[:, free_col] > 0.5, 1, 2))
+        parts.append((np.full(len(floats), k), views, within, poses, grasps, strata))
     if not parts:
-        empty = np.zeros(0, np.int64)
-        return _Rows(empty, empty, empty, empty.astype(np.int8))
-    return _Rows(*(np.concatenate(column) for column in zip(*parts, strict=True)))
+        return _Rows(*(np.zeros(0, np.int64) for _ in range(6)))
+    return _Rows(*(np.concatenate(column).astype(np.int64) for column in zip(*parts, strict=True)))
 
 
 def sample_rows(dataset: Dataset, sample: int, seed: int) -> list[tuple[int, int, int, int]]:
     """``sample`` rows split evenly over the strata: (object number, view, row, stratum).
 
-    A stratum with fewer rows than its share gives all it has. Sorted by object, so that one
-    object's convex pieces are built once.
+    Within a stratum, distinct (object, pose, grasp) pairs are drawn without replacement and
+    one row of each; a stratum with fewer pairs than its share gives all it has. Sorted by
+    object, view and row.
     """
     rows = _all_rows(dataset)
     rng = np.random.default_rng(seed)
@@ -84,8 +94,14 @@ def sample_rows(dataset: Dataset, sample: int, seed: int) -> list[tuple[int, int
     chosen = []
     for s, share in enumerate(shares):
         members = np.flatnonzero(rows.strata == s)
-        pick = rng.choice(members, size=min(share, len(members)), replace=False)
-        chosen.append(np.sort(pick))
+        keys = np.stack([rows.objects, rows.poses, rows.grasps], axis=1)[members]
+        _, pair, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        pair = pair.ravel()
+        picked = rng.choice(len(counts), size=min(share, len(counts)), replace=False)
+        order = np.argsort(pair, kind="stable")  # members grouped by pair
+        starts = np.concatenate([[0], np.cumsum(counts)])
+        offsets = (rng.random(len(picked)) * counts[picked]).astype(np.int64)
+        chosen.append(members[order[starts[picked] + offsets]])
     index = np.concatenate(chosen) if chosen else np.zeros(0, np.int64)
     index = index[np.lexsort((rows.rows[index], rows.views[index], rows.objects[index]))]
     return [
@@ -105,12 +121,65 @@ def row_grasp(
     record_contacts : (2, 3) the grasp's contacts in the object frame; their midpoint is the
     grasp centre. quaternion_wxyz : (4,) the row's orientation in the camera frame.
     """
-    R_camera_grasp = Rotation.from_quat(np.asarray(quaternion_wxyz)[[1, 2, 3, 0]]).as_matrix()
     T = np.eye(4)
-    T[:3, :3] = T_world_camera[:3, :3] @ R_camera_grasp
+    T[:3, :3] = T_world_camera[:3, :3] @ matrix_from_wxyz(quaternion_wxyz)
     centre = np.append(record_contacts.mean(axis=0), 1.0)
     T[:3, 3] = (T_world_object @ centre)[:3]
     return T
+
+
+def _audit_object(
+    url: str, object_id: str, picks: list[tuple[int, int, int]], config: AuditConfig
+) -> tuple[str, list[Trial]]:
+    """Lift-test rows ``picks`` (view, row, stratum) of one object; (collision model, trials)."""
+    dataset = open_dataset(url)
+    run_config = dataset.manifest.config
+    group = dataset.object_group(object_id)
+    record = object_record(group)
+    offsets = read(group, "labels/offsets")
+    poses = read(group, "views/pose_index")
+    cameras = read(group, "views/T_world_camera")
+    model = collision_model(record, run_config.annotation.mesh, config)
+    trials = []
+    with LiftSimulator(
+        model.pieces,
+        run_config.annotation.gripper,
+        run_config.annotation.table,
+        config,
+        run_config.render.table_size,
+    ) as simulator:
+        for view, row, stratum in picks:
+            at = int(offsets[view]) + row
+            labels = unpack_rows(
+                read(group, "labels/ints", slice(at, at + 1)),
+                read(group, "labels/floats", slice(at, at + 1)),
+            )
+            grasp_id, pose = int(labels["grasp_id"][0]), int(poses[view])
+            T_world_object = record.stable_poses.transforms[pose]
+            T_world_grasp = row_grasp(
+                record.grasps.contacts[grasp_id],
+                T_world_object,
+                cameras[view],
+                labels["quaternion"][0],
+            )
+            result = simulator.run(T_world_object, T_world_grasp)
+            trials.append(
+                Trial(
+                    object_id=object_id,
+                    view=view,
+                    row=row,
+                    grasp_id=grasp_id,
+                    pose_index=pose,
+                    stratum=STRATA[stratum],
+                    epsilon=float(labels["epsilon"][0]),
+                    outcome=result.outcome,
+                    success=result.success,
+                    rise=result.rise,
+                    approach_contact=result.approach_contact,
+                    turn_deg=result.turn_deg,
+                )
+            )
+    return model.method, trials
 
 
 def run_audit(
@@ -118,60 +187,41 @@ def run_audit(
     sample: int,
     seed: int = 0,
     config: AuditConfig | None = None,
+    workers: int = 1,
     progress: bool = False,
 ) -> AuditReport:
-    """Lift-test ``sample`` stratified rows of the store at ``url``."""
+    """Lift-test ``sample`` stratified rows of the store at ``url``.
+
+    ``workers`` processes share the objects; the report does not depend on how many.
+    Raises ValueError when the store has no label rows.
+    """
     config = config or AuditConfig()
     started = time.perf_counter()
     dataset = open_dataset(url)
-    run_config = dataset.manifest.config
-    gripper, table = run_config.annotation.gripper, run_config.annotation.table
     chosen = sample_rows(dataset, sample, seed)
-    grasp_col = INT_COLUMNS.index("grasp_id")
-    eps_col = FLOAT_COLUMNS.index("epsilon")
-    trials: list[Trial] = []
-    models: dict[str, str] = {}
+    if not chosen:
+        raise ValueError(f"{url} has no label rows to audit")
+    by_object: dict[str, list[tuple[int, int, int]]] = {}
+    for obj, view, row, stratum in chosen:
+        by_object.setdefault(dataset.objects[obj].object_id, []).append((view, row, stratum))
     bar = _progress(len(chosen), progress)
-    for k in sorted({obj for obj, *_ in chosen}):
-        object_id = dataset.objects[k].object_id
-        group = dataset.object_group(object_id)
-        record = object_record(group)
-        offsets = read(group, "labels/offsets")
-        poses = read(group, "views/pose_index")
-        cameras = read(group, "views/T_world_camera")
-        model = collision_model(record, run_config.annotation.mesh, config)
-        models[object_id] = model.method
-        with LiftSimulator(model.pieces, gripper, table, config) as simulator:
-            for obj, view, row, stratum in chosen:
-                if obj != k:
-                    continue
-                at = int(offsets[view]) + row
-                ints = read(group, "labels/ints", slice(at, at + 1))[0]
-                floats = read(group, "labels/floats", slice(at, at + 1))[0]
-                grasp_id = int(ints[grasp_col])
-                pose = int(poses[view])
-                T_world_object = record.stable_poses.transforms[pose]
-                T_world_grasp = row_grasp(
-                    record.grasps.contacts[grasp_id], T_world_object, cameras[view], floats[3:7]
-                )
-                result = simulator.run(T_world_object, T_world_grasp)
-                trials.append(
-                    Trial(
-                        object_id=object_id,
-                        view=view,
-                        row=row,
-                        grasp_id=grasp_id,
-                        pose_index=pose,
-                        stratum=STRATA[stratum],
-                        epsilon=float(floats[eps_col]),
-                        outcome=result.outcome,
-                        success=result.success,
-                        rise=result.rise,
-                        approach_contact=result.approach_contact,
-                    )
-                )
-                bar.update(1)
+    results: dict[str, tuple[str, list[Trial]]] = {}
+    if workers <= 1:
+        for object_id, picks in by_object.items():
+            results[object_id] = _audit_object(str(url), object_id, picks, config)
+            bar.update(len(picks))
+    else:
+        context = multiprocessing.get_context("spawn")  # no fork of zarr's I/O thread
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = {
+                object_id: pool.submit(_audit_object, str(url), object_id, picks, config)
+                for object_id, picks in by_object.items()
+            }
+            for object_id, future in futures.items():
+                results[object_id] = future.result()
+                bar.update(len(by_object[object_id]))
     bar.close()
+    trials = [t for object_id in by_object for t in results[object_id][1]]
     return AuditReport(
         store=str(url),
         config_digest=dataset.manifest.config_digest,
@@ -180,30 +230,37 @@ def run_audit(
         audit=config,
         strata=summarise(trials),
         calibration=calibrate(trials),
-        collision_models=models,
+        collision_models={object_id: results[object_id][0] for object_id in by_object},
         trials=trials,
         seconds=time.perf_counter() - started,
     )
 
 
 def summarise(trials: list[Trial]) -> list[StratumResult]:
-    """Success rate and Wilson 95 % interval per stratum, in the order of ``STRATA``."""
+    """Success rate and Wilson 95 % interval per stratum, in the order of ``STRATA``.
+
+    Trials whose object did not hold its pose on its own (``unstable_pose``) are counted but
+    not judged.
+    """
     out = []
     for stratum in STRATA:
         mine = [t for t in trials if t.stratum == stratum]
-        wins = sum(t.success for t in mine)
+        judged = [t for t in mine if t.outcome != "unstable_pose"]
+        wins = sum(t.success for t in judged)
         outcomes: dict[str, int] = {}
         for t in mine:
             outcomes[t.outcome] = outcomes.get(t.outcome, 0) + 1
-        low, high = wilson_interval(wins, len(mine)) if mine else (None, None)
+        low, high = wilson_interval(wins, len(judged)) if judged else (None, None)
         out.append(
             StratumResult(
                 stratum=stratum,
                 trials=len(mine),
+                judged=len(judged),
                 successes=wins,
-                rate=wins / len(mine) if mine else None,
+                rate=wins / len(judged) if judged else None,
                 ci_low=low,
                 ci_high=high,
+                approach_contacts=sum(t.approach_contact for t in mine),
                 outcomes=dict(sorted(outcomes.items())),
             )
         )
@@ -211,8 +268,9 @@ def summarise(trials: list[Trial]) -> list[StratumResult]:
 
 
 def calibrate(trials: list[Trial], bins: int = 10) -> list[CalibrationBin]:
-    """Lift success per ε bin over the collision-free trials (positives and free negatives)."""
-    free = [t for t in trials if t.stratum != "colliding_negative"]
+    """Lift success per ε bin over the judged collision-free trials (positives and free
+    negatives); the last bin includes ε = 1."""
+    free = [t for t in trials if t.stratum != "colliding_negative" and t.outcome != "unstable_pose"]
     epsilon = np.array([t.epsilon for t in free])
     success = np.array([t.success for t in free], dtype=bool)
     which = np.minimum((epsilon * bins).astype(int), bins - 1)
@@ -233,8 +291,11 @@ def calibrate(trials: list[Trial], bins: int = 10) -> list[CalibrationBin]:
 
 
 def format_table(report: AuditReport) -> str:
-    """The per-stratum table as plain text."""
-    lines = [f"{'stratum':<20}{'trials':>7}{'lifted':>8}{'rate':>8}   95 % CI      outcomes"]
+    """The per-stratum table and success against ε, as plain text."""
+    lines = [
+        f"{'stratum':<20}{'judged':>7}{'lifted':>8}{'rate':>8}   {'95 % CI':<13}"
+        f"{'touched':>8}   outcomes"
+    ]
     for s in report.strata:
         rate = "-" if s.rate is None else f"{100 * s.rate:.1f}%"
         ci = (
@@ -243,7 +304,11 @@ def format_table(report: AuditReport) -> str:
             else f"{100 * s.ci_low:.1f}-{100 * s.ci_high:.1f}%"
         )
         outcomes = ", ".join(f"{k} {v}" for k, v in s.outcomes.items())
-        lines.append(f"{s.stratum:<20}{s.trials:>7}{s.successes:>8}{rate:>8}   {ci:<12} {outcomes}")
+        lines.append(
+            f"{s.stratum:<20}{s.judged:>7}{s.successes:>8}{rate:>8}   {ci:<13}"
+            f"{s.approach_contacts:>8}   {outcomes}"
+        )
+    lines.append("(touched: the gripper met the object on its approach)")
     lines.append("lift success against ε (collision-free rows):")
     for b in report.calibration:
         if b.trials:

@@ -7,7 +7,8 @@
                      [--output URL]
     datagen validate URL
     datagen info URL [--json]
-    datagen audit URL [--sample N] [--seed S] [--config FILE] [--json] [--out FILE]
+    datagen audit URL [--sample N] [--seed S] [--config FILE] [--workers N] [--json]
+                  [--out FILE]
     datagen report URL --out DIR [--audit FILE] [--views N] [--seed S]
 
 ``annotate`` runs the per-object pipeline (SPEC §1-§7) in this process and prints a summary
@@ -219,6 +220,7 @@ def _info(args: argparse.Namespace) -> int:
 
 def _audit(args: argparse.Namespace) -> int:
     from datagen.audit import format_table, run_audit
+    from datagen.files import check_writable_folder, write_text_atomic
     from datagen.presets import read_config_file
     from schemas.audit import AuditConfig
 
@@ -229,16 +231,29 @@ def _audit(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as err:
         print(f"datagen: cannot read config {args.config}: {err}", file=sys.stderr)
         return 2
-    if args.sample < 1 or args.seed < 0:
-        print("datagen: --sample must be >= 1 and --seed >= 0", file=sys.stderr)
+    for name in ("sample", "workers"):
+        if getattr(args, name) < 1:
+            print(f"datagen: --{name} must be >= 1", file=sys.stderr)
+            return 2
+    if args.seed < 0:
+        print("datagen: --seed must be >= 0", file=sys.stderr)
+        return 2
+    if args.out and (problem := check_writable_folder(Path(args.out).resolve().parent)):
+        print(f"datagen: cannot write --out {args.out}: {problem}", file=sys.stderr)
         return 2
     if not _is_store(args.url):
         print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
         return 1
-    report = run_audit(args.url, args.sample, args.seed, config, progress=not args.quiet)
+    try:
+        report = run_audit(
+            args.url, args.sample, args.seed, config, workers=args.workers, progress=not args.quiet
+        )
+    except ValueError as err:
+        print(f"datagen: {err}", file=sys.stderr)
+        return 1
     text = report.model_dump_json(indent=1)
     if args.out:
-        Path(args.out).write_text(text + "\n")
+        write_text_atomic(args.out, text + "\n")
     if args.json:
         print(text)
     else:
@@ -252,6 +267,7 @@ def _audit(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from datagen.report import write_report
     from schemas.audit import AuditReport
+    from storage.reader import open_dataset
 
     if not _is_store(args.url):
         print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
@@ -262,6 +278,14 @@ def _report(args: argparse.Namespace) -> int:
             audit = AuditReport.model_validate_json(Path(args.audit).read_text())
         except (OSError, ValidationError) as err:
             print(f"datagen: cannot read audit {args.audit}: {err}", file=sys.stderr)
+            return 2
+        digest = open_dataset(args.url).manifest.config_digest
+        if audit.config_digest != digest:
+            print(
+                f"datagen: {args.audit} audits another run (config {audit.config_digest[:12]}, "
+                f"this store {digest[:12]})",
+                file=sys.stderr,
+            )
             return 2
     if args.views < 1:
         print("datagen: --views must be >= 1", file=sys.stderr)
@@ -311,6 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     audit.add_argument("--config", type=Path, help="YAML or JSON of schemas.audit.AuditConfig")
     audit.add_argument("--json", action="store_true", help="print the full report as JSON")
     audit.add_argument("--out", help="also write the JSON report here (for datagen report)")
+    audit.add_argument("--workers", type=int, default=1, help="processes sharing the objects")
     audit.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     audit.set_defaults(run=_audit)
     report = commands.add_parser("report", help="an offline HTML page with figures of a store")

@@ -14,13 +14,17 @@ import cv2
 import numpy as np
 
 from datagen.figures import BLUE, GREEN, GREY, RED, Series, bar_chart, caption, histogram, tile
-from render.overlay import draw_view, object_crop, pick_rows
-from schemas.audit import AuditReport, StratumResult
+from datagen.files import write_text_atomic
+from datagen.overlay import draw_view, object_crop, pick_rows
+from schemas.audit import OUTCOMES, AuditReport, StratumResult
 from storage.info import store_info
 from storage.reader import Dataset, open_dataset
 from storage.store import read
 
-TILE = (360, 270)
+TILE = (360, 270)  # pixels (w, h) of one sample view in the grid
+GRID_COLUMNS = 4
+EPSILON_BINS = 20
+GRASPS_PER_VIEW = 2  # drawn as gripper outlines: a positive and a negative where there are
 
 
 @dataclass(frozen=True)
@@ -77,7 +81,7 @@ def write_report(
 
     if len(dataset):
         save("views.png", _view_grid(dataset, views, seed))
-    edges = np.linspace(0.0, 1.0, 21)
+    edges = np.linspace(0.0, 1.0, EPSILON_BINS + 1)
     labels, positive = histogram(counts.epsilon[counts.free & (counts.epsilon >= threshold)], edges)
     _, free_negative = histogram(counts.epsilon[counts.free & (counts.epsilon < threshold)], edges)
     _, colliding = histogram(counts.epsilon[~counts.free], edges)
@@ -93,7 +97,7 @@ def write_report(
             "Robust force closure eps per (stable pose, grasp)",
             x_label="eps",
             y_label="grasps",
-            marker=threshold * 20,
+            marker=threshold * EPSILON_BINS,
             marker_label=f"threshold {threshold:g}",
             label_every=2,
         ),
@@ -134,7 +138,7 @@ def write_report(
         save("audit.png", _audit_chart(audit))
         save("calibration.png", _calibration_chart(audit, threshold))
     page = folder / "index.html"
-    page.write_text(_page(url, dataset, info, counts, threshold, audit, figures))
+    write_text_atomic(page, _page(url, dataset, info, counts, threshold, audit, figures))
     return page
 
 
@@ -153,14 +157,14 @@ def _view_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
     tiles = []
     for index in sorted(picks):
         sample = dataset[index]
-        image = draw_view(sample, gripper, pick_rows(sample, 2, rng))
+        image = draw_view(sample, gripper, pick_rows(sample, GRASPS_PER_VIEW, rng))
         crop = object_crop(image, sample.mask, pad=70, aspect=TILE[0] / TILE[1])
         text = (
             f"{sample.object_id} pose {sample.pose_index} view {sample.view_index}: "
             f"{len(sample.labels['q'])} rows, {int(sample.labels['q'].sum())} q=1"
         )
         tiles.append(caption(cv2.resize(crop, TILE, interpolation=cv2.INTER_AREA), text))
-    return tile(tiles, columns=4 if len(tiles) > 4 else max(len(tiles), 1), size=TILE)
+    return tile(tiles, columns=min(GRID_COLUMNS, len(tiles)), size=TILE)
 
 
 def _audit_chart(audit: AuditReport) -> np.ndarray:
@@ -184,7 +188,7 @@ def _rate_text(result: StratumResult) -> str:
     if result.rate is None or result.ci_low is None or result.ci_high is None:
         return "no trials"
     return (
-        f"{result.successes}/{result.trials}, "
+        f"{result.successes}/{result.judged}, "
         f"{100 * result.ci_low:.0f}-{100 * result.ci_high:.0f} %"
     )
 
@@ -288,8 +292,9 @@ def _page(
             f"<p>{len(audit.trials)} label rows replayed as pybullet lift tests "
             f"(seed {audit.seed}; object mass {audit.audit.object_mass:g} kg, friction "
             f"{audit.audit.friction:g}, grip force {audit.audit.grip_force:g} N per finger).</p>",
-            "<table><tr><th>stratum</th><th>trials</th><th>lifted</th><th>rate</th>"
-            "<th>95 % interval</th><th>outcomes</th></tr>",
+            "<table><tr><th>stratum</th><th>trials</th><th>judged</th><th>lifted</th>"
+            "<th>rate</th><th>95 % interval</th><th>touched on approach</th><th>outcomes</th>"
+            "</tr>",
         ]
         for s in audit.strata:
             rate = "-" if s.rate is None else f"{100 * s.rate:.1f} %"
@@ -300,11 +305,15 @@ def _page(
             )
             outcomes = ", ".join(f"{k} {v}" for k, v in s.outcomes.items())
             parts.append(
-                f"<tr><th>{e(s.stratum)}</th><td>{s.trials}</td><td>{s.successes}</td>"
-                f"<td>{rate}</td><td>{interval}</td><td>{e(outcomes)}</td></tr>"
+                f"<tr><th>{e(s.stratum)}</th><td>{s.trials}</td><td>{s.judged}</td>"
+                f"<td>{s.successes}</td><td>{rate}</td><td>{interval}</td>"
+                f"<td>{s.approach_contacts}</td><td>{e(outcomes)}</td></tr>"
             )
         parts += [
             "</table>",
+            "<p>Judged: trials whose object kept its stable pose on its own. "
+            + "; ".join(f"<b>{e(k)}</b>: {e(v)}" for k, v in OUTCOMES.items())
+            + ".</p>",
             '<img src="audit.png" alt="audit success per stratum">',
             '<img src="calibration.png" alt="lift success against epsilon">',
         ]

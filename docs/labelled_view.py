@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from render.overlay import draw_view
+from datagen.overlay import draw_view
 from storage.reader import open_dataset
 
 

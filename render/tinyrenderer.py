@@ -6,6 +6,7 @@ import numpy as np
 
 from render.cameras import Camera
 from render.scene import Scene
+from workers.frames import xyzw_from_matrix
 
 _OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -40,7 +41,7 @@ class TinyRenderer:
         p, cid = self._p, self._client
         obj, table = self._load(scene)
         position = scene.T_world_object[:3, 3]
-        orientation = _quaternion_xyzw(scene.T_world_object[:3, :3])
+        orientation = xyzw_from_matrix(scene.T_world_object[:3, :3])
         p.resetBasePositionAndOrientation(obj, position, orientation, physicsClientId=cid)
         view = (_OPENCV_TO_OPENGL @ camera.T_camera_world).T.ravel()
         _, _, _, depth_buffer, segmentation = p.getCameraImage(
@@ -98,9 +99,3 @@ class TinyRenderer:
             )
             self._bodies = {key: (obj, table)}
         return self._bodies[key]
-
-
-def _quaternion_xyzw(rotation: np.ndarray) -> list[float]:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(rotation).as_quat().tolist()  # scipy: (x, y, z, w)

@@ -13,7 +13,17 @@ from pydantic import BaseModel, ConfigDict, Field
 
 STRATA = ("positive", "free_negative", "colliding_negative")
 Stratum = Literal["positive", "free_negative", "colliding_negative"]
-Outcome = Literal["lifted", "pregrasp_contact", "dropped", "not_lifted"]
+Outcome = Literal[
+    "lifted", "unstable_pose", "pregrasp_contact", "approach_contact", "dropped", "not_lifted"
+]
+OUTCOMES: dict[str, str] = {
+    "lifted": "the object rose with the gripper, held by both fingers: success",
+    "unstable_pose": "the object moved on its own before the grasp: not judged",
+    "pregrasp_contact": "the open gripper touched object or table at the pre-grasp",
+    "approach_contact": "touched the object on the approach (fail_on_approach_contact)",
+    "dropped": "a finger still touches it, but the object did not rise enough",
+    "not_lifted": "no finger holds the object at the end",
+}
 
 
 class _Frozen(BaseModel):
@@ -24,7 +34,12 @@ class AuditConfig(_Frozen):
     """Lift-test physics. Defaults give a light object and the SPEC's mean friction."""
 
     object_mass: float = Field(
-        0.1, gt=0, description="Mass of the object, kg, spread uniformly over its convex pieces."
+        0.1,
+        gt=0,
+        description=(
+            "Mass of the object, kg, at its centre of mass (Bullet takes the inertia from the "
+            "bounding box of the pieces)."
+        ),
     )
     friction: float = Field(
         0.4,
@@ -43,6 +58,29 @@ class AuditConfig(_Frozen):
         ),
     )
     grip_force: float = Field(20.0, gt=0, description="Largest closing force per finger, N.")
+    fail_on_approach_contact: bool = Field(
+        False,
+        description=(
+            "Also fail a trial whose gripper touches the object between pre-grasp and grasp "
+            "(VGN's protocol); by default such contact is only counted."
+        ),
+    )
+    settle_time: float = Field(
+        0.5, ge=0, description="The object rests alone on the table this long first, s."
+    )
+    settle_tolerance: float = Field(
+        0.005,
+        gt=0,
+        description="A pose whose object moves more than this while settling is not judged, m.",
+    )
+    settle_turn_deg: float = Field(
+        5.0,
+        gt=0,
+        description="A pose whose object turns more than this while settling is not judged, °.",
+    )
+    squeeze_time: float = Field(
+        0.25, ge=0, description="Time the fingers keep squeezing after they could have closed, s."
+    )
     gripper_mass: float = Field(0.5, gt=0, description="Mass of the palm, kg.")
     finger_mass: float = Field(0.05, gt=0, description="Mass of each finger, kg.")
     arm_force: float = Field(
@@ -85,15 +123,18 @@ class Trial(_Frozen):
     object_id: str
     view: int = Field(ge=0, description="View number within the object.")
     row: int = Field(ge=0, description="Row number within the view.")
-    grasp_id: int = Field(ge=0)
-    pose_index: int = Field(ge=0)
+    grasp_id: int = Field(ge=0, description="The row's grasp in the object's grasp table.")
+    pose_index: int = Field(ge=0, description="The view's stable pose.")
     stratum: Stratum
-    epsilon: float = Field(ge=0, le=1)
-    outcome: Outcome
-    success: bool
+    epsilon: float = Field(ge=0, le=1, description="The row's robust force closure.")
+    outcome: Outcome = Field(description="See schemas.audit.OUTCOMES.")
+    success: bool = Field(description="outcome == 'lifted'.")
     rise: float = Field(description="Rise of the object's centre of mass, m.")
     approach_contact: bool = Field(
         description="The gripper touched the object on its way from pre-grasp to grasp."
+    )
+    turn_deg: float = Field(
+        ge=0, description="Turn of the object in the gripper during lift and hold, degrees."
     )
 
 
@@ -101,22 +142,26 @@ class StratumResult(_Frozen):
     """Success rate of one stratum with its Wilson 95 % interval."""
 
     stratum: Stratum
-    trials: int = Field(ge=0)
-    successes: int = Field(ge=0)
-    rate: float | None = Field(description="successes / trials; None without trials.")
-    ci_low: float | None
-    ci_high: float | None
+    trials: int = Field(ge=0, description="Rows of this stratum tested.")
+    judged: int = Field(ge=0, description="Trials whose object held its pose on its own.")
+    successes: int = Field(ge=0, description="Judged trials that lifted the object.")
+    rate: float | None = Field(description="successes / judged; None when none was judged.")
+    ci_low: float | None = Field(description="Lower end of the Wilson 95 % interval.")
+    ci_high: float | None = Field(description="Upper end of the Wilson 95 % interval.")
+    approach_contacts: int = Field(
+        ge=0, description="Trials whose gripper touched the object on the approach."
+    )
     outcomes: dict[str, int] = Field(description="Trials per outcome.")
 
 
 class CalibrationBin(_Frozen):
     """Success of the collision-free trials whose ε lies in [low, high)."""
 
-    low: float
-    high: float
-    trials: int = Field(ge=0)
+    low: float = Field(ge=0, le=1)
+    high: float = Field(ge=0, le=1)
+    trials: int = Field(ge=0, description="Judged collision-free trials in the bin.")
     successes: int = Field(ge=0)
-    rate: float | None
+    rate: float | None = Field(description="successes / trials; None for an empty bin.")
 
 
 class AuditReport(_Frozen):

@@ -15,8 +15,9 @@ from schemas.audit import STRATA, AuditReport
 from schemas.config import RunConfig
 from storage.reader import open_dataset
 from storage.records import object_record
-from storage.writer import create_store, write_object
+from storage.writer import create_store, write_failure, write_object
 from workers import annotate_object
+from workers.hinge import approach_directions, reference_approach
 
 CONFIG = RunConfig.model_validate(
     {
@@ -63,24 +64,48 @@ def test_rows_are_sampled_per_stratum(store):
     assert sample_rows(ds, 12, seed=4) != chosen
 
 
-def test_row_grasp_closes_along_the_grasp_axis(store):
+def test_row_grasp_is_the_labelled_grasp(store):
     """The world frame rebuilt from a row: x along the stored grasp's closing axis, centred
-    between its contacts, z (the approach) pointing from the row's visible side."""
+    between its contacts; z a collision-free hinge orientation of the hinge table (a region
+    median: on a step or half-way between two free steps) for a free row, and the approach
+    straight down onto the table, as near as the axis allows, for a colliding row."""
     ds = open_dataset(store)
+    checked = {True: 0, False: 0}
     for commit in ds.objects:
         record = object_record(ds.object_group(commit.object_id))
+        steps = record.hinge.free.shape[-1]
         for index in ds.object_views(commit.object_id):
             sample = ds[index]
-            T_object = record.stable_poses.transforms[sample.pose_index]
-            for gid, quat in zip(
-                sample.labels["grasp_id"], sample.labels["quaternion"], strict=True
+            pose = sample.pose_index
+            T_object = record.stable_poses.transforms[pose]
+            labels = sample.labels
+            for gid, quat, free in zip(
+                labels["grasp_id"], labels["quaternion"], labels["collision_free"], strict=True
             ):
                 T = row_grasp(record.grasps.contacts[gid], T_object, sample.T_world_camera, quat)
-                axis = T_object[:3, :3] @ record.grasps.axes[gid]
-                assert abs(T[:3, 0] @ axis) == pytest.approx(1.0, abs=1e-4)
+                axis = record.grasps.axes[gid]
+                assert abs(T[:3, 0] @ (T_object[:3, :3] @ axis)) == pytest.approx(1.0, abs=1e-4)
                 assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-5)
                 contacts = record.grasps.contacts[gid] @ T_object[:3, :3].T + T_object[:3, 3]
                 assert np.allclose(T[:3, 3], contacts.mean(axis=0))
+                approach = T_object[:3, :3].T @ T[:3, 2]  # object frame
+                z0 = reference_approach(axis[None])[0]
+                y0 = np.cross(z0, axis)
+                turn = np.arctan2(-approach @ y0, approach @ z0) % (2 * np.pi)
+                position = turn / (2 * np.pi) * steps
+                if free:
+                    assert abs(2 * position - round(2 * position)) < 1e-3
+                    below, above = int(np.floor(position + 1e-6)), int(np.ceil(position - 1e-6))
+                    assert record.hinge.free[pose, gid, below % steps]
+                    assert record.hinge.free[pose, gid, above % steps]
+                else:
+                    candidates = approach_directions(
+                        axis[None], np.arange(steps) * 2 * np.pi / steps
+                    )
+                    down = -(T_object[:3, :3].T @ np.array([0.0, 0.0, 1.0]))
+                    assert approach @ down >= (candidates[0] @ down).max() - 1e-6
+                checked[bool(free)] += 1
+    assert checked[True] > 50 and checked[False] > 50
 
 
 def test_audit_command_reports_every_stratum(store, capsys):
@@ -90,12 +115,17 @@ def test_audit_command_reports_every_stratum(store, capsys):
     assert len(report.trials) == 9
     for result in report.strata:
         mine = [t for t in report.trials if t.stratum == result.stratum]
-        assert result.trials == len(mine) == 3
-        assert result.successes == sum(t.success for t in mine)
-        assert result.ci_low <= result.rate <= result.ci_high
+        judged = [t for t in mine if t.outcome != "unstable_pose"]
+        assert result.trials == len(mine) == 3 and result.judged == len(judged)
+        assert result.successes == sum(t.success for t in judged)
+        assert result.approach_contacts == sum(t.approach_contact for t in mine)
+        if judged:
+            assert result.ci_low <= result.rate <= result.ci_high
         assert sum(result.outcomes.values()) == result.trials
     assert set(report.collision_models.values()) <= {"hull", "source_pieces", "vhacd"}
-    assert sum(b.trials for b in report.calibration) == 6
+    assert sum(b.trials for b in report.calibration) == sum(
+        s.judged for s in report.strata if s.stratum != "colliding_negative"
+    )
     for trial in report.trials:
         assert trial.success == (trial.outcome == "lifted")
         assert (trial.stratum == "positive") == (
@@ -103,9 +133,20 @@ def test_audit_command_reports_every_stratum(store, capsys):
         )
 
 
-def test_audit_is_reproducible(store):
-    first, second = run_audit(store, 6, seed=1), run_audit(store, 6, seed=1)
-    assert first.trials == second.trials
+def test_rows_of_one_grasp_in_one_pose_are_drawn_once(store):
+    ds = open_dataset(store)
+    chosen = sample_rows(ds, 3000, seed=0)  # more than the store has: every pair, once
+    pairs = set()
+    for obj, view, row, _ in chosen:
+        sample = ds[ds.object_views(ds.objects[obj].object_id)[view]]
+        pairs.add((obj, sample.pose_index, int(sample.labels["grasp_id"][row])))
+    assert len(pairs) == len(chosen)
+
+
+def test_audit_is_reproducible_whatever_the_workers(store):
+    one = run_audit(store, 6, seed=1)
+    assert run_audit(store, 6, seed=1).trials == one.trials
+    assert run_audit(store, 6, seed=1, workers=2).trials == one.trials
 
 
 def test_audit_writes_its_report_and_prints_the_table(store, tmp_path, capsys):
@@ -127,3 +168,14 @@ def test_audit_refuses_bad_input(store, tmp_path, capsys):
     assert main(["audit", store, "--config", str(bad), "-q"]) == 2
     assert "mass" in capsys.readouterr().err
     assert main(["audit", store, "--sample", "0", "-q"]) == 2
+    assert main(["audit", store, "--workers", "0", "-q"]) == 2
+    assert main(["audit", store, "--out", str(tmp_path / "no" / "a.json"), "-q"]) == 2
+    assert "cannot write --out" in capsys.readouterr().err
+
+
+def test_audit_of_a_store_without_rows_says_so(tmp_path, capsys):
+    url = str(tmp_path / "empty.zarr")
+    handle = create_store(url, CONFIG, 0)
+    write_failure(handle, "broken", "broken.obj", "no_faces", "the mesh has no faces")
+    assert main(["audit", url, "--sample", "3", "-q"]) == 1
+    assert "no label rows" in capsys.readouterr().err

@@ -186,3 +186,56 @@ def test_collision_model_of_a_concave_single_piece_is_decomposed(tmp_path):
     record = annotate_object(path, config, 0)
     model = collision_model(record, config.mesh, AUDIT)
     assert model.method == "vhacd" and len(model.pieces) >= 2
+
+
+def test_soft_finger_torsion_keeps_an_off_centre_grasp_level():
+    """A 24 cm bar gripped 9 cm off its centre: without torsional friction it swings about the
+    closing axis; with the 3 mm soft-finger default (0.12 N m at 20 N) it holds its 0.09 N m."""
+    bar = trimesh.creation.box((0.24, 0.03, 0.03))
+    T_object, T_grasp = resting(0.015), grasp((0.09, 0, 0.015), closing=(0, 1, 0))
+    pivoting = simulate(bar, T_object, T_grasp, AUDIT.model_copy(update={"torsional_friction": 0}))
+    held = simulate(bar, T_object, T_grasp)
+    assert pivoting.turn_deg > 10 and pivoting.rise < held.rise - 0.02
+    assert held.success and held.turn_deg < 2
+
+
+def test_contact_on_the_approach_is_counted_and_can_fail_the_trial():
+    """A finger that lands on the cube's top face on the way down."""
+    T_object, T_grasp = resting(0.025), grasp((0.06, 0, 0.025))
+    counted = simulate(CUBE, T_object, T_grasp)
+    assert counted.approach_contact and not counted.success
+    strict = AUDIT.model_copy(update={"fail_on_approach_contact": True})
+    assert simulate(CUBE, T_object, T_grasp, strict).outcome == "approach_contact"
+
+
+def test_concave_objects_are_simulated_as_their_pieces():
+    """A finger fits into the inner corner of an L made of two boxes (a compound of two hulls
+    loaded from one OBJ); the L's single hull would fill that corner and block it."""
+    arm = trimesh.creation.box((0.10, 0.02, 0.04))
+    foot = trimesh.creation.box(
+        (0.02, 0.08, 0.04), trimesh.transformations.translation_matrix((0.04, 0.05, 0))
+    )
+    T_object, T_grasp = resting(0.02), grasp((0, 0, 0.02), closing=(0, 1, 0))
+    hull = np.asarray(trimesh.util.concatenate([arm, foot]).convex_hull.vertices)
+    results = {}
+    for name, pieces in (("pieces", [arm.vertices, foot.vertices]), ("hull", [hull])):
+        with LiftSimulator(
+            [np.asarray(p) for p in pieces], GripperConfig(), TableConfig(), AUDIT
+        ) as simulator:
+            results[name] = simulator.run(T_object, T_grasp)
+    assert results["pieces"].success and not results["pieces"].approach_contact
+    assert results["hull"].approach_contact and not results["hull"].success
+
+
+def test_the_object_settles_before_the_grasp():
+    """With the table 5 mm below the pose's z = 0 (the authors' offset) the object drops first
+    and the grasp follows it; a box balanced on an edge falls over and is not judged."""
+    with LiftSimulator(
+        [np.asarray(CUBE.vertices)], GripperConfig(), TableConfig(top_z=-0.005), AUDIT
+    ) as simulator:
+        result = simulator.run(resting(0.025), grasp((0, 0, 0.025)))
+    assert result.success and result.rise == pytest.approx(AUDIT.lift_height, abs=0.005)
+    tilted = trimesh.transformations.rotation_matrix(np.radians(30), (0, 1, 0))[:3, :3]
+    corners = CUBE.vertices @ tilted.T
+    result = simulate(CUBE, resting(-corners[:, 2].min(), tilted), grasp((0, 0, 0.03)))
+    assert result.outcome == "unstable_pose" and not result.success

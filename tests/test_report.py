@@ -14,11 +14,13 @@ import pytest
 
 from conftest import catalogue_urdf
 from datagen.cli import main
+from datagen.overlay import gripper_outline
 from render import render_views
-from render.overlay import gripper_outline
+from render.cameras import project
 from schemas.config import RunConfig
 from storage.info import store_info
 from storage.reader import open_dataset
+from storage.records import object_record
 from storage.writer import create_store, write_failure, write_object
 from workers import annotate_object
 
@@ -84,17 +86,40 @@ def test_view_grid_has_a_tile_per_sample_view(store, tmp_path):
     assert not (tmp_path / "audit.png").exists()
 
 
-def test_gripper_outline_is_centred_on_the_grasp(store):
-    """The drawn gripper's fingers straddle the row's grasp centre, 8 cm apart in space."""
+def test_gripper_outline_straddles_the_contacts(store):
+    """The drawn fingers lie either side of the row's two contacts, along the line between
+    them (a wrong quaternion order or frame puts them elsewhere)."""
     ds = open_dataset(store)
     gripper = CONFIG.annotation.gripper
-    sample = ds[0]
-    for row in range(min(10, len(sample.labels["q"]))):
-        segments = gripper_outline(sample, gripper, row)
-        assert segments.shape == (36, 2, 2)
-        fingers = segments[:24].reshape(2, -1, 2).mean(axis=1)  # centre of each finger's edges
-        centre = sample.labels["tcp_uv"][row]
-        assert np.allclose(fingers.mean(axis=0), centre, atol=25.0)
+    checked = 0
+    for commit in ds.objects:
+        record = object_record(ds.object_group(commit.object_id))
+        for index in list(ds.object_views(commit.object_id))[:3]:
+            sample = ds[index]
+            T_camera_object = (
+                np.linalg.inv(sample.T_world_camera)
+                @ (record.stable_poses.transforms[sample.pose_index])
+            )
+            for row, gid in enumerate(sample.labels["grasp_id"]):
+                if record.grasps.widths[gid] >= gripper.opening:
+                    continue  # contacts outside the open fingers
+                segments = gripper_outline(sample, gripper, row)
+                assert segments.shape == (36, 2, 2)
+                left, right = segments[:24].reshape(2, -1, 2).mean(axis=1)  # finger centres
+                span = right - left
+                if np.linalg.norm(span) < 60:  # closing axis far from the image plane
+                    continue
+                contacts = record.grasps.contacts[gid] @ T_camera_object[:3, :3].T
+                pixels = project(contacts + T_camera_object[:3, 3], sample.intrinsics)
+                along = (pixels - left) @ span / (span @ span)
+                offset = pixels - left
+                across = np.abs(span[0] * offset[:, 1] - span[1] * offset[:, 0]) / np.linalg.norm(
+                    span
+                )
+                assert np.all((along > 0) & (along < 1)), (row, along)
+                assert np.all(across < 0.3 * np.linalg.norm(span) + 5), (row, across)
+                checked += 1
+    assert checked > 30
 
 
 def test_report_refuses_bad_input(store, tmp_path, capsys):

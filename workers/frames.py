@@ -36,3 +36,16 @@ def rotations_from_vectors(rotvecs: np.ndarray) -> np.ndarray:
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle in radians between unit vectors along the last axis."""
     return np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0))
+
+
+def matrix_from_wxyz(quaternion: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) from unit quaternions (..., 4) in (w, x, y, z) order, the
+    order label rows store."""
+    q = np.asarray(quaternion, dtype=np.float64)
+    flat = q.reshape(-1, 4)[:, [1, 2, 3, 0]]
+    return Rotation.from_quat(flat).as_matrix().reshape(*q.shape[:-1], 3, 3)
+
+
+def xyzw_from_matrix(rotation: np.ndarray) -> list[float]:
+    """The (x, y, z, w) quaternion of one rotation matrix (3, 3), the order pybullet takes."""
+    return [float(v) for v in Rotation.from_matrix(rotation).as_quat()]

@@ -25,6 +25,7 @@ from schemas.audit import AuditConfig, Outcome
 from schemas.config import GripperConfig, MeshConfig, TableConfig
 from schemas.errors import MeshError
 from schemas.records import ObjectAnnotation
+from workers.frames import xyzw_from_matrix
 from workers.gripper import gripper_boxes
 from workers.mesh_io import load_source
 from workers.prepare import clean_mesh, solid_pieces
@@ -36,11 +37,14 @@ class LiftResult:
 
     rise : metres the object's centre of mass rose, end of hold minus start
     approach_contact : whether the gripper touched the object between pre-grasp and grasp
+    turn_deg : how far the object turned in the gripper from the end of closing to the end
+        of the hold (pivoting about the closing axis), degrees
     """
 
     outcome: Outcome
     rise: float
     approach_contact: bool
+    turn_deg: float
 
     @property
     def success(self) -> bool:
@@ -161,6 +165,9 @@ def _obj_pieces(text: str) -> list[np.ndarray]:
     return [points[sorted(p)] for p in pieces if len(p) >= 4]
 
 
+_TOUCH = 1e-3  # m: a finger within this of the object (Bullet's contact margin) touches it
+
+
 class LiftSimulator:
     """A pybullet client that runs lift tests of one gripper on one object.
 
@@ -173,6 +180,7 @@ class LiftSimulator:
         gripper: GripperConfig,
         table: TableConfig,
         config: AuditConfig,
+        table_size: tuple[float, float] = (2.0, 2.0),
     ) -> None:
         import pybullet
 
@@ -180,6 +188,7 @@ class LiftSimulator:
         self.pieces = pieces
         self.gripper = gripper
         self.table = table
+        self.table_size = table_size
         self.config = config
         self._folder = tempfile.TemporaryDirectory(prefix="datagen-lift-")
         self._pieces_file = Path(self._folder.name, "object.obj")
@@ -200,7 +209,12 @@ class LiftSimulator:
         self.close()
 
     def run(self, T_world_object: np.ndarray, T_world_grasp: np.ndarray) -> LiftResult:
-        """Pre-grasp, approach, close, lift and hold; (4, 4) float64 poses in the world frame."""
+        """Settle, pre-grasp, approach, close, lift and hold.
+
+        T_world_object, T_world_grasp : (4, 4) float64. The object first settles alone on the
+        table; the grasp then moves with it, so a pose that sinks or shifts a little (contact
+        margins, a table below z = 0) is grasped where the label meant.
+        """
         p, c, cfg = self._p, self.client, self.config
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
@@ -211,19 +225,30 @@ class LiftSimulator:
         )
         table = self._table()
         body = self._object(T_world_object)
+        self._settle(cfg.settle_time)
+        T_settled = self._pose(body)
+        shift = T_settled @ np.linalg.inv(T_world_object)
+        if (
+            np.linalg.norm(T_settled[:3, 3] - T_world_object[:3, 3]) > cfg.settle_tolerance
+            or _angle_deg(shift[:3, :3]) > cfg.settle_turn_deg
+        ):
+            return LiftResult("unstable_pose", 0.0, False, 0.0)
+        T_world_grasp = shift @ T_world_grasp
+        start = T_settled[:3, 3]
+
         T_pre = T_world_grasp @ _translation(0.0, 0.0, -cfg.pregrasp_distance)
         gripper, arm = self._gripper(T_pre)
-        start = self._com(body)
-
         p.performCollisionDetection(physicsClientId=c)
         if self._touching(gripper, body) or self._touching(gripper, table):
-            return LiftResult("pregrasp_contact", 0.0, False)
+            return LiftResult("pregrasp_contact", 0.0, False, 0.0)
 
         approach_contact = False
         for pose in _path(T_pre, T_world_grasp, cfg.pregrasp_distance, cfg):
             self._move(arm, pose)
             p.stepSimulation(physicsClientId=c)
             approach_contact = approach_contact or self._touching(gripper, body)
+        if approach_contact and cfg.fail_on_approach_contact:
+            return LiftResult("approach_contact", 0.0, True, 0.0)
 
         closed = 0.5 * self.gripper.opening
         for joint in (0, 1):
@@ -236,7 +261,8 @@ class LiftSimulator:
                 maxVelocity=cfg.speed,
                 physicsClientId=c,
             )
-        self._settle(closed / cfg.speed + 0.25)
+        self._settle(closed / cfg.speed + cfg.squeeze_time)
+        T_held = np.linalg.inv(self._pose(gripper)) @ self._pose(body)
 
         T_lift = _translation(0.0, 0.0, cfg.lift_height) @ T_world_grasp
         for pose in _path(T_world_grasp, T_lift, cfg.lift_height, cfg):
@@ -244,20 +270,22 @@ class LiftSimulator:
             p.stepSimulation(physicsClientId=c)
         self._settle(cfg.hold_time)
 
-        rise = float(self._com(body)[2] - start[2])
+        T_end = np.linalg.inv(self._pose(gripper)) @ self._pose(body)
+        turn = _angle_deg(T_end[:3, :3] @ T_held[:3, :3].T)
+        rise = float(self._pose(body)[2, 3] - start[2])
         fingers = {
-            contact[3]
+            contact[3]  # link of the gripper: 0 and 1 are the fingers
             for contact in p.getContactPoints(gripper, body, physicsClientId=c)
-            if contact[8] < 1e-3
+            if contact[8] < _TOUCH
         }
         if rise >= cfg.success_rise * cfg.lift_height and {0, 1} <= fingers:
-            return LiftResult("lifted", rise, approach_contact)
-        outcome: Outcome = "dropped" if rise > 0.2 * cfg.lift_height else "not_lifted"
-        return LiftResult(outcome, rise, approach_contact)
+            return LiftResult("lifted", rise, approach_contact, turn)
+        outcome: Outcome = "dropped" if fingers else "not_lifted"
+        return LiftResult(outcome, rise, approach_contact, turn)
 
     def _table(self) -> int:
         p, c = self._p, self.client
-        half = (*(0.5 * s for s in (2.0, 2.0)), 0.05)
+        half = (*(0.5 * s for s in self.table_size), 0.05)
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
         body = p.createMultiBody(
             0.0,
@@ -265,7 +293,7 @@ class LiftSimulator:
             basePosition=(0.0, 0.0, self.table.top_z - half[2]),
             physicsClientId=c,
         )
-        p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)  # see _object
         return int(body)
 
     def _object(self, T_world_object: np.ndarray) -> int:
@@ -282,14 +310,17 @@ class LiftSimulator:
             self.config.object_mass,
             shape,
             basePosition=T_world_object[:3, 3].tolist(),
-            baseOrientation=_quaternion_xyzw(T_world_object[:3, :3]),
+            baseOrientation=xyzw_from_matrix(T_world_object[:3, :3]),
             physicsClientId=c,
         )
+        # Bullet multiplies the lateral friction of two bodies and combines spinning friction as
+        # spin_a * mu_b + spin_b * mu_a: with fingers and table at lateral 1 and spin 0, the
+        # object's own values are the effective coefficients of every contact it makes.
         p.changeDynamics(
             body,
             -1,
             lateralFriction=self.config.friction,
-            spinningFriction=1.0,
+            spinningFriction=self.config.torsional_friction,
             physicsClientId=c,
         )
         return int(body)
@@ -313,7 +344,7 @@ class LiftSimulator:
             cfg.gripper_mass,
             palm,
             basePosition=T_world_grasp[:3, 3].tolist(),
-            baseOrientation=_quaternion_xyzw(T_world_grasp[:3, :3]),
+            baseOrientation=xyzw_from_matrix(T_world_grasp[:3, :3]),
             linkMasses=[cfg.finger_mass] * 2,
             linkCollisionShapeIndices=fingers,
             linkVisualShapeIndices=[-1, -1],
@@ -326,13 +357,9 @@ class LiftSimulator:
             linkJointAxis=[(1, 0, 0), (-1, 0, 0)],
             physicsClientId=c,
         )
-        for link in (-1, 0, 1):
+        for link in (-1, 0, 1):  # see _object for why 1 and 0
             p.changeDynamics(
-                body,
-                link,
-                lateralFriction=1.0,
-                spinningFriction=cfg.torsional_friction,
-                physicsClientId=c,
+                body, link, lateralFriction=1.0, spinningFriction=0.0, physicsClientId=c
             )
         for joint in (0, 1):
             p.setJointMotorControl2(
@@ -352,7 +379,7 @@ class LiftSimulator:
             (0, 0, 0),
             (0, 0, 0),
             T_world_grasp[:3, 3].tolist(),
-            childFrameOrientation=_quaternion_xyzw(T_world_grasp[:3, :3]),
+            childFrameOrientation=xyzw_from_matrix(T_world_grasp[:3, :3]),
             physicsClientId=c,
         )
         p.changeConstraint(arm, maxForce=cfg.arm_force, physicsClientId=c)
@@ -362,7 +389,7 @@ class LiftSimulator:
         self._p.changeConstraint(
             arm,
             jointChildPivot=pose[:3, 3].tolist(),
-            jointChildFrameOrientation=_quaternion_xyzw(pose[:3, :3]),
+            jointChildFrameOrientation=xyzw_from_matrix(pose[:3, :3]),
             maxForce=self.config.arm_force,
             physicsClientId=self.client,
         )
@@ -375,8 +402,15 @@ class LiftSimulator:
         points = self._p.getClosestPoints(a, b, 0.0, physicsClientId=self.client)
         return any(point[8] < 0.0 for point in points)
 
-    def _com(self, body: int) -> np.ndarray:
-        return np.asarray(self._p.getBasePositionAndOrientation(body, self.client)[0])
+    def _pose(self, body: int) -> np.ndarray:
+        """(4, 4) world pose of a body's base (for the object: its centre of mass)."""
+        position, orientation = self._p.getBasePositionAndOrientation(
+            body, physicsClientId=self.client
+        )
+        T = np.eye(4)
+        T[:3, :3] = np.reshape(self._p.getMatrixFromQuaternion(orientation), (3, 3))
+        T[:3, 3] = position
+        return T
 
 
 def _path(start: np.ndarray, end: np.ndarray, length: float, config: AuditConfig):
@@ -394,8 +428,6 @@ def _translation(x: float, y: float, z: float) -> np.ndarray:
     return T
 
 
-def _quaternion_xyzw(rotation: np.ndarray) -> list[float]:
-    T = np.eye(4)
-    T[:3, :3] = rotation
-    w, x, y, z = trimesh.transformations.quaternion_from_matrix(T)
-    return [float(x), float(y), float(z), float(w)]
+def _angle_deg(rotation: np.ndarray) -> float:
+    """Angle of a rotation matrix (3, 3), degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0))))

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from render.cameras import project
 from schemas.config import GripperConfig
 from storage.reader import ViewSample
 from storage.transforms import jet
+from workers.frames import matrix_from_wxyz
 from workers.gripper import box_corners, gripper_boxes
 
 POSITIVE = (0, 200, 0)
@@ -51,8 +51,7 @@ def gripper_outline(sample: ViewSample, gripper: GripperConfig, row: int) -> np.
     k = sample.intrinsics
     (u, v), depth = labels["tcp_uv"][row].astype(np.float64), float(labels["tcp_depth"][row])
     centre = np.array([(u - k[0, 2]) / k[0, 0] * depth, (v - k[1, 2]) / k[1, 1] * depth, depth])
-    w, x, y, z = labels["quaternion"][row].astype(np.float64)
-    R_camera_grasp = Rotation.from_quat([x, y, z, w]).as_matrix()
+    R_camera_grasp = matrix_from_wxyz(labels["quaternion"][row])
     corners = box_corners(gripper_boxes(gripper)) @ R_camera_grasp.T + centre  # (3, 8, 3)
     corners[..., 2] = np.maximum(corners[..., 2], 1e-3)
     pixels = project(corners.reshape(-1, 3), k).reshape(3, 8, 2)
