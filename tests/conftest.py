@@ -26,6 +26,33 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
+def small_config():
+    """A run config small enough for tests: 40 grasps, 2 poses, 3 views per pose."""
+    from schemas.config import RunConfig
+
+    return RunConfig.model_validate(
+        {
+            "annotation": {"sampling": {"target_grasps": 40}, "stable_poses": {"max_poses": 2}},
+            "cameras": {"views_per_pose": 3},
+        }
+    )
+
+
+def write_small_store(url: str, indices: tuple[int, ...], seed: int = 0):
+    """A store of catalogue objects ``indices`` annotated and rendered with
+    :func:`small_config`; returns the open store."""
+    from render import render_views
+    from storage.writer import create_store, write_object
+    from workers import annotate_object
+
+    config = small_config()
+    store = create_store(url, config, seed)
+    for index in indices:
+        record = annotate_object(catalogue_urdf(index), config.annotation, seed)
+        write_object(store, record, render_views(record, config.cameras, config.render, seed, 0.0))
+    return store
+
+
 def catalogue_urdf(index: int) -> Path:
     """The URDF of ``random_urdfs/NNN`` in the embedded default catalogue."""
     return CATALOGUE / f"{index:03d}" / f"{index:03d}.urdf"

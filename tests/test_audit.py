@@ -7,33 +7,22 @@ import json
 import numpy as np
 import pytest
 
-from conftest import catalogue_urdf
+from conftest import small_config, write_small_store
 from datagen.audit import row_grasp, run_audit, sample_rows, wilson_interval
 from datagen.cli import main
-from render import render_views
 from schemas.audit import STRATA, AuditReport
-from schemas.config import RunConfig
 from storage.reader import open_dataset
 from storage.records import object_record
-from storage.writer import create_store, write_failure, write_object
-from workers import annotate_object
+from storage.writer import create_store, write_failure
 from workers.hinge import approach_directions, reference_approach
 
-CONFIG = RunConfig.model_validate(
-    {
-        "annotation": {"sampling": {"target_grasps": 40}, "stable_poses": {"max_poses": 2}},
-        "cameras": {"views_per_pose": 3},
-    }
-)
+CONFIG = small_config()
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> str:
     url = str(tmp_path_factory.mktemp("audit") / "run.zarr")
-    handle = create_store(url, CONFIG, 0)
-    for index in (3, 8):
-        record = annotate_object(catalogue_urdf(index), CONFIG.annotation, 0)
-        write_object(handle, record, render_views(record, CONFIG.cameras, CONFIG.render, 0, 0.0))
+    write_small_store(url, (3, 8))
     return url
 
 

@@ -12,34 +12,23 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import catalogue_urdf
+from conftest import small_config, write_small_store
 from datagen.cli import main
 from datagen.overlay import gripper_outline
-from render import render_views
 from render.cameras import project
-from schemas.config import RunConfig
 from storage.info import store_info
 from storage.reader import open_dataset
 from storage.records import object_record
-from storage.writer import create_store, write_failure, write_object
-from workers import annotate_object
+from storage.writer import write_failure
 
-CONFIG = RunConfig.model_validate(
-    {
-        "annotation": {"sampling": {"target_grasps": 40}, "stable_poses": {"max_poses": 2}},
-        "cameras": {"views_per_pose": 3},
-    }
-)
+CONFIG = small_config()
 WINDOW = (1500, 1700)
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> str:
     url = str(tmp_path_factory.mktemp("report") / "run.zarr")
-    handle = create_store(url, CONFIG, 0)
-    for index in (3, 8):
-        record = annotate_object(catalogue_urdf(index), CONFIG.annotation, 0)
-        write_object(handle, record, render_views(record, CONFIG.cameras, CONFIG.render, 0, 0.0))
+    handle = write_small_store(url, (3, 8))
     write_failure(handle, "broken", "broken.obj", "non_finite_vertices", "9 vertices are NaN")
     return url
 
