@@ -290,6 +290,18 @@ def calibrate(trials: list[Trial], bins: int = 10) -> list[CalibrationBin]:
     return out
 
 
+def stratum_texts(result: StratumResult) -> tuple[str, str, str]:
+    """A stratum's rate, 95 % interval and outcome counts as short texts ("-" when unjudged)."""
+    rate = "-" if result.rate is None else f"{100 * result.rate:.1f}%"
+    interval = (
+        "-"
+        if result.ci_low is None or result.ci_high is None
+        else f"{100 * result.ci_low:.1f}-{100 * result.ci_high:.1f}%"
+    )
+    outcomes = ", ".join(f"{k} {v}" for k, v in result.outcomes.items())
+    return rate, interval, outcomes
+
+
 def format_table(report: AuditReport) -> str:
     """The per-stratum table and success against ε, as plain text."""
     lines = [
@@ -297,13 +309,7 @@ def format_table(report: AuditReport) -> str:
         f"{'touched':>8}   outcomes"
     ]
     for s in report.strata:
-        rate = "-" if s.rate is None else f"{100 * s.rate:.1f}%"
-        ci = (
-            "-"
-            if s.ci_low is None or s.ci_high is None
-            else f"{100 * s.ci_low:.1f}-{100 * s.ci_high:.1f}%"
-        )
-        outcomes = ", ".join(f"{k} {v}" for k, v in s.outcomes.items())
+        rate, ci, outcomes = stratum_texts(s)
         lines.append(
             f"{s.stratum:<20}{s.judged:>7}{s.successes:>8}{rate:>8}   {ci:<13}"
             f"{s.approach_contacts:>8}   {outcomes}"

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from datagen.audit import stratum_texts
 from datagen.figures import BLUE, GREEN, GREY, RED, Series, bar_chart, caption, histogram, tile
 from datagen.files import write_text_atomic
 from datagen.overlay import draw_view, object_crop, pick_rows
@@ -297,13 +298,7 @@ def _page(
             "</tr>",
         ]
         for s in audit.strata:
-            rate = "-" if s.rate is None else f"{100 * s.rate:.1f} %"
-            interval = (
-                "-"
-                if s.ci_low is None or s.ci_high is None
-                else f"{100 * s.ci_low:.1f}-{100 * s.ci_high:.1f} %"
-            )
-            outcomes = ", ".join(f"{k} {v}" for k, v in s.outcomes.items())
+            rate, interval, outcomes = stratum_texts(s)
             parts.append(
                 f"<tr><th>{e(s.stratum)}</th><td>{s.trials}</td><td>{s.judged}</td>"
                 f"<td>{s.successes}</td><td>{rate}</td><td>{interval}</td>"
