@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess
@@ -121,13 +120,15 @@ def test_report_refuses_bad_input(store, tmp_path, capsys):
 
 
 def _chromium() -> str:
+    """The headless browser the report test needs; its absence is a failure, not a skip."""
     for name in ("chromium", "chromium-browser"):
         path = shutil.which(name)
         if path:
             return path
-    if os.environ.get("DATAGEN_REQUIRE_CHROMIUM"):
-        pytest.fail("DATAGEN_REQUIRE_CHROMIUM is set but no chromium is on PATH")
-    pytest.skip("needs the system package chromium (Debian: apt-get install chromium)")
+    pytest.fail(
+        "the report test opens the page in a real browser: install Debian's chromium package "
+        "(apt-get install chromium; .ci/run does it)"
+    )
 
 
 def _headless(chromium: str, profile: Path, *args: str) -> subprocess.CompletedProcess:
