@@ -21,13 +21,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import pybullet_data  # noqa: E402
 
-from render import render_views  # noqa: E402
-from schemas import MeshError  # noqa: E402
-from schemas.config import RunConfig  # noqa: E402
-from storage.info import store_info  # noqa: E402
-from storage.reader import open_dataset  # noqa: E402
-from storage.writer import create_store, write_object  # noqa: E402
-from workers import annotate_object  # noqa: E402
+from gpnet_datagen.render import render_views  # noqa: E402
+from gpnet_datagen.schemas import MeshError  # noqa: E402
+from gpnet_datagen.schemas.config import RunConfig  # noqa: E402
+from gpnet_datagen.storage.info import store_info  # noqa: E402
+from gpnet_datagen.storage.reader import open_dataset  # noqa: E402
+from gpnet_datagen.storage.writer import create_store, write_object  # noqa: E402
+from gpnet_datagen.workers import annotate_object  # noqa: E402
 
 
 def main() -> None:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pybullet_data
 
-from datagen.bench import WorkerMemory
+from gpnet_datagen.datagen.bench import WorkerMemory
 
 SOURCE = Path(pybullet_data.getDataPath()) / "random_urdfs" / "000"
 
@@ -28,7 +28,7 @@ def driver_peak_mb(catalogue: Path, output: Path) -> float:
     command = [
         sys.executable,
         "-m",
-        "datagen.cli",
+        "gpnet_datagen.datagen.cli",
         "run",
         "--catalogue",
         str(catalogue),
@@ -64,7 +64,7 @@ def worker_peak_mb(objects: int, output: Path) -> float:
             [
                 sys.executable,
                 "-m",
-                "datagen.cli",
+                "gpnet_datagen.datagen.cli",
                 "run",
                 "--preset",
                 "paper",

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 
-from schemas import MeshConfig, MeshError
-from workers.mesh_io import load_source
-from workers.prepare import prepare_mesh
+from gpnet_datagen.schemas import MeshConfig, MeshError
+from gpnet_datagen.workers.mesh_io import load_source
+from gpnet_datagen.workers.prepare import prepare_mesh
 
 
 def main() -> None:

@@ -21,13 +21,13 @@ import numpy as np  # noqa: E402
 import pybullet_data  # noqa: E402
 import trimesh  # noqa: E402
 
-from render.cameras import sample_camera  # noqa: E402
-from render.depth import RayCastRenderer  # noqa: E402
-from render.labels import project_labels  # noqa: E402
-from render.scene import Scene  # noqa: E402
-from render.tinyrenderer import TinyRenderer  # noqa: E402
-from schemas import AnnotationConfig, CameraConfig, MeshError, RenderConfig  # noqa: E402
-from workers import annotate_object  # noqa: E402
+from gpnet_datagen.render.cameras import sample_camera  # noqa: E402
+from gpnet_datagen.render.depth import RayCastRenderer  # noqa: E402
+from gpnet_datagen.render.labels import project_labels  # noqa: E402
+from gpnet_datagen.render.scene import Scene  # noqa: E402
+from gpnet_datagen.render.tinyrenderer import TinyRenderer  # noqa: E402
+from gpnet_datagen.schemas import AnnotationConfig, CameraConfig, MeshError, RenderConfig  # noqa: E402
+from gpnet_datagen.workers import annotate_object  # noqa: E402
 
 
 def main() -> None:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.audit import (
+from gpnet_datagen.schemas.audit import (
     STRATA,
     AuditConfig,
     AuditReport,
@@ -28,12 +28,12 @@ from schemas.audit import (
     StratumResult,
     Trial,
 )
-from storage.layout import FLOAT_COLUMNS, INT_COLUMNS
-from storage.reader import Dataset, open_dataset, unpack_rows
-from storage.records import object_record
-from storage.store import read
-from workers.frames import matrix_from_wxyz
-from workers.lift import LiftSimulator, collision_model
+from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS
+from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
+from gpnet_datagen.storage.records import object_record
+from gpnet_datagen.storage.store import read
+from gpnet_datagen.workers.frames import matrix_from_wxyz
+from gpnet_datagen.workers.lift import LiftSimulator, collision_model
 
 Z95 = 1.959963984540054
 

@@ -19,27 +19,27 @@ from typing import Any
 
 import numpy as np
 
-from datagen.catalogue import default_catalogue
-from render.cameras import sample_camera
-from render.depth import RayCastRenderer
-from render.labels import project_labels
-from render.scene import Scene
-from render.tinyrenderer import TinyRenderer
-from render.views import view_rng
-from schemas import MeshError
-from schemas.config import RunConfig
-from schemas.views import ViewRecord
-from storage.info import store_info
-from storage.reader import open_dataset
-from storage.targets import dense_targets
-from storage.writer import create_store, write_object
-from workers.annotate import assemble_record, hinge_free
-from workers.antipodal import sample_grasps
-from workers.force_closure import draw_perturbations, robust_epsilon
-from workers.mesh_io import load_source
-from workers.prepare import prepare_mesh
-from workers.seeding import object_rng
-from workers.stable_poses import stable_poses
+from gpnet_datagen.datagen.catalogue import default_catalogue
+from gpnet_datagen.render.cameras import sample_camera
+from gpnet_datagen.render.depth import RayCastRenderer
+from gpnet_datagen.render.labels import project_labels
+from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.render.tinyrenderer import TinyRenderer
+from gpnet_datagen.render.views import view_rng
+from gpnet_datagen.schemas import MeshError
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.views import ViewRecord
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.targets import dense_targets
+from gpnet_datagen.storage.writer import create_store, write_object
+from gpnet_datagen.workers.annotate import assemble_record, hinge_free
+from gpnet_datagen.workers.antipodal import sample_grasps
+from gpnet_datagen.workers.force_closure import draw_perturbations, robust_epsilon
+from gpnet_datagen.workers.mesh_io import load_source
+from gpnet_datagen.workers.prepare import prepare_mesh
+from gpnet_datagen.workers.seeding import object_rng
+from gpnet_datagen.workers.stable_poses import stable_poses
 
 PAPER_OBJECTS, PAPER_VIEWS = 1_400, 260_340
 PHASES = (
@@ -176,7 +176,7 @@ def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, 
     largest worker RSS seen (MB)."""
     import ray
 
-    from datagen.task import process_object
+    from gpnet_datagen.datagen.task import process_object
 
     sampler = WorkerMemory()
     sampler.start()
@@ -213,7 +213,7 @@ def loader_rate(url: Path, reads: int) -> float:
 
 def usable(count: int, skip: int = 0) -> list[Path]:
     """The first ``count`` default-catalogue objects whose mesh prepares."""
-    from schemas import MeshConfig
+    from gpnet_datagen.schemas import MeshConfig
 
     out = []
     for path in sorted(default_catalogue().glob("*/*.urdf"))[skip:]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import glob
 from pathlib import Path
 
-from workers.mesh_io import SUFFIXES
+from gpnet_datagen.workers.mesh_io import SUFFIXES
 
 
 def default_catalogue() -> Path:

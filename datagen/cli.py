@@ -27,10 +27,10 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from datagen.catalogue import resolve_catalogue
-from schemas import MeshError
-from schemas.config import RunConfig
-from workers import annotate_object
+from gpnet_datagen.datagen.catalogue import resolve_catalogue
+from gpnet_datagen.schemas import MeshError
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.workers import annotate_object
 
 
 def load_config(path: Path | None) -> RunConfig:
@@ -62,7 +62,7 @@ def _annotate(args: argparse.Namespace) -> int:
     sources = resolve_catalogue(args.catalogue)[: args.max_objects]
     store = None
     if args.output:
-        from storage.writer import StoreError, create_store
+        from gpnet_datagen.storage.writer import StoreError, create_store
 
         try:
             store = create_store(args.output, config, args.seed)
@@ -82,14 +82,14 @@ def _annotate(args: argparse.Namespace) -> int:
             failures += 1
             print(f"{source.stem:<12} rejected: {err.reason}: {err.message}")
             if store is not None:
-                from storage.writer import write_failure
+                from gpnet_datagen.storage.writer import write_failure
 
                 write_failure(store, err.object_id, str(source), str(err.reason), err.message)
             continue
         views, rows = 0, 0
         if store is not None:
-            from render import render_views
-            from storage.writer import write_object
+            from gpnet_datagen.render import render_views
+            from gpnet_datagen.storage.writer import write_object
 
             rendered = render_views(
                 record, config.cameras, config.render, args.seed, config.annotation.table.top_z
@@ -110,11 +110,11 @@ def _annotate(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from datagen.catalogue import object_ids
-    from datagen.driver import run
-    from datagen.lease import LeaseHeld
-    from datagen.presets import PRESET_MAX_OBJECTS, build_config
-    from storage.writer import StoreError
+    from gpnet_datagen.datagen.catalogue import object_ids
+    from gpnet_datagen.datagen.driver import run
+    from gpnet_datagen.datagen.lease import LeaseHeld
+    from gpnet_datagen.datagen.presets import PRESET_MAX_OBJECTS, build_config
+    from gpnet_datagen.storage.writer import StoreError
 
     try:
         config = build_config(args.preset, args.config)
@@ -178,7 +178,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from storage.validate import validate_store
+    from gpnet_datagen.storage.validate import validate_store
 
     problems = validate_store(args.url)
     for problem in problems:
@@ -188,8 +188,8 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _is_store(url: str) -> bool:
-    from storage.store import open_store
-    from storage.writer import read_manifest
+    from gpnet_datagen.storage.store import open_store
+    from gpnet_datagen.storage.writer import read_manifest
 
     try:
         return read_manifest(open_store(url, read_only=True)) is not None
@@ -198,7 +198,7 @@ def _is_store(url: str) -> bool:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from storage.info import store_info
+    from gpnet_datagen.storage.info import store_info
 
     info = store_info(args.url)
     if not info["objects_ok"] and not info["objects_failed"] and not _is_store(args.url):
@@ -219,10 +219,10 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _audit(args: argparse.Namespace) -> int:
-    from datagen.audit import format_table, run_audit
-    from datagen.files import check_writable_folder, write_text_atomic
-    from datagen.presets import read_config_file
-    from schemas.audit import AuditConfig
+    from gpnet_datagen.datagen.audit import format_table, run_audit
+    from gpnet_datagen.datagen.files import check_writable_folder, write_text_atomic
+    from gpnet_datagen.datagen.presets import read_config_file
+    from gpnet_datagen.schemas.audit import AuditConfig
 
     try:
         config = AuditConfig.model_validate(read_config_file(args.config) if args.config else {})
@@ -265,9 +265,9 @@ def _audit(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from datagen.report import write_report
-    from schemas.audit import AuditReport
-    from storage.reader import open_dataset
+    from gpnet_datagen.datagen.report import write_report
+    from gpnet_datagen.schemas.audit import AuditReport
+    from gpnet_datagen.storage.reader import open_dataset
 
     if not _is_store(args.url):
         print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
@@ -355,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["bench"]:
-        from datagen.bench import main as bench
+        from gpnet_datagen.datagen.bench import main as bench
 
         return bench(argv[1:])
     args = build_parser().parse_args(argv)

@@ -9,11 +9,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from schemas.config import RunConfig
-from schemas.manifest import ObjectCommit
-from storage.reader import read_commits
-from storage.store import open_store
-from storage.writer import StoreError, create_store, read_manifest
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.manifest import ObjectCommit
+from gpnet_datagen.storage.reader import read_commits
+from gpnet_datagen.storage.store import open_store
+from gpnet_datagen.storage.writer import StoreError, create_store, read_manifest
 
 log = logging.getLogger(__name__)
 
@@ -69,8 +69,8 @@ def run(
     after ``max_calls`` objects."""
     import ray
 
-    from datagen.lease import Lease
-    from datagen.task import process_object
+    from gpnet_datagen.datagen.lease import Lease
+    from gpnet_datagen.datagen.task import process_object
 
     start = time.perf_counter()
     check_output(url, resume)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import socket
 import threading
@@ -14,9 +13,10 @@ from zarr.abc.store import Store
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
-from storage.store import delete_key, get_bytes, set_bytes
+from gpnet_datagen.storage.layout import LEASE, group_attributes, group_metadata
+from gpnet_datagen.storage.store import delete_key, delete_prefix, get_bytes, set_bytes
 
-LEASE_KEY = "run.lock"
+LEASE_KEY = f"{LEASE}/zarr.json"  # a group, so that a plain zarr walk recognises it
 
 
 class LeaseHeld(RuntimeError):
@@ -43,7 +43,7 @@ class Lease:
             raise LeaseHeld(
                 f"another run (pid {current.get('pid')} on {current.get('host')}) is writing this "
                 f"store; it renewed its lease {age:.0f} s ago. If it died, wait "
-                f"{self.timeout:.0f} s or delete {LEASE_KEY} in the store"
+                f"{self.timeout:.0f} s or delete {LEASE}/ in the store"
             )
         self.owner = self.owner or uuid.uuid4().hex
         if current is None:  # exclusive where the store can: two drivers never both win
@@ -77,7 +77,7 @@ class Lease:
             "pid": os.getpid(),
             "renewed": time.time(),
         }
-        return json.dumps(record).encode()
+        return group_metadata({"lease": record})
 
     def release(self) -> None:
         self._stop.set()
@@ -86,13 +86,15 @@ class Lease:
         current = self._read()
         if current and current.get("owner") == self.owner:
             delete_key(self.store, LEASE_KEY)
+            delete_prefix(self.store, LEASE)
 
     def _read(self) -> dict | None:
         raw = get_bytes(self.store, LEASE_KEY)
         try:
-            return json.loads(raw) if raw else None
-        except json.JSONDecodeError:
+            record = group_attributes(raw)["lease"] if raw else None
+        except (ValueError, KeyError):
             return None
+        return record if isinstance(record, dict) else None
 
     def _stale(self, record: dict) -> bool:
         if time.time() - float(record.get("renewed", 0)) > self.timeout:

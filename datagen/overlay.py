@@ -8,12 +8,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from render.cameras import project
-from schemas.config import GripperConfig
-from storage.reader import ViewSample
-from storage.transforms import jet
-from workers.frames import matrix_from_wxyz
-from workers.gripper import box_corners, gripper_boxes
+from gpnet_datagen.render.cameras import project
+from gpnet_datagen.schemas.config import GripperConfig
+from gpnet_datagen.storage.reader import ViewSample
+from gpnet_datagen.storage.transforms import jet
+from gpnet_datagen.workers.frames import matrix_from_wxyz
+from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
 
 POSITIVE = (0, 200, 0)
 NEGATIVE = (0, 0, 230)

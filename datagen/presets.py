@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from schemas.config import RunConfig
+from gpnet_datagen.schemas.config import RunConfig
 
 PRESETS: dict[str, dict[str, Any]] = {
     # a few minutes on 2 cores

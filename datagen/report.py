@@ -13,14 +13,24 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from datagen.audit import stratum_texts
-from datagen.figures import BLUE, GREEN, GREY, RED, Series, bar_chart, caption, histogram, tile
-from datagen.files import write_text_atomic
-from datagen.overlay import draw_view, object_crop, pick_rows
-from schemas.audit import OUTCOMES, AuditReport, StratumResult
-from storage.info import store_info
-from storage.reader import Dataset, open_dataset
-from storage.store import read
+from gpnet_datagen.datagen.audit import stratum_texts
+from gpnet_datagen.datagen.figures import (
+    BLUE,
+    GREEN,
+    GREY,
+    RED,
+    Series,
+    bar_chart,
+    caption,
+    histogram,
+    tile,
+)
+from gpnet_datagen.datagen.files import write_text_atomic
+from gpnet_datagen.datagen.overlay import draw_view, object_crop, pick_rows
+from gpnet_datagen.schemas.audit import OUTCOMES, AuditReport, StratumResult
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.reader import Dataset, open_dataset
+from gpnet_datagen.storage.store import read
 
 TILE = (360, 270)  # pixels (w, h) of one sample view in the grid
 GRID_COLUMNS = 4

@@ -8,13 +8,13 @@ import signal
 from pathlib import Path
 from typing import Any
 
-from render import render_views
-from schemas import MeshError
-from schemas.config import RunConfig
-from schemas.manifest import ObjectCommit
-from storage.store import open_store
-from storage.writer import write_failure, write_object
-from workers import annotate_object
+from gpnet_datagen.render import render_views
+from gpnet_datagen.schemas import MeshError
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.manifest import ObjectCommit
+from gpnet_datagen.storage.store import open_store
+from gpnet_datagen.storage.writer import write_failure, write_object
+from gpnet_datagen.workers import annotate_object
 
 log = logging.getLogger(__name__)
 

@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from datagen.overlay import draw_view
-from storage.reader import open_dataset
+from gpnet_datagen.datagen.overlay import draw_view
+from gpnet_datagen.storage.reader import open_dataset
 
 
 def main() -> None:

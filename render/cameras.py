@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.config import CameraConfig
+from gpnet_datagen.schemas.config import CameraConfig
 
 
 @dataclass(frozen=True)

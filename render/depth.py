@@ -11,9 +11,9 @@ from typing import Protocol
 import numpy as np
 import trimesh
 
-from render.cameras import Camera, pixel_rays, project
-from render.raycaster import DepthCaster
-from render.scene import Scene
+from gpnet_datagen.render.cameras import Camera, pixel_rays, project
+from gpnet_datagen.render.raycaster import DepthCaster
+from gpnet_datagen.render.scene import Scene
 
 
 class DepthRenderer(Protocol):

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from render.cameras import Camera, project
-from schemas.config import RenderConfig
-from schemas.records import ObjectAnnotation
-from schemas.views import LabelRows
-from workers.hinge import approach_directions, reference_approach
+from gpnet_datagen.render.cameras import Camera, project
+from gpnet_datagen.schemas.config import RenderConfig
+from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.schemas.views import LabelRows
+from gpnet_datagen.workers.hinge import approach_directions, reference_approach
 
 
 def project_labels(

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from render.cameras import Camera
-from render.scene import Scene
-from workers.frames import xyzw_from_matrix
+from gpnet_datagen.render.cameras import Camera
+from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.workers.frames import xyzw_from_matrix
 
 _OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
 

@@ -7,15 +7,15 @@ import logging
 import numpy as np
 import trimesh
 
-from render.cameras import sample_camera
-from render.depth import DepthRenderer, RayCastRenderer
-from render.labels import project_labels
-from render.scene import Scene
-from render.tinyrenderer import TinyRenderer
-from schemas.config import CameraConfig, RenderConfig
-from schemas.records import ObjectAnnotation
-from schemas.views import ViewRecord
-from workers.seeding import object_rng
+from gpnet_datagen.render.cameras import sample_camera
+from gpnet_datagen.render.depth import DepthRenderer, RayCastRenderer
+from gpnet_datagen.render.labels import project_labels
+from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.render.tinyrenderer import TinyRenderer
+from gpnet_datagen.schemas.config import CameraConfig, RenderConfig
+from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.schemas.views import ViewRecord
+from gpnet_datagen.workers.seeding import object_rng
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """Pure data: configuration models, records and errors. Imports nothing of ours."""
 
-from schemas.config import (
+from gpnet_datagen.schemas.config import (
     AnnotationConfig,
     CameraConfig,
     ForceClosureConfig,
@@ -11,8 +11,8 @@ from schemas.config import (
     StablePoseConfig,
     TableConfig,
 )
-from schemas.errors import ConfigError, DatagenError, MeshError, MeshErrorReason
-from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
+from gpnet_datagen.schemas.errors import ConfigError, DatagenError, MeshError, MeshErrorReason
+from gpnet_datagen.schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
 
 __all__ = [
     "AnnotationConfig",

@@ -6,9 +6,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.config import RunConfig
+from gpnet_datagen.schemas.config import RunConfig
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: commits and the lease are zarr groups (a plain zarr walk sees no stray key)
 
 
 class RunManifest(BaseModel):

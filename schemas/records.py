@@ -18,7 +18,7 @@ from pydantic import (
     model_validator,
 )
 
-from schemas.arrays import check_array, check_rigid_transforms
+from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 GRASP_ARRAYS = ("contacts", "normals", "axes", "widths", "epsilon")

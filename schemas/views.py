@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from schemas.arrays import check_array, check_rigid_transforms
+from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from storage.reader import read_commits
-from storage.store import open_store, size_of
+from gpnet_datagen.storage.reader import read_commits
+from gpnet_datagen.storage.store import open_store, size_of
 
 
 def store_info(url: str | Path, **storage_options: Any) -> dict[str, Any]:

@@ -1,7 +1,9 @@
 """Where each thing lives in a store, and how it is encoded.
 
 zarr.json                          root group; attributes["gpnet_datagen"] = RunManifest
-commits/<object>.json              ObjectCommit, written last: the object is visible iff present
+commits/zarr.json                  group
+commits/<object>/zarr.json         group whose attributes["commit"] is the ObjectCommit, written
+                                   last in one operation: the object is visible iff present
 objects/<object>/                  group; attributes["record"] = the record's scalar fields
     mesh/vertices (V, 3) f8, mesh/faces (F, 3) i8     prepared mesh, object frame
     stable_poses/transforms (P, 4, 4) f8, stable_poses/probabilities (P,) f8
@@ -20,11 +22,15 @@ objects/<object>/                  group; attributes["record"] = the record's sc
 
 from __future__ import annotations
 
+import json
 import re
+from typing import Any
 
 from zarr.codecs import BloscCodec, Crc32cCodec
 
 COMMITS = "commits"
+COMMIT_ATTRIBUTE = "commit"
+LEASE = "lease"  # the driver's lease: a group whose attributes["lease"] names its holder
 OBJECTS = "objects"
 ROOT_KEY = "gpnet_datagen"
 DEPTH_UNIT = 1e-4  # metres per stored depth step
@@ -64,8 +70,39 @@ def check_object_id(object_id: str) -> str:
     return object_id
 
 
+def commit_prefix(object_id: str) -> str:
+    """The folder of an object's commit (a zarr group of its own, so that a plain zarr walk of
+    the store recognises every key)."""
+    return f"{COMMITS}/{check_object_id(object_id)}"
+
+
 def commit_key(object_id: str) -> str:
-    return f"{COMMITS}/{check_object_id(object_id)}.json"
+    """The one key whose presence makes an object visible."""
+    return f"{commit_prefix(object_id)}/zarr.json"
+
+
+def is_commit_key(key: str) -> bool:
+    """Whether ``key`` (from a listing of the store) names an object's commit."""
+    parts = key.split("/")
+    return len(parts) == 3 and parts[0] == COMMITS and parts[2] == "zarr.json"
+
+
+def group_metadata(attributes: dict[str, Any]) -> bytes:
+    """The bytes of a zarr v3 group's ``zarr.json`` holding ``attributes``: written by us in
+    one operation where zarr would write it in several."""
+    document = {"zarr_format": 3, "node_type": "group", "attributes": attributes}
+    return json.dumps(document, sort_keys=True, separators=(",", ":")).encode()
+
+
+def group_attributes(raw: bytes) -> dict[str, Any]:
+    """The attributes of a group's ``zarr.json``; ``ValueError`` if it is not one."""
+    document = json.loads(raw)
+    if not isinstance(document, dict) or document.get("node_type") != "group":
+        raise ValueError("not a zarr group's metadata")
+    attributes = document.get("attributes", {})
+    if not isinstance(attributes, dict):
+        raise ValueError("group attributes are not a mapping")
+    return attributes
 
 
 def object_path(object_id: str) -> str:

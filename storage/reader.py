@@ -15,18 +15,21 @@ from pydantic import ValidationError
 from zarr.abc.store import Store
 from zarr.core.sync import sync
 
-from schemas.manifest import ObjectCommit, RunManifest
-from storage.chunks import ChunkReader, rows
-from storage.layout import (
+from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest
+from gpnet_datagen.storage.chunks import ChunkReader, rows
+from gpnet_datagen.storage.layout import (
+    COMMIT_ATTRIBUTE,
     COMMITS,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
     INT_COLUMNS,
     ROW_CHUNK,
+    group_attributes,
+    is_commit_key,
     object_path,
 )
-from storage.store import array, get_bytes, list_prefix, open_store, read
-from storage.writer import read_manifest
+from gpnet_datagen.storage.store import array, get_bytes, list_prefix, open_store, read
+from gpnet_datagen.storage.writer import read_manifest
 
 
 @dataclass(frozen=True)
@@ -54,12 +57,19 @@ def read_commits(store: Store) -> list[ObjectCommit]:
     """Every readable commit, sorted by object id; a half-written one counts as none."""
     commits = []
     for key in list_prefix(store, f"{COMMITS}/"):
-        raw = get_bytes(store, key)
-        try:
-            commits.append(ObjectCommit.model_validate_json(raw or b""))
-        except ValidationError:
-            continue
+        if is_commit_key(key):
+            commit = parse_commit(get_bytes(store, key))
+            if commit is not None:
+                commits.append(commit)
     return sorted(commits, key=lambda c: c.object_id)
+
+
+def parse_commit(raw: bytes | None) -> ObjectCommit | None:
+    """The commit held by a commit group's ``zarr.json``, or ``None`` where it holds none."""
+    try:
+        return ObjectCommit.model_validate(group_attributes(raw or b"")[COMMIT_ATTRIBUTE])
+    except (ValueError, KeyError):  # pydantic's ValidationError and JSON errors included
+        return None
 
 
 def unpack_rows(ints: np.ndarray, floats: np.ndarray) -> dict[str, np.ndarray]:
@@ -156,7 +166,7 @@ class Dataset:
 
     def dense_targets(self, index: int) -> dict[str, np.ndarray]:
         """SPEC §8 training maps of view ``index`` (see :func:`storage.targets.dense_targets`)."""
-        from storage.targets import dense_targets
+        from gpnet_datagen.storage.targets import dense_targets
 
         return dense_targets(self[index])
 

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import zarr
 
-from schemas.records import (
+from gpnet_datagen.schemas.records import (
     GRASP_ARRAYS,
     HINGE_ARRAYS,
     GraspTable,
@@ -15,9 +15,9 @@ from schemas.records import (
     ObjectAnnotation,
     StablePoseTable,
 )
-from schemas.views import LabelRows, ViewRecord
-from storage.layout import DEPTH_UNIT
-from storage.store import read as read_array
+from gpnet_datagen.schemas.views import LabelRows, ViewRecord
+from gpnet_datagen.storage.layout import DEPTH_UNIT
+from gpnet_datagen.storage.store import read as read_array
 
 
 def object_record(group: zarr.Group) -> ObjectAnnotation:

@@ -6,8 +6,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from storage.reader import Dataset, open_dataset
-from storage.targets import dense_targets
+from gpnet_datagen.storage.reader import Dataset, open_dataset
+from gpnet_datagen.storage.targets import dense_targets
 
 
 def torch_views(

@@ -11,12 +11,12 @@ import numpy as np
 import zarr
 from pydantic import ValidationError
 
-from schemas.manifest import ObjectCommit
-from storage.layout import commit_key, object_path
-from storage.reader import read_commits, unpack_rows
-from storage.records import object_record, view_record
-from storage.store import list_prefix, open_store, read
-from storage.writer import read_manifest, scalars_digest
+from gpnet_datagen.schemas.manifest import ObjectCommit
+from gpnet_datagen.storage.layout import COMMITS, commit_key, is_commit_key, object_path
+from gpnet_datagen.storage.reader import read_commits, unpack_rows
+from gpnet_datagen.storage.records import object_record, view_record
+from gpnet_datagen.storage.store import list_prefix, open_store, read
+from gpnet_datagen.storage.writer import read_manifest, scalars_digest
 
 
 @dataclass(frozen=True)
@@ -46,9 +46,10 @@ def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
     problems: list[Problem] = []
     commits = read_commits(store)
     readable = {commit_key(c.object_id) for c in commits}
-    for key in list_prefix(store, "commits/"):
-        if key not in readable:  # commits are written in one operation: this one is damaged
-            oid = key.removeprefix("commits/").removesuffix(".json")
+    for key in list_prefix(store, f"{COMMITS}/"):
+        if is_commit_key(key) and key not in readable:
+            # commits are written in one operation: this one is damaged
+            oid = key.split("/")[1]
             problems.append(Problem(oid, None, f"{key} does not parse as a commit record"))
     for commit in commits:
         if commit.status == "ok":

@@ -19,22 +19,28 @@ import numpy as np
 import zarr
 from zarr.abc.store import Store
 
-from schemas.config import RunConfig
-from schemas.manifest import ArrayDigest, ObjectCommit, RunManifest
-from schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnnotation
-from schemas.views import ViewRecord
-from storage.layout import (
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest
+from gpnet_datagen.schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnnotation
+from gpnet_datagen.schemas.views import ViewRecord
+from gpnet_datagen.storage.layout import (
     DEPTH_MAX,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
     INT_COLUMNS,
+    COMMIT_ATTRIBUTE,
+    COMMITS,
+    LEASE,
+    OBJECTS,
     ROOT_KEY,
     ROW_CHUNK,
     commit_key,
+    commit_prefix,
     compressors,
+    group_metadata,
     object_path,
 )
-from storage.store import (
+from gpnet_datagen.storage.store import (
     delete_key,
     delete_prefix,
     get_bytes,
@@ -72,14 +78,15 @@ def create_store(url: str | Path, config: RunConfig, seed: int, **storage_option
         return store
     if get_bytes(store, "zarr.json") is not None:
         raise StoreError(f"{url} is a zarr store but not one of gpnet-datagen")
-    foreign = [key for key in list_prefix(store, "") if key != "run.lock"]
+    foreign = [key for key in list_prefix(store, "") if not key.startswith(f"{LEASE}/")]
     if foreign:
         raise StoreError(
             f"{url} is not empty and holds no run ({foreign[0]}, ...): choose a new location"
         )
     root = zarr.open_group(store, mode="a")  # never "w": that would clear the location
     root.attrs[ROOT_KEY] = manifest.model_dump(mode="json")
-    root.create_group("objects")
+    root.create_group(OBJECTS)
+    root.create_group(COMMITS)
     return store
 
 
@@ -141,7 +148,7 @@ def write_object(
         arrays=digests,
         record_sha256=scalars_digest(scalars),
     )
-    set_bytes(store, commit_key(oid), commit.model_dump_json().encode())
+    _write_commit(store, commit)
     return commit
 
 
@@ -153,8 +160,14 @@ def write_failure(
     commit = ObjectCommit(
         object_id=object_id, status="failed", source=source, reason=reason, message=message
     )
-    set_bytes(store, commit_key(object_id), commit.model_dump_json().encode())
+    _write_commit(store, commit)
     return commit
+
+
+def _write_commit(store: Store, commit: ObjectCommit) -> None:
+    """Make the object visible: its commit group's metadata in a single write."""
+    attributes = {COMMIT_ATTRIBUTE: commit.model_dump(mode="json")}
+    set_bytes(store, commit_key(commit.object_id), group_metadata(attributes))
 
 
 def scalars_digest(scalars: dict[str, Any]) -> str:
@@ -180,6 +193,7 @@ def encode_depth(depth: np.ndarray) -> np.ndarray:
 def _uncommit(store: Store, oid: str) -> None:
     """Hide the object first, then remove what a previous attempt left."""
     delete_key(store, commit_key(oid))
+    delete_prefix(store, commit_prefix(oid))
     delete_prefix(store, object_path(oid))
 
 

@@ -15,7 +15,7 @@ import pytest
 import trimesh
 from scipy.stats import norm
 
-from schemas import ForceClosureConfig
+from gpnet_datagen.schemas import ForceClosureConfig
 
 CATALOGUE = Path(pybullet_data.getDataPath()) / "random_urdfs"
 
@@ -28,7 +28,7 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 def small_config():
     """A run config small enough for tests: 40 grasps, 2 poses, 3 views per pose."""
-    from schemas.config import RunConfig
+    from gpnet_datagen.schemas.config import RunConfig
 
     return RunConfig.model_validate(
         {
@@ -41,9 +41,9 @@ def small_config():
 def write_small_store(url: str, indices: tuple[int, ...], seed: int = 0):
     """A store of catalogue objects ``indices`` annotated and rendered with
     :func:`small_config`; returns the open store."""
-    from render import render_views
-    from storage.writer import create_store, write_object
-    from workers import annotate_object
+    from gpnet_datagen.render import render_views
+    from gpnet_datagen.storage.writer import create_store, write_object
+    from gpnet_datagen.workers import annotate_object
 
     config = small_config()
     store = create_store(url, config, seed)
@@ -94,7 +94,7 @@ def driver_command(catalogue: Path, url: str) -> list[str]:
     return [
         sys.executable,
         "-m",
-        "datagen.cli",
+        "gpnet_datagen.datagen.cli",
         "run",
         "--num-cpus",
         "1",

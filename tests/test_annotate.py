@@ -10,8 +10,8 @@ import trimesh
 from pydantic import BaseModel, ValidationError
 
 from conftest import catalogue_urdf
-from schemas import AnnotationConfig, GraspTable, MeshError, ObjectAnnotation
-from workers import annotate_object
+from gpnet_datagen.schemas import AnnotationConfig, GraspTable, MeshError, ObjectAnnotation
+from gpnet_datagen.workers import annotate_object
 
 CONFIG = AnnotationConfig()
 
@@ -129,8 +129,8 @@ class CountingRays:
 
 
 def test_ray_casts_are_batched_per_round():
-    from schemas import ForceClosureConfig, SamplingConfig
-    from workers.antipodal import sample_grasps
+    from gpnet_datagen.schemas import ForceClosureConfig, SamplingConfig
+    from gpnet_datagen.workers.antipodal import sample_grasps
 
     mesh = trimesh.creation.box((0.06, 0.07, 0.08))
     counter = CountingRays(mesh.ray)
@@ -175,7 +175,7 @@ def test_catalogue_objects_annotate_into_consistent_records(index):
 
 
 def test_records_reject_unordered_poses_and_wrong_region_counts(record):
-    from schemas import StablePoseTable
+    from gpnet_datagen.schemas import StablePoseTable
 
     poses = record.stable_poses
     if len(poses) > 1 and poses.probabilities[0] > poses.probabilities[-1]:
@@ -192,7 +192,7 @@ def test_records_reject_unordered_poses_and_wrong_region_counts(record):
 
 
 def test_record_arrays_do_not_follow_the_callers_buffer():
-    from schemas.arrays import check_array
+    from gpnet_datagen.schemas.arrays import check_array
 
     base = np.zeros(3)
     view = base[:]

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from conftest import small_config, write_small_store
-from datagen.audit import row_grasp, run_audit, sample_rows, wilson_interval
-from datagen.cli import main
-from schemas.audit import STRATA, AuditReport
-from storage.reader import open_dataset
-from storage.records import object_record
-from storage.writer import create_store, write_failure
-from workers.hinge import approach_directions, reference_approach
+from gpnet_datagen.datagen.audit import row_grasp, run_audit, sample_rows, wilson_interval
+from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.schemas.audit import STRATA, AuditReport
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.records import object_record
+from gpnet_datagen.storage.writer import create_store, write_failure
+from gpnet_datagen.workers.hinge import approach_directions, reference_approach
 
 CONFIG = small_config()
 

@@ -2,7 +2,7 @@
 
 import json
 
-from datagen.cli import main
+from gpnet_datagen.datagen.cli import main
 
 KEYS = {
     "views_per_core_second",

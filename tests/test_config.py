@@ -1,7 +1,7 @@
 import pytest
 from pydantic import ValidationError
 
-from schemas import AnnotationConfig
+from gpnet_datagen.schemas import AnnotationConfig
 
 
 def test_defaults_are_the_spec_numbers():

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import yaml
 
-from datagen.cli import main
+from gpnet_datagen.datagen.cli import main
 
 DOCKER = Path(__file__).resolve().parents[1] / "docker"
 
@@ -25,7 +25,7 @@ def parses(args: list[str]) -> None:
     with pytest.raises(SystemExit) as done:
         main([args[0], "--help"])
     assert done.value.code == 0
-    from datagen.cli import build_parser
+    from gpnet_datagen.datagen.cli import build_parser
 
     build_parser().parse_args(args)
 
@@ -62,3 +62,6 @@ def test_dockerfile_pins_its_base_runs_as_non_root_and_drops_build_tools():
     assert 'ENTRYPOINT ["datagen"]' in runtime
     for folder in ("datagen", "workers", "schemas", "render", "storage"):
         assert f"COPY {folder} ./{folder}" in text
+    # the package root (the public API) is the repository's own __init__.py
+    copied = [line.split()[1:-1] for line in text.splitlines() if line.startswith("COPY ")]
+    assert any("__init__.py" in files for files in copied)

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from conftest import CATALOGUE, descendants, driver_command, kill_all
-from datagen.cli import main
-from datagen.lease import Lease
-from storage.info import store_info
-from storage.reader import open_dataset
-from storage.store import open_store
+from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.datagen.lease import Lease
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.store import open_store
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
@@ -79,13 +79,13 @@ def test_resume_after_a_stopped_run(catalogue, tmp_path):
     )
     commits = Path(url) / "commits"
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(commits.glob("*.json"))) < 1:
+    while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < 1:
         time.sleep(0.2)
     tree = descendants(driver.pid)
     os.killpg(driver.pid, signal.SIGINT)  # the user presses Ctrl-C
     driver.wait(timeout=60)
     kill_all(tree)  # whatever of its Ray processes did not stop with it
-    done = len(list(commits.glob("*.json")))
+    done = len(list(commits.glob("*/zarr.json")))
     assert 1 <= done < 4
     # rerunning without --resume refuses; with it, only the rest is computed
     assert run_cli("--catalogue", str(catalogue), "--output", url) == 2

@@ -15,10 +15,10 @@ import pytest
 import trimesh
 
 from conftest import CATALOGUE, descendants, driver_command, kill_all
-from datagen.cli import main
-from storage.info import store_info
-from storage.reader import open_dataset
-from storage.validate import validate_store
+from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.validate import validate_store
 
 
 def run_cli(*args: str) -> int:
@@ -73,17 +73,17 @@ def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, tmp
     driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     commits = Path(url) / "commits"
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(commits.glob("*.json"))) < 2:
+    while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < 2:
         time.sleep(0.1)
     tree = descendants(driver.pid)
     os.kill(driver.pid, signal.SIGKILL)
     driver.wait(timeout=30)
     kill_all(tree)  # its Ray processes, by process id
-    committed = len(list(commits.glob("*.json")))
+    committed = len(list(commits.glob("*/zarr.json")))
     assert 2 <= committed < 4
-    from datagen.catalogue import object_ids, resolve_catalogue
-    from datagen.driver import run
-    from datagen.presets import build_config
+    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+    from gpnet_datagen.datagen.driver import run
+    from gpnet_datagen.datagen.presets import build_config
 
     sources = resolve_catalogue(str(catalogue))
     summary = run(
@@ -202,9 +202,9 @@ def test_unusable_outputs_are_refused_before_anything_runs(tmp_path, capsys):
 
 
 def test_a_task_that_dies_while_writing_leaves_nothing_visible(catalogue, tmp_path, monkeypatch):
-    from datagen.catalogue import object_ids, resolve_catalogue
-    from datagen.driver import run
-    from datagen.presets import build_config
+    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+    from gpnet_datagen.datagen.driver import run
+    from gpnet_datagen.datagen.presets import build_config
 
     marker = tmp_path / "died"
     monkeypatch.setenv("DATAGEN_FAULT", f"001:writing:{marker}")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from schemas import GripperConfig
-from workers.gripper import gripper_boxes
-from workers.hinge import (
+from gpnet_datagen.schemas import GripperConfig
+from gpnet_datagen.workers.gripper import gripper_boxes
+from gpnet_datagen.workers.hinge import (
     free_regions,
     hinge_frames,
     object_collisions,
@@ -190,9 +190,9 @@ def test_closed_form_table_check_agrees_with_fcl_against_a_table_box():
 
 def test_object_check_agrees_with_points_sampled_in_the_boxes():
     from conftest import catalogue_urdf
-    from schemas import MeshConfig
-    from workers.mesh_io import load_source
-    from workers.prepare import prepare_mesh
+    from gpnet_datagen.schemas import MeshConfig
+    from gpnet_datagen.workers.mesh_io import load_source
+    from gpnet_datagen.workers.prepare import prepare_mesh
 
     mesh = prepare_mesh(
         load_source(catalogue_urdf(3), "003"), MeshConfig(), np.random.default_rng(0)

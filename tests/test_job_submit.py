@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from storage.info import store_info
-from storage.validate import validate_store
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.validate import validate_store
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -7,10 +7,10 @@ import pytest
 import trimesh
 
 from conftest import catalogue_urdf
-from schemas.audit import AuditConfig
-from schemas.config import AnnotationConfig, GripperConfig, MeshConfig, TableConfig
-from workers import annotate_object
-from workers.lift import LiftSimulator, collision_model
+from gpnet_datagen.schemas.audit import AuditConfig
+from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, MeshConfig, TableConfig
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.lift import LiftSimulator, collision_model
 
 AUDIT = AuditConfig()
 

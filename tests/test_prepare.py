@@ -10,9 +10,9 @@ import pytest
 import trimesh
 
 from conftest import catalogue_urdf
-from schemas import MeshConfig, MeshError
-from workers.mesh_io import load_source
-from workers.prepare import prepare_mesh
+from gpnet_datagen.schemas import MeshConfig, MeshError
+from gpnet_datagen.workers.mesh_io import load_source
+from gpnet_datagen.workers.prepare import prepare_mesh
 
 REJECTS = json.loads((Path(__file__).parent / "data" / "random_urdfs_rejects.json").read_text())
 

@@ -9,15 +9,21 @@ import pytest
 import trimesh
 
 from conftest import catalogue_urdf
-from render import render_views
-from render.cameras import Camera, look_at_pose, pixel_rays, project, sample_camera
-from render.depth import RayCastRenderer
-from render.labels import project_labels
-from render.scene import Scene
-from render.tinyrenderer import TinyRenderer
-from schemas import AnnotationConfig, CameraConfig, GraspTable, ObjectAnnotation, RenderConfig
-from workers import annotate_object
-from workers.hinge import approach_directions
+from gpnet_datagen.render import render_views
+from gpnet_datagen.render.cameras import Camera, look_at_pose, pixel_rays, project, sample_camera
+from gpnet_datagen.render.depth import RayCastRenderer
+from gpnet_datagen.render.labels import project_labels
+from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.render.tinyrenderer import TinyRenderer
+from gpnet_datagen.schemas import (
+    AnnotationConfig,
+    CameraConfig,
+    GraspTable,
+    ObjectAnnotation,
+    RenderConfig,
+)
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.hinge import approach_directions
 
 CAMERAS = CameraConfig()
 RENDER = RenderConfig()
@@ -227,7 +233,7 @@ def duplicated(record, epsilon_b, free_b):
         widths=np.concatenate([g.widths, g.widths]),
         epsilon=np.concatenate([g.epsilon, epsilon_b]),
     )
-    from workers.hinge import free_regions
+    from gpnet_datagen.workers.hinge import free_regions
 
     free = np.concatenate([record.hinge.free, free_b], axis=1)
     medians, counts, full = free_regions(free, record.hinge.step_deg)

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from conftest import small_config, write_small_store
-from datagen.cli import main
-from datagen.overlay import gripper_outline
-from render.cameras import project
-from storage.info import store_info
-from storage.reader import open_dataset
-from storage.records import object_record
-from storage.writer import write_failure
+from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.datagen.overlay import gripper_outline
+from gpnet_datagen.render.cameras import project
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.records import object_record
+from gpnet_datagen.storage.writer import write_failure
 
 CONFIG = small_config()
 WINDOW = (1500, 1700)

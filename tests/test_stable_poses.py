@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from schemas import StablePoseConfig
-from workers.stable_poses import stable_poses
+from gpnet_datagen.schemas import StablePoseConfig
+from gpnet_datagen.workers.stable_poses import stable_poses
 
 
 def rest(mesh, config=StablePoseConfig(), table_z=0.0):

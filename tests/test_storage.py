@@ -10,19 +10,19 @@ import numpy as np
 import pytest
 
 from conftest import catalogue_urdf
-from render import render_views
-from schemas import MeshError
-from schemas.config import RunConfig
-from storage.info import store_info
-from storage.layout import DEPTH_UNIT
-from storage.reader import open_dataset
-from storage.records import object_record
-from storage.store import open_store
-from storage.targets import dense_targets
-from storage.transforms import jet, kinect_noise
-from storage.validate import validate_store
-from storage.writer import StoreError, create_store, write_failure, write_object
-from workers import annotate_object
+from gpnet_datagen.render import render_views
+from gpnet_datagen.schemas import MeshError
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.layout import DEPTH_UNIT
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.records import object_record
+from gpnet_datagen.storage.store import open_store
+from gpnet_datagen.storage.targets import dense_targets
+from gpnet_datagen.storage.transforms import jet, kinect_noise
+from gpnet_datagen.storage.validate import validate_store
+from gpnet_datagen.storage.writer import StoreError, create_store, write_failure, write_object
+from gpnet_datagen.workers import annotate_object
 
 CONFIG = RunConfig.model_validate(
     {
@@ -108,8 +108,8 @@ def test_store_of_another_run_is_refused(url, objects):
 
 def test_only_committed_objects_are_seen(url, objects):
     store, _ = write_all(url, objects)
-    from storage.layout import commit_key
-    from storage.store import delete_key
+    from gpnet_datagen.storage.layout import commit_key
+    from gpnet_datagen.storage.store import delete_key
 
     delete_key(store, commit_key("003"))  # as if the task died before its commit
     ds = open_dataset(url)
@@ -277,7 +277,7 @@ def test_chunk_reader_falls_back_to_zarr_for_other_codecs(tmp_path):
     from zarr.codecs import ZstdCodec
     from zarr.core.sync import sync
 
-    from storage.chunks import ChunkReader
+    from gpnet_datagen.storage.chunks import ChunkReader
 
     store = open_store(tmp_path / "other.zarr")
     data = np.arange(4 * 5 * 6, dtype=np.uint16).reshape(4, 5, 6)
@@ -310,7 +310,7 @@ def test_torch_adapter_with_a_multi_worker_loader(tmp_path, objects):
     torch = pytest.importorskip(
         "torch", reason="PyTorch is not installed (optional extra: gpnet-datagen[torch])"
     )
-    from storage.torch_adapter import torch_views
+    from gpnet_datagen.storage.torch_adapter import torch_views
 
     url = tmp_path / "torch.zarr"
     write_all(url, objects)
@@ -328,7 +328,7 @@ def test_torch_adapter_with_a_multi_worker_loader(tmp_path, objects):
 def test_a_damaged_commit_file_is_reported_not_skipped(tmp_path, objects):
     url = tmp_path / "dc.zarr"
     write_all(url, objects[:1])
-    commit = url / "commits" / "001.json"
+    commit = url / "commits" / "001" / "zarr.json"
     commit.write_bytes(commit.read_bytes()[:-7])
     problems = validate_store(url)
     assert [p.object_id for p in problems] == ["001"] and "commit" in problems[0].message

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from conftest import catalogue_urdf
-from datagen.task import process_object
-from schemas.config import RunConfig
-from storage.info import store_info
-from storage.reader import open_dataset
-from storage.validate import validate_store
-from storage.writer import create_store
+from gpnet_datagen.datagen.task import process_object
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.validate import validate_store
+from gpnet_datagen.storage.writer import create_store
 
 CONFIG = RunConfig.model_validate(
     {

@@ -8,14 +8,19 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from schemas.config import AnnotationConfig
-from schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
-from workers.antipodal import SampledGrasps, sample_grasps
-from workers.hinge import free_regions, hinge_frames, object_collisions, table_collisions
-from workers.mesh_io import RawMesh, default_object_id, load_source
-from workers.prepare import PreparedMesh, prepare_mesh
-from workers.seeding import object_rng
-from workers.stable_poses import stable_poses
+from gpnet_datagen.schemas.config import AnnotationConfig
+from gpnet_datagen.schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
+from gpnet_datagen.workers.antipodal import SampledGrasps, sample_grasps
+from gpnet_datagen.workers.hinge import (
+    free_regions,
+    hinge_frames,
+    object_collisions,
+    table_collisions,
+)
+from gpnet_datagen.workers.mesh_io import RawMesh, default_object_id, load_source
+from gpnet_datagen.workers.prepare import PreparedMesh, prepare_mesh
+from gpnet_datagen.workers.seeding import object_rng
+from gpnet_datagen.workers.stable_poses import stable_poses
 
 log = logging.getLogger(__name__)
 

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from schemas.config import ForceClosureConfig, SamplingConfig
-from workers.force_closure import draw_perturbations, robust_epsilon
-from workers.frames import normalize, tangent_basis
-from workers.raycast import close_jaws, first_hits
+from gpnet_datagen.schemas.config import ForceClosureConfig, SamplingConfig
+from gpnet_datagen.workers.force_closure import draw_perturbations, robust_epsilon
+from gpnet_datagen.workers.frames import normalize, tangent_basis
+from gpnet_datagen.workers.raycast import close_jaws, first_hits
 
 
 @dataclass(frozen=True)

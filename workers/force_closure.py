@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from schemas.config import ForceClosureConfig
-from workers.frames import normalize, rotations_from_vectors
-from workers.raycast import close_jaws
+from gpnet_datagen.schemas.config import ForceClosureConfig
+from gpnet_datagen.workers.frames import normalize, rotations_from_vectors
+from gpnet_datagen.workers.raycast import close_jaws
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.config import GripperConfig
+from gpnet_datagen.schemas.config import GripperConfig
 
 
 def gripper_boxes(config: GripperConfig, sweep: float = 0.0) -> np.ndarray:

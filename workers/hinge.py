@@ -12,9 +12,9 @@ import fcl
 import numpy as np
 import trimesh
 
-from schemas.config import GripperConfig
-from workers.frames import normalize
-from workers.gripper import box_corners, gripper_boxes
+from gpnet_datagen.schemas.config import GripperConfig
+from gpnet_datagen.workers.frames import normalize
+from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
 
 
 def reference_approach(axes: np.ndarray) -> np.ndarray:

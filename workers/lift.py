@@ -21,14 +21,14 @@ from typing import Literal
 import numpy as np
 import trimesh
 
-from schemas.audit import AuditConfig, Outcome
-from schemas.config import GripperConfig, MeshConfig, TableConfig
-from schemas.errors import MeshError
-from schemas.records import ObjectAnnotation
-from workers.frames import xyzw_from_matrix
-from workers.gripper import gripper_boxes
-from workers.mesh_io import load_source
-from workers.prepare import clean_mesh, solid_pieces
+from gpnet_datagen.schemas.audit import AuditConfig, Outcome
+from gpnet_datagen.schemas.config import GripperConfig, MeshConfig, TableConfig
+from gpnet_datagen.schemas.errors import MeshError
+from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.workers.frames import xyzw_from_matrix
+from gpnet_datagen.workers.gripper import gripper_boxes
+from gpnet_datagen.workers.mesh_io import load_source
+from gpnet_datagen.workers.prepare import clean_mesh, solid_pieces
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from schemas.errors import MeshError
+from gpnet_datagen.schemas.errors import MeshError
 
 MESH_SUFFIXES = frozenset({".obj", ".stl", ".ply", ".off", ".glb", ".gltf"})
 SUFFIXES = MESH_SUFFIXES | {".urdf"}

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from schemas.config import MeshConfig
-from schemas.errors import MeshError
-from workers.fuse import fuse_pieces
-from workers.mesh_io import RawMesh
+from gpnet_datagen.schemas.config import MeshConfig
+from gpnet_datagen.schemas.errors import MeshError
+from gpnet_datagen.workers.fuse import fuse_pieces
+from gpnet_datagen.workers.mesh_io import RawMesh
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from schemas.config import StablePoseConfig
-from schemas.errors import MeshError
+from gpnet_datagen.schemas.config import StablePoseConfig
+from gpnet_datagen.schemas.errors import MeshError
 
 
 def stable_poses(

@@ -1,0 +1,151 @@
+"""One import namespace and a store that plain zarr reads without a warning."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+import zipfile
+from pathlib import Path
+
+import pytest
+import zarr
+
+from conftest import catalogue_urdf, small_config
+from gpnet_datagen.storage.writer import create_store, write_failure, write_object
+
+ROOT = Path(__file__).resolve().parents[1]
+FOLDERS = ("datagen", "workers", "schemas", "render", "storage")
+
+
+def outside_checkout(code: str, cwd: Path) -> subprocess.CompletedProcess:
+    """Run ``code`` in a fresh interpreter whose working directory is not the checkout, so
+    that only what the installed distribution provides is importable."""
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_installed_distribution_has_one_top_level_name(tmp_path):
+    code = (
+        "import importlib.metadata as m, importlib.util as u\n"
+        "d = m.distribution('gpnet-datagen')\n"
+        "print(d.read_text('top_level.txt').split())\n"
+        f"print([n for n in {FOLDERS!r} if u.find_spec(n) is not None])\n"
+        "import gpnet_datagen, sys\n"
+        "print(sorted(gpnet_datagen.__all__)[:3], 'ray' in sys.modules)\n"
+    )
+    out = outside_checkout(code, tmp_path)
+    assert out.returncode == 0, out.stderr
+    top, importable, api = out.stdout.splitlines()
+    assert top == "['gpnet_datagen']"
+    assert importable == "[]"
+    assert api.endswith("False"), "importing the package must not start Ray"
+
+
+def docker_build_context(folder: Path) -> Path:
+    """What ``docker/Dockerfile``'s build stage copies, copied into ``folder``: a regular wheel
+    built from it is the one the image installs."""
+    import shutil
+
+    text = (ROOT / "docker" / "Dockerfile").read_text()
+    build_stage = text.split("FROM ")[1]
+    for line in build_stage.splitlines():
+        if line.startswith("COPY "):
+            *sources, target = line.split()[1:]
+            for source in sources:
+                dest = folder / (source if target.endswith("/") else target)
+                if (ROOT / source).is_dir():
+                    shutil.copytree(
+                        ROOT / source, dest, ignore=shutil.ignore_patterns("__pycache__")
+                    )
+                else:
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copy(ROOT / source, dest)
+    return folder
+
+
+def test_a_regular_wheel_from_the_docker_context_holds_only_gpnet_datagen(tmp_path):
+    context = docker_build_context(tmp_path / "src")
+    out = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q"]
+        + ["-w", str(tmp_path), str(context)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    (wheel,) = tmp_path.glob("gpnet_datagen-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    tops = {n.split("/")[0] for n in names}
+    assert {t for t in tops if not t.endswith(".dist-info")} == {"gpnet_datagen"}
+    for folder in FOLDERS:
+        assert f"gpnet_datagen/{folder}/__init__.py" in names
+    assert "gpnet_datagen/__init__.py" in names
+    assert not any(n.startswith("gpnet_datagen/tests/") for n in names)
+
+
+def test_subpackages_never_import_the_root_api():
+    """The layout's dependency rules: the root may re-export, the packages may not import it;
+    schemas imports none of ours, workers and storage only schemas, render schemas and
+    workers."""
+    allowed = {
+        "schemas": set(),
+        "workers": {"schemas"},
+        "storage": {"schemas"},
+        "render": {"schemas", "workers"},
+        "datagen": set(FOLDERS),
+    }
+    import re
+
+    pattern = re.compile(r"^\s*(?:from|import) gpnet_datagen(\.(\w+))?", re.M)
+    for folder, may in allowed.items():
+        for path in (ROOT / folder).glob("*.py"):
+            for match in pattern.finditer(path.read_text()):
+                used = match.group(2)
+                assert used is not None, f"{path.name} imports the package root"
+                assert used == folder or used in may, f"{folder}/{path.name} imports {used}"
+
+
+def test_plain_zarr_walk_lists_every_array_without_a_warning(tmp_path):
+    url = tmp_path / "walk.zarr"
+    config = small_config()
+    store = create_store(url, config, 0)
+    from gpnet_datagen.render import render_views
+    from gpnet_datagen.workers import annotate_object
+
+    record = annotate_object(catalogue_urdf(1), config.annotation, 0)
+    views = render_views(record, config.cameras, config.render, 0, 0.0)
+    write_object(store, record, views)
+    write_failure(store, "broken", "broken.obj", "no_faces", "the mesh has no faces")
+    half = record.model_copy(update={"object_id": "half"})
+
+    class Died(Exception):
+        pass
+
+    def die_after_some(name: str) -> None:
+        if name == "grasps/epsilon":
+            raise Died
+
+    with pytest.raises(Died):
+        write_object(
+            store,
+            half,
+            [v.model_copy(update={"object_id": "half"}) for v in views],
+            on_array=die_after_some,
+        )
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        root = zarr.open_group(str(url), mode="r")
+        members = dict(root.members(max_depth=None))
+    arrays = {name for name, node in members.items() if isinstance(node, zarr.Array)}
+    assert "objects/001/views/depth" in arrays and "objects/001/labels/floats" in arrays
+    assert members["commits/001"].attrs["commit"]["status"] == "ok"
+    assert members["commits/broken"].attrs["commit"]["reason"] == "no_faces"
+    assert "commits/half" not in members  # the half-written object has no commit
+    from gpnet_datagen import open_dataset, store_info, validate_store
+
+    assert [c.object_id for c in open_dataset(url).objects] == ["001"]
+    assert store_info(url)["objects_failed"] == 1
+    assert validate_store(url) == []
