@@ -1,11 +1,46 @@
-"""Mesh catalogues: the embedded default (pybullet_data's random_urdfs) or a path or glob."""
+"""Mesh catalogues: the embedded default (pybullet_data's random_urdfs), a local path, folder or
+glob, or any fsspec URL (``s3://bucket/prefix/``, a glob on a URL, ``memory://`` in tests).
+
+Listing never reads a source. Each entry says how a worker gets it (``CatalogueEntry``): a
+source on the driver's disk (or in its memory) travels as bytes with the task; a source at a
+URL that every node can reach is read by the worker itself.
+"""
 
 from __future__ import annotations
 
 import glob
-from pathlib import Path
+import hashlib
+import posixpath
+import re
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+from typing import Any
 
+from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo
 from gpnet_datagen.workers.mesh_io import SUFFIXES
+
+DEFAULT_NAME = "pybullet_data/random_urdfs"  # how the embedded catalogue's sources are named
+# fsspec protocols whose files live in this process or on this machine: shipped as bytes
+_DRIVER_ONLY = ("memory", "file", "local")
+
+
+@dataclass(frozen=True)
+class Catalogue:
+    """A listed catalogue: its entries (sorted), and the files of a folder that were skipped
+    because they are neither meshes nor URDFs."""
+
+    spec: str
+    entries: list[CatalogueEntry]
+    skipped: list[str] = field(default_factory=list)
+
+    def info(self, entries: list[CatalogueEntry], ids: list[str]) -> CatalogueInfo:
+        """What the manifest records of the ``entries`` a run uses (with their ``ids``)."""
+        listing = "\n".join(f"{i}\t{e.source}" for i, e in zip(ids, entries, strict=True))
+        return CatalogueInfo(
+            spec=self.spec,
+            entries=len(entries),
+            listing_sha256=hashlib.sha256(listing.encode()).hexdigest(),
+        )
 
 
 def default_catalogue() -> Path:
@@ -15,60 +50,132 @@ def default_catalogue() -> Path:
     return Path(pybullet_data.getDataPath()) / "random_urdfs"
 
 
-def resolve_catalogue(spec: str | None) -> list[Path]:
-    """Sorted mesh sources named by ``spec``: a file, a folder (searched recursively: URDFs,
-    and meshes that are not a URDF's own) or a glob; ``None`` is the embedded default."""
+def is_url(spec: str) -> bool:
+    return re.match(r"^[A-Za-z][A-Za-z0-9+.-]*://", spec) is not None
+
+
+def resolve_catalogue(spec: str | None, **storage_options: Any) -> Catalogue:
+    """The sources named by ``spec``: a file, a folder (searched recursively: URDFs, and meshes
+    that are not a URDF's own) or a glob, on the local disk or at an fsspec URL; ``None`` is
+    the embedded default. ``FileNotFoundError`` when it names nothing."""
     if spec is None:
-        return sorted(default_catalogue().glob("*/*.urdf"))
-    path = Path(spec)
-    if path.is_file():
-        return [path]
-    if path.is_dir():
-        entries = sorted(p for p in path.rglob("*") if p.suffix.lower() in SUFFIXES)
-        urdfs = {(p.parent, p.stem) for p in entries if p.suffix.lower() == ".urdf"}
-        # a mesh beside a URDF of the same name is that URDF's mesh, not an object of its own
-        return [
-            p for p in entries if p.suffix.lower() == ".urdf" or (p.parent, p.stem) not in urdfs
+        root = default_catalogue()
+        entries = [
+            CatalogueEntry(
+                source=f"{DEFAULT_NAME}/{p.relative_to(root).as_posix()}",
+                location=str(p),
+                transport="bytes",
+            )
+            for p in sorted(root.glob("*/*.urdf"))
         ]
-    matches = sorted(Path(p) for p in glob.glob(spec, recursive=True))
+        return Catalogue("", entries)
+    if is_url(spec) and not spec.startswith("file://"):
+        return _remote(spec, storage_options)
+    return _local(spec.removeprefix("file://"))
+
+
+def _local(spec: str) -> Catalogue:
+    path = Path(spec)
+
+    def entry(p: Path, name: str) -> CatalogueEntry:
+        return CatalogueEntry(source=name, location=str(p.absolute()), transport="bytes")
+
+    if path.is_file():
+        return Catalogue(spec, [entry(path, spec)])
+    if path.is_dir():
+        found = sorted(path.rglob("*"))
+        names = [PurePosixPath(p.relative_to(path).as_posix()) for p in found]
+        kept, skipped = _objects(
+            names, {n for n, p in zip(names, found, strict=True) if not p.is_dir()}
+        )
+        base = spec.rstrip("/")
+        by_name = dict(zip(names, found, strict=True))
+        return Catalogue(
+            spec, [entry(by_name[n], f"{base}/{n}") for n in kept], [f"{base}/{n}" for n in skipped]
+        )
+    matches = sorted(glob.glob(spec, recursive=True))
     if not matches:
         raise FileNotFoundError(f"catalogue {spec!r} matches no file")
-    return matches
+    return Catalogue(spec, [entry(Path(m), m) for m in matches])
 
 
-def object_ids(paths: list[Path]) -> list[str]:
+def _remote(spec: str, storage_options: dict[str, Any]) -> Catalogue:
+    import fsspec
+
+    protocol = spec.split("://", 1)[0]
+    transport = "bytes" if protocol in _DRIVER_ONLY else "url"
+    fs, path = fsspec.core.url_to_fs(spec, **storage_options)
+
+    def entry(p: str) -> CatalogueEntry:
+        url = f"{protocol}://{p.lstrip('/')}" if protocol != "memory" else f"memory://{p}"
+        return CatalogueEntry(source=url, location=url, transport=transport)
+
+    if glob.has_magic(path):
+        matches = sorted(fs.glob(path))
+        if not matches:
+            raise FileNotFoundError(f"catalogue {spec!r} matches no file")
+        return Catalogue(spec, [entry(m) for m in matches])
+    if fs.isdir(path):
+        root = path.rstrip("/")
+        files = sorted(fs.find(root))  # a listing: no source is read
+        names = [PurePosixPath(posixpath.relpath(f, root)) for f in files]
+        kept, skipped = _objects(names, set(names))
+        return Catalogue(
+            spec,
+            [entry(f"{root}/{n}") for n in kept],
+            [entry(f"{root}/{n}").source for n in skipped],
+        )
+    if fs.isfile(path):
+        return Catalogue(spec, [entry(path)])
+    raise FileNotFoundError(f"catalogue {spec!r} matches no file")
+
+
+def _objects(
+    names: list[PurePosixPath], files: set[PurePosixPath]
+) -> tuple[list[PurePosixPath], list[PurePosixPath]]:
+    """Of a folder's entries ``names`` (``files`` are those that are plain files): the
+    objects (URDFs, and meshes that are not the mesh of a URDF of the same name beside them),
+    and the skipped files (neither meshes nor URDFs)."""
+    entries = [n for n in names if n.suffix.lower() in SUFFIXES]
+    urdfs = {(n.parent, n.stem) for n in entries if n.suffix.lower() == ".urdf"}
+    kept = [n for n in entries if n.suffix.lower() == ".urdf" or (n.parent, n.stem) not in urdfs]
+    skipped = [n for n in names if n in files and n.suffix.lower() not in SUFFIXES]
+    return kept, skipped
+
+
+def object_ids(entries: list[CatalogueEntry] | list[str] | list[Path]) -> list[str]:
     """A unique, store-safe id per source: its file stem, prefixed by as many parent folder
     names as it takes to tell apart sources that share a stem."""
-    import re
 
     def safe(parts: tuple[str, ...]) -> str:
         text = "-".join(parts)
         return re.sub(r"[^A-Za-z0-9._-]", "_", text).lstrip("._-")[:128] or "object"
 
-    if len(set(paths)) < len(paths):
+    names = [e.source if isinstance(e, CatalogueEntry) else str(e) for e in entries]
+    paths = [PurePosixPath(n.split("://", 1)[1] if is_url(n) else n) for n in names]
+    if len(set(names)) < len(names):
         raise ValueError("the catalogue lists a source more than once")
-    depth = {p: 0 for p in paths}
+    depth = dict.fromkeys(range(len(paths)), 0)
     while True:
-        ids = {p: safe((*p.parent.parts[len(p.parent.parts) - depth[p] :], p.stem)) for p in paths}
-        seen: dict[str, list[Path]] = {}
-        for p, i in ids.items():
-            seen.setdefault(i, []).append(p)
+        ids = {
+            k: safe((*p.parent.parts[len(p.parent.parts) - depth[k] :], p.stem))
+            for k, p in enumerate(paths)
+        }
+        seen: dict[str, list[int]] = {}
+        for k, i in ids.items():
+            seen.setdefault(i, []).append(k)
         clashes = [group for group in seen.values() if len(group) > 1]
         if not clashes:
-            return [ids[p] for p in paths]
+            return [ids[k] for k in range(len(paths))]
         grown = False
         for group in clashes:
-            for p in group:
-                if depth[p] < len(p.parent.parts):
-                    depth[p] += 1
+            for k in group:
+                if depth[k] < len(paths[k].parent.parts):
+                    depth[k] += 1
                     grown = True
-        if not grown:  # names that clean up alike, or the same path twice: add a path hash
-            import hashlib
-
+        if not grown:  # names that clean up alike: add a hash of the name
             for group in clashes:
-                if len(set(group)) < len(group):
-                    raise ValueError(f"catalogue lists {group[0]} more than once")
-                for p in group:
-                    tag = hashlib.sha256(str(p).encode()).hexdigest()[:8]
-                    ids[p] = f"{ids[p][:119]}-{tag}"
-            return [ids[p] for p in paths]
+                for k in group:
+                    tag = hashlib.sha256(names[k].encode()).hexdigest()[:8]
+                    ids[k] = f"{ids[k][:119]}-{tag}"
+            return [ids[k] for k in range(len(paths))]

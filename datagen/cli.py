@@ -27,10 +27,12 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from gpnet_datagen.datagen.catalogue import resolve_catalogue
+from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.errors import SourceUnavailable
 from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.mesh_io import read_bundle
 
 
 def load_config(path: Path | None) -> RunConfig:
@@ -59,7 +61,15 @@ def _annotate(args: argparse.Namespace) -> int:
         config = load_config(args.config)
     except ValidationError as err:
         return _invalid_config(args.config, err)
-    sources = resolve_catalogue(args.catalogue)[: args.max_objects]
+    try:
+        entries = resolve_catalogue(
+            args.catalogue, **config.storage.options_for(args.catalogue or "")
+        )
+    except FileNotFoundError as err:
+        print(f"datagen: {err}", file=sys.stderr)
+        return 2
+    entries_used = entries.entries[: args.max_objects]
+    ids = object_ids(entries.entries)[: args.max_objects]
     store = None
     if args.output:
         from gpnet_datagen.storage.writer import StoreError, create_store
@@ -74,17 +84,23 @@ def _annotate(args: argparse.Namespace) -> int:
         f"{'rows':>7}{'seconds':>8}"
     )
     failures = 0
-    for source in sources:
+    for entry, oid in zip(entries_used, ids, strict=True):
         start = time.perf_counter()
         try:
-            record = annotate_object(source, config.annotation, args.seed)
+            options = config.storage.options_for(entry.location)
+            source = read_bundle(entry.location, entry.source, **options)
+            record = annotate_object(source, config.annotation, args.seed, object_id=oid)
         except MeshError as err:
             failures += 1
-            print(f"{source.stem:<12} rejected: {err.reason}: {err.message}")
+            print(f"{oid:<12} rejected: {err.reason}: {err.message}")
             if store is not None:
                 from gpnet_datagen.storage.writer import write_failure
 
-                write_failure(store, err.object_id, str(source), str(err.reason), err.message)
+                write_failure(store, oid, entry.source, str(err.reason), err.message)
+            continue
+        except SourceUnavailable as err:
+            failures += 1
+            print(f"{oid:<12} not read: {err}")
             continue
         views, rows = 0, 0
         if store is not None:
@@ -103,14 +119,13 @@ def _annotate(args: argparse.Namespace) -> int:
             f"{time.perf_counter() - start:>8.2f}"
         )
     print(
-        f"{len(sources) - failures} annotated, {failures} rejected"
+        f"{len(entries_used) - failures} annotated, {failures} rejected"
         + (f"; store: {args.output}" if args.output else "")
     )
     return 0
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gpnet_datagen.datagen.catalogue import object_ids
     from gpnet_datagen.datagen.driver import run
     from gpnet_datagen.datagen.lease import LeaseHeld
     from gpnet_datagen.datagen.presets import PRESET_MAX_OBJECTS, build_config
@@ -126,10 +141,18 @@ def _run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print("datagen: --seed must be >= 0", file=sys.stderr)
         return 2
+    if args.endpoint_url:
+        storage = config.storage.model_copy(update={"endpoint_url": args.endpoint_url})
+        config = config.model_copy(update={"storage": storage})
     try:
-        sources = resolve_catalogue(args.catalogue)
+        catalogue = resolve_catalogue(
+            args.catalogue, **config.storage.options_for(args.catalogue or "")
+        )
     except FileNotFoundError as err:
         print(f"datagen: {err}", file=sys.stderr)
+        return 2
+    except Exception as err:  # an fsspec backend that cannot list (credentials, network)
+        print(f"datagen: cannot list catalogue {args.catalogue}: {err}", file=sys.stderr)
         return 2
     for name in ("max_objects", "num_cpus"):
         value = getattr(args, name)
@@ -138,18 +161,21 @@ def _run(args: argparse.Namespace) -> int:
             return 2
     limit = args.max_objects if args.max_objects is not None else PRESET_MAX_OBJECTS[args.preset]
     try:
-        ids = object_ids(sources)  # from the whole catalogue: an id never depends on the cut
+        entries = catalogue.entries
+        ids = object_ids(entries)  # from the whole catalogue: an id never depends on the cut
         if limit is not None:
-            sources, ids = sources[:limit], ids[:limit]
+            entries, ids = entries[:limit], ids[:limit]
         summary = run(
-            sources,
+            entries,
             ids,
             config,
             args.seed,
             args.output,
+            catalogue=catalogue.info(entries, ids),
             resume=args.resume,
             num_cpus=args.num_cpus,
             address=args.address,
+            shared_filesystem=args.shared_filesystem,
             progress=not args.quiet,
             verbose=args.verbose,
         )
@@ -157,7 +183,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"datagen: {err}", file=sys.stderr)
         return 2
     rate = summary.views / summary.seconds if summary.seconds else 0.0
-    print(f"\n{'objects':<22}{len(sources):>10}")
+    print(f"\n{'objects':<22}{len(entries):>10}")
     for label, value in (
         ("already committed", summary.skipped),
         ("annotated", summary.ok),
@@ -169,6 +195,13 @@ def _run(args: argparse.Namespace) -> int:
     ):
         print(f"{label:<22}{value:>10,}")
     print(f"{'seconds':<22}{summary.seconds:>10.1f}\n{'views per second':<22}{rate:>10.1f}")
+    print(
+        f"sources: {summary.transports['bytes']} sent as bytes by the driver, "
+        f"{summary.transports['url']} read by workers from their URL"
+    )
+    if catalogue.skipped:
+        shown = ", ".join(catalogue.skipped[:5]) + (", ..." if len(catalogue.skipped) > 5 else "")
+        print(f"skipped {len(catalogue.skipped)} files that are neither meshes nor URDFs: {shown}")
     for oid, reason in summary.failures:
         print(f"  rejected {oid}: {reason}")
     for oid, reason in summary.errors:
@@ -301,7 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log every stage")
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="the whole pipeline on Ray, into a store")
-    run.add_argument("--catalogue", help="mesh file, folder or glob (default: embedded)")
+    run.add_argument(
+        "--catalogue", help="mesh file, folder or glob, or any fsspec URL (default: embedded)"
+    )
     run.add_argument("--output", default="datagen-out.zarr", help="store path or URL")
     run.add_argument("--config", type=Path, help="YAML or JSON laid over the preset")
     run.add_argument("--preset", choices=("mini", "paper"), default="mini")
@@ -310,6 +345,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--num-cpus", type=int, help="CPUs of a local Ray instance")
     run.add_argument("--address", help="an existing Ray cluster ('auto', or RAY_ADDRESS)")
     run.add_argument("--resume", action="store_true", help="finish a stopped run")
+    run.add_argument(
+        "--endpoint-url", help="S3-compatible endpoint (MinIO, Ceph, R2) for s3:// URLs"
+    )
+    run.add_argument(
+        "--shared-filesystem",
+        action="store_true",
+        help="a local --output that every node of the cluster mounts (NFS and the like)",
+    )
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     run.set_defaults(run=_run)
     annotate = commands.add_parser("annotate", help="annotate objects and print a summary")

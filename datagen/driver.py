@@ -10,10 +10,13 @@ from pathlib import Path
 from typing import Any
 
 from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.errors import SourceUnavailable
 from gpnet_datagen.schemas.manifest import ObjectCommit
+from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
 from gpnet_datagen.storage.reader import read_commits
 from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.storage.writer import StoreError, create_store, read_manifest
+from gpnet_datagen.workers.mesh_io import read_bundle
 
 log = logging.getLogger(__name__)
 
@@ -21,7 +24,8 @@ log = logging.getLogger(__name__)
 @dataclass
 class RunSummary:
     """What a run did; ``errors`` lists objects whose task failed for another reason than
-    their mesh (they are not committed, so ``--resume`` tries them again)."""
+    their mesh (they are not committed, so ``--resume`` tries them again). ``transports``
+    counts the sources submitted as bytes and as URLs the workers read."""
 
     url: str
     skipped: int = 0
@@ -33,71 +37,101 @@ class RunSummary:
     seconds: float = 0.0
     failures: list[tuple[str, str]] = field(default_factory=list)
     errors: list[tuple[str, str]] = field(default_factory=list)
+    transports: dict[str, int] = field(default_factory=lambda: {"bytes": 0, "url": 0})
 
 
-def check_output(url: str, resume: bool) -> None:
-    """Refuse an output that is a file, or that holds a run while ``resume`` is not set
-    (reads only: nothing is written before the lease is held)."""
-    path = Path(url) if "://" not in url else None
+def is_local(url: str) -> bool:
+    """Whether ``url`` is a path on this machine's disk (or a ``file://`` URL)."""
+    return "://" not in url or url.startswith("file://")
+
+
+def check_output(url: str, resume: bool, **storage_options: Any) -> None:
+    """Refuse an output that is a file, that lives in this process's memory (workers are other
+    processes), or that holds a run while ``resume`` is not set (reads only: nothing is
+    written before the lease is held)."""
+    if url.startswith("memory://"):
+        raise StoreError(
+            f"{url}: a memory:// store lives in one process; Ray workers cannot write it"
+        )
+    path = Path(url.removeprefix("file://")) if is_local(url) else None
     if path is not None and path.exists() and not path.is_dir():
         raise StoreError(f"{url} exists and is a file, not a store")
     if path is not None and not path.exists():
         return
-    existing = read_manifest(open_store(url))
+    existing = read_manifest(open_store(url, **storage_options))
     if existing is not None and not resume:
         raise StoreError(f"{url} already holds a run; pass --resume to finish it")
 
 
+def check_cluster_output(url: str, nodes: int, shared_filesystem: bool) -> None:
+    """Refuse a local output on a cluster of several nodes: each node would write its
+    objects to its own disk, and the store on the driver's would miss them."""
+    if nodes > 1 and is_local(url) and not shared_filesystem:
+        raise StoreError(
+            f"{url} is a local path, but the cluster has {nodes} nodes: each would write to its "
+            "own disk. Write to an object store (--output s3://bucket/run.zarr) or, if every "
+            "node mounts this path (NFS and the like), pass --shared-filesystem"
+        )
+
+
 def run(
-    sources: list[Path],
+    entries: list[CatalogueEntry],
     ids: list[str],
     config: RunConfig,
     seed: int,
     url: str,
     *,
+    catalogue: CatalogueInfo | None = None,
     resume: bool = False,
     num_cpus: int | None = None,
     address: str | None = None,
+    shared_filesystem: bool = False,
     progress: bool = True,
     max_retries: int = 3,
     max_calls: int = 25,
     verbose: bool = False,
 ) -> RunSummary:
-    """Annotate, render and write every source not yet committed in the store at ``url``.
+    """Annotate, render and write every catalogue entry not yet committed in the store at
+    ``url``; ``catalogue`` is recorded in the manifest, and a resume with another refused.
 
-    A task whose worker dies is retried ``max_retries`` times; worker processes are replaced
-    after ``max_calls`` objects."""
+    A task whose worker dies, or cannot read its source, is retried ``max_retries`` times;
+    worker processes are replaced after ``max_calls`` objects."""
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
     from gpnet_datagen.datagen.task import process_object
 
     start = time.perf_counter()
-    check_output(url, resume)
-    lease = Lease(open_store(url))
-    lease.acquire(keep_alive=True)  # before anything is written to the store
+    options = config.storage.options_for(url)
+    check_output(url, resume, **options)
     summary = RunSummary(url=url)
+    _start_ray(ray, num_cpus, address, verbose)
     try:
-        store = create_store(url, config, seed)
-        done = {c.object_id for c in read_commits(store)}
-        pending = [(s, i) for s, i in zip(sources, ids, strict=True) if i not in done]
-        summary.skipped = len(sources) - len(pending)
-        if not pending:
-            return summary
-        _start_ray(ray, num_cpus, address, verbose)
+        alive = sum(1 for node in ray.nodes() if node.get("Alive"))
+        check_cluster_output(url, alive, shared_filesystem)
+        lease = Lease(open_store(url, **options))
+        lease.acquire(keep_alive=True)  # before anything is written to the store
         try:
-            # a fresh worker process every ``max_calls`` objects bounds what pybullet, trimesh
-            # and embree may keep between objects
-            task = ray.remote(max_retries=max_retries, retry_exceptions=False, max_calls=max_calls)(
-                process_object
-            )
-            in_flight_cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-            _drive(ray, task, pending, config, seed, url, in_flight_cap, summary, progress)
+            store = create_store(url, config, seed, catalogue, **options)
+            done = {c.object_id for c in read_commits(store)}
+            pending = [(e, i) for e, i in zip(entries, ids, strict=True) if i not in done]
+            summary.skipped = len(entries) - len(pending)
+            if pending:
+                # a fresh worker process every ``max_calls`` objects bounds what pybullet,
+                # trimesh and embree may keep between objects
+                task = ray.remote(
+                    max_retries=max_retries,
+                    retry_exceptions=[SourceUnavailable],
+                    max_calls=max_calls,
+                )(process_object)
+                cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
+                submit = _Submitter(ray, task, config, seed, url, options, summary)
+                _drive(ray, submit, pending, cap, summary, progress)
         finally:
-            if address is None and not os.environ.get("RAY_ADDRESS"):
-                ray.shutdown()
+            lease.release()
     finally:
-        lease.release()
+        if address is None and not os.environ.get("RAY_ADDRESS"):
+            ray.shutdown()
         summary.seconds = time.perf_counter() - start
     return summary
 
@@ -114,23 +148,73 @@ def _start_ray(ray: Any, num_cpus: int | None, address: str | None, verbose: boo
         ray.init(num_cpus=num_cpus, include_dashboard=False, **options)
 
 
-def _drive(ray, task, pending, config, seed, url, cap, summary, progress) -> None:
+@dataclass
+class _Submitter:
+    """Starts an object's task: with the source's bytes (read here, then put in Ray's object
+    store) or with its URL (read by the worker)."""
+
+    ray: Any
+    task: Any
+    config: RunConfig
+    seed: int
+    url: str
+    options: dict[str, Any]
+    summary: RunSummary
+
+    def __call__(self, entry: CatalogueEntry, oid: str, as_bytes: bool = False) -> Any:
+        source: Any = entry
+        if as_bytes or entry.transport == "bytes":
+            source = self.ray.put(self.read(entry))
+        self.summary.transports["bytes" if source is not entry else "url"] += 1
+        return self.task.remote(
+            source,
+            oid,
+            self.config,
+            self.seed,
+            self.url,
+            self.options,
+            self.config.storage.options_for(entry.location),
+        )
+
+    def read(self, entry: CatalogueEntry) -> SourceBundle:
+        """The entry's bytes as this process reads them (``SourceUnavailable`` if it cannot)."""
+        return read_bundle(
+            entry.location, entry.source, **self.config.storage.options_for(entry.location)
+        )
+
+
+def _drive(ray, submit: _Submitter, pending, cap, summary, progress) -> None:
     from tqdm import tqdm
 
     bar = tqdm(total=len(pending), unit="obj", disable=not progress, dynamic_ncols=True)
     queue = list(pending)
-    running: dict[Any, str] = {}
+    running: dict[Any, tuple[CatalogueEntry, str, bool]] = {}
+
+    def start(entry: CatalogueEntry, oid: str, as_bytes: bool = False) -> None:
+        try:
+            running[submit(entry, oid, as_bytes)] = (entry, oid, as_bytes)
+        except SourceUnavailable as err:
+            summary.errors.append((oid, f"the driver cannot read the source: {err}"))
+            bar.update(1)
+
     while queue or running:
         while queue and len(running) < cap:
-            source, oid = queue.pop(0)
-            running[task.remote(str(source), oid, config, seed, url)] = oid
+            start(*queue.pop(0))
+        if not running:
+            continue
         ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
         for ref in ready:
-            oid = running.pop(ref)
+            entry, oid, as_bytes = running.pop(ref)
             try:
                 commit: ObjectCommit = ray.get(ref)
+            except SourceUnavailable as err:  # the worker could not read it, retries included
+                if not as_bytes and _driver_sees_content_verdict(submit, entry):
+                    start(entry, oid, as_bytes=True)  # the worker commits what its content says
+                    continue
+                summary.errors.append((oid, f"a worker cannot read the source: {_first(err)}"))
+                log.warning("%s: a worker cannot read %s: %s", oid, entry.source, err)
             except Exception as err:  # the task raised, or its worker died past its retries
-                summary.errors.append((oid, f"{type(err).__name__}: {err}".splitlines()[0]))
+                summary.errors.append((oid, f"{type(err).__name__}: {_first(err)}"))
                 log.warning("%s: task failed: %s", oid, err)
             else:
                 _count(summary, commit)
@@ -143,6 +227,20 @@ def _drive(ray, task, pending, config, seed, url, cap, summary, progress) -> Non
                 refresh=False,
             )
     bar.close()
+
+
+def _driver_sees_content_verdict(submit: _Submitter, entry: CatalogueEntry) -> bool:
+    """Whether the driver, reading the source itself, finds a file of it missing too: only
+    then is "missing" a verdict on the source rather than on a worker's reach."""
+    try:
+        return not submit.read(entry).complete()
+    except SourceUnavailable:
+        return False
+
+
+def _first(err: Exception) -> str:
+    text = str(getattr(err, "cause", None) or err)
+    return text.strip().splitlines()[-1] if text.strip() else type(err).__name__
 
 
 def _count(summary: RunSummary, commit: ObjectCommit) -> None:

@@ -11,31 +11,55 @@ from typing import Any
 from gpnet_datagen.render import render_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.errors import SourceUnavailable
 from gpnet_datagen.schemas.manifest import ObjectCommit
+from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
 from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.storage.writer import write_failure, write_object
 from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.mesh_io import read_bundle
 
 log = logging.getLogger(__name__)
 
 
 def process_object(
-    source: str | Path,
+    source: SourceBundle | CatalogueEntry,
     object_id: str,
     config: RunConfig,
     seed: int,
     url: str,
     storage_options: dict[str, Any] | None = None,
+    source_options: dict[str, Any] | None = None,
 ) -> ObjectCommit:
     """Everything for one object, ending in its commit; a mesh error is committed as a
-    failure with its reason, any other error propagates (so that the task is retried)."""
+    failure with its reason, any other error propagates (so that the task is retried).
+
+    ``source`` is the object's bytes (read by the driver) or, for a source at a URL every node
+    reaches, its catalogue entry, read here with ``source_options``. This worker never opens a
+    path of the driver's disk, and a source it cannot read completely is a task error
+    (:class:`SourceUnavailable`), never a verdict on the mesh."""
     store = open_store(url, **(storage_options or {}))
     fault = Fault.from_environment(object_id)
+    bundle = fetch_source(source, source_options or {}, fault)
     try:
-        return _pipeline(store, source, object_id, config, seed, fault)
+        return _pipeline(store, bundle, object_id, config, seed, fault)
     except MeshError as err:
         log.info("%s: rejected: %s", object_id, err)
-        return write_failure(store, object_id, str(source), str(err.reason), err.message)
+        return write_failure(store, object_id, bundle.source, str(err.reason), err.message)
+
+
+def fetch_source(
+    source: SourceBundle | CatalogueEntry, options: dict[str, Any], fault: Fault
+) -> SourceBundle:
+    """The source's bytes: as the task carried them, or read here from its URL."""
+    if isinstance(source, SourceBundle):
+        return source
+    fault.at("reading")
+    bundle = read_bundle(source.location, source.source, **options)
+    if not bundle.complete():
+        missing = bundle.main if bundle.main.data is None else bundle.mesh
+        raise SourceUnavailable(f"this worker cannot read {missing.location if missing else ''}")
+    return bundle
 
 
 def _pipeline(store, source, object_id, config, seed, fault) -> ObjectCommit:
@@ -62,7 +86,9 @@ class Fault:
     """Opt-in fault injection for reliability tests: ``DATAGEN_FAULT=object:phase:marker``
     makes the worker running ``object`` kill itself (SIGKILL) at ``phase`` ("annotated",
     "rendered" or "writing"), once: it first creates the file ``marker``, and a retry that
-    finds it carries on."""
+    finds it carries on. Phase "reading" (a source at a URL) instead fails to read on every
+    attempt, as a node that cannot reach the source would, adding a line to ``marker`` each
+    time."""
 
     def __init__(self, phase: str | None, marker: Path | None) -> None:
         self.phase, self.marker = phase, marker
@@ -78,6 +104,10 @@ class Fault:
     def at(self, phase: str) -> None:
         if phase != self.phase or self.marker is None:
             return
+        if phase == "reading":
+            with self.marker.open("a") as attempts:
+                attempts.write(f"{os.getpid()}\n")
+            raise SourceUnavailable("fault injection: this worker cannot read the source")
         try:
             self.marker.touch(exist_ok=False)
         except FileExistsError:

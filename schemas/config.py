@@ -252,12 +252,35 @@ class AnnotationConfig(_Frozen):
         return hashlib.sha256(text.encode()).hexdigest()
 
 
+class StorageConfig(_Frozen):
+    """How to reach an S3-compatible service (MinIO, Ceph, R2) that holds the store or the
+    catalogue. Where the data lives is not part of the dataset: this section is left out of
+    the config digest and the run manifest. Credentials are never set here: they come from
+    the usual AWS variables or files, on every node."""
+
+    endpoint_url: str | None = Field(
+        None, description="Endpoint of an S3-compatible service, e.g. http://minio:9000."
+    )
+    region: str | None = Field(None, description="Region name, where the service needs one.")
+
+    def options_for(self, url: str) -> dict[str, object]:
+        """fsspec storage options for ``url``: the endpoint and region for ``s3://`` URLs,
+        nothing for others."""
+        if not url.startswith(("s3://", "s3a://")):
+            return {}
+        client = {"endpoint_url": self.endpoint_url, "region_name": self.region}
+        client = {k: v for k, v in client.items() if v is not None}
+        return {"client_kwargs": client} if client else {}
+
+
 class RunConfig(_Frozen):
-    """Everything a run needs: per-object annotation, cameras and rendering."""
+    """Everything a run needs: per-object annotation, cameras and rendering (the dataset),
+    and where its storage service is (not the dataset: excluded from the digest)."""
 
     annotation: AnnotationConfig = AnnotationConfig()
     cameras: CameraConfig = CameraConfig()
     render: RenderConfig = RenderConfig()
+    storage: StorageConfig = Field(StorageConfig(), exclude=True)
 
     def digest(self) -> str:
         """SHA-256 of the canonical JSON of this config."""

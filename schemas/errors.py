@@ -54,3 +54,8 @@ class MeshError(DatagenError, ValueError):
 
 class ConfigError(DatagenError, ValueError):
     """A configuration that cannot be used; the message names the field."""
+
+
+class SourceUnavailable(DatagenError, OSError):
+    """A source that this process cannot read now (a network, a permission, a node that does
+    not see the file): a task error, retried and reported, never a verdict on the mesh."""

@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.sources import CatalogueInfo
 
 SCHEMA_VERSION = 2  # 2: commits and the lease are zarr groups (a plain zarr walk sees no stray key)
 
@@ -20,6 +21,9 @@ class RunManifest(BaseModel):
     seed: int = Field(ge=0)
     config: RunConfig
     config_digest: str = Field(pattern=r"^[0-9a-f]{64}$")
+    catalogue: CatalogueInfo | None = Field(
+        None, description="The catalogue the run was made from (None: written outside a run)."
+    )
 
 
 class ArrayDigest(BaseModel):

@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 import zarr
-from pydantic import ValidationError
 from zarr.abc.store import Store
 from zarr.core.sync import sync
 

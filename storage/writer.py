@@ -22,14 +22,15 @@ from zarr.abc.store import Store
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest
 from gpnet_datagen.schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnnotation
+from gpnet_datagen.schemas.sources import CatalogueInfo
 from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.storage.layout import (
+    COMMIT_ATTRIBUTE,
+    COMMITS,
     DEPTH_MAX,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
     INT_COLUMNS,
-    COMMIT_ATTRIBUTE,
-    COMMITS,
     LEASE,
     OBJECTS,
     ROOT_KEY,
@@ -61,12 +62,22 @@ def package_version() -> str:
         return "0+unknown"
 
 
-def create_store(url: str | Path, config: RunConfig, seed: int, **storage_options: Any) -> Store:
-    """Create the store at ``url`` with its manifest, or reopen one made with the same config
-    and seed; refuse, saying why, a store of another run."""
+def create_store(
+    url: str | Path,
+    config: RunConfig,
+    seed: int,
+    catalogue: CatalogueInfo | None = None,
+    **storage_options: Any,
+) -> Store:
+    """Create the store at ``url`` with its manifest, or reopen one made with the same config,
+    seed and (where both name one) catalogue; refuse, saying why, a store of another run."""
     store = open_store(url, **storage_options)
     manifest = RunManifest(
-        package_version=package_version(), seed=seed, config=config, config_digest=config.digest()
+        package_version=package_version(),
+        seed=seed,
+        config=config,
+        config_digest=config.digest(),
+        catalogue=catalogue,
     )
     existing = read_manifest(store)
     if existing is not None:
@@ -74,6 +85,14 @@ def create_store(url: str | Path, config: RunConfig, seed: int, **storage_option
             raise StoreError(
                 f"{url} holds a run with config {existing.config_digest[:12]} and seed "
                 f"{existing.seed}, not {manifest.config_digest[:12]} and {seed}"
+            )
+        old = existing.catalogue
+        if old is not None and catalogue is not None and old != catalogue:
+            raise StoreError(
+                f"{url} was made from another catalogue ({old.spec or 'the embedded default'}: "
+                f"{old.entries} entries, listing {old.listing_sha256[:12]}), not "
+                f"{catalogue.spec or 'the embedded default'} ({catalogue.entries} entries, "
+                f"listing {catalogue.listing_sha256[:12]}); resume it with that catalogue"
             )
         return store
     if get_bytes(store, "zarr.json") is not None:

@@ -85,7 +85,7 @@ def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, tmp
     from gpnet_datagen.datagen.driver import run
     from gpnet_datagen.datagen.presets import build_config
 
-    sources = resolve_catalogue(str(catalogue))
+    sources = resolve_catalogue(str(catalogue)).entries
     summary = run(
         sources,
         object_ids(sources),
@@ -187,8 +187,9 @@ def test_bad_inputs_are_recorded_with_their_reason_and_the_rest_succeeds(tmp_pat
     record = ds.object_group("huge").attrs["record"]
     assert record["scale"] == pytest.approx(record["width"] / 10.0)
     # a folder lists only mesh and URDF files; a file named on its own is tried and recorded
-    assert run_cli("--catalogue", str(folder / "points.xyz"), "--output", url, "--resume") == 0
-    reasons = {f["object"]: f["reason"] for f in store_info(url)["failures"]}
+    single = str(tmp_path / "single.zarr")
+    assert run_cli("--catalogue", str(folder / "points.xyz"), "--output", single) == 0
+    reasons = {f["object"]: f["reason"] for f in store_info(single)["failures"]}
     assert reasons["points"] == "unsupported_format"
 
 
@@ -209,7 +210,7 @@ def test_a_task_that_dies_while_writing_leaves_nothing_visible(catalogue, tmp_pa
     marker = tmp_path / "died"
     monkeypatch.setenv("DATAGEN_FAULT", f"001:writing:{marker}")
     url = str(tmp_path / "partial.zarr")
-    sources = resolve_catalogue(str(catalogue / "001"))
+    sources = resolve_catalogue(str(catalogue / "001")).entries
     summary = run(
         sources,
         object_ids(sources),

@@ -13,6 +13,7 @@ from conftest import catalogue_urdf
 from gpnet_datagen.render import render_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.manifest import SCHEMA_VERSION
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.layout import DEPTH_UNIT
 from gpnet_datagen.storage.reader import open_dataset
@@ -92,7 +93,7 @@ def test_round_trip_of_views_labels_and_records(url, objects):
 def test_root_attributes_hold_the_run(url, objects):
     write_all(url, objects[:1], seed=7)
     manifest = open_dataset(url).manifest
-    assert manifest.seed == 7 and manifest.schema_version == 1
+    assert manifest.seed == 7 and manifest.schema_version == SCHEMA_VERSION
     assert manifest.config == CONFIG and manifest.config_digest == CONFIG.digest()
     assert manifest.package_version
 

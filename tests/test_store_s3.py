@@ -14,6 +14,7 @@ from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.validate import validate_store
 from gpnet_datagen.storage.writer import create_store
+from gpnet_datagen.workers.mesh_io import read_bundle
 
 CONFIG = RunConfig.model_validate(
     {
@@ -80,7 +81,12 @@ def test_ray_workers_write_one_s3_store(s3, ray_cluster, tmp_path):
 
     ray_cluster.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     task = ray_cluster.remote(process_object)
-    refs = [task.remote(str(src), oid, CONFIG, 0, url, s3) for src, oid in OBJECTS]
+    # the task carries each source's bytes: no worker opens a path of this process's disk
+    bundles = [read_bundle(str(src), str(src)) for src, _ in OBJECTS]
+    refs = [
+        task.remote(b, oid, CONFIG, 0, url, s3)
+        for b, (_, oid) in zip(bundles, OBJECTS, strict=True)
+    ]
     commits = ray_cluster.get(refs)
     pids = ray_cluster.get([ray_cluster.remote(worker_pid).remote() for _ in range(4)])
     assert os.getpid() not in pids  # the writers were other processes
@@ -93,8 +99,8 @@ def test_ray_workers_write_one_s3_store(s3, ray_cluster, tmp_path):
     # the same objects written here, serially, to a local store read back the same
     local = tmp_path / "local.zarr"
     create_store(local, CONFIG, 0)
-    for src, oid in OBJECTS:
-        process_object(src, oid, CONFIG, 0, str(local))
+    for bundle, (_, oid) in zip(bundles, OBJECTS, strict=True):
+        process_object(bundle, oid, CONFIG, 0, str(local))
     remote, here = open_dataset(url, **s3), open_dataset(local)
     assert len(remote) == len(here) == info["views"]
     for i in range(len(here)):

@@ -10,6 +10,7 @@ import trimesh
 
 from gpnet_datagen.schemas.config import AnnotationConfig
 from gpnet_datagen.schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
+from gpnet_datagen.schemas.sources import SourceBundle
 from gpnet_datagen.workers.antipodal import SampledGrasps, sample_grasps
 from gpnet_datagen.workers.hinge import (
     free_regions,
@@ -26,7 +27,7 @@ log = logging.getLogger(__name__)
 
 
 def annotate_object(
-    source: str | Path | trimesh.Trimesh,
+    source: str | Path | trimesh.Trimesh | SourceBundle,
     config: AnnotationConfig,
     seed: int,
     object_id: str | None = None,

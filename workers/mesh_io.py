@@ -1,16 +1,22 @@
-"""Reading a mesh source: a mesh file, a URDF that points at one, or an in-memory mesh."""
+"""Reading a mesh source: a mesh file, a URDF that points at one (from a path, a URL or bytes
+read elsewhere), or an in-memory mesh."""
 
 from __future__ import annotations
 
 import hashlib
+import io
+import posixpath
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import fsspec
 import numpy as np
 import trimesh
 
-from gpnet_datagen.schemas.errors import MeshError
+from gpnet_datagen.schemas.errors import MeshError, SourceUnavailable
+from gpnet_datagen.schemas.sources import SourceBundle, SourceFile
 
 MESH_SUFFIXES = frozenset({".obj", ".stl", ".ply", ".off", ".glb", ".gltf"})
 SUFFIXES = MESH_SUFFIXES | {".urdf"}
@@ -32,15 +38,25 @@ class RawMesh:
     faces: np.ndarray
 
 
-def default_object_id(source: str | Path | trimesh.Trimesh) -> str:
+def default_object_id(source: str | Path | trimesh.Trimesh | SourceBundle) -> str:
     """A readable id: the file's stem (``000`` for ``random_urdfs/000/000.urdf``)."""
     if isinstance(source, trimesh.Trimesh):
         return "mesh-" + _mesh_digest(source)[:12]
-    return Path(source).stem
+    if isinstance(source, SourceBundle):
+        source = source.source
+    return posixpath.splitext(posixpath.basename(str(source).rstrip("/")))[0]
 
 
-def load_source(source: str | Path | trimesh.Trimesh, object_id: str) -> RawMesh:
-    """Read ``source`` into a :class:`RawMesh`; raise :class:`MeshError` when it cannot be read."""
+def load_source(
+    source: str | Path | trimesh.Trimesh | SourceBundle,
+    object_id: str,
+    **storage_options: Any,
+) -> RawMesh:
+    """Read ``source`` into a :class:`RawMesh`; raise :class:`MeshError` when its content
+    cannot be used, :class:`SourceUnavailable` when it cannot be read here at all.
+
+    ``source`` is an in-memory mesh, a :class:`SourceBundle` (bytes read elsewhere: no disk is
+    touched), or a path or fsspec URL read in this process."""
     if isinstance(source, trimesh.Trimesh):
         return RawMesh(
             object_id,
@@ -50,8 +66,34 @@ def load_source(source: str | Path | trimesh.Trimesh, object_id: str) -> RawMesh
             np.asarray(source.vertices, dtype=np.float64),
             np.asarray(source.faces, dtype=np.int64),
         )
-    path = Path(source)
-    suffix = path.suffix.lower()
+    if not isinstance(source, SourceBundle):
+        source = read_bundle(str(source), str(source), **storage_options)
+    return parse_bundle(source, object_id)
+
+
+def read_bundle(location: str, source: str, **storage_options: Any) -> SourceBundle:
+    """The files of the source at ``location`` (a path or fsspec URL): the file itself and, for
+    a URDF, the mesh it names (relative to the URDF). A file that is not there, or is a folder,
+    is recorded as such; any other failure to read raises :class:`SourceUnavailable`."""
+    suffix = _suffix(location)
+    if suffix not in SUFFIXES:  # parse_bundle refuses it by its name: no need to read it
+        return SourceBundle(source=source, main=SourceFile(location=location))
+    fs, path = fsspec.core.url_to_fs(location, **storage_options)
+    main = _read_file(fs, path, location)
+    if suffix != ".urdf" or main.data is None:
+        return SourceBundle(source=source, main=main)
+    try:
+        name, _ = urdf_mesh(main.data, "")
+    except MeshError:  # parse_bundle reports it with the object's id
+        return SourceBundle(source=source, main=main)
+    mesh_path = posixpath.normpath(posixpath.join(posixpath.dirname(path), name))
+    mesh = _read_file(fs, mesh_path, _mesh_location(location, path, mesh_path))
+    return SourceBundle(source=source, main=main, mesh=mesh, urdf_mesh_name=name)
+
+
+def parse_bundle(bundle: SourceBundle, object_id: str) -> RawMesh:
+    """The mesh in ``bundle``; :class:`MeshError` with the reason its content gives."""
+    suffix = _suffix(bundle.main.location)
     if suffix not in SUFFIXES:
         raise MeshError(
             f"unsupported file type {suffix or '(none)'!r}; use one of {sorted(SUFFIXES)}",
@@ -60,19 +102,30 @@ def load_source(source: str | Path | trimesh.Trimesh, object_id: str) -> RawMesh
         )
     digest = hashlib.sha256()
     scale = np.ones(3)
-    mesh_path = path
+    mesh_file, mesh_suffix = bundle.main, suffix
     if suffix == ".urdf":
-        digest.update(_read_bytes(path, object_id))
-        mesh_path, scale = _urdf_mesh(path, object_id)
-        if mesh_path.suffix.lower() not in MESH_SUFFIXES:
+        digest.update(_data(bundle.main, object_id))
+        name, scale = urdf_mesh(_data(bundle.main, object_id), object_id)
+        mesh_suffix = _suffix(name)
+        if mesh_suffix not in MESH_SUFFIXES:
             raise MeshError(
-                f"URDF mesh {mesh_path.name} has unsupported type {mesh_path.suffix!r}",
+                f"URDF mesh {posixpath.basename(name)} has unsupported type {mesh_suffix!r}",
                 object_id,
                 "unsupported_format",
             )
-    digest.update(_read_bytes(mesh_path, object_id))
-    vertices, faces = _read_mesh(mesh_path, object_id)
-    return RawMesh(object_id, str(path), digest.hexdigest(), scale, vertices * scale, faces)
+        if bundle.mesh is None:
+            raise MeshError(f"the URDF's mesh {name} was not read", object_id, "unreadable")
+        mesh_file = bundle.mesh
+        if mesh_file.data is None and mesh_file.reason == "missing_file":
+            raise MeshError(
+                f"URDF points at a missing mesh: {mesh_file.location}", object_id, "missing_file"
+            )
+    data = _data(mesh_file, object_id)
+    digest.update(data)
+    vertices, faces = _read_mesh(
+        data, mesh_suffix, posixpath.basename(mesh_file.location), object_id
+    )
+    return RawMesh(object_id, bundle.source, digest.hexdigest(), scale, vertices * scale, faces)
 
 
 def _mesh_digest(mesh: trimesh.Trimesh) -> str:
@@ -81,19 +134,43 @@ def _mesh_digest(mesh: trimesh.Trimesh) -> str:
     return digest.hexdigest()
 
 
-def _read_bytes(path: Path, object_id: str) -> bytes:
-    if not path.exists():
-        raise MeshError(f"file not found: {path}", object_id, "missing_file")
-    try:
-        return path.read_bytes()
-    except OSError as err:
-        raise MeshError(f"cannot read {path}: {err.strerror}", object_id, "unreadable") from err
+def _suffix(location: str) -> str:
+    return posixpath.splitext(location.rstrip("/"))[1].lower()
 
 
-def _urdf_mesh(path: Path, object_id: str) -> tuple[Path, np.ndarray]:
-    """The first collision mesh of a URDF (else its first visual mesh) and its scale."""
+def _mesh_location(location: str, path: str, mesh_path: str) -> str:
+    """``mesh_path`` (a filesystem path) written like ``location`` (a URL stays a URL)."""
+    if "://" in location and not location.startswith("file://"):
+        protocol = location.split("://", 1)[0]
+        return f"{protocol}://{mesh_path}"
+    return mesh_path
+
+
+def _read_file(fs: Any, path: str, location: str) -> SourceFile:
     try:
-        root = ET.fromstring(path.read_text())
+        return SourceFile(location=location, data=fs.cat_file(path))
+    except FileNotFoundError:
+        return SourceFile(
+            location=location, reason="missing_file", message=f"file not found: {location}"
+        )
+    except IsADirectoryError:
+        return SourceFile(location=location, reason="unreadable", message=f"{location} is a folder")
+    except Exception as err:  # fsspec backends raise their own types for a failed read
+        raise SourceUnavailable(f"cannot read {location}: {type(err).__name__}: {err}") from err
+
+
+def _data(file: SourceFile, object_id: str) -> bytes:
+    if file.data is None:
+        reason = file.reason or "unreadable"
+        raise MeshError(file.message or f"{file.location} was not read", object_id, reason)
+    return file.data
+
+
+def urdf_mesh(text: bytes, object_id: str) -> tuple[str, np.ndarray]:
+    """The first collision mesh a URDF names (else its first visual mesh), as written in it
+    (relative to the URDF), and its scale (3,)."""
+    try:
+        root = ET.fromstring(text.decode())
     except (ET.ParseError, UnicodeDecodeError) as err:
         raise MeshError(f"URDF does not parse: {err}", object_id, "unreadable") from err
     meshes = root.findall(".//collision/geometry/mesh") or root.findall(".//visual/geometry/mesh")
@@ -119,22 +196,28 @@ def _urdf_mesh(path: Path, object_id: str) -> tuple[Path, np.ndarray]:
         if values.size not in (1, 3) or not np.all(np.isfinite(values)) or np.any(values <= 0):
             raise MeshError(f"URDF mesh scale {values.tolist()} is not positive", object_id)
         scale = np.broadcast_to(values, (3,)).astype(np.float64)
-    mesh_path = (path.parent / filename).resolve()
-    if not mesh_path.exists():
-        raise MeshError(f"URDF points at a missing mesh: {mesh_path}", object_id, "missing_file")
-    return mesh_path, scale
+    return filename, scale
 
 
-def _read_mesh(path: Path, object_id: str) -> tuple[np.ndarray, np.ndarray]:
-    """Positions and faces of every geometry in the file, textures and normals dropped."""
+def _read_mesh(
+    data: bytes, suffix: str, name: str, object_id: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and faces of every geometry in the file's bytes, textures and normals
+    dropped."""
     try:
-        loaded = trimesh.load(path, force="mesh", process=False, skip_materials=True)
+        loaded = trimesh.load(
+            io.BytesIO(data),
+            file_type=suffix.lstrip("."),
+            force="mesh",
+            process=False,
+            skip_materials=True,
+        )
     except Exception as err:  # trimesh raises many types for malformed files
         raise MeshError(
-            f"cannot parse {path.name}: {type(err).__name__}: {err}", object_id, "unreadable"
+            f"cannot parse {name}: {type(err).__name__}: {err}", object_id, "unreadable"
         ) from err
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise MeshError(f"{path.name} holds no triangles", object_id, "no_faces")
+        raise MeshError(f"{name} holds no triangles", object_id, "no_faces")
     return (
         np.asarray(loaded.vertices, dtype=np.float64),
         np.asarray(loaded.faces, dtype=np.int64),

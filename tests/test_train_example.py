@@ -1,0 +1,120 @@
+"""examples/train.py, the reference training loop: it runs, learns and explains itself."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import write_small_store
+from gpnet_datagen import dense_targets, open_dataset
+
+torch = pytest.importorskip("torch", reason="needs the optional extra gpnet-datagen[torch]")
+
+SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "train.py"
+# run the script with torch unimportable, as on an install without the extra
+WITHOUT_TORCH = (
+    "import runpy, sys; sys.modules['torch'] = None; sys.argv = sys.argv[1:]; "
+    "runpy.run_path(sys.argv[0], run_name='__main__')"
+)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> str:
+    """Two catalogue objects, 6 views each: one object trains, the other validates."""
+    url = str(tmp_path_factory.mktemp("train") / "small.zarr")
+    write_small_store(url, (1, 3))
+    return url
+
+
+@pytest.fixture(scope="module")
+def example():
+    spec = importlib.util.spec_from_file_location("train_example", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_script(*args: str, prefix: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, *prefix, str(SCRIPT), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_the_script_trains_with_worker_processes(store):
+    flags = ["--steps", "6", "--batch-size", "2", "--workers", "2", "--log-every", "2"]
+    flags += ["--val-every", "3", "--val-fraction", "0.5", "--test-fraction", "0"]
+    done = run_script(store, "--scale", "0.25", *flags)
+    assert done.returncode == 0, done.stderr
+    train = re.findall(r"^train step=(\d+) loss=(\S+) .*views/s=(\S+)$", done.stdout, re.M)
+    val = re.findall(r"^val step=(\d+) loss=(\S+)", done.stdout, re.M)
+    assert [int(step) for step, _, _ in train] == [2, 4, 6]
+    assert [int(step) for step, _ in val] == [3, 6]
+    losses = [float(loss) for _, loss, _ in train] + [float(loss) for _, loss in val]
+    assert all(math.isfinite(loss) and loss > 0 for loss in losses), done.stdout
+    assert all(float(rate) > 0 for _, _, rate in train)
+    assert "views: train 6 val 6" in done.stdout
+
+
+def test_loss_falls_on_one_repeated_batch(store, example):
+    args = example.parse_args([store, "--scale", "0.25", "--batch-size", "2", "--workers", "0"])
+    torch.manual_seed(0)
+    split = example.split_views(store, 0, 0.5, 0.0)
+    batch = next(iter(example.make_loader(store, split["train"], args, shuffle=False)))
+    assert batch["image"].shape == (2, 3, 120, 160)
+    assert batch["quaternion"].shape == (2, 120, 160, 4)
+    assert (batch["has_label"] & (batch["q"] == 1)).any()  # positives survive the downscale
+    model = example.build_model(8)
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    history = [example.train_step(model, optimiser, batch) for _ in range(40)]
+    first, last = history[0], history[-1]
+    assert all(math.isfinite(h["loss"]) for h in history)
+    assert last["loss"] < 0.7 * first["loss"], (first, last)
+    assert last["rotation"] < first["rotation"], (first, last)
+
+
+def test_a_batch_without_positives_has_finite_zero_pose_losses(example):
+    shape = (2, 8, 8)
+    batch = {
+        "has_label": torch.ones(shape, dtype=torch.bool),
+        "q": torch.zeros(shape),
+        "quaternion": torch.zeros(*shape, 4),
+        "width": torch.zeros(shape),
+    }
+    model = example.build_model(4)
+    losses = example.gpnet_loss(example.predict(model, torch.rand(2, 3, 8, 8)), batch)
+    losses["loss"].backward()
+    values = {name: float(value.detach()) for name, value in losses.items()}
+    assert values["rotation"] == 0 and values["width"] == 0
+    assert math.isfinite(values["loss"]) and values["q"] > 0
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+def test_downscaled_labels_land_on_their_pixels(store, example):
+    sample = open_dataset(store)[0]
+    small = example.downscale(sample, 0.25)
+    maps = dense_targets(small)
+    assert small.depth.shape == small.mask.shape == (120, 160)
+    u, v = small.labels["uv"].T
+    positive = small.labels["q"] == 1
+    assert maps["has_label"][v, u].all()
+    assert (maps["q"][v[positive], u[positive]] == 1).all()
+    np.testing.assert_allclose(small.intrinsics[0, 0], sample.intrinsics[0, 0] / 4)
+
+
+def test_help_and_the_hint_work_without_torch(tmp_path):
+    helped = run_script("--help", prefix=("-c", WITHOUT_TORCH))
+    assert helped.returncode == 0, helped.stderr
+    assert "--workers" in helped.stdout and "gpnet-datagen[torch]" in helped.stdout
+    refused = run_script(str(tmp_path / "none.zarr"), prefix=("-c", WITHOUT_TORCH))
+    assert refused.returncode == 2
+    assert "pip install 'gpnet-datagen[torch]'" in refused.stderr
