@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
 import tempfile
 import time
@@ -13,38 +12,11 @@ from pathlib import Path
 
 import pytest
 
+from conftest import free_port, processes_under
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.validate import validate_store
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def processes_under(marker: str) -> list[int]:
-    """Processes whose command line names ``marker``, and all their descendants."""
-    parents, matched = {}, set()
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="ignore")
-            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        parents[int(entry.name)] = ppid
-        if marker in cmdline and int(entry.name) != os.getpid():
-            matched.add(int(entry.name))
-    grown = True
-    while grown:
-        extra = {pid for pid, ppid in parents.items() if ppid in matched and pid not in matched}
-        matched |= extra
-        grown = bool(extra)
-    return sorted(matched)
 
 
 @pytest.fixture

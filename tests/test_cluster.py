@@ -1,0 +1,283 @@
+"""The cluster data flow: a head with no CPUs where the driver runs, and a worker node that
+cannot see the driver's catalogue folder (its own mount namespace, a tmpfs over the folder),
+writing to an S3 store on a moto server on loopback. Nothing may be lost on such a node."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import CATALOGUE, free_port, processes_under
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.validate import validate_store
+
+CONFIG = """\
+annotation: {sampling: {target_grasps: 20}, stable_poses: {max_poses: 2}}
+cameras: {views_per_pose: 2}
+"""
+AWS = {
+    "AWS_ACCESS_KEY_ID": "test",
+    "AWS_SECRET_ACCESS_KEY": "test",
+    "AWS_DEFAULT_REGION": "us-east-1",
+}
+
+
+def environment(cluster: bool = False) -> dict[str, str]:
+    """The processes' environment: the S3 credentials (never on a command line), and multi-node
+    Ray allowed for the cluster's processes only (a single local node stays pinned to
+    127.0.0.1, see conftest)."""
+    multi = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "1" if cluster else "0"}
+    return os.environ | AWS | multi | {"RAY_USAGE_STATS_ENABLED": "0", "PYTHONUNBUFFERED": "1"}
+
+
+@pytest.fixture(scope="module")
+def s3():
+    """A moto S3 server on loopback with a bucket ``datagen``; yields its endpoint."""
+    from moto.server import ThreadedMotoServer
+
+    saved = {k: os.environ.get(k) for k in AWS}
+    os.environ.update(AWS)
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    try:
+        endpoint = f"http://127.0.0.1:{server._server.server_port}"
+        filesystem(endpoint).mkdir("datagen")
+        yield endpoint
+    finally:
+        server.stop()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def filesystem(endpoint: str):
+    import s3fs
+
+    return s3fs.S3FileSystem(key="test", secret="test", client_kwargs={"endpoint_url": endpoint})
+
+
+@pytest.fixture(scope="module")
+def catalogue(tmp_path_factory) -> Path:
+    """Three catalogue objects (one whose mesh has NaN vertices) and a file that is no mesh."""
+    folder = tmp_path_factory.mktemp("cluster") / "meshes"
+    for index in ("001", "003", "168"):
+        shutil.copytree(CATALOGUE / index, folder / index)
+    (folder / "README.txt").write_text("not a mesh")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def config_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("config") / "small.yaml"
+    path.write_text(CONFIG)
+    return path
+
+
+@pytest.fixture(scope="module")
+def two_nodes(catalogue):
+    """A head on 127.0.0.2 with no CPUs and a worker node on 127.0.0.3 with 2 CPUs that sees
+    an empty tmpfs where the catalogue is; yields the cluster's address. Every process of
+    both nodes is stopped by its id at the end."""
+    if os.geteuid() != 0:
+        pytest.fail("the cluster test mounts a tmpfs in its own namespace: run it as root")
+    env = environment(cluster=True)
+    subprocess.run(
+        ["ray", "get-auth-token", "--generate"], env=env, check=True, capture_output=True
+    )
+    head_temp = tempfile.mkdtemp(prefix="rayh-", dir="/tmp")  # short: it holds unix sockets
+    worker_temp = tempfile.mkdtemp(prefix="rayw-", dir="/tmp")
+    port = free_port()
+    markers = (head_temp, worker_temp, f":{port} ")
+    common = ["--disable-usage-stats", "--include-dashboard=false"]
+    try:
+        head = subprocess.run(
+            ["ray", "start", "--head", "--node-ip-address=127.0.0.2", f"--port={port}"]
+            + ["--num-cpus=0", f"--temp-dir={head_temp}", *common]
+            + [f"--ray-client-server-port={free_port()}", f"--dashboard-port={free_port()}"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
+        assert head.returncode == 0, head.stdout + head.stderr
+        hidden = (
+            f'mount -t tmpfs tmpfs {catalogue} && test -z "$(ls -A {catalogue})" && '
+            f"exec ray start --address=127.0.0.2:{port} --node-ip-address=127.0.0.3 "
+            f"--num-cpus=2 --temp-dir={worker_temp} --disable-usage-stats"
+        )
+        worker = subprocess.run(
+            ["unshare", "-m", "sh", "-c", hidden],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
+        assert worker.returncode == 0, worker.stdout + worker.stderr
+        yield f"127.0.0.2:{port}"
+    finally:
+        for pid in sorted({pid for marker in markers for pid in processes_under(marker)}):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.5)
+        left = {pid for marker in markers for pid in processes_under(marker)}
+        assert not left, f"Ray processes left behind: {sorted(left)}"
+
+
+def datagen(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """``datagen`` as a separate driver process."""
+    return subprocess.run(
+        [sys.executable, "-m", "gpnet_datagen.datagen.cli", *args],
+        env=env or environment(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+CLUSTER = environment(cluster=True)
+
+
+def same_arrays(a: str, b: str, options_a: dict, options_b: dict) -> None:
+    """Two stores hold the same objects with the same array contents (their commits' hashes)."""
+    left, right = open_dataset(a, **options_a), open_dataset(b, **options_b)
+    assert [c.object_id for c in left.objects] == [c.object_id for c in right.objects]
+    for x, y in zip(left.objects, right.objects, strict=True):
+        assert x.arrays == y.arrays, x.object_id
+        assert x.checksum == y.checksum
+
+
+def test_a_node_without_the_catalogue_annotates_every_object_into_s3(
+    two_nodes, s3, catalogue, config_file, tmp_path
+):
+    options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": s3}}
+    url = "s3://datagen/cluster.zarr"
+    common = ["--catalogue", str(catalogue), "--config", str(config_file), "-q"]
+    done = datagen(
+        "run", *common, "--output", url, "--endpoint-url", s3, "--address", two_nodes, env=CLUSTER
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "3 sent as bytes by the driver" in done.stdout
+    skipped = next(line for line in done.stdout.splitlines() if line.startswith("skipped "))
+    assert "neither meshes nor URDFs" in skipped and "meshes/README.txt" in skipped
+    assert "secret" not in (done.stdout + done.stderr).lower()
+    info = store_info(url, **options)
+    assert info["objects_ok"] == 2
+    assert info["failures"] == [{"object": "168", "reason": "non_finite_vertices"}]
+    assert validate_store(url, **options) == []
+    ds = open_dataset(url, **options)
+    assert {c.source for c in ds.objects} == {
+        f"{catalogue}/001/001.urdf",
+        f"{catalogue}/003/003.urdf",
+    }
+    manifest = ds.manifest
+    assert manifest.catalogue is not None and manifest.catalogue.entries == 3
+    assert (
+        "endpoint" not in manifest.model_dump_json() and "secret" not in manifest.model_dump_json()
+    )
+    # the same seed on one local node gives the same arrays
+    local = str(tmp_path / "local.zarr")
+    alone = datagen("run", *common, "--output", local, "--num-cpus", "2")
+    assert alone.returncode == 0, alone.stderr
+    same_arrays(url, local, options, {})
+
+    # a local output on this cluster is refused before any work
+    refused = datagen(
+        "run", *common, "--output", str(tmp_path / "x.zarr"), "--address", two_nodes, env=CLUSTER
+    )
+    assert refused.returncode == 2
+    assert "s3://" in refused.stderr and "--shared-filesystem" in refused.stderr
+    assert not (tmp_path / "x.zarr").exists()
+
+
+def test_a_catalogue_on_s3_is_read_by_the_workers(two_nodes, s3, config_file, tmp_path):
+    options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": s3}}
+    fs = filesystem(s3)
+    for index in ("001", "003"):
+        for path in (CATALOGUE / index).iterdir():  # a URDF with its mesh beside it
+            fs.put_file(str(path), f"datagen/meshes/{index}/{path.name}")
+    fs.put_file(str(CATALOGUE / "005" / "005.obj"), "datagen/meshes/loose/005.obj")
+    lost = '<robot name="l"><link name="l"><visual><geometry><mesh filename="gone.obj"/>'
+    fs.pipe_file(
+        "datagen/meshes/lost/lost.urdf", (lost + "</geometry></visual></link></robot>").encode()
+    )
+    url = "s3://datagen/from-s3.zarr"
+    done = datagen(
+        "run",
+        "--catalogue",
+        "s3://datagen/meshes/",
+        "--config",
+        str(config_file),
+        "--output",
+        url,
+        "--endpoint-url",
+        s3,
+        "--address",
+        two_nodes,
+        "-q",
+        env=CLUSTER,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    # three read by the workers; the lost mesh's URDF was sent again as bytes by the driver,
+    # which saw its mesh missing too, so that verdict is committed
+    assert "read by workers from their URL" in done.stdout
+    info = store_info(url, **options)
+    assert info["objects_ok"] == 3
+    assert info["failures"] == [{"object": "lost", "reason": "missing_file"}]
+    ds = open_dataset(url, **options)
+    assert "s3://datagen/meshes/001/001.urdf" in {c.source for c in ds.objects}
+    assert validate_store(url, **options) == []
+    # the same meshes from a local folder give the same arrays
+    folder = tmp_path / "meshes"
+    fs.get("datagen/meshes/", str(folder), recursive=True)
+    local = str(tmp_path / "local.zarr")
+    alone = datagen(
+        "run", "--catalogue", str(folder), "--config", str(config_file), "--output", local, "-q"
+    )
+    assert alone.returncode == 0, alone.stderr
+    same_arrays(url, local, options, {})
+
+
+def test_a_worker_that_cannot_read_its_source_is_retried_reported_then_resumed(
+    s3, config_file, tmp_path
+):
+    options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": s3}}
+    fs = filesystem(s3)
+    for path in (CATALOGUE / "001").iterdir():
+        fs.put_file(str(path), f"datagen/unreachable/001/{path.name}")
+    url = "s3://datagen/unreachable.zarr"
+    marker = tmp_path / "attempts"
+    args = ["run", "--catalogue", "s3://datagen/unreachable/", "--config", str(config_file)]
+    args += ["--output", url, "--endpoint-url", s3, "--num-cpus", "1", "-q"]
+    failing = datagen(*args, env=environment() | {"DATAGEN_FAULT": f"001:reading:{marker}"})
+    assert failing.returncode == 1, failing.stderr
+    assert "a worker cannot read the source" in failing.stdout
+    assert len(marker.read_text().splitlines()) == 4  # the first try and 3 retries
+    assert store_info(url, **options)["objects_ok"] == 0  # reported, not committed
+    assert store_info(url, **options)["objects_failed"] == 0
+    resumed = datagen(*args, "--resume")
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert store_info(url, **options)["objects_ok"] == 1
+
+
+def test_resume_with_another_catalogue_is_refused(catalogue, config_file, tmp_path):
+    url = str(tmp_path / "one.zarr")
+    common = ["--config", str(config_file), "--output", url, "--num-cpus", "1", "-q"]
+    assert datagen("run", "--catalogue", str(catalogue / "001"), *common).returncode == 0
+    other = datagen("run", "--catalogue", str(catalogue / "003"), *common, "--resume")
+    assert other.returncode == 2
+    assert "another catalogue" in other.stderr
+    again = datagen("run", "--catalogue", str(catalogue / "001"), *common, "--resume")
+    assert again.returncode == 0, again.stderr
