@@ -1,7 +1,8 @@
 """``datagen``: the command line.
 
-    datagen run [--catalogue PATH|GLOB] [--output URL] [--config FILE] [--preset mini|paper]
-                [--max-objects N] [--seed S] [--num-cpus N] [--address ADDR] [--resume] [-v]
+    datagen run [--catalogue PATH|GLOB|URL] [--output URL] [--config FILE]
+                [--preset mini|paper] [--max-objects N] [--seed S] [--num-cpus N]
+                [--address ADDR] [--resume] [--endpoint-url URL] [--shared-filesystem] [-v]
 
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
                      [--output URL]

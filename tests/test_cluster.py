@@ -281,3 +281,56 @@ def test_resume_with_another_catalogue_is_refused(catalogue, config_file, tmp_pa
     assert "another catalogue" in other.stderr
     again = datagen("run", "--catalogue", str(catalogue / "001"), *common, "--resume")
     assert again.returncode == 0, again.stderr
+
+
+def test_listing_a_large_url_catalogue_reads_no_source(monkeypatch):
+    import fsspec
+    from fsspec.implementations.memory import MemoryFileSystem
+
+    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+
+    fs = fsspec.filesystem("memory")
+    root = f"/big-{os.getpid()}"
+    for k in range(5000):
+        fs.pipe_file(f"{root}/{k // 100:03d}/{k:05d}.obj", b"v 0 0 0\n")
+    fs.pipe_file(f"{root}/notes.md", b"#")
+
+    def no_reads(*args, **kwargs):
+        raise AssertionError("listing read a source")
+
+    monkeypatch.setattr(MemoryFileSystem, "cat_file", no_reads)
+    monkeypatch.setattr(MemoryFileSystem, "_open", no_reads)
+    catalogue = resolve_catalogue(f"memory://{root}/")
+    assert len(catalogue.entries) == 5000 and catalogue.skipped == [f"memory://{root}/notes.md"]
+    assert {e.transport for e in catalogue.entries} == {"bytes"}  # memory is this process's
+    ids = object_ids(catalogue.entries)
+    assert ids[:2] == ["00000", "00001"] and len(set(ids)) == 5000
+    globbed = resolve_catalogue(f"memory://{root}/00[12]/*.obj")
+    assert len(globbed.entries) == 200
+    fs.rm(root, recursive=True)
+
+
+def test_a_memory_catalogue_travels_to_workers_as_bytes(config_file, tmp_path):
+    """Ray workers are other processes: they cannot see this process's memory filesystem, so
+    the driver must send them the bytes of each source (a URDF and the mesh beside it)."""
+    import fsspec
+
+    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+    from gpnet_datagen.datagen.driver import run
+    from gpnet_datagen.datagen.presets import build_config
+
+    fs = fsspec.filesystem("memory")
+    root = f"/meshes-{os.getpid()}"
+    for path in (CATALOGUE / "001").iterdir():
+        fs.pipe_file(f"{root}/001/{path.name}", path.read_bytes())
+    catalogue = resolve_catalogue(f"memory://{root}/")
+    config = build_config("mini", config_file)
+    url = str(tmp_path / "memory.zarr")
+    summary = run(
+        catalogue.entries, object_ids(catalogue.entries), config, 0, url, num_cpus=1, progress=False
+    )
+    assert summary.errors == [] and summary.ok == 1
+    assert summary.transports == {"bytes": 1, "url": 0}
+    ds = open_dataset(url)
+    assert ds.objects[0].source == f"memory://{root}/001/001.urdf"
+    fs.rm(root, recursive=True)
