@@ -62,7 +62,7 @@ def main() -> None:
                     depth, mask = renderer.render(scene, camera)
                     times[name].append(time.perf_counter() - start)
                 start = time.perf_counter()
-                labels = project_labels(record, pose_index, camera, depth, mask, render_config)
+                labels, _ = project_labels(record, pose_index, camera, depth, mask, render_config)
                 times["labels"].append(time.perf_counter() - start)
                 rows.append(len(labels))
     median = {name: 1e3 * statistics.median(values) for name, values in times.items()}

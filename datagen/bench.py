@@ -86,7 +86,7 @@ def pipeline(
             depth, mask = renderer.render(scene, camera)
             t["render"] += time.perf_counter() - clock
             clock = time.perf_counter()
-            labels = project_labels(record, p, camera, depth, mask, config.render)
+            labels, _ = project_labels(record, p, camera, depth, mask, config.render)
             t["label_projection"] += time.perf_counter() - clock
             clock = time.perf_counter()
             views.append(

@@ -258,6 +258,10 @@ def _page(
             if grasp_pairs
             else "0",
         ),
+        (
+            "contacts dropped by the depth rule (pixel shows a surface behind them)",
+            f"{info['depth_rule_dropped']:,}",
+        ),
         ("bytes per view", f"{info['bytes_per_view']:,.0f}"),
     ]
     reasons: dict[str, int] = {}

@@ -1,4 +1,5 @@
-"""Sparse label rows of one view (SPEC §7): visible contacts, orientations, one grasp a pixel."""
+"""Sparse label rows of one view (SPEC §7, §7a): visible contacts, orientations, one grasp a
+pixel."""
 
 from __future__ import annotations
 
@@ -19,13 +20,17 @@ def project_labels(
     depth: np.ndarray,
     mask: np.ndarray,
     config: RenderConfig,
-) -> LabelRows:
-    """The label rows of a view of ``record`` in stable pose ``pose_index``.
+) -> tuple[LabelRows, int]:
+    """The label rows of a view of ``record`` in stable pose ``pose_index``, and how many
+    contacts the depth rule dropped.
 
     depth, mask : (H, W) the rendered view. A contact is visible when it projects into the
-    image onto the object's mask and the rendered depth there is at least its own depth less
-    ``config.visibility_tolerance``; of two visible contacts the one whose depth matches the
-    rendering best anchors the row.
+    image onto the object's mask and the rendered depth there matches its own depth within
+    ``config.visibility_tolerance`` either way (SPEC §7a: GP-net reads the contact back from
+    the depth at its pixel, so a pixel that shows a surface behind the contact, on a rim or a
+    depth edge, cannot carry it); of two visible contacts the one whose depth matches the
+    rendering best anchors the row. The count is of contacts on the mask and not hidden that
+    the rule drops because the pixel shows a surface behind them.
     """
     grasps, hinge = record.grasps, record.hinge
     T_world_object = record.stable_poses.transforms[pose_index]
@@ -43,7 +48,10 @@ def project_labels(
     )
     row, col = np.where(inside, pixel[..., 1], 0), np.where(inside, pixel[..., 0], 0)
     rendered = depth[row, col]
-    visible = inside & mask[row, col] & (rendered >= z - config.visibility_tolerance)
+    on_object = inside & mask[row, col]
+    tolerance = config.visibility_tolerance
+    visible = on_object & (np.abs(rendered - z) <= tolerance)
+    behind = int(np.count_nonzero(on_object & (rendered > z + tolerance)))
     mismatch = np.where(visible, np.abs(rendered - z), np.inf)
     anchor = np.argmin(mismatch, axis=1)  # (G,) 0 or 1
     ids = np.flatnonzero(visible.any(axis=1))
@@ -67,7 +75,7 @@ def project_labels(
 
     g = ids[keep]
     centre = grasps.centres[g] @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
-    return LabelRows(
+    rows = LabelRows(
         uv=uv_pixel[keep],
         q=hinge.positive[pose_index, g].astype(np.uint8),
         epsilon=grasps.epsilon[g],
@@ -79,6 +87,7 @@ def project_labels(
         tcp_uv=project(centre, camera.intrinsics) if len(g) else np.zeros((0, 2)),
         tcp_depth=centre[:, 2],
     )
+    return rows, behind
 
 
 def _approaches(

@@ -45,7 +45,7 @@ def render_views(
                 rng = view_rng(seed, record.checksum, pose_index, view_index)
                 camera = sample_camera(cameras, rng, T_world_object[:2, 3], table_z)
                 depth, mask = renderer.render(scene, camera)
-                labels = project_labels(record, pose_index, camera, depth, mask, config)
+                labels, dropped = project_labels(record, pose_index, camera, depth, mask, config)
                 views.append(
                     ViewRecord(
                         object_id=record.object_id,
@@ -56,6 +56,7 @@ def render_views(
                         intrinsics=camera.intrinsics,
                         T_world_camera=camera.T_world_camera,
                         labels=labels,
+                        depth_rule_dropped=dropped,
                     )
                 )
             log.debug("%s: pose %d rendered", record.object_id, pose_index)

@@ -54,5 +54,8 @@ class ObjectCommit(BaseModel):
     views: int = Field(0, ge=0)
     label_rows: int = Field(0, ge=0)
     positive_rows: int = Field(0, ge=0)
+    depth_rule_dropped: int = Field(
+        0, ge=0, description="Contacts dropped because their pixel shows a surface behind them."
+    )
     arrays: dict[str, ArrayDigest] = {}
     record_sha256: str = Field("", description="SHA-256 of the record's scalar attributes.")

@@ -104,6 +104,9 @@ class ViewRecord(BaseModel):
     intrinsics: Any
     T_world_camera: Any
     labels: LabelRows
+    depth_rule_dropped: int = Field(
+        0, ge=0, description="Contacts dropped because the pixel shows a surface behind them."
+    )
 
     @field_validator("depth")
     @classmethod

@@ -26,6 +26,7 @@ def store_info(url: str | Path, **storage_options: Any) -> dict[str, Any]:
         "views": views,
         "label_rows": sum(c.label_rows for c in ok),
         "positive_rows": sum(c.positive_rows for c in ok),
+        "depth_rule_dropped": sum(c.depth_rule_dropped for c in ok),
         "bytes": total,
         "bytes_per_view": total / views if views else 0.0,
     }

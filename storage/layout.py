@@ -15,6 +15,7 @@ objects/<object>/                  group; attributes["record"] = the record's sc
     views/mask (N, H, W) bool  chunk = 1 view, one shard per object
     views/intrinsics (N, 3, 3) f8, views/T_world_camera (N, 4, 4) f8,
     views/pose_index, views/view_index (N,) i4
+    views/depth_rule_dropped (N,) i4   contacts dropped because the pixel shows a surface behind
     labels/offsets (N + 1,) i8  rows of view n are offsets[n]:offsets[n + 1] (CSR)
     labels/ints (R, 3) i4       columns INT_COLUMNS
     labels/floats (R, 12) f4    columns FLOAT_COLUMNS

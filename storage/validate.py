@@ -12,7 +12,7 @@ import zarr
 from pydantic import ValidationError
 
 from gpnet_datagen.schemas.manifest import ObjectCommit
-from gpnet_datagen.storage.layout import COMMITS, commit_key, is_commit_key, object_path
+from gpnet_datagen.storage.layout import COMMITS, DEPTH_UNIT, commit_key, is_commit_key, object_path
 from gpnet_datagen.storage.reader import read_commits, unpack_rows
 from gpnet_datagen.storage.records import object_record, view_record
 from gpnet_datagen.storage.store import list_prefix, open_store, read
@@ -51,19 +51,21 @@ def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
             # commits are written in one operation: this one is damaged
             oid = key.split("/")[1]
             problems.append(Problem(oid, None, f"{key} does not parse as a commit record"))
+    # SPEC §7a with the stored depth's rounding (half a step) and float32 depths
+    tolerance = manifest.config.render.visibility_tolerance + DEPTH_UNIT / 2 + 1e-5
     for commit in commits:
         if commit.status == "ok":
-            problems += _check_object(store, commit)
+            problems += _check_object(store, commit, tolerance)
     return problems
 
 
-def _check_object(store: Any, commit: ObjectCommit) -> list[Problem]:
+def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Problem]:
     oid = commit.object_id
     try:
         group = zarr.open_group(store, path=object_path(oid), mode="r")
     except (FileNotFoundError, KeyError, ValueError) as err:
         return [Problem(oid, None, f"committed but its group cannot be opened: {err}")]
-    problems = _check_views(oid, group, commit)
+    problems = _check_views(oid, group, commit, tolerance)
     for name, expected in commit.arrays.items():
         if name in ("views/depth", "views/mask"):
             continue  # read view by view above
@@ -90,7 +92,9 @@ def _check_object(store: Any, commit: ObjectCommit) -> list[Problem]:
     return problems
 
 
-def _check_views(oid: str, group: zarr.Group, commit: ObjectCommit) -> list[Problem]:
+def _check_views(
+    oid: str, group: zarr.Group, commit: ObjectCommit, tolerance: float
+) -> list[Problem]:
     problems: list[Problem] = []
     try:
         offsets = read(group, "labels/offsets")
@@ -126,11 +130,34 @@ def _check_views(oid: str, group: zarr.Group, commit: ObjectCommit) -> list[Prob
             )
         except ValidationError as err:
             problems.append(Problem(oid, j, _brief(err)))
+            continue
+        problems += _check_row_depths(oid, j, steps, rows, tolerance)
     if not any(p.view is not None for p in problems):
         for name, h in (("views/depth", depth_hash), ("views/mask", mask_hash)):
             if h.hexdigest() != commit.arrays[name].sha256:
                 problems.append(Problem(oid, None, f"{name}: content differs from its commit"))
     return problems
+
+
+def _check_row_depths(
+    oid: str, view: int, steps: np.ndarray, rows: dict[str, np.ndarray], tolerance: float
+) -> list[Problem]:
+    """SPEC §7a: every row's pixel shows its contact's depth within the tolerance."""
+    u, v = rows["uv"][:, 0], rows["uv"][:, 1]
+    depth = steps[v, u].astype(np.float64) * DEPTH_UNIT
+    off = np.abs(depth - rows["contact_depth"].astype(np.float64))
+    bad = off > tolerance
+    if not bad.any():
+        return []
+    return [
+        Problem(
+            oid,
+            view,
+            f"{int(bad.sum())} label rows sit on a pixel whose depth is up to "
+            f"{off.max() * 1000:.1f} mm from their contact's (more than "
+            f"{tolerance * 1000:.2f} mm)",
+        )
+    ]
 
 
 def _compare(oid: str, view: int | None, name: str, data: np.ndarray, expected) -> list[Problem]:

@@ -164,6 +164,7 @@ def write_object(
         views=len(views),
         label_rows=int(offsets[-1]),
         positive_rows=int(positive.sum()),
+        depth_rule_dropped=int(sum(v.depth_rule_dropped for v in views)),
         arrays=digests,
         record_sha256=scalars_digest(scalars),
     )
@@ -276,6 +277,9 @@ def _view_arrays(views: list[ViewRecord]) -> dict[str, tuple]:
         "views/T_world_camera": _whole(_stack([v.T_world_camera for v in views], (0, 4, 4))),
         "views/pose_index": _whole(np.array([v.pose_index for v in views], dtype=np.int32)),
         "views/view_index": _whole(np.array([v.view_index for v in views], dtype=np.int32)),
+        "views/depth_rule_dropped": _whole(
+            np.array([v.depth_rule_dropped for v in views], dtype=np.int32)
+        ),
         "labels/offsets": _whole(offsets),
         "labels/ints": (ints, (ROW_CHUNK, len(INT_COLUMNS)), (row_shard, len(INT_COLUMNS))),
         "labels/floats": (

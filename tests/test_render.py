@@ -160,7 +160,7 @@ def test_hidden_contacts_and_contacts_outside_the_image_get_no_row():
         position = np.array([target_x, 0.0, 0.6])
         cam = Camera(k, look_at_pose(position, np.array([target_x, 0, 0]), 0.0), 640, 480)
         depth, mask = RayCastRenderer().render(scene, cam)
-        labels = project_labels(rec, upright, cam, depth, mask, RENDER)
+        labels, _ = project_labels(rec, upright, cam, depth, mask, RENDER)
         T = cam.T_camera_world @ pose
         contacts = rec.grasps.contacts @ T[:3, :3].T + T[:3, 3]
         uv = np.round(project(contacts.reshape(-1, 3), k)).reshape(-1, 2, 2)
@@ -263,7 +263,7 @@ def test_one_row_per_pixel_keeps_the_highest_epsilon_times_collision_free(record
     score = twin.grasps.epsilon[None] * twin.hinge.collision_free
     for view in views:
         cam = camera_of(view)
-        labels = project_labels(twin, view.pose_index, cam, view.depth, view.mask, RENDER)
+        labels, _ = project_labels(twin, view.pose_index, cam, view.depth, view.mask, RENDER)
         assert len(labels) == len(view.labels)  # the twins share their pixels
         ids = labels.grasp_id
         partner = np.where(ids < n, ids + n, ids - n)
@@ -296,3 +296,61 @@ def test_views_are_seeded_per_view_and_renderers_interchangeable(record, views):
         assert np.mean(np.abs(a.depth - b.depth) <= 1e-3) >= 0.99
         same = np.intersect1d(a.labels.grasp_id, b.labels.grasp_id)
         assert len(same) >= 0.9 * max(len(a.labels), 1)
+
+
+def test_rows_on_a_depth_edge_are_dropped_rows_on_the_face_kept():
+    """SPEC §7a on a cylinder seen from the side: contacts on its rim and silhouette project
+    onto pixels that see the surface further away, and lose their row; contacts on the face
+    turned to the camera keep theirs."""
+    cylinder = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=64)
+    rec = annotate_object(cylinder, AnnotationConfig(), seed=2)
+    mesh = trimesh.Trimesh(rec.vertices, rec.faces, process=False)
+    upright = int(np.argmax(np.abs(rec.stable_poses.transforms[:, 2, 2])))
+    pose = rec.stable_poses.transforms[upright]
+    scene = Scene(mesh, pose, 0.0, RENDER.table_size)
+    k = np.array([[530.0, 0, 320], [0, 530.0, 240], [0, 0, 1]])
+    top = pose[:3, 3] + [0, 0, 0.04]  # the centre of the top face
+    # the eye 5 degrees above the top face: its depth changes by ~1 cm per pixel there
+    camera = Camera(k, look_at_pose(top + [0.45, 0.0, 0.04], top, 0.0), 640, 480)
+    depth, mask = RayCastRenderer().render(scene, camera)
+    labels, dropped = project_labels(rec, upright, camera, depth, mask, RENDER)
+    # independent truth from the rendering: every contact's pixel, depth and mask
+    T = camera.T_camera_world @ pose
+    contacts = rec.grasps.contacts @ T[:3, :3].T + T[:3, 3]
+    pixel = np.round(project(contacts.reshape(-1, 3), k)).astype(int).reshape(-1, 2, 2)
+    z = contacts[..., 2]
+    on_mask = mask[pixel[..., 1], pixel[..., 0]]
+    seen = depth[pixel[..., 1], pixel[..., 0]]
+    matches = on_mask & (np.abs(seen - z) <= RENDER.visibility_tolerance)
+    behind = on_mask & (seen > z + RENDER.visibility_tolerance)
+    assert dropped == int(behind.sum()) > 0  # the rim's contacts see the far wall or the table
+    assert len(labels) > 0
+    row_depth = depth[labels.uv[:, 1], labels.uv[:, 0]]
+    assert np.all(np.abs(row_depth - labels.contact_depth) <= RENDER.visibility_tolerance)
+    assert set(labels.grasp_id) <= set(np.flatnonzero(matches.any(axis=1)))
+    # every grasp with a contact on the face that owns its pixel alone has a row
+    keys = pixel[..., 1] * 640 + pixel[..., 0]
+    counts = np.bincount(keys[matches], minlength=640 * 480)
+    alone = matches & (counts[keys] == 1)
+    single = np.flatnonzero(alone.any(axis=1) & (matches.sum(axis=1) == 1))
+    assert len(single) > 0 and set(single) <= set(labels.grasp_id)
+
+
+def test_every_row_of_a_catalogue_store_matches_its_depth(tmp_path):
+    """An independent check through the loader: each row's pixel shows its contact's depth
+    (within the tolerance and the stored depth's 0.05 mm rounding)."""
+    from conftest import write_small_store
+    from gpnet_datagen.storage.reader import open_dataset
+    from gpnet_datagen.storage.validate import validate_store
+
+    url = str(tmp_path / "rows.zarr")
+    write_small_store(url, (1, 3))
+    ds = open_dataset(url)
+    rows = 0
+    for i in range(len(ds)):
+        sample = ds[i]
+        uv = sample.labels["uv"]
+        seen = sample.depth[uv[:, 1], uv[:, 0]]
+        assert np.all(np.abs(seen - sample.labels["contact_depth"]) <= 0.003 + 6e-5)
+        rows += len(uv)
+    assert rows > 100 and validate_store(url) == []

@@ -371,3 +371,19 @@ def test_a_changed_record_attribute_is_found(tmp_path, objects):
     meta.write_text(json.dumps(data))
     problems = validate_store(url)
     assert any(p.object_id == "001" and "record attributes" in p.message for p in problems)
+
+
+def test_validate_rejects_a_row_whose_pixel_shows_another_depth(tmp_path, objects):
+    """SPEC §7a: a row whose contact depth is 5 mm off its pixel's depth is reported."""
+    record, views = objects[0]
+    view = next(v for v in views if len(v.labels))
+    shifted = view.labels.contact_depth.copy()
+    shifted[0] += np.float32(0.005)
+    labels = view.labels.model_copy(update={"contact_depth": shifted})
+    bad = [view.model_copy(update={"labels": labels}) if v is view else v for v in views]
+    url = tmp_path / "off.zarr"
+    store = create_store(url, CONFIG, 0)
+    write_object(store, record, bad)
+    problems = validate_store(url)
+    assert len(problems) == 1 and "1 label rows sit on a pixel" in problems[0].message
+    assert problems[0].view == views.index(view)
