@@ -33,7 +33,7 @@ from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
 from gpnet_datagen.storage.records import object_record
 from gpnet_datagen.storage.store import read
 from gpnet_datagen.workers.frames import matrix_from_wxyz
-from gpnet_datagen.workers.lift import LiftSimulator, collision_model
+from gpnet_datagen.workers.lift import LiftSimulator
 
 Z95 = 1.959963984540054
 
@@ -139,10 +139,9 @@ def _audit_object(
     offsets = read(group, "labels/offsets")
     poses = read(group, "views/pose_index")
     cameras = read(group, "views/T_world_camera")
-    model = collision_model(record, run_config.annotation.mesh, config)
     trials = []
     with LiftSimulator(
-        model.pieces,
+        record.collision.pieces(),
         run_config.annotation.gripper,
         run_config.annotation.table,
         config,
@@ -179,7 +178,7 @@ def _audit_object(
                     turn_deg=result.turn_deg,
                 )
             )
-    return model.method, trials
+    return record.collision.method, trials
 
 
 def run_audit(
@@ -231,6 +230,7 @@ def run_audit(
         strata=summarise(trials),
         calibration=calibrate(trials),
         collision_models={object_id: results[object_id][0] for object_id in by_object},
+        unstable_poses=sum(t.outcome == "unstable_pose" for t in trials),
         trials=trials,
         seconds=time.perf_counter() - started,
     )
@@ -315,6 +315,10 @@ def format_table(report: AuditReport) -> str:
             f"{s.approach_contacts:>8}   {outcomes}"
         )
     lines.append("(touched: the gripper met the object on its approach)")
+    lines.append(
+        f"{report.unstable_poses} of {len(report.trials)} trials in poses that did not hold "
+        "on their own (unstable_pose, not judged)"
+    )
     lines.append("lift success against ε (collision-free rows):")
     for b in report.calibration:
         if b.trials:

@@ -33,8 +33,9 @@ from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.targets import dense_targets
 from gpnet_datagen.storage.writer import create_store, write_object
-from gpnet_datagen.workers.annotate import assemble_record, hinge_free
+from gpnet_datagen.workers.annotate import assemble_record, hinge_free, holding_poses
 from gpnet_datagen.workers.antipodal import sample_grasps
+from gpnet_datagen.workers.collision import collision_bodies
 from gpnet_datagen.workers.force_closure import draw_perturbations, robust_epsilon
 from gpnet_datagen.workers.mesh_io import load_source
 from gpnet_datagen.workers.prepare import prepare_mesh
@@ -65,6 +66,10 @@ def pipeline(
     mesh = prepared.mesh
     t["prepare"], clock = time.perf_counter() - clock, time.perf_counter()
     poses, probabilities = stable_poses(mesh, a.stable_poses, a.table.top_z)
+    bodies = collision_bodies(
+        mesh, prepared.convex_pieces, a.collision, object_rng(seed, raw.checksum, "collision")
+    )
+    poses, probabilities, dropped = holding_poses(bodies, poses, probabilities, a, raw.object_id)
     t["stable_poses"], clock = time.perf_counter() - clock, time.perf_counter()
     grasps = sample_grasps(
         mesh, a.sampling, a.force_closure, object_rng(seed, raw.checksum, "grasps")
@@ -73,7 +78,15 @@ def pipeline(
     free = hinge_free(mesh, grasps.contacts, poses, a)
     t["collision_hinge"], clock = time.perf_counter() - clock, time.perf_counter()
     record = assemble_record(
-        path.parent.name, raw, prepared, poses, probabilities, grasps, free, a, seed
+        path.parent.name,
+        raw,
+        prepared,
+        (poses, probabilities, dropped),
+        bodies,
+        grasps,
+        free,
+        a,
+        seed,
     )
     views = []
     for p, T in enumerate(poses):

@@ -103,18 +103,6 @@ class AuditConfig(_Frozen):
     )
     time_step: float = Field(1.0 / 240.0, gt=0, le=0.01, description="Simulation step, s.")
     solver_iterations: int = Field(100, gt=0, description="Constraint solver iterations.")
-    convex_tolerance: float = Field(
-        0.02,
-        ge=0,
-        le=1,
-        description=(
-            "A mesh whose convex hull exceeds its volume by at most this fraction is simulated "
-            "as its hull; others are split into convex pieces (V-HACD)."
-        ),
-    )
-    vhacd_resolution: int = Field(
-        100_000, ge=10_000, description="Voxel resolution of the V-HACD decomposition."
-    )
 
 
 class Trial(_Frozen):
@@ -178,6 +166,10 @@ class AuditReport(_Frozen):
     )
     trials: list[Trial]
     collision_models: dict[str, str] = Field(
-        description="Per audited object, how it was split into convex pieces (workers.lift)."
+        description="Per audited object, how its exact convex pieces were made "
+        "(workers.collision, stored with the object)."
+    )
+    unstable_poses: int = Field(
+        0, ge=0, description="Trials whose object did not hold its stored pose (not judged)."
     )
     seconds: float = Field(ge=0)

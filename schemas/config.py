@@ -39,6 +39,14 @@ class MeshConfig(_Frozen):
             "of a few 1e-5 of their size; without a small overlap the union leaves them apart."
         ),
     )
+    shell_gap: float = Field(
+        0.01,
+        ge=0,
+        description=(
+            "Shells that touch, intersect or lie within this fraction of the smallest extent "
+            "of each other are one rigid object (SPEC §2a); further apart, multiple_bodies."
+        ),
+    )
     max_faces: int = Field(
         1_000_000,
         gt=0,
@@ -69,6 +77,43 @@ class StablePoseConfig(_Frozen):
         0.01, ge=0, le=1, description="Poses less probable than this are dropped."
     )
     max_poses: int = Field(25, gt=0, description="At most this many poses, most probable first.")
+    settle: bool = Field(
+        True, description="Settle each pose in pybullet and drop those that move (SPEC §2a)."
+    )
+    settle_seconds: float = Field(1.0, gt=0, description="Simulated time of the settle, s.")
+    settle_time_step: float = Field(1.0 / 240.0, gt=0, description="Physics time step, s.")
+    settle_solver_iterations: int = Field(150, gt=0, description="Bullet solver iterations.")
+    settle_friction: float = Field(
+        0.4, ge=0, description="Object-table friction of the settle (the labels' mean μ)."
+    )
+    max_translation: float = Field(
+        0.002, gt=0, description="A pose whose centre of mass moves further than this (m) fails."
+    )
+    max_rotation_deg: float = Field(
+        2.0, gt=0, description="A pose that turns further than this (degrees) fails."
+    )
+
+
+class CollisionConfig(_Frozen):
+    """Exact convex pieces that stand in for an object in physics (SPEC §2a): the source's own
+    pieces of a convex decomposition, the hull of a near-convex mesh, else CoACD."""
+
+    convex_tolerance: float = Field(
+        0.02, ge=0, description="Use the hull when its volume exceeds the mesh's by at most this."
+    )
+    max_outward_error: float = Field(
+        0.0005,
+        gt=0,
+        description="Pieces may lie at most this far (m) outside the surface; else refined.",
+    )
+    coacd_thresholds: tuple[float, ...] = Field(
+        (0.03, 0.01),
+        min_length=1,
+        description="CoACD concavity thresholds tried in turn until the outward error holds.",
+    )
+    error_samples: int = Field(
+        2000, gt=0, description="Surface points of the pieces at which the error is measured."
+    )
 
 
 class SamplingConfig(_Frozen):
@@ -241,6 +286,7 @@ class AnnotationConfig(_Frozen):
 
     mesh: MeshConfig = MeshConfig()
     stable_poses: StablePoseConfig = StablePoseConfig()
+    collision: CollisionConfig = CollisionConfig()
     sampling: SamplingConfig = SamplingConfig()
     force_closure: ForceClosureConfig = ForceClosureConfig()
     gripper: GripperConfig = GripperConfig()

@@ -35,6 +35,7 @@ class MeshErrorReason(StrEnum):
     MULTIPLE_BODIES = "multiple_bodies"
     SCALE_OUT_OF_RANGE = "scale_out_of_range"
     NO_STABLE_POSE = "no_stable_pose"
+    NO_POSE_HOLDS = "no_pose_holds"
 
 
 class MeshError(DatagenError, ValueError):

@@ -6,7 +6,7 @@ the table top at ``z = table.top_z``; ``grasp`` as SPEC §0.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import (
@@ -210,6 +210,53 @@ class HingeTable(BaseModel):
         return self
 
 
+class CollisionTable(BaseModel):
+    """The object's exact convex pieces (SPEC §2a), shared by every simulation of it.
+
+    vertices : (K, 3) float64, object frame, metres: the pieces' hull vertices, stacked
+    offsets : (C + 1,) int64, piece c is vertices[offsets[c]:offsets[c + 1]]
+    """
+
+    model_config = _RECORD
+    vertices: Any
+    offsets: Any
+    method: Literal["source_pieces", "hull", "coacd"]
+    outward_error: float = Field(ge=0, description="Largest distance outside the surface, m.")
+
+    @field_validator("vertices")
+    @classmethod
+    def _vertices(cls, v: Any) -> np.ndarray:
+        return check_array(v, "collision.vertices", (None, 3), np.float64, finite=True)
+
+    @field_validator("offsets")
+    @classmethod
+    def _offsets(cls, v: Any) -> np.ndarray:
+        return check_array(v, "collision.offsets", (None,), np.int64, low=0)
+
+    @model_validator(mode="after")
+    def _pieces(self) -> CollisionTable:
+        o = self.offsets
+        if len(o) < 2 or o[0] != 0 or o[-1] != len(self.vertices) or np.any(np.diff(o) < 4):
+            raise ValueError("collision.offsets: pieces of at least 4 vertices covering all")
+        return self
+
+    def pieces(self) -> list[np.ndarray]:
+        """(n_c, 3) vertices of each piece."""
+        return np.split(self.vertices, self.offsets[1:-1])
+
+    @classmethod
+    def from_pieces(
+        cls, pieces: list[np.ndarray], method: str, outward_error: float
+    ) -> CollisionTable:
+        sizes = [len(p) for p in pieces]
+        return cls(
+            vertices=np.concatenate(pieces).astype(np.float64),
+            offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            method=method,
+            outward_error=outward_error,
+        )
+
+
 class ObjectAnnotation(BaseModel):
     """Everything ``workers.annotate_object`` computes for one object.
 
@@ -236,6 +283,10 @@ class ObjectAnnotation(BaseModel):
     vertices: Any
     faces: Any
     stable_poses: StablePoseTable
+    dropped_poses: int = Field(
+        0, ge=0, description="Quasi-static poses dropped because they did not hold (SPEC §2a)."
+    )
+    collision: CollisionTable
     grasps: GraspTable
     hinge: HingeTable
 

@@ -10,6 +10,7 @@ import zarr
 from gpnet_datagen.schemas.records import (
     GRASP_ARRAYS,
     HINGE_ARRAYS,
+    CollisionTable,
     GraspTable,
     HingeTable,
     ObjectAnnotation,
@@ -24,6 +25,8 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
     """The :class:`ObjectAnnotation` stored in an object's group (validated again)."""
     attrs: dict[str, Any] = dict(group.attrs["record"])  # type: ignore[arg-type]
     step = attrs.pop("hinge_step_deg")
+    method = attrs.pop("collision_method")
+    outward = attrs.pop("collision_outward_error")
 
     def read(name: str) -> np.ndarray:
         return read_array(group, name)
@@ -35,6 +38,12 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
         stable_poses=StablePoseTable(
             transforms=read("stable_poses/transforms"),
             probabilities=read("stable_poses/probabilities"),
+        ),
+        collision=CollisionTable(
+            vertices=read("collision/vertices"),
+            offsets=read("collision/offsets"),
+            method=method,
+            outward_error=outward,
         ),
         grasps=GraspTable(**{k: read(f"grasps/{k}") for k in GRASP_ARRAYS}),
         hinge=HingeTable(

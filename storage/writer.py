@@ -232,6 +232,9 @@ def _scalars(record: ObjectAnnotation) -> dict[str, Any]:
         "source_pieces": record.source_pieces,
         "quality_threshold": record.quality_threshold,
         "hinge_step_deg": record.hinge.step_deg,
+        "dropped_poses": record.dropped_poses,
+        "collision_method": record.collision.method,
+        "collision_outward_error": record.collision.outward_error,
     }
 
 
@@ -245,6 +248,8 @@ def _object_arrays(record: ObjectAnnotation) -> dict[str, tuple]:
         "mesh/faces": _whole(record.faces),
         "stable_poses/transforms": _whole(record.stable_poses.transforms),
         "stable_poses/probabilities": _whole(record.stable_poses.probabilities),
+        "collision/vertices": _whole(record.collision.vertices),
+        "collision/offsets": _whole(record.collision.offsets),
     }
     for name in GRASP_ARRAYS:
         out[f"grasps/{name}"] = _whole(getattr(record.grasps, name))

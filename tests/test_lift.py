@@ -6,11 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import catalogue_urdf
 from gpnet_datagen.schemas.audit import AuditConfig
-from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, MeshConfig, TableConfig
-from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.lift import LiftSimulator, collision_model
+from gpnet_datagen.schemas.config import GripperConfig, TableConfig
+from gpnet_datagen.workers.lift import LiftSimulator
 
 AUDIT = AuditConfig()
 
@@ -151,41 +149,6 @@ def test_grip_force_bounds_the_weight_held():
 def test_lift_results_are_deterministic():
     T_object, T_grasp = resting(0.03), grasp((0, 0.012, 0.03))
     assert simulate(SPHERE, T_object, T_grasp) == simulate(SPHERE, T_object, T_grasp)
-
-
-def test_collision_model_of_a_decomposed_source_is_its_own_pieces():
-    """A catalogue object is fused from convex pieces: the audit simulates those pieces, which
-    lie on the prepared surface (within the fusing dilation), not a voxel approximation."""
-    config = AnnotationConfig(sampling={"target_grasps": 5}, stable_poses={"max_poses": 1})
-    record = annotate_object(catalogue_urdf(1), config, 0)
-    model = collision_model(record, config.mesh, AUDIT)
-    assert model.method == "source_pieces" and len(model.pieces) == record.source_pieces
-    mesh = trimesh.Trimesh(record.vertices, record.faces)
-    outside = -trimesh.proximity.signed_distance(mesh, np.concatenate(model.pieces))
-    assert outside.max() < 2 * config.mesh.fuse_dilation * record.width + 1e-5
-
-
-def test_collision_model_of_a_concave_single_piece_is_decomposed(tmp_path):
-    """An L-shaped block, one piece and far from convex, is split by V-HACD."""
-    block = trimesh.util.concatenate(
-        [
-            trimesh.creation.box(
-                (0.08, 0.02, 0.02), trimesh.transformations.translation_matrix((0.0, 0.0, 0.0))
-            ),
-            trimesh.creation.box(
-                (0.02, 0.06, 0.02), trimesh.transformations.translation_matrix((0.03, 0.04, 0.0))
-            ),
-        ]
-    )
-    body = trimesh.boolean.union([*block.split()], engine="manifold")
-    path = tmp_path / "ell.obj"
-    body.export(path)
-    config = AnnotationConfig(
-        mesh=MeshConfig(), sampling={"target_grasps": 5}, stable_poses={"max_poses": 1}
-    )
-    record = annotate_object(path, config, 0)
-    model = collision_model(record, config.mesh, AUDIT)
-    assert model.method == "vhacd" and len(model.pieces) >= 2
 
 
 def test_soft_finger_torsion_keeps_an_off_centre_grasp_level():

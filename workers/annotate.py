@@ -9,9 +9,17 @@ import numpy as np
 import trimesh
 
 from gpnet_datagen.schemas.config import AnnotationConfig
-from gpnet_datagen.schemas.records import GraspTable, HingeTable, ObjectAnnotation, StablePoseTable
+from gpnet_datagen.schemas.errors import MeshError
+from gpnet_datagen.schemas.records import (
+    CollisionTable,
+    GraspTable,
+    HingeTable,
+    ObjectAnnotation,
+    StablePoseTable,
+)
 from gpnet_datagen.schemas.sources import SourceBundle
 from gpnet_datagen.workers.antipodal import SampledGrasps, sample_grasps
+from gpnet_datagen.workers.collision import CollisionBodies, collision_bodies
 from gpnet_datagen.workers.hinge import (
     free_regions,
     hinge_frames,
@@ -21,6 +29,7 @@ from gpnet_datagen.workers.hinge import (
 from gpnet_datagen.workers.mesh_io import RawMesh, default_object_id, load_source
 from gpnet_datagen.workers.prepare import PreparedMesh, prepare_mesh
 from gpnet_datagen.workers.seeding import object_rng
+from gpnet_datagen.workers.settle import settle_motion
 from gpnet_datagen.workers.stable_poses import stable_poses
 
 log = logging.getLogger(__name__)
@@ -48,6 +57,20 @@ def annotate_object(
     T_world_object, probabilities = stable_poses(mesh, config.stable_poses, config.table.top_z, oid)
     log.debug("%s: %d stable poses", oid, len(probabilities))
 
+    bodies = collision_bodies(
+        mesh, prepared.convex_pieces, config.collision, object_rng(seed, raw.checksum, "collision")
+    )
+    log.debug(
+        "%s: %d %s pieces, %.2g m outside",
+        oid,
+        len(bodies.pieces),
+        bodies.method,
+        bodies.outward_error,
+    )
+    T_world_object, probabilities, dropped = holding_poses(
+        bodies, T_world_object, probabilities, config, oid
+    )
+
     grasps = sample_grasps(
         mesh, config.sampling, config.force_closure, object_rng(seed, raw.checksum, "grasps")
     )
@@ -55,7 +78,15 @@ def annotate_object(
 
     free = hinge_free(mesh, grasps.contacts, T_world_object, config)
     record = assemble_record(
-        oid, raw, prepared, T_world_object, probabilities, grasps, free, config, seed
+        oid,
+        raw,
+        prepared,
+        (T_world_object, probabilities, dropped),
+        bodies,
+        grasps,
+        free,
+        config,
+        seed,
     )
     log.debug(
         "%s: %d of %d pose-grasps positive",
@@ -64,6 +95,30 @@ def annotate_object(
         record.hinge.positive.size,
     )
     return record
+
+
+def holding_poses(
+    bodies: CollisionBodies,
+    T_world_object: np.ndarray,
+    probabilities: np.ndarray,
+    config: AnnotationConfig,
+    oid: str,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The poses that hold when settled (SPEC §2a), their probabilities as they were (not
+    renormalised), and how many were dropped; ``MeshError`` when none holds."""
+    poses = config.stable_poses
+    if not poses.settle:
+        return T_world_object, probabilities, 0
+    moved, turned = settle_motion(bodies.pieces, T_world_object, config.table.top_z, poses)
+    holds = (moved <= poses.max_translation) & (turned <= poses.max_rotation_deg)
+    if not holds.any():
+        raise MeshError(
+            f"none of its {len(holds)} quasi-static poses holds when settled (the least "
+            f"motion: {moved.min() * 1000:.1f} mm, {turned.min():.1f} degrees)",
+            oid,
+            "no_pose_holds",
+        )
+    return T_world_object[holds], probabilities[holds], int((~holds).sum())
 
 
 def hinge_free(
@@ -86,14 +141,16 @@ def assemble_record(
     oid: str,
     raw: RawMesh,
     prepared: PreparedMesh,
-    T_world_object: np.ndarray,
-    probabilities: np.ndarray,
+    poses: tuple[np.ndarray, np.ndarray, int],
+    bodies: CollisionBodies,
     grasps: SampledGrasps,
     free: np.ndarray,
     config: AnnotationConfig,
     seed: int,
 ) -> ObjectAnnotation:
-    """The validated record of one object from its stages' results."""
+    """The validated record of one object from its stages' results; ``poses`` is the kept
+    poses' ``T_world_object`` (P, 4, 4), their probabilities (P,) and how many were dropped."""
+    T_world_object, probabilities, dropped = poses
     mesh = prepared.mesh
     span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
     widths = np.linalg.norm(span, axis=-1)
@@ -116,6 +173,8 @@ def assemble_record(
         vertices=mesh.vertices,
         faces=mesh.faces,
         stable_poses=StablePoseTable(transforms=T_world_object, probabilities=probabilities),
+        dropped_poses=dropped,
+        collision=CollisionTable.from_pieces(bodies.pieces, bodies.method, bodies.outward_error),
         grasps=GraspTable(
             contacts=grasps.contacts,
             normals=grasps.normals,

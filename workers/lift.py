@@ -9,26 +9,17 @@ joints along x and close under a bounded force.
 
 from __future__ import annotations
 
-import contextlib
-import os
-import sys
 import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
-import trimesh
 
 from gpnet_datagen.schemas.audit import AuditConfig, Outcome
-from gpnet_datagen.schemas.config import GripperConfig, MeshConfig, TableConfig
-from gpnet_datagen.schemas.errors import MeshError
-from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.schemas.config import GripperConfig, TableConfig
 from gpnet_datagen.workers.frames import xyzw_from_matrix
 from gpnet_datagen.workers.gripper import gripper_boxes
-from gpnet_datagen.workers.mesh_io import load_source
-from gpnet_datagen.workers.prepare import clean_mesh, solid_pieces
+from gpnet_datagen.workers.settle import write_pieces_obj
 
 
 @dataclass(frozen=True)
@@ -49,120 +40,6 @@ class LiftResult:
     @property
     def success(self) -> bool:
         return self.outcome == "lifted"
-
-
-@dataclass(frozen=True)
-class CollisionModel:
-    """Convex pieces that stand in for a prepared mesh in the simulation.
-
-    pieces : list of (n, 3) float64 vertex arrays in the object frame, metres
-    method : "hull" (the mesh is close to convex), "source_pieces" (the hulls of the source's
-    own convex pieces, scaled as the mesh was: exact up to the fusing dilation) or "vhacd"
-    (pybullet's voxel decomposition, which swells the surface by about a voxel, 1-3 mm)
-    """
-
-    pieces: list[np.ndarray]
-    method: Literal["hull", "source_pieces", "vhacd"]
-
-
-def collision_model(
-    record: ObjectAnnotation, mesh_config: MeshConfig, config: AuditConfig
-) -> CollisionModel:
-    """The convex pieces to simulate an annotated object with (see :class:`CollisionModel`)."""
-    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
-    hull = mesh.convex_hull
-    if hull.volume <= mesh.volume * (1.0 + config.convex_tolerance):
-        return CollisionModel([np.asarray(hull.vertices, dtype=np.float64)], "hull")
-    pieces = _source_pieces(record, mesh_config)
-    if pieces is not None:
-        return CollisionModel(pieces, "source_pieces")
-    return CollisionModel(_vhacd(mesh, config), "vhacd")
-
-
-def _source_pieces(record: ObjectAnnotation, mesh_config: MeshConfig) -> list[np.ndarray] | None:
-    """Hulls of the source's convex pieces in the object frame, or None.
-
-    None when the source is gone or changed (checksum), has one piece, or a piece is not
-    convex: then its hull would not be the piece.
-    """
-    if record.source_pieces < 2:
-        return None
-    try:
-        raw = load_source(record.source, record.object_id)
-        if raw.checksum != record.checksum:
-            return None
-        pieces = solid_pieces(
-            clean_mesh(raw.vertices, raw.faces, record.object_id), mesh_config, record.object_id
-        )
-    except (MeshError, OSError):
-        return None
-    if len(pieces) != record.source_pieces or not all(p.is_convex for p in pieces):
-        return None
-    com = np.asarray(record.center_of_mass, dtype=np.float64)
-    return [(np.asarray(p.convex_hull.vertices) - com) * record.scale for p in pieces]
-
-
-def _vhacd(mesh: trimesh.Trimesh, config: AuditConfig) -> list[np.ndarray]:
-    import pybullet
-
-    with tempfile.TemporaryDirectory(prefix="datagen-vhacd-") as folder:
-        source, target = Path(folder, "in.obj"), Path(folder, "out.obj")
-        mesh.export(source)
-        client = pybullet.connect(pybullet.DIRECT)
-        try:
-            with _silenced_stdout():
-                pybullet.vhacd(
-                    str(source),
-                    str(target),
-                    os.devnull,
-                    resolution=config.vhacd_resolution,
-                    physicsClientId=client,
-                )
-        finally:
-            pybullet.disconnect(client)
-        pieces = _obj_pieces(target.read_text())
-    return pieces or [np.asarray(mesh.convex_hull.vertices, dtype=np.float64)]
-
-
-@contextlib.contextmanager
-def _silenced_stdout() -> Iterator[None]:
-    """V-HACD prints its progress from C; send file descriptor 1 to /dev/null meanwhile."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
-def write_pieces_obj(pieces: list[np.ndarray], path: Path) -> None:
-    """One OBJ with an ``o`` object per convex hull; pybullet loads it as a compound shape."""
-    lines, offset = [], 1
-    for k, piece in enumerate(pieces):
-        hull = trimesh.convex.convex_hull(piece)
-        lines.append(f"o piece{k}")
-        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in hull.vertices]
-        lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in hull.faces]
-        offset += len(hull.vertices)
-    path.write_text("\n".join(lines) + "\n")
-
-
-def _obj_pieces(text: str) -> list[np.ndarray]:
-    """Vertices of each ``o`` object of a V-HACD OBJ file (vertex indices are global)."""
-    vertices: list[list[float]] = []
-    pieces: list[set[int]] = []
-    for line in text.splitlines():
-        if line.startswith("o "):
-            pieces.append(set())
-        elif line.startswith("v "):
-            vertices.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f ") and pieces:
-            pieces[-1].update(int(t.split("/")[0]) - 1 for t in line.split()[1:])
-    points = np.asarray(vertices, dtype=np.float64)
-    return [points[sorted(p)] for p in pieces if len(p) >= 4]
 
 
 _TOUCH = 1e-3  # m: a finger within this of the object (Bullet's contact margin) touches it

@@ -18,6 +18,8 @@ class PreparedMesh:
     """A single watertight body in the object frame (metres, origin at the centre of mass).
 
     center_of_mass : (3,) float64, in the scaled source frame
+    convex_pieces : the source's pieces, (n_k, 3) float64 vertices each in the object frame,
+        where the source is a decomposition into two or more convex pieces; else None
     """
 
     mesh: trimesh.Trimesh
@@ -25,6 +27,7 @@ class PreparedMesh:
     center_of_mass: np.ndarray
     width: float
     source_pieces: int
+    convex_pieces: list[np.ndarray] | None = None
 
 
 def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> PreparedMesh:
@@ -43,7 +46,7 @@ def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> 
         raise MeshError(f"{bad} vertices are NaN or infinite", oid, "non_finite_vertices")
     if raw.faces.min() < 0 or raw.faces.max() >= len(raw.vertices):
         raise MeshError("faces index vertices that do not exist", oid, "unreadable")
-    body, pieces = _single_body(clean_mesh(raw.vertices, raw.faces, oid), config, oid)
+    body, solid = _single_body(clean_mesh(raw.vertices, raw.faces, oid), config, oid)
     width = float(np.min(body.bounding_box_oriented.primitive.extents))
     target = rng.uniform(config.width_min, config.width_max)
     scale = target / width if width > 0 else np.inf
@@ -58,7 +61,10 @@ def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> 
     com = np.asarray(body.center_mass, dtype=np.float64)
     vertices = (body.vertices - com) * scale
     prepared = trimesh.Trimesh(vertices, body.faces, process=False)
-    return PreparedMesh(prepared, float(scale), com, float(target), pieces)
+    convex = None
+    if len(solid) > 1 and all(piece.is_convex for piece in solid):
+        convex = [(np.asarray(piece.vertices) - com) * scale for piece in solid]
+    return PreparedMesh(prepared, float(scale), com, float(target), len(solid), convex)
 
 
 def clean_mesh(vertices: np.ndarray, faces: np.ndarray, oid: str) -> trimesh.Trimesh:
@@ -105,13 +111,17 @@ def solid_pieces(mesh: trimesh.Trimesh, config: MeshConfig, oid: str) -> list[tr
 
 def _single_body(
     mesh: trimesh.Trimesh, config: MeshConfig, oid: str
-) -> tuple[trimesh.Trimesh, int]:
-    """The one watertight body of positive volume the mesh makes, and how many pieces it had."""
+) -> tuple[trimesh.Trimesh, list[trimesh.Trimesh]]:
+    """The one watertight body of positive volume the mesh makes, and the solid pieces it was
+    made of."""
     solid = solid_pieces(mesh, config, oid)
     if len(solid) == 1:
         body = solid[0]
     else:
         bodies = fuse_pieces(solid, config.fuse_dilation * float(mesh.extents.min()))
+        if len(bodies) > 1 and shells_connected(bodies, config.shell_gap * _smallest(mesh)):
+            # shells a hair apart (a handle modelled on its own, a lid) move as one body
+            bodies = [trimesh.util.concatenate(bodies)]
         if len(bodies) != 1:
             volumes = ", ".join(f"{b.volume / bodies[0].volume:.2%}" for b in bodies[1:6])
             raise MeshError(
@@ -125,7 +135,36 @@ def _single_body(
         raise MeshError("the fused body is not watertight", oid, "not_watertight")
     if not body.volume > 0:
         raise MeshError(f"volume {body.volume:.3g} is not positive", oid, "non_positive_volume")
-    return body, len(solid)
+    return body, solid
+
+
+def shells_connected(shells: list[trimesh.Trimesh], gap: float) -> bool:
+    """Whether ``shells`` form one group when shells closer than ``gap`` (touching or
+    intersecting included) are linked: python-fcl distances between each pair."""
+    manager = trimesh.collision.CollisionManager()
+    for k, shell in enumerate(shells):
+        manager.add_object(str(k), shell)
+    group = list(range(len(shells)))
+
+    def root(k: int) -> int:
+        while group[k] != k:
+            k = group[k]
+        return k
+
+    for a in range(len(shells)):
+        single = trimesh.collision.CollisionManager()
+        single.add_object("a", shells[a])
+        for b in range(a + 1, len(shells)):
+            other = trimesh.collision.CollisionManager()
+            other.add_object("b", shells[b])
+            if single.min_distance_other(other) <= gap:
+                group[root(b)] = root(a)
+    return len({root(k) for k in range(len(shells))}) == 1
+
+
+def _smallest(mesh: trimesh.Trimesh) -> float:
+    """The smallest extent of the oriented bounding box (the one that is rescaled)."""
+    return float(np.min(mesh.bounding_box_oriented.primitive.extents))
 
 
 def _volume(piece: trimesh.Trimesh) -> float:

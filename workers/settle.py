@@ -1,0 +1,98 @@
+"""Do the stable poses hold? Each is settled in pybullet (SPEC §2a).
+
+World frame as SPEC §0: the table top at ``z = table_z``, gravity along -z. The object is its
+exact convex pieces (:mod:`workers.collision`), a compound of convex shapes, on a static box.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from gpnet_datagen.schemas.config import StablePoseConfig
+from gpnet_datagen.workers.frames import xyzw_from_matrix
+
+_MASS = 0.1  # kg: the motion of a rigid body resting under gravity does not depend on it
+
+
+def settle_motion(
+    pieces: list[np.ndarray],
+    T_world_object: np.ndarray,
+    table_z: float,
+    config: StablePoseConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """How far each pose moves when left alone on the table.
+
+    pieces : list of (n_k, 3) float64 convex piece vertices, object frame (origin = centre of
+    mass). T_world_object : (P, 4, 4). Returns the centre of mass's displacement (P,) metres
+    and the rotation (P,) degrees after ``config.settle_seconds``; one fresh pybullet client
+    per call.
+    """
+    import pybullet as p
+
+    client = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=client)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=config.settle_time_step,
+            numSolverIterations=config.settle_solver_iterations,
+            physicsClientId=client,
+        )
+        table = p.createMultiBody(
+            0.0,
+            p.createCollisionShape(p.GEOM_BOX, halfExtents=(1, 1, 0.05), physicsClientId=client),
+            basePosition=(0.0, 0.0, table_z - 0.05),
+            physicsClientId=client,
+        )
+        p.changeDynamics(table, -1, lateralFriction=1.0, physicsClientId=client)
+        body = _object(p, client, pieces, config)
+        steps = int(np.ceil(config.settle_seconds / config.settle_time_step))
+        moved = np.zeros(len(T_world_object))
+        turned = np.zeros(len(T_world_object))
+        for k, T in enumerate(T_world_object):
+            start = T[:3, 3].tolist()
+            p.resetBasePositionAndOrientation(
+                body, start, xyzw_from_matrix(T[:3, :3]), physicsClientId=client
+            )
+            p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=client)
+            for _ in range(steps):
+                p.stepSimulation(physicsClientId=client)
+            position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
+            R = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
+            moved[k] = float(np.linalg.norm(np.subtract(position, start)))
+            cosine = (np.trace(T[:3, :3].T @ R) - 1.0) / 2.0
+            turned[k] = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+        return moved, turned
+    finally:
+        p.disconnect(client)
+
+
+def _object(p, client: int, pieces: list[np.ndarray], config: StablePoseConfig) -> int:
+    """The object as one rigid compound of convex pieces, its base frame the object frame."""
+    if len(pieces) == 1:
+        shape = p.createCollisionShape(
+            p.GEOM_MESH, vertices=pieces[0].tolist(), physicsClientId=client
+        )
+    else:  # pybullet reads an OBJ's objects as the convex parts of one compound shape
+        with tempfile.TemporaryDirectory(prefix="datagen-settle-") as folder:
+            path = Path(folder, "pieces.obj")
+            write_pieces_obj(pieces, path)
+            shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(path), physicsClientId=client)
+    body = p.createMultiBody(_MASS, shape, physicsClientId=client)
+    p.changeDynamics(body, -1, lateralFriction=config.settle_friction, physicsClientId=client)
+    return int(body)
+
+
+def write_pieces_obj(pieces: list[np.ndarray], path: Path) -> None:
+    """One OBJ with an ``o`` object per convex hull; pybullet loads it as a compound shape."""
+    lines, offset = [], 1
+    for k, piece in enumerate(pieces):
+        hull = trimesh.convex.convex_hull(piece)
+        lines.append(f"o piece{k}")
+        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in hull.vertices]
+        lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in hull.faces]
+        offset += len(hull.vertices)
+    path.write_text("\n".join(lines) + "\n")
