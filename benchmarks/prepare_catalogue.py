@@ -35,8 +35,12 @@ def main() -> None:
         start = time.perf_counter()
         try:
             prepared = prepare_mesh(load_source(path, path.stem), config, np.random.default_rng(0))
-            ok = prepared.mesh.is_watertight and prepared.mesh.body_count == 1
-            counts["single watertight body" if ok else "BROKEN"] += 1
+            if not prepared.mesh.is_watertight:
+                counts["BROKEN"] += 1
+            elif prepared.mesh.body_count == 1:
+                counts["single watertight body"] += 1
+            else:  # shells within mesh.shell_gap of each other: one rigid object
+                counts["rigid object of nearby shells"] += 1
         except MeshError as err:
             counts[str(err.reason)] += 1
             rejects[path.stem] = str(err.reason)

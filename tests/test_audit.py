@@ -111,7 +111,7 @@ def test_audit_command_reports_every_stratum(store, capsys):
         if judged:
             assert result.ci_low <= result.rate <= result.ci_high
         assert sum(result.outcomes.values()) == result.trials
-    assert set(report.collision_models.values()) <= {"hull", "source_pieces", "vhacd"}
+    assert set(report.collision_models.values()) <= {"hull", "source_pieces", "coacd"}
     assert sum(b.trials for b in report.calibration) == sum(
         s.judged for s in report.strata if s.stratum != "colliding_negative"
     )
