@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import time
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -28,6 +29,7 @@ from gpnet_datagen.schemas.audit import (
     StratumResult,
     Trial,
 )
+from gpnet_datagen.schemas.config import ForceClosureConfig
 from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS
 from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
 from gpnet_datagen.storage.records import object_record
@@ -128,8 +130,29 @@ def row_grasp(
     return T
 
 
+def trial_friction(
+    config: AuditConfig,
+    labels: ForceClosureConfig,
+    seed: int,
+    object_id: str,
+    view: int,
+    row: int,
+) -> float:
+    """The object's friction in one trial: the config's, or with ``friction: sampled`` a draw
+    from the labels' own μ ~ N(mean, sigma) clipped at 0, seeded by the trial alone."""
+    if config.friction != "sampled":
+        return float(config.friction)
+    tag = zlib.crc32(object_id.encode())
+    rng = np.random.default_rng([seed, tag, view, row])
+    return max(0.0, float(rng.normal(labels.friction_mean, labels.friction_sigma)))
+
+
 def _audit_object(
-    url: str, object_id: str, picks: list[tuple[int, int, int]], config: AuditConfig
+    url: str,
+    object_id: str,
+    picks: list[tuple[int, int, int]],
+    config: AuditConfig,
+    seed: int = 0,
 ) -> tuple[str, list[Trial]]:
     """Lift-test rows ``picks`` (view, row, stratum) of one object; (collision model, trials)."""
     dataset = open_dataset(url)
@@ -161,7 +184,10 @@ def _audit_object(
                 cameras[view],
                 labels["quaternion"][0],
             )
-            result = simulator.run(T_world_object, T_world_grasp)
+            friction = trial_friction(
+                config, run_config.annotation.force_closure, seed, object_id, view, row
+            )
+            result = simulator.run(T_world_object, T_world_grasp, friction)
             trials.append(
                 Trial(
                     object_id=object_id,
@@ -176,6 +202,7 @@ def _audit_object(
                     rise=result.rise,
                     approach_contact=result.approach_contact,
                     turn_deg=result.turn_deg,
+                    friction=friction,
                 )
             )
     return record.collision.method, trials
@@ -207,13 +234,13 @@ def run_audit(
     results: dict[str, tuple[str, list[Trial]]] = {}
     if workers <= 1:
         for object_id, picks in by_object.items():
-            results[object_id] = _audit_object(str(url), object_id, picks, config)
+            results[object_id] = _audit_object(str(url), object_id, picks, config, seed)
             bar.update(len(picks))
     else:
         context = multiprocessing.get_context("spawn")  # no fork of zarr's I/O thread
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
             futures = {
-                object_id: pool.submit(_audit_object, str(url), object_id, picks, config)
+                object_id: pool.submit(_audit_object, str(url), object_id, picks, config, seed)
                 for object_id, picks in by_object.items()
             }
             for object_id, future in futures.items():
@@ -221,6 +248,7 @@ def run_audit(
                 bar.update(len(by_object[object_id]))
     bar.close()
     trials = [t for object_id in by_object for t in results[object_id][1]]
+    calibration = calibrate(trials)
     return AuditReport(
         store=str(url),
         config_digest=dataset.manifest.config_digest,
@@ -228,7 +256,8 @@ def run_audit(
         sample=sample,
         audit=config,
         strata=summarise(trials),
-        calibration=calibrate(trials),
+        calibration=calibration,
+        calibration_error=calibration_error(calibration),
         collision_models={object_id: results[object_id][0] for object_id in by_object},
         unstable_poses=sum(t.outcome == "unstable_pose" for t in trials),
         trials=trials,
@@ -269,7 +298,7 @@ def summarise(trials: list[Trial]) -> list[StratumResult]:
 
 def calibrate(trials: list[Trial], bins: int = 10) -> list[CalibrationBin]:
     """Lift success per ε bin over the judged collision-free trials (positives and free
-    negatives); the last bin includes ε = 1."""
+    negatives), with each bin's mean ε; the last bin includes ε = 1."""
     free = [t for t in trials if t.stratum != "colliding_negative" and t.outcome != "unstable_pose"]
     epsilon = np.array([t.epsilon for t in free])
     success = np.array([t.success for t in free], dtype=bool)
@@ -285,9 +314,19 @@ def calibrate(trials: list[Trial], bins: int = 10) -> list[CalibrationBin]:
                 trials=n,
                 successes=wins,
                 rate=wins / n if n else None,
+                mean_epsilon=float(epsilon[mine].mean()) if n else None,
             )
         )
     return out
+
+
+def calibration_error(bins: list[CalibrationBin]) -> float | None:
+    """Mean over the judged collision-free trials of |lift rate - mean ε| of their bin."""
+    filled = [b for b in bins if b.trials and b.rate is not None and b.mean_epsilon is not None]
+    total = sum(b.trials for b in filled)
+    if not total:
+        return None
+    return sum(b.trials * abs(b.rate - b.mean_epsilon) for b in filled) / total  # type: ignore[operator]
 
 
 def stratum_texts(result: StratumResult) -> tuple[str, str, str]:
@@ -319,12 +358,20 @@ def format_table(report: AuditReport) -> str:
         f"{report.unstable_poses} of {len(report.trials)} trials in poses that did not hold "
         "on their own (unstable_pose, not judged)"
     )
-    lines.append("lift success against ε (collision-free rows):")
+    friction = report.audit.friction
+    lines.append(
+        "lift success against ε (collision-free rows; friction "
+        + ("drawn per trial as the labels draw it" if friction == "sampled" else f"{friction}")
+        + "):"
+    )
     for b in report.calibration:
         if b.trials:
             lines.append(
                 f"  ε {b.low:.1f}-{b.high:.1f}  {b.successes:>4}/{b.trials:<4} {b.rate:.0%}"
+                f"   mean ε {b.mean_epsilon:.2f}"
             )
+    if report.calibration_error is not None:
+        lines.append(f"calibration error (mean |lift rate - ε|): {report.calibration_error:.3f}")
     return "\n".join(lines)
 
 

@@ -190,6 +190,9 @@ def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, 
     import ray
 
     from gpnet_datagen.datagen.task import process_object
+    from gpnet_datagen.workers.mesh_io import read_bundle
+
+    bundles = [read_bundle(str(p), str(p)) for p in paths]
 
     sampler = WorkerMemory()
     sampler.start()
@@ -203,10 +206,15 @@ def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, 
                 task = ray.remote(process_object)
                 # start every worker before the clock: one warm-up object per CPU at once
                 ray.get(
-                    [task.remote(str(paths[0]), f"warmup{i}", config, 0, url) for i in range(cpus)]
+                    [task.remote(bundles[0], f"warmup{i}", config, 0, url) for i in range(cpus)]
                 )
                 start = time.perf_counter()
-                ray.get([task.remote(str(p), p.parent.name, config, 0, url) for p in paths])
+                ray.get(
+                    [
+                        task.remote(b, p.parent.name, config, 0, url)
+                        for b, p in zip(bundles, paths, strict=True)
+                    ]
+                )
                 seconds.append(time.perf_counter() - start)
             finally:
                 ray.shutdown()

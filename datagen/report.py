@@ -306,7 +306,7 @@ def _page(
             "<h2>Physics audit</h2>",
             f"<p>{len(audit.trials)} label rows replayed as pybullet lift tests "
             f"(seed {audit.seed}; object mass {audit.audit.object_mass:g} kg, friction "
-            f"{audit.audit.friction:g}, grip force {audit.audit.grip_force:g} N per finger).</p>",
+            f"{audit.audit.friction}, grip force {audit.audit.grip_force:g} N per finger).</p>",
             "<table><tr><th>stratum</th><th>trials</th><th>judged</th><th>lifted</th>"
             "<th>rate</th><th>95 % interval</th><th>touched on approach</th><th>outcomes</th>"
             "</tr>",

@@ -41,12 +41,14 @@ class AuditConfig(_Frozen):
             "bounding box of the pieces)."
         ),
     )
-    friction: float = Field(
+    friction: float | Literal["sampled"] = Field(
         0.4,
-        ge=0,
         description=(
             "Coulomb friction between object and fingers, and between object and table "
-            "(SPEC §4's mean μ, so that physics and labels assume the same contact)."
+            "(SPEC §4's mean μ, so that physics and labels assume the same contact). "
+            "'sampled': each trial draws it from the labels' own distribution (the store's "
+            "force_closure.friction_mean and friction_sigma, clipped at 0), so that a "
+            "collision-free row should lift about as often as its ε says."
         ),
     )
     torsional_friction: float = Field(
@@ -124,6 +126,7 @@ class Trial(_Frozen):
     turn_deg: float = Field(
         ge=0, description="Turn of the object in the gripper during lift and hold, degrees."
     )
+    friction: float = Field(0.4, ge=0, description="The object's friction in this trial.")
 
 
 class StratumResult(_Frozen):
@@ -150,6 +153,7 @@ class CalibrationBin(_Frozen):
     trials: int = Field(ge=0, description="Judged collision-free trials in the bin.")
     successes: int = Field(ge=0)
     rate: float | None = Field(description="successes / trials; None for an empty bin.")
+    mean_epsilon: float | None = Field(None, description="Mean ε of the bin's trials.")
 
 
 class AuditReport(_Frozen):
@@ -168,6 +172,13 @@ class AuditReport(_Frozen):
     collision_models: dict[str, str] = Field(
         description="Per audited object, how its exact convex pieces were made "
         "(workers.collision, stored with the object)."
+    )
+    calibration_error: float | None = Field(
+        None,
+        description=(
+            "Mean over the judged collision-free trials of |lift rate - mean ε| of their ε "
+            "bin (bins weighted by trials); None without such trials."
+        ),
     )
     unstable_poses: int = Field(
         0, ge=0, description="Trials whose object did not hold its stored pose (not judged)."

@@ -189,6 +189,14 @@ class GripperConfig(_Frozen):
     hinge_step_deg: float = Field(
         15.0, gt=0, le=180, description="Hinge rotation step about the grasp x-axis, degrees."
     )
+    clearance: float = Field(
+        0.0,
+        ge=0,
+        description=(
+            "An orientation is free only if the swept gripper stays this far (m) from object "
+            "and table (every box grown by it on all sides). 0 keeps the paper's labels."
+        ),
+    )
 
     @model_validator(mode="after")
     def _positive(self) -> GripperConfig:

@@ -41,7 +41,8 @@ def environment(cluster: bool = False) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def s3():
-    """A moto S3 server on loopback with a bucket ``datagen``; yields its endpoint."""
+    """A moto S3 server on loopback with a bucket ``cluster``; yields its endpoint. (moto
+    keeps buckets per process, so the name differs from the other S3 tests'.)"""
     from moto.server import ThreadedMotoServer
 
     saved = {k: os.environ.get(k) for k in AWS}
@@ -50,7 +51,7 @@ def s3():
     server.start()
     try:
         endpoint = f"http://127.0.0.1:{server._server.server_port}"
-        filesystem(endpoint).mkdir("datagen")
+        filesystem(endpoint).mkdir("cluster")
         yield endpoint
     finally:
         server.stop()
@@ -163,7 +164,7 @@ def test_a_node_without_the_catalogue_annotates_every_object_into_s3(
     two_nodes, s3, catalogue, config_file, tmp_path
 ):
     options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": s3}}
-    url = "s3://datagen/cluster.zarr"
+    url = "s3://cluster/cluster.zarr"
     common = ["--catalogue", str(catalogue), "--config", str(config_file), "-q"]
     done = datagen(
         "run", *common, "--output", url, "--endpoint-url", s3, "--address", two_nodes, env=CLUSTER
@@ -207,17 +208,17 @@ def test_a_catalogue_on_s3_is_read_by_the_workers(two_nodes, s3, config_file, tm
     fs = filesystem(s3)
     for index in ("001", "003"):
         for path in (CATALOGUE / index).iterdir():  # a URDF with its mesh beside it
-            fs.put_file(str(path), f"datagen/meshes/{index}/{path.name}")
-    fs.put_file(str(CATALOGUE / "005" / "005.obj"), "datagen/meshes/loose/005.obj")
+            fs.put_file(str(path), f"cluster/meshes/{index}/{path.name}")
+    fs.put_file(str(CATALOGUE / "005" / "005.obj"), "cluster/meshes/loose/005.obj")
     lost = '<robot name="l"><link name="l"><visual><geometry><mesh filename="gone.obj"/>'
     fs.pipe_file(
-        "datagen/meshes/lost/lost.urdf", (lost + "</geometry></visual></link></robot>").encode()
+        "cluster/meshes/lost/lost.urdf", (lost + "</geometry></visual></link></robot>").encode()
     )
-    url = "s3://datagen/from-s3.zarr"
+    url = "s3://cluster/from-s3.zarr"
     done = datagen(
         "run",
         "--catalogue",
-        "s3://datagen/meshes/",
+        "s3://cluster/meshes/",
         "--config",
         str(config_file),
         "--output",
@@ -237,11 +238,11 @@ def test_a_catalogue_on_s3_is_read_by_the_workers(two_nodes, s3, config_file, tm
     assert info["objects_ok"] == 3
     assert info["failures"] == [{"object": "lost", "reason": "missing_file"}]
     ds = open_dataset(url, **options)
-    assert "s3://datagen/meshes/001/001.urdf" in {c.source for c in ds.objects}
+    assert "s3://cluster/meshes/001/001.urdf" in {c.source for c in ds.objects}
     assert validate_store(url, **options) == []
     # the same meshes from a local folder give the same arrays
     folder = tmp_path / "meshes"
-    fs.get("datagen/meshes/", str(folder), recursive=True)
+    fs.get("cluster/meshes/", str(folder), recursive=True)
     local = str(tmp_path / "local.zarr")
     alone = datagen(
         "run", "--catalogue", str(folder), "--config", str(config_file), "--output", local, "-q"
@@ -256,10 +257,10 @@ def test_a_worker_that_cannot_read_its_source_is_retried_reported_then_resumed(
     options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": s3}}
     fs = filesystem(s3)
     for path in (CATALOGUE / "001").iterdir():
-        fs.put_file(str(path), f"datagen/unreachable/001/{path.name}")
-    url = "s3://datagen/unreachable.zarr"
+        fs.put_file(str(path), f"cluster/unreachable/001/{path.name}")
+    url = "s3://cluster/unreachable.zarr"
     marker = tmp_path / "attempts"
-    args = ["run", "--catalogue", "s3://datagen/unreachable/", "--config", str(config_file)]
+    args = ["run", "--catalogue", "s3://cluster/unreachable/", "--config", str(config_file)]
     args += ["--output", url, "--endpoint-url", s3, "--num-cpus", "1", "-q"]
     failing = datagen(*args, env=environment() | {"DATAGEN_FAULT": f"001:reading:{marker}"})
     assert failing.returncode == 1, failing.stderr

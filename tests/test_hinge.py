@@ -227,3 +227,25 @@ def test_object_just_outside_every_box_does_not_collide():
         local = 2.0 * box.mean(axis=0)
         pebble.apply_translation(frames[0, 0, :3, :3] @ local)
         assert not object_collisions(pebble, frames[:, :1], GRIPPER).any()
+
+
+def test_clearance_frees_only_orientations_that_keep_their_distance():
+    """A 6 cm cube grasped square to a face: palm and fingers stay 1 cm clear of it. With a
+    9 mm clearance that orientation stays free, with 11 mm it is blocked; the table too."""
+    cube = trimesh.creation.box((0.06, 0.06, 0.06))
+    frames = hinge_frames(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), 24)
+    square = np.isin(np.arange(24) * STEP % 90, [0])
+    assert not object_collisions(cube, frames, GRIPPER)[0, square].any()
+    near = GRIPPER.model_copy(update={"clearance": 0.009})
+    far = GRIPPER.model_copy(update={"clearance": 0.011})
+    assert not object_collisions(cube, frames, near)[0, square].any()
+    assert object_collisions(cube, frames, far)[0, square].all()
+    # the table: the cube resting on it, grasped 3 cm up, approached from the side (90°):
+    # the palm's 4 cm then stands upright, its lower face 1 cm above the table
+    poses = np.eye(4)[None].copy()
+    poses[0, 2, 3] = 0.03
+    side = frames[:, 6:7]  # 90° from the reference (the approach along object -z)
+    assert not table_collisions(side, poses, GripperConfig(clearance=0.009), 0.0).any()
+    assert table_collisions(side, poses, GripperConfig(clearance=0.011), 0.0).all()
+    # the audit's physical gripper is never grown
+    assert np.array_equal(gripper_boxes(far), gripper_boxes(GRIPPER))

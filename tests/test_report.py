@@ -82,7 +82,7 @@ def test_gripper_outline_straddles_the_contacts(store):
     checked = 0
     for commit in ds.objects:
         record = object_record(ds.object_group(commit.object_id))
-        for index in list(ds.object_views(commit.object_id))[:3]:
+        for index in list(ds.object_views(commit.object_id))[:6]:
             sample = ds[index]
             T_camera_object = (
                 np.linalg.inv(sample.T_world_camera)

@@ -159,6 +159,7 @@ def test_info_keys_counts_and_size(tmp_path, objects):
         "views",
         "label_rows",
         "positive_rows",
+        "depth_rule_dropped",
         "bytes",
         "bytes_per_view",
     ]

@@ -7,11 +7,14 @@ import numpy as np
 from gpnet_datagen.schemas.config import GripperConfig
 
 
-def gripper_boxes(config: GripperConfig, sweep: float = 0.0) -> np.ndarray:
-    """Finger and palm boxes of the open gripper, lengthened by ``sweep`` along -z.
+def gripper_boxes(config: GripperConfig, sweep: float = 0.0, margin: float = 0.0) -> np.ndarray:
+    """Finger and palm boxes of the open gripper, lengthened by ``sweep`` along -z and grown
+    by ``margin`` on every side.
 
     A box translated along its own z-axis sweeps exactly a longer box, so ``sweep =
-    config.approach_distance`` gives the whole approach as three boxes.
+    config.approach_distance`` gives the whole approach as three boxes. A box grown by
+    ``margin`` holds every point within ``margin`` of the box (and a little more at its
+    edges and corners), so testing it is a conservative clearance test.
     Returns (3, 2, 3) float64: per box (left finger, right finger, palm) its min and max
     corner in the grasp frame (x closing, z approach, origin at the grasp centre), metres.
     """
@@ -20,13 +23,16 @@ def gripper_boxes(config: GripperConfig, sweep: float = 0.0) -> np.ndarray:
     tip = config.fingertip_depth
     inner = 0.5 * config.opening
     base = tip - fz
-    return np.array(
+    boxes = np.array(
         [
             [[-inner - fx, -fy / 2, base - sweep], [-inner, fy / 2, tip]],
             [[inner, -fy / 2, base - sweep], [inner + fx, fy / 2, tip]],
             [[-px / 2, -py / 2, base - pz - sweep], [px / 2, py / 2, base]],
         ]
     )
+    boxes[:, 0] -= margin
+    boxes[:, 1] += margin
+    return boxes
 
 
 def box_corners(boxes: np.ndarray) -> np.ndarray:

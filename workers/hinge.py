@@ -64,7 +64,8 @@ def object_collisions(
     is solid, so an object wholly inside it collides); a box wholly inside the object meets
     no triangle, so box centres are also tested for containment in the mesh.
     """
-    boxes = gripper_boxes(gripper, gripper.approach_distance)  # (B, 2, 3) grasp frame
+    # (B, 2, 3) grasp frame, grown by the clearance the labels ask for
+    boxes = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
     extents = boxes[:, 1] - boxes[:, 0]
     local_centres = boxes.mean(axis=1)
     rotation = frames[..., :3, :3]  # (G, H, 3, 3)
@@ -95,7 +96,8 @@ def table_collisions(
     frames : (G, H, 4, 4) T_object_grasp; T_world_object : (P, 4, 4). Closed form: the lowest
     corner of the swept boxes against ``z = table_z``.
     """
-    corners = box_corners(gripper_boxes(gripper, gripper.approach_distance)).reshape(-1, 3)
+    swept = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
+    corners = box_corners(swept).reshape(-1, 3)
     # world z of a grasp-frame point p: row 2 of T_world_object @ T_object_grasp
     row = np.einsum("pj,ghjk->pghk", T_world_object[:, 2, :], frames)  # (P, G, H, 4)
     lowest = (row[..., None, :3] @ corners.T)[..., 0, :].min(axis=-1) + row[..., 3]

@@ -85,8 +85,13 @@ class LiftSimulator:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def run(self, T_world_object: np.ndarray, T_world_grasp: np.ndarray) -> LiftResult:
+    def run(
+        self, T_world_object: np.ndarray, T_world_grasp: np.ndarray, friction: float | None = None
+    ) -> LiftResult:
         """Settle, pre-grasp, approach, close, lift and hold.
+
+        ``friction`` is the object's friction for this test (default: the config's, which must
+        then be a number).
 
         T_world_object, T_world_grasp : (4, 4) float64. The object first settles alone on the
         table; the grasp then moves with it, so a pose that sinks or shifts a little (contact
@@ -101,7 +106,11 @@ class LiftSimulator:
             physicsClientId=c,
         )
         table = self._table()
-        body = self._object(T_world_object)
+        if friction is None:
+            if not isinstance(cfg.friction, float | int):
+                raise ValueError("friction 'sampled' needs each trial's friction drawn first")
+            friction = float(cfg.friction)
+        body = self._object(T_world_object, friction)
         self._settle(cfg.settle_time)
         T_settled = self._pose(body)
         shift = T_settled @ np.linalg.inv(T_world_object)
@@ -173,7 +182,7 @@ class LiftSimulator:
         p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)  # see _object
         return int(body)
 
-    def _object(self, T_world_object: np.ndarray) -> int:
+    def _object(self, T_world_object: np.ndarray, friction: float) -> int:
         p, c = self._p, self.client
         if len(self.pieces) == 1:
             shape = p.createCollisionShape(
@@ -196,7 +205,7 @@ class LiftSimulator:
         p.changeDynamics(
             body,
             -1,
-            lateralFriction=self.config.friction,
+            lateralFriction=friction,
             spinningFriction=self.config.torsional_friction,
             physicsClientId=c,
         )
