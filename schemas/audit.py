@@ -7,7 +7,7 @@ gripper's geometry and the table come from the store's own run config.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -41,7 +41,7 @@ class AuditConfig(_Frozen):
             "bounding box of the pieces)."
         ),
     )
-    friction: float | Literal["sampled"] = Field(
+    friction: Annotated[float, Field(ge=0)] | Literal["sampled"] = Field(
         0.4,
         description=(
             "Coulomb friction between object and fingers, and between object and table "

@@ -107,9 +107,12 @@ class CollisionConfig(_Frozen):
         description="Pieces may lie at most this far (m) outside the surface; else refined.",
     )
     coacd_thresholds: tuple[float, ...] = Field(
-        (0.03, 0.01),
+        (0.03,),
         min_length=1,
-        description="CoACD concavity thresholds tried in turn until the outward error holds.",
+        description=(
+            "CoACD concavity thresholds tried in turn until the outward error holds; past the "
+            "last, its pieces that reach too far are pulled in."
+        ),
     )
     error_samples: int = Field(
         2000, gt=0, description="Surface points of the pieces at which the error is measured."

@@ -158,8 +158,13 @@ def test_catalogue_objects_annotate_into_consistent_records(index):
             annotate_object(catalogue_urdf(index), CONFIG, seed=1)
         return
     rec = annotate_object(catalogue_urdf(index), CONFIG, seed=1)
-    mesh = trimesh.Trimesh(rec.vertices, rec.faces)
-    assert mesh.is_watertight and mesh.body_count == 1
+    mesh = trimesh.Trimesh(rec.vertices, rec.faces, process=False)
+    assert mesh.is_watertight
+    if mesh.body_count > 1:  # shells a hair apart are one rigid object (SPEC §2a)
+        from gpnet_datagen.workers.prepare import shells_connected
+
+        gap = CONFIG.mesh.shell_gap * rec.width * (1 + 1e-6)
+        assert shells_connected(mesh.split(only_watertight=True), gap)
     _, distance, _ = trimesh.proximity.closest_point(mesh, rec.grasps.contacts.reshape(-1, 3))
     assert distance.max() < 1e-6
     # every stable pose rests on the table

@@ -168,3 +168,43 @@ def test_audit_of_a_store_without_rows_says_so(tmp_path, capsys):
     write_failure(handle, "broken", "broken.obj", "no_faces", "the mesh has no faces")
     assert main(["audit", url, "--sample", "3", "-q"]) == 1
     assert "no label rows" in capsys.readouterr().err
+
+
+def test_sampled_friction_draws_per_trial_and_reports_calibration(store, tmp_path):
+    """With ``friction: sampled`` each trial's friction is drawn from the labels' own
+    N(0.4, sqrt(0.1)) clipped at 0, seeded by the trial (the same report twice), and the
+    report gives each ε bin's mean ε and the weighted calibration error."""
+    from gpnet_datagen.datagen.audit import calibration_error, trial_friction
+    from gpnet_datagen.schemas.audit import AuditConfig
+
+    sampled = AuditConfig(friction="sampled")
+    labels = CONFIG.annotation.force_closure
+    draws = np.array([trial_friction(sampled, labels, 0, "obj", 0, row) for row in range(4000)])
+    assert draws.min() == 0.0  # clipped: about 10 % of N(0.4, 0.316) lies below 0
+    assert np.mean(draws == 0) == pytest.approx(0.103, abs=0.02)
+    assert np.mean(draws[draws > 0]) > 0.4
+    assert trial_friction(sampled, labels, 0, "obj", 0, 7) == draws[7]
+    assert trial_friction(AuditConfig(), labels, 0, "obj", 0, 7) == 0.4
+
+    config_file = tmp_path / "audit.yaml"
+    config_file.write_text("friction: sampled\n")
+    out = tmp_path / "audit.json"
+    assert (
+        main(
+            ["audit", store, "--sample", "9", "--config", str(config_file), "-q", "--out", str(out)]
+        )
+        == 0
+    )
+    report = AuditReport.model_validate_json(out.read_text())
+    frictions = [t.friction for t in report.trials]
+    assert len(set(frictions)) > 1 and report.audit.friction == "sampled"
+    filled = [b for b in report.calibration if b.trials]
+    for b in filled:
+        assert b.low <= b.mean_epsilon <= b.high
+    expected = sum(b.trials * abs(b.rate - b.mean_epsilon) for b in filled) / sum(
+        b.trials for b in filled
+    )
+    assert report.calibration_error == pytest.approx(expected)
+    assert calibration_error(report.calibration) == pytest.approx(expected)
+    again = run_audit(store, 9, 0, AuditConfig(friction="sampled"))
+    assert [t.friction for t in again.trials] == frictions

@@ -104,7 +104,9 @@ def test_gripper_outline_straddles_the_contacts(store):
                 across = np.abs(span[0] * offset[:, 1] - span[1] * offset[:, 0]) / np.linalg.norm(
                     span
                 )
-                assert np.all((along > 0) & (along < 1)), (row, along)
+                # the finger centres stand 5 mm outside the open fingers' inner faces: a
+                # contact near a finger, seen obliquely, may project a little past its centre
+                assert np.all((along > -0.05) & (along < 1.05)), (row, along)
                 assert np.all(across < 0.3 * np.linalg.norm(span) + 5), (row, across)
                 checked += 1
     assert checked > 30

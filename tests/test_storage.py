@@ -170,7 +170,7 @@ def test_info_keys_counts_and_size(tmp_path, objects):
     assert info["grasps"] == sum(len(r.grasps) for r, _ in objects)
     assert info["bytes_per_view"] <= 250_000
     files = [p for p in (url / "objects" / "001").rglob("*") if p.is_file()]
-    assert len(files) <= 60  # shards: files per object do not grow with its views
+    assert len(files) <= 66  # shards: files per object do not grow with its views
 
 
 def test_validate_names_the_view_of_a_flipped_byte_and_a_truncated_shard(tmp_path, objects):

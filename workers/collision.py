@@ -5,8 +5,10 @@ annotation, the audit's lift tests and scenes. In order of preference:
 - the source's own convex pieces, where it is a convex decomposition (exact: the prepared body
   is their union, grown by the fusing dilation);
 - the convex hull, where its volume exceeds the body's by at most ``convex_tolerance``;
-- CoACD's decomposition, at the first concavity threshold whose pieces stay within
-  ``max_outward_error`` of the surface.
+- CoACD's decomposition at the first concavity threshold whose pieces stay within
+  ``max_outward_error`` of the surface; where none does, the pieces of the last threshold that
+  reach further out are pulled in (every face plane moved inward by the excess), so that no
+  piece lies more than ``max_outward_error`` outside.
 Each result records its outward error: the largest distance of the pieces outside the
 surface, measured at their vertices and at points sampled on them.
 """
@@ -51,23 +53,27 @@ def collision_bodies(
     hull = mesh.convex_hull
     if hull.volume <= mesh.volume * (1.0 + config.convex_tolerance):
         candidates.append(("hull", [np.asarray(hull.vertices, dtype=np.float64)]))
-    best: CollisionBodies | None = None
-    for method, pieces in candidates:
-        error = outward_error(mesh, pieces, config.error_samples, rng)
+    for method, candidate in candidates:
+        error = outward_error(mesh, candidate, config.error_samples, rng)
         if error <= config.max_outward_error:
-            return CollisionBodies(pieces, method, error)
-        if best is None or error < best.outward_error:
-            best = CollisionBodies(pieces, method, error)
+            return CollisionBodies(candidate, method, error)
+    pieces: list[np.ndarray] = []
     for threshold in config.coacd_thresholds:
         pieces = _coacd(mesh, threshold, int(rng.integers(2**31)))
-        error = outward_error(mesh, pieces, config.error_samples, rng)
-        log.debug("CoACD at %.3g: %d pieces, %.3g m outside", threshold, len(pieces), error)
-        if best is None or error < best.outward_error:
-            best = CollisionBodies(pieces, "coacd", error)
-        if error <= config.max_outward_error:
-            break
-    assert best is not None  # coacd_thresholds holds at least one threshold
-    return best
+        errors = piece_errors(mesh, pieces, config.error_samples, rng)
+        log.debug("CoACD at %.3g: %d pieces, %.3g m outside", threshold, len(pieces), errors.max())
+        if errors.max() <= config.max_outward_error:
+            return CollisionBodies(pieces, "coacd", float(errors.max()))
+    # pull in the pieces that reach too far (a little past the limit, as the measure samples)
+    pulled = [
+        _pulled_in(piece, error - 0.8 * config.max_outward_error)
+        if error > config.max_outward_error
+        else piece
+        for piece, error in zip(pieces, errors, strict=True)
+    ]
+    pulled = [piece for piece in pulled if piece is not None]
+    error = float(piece_errors(mesh, pulled, config.error_samples, rng).max())
+    return CollisionBodies(pulled, "coacd", error)
 
 
 def outward_error(
@@ -75,20 +81,46 @@ def outward_error(
 ) -> float:
     """The largest distance (m) of ``pieces`` outside ``mesh``: at every hull vertex and at
     ``samples`` points spread over the pieces' surfaces by area."""
+    return float(piece_errors(mesh, pieces, samples, rng).max())
+
+
+def piece_errors(
+    mesh: trimesh.Trimesh, pieces: list[np.ndarray], samples: int, rng: np.random.Generator
+) -> np.ndarray:
+    """(C,) metres each piece reaches outside ``mesh`` (0 where it stays inside)."""
     hulls = [trimesh.convex.convex_hull(p) for p in pieces]
     areas = np.array([h.area for h in hulls])
     counts = np.maximum(1, np.round(samples * areas / areas.sum()).astype(int))
-    points = [h.vertices for h in hulls]
-    points += [
-        trimesh.sample.sample_surface(h, int(n), seed=rng)[0]
-        for h, n in zip(hulls, counts, strict=True)
-    ]
-    cloud = np.concatenate(points)
+    points, owner = [], []
+    for k, (hull, n) in enumerate(zip(hulls, counts, strict=True)):
+        surface = trimesh.sample.sample_surface(hull, int(n), seed=rng)[0]
+        points.append(np.concatenate([hull.vertices, surface]))
+        owner.append(np.full(len(points[-1]), k))
+    cloud, which = np.concatenate(points), np.concatenate(owner)
+    errors = np.zeros(len(pieces))
     outside = ~mesh.contains(cloud)
-    if not outside.any():
-        return 0.0
-    _, distance, _ = trimesh.proximity.closest_point(mesh, cloud[outside])
-    return float(distance.max())
+    if outside.any():
+        _, distance, _ = trimesh.proximity.closest_point(mesh, cloud[outside])
+        np.maximum.at(errors, which[outside], distance)
+    return errors
+
+
+def _pulled_in(piece: np.ndarray, depth: float) -> np.ndarray | None:
+    """The convex piece with every face plane moved ``depth`` inward (None if nothing is
+    left): a convex set inside the piece whose faces lie ``depth`` deeper."""
+    from scipy.spatial import HalfspaceIntersection
+
+    hull = trimesh.convex.convex_hull(piece)
+    normals = hull.face_normals
+    offsets = np.einsum("ij,ij->i", normals, hull.triangles[:, 0]) - depth
+    centre = hull.vertices.mean(axis=0)
+    if np.any(normals @ centre - offsets >= -1e-9):
+        return None  # thinner than twice the depth about its centre: the piece vanishes
+    try:  # halfspaces n . x - offset <= 0
+        points = HalfspaceIntersection(np.column_stack([normals, -offsets]), centre).intersections
+    except Exception:  # scipy's qhull raises QhullError for a degenerate intersection
+        return None
+    return _hull_vertices(points) if len(points) >= 4 else None
 
 
 def _hull_vertices(points: np.ndarray) -> np.ndarray:
