@@ -28,7 +28,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+from gpnet_datagen.datagen.catalogue import Catalogue, object_ids, resolve_catalogue
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SourceUnavailable
@@ -57,17 +57,24 @@ def _invalid_config(path: Path | None, err: ValidationError) -> int:
     return 2
 
 
+def _list_catalogue(spec: str | None, config: RunConfig) -> Catalogue | None:
+    """The catalogue ``spec`` names, or None after saying why it cannot be listed."""
+    try:
+        return resolve_catalogue(spec, **config.storage.options_for(spec or ""))
+    except FileNotFoundError as err:
+        print(f"datagen: {err}", file=sys.stderr)
+    except Exception as err:  # an fsspec backend that cannot list (credentials, network)
+        print(f"datagen: cannot list catalogue {spec}: {err}", file=sys.stderr)
+    return None
+
+
 def _annotate(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config)
     except ValidationError as err:
         return _invalid_config(args.config, err)
-    try:
-        entries = resolve_catalogue(
-            args.catalogue, **config.storage.options_for(args.catalogue or "")
-        )
-    except FileNotFoundError as err:
-        print(f"datagen: {err}", file=sys.stderr)
+    entries = _list_catalogue(args.catalogue, config)
+    if entries is None:
         return 2
     entries_used = entries.entries[: args.max_objects]
     ids = object_ids(entries.entries)[: args.max_objects]
@@ -145,15 +152,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.endpoint_url:
         storage = config.storage.model_copy(update={"endpoint_url": args.endpoint_url})
         config = config.model_copy(update={"storage": storage})
-    try:
-        catalogue = resolve_catalogue(
-            args.catalogue, **config.storage.options_for(args.catalogue or "")
-        )
-    except FileNotFoundError as err:
-        print(f"datagen: {err}", file=sys.stderr)
-        return 2
-    except Exception as err:  # an fsspec backend that cannot list (credentials, network)
-        print(f"datagen: cannot list catalogue {args.catalogue}: {err}", file=sys.stderr)
+    catalogue = _list_catalogue(args.catalogue, config)
+    if catalogue is None:
         return 2
     for name in ("max_objects", "num_cpus"):
         value = getattr(args, name)

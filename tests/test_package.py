@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import warnings
@@ -83,6 +84,29 @@ def test_a_regular_wheel_from_the_docker_context_holds_only_gpnet_datagen(tmp_pa
         assert f"gpnet_datagen/{folder}/__init__.py" in names
     assert "gpnet_datagen/__init__.py" in names
     assert not any(n.startswith("gpnet_datagen/tests/") for n in names)
+    # installed (no editable finder involved: the target folder comes first on the path), the
+    # package imports and its command line runs
+    target = tmp_path / "site"
+    out = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target)]
+        + [str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    code = (
+        "import gpnet_datagen, subprocess, sys\n"
+        "print(gpnet_datagen.__file__)\n"
+        "from gpnet_datagen.datagen.cli import main\n"
+        "sys.exit(main(['validate', 'nowhere.zarr']))\n"
+    )
+    env = os.environ | {"PYTHONPATH": str(target)}
+    run = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True
+    )
+    assert run.stdout.startswith(str(target)), run.stdout + run.stderr
+    assert run.returncode == 1 and "no run manifest" in run.stdout
 
 
 def test_subpackages_never_import_the_root_api():
