@@ -64,16 +64,24 @@ def collision_bodies(
         log.debug("CoACD at %.3g: %d pieces, %.3g m outside", threshold, len(pieces), errors.max())
         if errors.max() <= config.max_outward_error:
             return CollisionBodies(pieces, "coacd", float(errors.max()))
-    # pull in the pieces that reach too far (a little past the limit, as the measure samples)
-    pulled = [
-        _pulled_in(piece, error - 0.8 * config.max_outward_error)
-        if error > config.max_outward_error
-        else piece
-        for piece, error in zip(pieces, errors, strict=True)
-    ]
-    pulled = [piece for piece in pulled if piece is not None]
-    error = float(piece_errors(mesh, pulled, config.error_samples, rng).max())
-    return CollisionBodies(pulled, "coacd", error)
+    # pull in the pieces that reach too far (a little past the limit, as the measure samples);
+    # a piece that bridges a hollow may need more than one round, and one that still reaches
+    # out after the last is dropped: missing material is safer in physics than phantom one
+    limit = config.max_outward_error
+    for last in (False, False, False, True):
+        kept = []
+        for piece, error in zip(pieces, errors, strict=True):
+            if error <= (0.8 if last else 1.0) * limit:  # a margin for the next samples
+                kept.append(piece)
+            elif not last:
+                pulled = _pulled_in(piece, error - 0.5 * limit)
+                if pulled is not None:
+                    kept.append(pulled)
+        pieces = kept or [pieces[int(np.argmin(errors))]]
+        errors = piece_errors(mesh, pieces, config.error_samples, rng)
+        if errors.max() <= limit:
+            break
+    return CollisionBodies(pieces, "coacd", float(errors.max()))
 
 
 def outward_error(
@@ -87,14 +95,18 @@ def outward_error(
 def piece_errors(
     mesh: trimesh.Trimesh, pieces: list[np.ndarray], samples: int, rng: np.random.Generator
 ) -> np.ndarray:
-    """(C,) metres each piece reaches outside ``mesh`` (0 where it stays inside)."""
+    """(C,) metres each piece reaches outside ``mesh`` (0 where it stays inside), at its
+    vertices and at ``samples`` points on the pieces' surfaces and as many in their volumes
+    (a piece that bridges a hollow reaches furthest out inside, not on its faces)."""
     hulls = [trimesh.convex.convex_hull(p) for p in pieces]
     areas = np.array([h.area for h in hulls])
-    counts = np.maximum(1, np.round(samples * areas / areas.sum()).astype(int))
+    volumes = np.array([h.volume for h in hulls])
+    on = np.maximum(1, np.round(samples * areas / areas.sum()).astype(int))
+    within = np.maximum(1, np.round(samples * volumes / max(volumes.sum(), 1e-300)).astype(int))
     points, owner = [], []
-    for k, (hull, n) in enumerate(zip(hulls, counts, strict=True)):
-        surface = trimesh.sample.sample_surface(hull, int(n), seed=rng)[0]
-        points.append(np.concatenate([hull.vertices, surface]))
+    for k, hull in enumerate(hulls):
+        surface = trimesh.sample.sample_surface(hull, int(on[k]), seed=rng)[0]
+        points.append(np.concatenate([hull.vertices, surface, _inside(hull, int(within[k]), rng)]))
         owner.append(np.full(len(points[-1]), k))
     cloud, which = np.concatenate(points), np.concatenate(owner)
     errors = np.zeros(len(pieces))
@@ -103,6 +115,21 @@ def piece_errors(
         _, distance, _ = trimesh.proximity.closest_point(mesh, cloud[outside])
         np.maximum.at(errors, which[outside], distance)
     return errors
+
+
+def _inside(hull: trimesh.Trimesh, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, 3) points uniform in a convex hull: a cone from the centroid over each face,
+    chosen by its volume, and a point uniform in that cone."""
+    centre = hull.vertices.mean(axis=0)
+    cones = np.abs(np.einsum("ij,ij->i", hull.face_normals, hull.triangles[:, 0] - centre))
+    weights = cones * hull.area_faces
+    face = rng.choice(len(hull.faces), size=count, p=weights / weights.sum())
+    a, b = rng.random((2, count, 1))
+    flip = (a + b) > 1
+    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+    tri = hull.triangles[face]
+    on_face = tri[:, 0] + a * (tri[:, 1] - tri[:, 0]) + b * (tri[:, 2] - tri[:, 0])
+    return centre + (on_face - centre) * np.cbrt(rng.random((count, 1)))
 
 
 def _pulled_in(piece: np.ndarray, depth: float) -> np.ndarray | None:
