@@ -1,0 +1,28 @@
+"""docs/design.md's plain-zarr reader runs as written and prints what the document says."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+from conftest import write_small_store
+from gpnet_datagen.storage.writer import write_failure
+
+DESIGN = Path(__file__).resolve().parents[1] / "docs" / "design.md"
+
+
+def test_reading_a_store_with_zarr_alone_prints_what_the_design_says(tmp_path, monkeypatch):
+    section = DESIGN.read_text().split("## 6. Reading a store with zarr and numpy only")[1]
+    section = section.split("\n## 7.")[0]
+    script = re.search(r"```python\n(.*?)```", section, flags=re.S).group(1)
+    printed = re.search(r"it prints:\n\n```\n(.*?)```", section, flags=re.S).group(1)
+    assert "gpnet_datagen" not in script.replace('attrs["gpnet_datagen"]', "")
+    store = write_small_store(str(tmp_path / "datagen-out.zarr"), (1, 3))
+    write_failure(store, "168", "168.urdf", "non_finite_vertices", "NaN vertices")
+    monkeypatch.chdir(tmp_path)
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(script, "docs/design.md section 6", "exec"), {"__name__": "design"})  # noqa: S102
+    assert out.getvalue() == printed
