@@ -65,10 +65,11 @@ def collision_bodies(
         if errors.max() <= config.max_outward_error:
             return CollisionBodies(pieces, "coacd", float(errors.max()))
     # pull in the pieces that reach too far (a little past the limit, as the measure samples);
-    # a piece that bridges a hollow may need more than one round, and one that still reaches
-    # out after the last is dropped: missing material is safer in physics than phantom one
+    # a piece that bridges a hollow may need more than one round, and fresh samples find
+    # what earlier ones missed, so after three rounds a piece that still reaches out is
+    # dropped: missing material is safer in physics than phantom material
     limit = config.max_outward_error
-    for last in (False, False, False, True):
+    for last in (False, False, False, True, True, True):
         kept = []
         for piece, error in zip(pieces, errors, strict=True):
             if error <= (0.8 if last else 1.0) * limit:  # a margin for the next samples
