@@ -214,19 +214,27 @@ def _run(args: argparse.Namespace) -> int:
 def _validate(args: argparse.Namespace) -> int:
     from gpnet_datagen.storage.validate import validate_store
 
-    problems = validate_store(args.url)
+    problems = validate_store(args.url, **_store_options(args))
     for problem in problems:
         print(problem)
     print(f"{len(problems)} problem(s) in {args.url}" if problems else f"{args.url}: valid")
     return 1 if problems else 0
 
 
-def _is_store(url: str) -> bool:
+def _store_options(args: argparse.Namespace) -> dict:
+    """Storage options for ``args.url`` from ``--endpoint-url`` (credentials stay in the
+    environment)."""
+    from gpnet_datagen.schemas.config import StorageConfig
+
+    return StorageConfig(endpoint_url=args.endpoint_url).options_for(args.url)
+
+
+def _is_store(url: str, options: dict | None = None) -> bool:
     from gpnet_datagen.storage.store import open_store
     from gpnet_datagen.storage.writer import read_manifest
 
     try:
-        return read_manifest(open_store(url, read_only=True)) is not None
+        return read_manifest(open_store(url, read_only=True, **(options or {}))) is not None
     except (FileNotFoundError, ValueError):
         return False
 
@@ -234,8 +242,9 @@ def _is_store(url: str) -> bool:
 def _info(args: argparse.Namespace) -> int:
     from gpnet_datagen.storage.info import store_info
 
-    info = store_info(args.url)
-    if not info["objects_ok"] and not info["objects_failed"] and not _is_store(args.url):
+    options = _store_options(args)
+    info = store_info(args.url, **options)
+    if not info["objects_ok"] and not info["objects_failed"] and not _is_store(args.url, options):
         print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
         return 1
     if args.json:
@@ -365,9 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
     annotate.set_defaults(run=_annotate)
     validate = commands.add_parser("validate", help="check every committed record of a store")
     validate.add_argument("url")
+    validate.add_argument("--endpoint-url", help="S3-compatible endpoint for an s3:// URL")
     validate.set_defaults(run=_validate)
     info = commands.add_parser("info", help="counts and sizes of a store")
     info.add_argument("url")
+    info.add_argument("--endpoint-url", help="S3-compatible endpoint for an s3:// URL")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(run=_info)
     audit = commands.add_parser(

@@ -81,6 +81,11 @@ def create_store(
     )
     existing = read_manifest(store)
     if existing is not None:
+        if existing.schema_version != manifest.schema_version:
+            raise StoreError(
+                f"{url} was written with store schema {existing.schema_version}; this version "
+                f"of gpnet-datagen writes schema {manifest.schema_version}: choose a new location"
+            )
         if existing.config_digest != manifest.config_digest or existing.seed != seed:
             raise StoreError(
                 f"{url} holds a run with config {existing.config_digest[:12]} and seed "

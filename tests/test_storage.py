@@ -388,3 +388,14 @@ def test_validate_rejects_a_row_whose_pixel_shows_another_depth(tmp_path, object
     problems = validate_store(url)
     assert len(problems) == 1 and "1 label rows sit on a pixel" in problems[0].message
     assert problems[0].view == views.index(view)
+
+
+def test_a_store_of_another_schema_is_refused(tmp_path):
+    url = tmp_path / "old.zarr"
+    create_store(url, CONFIG, 0)
+    meta = url / "zarr.json"
+    document = json.loads(meta.read_text())
+    document["attributes"]["gpnet_datagen"]["schema_version"] = 1
+    meta.write_text(json.dumps(document))
+    with pytest.raises(StoreError, match="schema 1"):
+        create_store(url, CONFIG, 0)
