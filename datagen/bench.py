@@ -99,7 +99,7 @@ def pipeline(
             depth, mask = renderer.render(scene, camera)
             t["render"] += time.perf_counter() - clock
             clock = time.perf_counter()
-            labels, _ = project_labels(record, p, camera, depth, mask, config.render)
+            labels, dropped = project_labels(record, p, camera, depth, mask, config.render)
             t["label_projection"] += time.perf_counter() - clock
             clock = time.perf_counter()
             views.append(
@@ -112,6 +112,7 @@ def pipeline(
                     intrinsics=camera.intrinsics,
                     T_world_camera=camera.T_world_camera,
                     labels=labels,
+                    depth_rule_dropped=dropped,
                 )
             )
             t["validate_write"] += time.perf_counter() - clock
@@ -119,6 +120,53 @@ def pipeline(
     write_object(store, record, views)
     t["validate_write"] += time.perf_counter() - clock
     return t, len(views)
+
+
+def floors(path: Path, config: RunConfig, folder: Path, limit: int = 60) -> dict[str, float]:
+    """What this machine can do at best for the same work, ms per view, over up to ``limit``
+    views of one object: the raw embree cast of the very rays the renderer casts, the raw
+    blosc compression of the same depth and mask arrays (the store's codec), and the raw
+    write of the same compressed bytes to files."""
+    import numcodecs
+    import trimesh
+
+    from gpnet_datagen.render.depth import object_rays
+    from gpnet_datagen.storage.writer import encode_depth
+    from gpnet_datagen.workers.annotate import annotate_object
+
+    a = config.annotation
+    record = annotate_object(path, a, 0, object_id=path.parent.name)
+    renderer = RayCastRenderer()
+    codec = numcodecs.Blosc(cname="zstd", clevel=1, shuffle=numcodecs.Blosc.SHUFFLE)
+    cast = compress = write = 0.0
+    count = 0
+    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
+    for p, T in enumerate(record.stable_poses.transforms):
+        scene = Scene(mesh, T, a.table.top_z, config.render.table_size)
+        for v in range(config.cameras.views_per_pose):
+            if count == limit:
+                break
+            camera = sample_camera(
+                config.cameras, view_rng(0, record.checksum, p, v), T[:2, 3], a.table.top_z
+            )
+            depth, mask = renderer.render(scene, camera)
+            rays = object_rays(scene, camera)
+            if rays is not None:
+                caster = renderer.caster(scene.mesh)
+                clock = time.perf_counter()
+                caster.distances(rays[1], rays[2])
+                cast += time.perf_counter() - clock
+            steps = encode_depth(depth)
+            clock = time.perf_counter()
+            blobs = [codec.encode(steps), codec.encode(mask)]
+            compress += time.perf_counter() - clock
+            clock = time.perf_counter()
+            for k, blob in enumerate(blobs):
+                (folder / f"floor-{count}-{k}").write_bytes(blob)
+            write += time.perf_counter() - clock
+            count += 1
+    n = max(count, 1)
+    return {"render": 1e3 * cast / n, "compress": 1e3 * compress / n, "write": 1e3 * write / n}
 
 
 def end_to_end(paths: list[Path], config: RunConfig, renderer: Any, folder: Path, name: str):
@@ -276,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
             tiny_paths = paths[: max(1, n // 3)]
             tiny_views, tiny_cpu, _, _ = end_to_end(tiny_paths, paper, tiny, folder, "tiny")
         batched, looped, eps_speedup = epsilon_speedup(paths[0], paper)
+        floor = floors(paths[0], paper, folder)
         info = store_info(url)
         loader = loader_rate(url, 200 if args.quick else 500)
         worker_rss = max(worker_rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
@@ -302,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
             }
             for k, v in phases.items()
         },
+        "floors_ms_per_view": floor,
         "objects": len(paths),
         "views": views,
         "quick": args.quick,
@@ -340,11 +390,25 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
     )
     for name, value, target in rows:
         print(f"{name:<36}{value:>20}   {target}")
-    print(f"\n{'phase':<20}{'share':>8}{'ms/view':>10}{'s/object':>10}")
+    floor = f["floors_ms_per_view"]
+    floors = {
+        "render": floor["render"],  # the raw embree cast of the same rays
+        "validate_write": floor["compress"] + floor["write"],  # the codec and the disk alone
+    }
+    print(
+        f"\n{'phase':<20}{'share':>8}{'ms/view':>10}{'s/object':>10}{'floor ms':>10}{'x floor':>9}"
+    )
     for name, p in f["phases"].items():
-        print(
+        line = (
             f"{name:<20}{p['share']:>8.1%}{p['ms_per_view']:>10.2f}{p['seconds_per_object']:>10.3f}"
         )
+        if name in floors:
+            line += f"{floors[name]:>10.2f}{p['ms_per_view'] / max(floors[name], 1e-9):>8.1f}x"
+        print(line)
+    print(
+        "floors, same run: render = embree alone on the renderer's rays; validate_write = "
+        f"blosc alone ({floor['compress']:.2f} ms) + writing its bytes ({floor['write']:.2f} ms)"
+    )
 
 
 if __name__ == "__main__":

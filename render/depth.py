@@ -31,32 +31,47 @@ class RayCastRenderer:
 
     def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
         h, w = camera.height, camera.width
-        T_camera_object = camera.T_camera_world @ scene.T_world_object
         depth = _table_depth(scene, camera)
         mask = np.zeros((h, w), dtype=bool)
-        box = _projected_bounds(scene.mesh.vertices, T_camera_object, camera)
-        if box is None:
+        rays = object_rays(scene, camera)
+        if rays is None:
             return depth, mask
-        u0, u1, v0, v1 = box
-        v, u = np.mgrid[v0:v1, u0:u1].astype(np.float32)
-        rays = pixel_rays(camera, u.ravel(), v.ravel())
-        T_object_camera = np.linalg.inv(T_camera_object)
-        directions = rays @ T_object_camera[:3, :3].T.astype(np.float32)
-        scale = np.linalg.norm(directions, axis=-1)
-        origins = np.broadcast_to(T_object_camera[:3, 3].astype(np.float32), directions.shape)
-        distance = self._caster(scene.mesh).distances(origins, directions / scale[:, None])
+        (u0, u1, v0, v1), origins, directions, scale = rays
+        distance = self.caster(scene.mesh).distances(origins, directions)
         z = distance / scale  # rays have camera z = 1 per unit of their unscaled length
         window = depth[v0:v1, u0:u1].ravel()
         nearer = np.isfinite(z) & ((window <= 0) | (z < window))
-        depth[v0:v1, u0:u1] = np.where(nearer, z, window).reshape(v.shape)
-        mask[v0:v1, u0:u1] = nearer.reshape(v.shape)
+        shape = (v1 - v0, u1 - u0)
+        depth[v0:v1, u0:u1] = np.where(nearer, z, window).reshape(shape)
+        mask[v0:v1, u0:u1] = nearer.reshape(shape)
         return depth, mask
 
-    def _caster(self, mesh: trimesh.Trimesh) -> DepthCaster:
+    def caster(self, mesh: trimesh.Trimesh) -> DepthCaster:
+        """The embree scene of ``mesh``, built once and kept while the mesh is the same."""
         key = id(mesh)
         if key not in self._casters:  # keep the mesh referenced so its id stays unique
             self._casters = {key: (mesh, DepthCaster(mesh))}
         return self._casters[key][1]
+
+
+def object_rays(
+    scene: Scene, camera: Camera
+) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray, np.ndarray] | None:
+    """The rays cast for the object's pixels: its projected bounds (u0, u1, v0, v1), and per
+    pixel of them the origin and unit direction (n, 3) float32 in the object frame and the
+    direction's length per unit of camera z (n,); None when the object is out of view."""
+    T_camera_object = camera.T_camera_world @ scene.T_world_object
+    box = _projected_bounds(scene.mesh.vertices, T_camera_object, camera)
+    if box is None:
+        return None
+    u0, u1, v0, v1 = box
+    v, u = np.mgrid[v0:v1, u0:u1].astype(np.float32)
+    rays = pixel_rays(camera, u.ravel(), v.ravel())
+    T_object_camera = np.linalg.inv(T_camera_object)
+    directions = rays @ T_object_camera[:3, :3].T.astype(np.float32)
+    scale = np.linalg.norm(directions, axis=-1)
+    origins = np.broadcast_to(T_object_camera[:3, 3].astype(np.float32), directions.shape)
+    return box, origins, directions / scale[:, None], scale
 
 
 def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:

@@ -35,4 +35,9 @@ def test_bench_quick_writes_every_figure(tmp_path, capsys):
     }
     assert abs(sum(p["share"] for p in figures["phases"].values()) - 1.0) < 1e-9
     assert all(figures[k] > 0 for k in KEYS - {"phases"})
-    assert "speed-up vs TinyRenderer" in capsys.readouterr().out
+    floors = figures["floors_ms_per_view"]
+    assert set(floors) == {"render", "compress", "write"} and all(v > 0 for v in floors.values())
+    # a floor is the same work done alone: never slower than the phase that contains it
+    assert floors["render"] <= figures["phases"]["render"]["ms_per_view"]
+    out = capsys.readouterr().out
+    assert "speed-up vs TinyRenderer" in out and "x floor" in out
