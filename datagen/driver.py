@@ -15,7 +15,12 @@ from gpnet_datagen.schemas.manifest import ObjectCommit
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
 from gpnet_datagen.storage.reader import read_commits
 from gpnet_datagen.storage.store import open_store
-from gpnet_datagen.storage.writer import StoreError, create_store, read_manifest
+from gpnet_datagen.storage.writer import (
+    StoreError,
+    check_catalogue,
+    create_store,
+    read_manifest,
+)
 from gpnet_datagen.workers.mesh_io import read_bundle
 
 log = logging.getLogger(__name__)
@@ -45,10 +50,12 @@ def is_local(url: str) -> bool:
     return "://" not in url or url.startswith("file://")
 
 
-def check_output(url: str, resume: bool, **storage_options: Any) -> None:
+def check_output(
+    url: str, resume: bool, catalogue: CatalogueInfo | None = None, **storage_options: Any
+) -> None:
     """Refuse an output that is a file, that lives in this process's memory (workers are other
-    processes), or that holds a run while ``resume`` is not set (reads only: nothing is
-    written before the lease is held)."""
+    processes), that holds a run while ``resume`` is not set, or one made from another
+    catalogue (reads only, before Ray starts: nothing is written before the lease is held)."""
     if url.startswith("memory://"):
         raise StoreError(
             f"{url}: a memory:// store lives in one process; Ray workers cannot write it"
@@ -61,6 +68,8 @@ def check_output(url: str, resume: bool, **storage_options: Any) -> None:
     existing = read_manifest(open_store(url, **storage_options))
     if existing is not None and not resume:
         raise StoreError(f"{url} already holds a run; pass --resume to finish it")
+    if existing is not None:
+        check_catalogue(url, existing, catalogue)
 
 
 def check_cluster_output(url: str, nodes: int, shared_filesystem: bool) -> None:
@@ -103,7 +112,7 @@ def run(
 
     start = time.perf_counter()
     options = config.storage.options_for(url)
-    check_output(url, resume, **options)
+    check_output(url, resume, catalogue, **options)
     summary = RunSummary(url=url)
     _start_ray(ray, num_cpus, address, verbose)
     try:

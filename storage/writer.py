@@ -91,14 +91,7 @@ def create_store(
                 f"{url} holds a run with config {existing.config_digest[:12]} and seed "
                 f"{existing.seed}, not {manifest.config_digest[:12]} and {seed}"
             )
-        old = existing.catalogue
-        if old is not None and catalogue is not None and old != catalogue:
-            raise StoreError(
-                f"{url} was made from another catalogue ({old.spec or 'the embedded default'}: "
-                f"{old.entries} entries, listing {old.listing_sha256[:12]}), not "
-                f"{catalogue.spec or 'the embedded default'} ({catalogue.entries} entries, "
-                f"listing {catalogue.listing_sha256[:12]}); resume it with that catalogue"
-            )
+        check_catalogue(url, existing, catalogue)
         return store
     if get_bytes(store, "zarr.json") is not None:
         raise StoreError(f"{url} is a zarr store but not one of gpnet-datagen")
@@ -112,6 +105,21 @@ def create_store(
     root.create_group(OBJECTS)
     root.create_group(COMMITS)
     return store
+
+
+def check_catalogue(
+    url: str | Path, existing: RunManifest, catalogue: CatalogueInfo | None
+) -> None:
+    """Refuse to go on with ``catalogue`` a store made from another one (where both name
+    one), saying which."""
+    old = existing.catalogue
+    if old is not None and catalogue is not None and old != catalogue:
+        raise StoreError(
+            f"{url} was made from another catalogue ({old.spec or 'the embedded default'}: "
+            f"{old.entries} entries, listing {old.listing_sha256[:12]}), not "
+            f"{catalogue.spec or 'the embedded default'} ({catalogue.entries} entries, "
+            f"listing {catalogue.listing_sha256[:12]}); resume it with that catalogue"
+        )
 
 
 def read_manifest(store: Store) -> RunManifest | None:

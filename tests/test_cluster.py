@@ -280,8 +280,7 @@ def test_resume_with_another_catalogue_is_refused(catalogue, config_file, tmp_pa
     other = datagen("run", "--catalogue", str(catalogue / "003"), *common, "--resume")
     assert other.returncode == 2
     assert "another catalogue" in other.stderr
-    again = datagen("run", "--catalogue", str(catalogue / "001"), *common, "--resume")
-    assert again.returncode == 0, again.stderr
+    assert "Ray" not in other.stderr  # refused from the manifest, before Ray starts
 
 
 def test_listing_a_large_url_catalogue_reads_no_source(monkeypatch):

@@ -114,7 +114,7 @@ def test_a_second_run_on_the_same_output_refuses(catalogue, tmp_path, capsys):
     lease = Lease(open_store(url))
     lease.acquire()  # a live run holds the store
     try:
-        code = run_cli("--catalogue", str(catalogue), "--output", url, "--resume")
+        code = run_cli("--catalogue", str(catalogue / "000"), "--output", url, "--resume")
         assert code == 2 and "another run" in capsys.readouterr().err
     finally:
         lease.release()
