@@ -141,9 +141,11 @@ def _single_body(
 def shells_connected(shells: list[trimesh.Trimesh], gap: float) -> bool:
     """Whether ``shells`` form one group when shells closer than ``gap`` (touching or
     intersecting included) are linked: python-fcl distances between each pair."""
-    manager = trimesh.collision.CollisionManager()
-    for k, shell in enumerate(shells):
-        manager.add_object(str(k), shell)
+    managers = []
+    for shell in shells:
+        manager = trimesh.collision.CollisionManager()
+        manager.add_object("shell", shell)
+        managers.append(manager)
     group = list(range(len(shells)))
 
     def root(k: int) -> int:
@@ -152,12 +154,8 @@ def shells_connected(shells: list[trimesh.Trimesh], gap: float) -> bool:
         return k
 
     for a in range(len(shells)):
-        single = trimesh.collision.CollisionManager()
-        single.add_object("a", shells[a])
         for b in range(a + 1, len(shells)):
-            other = trimesh.collision.CollisionManager()
-            other.add_object("b", shells[b])
-            if single.min_distance_other(other) <= gap:
+            if managers[a].min_distance_other(managers[b]) <= gap:
                 group[root(b)] = root(a)
     return len({root(k) for k in range(len(shells))}) == 1
 
