@@ -292,6 +292,80 @@ class RenderConfig(_Frozen):
         return self
 
 
+class SceneConfig(_Frozen):
+    """Cluttered scenes composed from annotated objects (SPEC §9). ``count`` 0: no scenes.
+
+    World frame as SPEC §0: the support's top at ``annotation.table.top_z``; the region is a
+    rectangle of that top centred at ``region_center``."""
+
+    count: int = Field(0, ge=0, description="Scenes per run (datagen run --scenes N).")
+    mode: Literal["arranged", "piled", "mixed"] = Field(
+        "arranged",
+        description="'arranged': stable poses placed apart; 'piled': dropped into walls; "
+        "'mixed': each scene draws one of the two with equal odds.",
+    )
+    arranged_objects: tuple[int, int] = Field(
+        (2, 6), description="Objects of an arranged scene: uniform in [low, high]."
+    )
+    piled_mean: float = Field(4.0, ge=0, description="Piled scenes: Poisson(mean) + 1 objects.")
+    piled_max: int = Field(8, ge=1, description="Piled scenes: at most this many objects.")
+    region_size: tuple[float, float] = Field(
+        (0.30, 0.30), description="Support region along world x, y, m (the paper's workspace)."
+    )
+    region_center: tuple[float, float] = Field(
+        (0.0, 0.0), description="Centre of the region in world x, y, m."
+    )
+    erosion: float = Field(0.02, ge=0, description="Arranged origins stay this far inside, m.")
+    lift: float = Field(0.002, ge=0, description="Arranged objects start this high above, m.")
+    clearance: float = Field(
+        0.002, ge=0, description="Arranged: a placement keeps this far from every other, m."
+    )
+    max_tries: int = Field(100, gt=0, description="Arranged: placement tries per scene.")
+    max_object_tries: int = Field(10, gt=0, description="Arranged: tries per object.")
+    drop_height: float = Field(
+        0.2, gt=0, description="Piled: centre of mass this high above the region centre, m."
+    )
+    wall_height: float = Field(0.4, gt=0, description="Piled: height of the temporary walls, m.")
+    density: float = Field(
+        500.0, gt=0, description="Objects' density in the settle, kg/m³ (mass = it × volume)."
+    )
+    object_friction: float = Field(0.4, ge=0, description="Objects' friction in the settle.")
+    support_friction: float = Field(1.0, ge=0, description="The support's friction.")
+    time_step: float = Field(1.0 / 240.0, gt=0, description="Physics time step, s.")
+    solver_iterations: int = Field(150, gt=0, description="Bullet solver iterations.")
+    rest_linear_speed: float = Field(
+        0.005, gt=0, description="Settled: every object slower than this, m/s."
+    )
+    rest_angular_speed: float = Field(
+        0.1, gt=0, description="Settled: every object turning slower than this, rad/s."
+    )
+    max_settle_seconds: float = Field(2.0, gt=0, description="Longest settle, simulated s.")
+    max_penetration: float = Field(
+        0.001, gt=0, description="Settled bodies may overlap by at most this, m; else redrawn."
+    )
+    max_redraws: int = Field(
+        20, ge=0, description="A scene left too small is drawn again at most this many times."
+    )
+    views_per_scene: int = Field(20, gt=0, description="Views rendered per scene.")
+    lookat_offset: float = Field(
+        0.1, ge=0, description="Look-at point within ±this of the region centre in x and y, m."
+    )
+
+    @model_validator(mode="after")
+    def _ranges(self) -> SceneConfig:
+        low, high = self.arranged_objects
+        if not 1 <= low <= high:
+            raise ValueError("scenes.arranged_objects must be 1 <= low <= high")
+        if 2 * self.erosion >= min(self.region_size):
+            raise ValueError("scenes.erosion leaves no region")
+        return self
+
+    @property
+    def min_objects(self) -> int:
+        """A scene with fewer objects is redrawn (1 where arranged scenes hold one object)."""
+        return 1 if self.arranged_objects[1] == 1 else 2
+
+
 class AnnotationConfig(_Frozen):
     """Everything ``workers.annotate_object`` needs, SPEC §1-§5."""
 
@@ -337,6 +411,7 @@ class RunConfig(_Frozen):
     annotation: AnnotationConfig = AnnotationConfig()
     cameras: CameraConfig = CameraConfig()
     render: RenderConfig = RenderConfig()
+    scenes: SceneConfig = SceneConfig()
     storage: StorageConfig = Field(StorageConfig(), exclude=True)
 
     def digest(self) -> str:

@@ -60,3 +60,15 @@ class ConfigError(DatagenError, ValueError):
 class SourceUnavailable(DatagenError, OSError):
     """A source that this process cannot read now (a network, a permission, a node that does
     not see the file): a task error, retried and reported, never a verdict on the mesh."""
+
+
+class SceneError(DatagenError, ValueError):
+    """A scene that cannot be composed as its config asks (too few objects stay on the
+    support after every redraw); ``reason`` is a stable string, stored with the scene."""
+
+    def __init__(self, message: str, object_id: str = "", reason: str = "too_few_objects") -> None:
+        super().__init__(message, object_id)
+        self.reason = reason
+
+    def __reduce__(self):
+        return (self.__class__, (self.message, self.object_id, self.reason))
