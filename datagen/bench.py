@@ -108,7 +108,7 @@ def pipeline(
                     pose_index=p,
                     view_index=v,
                     depth=depth,
-                    mask=mask,
+                    instance=mask.astype(np.uint16),
                     intrinsics=camera.intrinsics,
                     T_world_camera=camera.T_world_camera,
                     labels=labels,
@@ -158,7 +158,7 @@ def floors(path: Path, config: RunConfig, folder: Path, limit: int = 60) -> dict
                 cast += time.perf_counter() - clock
             steps = encode_depth(depth)
             clock = time.perf_counter()
-            blobs = [codec.encode(steps), codec.encode(mask)]
+            blobs = [codec.encode(steps), codec.encode(mask.astype(np.uint16))]
             compress += time.perf_counter() - clock
             clock = time.perf_counter()
             for k, blob in enumerate(blobs):

@@ -70,7 +70,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def downscale(sample: ViewSample, scale: float) -> ViewSample:
-    """The view at ``scale``: depth and mask (H, W) -> (h, w) by nearest neighbour, label rows
+    """The view at ``scale``: depth, mask and instance (H, W) -> (h, w) by nearest neighbour, label rows
     moved to the pixel their (u, v) falls in (positives written last, so they win a shared
     pixel), intrinsics (3, 3) scaled to match. A torch_views ``transform``."""
     if scale == 1:
@@ -89,6 +89,7 @@ def downscale(sample: ViewSample, scale: float) -> ViewSample:
         sample,
         depth=resize(sample.depth),
         mask=resize(sample.mask.astype(np.uint8)).astype(bool),
+        instance=resize(sample.instance),
         intrinsics=np.diag([ratio[0], ratio[1], 1.0]) @ sample.intrinsics,
         labels=labels,
     )

@@ -1,7 +1,8 @@
 """Depth renderers behind one interface: ``render(scene, camera) -> (depth, mask)``.
 
 depth : (H, W) float32, metres along the optical axis (camera z), 0 where nothing is hit;
-mask : (H, W) bool, pixels where the object is the nearest surface.
+mask : (H, W) bool, pixels where the object is the nearest surface. The ray caster also
+gives the instance of every pixel, from the id of the triangle its ray hits first.
 """
 
 from __future__ import annotations
@@ -30,21 +31,32 @@ class RayCastRenderer:
         self._casters: dict[int, tuple[trimesh.Trimesh, DepthCaster]] = {}
 
     def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        depth, instance = self.render_instances(scene, camera)
+        return depth, instance > 0
+
+    def render_instances(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """depth (H, W) float32 and instance (H, W) uint16: 0 where the table or nothing is
+        the nearest surface, else the instance of the triangle hit first (SPEC §9: from the
+        hit geometry, never from comparing depths)."""
         h, w = camera.height, camera.width
         depth = _table_depth(scene, camera)
-        mask = np.zeros((h, w), dtype=bool)
+        instance = np.zeros((h, w), dtype=np.uint16)
         rays = object_rays(scene, camera)
         if rays is None:
-            return depth, mask
+            return depth, instance
         (u0, u1, v0, v1), origins, directions, scale = rays
-        distance = self.caster(scene.mesh).distances(origins, directions)
+        distance, triangle = self.caster(scene.mesh).hits(origins, directions)
         z = distance / scale  # rays have camera z = 1 per unit of their unscaled length
         window = depth[v0:v1, u0:u1].ravel()
         nearer = np.isfinite(z) & ((window <= 0) | (z < window))
         shape = (v1 - v0, u1 - u0)
         depth[v0:v1, u0:u1] = np.where(nearer, z, window).reshape(shape)
-        mask[v0:v1, u0:u1] = nearer.reshape(shape)
-        return depth, mask
+        if scene.face_instance is None:
+            hit = nearer.astype(np.uint16)
+        else:
+            hit = np.where(nearer, scene.face_instance[np.maximum(triangle, 0)], 0)
+        instance[v0:v1, u0:u1] = hit.reshape(shape)
+        return depth, instance
 
     def caster(self, mesh: trimesh.Trimesh) -> DepthCaster:
         """The embree scene of ``mesh``, built once and kept while the mesh is the same."""

@@ -1,16 +1,47 @@
-"""Sparse label rows of one view (SPEC §7, §7a): visible contacts, orientations, one grasp a
-pixel."""
+"""Sparse label rows of one view (SPEC §7, §7a, §9): visible contacts, orientations, one grasp
+a pixel, over every object the view shows."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gpnet_datagen.render.cameras import Camera, project
 from gpnet_datagen.schemas.config import RenderConfig
-from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.schemas.records import GraspTable, ObjectAnnotation
 from gpnet_datagen.schemas.views import LabelRows
-from gpnet_datagen.workers.hinge import approach_directions, reference_approach
+from gpnet_datagen.workers.hinge import approach_directions, free_regions, reference_approach
+
+
+@dataclass(frozen=True)
+class PlacedGrasps:
+    """One object's grasps where a view finds them: its pose and, per grasp, the hinge
+    results there (a stable pose's for a single object, the scene's for a scene).
+
+    T_world_object : (4, 4); free : (G, H) bool collision-free orientations;
+    positive : (G,) bool q; index : the object's instance in the view (1 for a lone object).
+    """
+
+    grasps: GraspTable
+    T_world_object: np.ndarray
+    free: np.ndarray
+    positive: np.ndarray
+    step_deg: float
+    index: int = 1
+
+    @classmethod
+    def in_pose(cls, record: ObjectAnnotation, pose_index: int) -> PlacedGrasps:
+        """A single object in its stable pose ``pose_index``."""
+        hinge = record.hinge
+        return cls(
+            grasps=record.grasps,
+            T_world_object=record.stable_poses.transforms[pose_index],
+            free=hinge.free[pose_index],
+            positive=hinge.positive[pose_index],
+            step_deg=hinge.step_deg,
+        )
 
 
 def project_labels(
@@ -22,19 +53,54 @@ def project_labels(
     config: RenderConfig,
 ) -> tuple[LabelRows, int]:
     """The label rows of a view of ``record`` in stable pose ``pose_index``, and how many
-    contacts the depth rule dropped.
+    contacts the depth rule dropped (see :func:`scene_labels`); mask : (H, W) bool."""
+    placed = PlacedGrasps.in_pose(record, pose_index)
+    return scene_labels([placed], camera, depth, mask.astype(np.uint16), config)
 
-    depth, mask : (H, W) the rendered view. A contact is visible when it projects into the
-    image onto the object's mask and the rendered depth there matches its own depth within
+
+def scene_labels(
+    objects: list[PlacedGrasps],
+    camera: Camera,
+    depth: np.ndarray,
+    instance: np.ndarray,
+    config: RenderConfig,
+) -> tuple[LabelRows, int]:
+    """The label rows of one view over every object in it, and how many contacts the depth
+    rule dropped.
+
+    depth : (H, W) float32, instance : (H, W) uint16 the rendered view. A contact is visible
+    when it projects into the image onto a pixel that shows its own object (another object in
+    front hides it) and the rendered depth there matches its own depth within
     ``config.visibility_tolerance`` either way (SPEC §7a: GP-net reads the contact back from
     the depth at its pixel, so a pixel that shows a surface behind the contact, on a rim or a
-    depth edge, cannot carry it); of two visible contacts the one whose depth matches the
-    rendering best anchors the row. The count is of contacts on the mask and not hidden that
-    the rule drops because the pixel shows a surface behind them.
+    depth edge, cannot carry it); of two visible contacts the one whose depth matches best
+    anchors the row. One row per pixel: the highest ε × collision-free, then the lowest
+    (object, grasp). The count is of contacts on their object's pixels that the rule drops
+    because the pixel shows a surface behind them.
     """
-    grasps, hinge = record.grasps, record.hinge
-    T_world_object = record.stable_poses.transforms[pose_index]
-    T_camera_object = camera.T_camera_world @ T_world_object
+    parts = [_candidates(o, camera, depth, instance, config) for o in objects]
+    behind = sum(p.pop("behind") for p in parts)
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    key = cat["uv"][:, 1].astype(np.int64) * camera.width + cat["uv"][:, 0]
+    order = np.lexsort((cat["grasp_id"], cat["object_index"], -cat["score"], key))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    keep = order[first]
+    fields = {k: v[keep] for k, v in cat.items() if k != "score"}
+    return LabelRows(**fields), int(behind)
+
+
+def _candidates(
+    placed: PlacedGrasps,
+    camera: Camera,
+    depth: np.ndarray,
+    instance: np.ndarray,
+    config: RenderConfig,
+) -> dict:
+    """Every visible grasp of one object as candidate rows (with their ``score``), and the
+    count of contacts the depth rule drops (``behind``)."""
+    grasps = placed.grasps
+    T_camera_object = camera.T_camera_world @ placed.T_world_object
     contacts = grasps.contacts @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]  # (G, 2, 3)
     uv = project(contacts.reshape(-1, 3), camera.intrinsics).reshape(-1, 2, 2)
     pixel = np.round(uv).astype(np.int64)
@@ -48,7 +114,7 @@ def project_labels(
     )
     row, col = np.where(inside, pixel[..., 1], 0), np.where(inside, pixel[..., 0], 0)
     rendered = depth[row, col]
-    on_object = inside & mask[row, col]
+    on_object = inside & (instance[row, col] == placed.index)
     tolerance = config.visibility_tolerance
     visible = on_object & (np.abs(rendered - z) <= tolerance)
     behind = int(np.count_nonzero(on_object & (rendered > z + tolerance)))
@@ -57,7 +123,7 @@ def project_labels(
     ids = np.flatnonzero(visible.any(axis=1))
     anchor = anchor[ids]
 
-    approach = _approaches(record, pose_index, camera, ids)  # (n, 3) object frame
+    approach = _approaches(placed, camera, ids)  # (n, 3) object frame
     x = grasps.axes[ids] * np.where(anchor == 0, 1.0, -1.0)[:, None]
     y = np.cross(approach, x)
     R_object_grasp = np.stack([x, y, approach], axis=-1)
@@ -65,46 +131,38 @@ def project_labels(
     quaternion = Rotation.from_matrix(R_camera_grasp).as_quat()[:, [3, 0, 1, 2]]
     quaternion *= np.where(quaternion[:, :1] < 0, -1.0, 1.0)
 
-    score = grasps.epsilon[ids] * hinge.collision_free[pose_index, ids]
-    uv_pixel = pixel[ids, anchor]
-    key = uv_pixel[:, 1] * camera.width + uv_pixel[:, 0]
-    order = np.lexsort((ids, -score, key))  # per pixel: best score, then lowest grasp id
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = key[order][1:] != key[order][:-1]
-    keep = order[first]
-
-    g = ids[keep]
-    centre = grasps.centres[g] @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
-    rows = LabelRows(
-        uv=uv_pixel[keep],
-        q=hinge.positive[pose_index, g].astype(np.uint8),
-        epsilon=grasps.epsilon[g],
-        collision_free=hinge.collision_free[pose_index, g],
-        quaternion=quaternion[keep],
-        width=grasps.widths[g],
-        contact_depth=z[g, anchor[keep]],
-        grasp_id=g,
-        tcp_uv=project(centre, camera.intrinsics) if len(g) else np.zeros((0, 2)),
-        tcp_depth=centre[:, 2],
-    )
-    return rows, behind
+    collision_free = placed.free[ids].any(axis=-1)
+    centre = grasps.centres[ids] @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    return {
+        "uv": pixel[ids, anchor],
+        "q": placed.positive[ids].astype(np.uint8),
+        "epsilon": grasps.epsilon[ids],
+        "collision_free": collision_free,
+        "quaternion": quaternion.reshape(-1, 4),
+        "width": grasps.widths[ids],
+        "contact_depth": z[ids, anchor],
+        "grasp_id": ids,
+        "object_index": np.full(len(ids), placed.index, dtype=np.int32),
+        "tcp_uv": project(centre, camera.intrinsics) if len(ids) else np.zeros((0, 2)),
+        "tcp_depth": centre[:, 2],
+        "score": grasps.epsilon[ids] * collision_free,
+        "behind": behind,
+    }
 
 
-def _approaches(
-    record: ObjectAnnotation, pose_index: int, camera: Camera, ids: np.ndarray
-) -> np.ndarray:
+def _approaches(placed: PlacedGrasps, camera: Camera, ids: np.ndarray) -> np.ndarray:
     """Per grasp the collision-free approach (n, 3), object frame, most aligned with the
     camera's principal ray: among region medians, or among all orientations when the whole
     circle is free. Without a free orientation: the approach closest to straight down onto
-    the table (the authors' fallback for negatives)."""
-    hinge = record.hinge
-    axes = record.grasps.axes[ids]
-    R_world_object = record.stable_poses.transforms[pose_index, :3, :3]
+    the support (the authors' fallback for negatives)."""
+    free = placed.free[ids]
+    axes = placed.grasps.axes[ids]
+    R_world_object = placed.T_world_object[:3, :3]
     ray = R_world_object.T @ camera.T_world_camera[:3, 2]  # principal ray, object frame
-    steps = hinge.free.shape[-1]
-    medians = np.radians(hinge.region_medians_deg[pose_index, ids])  # (n, R), NaN padded
+    steps = free.shape[-1]
+    medians_deg, _, full = free_regions(free, placed.step_deg)
+    medians = np.radians(medians_deg)  # (n, R), NaN padded
     every = np.broadcast_to(np.arange(steps) * (2 * np.pi / steps), (len(ids), steps))
-    full = hinge.full_circle[pose_index, ids]
     width = max(medians.shape[1], steps)
     candidates = np.full((len(ids), width), np.nan)
     candidates[:, : medians.shape[1]] = medians
@@ -113,5 +171,5 @@ def _approaches(
     alignment = np.where(np.isnan(candidates), -np.inf, directions @ ray)
     best = directions[np.arange(len(ids)), np.argmax(alignment, axis=1)]
     down = reference_approach(axes @ R_world_object.T) @ R_world_object  # world -z, object
-    blocked = ~hinge.collision_free[pose_index, ids]
+    blocked = ~free.any(axis=-1)
     return np.where(blocked[:, None], down, best)

@@ -22,9 +22,15 @@ class DepthCaster:
 
     def distances(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """(n,) float32 distances along unit ``directions`` (n, 3) from ``origins`` (n, 3)."""
+        return self.hits(origins, directions)[0]
+
+    def hits(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) float32 distances (inf where a ray misses) and (n,) int32 index of the
+        triangle hit first (-1 where none is)."""
         result = self._scene.run(
             np.ascontiguousarray(origins, dtype=np.float32),
             np.ascontiguousarray(directions, dtype=np.float32),
             output=1,
         )
-        return np.where(result["primID"] >= 0, result["tfar"], np.float32(np.inf))
+        triangle = result["primID"]
+        return np.where(triangle >= 0, result["tfar"], np.float32(np.inf)), triangle

@@ -46,13 +46,14 @@ def render_views(
                 camera = sample_camera(cameras, rng, T_world_object[:2, 3], table_z)
                 depth, mask = renderer.render(scene, camera)
                 labels, dropped = project_labels(record, pose_index, camera, depth, mask, config)
+                instance = mask.astype(np.uint16)
                 views.append(
                     ViewRecord(
                         object_id=record.object_id,
                         pose_index=pose_index,
                         view_index=view_index,
                         depth=depth,
-                        mask=mask,
+                        instance=instance,
                         intrinsics=camera.intrinsics,
                         T_world_camera=camera.T_world_camera,
                         labels=labels,

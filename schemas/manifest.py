@@ -9,7 +9,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.sources import CatalogueInfo
 
-SCHEMA_VERSION = 2  # 2: commits and the lease are zarr groups (a plain zarr walk sees no stray key)
+# 2: commits and the lease are zarr groups (a plain zarr walk sees no stray key)
+# 3: views store an instance map (uint16) instead of a mask, rows their object's index; scenes
+SCHEMA_VERSION = 3
 
 
 class RunManifest(BaseModel):

@@ -24,6 +24,7 @@ _ROW_FIELDS: dict[str, tuple[tuple[int | None, ...], type]] = {
     "width": ((None,), np.float32),
     "contact_depth": ((None,), np.float32),
     "grasp_id": ((None,), np.int32),
+    "object_index": ((None,), np.int32),
     "tcp_uv": ((None, 2), np.float32),
     "tcp_depth": ((None,), np.float32),
 }
@@ -37,7 +38,8 @@ class LabelRows(BaseModel):
     quaternion : (R, 4) float32 (w, x, y, z), unit, w >= 0, grasp frame in the camera frame
     (x from the visible contact to the other, z the approach);
     width : (R,) float32 > 0, metres between the contacts; contact_depth : (R,) float32,
-    camera z of the visible contact; grasp_id : (R,) int32 row of the object's grasp table;
+    camera z of the visible contact; grasp_id : (R,) int32 row of its object's grasp table;
+    object_index : (R,) int32 >= 1, the instance of the row's object (1 in a single-object view);
     tcp_uv : (R, 2) float32 and tcp_depth : (R,) float32, the grasp centre's pixel and depth.
     """
 
@@ -50,6 +52,7 @@ class LabelRows(BaseModel):
     width: Any
     contact_depth: Any
     grasp_id: Any
+    object_index: Any
     tcp_uv: Any
     tcp_depth: Any
 
@@ -76,6 +79,8 @@ class LabelRows(BaseModel):
             raise ValueError("labels.quaternion: not unit")
         if np.any(self.quaternion[:, 0] < 0):
             raise ValueError("labels.quaternion: w must be >= 0")
+        if np.any(self.object_index < 1):
+            raise ValueError("labels.object_index: instances start at 1")
         if np.any(self.width <= 0) or np.any(self.contact_depth <= 0):
             raise ValueError("labels.width and labels.contact_depth must be > 0")
         keys = self.uv[:, 1].astype(np.int64) * (1 << 20) + self.uv[:, 0]
@@ -88,11 +93,15 @@ class LabelRows(BaseModel):
 
 
 class ViewRecord(BaseModel):
-    """One rendered view of an object in one stable pose.
+    """One rendered view: of an object in one stable pose, or of a scene (SPEC §9).
 
     depth : (H, W) float32, metres along the optical axis, 0 where nothing was hit
-    mask : (H, W) bool, the object's pixels
+    instance : (H, W) uint16, 0 where no object is the nearest surface (table, support,
+        nothing), k where the scene's k-th object is; a single object's pixels are 1
     intrinsics : (3, 3) float64 pinhole matrix; T_world_camera : (4, 4) float64
+
+    ``object_id`` is the id of the object, or of the scene, the view belongs to; a scene's
+    views have ``pose_index`` 0.
     """
 
     model_config = _RECORD
@@ -100,7 +109,7 @@ class ViewRecord(BaseModel):
     pose_index: int = Field(ge=0)
     view_index: int = Field(ge=0)
     depth: Any
-    mask: Any
+    instance: Any
     intrinsics: Any
     T_world_camera: Any
     labels: LabelRows
@@ -113,10 +122,10 @@ class ViewRecord(BaseModel):
     def _depth(cls, v: Any) -> np.ndarray:
         return check_array(v, "depth", (None, None), np.float32, finite=True, low=0)
 
-    @field_validator("mask")
+    @field_validator("instance")
     @classmethod
-    def _mask(cls, v: Any) -> np.ndarray:
-        return check_array(v, "mask", (None, None), np.bool_)
+    def _instance(cls, v: Any) -> np.ndarray:
+        return check_array(v, "instance", (None, None), np.uint16)
 
     @field_validator("intrinsics")
     @classmethod
@@ -136,14 +145,20 @@ class ViewRecord(BaseModel):
     @model_validator(mode="after")
     def _consistent(self) -> ViewRecord:
         h, w = self.depth.shape
-        if self.mask.shape != (h, w):
-            raise ValueError("mask: shape differs from depth")
-        if np.any(self.depth[self.mask] <= 0):
+        if self.instance.shape != (h, w):
+            raise ValueError("instance: shape differs from depth")
+        if np.any(self.depth[self.instance > 0] <= 0):
             raise ValueError("depth: an object pixel has no depth")
         uv = self.labels.uv
         if len(uv):
             if uv.min() < 0 or np.any(uv[:, 0] >= w) or np.any(uv[:, 1] >= h):
                 raise ValueError("labels.uv: pixel outside the image")
-            if not self.mask[uv[:, 1], uv[:, 0]].all():
-                raise ValueError("labels.uv: a labelled pixel is off the object mask")
+            shown = self.instance[uv[:, 1], uv[:, 0]]
+            if not np.array_equal(shown, self.labels.object_index):
+                raise ValueError("labels.uv: a labelled pixel does not show the row's object")
         return self
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool, the pixels of any object."""
+        return self.instance > 0

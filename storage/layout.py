@@ -13,12 +13,13 @@ objects/<object>/                  group; attributes["record"] = the record's sc
           full_circle, collision_free, positive (P, G) bool
     views/depth (N, H, W) u2   metres / 1e-4 (0.1 mm steps; 0 = no return), chunk = 1 view,
                                one shard per object
-    views/mask (N, H, W) bool  chunk = 1 view, one shard per object
+    views/instance (N, H, W) u2   0 = no object, k = the k-th object (1 for the lone object),
+                               chunk = 1 view, one shard per object
     views/intrinsics (N, 3, 3) f8, views/T_world_camera (N, 4, 4) f8,
     views/pose_index, views/view_index (N,) i4
     views/depth_rule_dropped (N,) i4   contacts dropped because the pixel shows a surface behind
     labels/offsets (N + 1,) i8  rows of view n are offsets[n]:offsets[n + 1] (CSR)
-    labels/ints (R, 3) i4       columns INT_COLUMNS
+    labels/ints (R, 4) i4       columns INT_COLUMNS
     labels/floats (R, 12) f4    columns FLOAT_COLUMNS
 """
 
@@ -38,7 +39,7 @@ ROOT_KEY = "gpnet_datagen"
 DEPTH_UNIT = 1e-4  # metres per stored depth step
 DEPTH_MAX = 65535 * DEPTH_UNIT
 ROW_CHUNK = 4096
-INT_COLUMNS = ("u", "v", "grasp_id")
+INT_COLUMNS = ("u", "v", "grasp_id", "object_index")
 FLOAT_COLUMNS = (
     "q",
     "epsilon",

@@ -36,10 +36,15 @@ class ViewSample:
     """One view as training code sees it.
 
     depth : (H, W) float32 metres (0 = no return); mask : (H, W) bool object pixels;
-    intrinsics : (3, 3) float64; T_world_camera : (4, 4) float64;
-    labels : row arrays by name: uv (R, 2) int32, grasp_id (R,) int32, q (R,) uint8,
+    instance : (H, W) uint16, 0 off every object, k on the view's k-th object
+    (``object_ids[k - 1]``); intrinsics : (3, 3) float64; T_world_camera : (4, 4) float64;
+    labels : row arrays by name: uv (R, 2) int32, grasp_id (R,) int32 (a row of the grasp
+    table of object ``object_ids[object_index - 1]``), object_index (R,) int32, q (R,) uint8,
     collision_free (R,) bool, epsilon, width, contact_depth, tcp_depth (R,) float32,
     quaternion (R, 4) float32 (w, x, y, z), tcp_uv (R, 2) float32
+
+    A single object's view is the smallest scene: ``object_ids == (object_id,)``, instance 1
+    on its pixels, ``scene_id`` None. A scene's view has ``object_id`` set to its scene id.
     """
 
     object_id: str
@@ -50,6 +55,9 @@ class ViewSample:
     intrinsics: np.ndarray
     T_world_camera: np.ndarray
     labels: dict[str, np.ndarray]
+    instance: np.ndarray
+    object_ids: tuple[str, ...]
+    scene_id: str | None = None
 
 
 def read_commits(store: Store) -> list[ObjectCommit]:
@@ -72,12 +80,13 @@ def parse_commit(raw: bytes | None) -> ObjectCommit | None:
 
 
 def unpack_rows(ints: np.ndarray, floats: np.ndarray) -> dict[str, np.ndarray]:
-    """Row arrays by name from the packed (R, 3) int32 and (R, 12) float32 columns."""
+    """Row arrays by name from the packed (R, 4) int32 and (R, 12) float32 columns."""
     f = {name: floats[:, i] for i, name in enumerate(FLOAT_COLUMNS)}
     i = {name: ints[:, k] for k, name in enumerate(INT_COLUMNS)}
     return {
         "uv": np.ascontiguousarray(ints[:, :2]),
         "grasp_id": np.ascontiguousarray(i["grasp_id"]),
+        "object_index": np.ascontiguousarray(i["object_index"]),
         "q": f["q"].astype(np.uint8),
         "epsilon": np.ascontiguousarray(f["epsilon"]),
         "collision_free": f["collision_free"] > 0.5,
@@ -96,7 +105,7 @@ class _ObjectViews:
         group = zarr.open_group(store, path=object_path(object_id), mode="r")
         self.group = group
         self._depth = ChunkReader(store, array(group, "views/depth"))
-        self._mask = ChunkReader(store, array(group, "views/mask"))
+        self._instance = ChunkReader(store, array(group, "views/instance"))
         self._ints = ChunkReader(store, array(group, "labels/ints"))
         self._floats = ChunkReader(store, array(group, "labels/floats"))
         self.offsets = read(group, "labels/offsets")
@@ -106,16 +115,16 @@ class _ObjectViews:
         self.view_index = read(group, "views/view_index")
 
     def read(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Depth steps, mask and packed rows of view ``j``, fetched concurrently."""
+        """Depth steps, instance map and packed rows of view ``j``, fetched concurrently."""
         a, b = int(self.offsets[j]), int(self.offsets[j + 1])
 
         async def fetch() -> tuple[Any, ...]:
-            depth, mask, labels = await asyncio.gather(
+            depth, instance, labels = await asyncio.gather(
                 self._depth.chunk(j),
-                self._mask.chunk(j),
+                self._instance.chunk(j),
                 rows((self._ints, self._floats), a, b, ROW_CHUNK),
             )
-            return depth[0], mask[0], labels[0], labels[1]
+            return depth[0], instance[0], labels[0], labels[1]
 
         return sync(fetch())
 
@@ -151,16 +160,18 @@ class Dataset:
     def __getitem__(self, index: int) -> ViewSample:
         object_id, j = self.locate(index)
         handle = self._handle(object_id)
-        steps, mask, ints, floats = handle.read(j)
+        steps, instance, ints, floats = handle.read(j)
         return ViewSample(
             object_id=object_id,
             pose_index=int(handle.pose_index[j]),
             view_index=int(handle.view_index[j]),
             depth=np.multiply(steps, np.float32(DEPTH_UNIT), dtype=np.float32),
-            mask=mask,
+            mask=instance > 0,
             intrinsics=handle.intrinsics[j],
             T_world_camera=handle.T_world_camera[j],
             labels=unpack_rows(ints, floats),
+            instance=instance,
+            object_ids=(object_id,),
         )
 
     def dense_targets(self, index: int) -> dict[str, np.ndarray]:

@@ -67,7 +67,7 @@ def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Pr
         return [Problem(oid, None, f"committed but its group cannot be opened: {err}")]
     problems = _check_views(oid, group, commit, tolerance)
     for name, expected in commit.arrays.items():
-        if name in ("views/depth", "views/mask"):
+        if name in ("views/depth", "views/instance"):
             continue  # read view by view above
         try:
             data = read(group, name)
@@ -107,15 +107,15 @@ def _check_views(
     if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
         problems.append(Problem(oid, None, "label offsets disagree with the commit"))
         return problems
-    depth_hash, mask_hash = hashlib.sha256(), hashlib.sha256()
+    depth_hash, instance_hash = hashlib.sha256(), hashlib.sha256()
     for j in range(commit.views):
         try:
-            steps, mask = read(group, "views/depth", j), read(group, "views/mask", j)
+            steps, instance = read(group, "views/depth", j), read(group, "views/instance", j)
         except Exception as err:
             problems.append(Problem(oid, j, f"image chunk cannot be read ({_brief(err)})"))
             continue
         depth_hash.update(np.ascontiguousarray(steps).tobytes())
-        mask_hash.update(np.ascontiguousarray(mask).tobytes())
+        instance_hash.update(np.ascontiguousarray(instance).tobytes())
         rows = unpack_rows(ints[offsets[j] : offsets[j + 1]], floats[offsets[j] : offsets[j + 1]])
         try:
             view_record(
@@ -123,7 +123,7 @@ def _check_views(
                 int(pose_index[j]),
                 int(view_index[j]),
                 steps,
-                mask,
+                instance,
                 intrinsics[j],
                 poses[j],
                 rows,
@@ -133,7 +133,7 @@ def _check_views(
             continue
         problems += _check_row_depths(oid, j, steps, rows, tolerance)
     if not any(p.view is not None for p in problems):
-        for name, h in (("views/depth", depth_hash), ("views/mask", mask_hash)):
+        for name, h in (("views/depth", depth_hash), ("views/instance", instance_hash)):
             if h.hexdigest() != commit.arrays[name].sha256:
                 problems.append(Problem(oid, None, f"{name}: content differs from its commit"))
     return problems

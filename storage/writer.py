@@ -279,10 +279,10 @@ def _view_arrays(views: list[ViewRecord]) -> dict[str, tuple]:
     n = len(views)
     image_chunks, image_shards = (1, max(h, 1), max(w, 1)), (max(n, 1), max(h, 1), max(w, 1))
     depth = np.zeros((n, h, w), np.uint16)
-    mask = np.zeros((n, h, w), bool)
+    instance = np.zeros((n, h, w), np.uint16)
     for i, view in enumerate(views):  # one image at a time keeps the temporaries small
         depth[i] = encode_depth(view.depth)
-        mask[i] = view.mask
+        instance[i] = view.instance
     counts = np.array([len(v.labels) for v in views], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     ints, floats = _rows(views)
@@ -290,7 +290,7 @@ def _view_arrays(views: list[ViewRecord]) -> dict[str, tuple]:
     row_shard = -(-rows // ROW_CHUNK) * ROW_CHUNK
     return {
         "views/depth": (depth, image_chunks, image_shards),
-        "views/mask": (mask, image_chunks, image_shards),
+        "views/instance": (instance, image_chunks, image_shards),
         "views/intrinsics": _whole(_stack([v.intrinsics for v in views], (0, 3, 3))),
         "views/T_world_camera": _whole(_stack([v.T_world_camera for v in views], (0, 4, 4))),
         "views/pose_index": _whole(np.array([v.pose_index for v in views], dtype=np.int32)),
@@ -313,7 +313,7 @@ def _stack(items: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:
 
 
 def _rows(views: list[ViewRecord]) -> tuple[np.ndarray, np.ndarray]:
-    """All label rows of the object packed as (R, 3) int32 and (R, 12) float32 columns."""
+    """All label rows of the views packed as (R, 4) int32 and (R, 12) float32 columns."""
     if not views:
         return np.zeros((0, len(INT_COLUMNS)), np.int32), np.zeros((0, len(FLOAT_COLUMNS)), "f4")
     labels = [v.labels for v in views]
@@ -321,7 +321,9 @@ def _rows(views: list[ViewRecord]) -> tuple[np.ndarray, np.ndarray]:
         name: np.concatenate([getattr(lab, name) for lab in labels])
         for name in type(labels[0]).model_fields
     }
-    ints = np.column_stack([cat["uv"][:, 0], cat["uv"][:, 1], cat["grasp_id"]]).astype(np.int32)
+    ints = np.column_stack(
+        [cat["uv"][:, 0], cat["uv"][:, 1], cat["grasp_id"], cat["object_index"]]
+    ).astype(np.int32)
     floats = np.column_stack(
         [
             cat["q"],

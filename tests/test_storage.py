@@ -184,7 +184,7 @@ def test_validate_names_the_view_of_a_flipped_byte_and_a_truncated_shard(tmp_pat
     problems = validate_store(url)
     assert problems and all(p.object_id == "003" for p in problems)
     assert any(p.view is not None for p in problems)
-    mask = url / "objects" / "001" / "views" / "mask" / "c" / "0" / "0" / "0"
+    mask = url / "objects" / "001" / "views" / "instance" / "c" / "0" / "0" / "0"
     mask.write_bytes(mask.read_bytes()[: mask.stat().st_size // 3])
     problems = validate_store(url)
     assert {p.object_id for p in problems} == {"001", "003"}
@@ -350,7 +350,7 @@ def test_an_object_of_empty_masks_reads_back(tmp_path, objects):
     blank = [
         v.model_copy(
             update={
-                "mask": np.zeros_like(v.mask),
+                "instance": np.zeros_like(v.instance),
                 "labels": v.labels.model_copy(update={name: value[:0] for name, value in v.labels}),
             }
         )

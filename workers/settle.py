@@ -72,6 +72,13 @@ def settle_motion(
 
 def _object(p, client: int, pieces: list[np.ndarray], config: StablePoseConfig) -> int:
     """The object as one rigid compound of convex pieces, its base frame the object frame."""
+    return convex_body(p, client, pieces, _MASS, config.settle_friction)
+
+
+def convex_body(p, client: int, pieces: list[np.ndarray], mass: float, friction: float) -> int:
+    """A rigid compound of the convex ``pieces`` ((n_k, 3) float64, object frame, origin =
+    centre of mass) in pybullet ``client``; its base frame is the object frame (the inertial
+    frame sits at the base origin), placed at the world origin."""
     if len(pieces) == 1:
         shape = p.createCollisionShape(
             p.GEOM_MESH, vertices=pieces[0].tolist(), physicsClientId=client
@@ -81,8 +88,8 @@ def _object(p, client: int, pieces: list[np.ndarray], config: StablePoseConfig) 
             path = Path(folder, "pieces.obj")
             write_pieces_obj(pieces, path)
             shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(path), physicsClientId=client)
-    body = p.createMultiBody(_MASS, shape, physicsClientId=client)
-    p.changeDynamics(body, -1, lateralFriction=config.settle_friction, physicsClientId=client)
+    body = p.createMultiBody(mass, shape, physicsClientId=client)
+    p.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=client)
     return int(body)
 
 

@@ -1,0 +1,196 @@
+"""Scenes composed from annotated objects and settled in pybullet (SPEC §9)."""
+
+from __future__ import annotations
+
+import fcl
+import numpy as np
+import pytest
+import trimesh
+from conftest import catalogue_urdf
+
+from gpnet_datagen.schemas.config import AnnotationConfig, SceneConfig
+from gpnet_datagen.schemas.errors import SceneError
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.compose import (
+    SceneObject,
+    compose_scene,
+    draw_count,
+    draw_mode,
+    penetration_depths,
+    place_arranged,
+    settle_scene,
+)
+
+TABLE_Z = -0.005
+
+
+def box(object_id: str, extents: tuple[float, float, float]) -> SceneObject:
+    """A box centred on its centre of mass, one stable pose: resting with z along extents[2]."""
+    T = np.eye(4)
+    T[2, 3] = TABLE_Z + extents[2] / 2.0
+    vertices = trimesh.creation.box(extents=extents).vertices
+    return SceneObject(object_id, [vertices], T[None], np.array([1.0]), float(np.prod(extents)))
+
+
+BOXES = {"cube": box("cube", (0.05, 0.05, 0.05)), "brick": box("brick", (0.04, 0.06, 0.08))}
+
+
+@pytest.fixture(scope="module")
+def objects() -> dict[str, SceneObject]:
+    """The two boxes and catalogue object 000 (five convex pieces, 0.26 × 0.35 × 0.09 m)."""
+    config = AnnotationConfig.model_validate(
+        {
+            "sampling": {"target_grasps": 20},
+            "stable_poses": {"max_poses": 2},
+            "table": {"top_z": TABLE_Z},
+        }
+    )
+    record = annotate_object(catalogue_urdf(0), config, seed=0, object_id="mesh")
+    mesh = SceneObject(
+        "mesh",
+        record.collision.pieces(),
+        record.stable_poses.transforms,
+        record.stable_poses.probabilities,
+        record.volume,
+    )
+    return {**BOXES, "mesh": mesh}
+
+
+def scene(**fields) -> SceneConfig:
+    return SceneConfig.model_validate(fields)
+
+
+def check_standing(composition, objects, config: SceneConfig) -> None:
+    """Every centre of mass on the region above the table, no overlap beyond 1 mm."""
+    T = composition.T_world_object
+    assert T.shape == (len(composition.object_ids), 4, 4)
+    half = np.asarray(config.region_size) / 2.0
+    assert np.all(np.abs(T[:, :2, 3] - config.region_center) <= half)
+    assert np.all(T[:, 2, 3] > TABLE_Z)
+    placed = [objects[i] for i in composition.object_ids]
+    assert penetration_depths(placed, T).max(initial=0.0) <= 0.001
+
+
+def test_penetration_depths_of_two_cubes_is_their_overlap():
+    cube = BOXES["cube"]
+    T = np.repeat(np.eye(4)[None], 3, axis=0)
+    T[1, 0, 3] = 0.047  # overlaps the first by 3 mm
+    T[2, 0, 3] = 0.2  # apart from both
+    depth = penetration_depths([cube, cube, cube], T)
+    assert depth.shape == (3, 3)
+    np.testing.assert_allclose(depth, depth.T)
+    assert depth[0, 1] == pytest.approx(0.003, abs=1e-6)
+    assert np.all(np.diag(depth) == 0) and depth[0, 2] == 0 and depth[1, 2] == 0
+
+
+def test_draws_follow_the_config():
+    rng = np.random.default_rng(0)
+    assert {draw_mode(scene(mode="mixed"), rng) for _ in range(50)} == {"arranged", "piled"}
+    assert draw_mode(scene(mode="piled"), rng) == "piled"
+    arranged = [draw_count("arranged", scene(arranged_objects=(2, 4)), rng) for _ in range(200)]
+    assert set(arranged) == {2, 3, 4}
+    piled = [draw_count("piled", scene(piled_mean=4.0, piled_max=5), rng) for _ in range(200)]
+    assert min(piled) >= 1 and max(piled) == 5
+
+
+@pytest.mark.parametrize("name", ["cube", "mesh"])
+def test_an_object_left_in_a_stable_pose_barely_moves(objects, name):
+    """The pybullet base frame is the object frame: origin at the centre of mass."""
+    obj = objects[name]
+    T0 = obj.stable_poses[:1].copy()
+    T, kept, removed, steps = settle_scene([obj], T0, scene(region_size=(1.0, 1.0)), TABLE_Z)
+    assert kept == [0] and removed == [] and steps < 100
+    assert np.linalg.norm(T[0, :3, 3] - T0[0, :3, 3]) < 0.001
+    assert np.abs(T[0, :3, :3] - T0[0, :3, :3]).max() < 0.01
+
+
+def test_arranged_placements_keep_the_clearance():
+    config = scene(clearance=0.01, region_size=(0.3, 0.3))
+    cubes = [BOXES["cube"], BOXES["brick"]] * 4
+    T, placed = place_arranged(cubes, config, TABLE_Z, np.random.default_rng(1))
+    assert len(placed) == len(T) >= 4
+    bodies = []
+    for k, Tk in zip(placed, T, strict=True):
+        obj = cubes[k]
+        hull = trimesh.convex.convex_hull(obj.pieces[0])
+        model = fcl.BVHModel()
+        model.beginModel(len(hull.vertices), len(hull.faces))
+        model.addSubModel(hull.vertices, hull.faces)
+        model.endModel()
+        bodies.append(fcl.CollisionObject(model, fcl.Transform(Tk[:3, :3], Tk[:3, 3])))
+        # a stable pose turned about world z, lifted, its origin on the eroded region
+        np.testing.assert_allclose(Tk[:3, 2], obj.stable_poses[0][:3, 2], atol=1e-12)
+        assert Tk[2, 3] == pytest.approx(obj.stable_poses[0][2, 3] + config.lift)
+        assert np.all(np.abs(Tk[:2, 3]) <= 0.15 - config.erosion)
+    for a in range(len(bodies)):
+        for b in range(a):
+            gap = fcl.distance(bodies[a], bodies[b], fcl.DistanceRequest(), fcl.DistanceResult())
+            assert gap >= config.clearance - 1e-9
+
+
+def test_arranged_placement_gives_up_after_its_tries():
+    config = scene(region_size=(0.06, 0.06), erosion=0.0, max_object_tries=3, max_tries=5)
+    T, placed = place_arranged([BOXES["cube"]] * 4, config, TABLE_Z, np.random.default_rng(0))
+    assert placed == [0] and T.shape == (1, 4, 4)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_arranged_scene_stands_apart_on_the_region(objects, seed):
+    config = scene(mode="arranged", arranged_objects=(3, 5), region_size=(0.5, 0.5))
+    rng = np.random.default_rng(seed)
+    composition = compose_scene(
+        ["cube", "brick", "mesh"], objects.__getitem__, config, TABLE_Z, rng
+    )
+    assert composition.mode == "arranged"
+    assert 3 <= composition.requested <= 5
+    assert len(composition.object_ids) + len(composition.removed) == composition.requested
+    assert all(reason == "no_placement" for _, reason in composition.removed)
+    check_standing(composition, objects, config)
+
+
+def test_piled_cubes_stand_after_the_walls_go():
+    config = scene(mode="piled", piled_mean=6.0, piled_max=6, region_size=(0.15, 0.15))
+    composition = compose_scene(
+        ["cube", "brick"], BOXES.__getitem__, config, TABLE_Z, np.random.default_rng(2)
+    )
+    assert composition.mode == "piled" and composition.requested == 6
+    assert len(composition.object_ids) + len(composition.removed) == composition.requested
+    assert len(composition.object_ids) >= config.min_objects
+    # settled after each of the drops, then once more without walls
+    assert composition.settle_steps > composition.requested
+    check_standing(composition, BOXES, config)
+    # stacked: a small region holds six boxes only if some rest on others
+    assert composition.T_world_object[:, 2, 3].max() > TABLE_Z + 0.05
+
+
+def test_objects_off_the_region_are_removed_and_recorded():
+    cube = BOXES["cube"]
+    config = scene(region_center=(0.95, 0.0), region_size=(0.3, 0.3))
+    T = np.repeat(cube.stable_poses, 3, axis=0)
+    T[:, 0, 3] = [0.9, 0.6, 1.05]  # on the region; on the table beside it; over the table's edge
+    T[:, 2, 3] += 0.001
+    others = [box("beside", (0.05,) * 3), box("falls", (0.05,) * 3)]
+    settled, kept, removed, _ = settle_scene([cube, *others], T, config, TABLE_Z)
+    assert kept == [0]
+    assert removed == [("beside", "left_region"), ("falls", "below_support")]
+    assert settled.shape == (1, 4, 4) and settled[0, 0, 3] == pytest.approx(0.9, abs=1e-3)
+
+
+def test_same_seed_gives_the_same_scene(objects):
+    config = scene(mode="mixed", region_size=(0.5, 0.5), piled_max=4)
+    ids = ["cube", "brick", "mesh"]
+    for seed in (3, 4):
+        first, again = (
+            compose_scene(ids, objects.__getitem__, config, TABLE_Z, np.random.default_rng(seed))
+            for _ in range(2)
+        )
+        assert first.object_ids == again.object_ids and first.removed == again.removed
+        assert np.array_equal(first.T_world_object, again.T_world_object)
+        assert (first.mode, first.settle_steps) == (again.mode, again.settle_steps)
+
+
+def test_a_scene_that_cannot_hold_two_objects_fails_after_its_redraws():
+    config = scene(arranged_objects=(2, 3), region_size=(0.03, 0.03), erosion=0.0, max_redraws=2)
+    with pytest.raises(SceneError) as caught:
+        compose_scene(["cube"], BOXES.__getitem__, config, TABLE_Z, np.random.default_rng(0))
+    assert caught.value.reason == "too_few_objects"

@@ -1,0 +1,365 @@
+"""Compose a cluttered scene of annotated objects on the table, settled by physics (SPEC §9).
+
+World frame as SPEC §0: the table top at ``z = table_z``, gravity along -z; the region is the
+rectangle ``config.region_center ± config.region_size / 2`` of that top. Objects are their
+exact convex pieces (:mod:`workers.collision`): python-fcl convexes for distances and
+penetration, pybullet compounds for the settle, one fresh pybullet client per world.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+import trimesh
+
+from gpnet_datagen.schemas.config import SceneConfig
+from gpnet_datagen.schemas.errors import SceneError
+from gpnet_datagen.workers.frames import xyzw_from_matrix
+from gpnet_datagen.workers.settle import convex_body
+
+log = logging.getLogger(__name__)
+
+_WALL = 0.05  # m: thickness of the piled scenes' temporary walls
+# m: Bullet pads each convex by 1 mm by default, which leaves settled objects floating that
+# far above the table and 2 mm apart; a tenth of a millimetre keeps the pieces near exact.
+_MARGIN = 1e-4
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """What composing a scene needs of one annotated object.
+
+    pieces : list of (n_c, 3) float64 convex piece vertices, object frame (origin = centre of
+    mass). stable_poses : (P, 4, 4) float64 T_world_object resting on the table at world
+    x = y = 0. probabilities : (P,) float64, most probable first. volume : m³.
+    """
+
+    object_id: str
+    pieces: list[np.ndarray]
+    stable_poses: np.ndarray
+    probabilities: np.ndarray
+    volume: float
+
+
+@dataclass(frozen=True)
+class Composition:
+    """A settled scene. T_world_object : (K, 4, 4) float64, the k-th object has instance k+1;
+    ``removed`` pairs (object id, reason) with reason "no_placement", "left_region" or
+    "below_support"; ``requested`` objects were drawn, ``redraws`` draws rejected before."""
+
+    mode: str
+    requested: int
+    object_ids: tuple[str, ...]
+    T_world_object: np.ndarray
+    removed: tuple[tuple[str, str], ...]
+    redraws: int
+    settle_steps: int
+
+
+def draw_mode(config: SceneConfig, rng: np.random.Generator) -> str:
+    """``config.mode``, or for "mixed" "arranged" or "piled" with equal odds."""
+    if config.mode != "mixed":
+        return config.mode
+    return ("arranged", "piled")[int(rng.integers(2))]
+
+
+def draw_count(mode: str, config: SceneConfig, rng: np.random.Generator) -> int:
+    """Objects to draw: arranged uniform in [low, high]; piled min(Poisson(mean) + 1, max)."""
+    if mode == "arranged":
+        low, high = config.arranged_objects
+        return int(rng.integers(low, high + 1))
+    return min(int(rng.poisson(config.piled_mean)) + 1, config.piled_max)
+
+
+def compose_scene(
+    object_ids: Sequence[str],
+    load: Callable[[str], SceneObject],
+    config: SceneConfig,
+    table_z: float,
+    rng: np.random.Generator,
+) -> Composition:
+    """Draw, place and settle a scene; redraw (same mode) while too few objects stay or two
+    interpenetrate by more than ``config.max_penetration``; raise :class:`SceneError` after
+    ``config.max_redraws`` redraws."""
+    mode = draw_mode(config, rng)
+    reason = "too_few_objects"
+    for redraws in range(config.max_redraws + 1):
+        count = draw_count(mode, config, rng)
+        ids = [object_ids[int(i)] for i in rng.integers(len(object_ids), size=count)]
+        objects = [load(i) for i in ids]
+        T, kept, removed, steps = _draw(mode, objects, config, table_z, rng)
+        log.debug("scene draw %d: %s, %d of %d objects stay", redraws, mode, len(kept), count)
+        if len(kept) < config.min_objects:
+            reason = "too_few_objects"
+            continue
+        depth = penetration_depths([objects[i] for i in kept], T)
+        if depth.max(initial=0.0) > config.max_penetration:
+            reason = "interpenetrating"
+            continue
+        return Composition(
+            mode=mode,
+            requested=count,
+            object_ids=tuple(objects[i].object_id for i in kept),
+            T_world_object=T,
+            removed=tuple(removed),
+            redraws=redraws,
+            settle_steps=steps,
+        )
+    raise SceneError(
+        f"no {mode} scene kept {config.min_objects} or more objects on the region without "
+        f"overlap in {config.max_redraws + 1} draws; widen scenes.region_size or raise "
+        "scenes.max_redraws",
+        reason=reason,
+    )
+
+
+def _draw(
+    mode: str,
+    objects: list[SceneObject],
+    config: SceneConfig,
+    table_z: float,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
+    """Place (arranged) or drop (piled) ``objects`` and settle them; as :func:`settle_scene`,
+    the objects never placed first among the removed."""
+    if mode == "piled":
+        return _pile(objects, config, table_z, rng)
+    T, placed = place_arranged(objects, config, table_z, rng)
+    skipped = [(o.object_id, "no_placement") for k, o in enumerate(objects) if k not in placed]
+    T, kept, removed, steps = settle_scene([objects[k] for k in placed], T, config, table_z)
+    return T, [placed[k] for k in kept], skipped + removed, steps
+
+
+def place_arranged(
+    objects: list[SceneObject], config: SceneConfig, table_z: float, rng: np.random.Generator
+) -> tuple[np.ndarray, list[int]]:
+    """Each object in a stable pose (by probability), a uniform yaw and a uniform position of
+    its centre of mass on the eroded region, lifted ``config.lift``; a try is kept when every
+    placed object is at least ``config.clearance`` away (python-fcl). Returns T_world_object
+    (K, 4, 4) and the indices (K,) of the objects placed, in order; the others ran out of
+    tries (``config.max_object_tries`` each, ``config.max_tries`` in all)."""
+    half = np.asarray(config.region_size) / 2.0 - config.erosion
+    low, high = np.asarray(config.region_center) - half, np.asarray(config.region_center) + half
+    poses: list[np.ndarray] = []
+    placed: list[int] = []
+    shapes: list[list[fcl.CollisionObject]] = []
+    tries = 0
+    for k, obj in enumerate(objects):
+        probability = obj.probabilities / obj.probabilities.sum()
+        pieces = _fcl(obj)
+        for _ in range(min(config.max_object_tries, config.max_tries - tries)):
+            tries += 1
+            stable = obj.stable_poses[rng.choice(len(probability), p=probability)]
+            T = np.eye(4)
+            T[:3, :3] = _yaw(rng.uniform(0.0, 2.0 * np.pi)) @ stable[:3, :3]
+            T[:2, 3] = rng.uniform(low, high)
+            T[2, 3] = stable[2, 3] + config.lift
+            near = _near([obj, *(objects[i] for i in placed)], np.asarray([T, *poses]))
+            candidates = [shapes[j] for j in np.flatnonzero(near[0, 1:] < config.clearance)]
+            if _min_distance(pieces, T, candidates) >= config.clearance:
+                poses.append(T)
+                placed.append(k)
+                shapes.append(pieces)
+                break
+    return np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4), placed
+
+
+def settle_scene(
+    objects: list[SceneObject], T_world_object: np.ndarray, config: SceneConfig, table_z: float
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
+    """Settle ``objects`` from T_world_object (K, 4, 4) in a fresh world and remove those that
+    leave the region; returns the settled poses (K', 4, 4), the kept indices (K',), the
+    removed (id, reason) and the physics steps taken."""
+    import pybullet as p
+
+    client = _world(p, config, table_z)
+    try:
+        bodies = [
+            _body(p, client, o, T, config) for o, T in zip(objects, T_world_object, strict=True)
+        ]
+        return _settle_and_remove(p, client, bodies, objects, config, table_z, 0)
+    finally:
+        p.disconnect(client)
+
+
+def penetration_depths(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:
+    """(K, K) float64 largest interpenetration depth, metres, between each pair of objects at
+    T_world_object (K, 4, 4): python-fcl contacts between their convex pieces; 0 on the
+    diagonal and for separated pairs."""
+    depth = np.zeros((len(objects), len(objects)))
+    near = np.triu(_near(objects, T_world_object) < 0.0, 1)
+    shapes = [_fcl(o, T) for o, T in zip(objects, T_world_object, strict=True)]
+    request = fcl.CollisionRequest(num_max_contacts=16, enable_contact=True)
+    for a, b in zip(*np.nonzero(near), strict=True):
+        for pa in shapes[a]:
+            for pb in shapes[b]:
+                result = fcl.CollisionResult()
+                if fcl.collide(pa, pb, request, result):
+                    deepest = max(c.penetration_depth for c in result.contacts)
+                    depth[a, b] = depth[b, a] = max(depth[a, b], deepest)
+    return depth
+
+
+def _pile(
+    objects: list[SceneObject], config: SceneConfig, table_z: float, rng: np.random.Generator
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
+    """Drop each object in a uniform rotation into walls around the region, settling after
+    each; remove the walls and settle; as :func:`settle_scene`."""
+    import pybullet as p
+
+    client = _world(p, config, table_z)
+    try:
+        walls, bodies, steps = _walls(p, client, config, table_z), [], 0
+        for obj in objects:
+            quaternion = rng.normal(size=4)  # a normal 4-vector's direction: uniform rotation
+            T = np.eye(4)
+            T[:3, :3] = trimesh.transformations.quaternion_matrix(quaternion)[:3, :3]
+            T[:3, 3] = (*config.region_center, table_z + config.drop_height)
+            bodies.append(_body(p, client, obj, T, config))
+            steps += _settle(p, client, bodies, config)
+        for wall in walls:
+            p.removeBody(wall, physicsClientId=client)
+        return _settle_and_remove(p, client, bodies, objects, config, table_z, steps)
+    finally:
+        p.disconnect(client)
+
+
+def _settle_and_remove(
+    p,
+    client: int,
+    bodies: list[int],
+    objects: list[SceneObject],
+    config: SceneConfig,
+    table_z: float,
+    steps: int,
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
+    """Settle, remove every body whose centre of mass left the region footprint ("left_region",
+    first) or lies below the table top ("below_support"), and again until none is removed;
+    ``steps`` taken before are added to the count. As :func:`settle_scene`."""
+    centre, half = np.asarray(config.region_center), np.asarray(config.region_size) / 2.0
+    kept, removed = list(range(len(bodies))), []
+    while True:
+        steps += _settle(p, client, [bodies[i] for i in kept], config)
+        T = np.asarray([_pose(p, client, bodies[i]) for i in kept]).reshape(-1, 4, 4)
+        outside = np.any(np.abs(T[:, :2, 3] - centre) > half, axis=1)
+        below = T[:, 2, 3] < table_z
+        if not np.any(outside | below):
+            return T, kept, removed, steps
+        for i, out, low in zip(list(kept), outside, below, strict=True):
+            if out or low:
+                removed.append((objects[i].object_id, "left_region" if out else "below_support"))
+                p.removeBody(bodies[i], physicsClientId=client)
+                kept.remove(i)
+
+
+def _settle(p, client: int, bodies: list[int], config: SceneConfig) -> int:
+    """Step until every body is at rest or ``config.max_settle_seconds`` pass; the steps."""
+    limit = int(np.ceil(config.max_settle_seconds / config.time_step))
+    for step in range(1, limit + 1):
+        p.stepSimulation(physicsClientId=client)
+        speeds = np.array([p.getBaseVelocity(b, physicsClientId=client) for b in bodies])
+        speeds = np.linalg.norm(speeds.reshape(-1, 2, 3), axis=2)
+        if np.all(speeds[:, 0] < config.rest_linear_speed) and np.all(
+            speeds[:, 1] < config.rest_angular_speed
+        ):
+            return step
+    return limit
+
+
+def _world(p, config: SceneConfig, table_z: float) -> int:
+    """A fresh DIRECT client with gravity and the table, a static 2 × 2 m box topped at
+    table_z."""
+    client = p.connect(p.DIRECT)
+    p.setGravity(0, 0, -9.81, physicsClientId=client)
+    p.setPhysicsEngineParameter(
+        fixedTimeStep=config.time_step,
+        numSolverIterations=config.solver_iterations,
+        physicsClientId=client,
+    )
+    _box(p, client, (1.0, 1.0, 0.05), (0.0, 0.0, table_z - 0.05), config.support_friction)
+    return client
+
+
+def _walls(p, client: int, config: SceneConfig, table_z: float) -> list[int]:
+    """Four static boxes ``config.wall_height`` tall whose inner faces bound the region."""
+    (cx, cy), (hx, hy) = config.region_center, np.asarray(config.region_size) / 2.0
+    t, hz = _WALL / 2.0, config.wall_height / 2.0
+    z = table_z + hz
+    specs = [
+        ((t, hy + _WALL, hz), (cx - hx - t, cy, z)),
+        ((t, hy + _WALL, hz), (cx + hx + t, cy, z)),
+        ((hx + _WALL, t, hz), (cx, cy - hy - t, z)),
+        ((hx + _WALL, t, hz), (cx, cy + hy + t, z)),
+    ]
+    return [_box(p, client, h, c, config.support_friction) for h, c in specs]
+
+
+def _box(p, client: int, half_extents, centre, friction: float) -> int:
+    shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_extents, physicsClientId=client)
+    box = p.createMultiBody(0.0, shape, basePosition=centre, physicsClientId=client)
+    p.changeDynamics(box, -1, lateralFriction=friction, physicsClientId=client)
+    return int(box)
+
+
+def _body(p, client: int, obj: SceneObject, T: np.ndarray, config: SceneConfig) -> int:
+    body = convex_body(p, client, obj.pieces, config.density * obj.volume, config.object_friction)
+    p.changeDynamics(body, -1, collisionMargin=_MARGIN, physicsClientId=client)
+    p.resetBasePositionAndOrientation(
+        body, T[:3, 3].tolist(), xyzw_from_matrix(T[:3, :3]), physicsClientId=client
+    )
+    return body
+
+
+def _pose(p, client: int, body: int) -> np.ndarray:
+    """T_world_object (4, 4) of a body: its base frame is the object frame."""
+    position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
+    T = np.eye(4)
+    T[:3, :3] = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
+    T[:3, 3] = position
+    return T
+
+
+def _yaw(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _near(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:
+    """(K, K) float64 gap between the objects' bounding spheres about their centres of mass at
+    T_world_object (K, 4, 4), m: a lower bound on their distance."""
+    centres = T_world_object[:, :3, 3]
+    radii = np.array([max(np.linalg.norm(c, axis=1).max() for c in o.pieces) for o in objects])
+    return np.linalg.norm(centres[:, None] - centres[None], axis=2) - radii[:, None] - radii
+
+
+def _fcl(obj: SceneObject, T: np.ndarray | None = None) -> list[fcl.CollisionObject]:
+    """The object's convex pieces as python-fcl convexes, at T_world_object (4, 4) if given."""
+    shapes = []
+    for piece in obj.pieces:
+        hull = trimesh.convex.convex_hull(piece)
+        faces = np.column_stack([np.full(len(hull.faces), 3), hull.faces]).ravel()
+        convex = fcl.Convex(np.asarray(hull.vertices, np.float64), len(hull.faces), faces)
+        shapes.append(fcl.CollisionObject(convex, _transform(np.eye(4) if T is None else T)))
+    return shapes
+
+
+def _transform(T: np.ndarray) -> fcl.Transform:
+    return fcl.Transform(T[:3, :3], T[:3, 3])
+
+
+def _min_distance(
+    pieces: list[fcl.CollisionObject], T: np.ndarray, others: list[list[fcl.CollisionObject]]
+) -> float:
+    """Smallest python-fcl distance, m, from ``pieces`` moved to T (4, 4) to every piece of
+    ``others`` (placed); inf when there are none, negative when they intersect."""
+    for piece in pieces:
+        piece.setTransform(_transform(T))
+    request, closest = fcl.DistanceRequest(), np.inf
+    for a in pieces:
+        for b in (b for other in others for b in other):
+            closest = min(closest, fcl.distance(a, b, request, fcl.DistanceResult()))
+    return closest
