@@ -46,7 +46,7 @@ def time_object(path: Path, config: AnnotationConfig, seed: int) -> dict[str, fl
     rng = object_rng(seed, raw.checksum, "grasps")
     grasps = sample_grasps(prepared.mesh, config.sampling, config.force_closure, rng)
     t.append(time.perf_counter())
-    free = hinge_free(prepared.mesh, grasps.contacts, poses, config)
+    free, _ = hinge_free(prepared.mesh, grasps.contacts, poses, config)
     free_regions(free, config.gripper.hinge_step_deg)
     t.append(time.perf_counter())
     times = dict(zip(PHASES, np.diff(t), strict=True))

@@ -24,6 +24,7 @@ _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 GRASP_ARRAYS = ("contacts", "normals", "axes", "widths", "epsilon")
 HINGE_ARRAYS = (
     "free",
+    "object_free",
     "region_medians_deg",
     "region_counts",
     "full_circle",
@@ -145,6 +146,8 @@ class HingeTable(BaseModel):
 
     free : (P, G, H) bool, orientation h (angle ``h * step``) meets neither object nor table
         along the approach; H = 360 / step (24 by default)
+    object_free : (G, H) bool, orientation h meets not the object itself (its own
+        self-collision flags, pose-free: what a scene combines with its own checks, SPEC §9)
     region_medians_deg : (P, G, R) float64, median angle of each collision-free region in
         [0, 360), degrees from the grasp's reference orientation; NaN pads unused slots;
         R = H // 2 (the most regions a circle of H steps can hold). A region covering the
@@ -158,6 +161,7 @@ class HingeTable(BaseModel):
 
     model_config = _RECORD
     free: Any
+    object_free: Any
     region_medians_deg: Any
     region_counts: Any
     full_circle: Any
@@ -165,7 +169,7 @@ class HingeTable(BaseModel):
     positive: Any
     step_deg: float = Field(gt=0)
 
-    @field_validator("free", "full_circle", "collision_free", "positive")
+    @field_validator("free", "object_free", "full_circle", "collision_free", "positive")
     @classmethod
     def _bools(cls, v: Any, info: ValidationInfo) -> np.ndarray:
         ndim = 3 if info.field_name == "free" else 2
@@ -189,6 +193,10 @@ class HingeTable(BaseModel):
         p, g, h = self.free.shape
         if round(360.0 / self.step_deg) != h:
             raise ValueError(f"hinge.free: {h} orientations do not match a {self.step_deg}° step")
+        if self.object_free.shape != (g, h):
+            raise ValueError("hinge.object_free: shape does not match hinge.free")
+        if np.any(self.free & ~self.object_free[None]):
+            raise ValueError("hinge.free: an orientation free in a pose meets the object itself")
         if self.region_medians_deg.shape != (p, g, h // 2):
             raise ValueError("hinge.region_medians_deg: shape does not match hinge.free")
         for name in ("region_counts", "full_circle", "collision_free", "positive"):

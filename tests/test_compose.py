@@ -6,8 +6,8 @@ import fcl
 import numpy as np
 import pytest
 import trimesh
-from conftest import catalogue_urdf
 
+from conftest import catalogue_urdf
 from gpnet_datagen.schemas.config import AnnotationConfig, SceneConfig
 from gpnet_datagen.schemas.errors import SceneError
 from gpnet_datagen.workers import annotate_object
@@ -179,7 +179,7 @@ def test_objects_off_the_region_are_removed_and_recorded():
 def test_same_seed_gives_the_same_scene(objects):
     config = scene(mode="mixed", region_size=(0.5, 0.5), piled_max=4)
     ids = ["cube", "brick", "mesh"]
-    for seed in (3, 4):
+    for seed, mode in ((1, "arranged"), (3, "piled")):
         first, again = (
             compose_scene(ids, objects.__getitem__, config, TABLE_Z, np.random.default_rng(seed))
             for _ in range(2)
@@ -187,6 +187,7 @@ def test_same_seed_gives_the_same_scene(objects):
         assert first.object_ids == again.object_ids and first.removed == again.removed
         assert np.array_equal(first.T_world_object, again.T_world_object)
         assert (first.mode, first.settle_steps) == (again.mode, again.settle_steps)
+        assert first.mode == mode
 
 
 def test_a_scene_that_cannot_hold_two_objects_fails_after_its_redraws():

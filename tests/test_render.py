@@ -240,6 +240,7 @@ def duplicated(record, epsilon_b, free_b):
     cf = free.any(axis=-1)
     hinge = type(record.hinge)(
         free=free,
+        object_free=np.concatenate([record.hinge.object_free, free_b.any(axis=0)]),
         region_medians_deg=medians,
         region_counts=counts,
         full_circle=full,

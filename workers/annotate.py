@@ -126,15 +126,17 @@ def hinge_free(
     contacts: np.ndarray,
     T_world_object: np.ndarray,
     config: AnnotationConfig,
-) -> np.ndarray:
-    """Collision-free hinge orientations (P, G, H) bool: object once, table per pose."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Collision-free hinge orientations: (P, G, H) bool of object and table in each pose, and
+    (G, H) bool of the object alone (tested once; the table per pose in closed form)."""
     span = contacts[:, 1] - contacts[:, 0]
     axes = span / np.linalg.norm(span, axis=-1, keepdims=True)
     frames = hinge_frames(contacts.mean(axis=1), axes, config.gripper.num_hinge_steps)
-    blocked = object_collisions(mesh, frames, config.gripper)[None] | table_collisions(
+    self_blocked = object_collisions(mesh, frames, config.gripper)
+    blocked = self_blocked[None] | table_collisions(
         frames, T_world_object, config.gripper, config.table.top_z
     )
-    return ~blocked
+    return ~blocked, ~self_blocked
 
 
 def assemble_record(
@@ -144,13 +146,15 @@ def assemble_record(
     poses: tuple[np.ndarray, np.ndarray, int],
     bodies: CollisionBodies,
     grasps: SampledGrasps,
-    free: np.ndarray,
+    hinge: tuple[np.ndarray, np.ndarray],
     config: AnnotationConfig,
     seed: int,
 ) -> ObjectAnnotation:
     """The validated record of one object from its stages' results; ``poses`` is the kept
-    poses' ``T_world_object`` (P, 4, 4), their probabilities (P,) and how many were dropped."""
+    poses' ``T_world_object`` (P, 4, 4), their probabilities (P,) and how many were dropped;
+    ``hinge`` is :func:`hinge_free`'s (free (P, G, H), object_free (G, H))."""
     T_world_object, probabilities, dropped = poses
+    free, object_free = hinge
     mesh = prepared.mesh
     span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
     widths = np.linalg.norm(span, axis=-1)
@@ -184,6 +188,7 @@ def assemble_record(
         ),
         hinge=HingeTable(
             free=free,
+            object_free=object_free,
             region_medians_deg=medians,
             region_counts=counts,
             full_circle=full,

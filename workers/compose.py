@@ -155,7 +155,8 @@ def place_arranged(
             tries += 1
             stable = obj.stable_poses[rng.choice(len(probability), p=probability)]
             T = np.eye(4)
-            T[:3, :3] = _yaw(rng.uniform(0.0, 2.0 * np.pi)) @ stable[:3, :3]
+            yaw = trimesh.transformations.rotation_matrix(rng.uniform(0.0, 2.0 * np.pi), (0, 0, 1))
+            T[:3, :3] = yaw[:3, :3] @ stable[:3, :3]
             T[:2, 3] = rng.uniform(low, high)
             T[2, 3] = stable[2, 3] + config.lift
             near = _near([obj, *(objects[i] for i in placed)], np.asarray([T, *poses]))
@@ -321,11 +322,6 @@ def _pose(p, client: int, body: int) -> np.ndarray:
     T[:3, :3] = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
     T[:3, 3] = position
     return T
-
-
-def _yaw(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _near(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:
