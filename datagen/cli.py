@@ -2,7 +2,8 @@
 
     datagen run [--catalogue PATH|GLOB|URL] [--output URL] [--config FILE]
                 [--preset mini|paper] [--max-objects N] [--seed S] [--num-cpus N]
-                [--address ADDR] [--resume] [--endpoint-url URL] [--shared-filesystem] [-v]
+                [--address ADDR] [--resume] [--endpoint-url URL] [--shared-filesystem]
+                [--scenes N] [--scene-mode arranged|piled|mixed] [-v]
 
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
                      [--output URL]
@@ -149,6 +150,14 @@ def _run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print("datagen: --seed must be >= 0", file=sys.stderr)
         return 2
+    if args.scenes is not None or args.scene_mode is not None:
+        scenes = config.scenes.model_dump()
+        scenes.update({"count": args.scenes} if args.scenes is not None else {})
+        scenes.update({"mode": args.scene_mode} if args.scene_mode is not None else {})
+        try:
+            config = RunConfig.model_validate(config.model_dump() | {"scenes": scenes})
+        except ValidationError as err:
+            return _invalid_config(args.config, err)
     if args.endpoint_url:
         storage = config.storage.model_copy(update={"endpoint_url": args.endpoint_url})
         config = config.model_copy(update={"storage": storage})
@@ -207,8 +216,25 @@ def _run(args: argparse.Namespace) -> int:
         print(f"  rejected {oid}: {reason}")
     for oid, reason in summary.errors:
         print(f"  error {oid}: {reason} (not committed: --resume retries it)")
+    if config.scenes.count:
+        print(f"{'scenes':<22}{config.scenes.count:>10}")
+        for label, value in (
+            ("already committed", summary.scenes_skipped),
+            ("composed", summary.scenes_ok),
+            ("not composed", summary.scenes_failed),
+            ("task errors", len(summary.scene_errors)),
+            ("scene views", summary.scene_views),
+            ("scene label rows", summary.scene_label_rows),
+        ):
+            print(f"{label:<22}{value:>10,}")
+        if summary.scenes_waiting:
+            print(f"  scenes: {summary.scenes_waiting}")
+        for sid, reason in summary.scene_failures:
+            print(f"  not composed {sid}: {reason}")
+        for sid, reason in summary.scene_errors:
+            print(f"  error {sid}: {reason} (not committed: --resume retries it)")
     print(f"store: {summary.url}")
-    return 1 if summary.errors else 0
+    return 1 if summary.errors or summary.scene_errors or summary.scenes_waiting else 0
 
 
 def _validate(args: argparse.Namespace) -> int:
@@ -362,6 +388,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--shared-filesystem",
         action="store_true",
         help="a local --output that every node of the cluster mounts (NFS and the like)",
+    )
+    run.add_argument(
+        "--scenes", type=int, help="then compose N cluttered scenes of the annotated objects"
+    )
+    run.add_argument(
+        "--scene-mode",
+        choices=("arranged", "piled", "mixed"),
+        help="how scenes are composed (default: the config's, arranged)",
     )
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     run.set_defaults(run=_run)

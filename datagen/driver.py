@@ -11,9 +11,10 @@ from typing import Any
 
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SourceUnavailable
-from gpnet_datagen.schemas.manifest import ObjectCommit
+from gpnet_datagen.schemas.manifest import ObjectCommit, SceneCommit
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
-from gpnet_datagen.storage.reader import read_commits
+from gpnet_datagen.storage.layout import scene_id
+from gpnet_datagen.storage.reader import read_commits, read_scene_commits
 from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.storage.writer import (
     StoreError,
@@ -43,6 +44,14 @@ class RunSummary:
     failures: list[tuple[str, str]] = field(default_factory=list)
     errors: list[tuple[str, str]] = field(default_factory=list)
     transports: dict[str, int] = field(default_factory=lambda: {"bytes": 0, "url": 0})
+    scenes_skipped: int = 0
+    scenes_ok: int = 0
+    scenes_failed: int = 0
+    scene_views: int = 0
+    scene_label_rows: int = 0
+    scene_failures: list[tuple[str, str]] = field(default_factory=list)
+    scene_errors: list[tuple[str, str]] = field(default_factory=list)
+    scenes_waiting: str = ""
 
 
 def is_local(url: str) -> bool:
@@ -102,13 +111,16 @@ def run(
 ) -> RunSummary:
     """Annotate, render and write every catalogue entry not yet committed in the store at
     ``url``; ``catalogue`` is recorded in the manifest, and a resume with another refused.
+    Then, with ``config.scenes.count`` > 0, compose, render and write every scene not yet
+    committed, drawn from the objects annotated (SPEC §9): only once every object is
+    committed, so that the draws never depend on which tasks failed.
 
     A task whose worker dies, or cannot read its source, is retried ``max_retries`` times;
     worker processes are replaced after ``max_calls`` objects."""
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
-    from gpnet_datagen.datagen.task import process_object
+    from gpnet_datagen.datagen.task import process_object, process_scene
 
     start = time.perf_counter()
     options = config.storage.options_for(url)
@@ -136,6 +148,12 @@ def run(
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                 submit = _Submitter(ray, task, config, seed, url, options, summary)
                 _drive(ray, submit, pending, cap, summary, progress)
+            if config.scenes.count:
+                scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(
+                    process_scene
+                )
+                cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
+                _run_scenes(ray, scene_task, store, config, seed, url, options, cap, summary)
         finally:
             lease.release()
     finally:
@@ -236,6 +254,45 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress) -> None:
                 refresh=False,
             )
     bar.close()
+
+
+def _run_scenes(ray, task, store, config, seed, url, options, cap, summary) -> None:
+    """Submit every scene not yet committed, over the ids of the annotated objects."""
+    commits = read_commits(store)
+    if summary.errors:
+        summary.scenes_waiting = (
+            f"{len(summary.errors)} objects are not committed: scenes wait for --resume"
+        )
+        return
+    object_ids = sorted(c.object_id for c in commits if c.status == "ok")
+    if not object_ids:
+        summary.scenes_waiting = "no object was annotated: no scene can be composed"
+        return
+    done = {c.scene_id for c in read_scene_commits(store)}
+    wanted = [scene_id(i) for i in range(config.scenes.count)]
+    pending = [sid for sid in wanted if sid not in done]
+    summary.scenes_skipped = len(wanted) - len(pending)
+    running: dict[Any, str] = {}
+    while pending or running:
+        while pending and len(running) < cap:
+            sid = pending.pop(0)
+            running[task.remote(sid, object_ids, config, seed, url, options)] = sid
+        ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
+        for ref in ready:
+            sid = running.pop(ref)
+            try:
+                commit: SceneCommit = ray.get(ref)
+            except Exception as err:  # the task raised, or its worker died past its retries
+                summary.scene_errors.append((sid, f"{type(err).__name__}: {_first(err)}"))
+                log.warning("%s: task failed: %s", sid, err)
+                continue
+            if commit.status == "ok":
+                summary.scenes_ok += 1
+                summary.scene_views += commit.views
+                summary.scene_label_rows += commit.label_rows
+            else:
+                summary.scenes_failed += 1
+                summary.scene_failures.append((sid, commit.reason))
 
 
 def _driver_sees_content_verdict(submit: _Submitter, entry: CatalogueEntry) -> bool:

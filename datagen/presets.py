@@ -12,6 +12,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "mini": {
         "annotation": {"stable_poses": {"max_poses": 5}, "sampling": {"target_grasps": 50}},
         "cameras": {"views_per_pose": 5},
+        "scenes": {"views_per_scene": 5},
     },
     # the SPEC's numbers
     "paper": {},

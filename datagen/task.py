@@ -1,4 +1,4 @@
-"""The per-object task: prepare and annotate, render views, validate, write and commit."""
+"""The per-object and per-scene tasks: compute, render views, validate, write and commit."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ from typing import Any
 from gpnet_datagen.render import render_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.errors import SourceUnavailable
-from gpnet_datagen.schemas.manifest import ObjectCommit
+from gpnet_datagen.schemas.errors import SceneError, SourceUnavailable
+from gpnet_datagen.schemas.manifest import ObjectCommit, SceneCommit
+from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
 from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.storage.writer import write_failure, write_object
@@ -114,3 +115,52 @@ class Fault:
             return
         log.warning("fault injection: killing this worker at %s", phase)
         os.kill(os.getpid(), signal.SIGKILL)
+
+
+def process_scene(
+    scene_id: str,
+    object_ids: list[str],
+    config: RunConfig,
+    seed: int,
+    url: str,
+    storage_options: dict[str, Any] | None = None,
+) -> SceneCommit:
+    """Everything for one scene, ending in its commit: its objects' annotations are read from
+    the store (never through the driver), composed, settled, rendered, written. A scene that
+    cannot be composed is committed as a failure with its reason; any other error propagates
+    (so that the task is retried)."""
+    import zarr
+
+    from gpnet_datagen.render.scene_views import render_scene_views
+    from gpnet_datagen.storage.layout import object_path
+    from gpnet_datagen.storage.records import object_record
+    from gpnet_datagen.storage.writer import write_scene, write_scene_failure
+    from gpnet_datagen.workers.scene import build_scene
+
+    store = open_store(url, **(storage_options or {}))
+    fault = Fault.from_environment(scene_id)
+
+    def load(oid: str) -> ObjectAnnotation:
+        return object_record(zarr.open_group(store, path=object_path(oid), mode="r"))
+
+    try:
+        scene, records = build_scene(scene_id, object_ids, load, config, seed)
+    except SceneError as err:
+        log.info("%s: not composed: %s", scene_id, err)
+        return write_scene_failure(store, scene_id, err.reason, err.message)
+    fault.at("annotated")
+    views = render_scene_views(
+        scene, records, config.cameras, config.scenes, config.render, seed
+    )
+    fault.at("rendered")
+    written = 0
+
+    def on_array(name: str) -> None:
+        nonlocal written
+        written += 1
+        if written == 4:
+            fault.at("writing")
+
+    commit = write_scene(store, scene, views, on_array)
+    log.info("%s: committed %d views, %d rows", scene_id, commit.views, commit.label_rows)
+    return commit

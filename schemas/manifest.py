@@ -61,3 +61,26 @@ class ObjectCommit(BaseModel):
     )
     arrays: dict[str, ArrayDigest] = {}
     record_sha256: str = Field("", description="SHA-256 of the record's scalar attributes.")
+
+
+class SceneCommit(BaseModel):
+    """Written last, as one small file: a scene's output is visible iff this exists.
+
+    ``status`` "ok": its arrays are complete; "failed": it could not be composed and
+    ``reason``/``message`` say why (no arrays)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    scene_id: str
+    status: Literal["ok", "failed"]
+    mode: str = ""
+    reason: str = ""
+    message: str = ""
+    object_ids: tuple[str, ...] = ()
+    requested: int = Field(0, ge=0)
+    removed: int = Field(0, ge=0)
+    views: int = Field(0, ge=0)
+    label_rows: int = Field(0, ge=0)
+    positive_rows: int = Field(0, ge=0)
+    depth_rule_dropped: int = Field(0, ge=0)
+    arrays: dict[str, ArrayDigest] = {}
+    record_sha256: str = Field("", description="SHA-256 of the scene's scalar attributes.")

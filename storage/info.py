@@ -5,17 +5,21 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from gpnet_datagen.storage.reader import read_commits
+from gpnet_datagen.storage.reader import read_commits, read_scene_commits
 from gpnet_datagen.storage.store import open_store, size_of
 
 
 def store_info(url: str | Path, **storage_options: Any) -> dict[str, Any]:
-    """Counts over the committed objects, with exactly the keys ``datagen info --json`` prints."""
+    """Counts over the committed objects and scenes, with exactly the keys ``datagen info
+    --json`` prints (``views``, ``label_rows``, ``positive_rows`` count objects' views only)."""
     store = open_store(url, read_only=True, **storage_options)
     commits = read_commits(store)
     ok = [c for c in commits if c.status == "ok"]
     failed = [c for c in commits if c.status == "failed"]
+    scenes = read_scene_commits(store)
+    composed = [c for c in scenes if c.status == "ok"]
     views = sum(c.views for c in ok)
+    scene_views = sum(c.views for c in composed)
     total = size_of(store)
     return {
         "objects_ok": len(ok),
@@ -27,6 +31,15 @@ def store_info(url: str | Path, **storage_options: Any) -> dict[str, Any]:
         "label_rows": sum(c.label_rows for c in ok),
         "positive_rows": sum(c.positive_rows for c in ok),
         "depth_rule_dropped": sum(c.depth_rule_dropped for c in ok),
+        "scenes": len(composed),
+        "scenes_failed": len(scenes) - len(composed),
+        "scene_failures": [
+            {"scene": c.scene_id, "reason": c.reason} for c in scenes if c.status == "failed"
+        ],
+        "scene_objects": sum(len(c.object_ids) for c in composed),
+        "scene_views": scene_views,
+        "scene_label_rows": sum(c.label_rows for c in composed),
+        "scene_positive_rows": sum(c.positive_rows for c in composed),
         "bytes": total,
-        "bytes_per_view": total / views if views else 0.0,
+        "bytes_per_view": total / (views + scene_views) if views + scene_views else 0.0,
     }

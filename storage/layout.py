@@ -21,6 +21,13 @@ objects/<object>/                  group; attributes["record"] = the record's sc
     labels/offsets (N + 1,) i8  rows of view n are offsets[n]:offsets[n + 1] (CSR)
     labels/ints (R, 4) i4       columns INT_COLUMNS
     labels/floats (R, 12) f4    columns FLOAT_COLUMNS
+scene_commits/<scene>/zarr.json    a scene's commit (SceneCommit), written last, as for objects
+scenes/<scene>/                    group; attributes["scene"] = the scene record's scalar fields
+    scene/T_world_object (K, 4, 4) f8   settled poses of its objects, in scene order
+    grasps/offsets (K + 1,) i8          object k's grasps: rows offsets[k-1]:offsets[k] (CSR)
+    grasps/free (ΣG, ⌈H/8⌉) u1          free orientations, bit h = orientation h (little-endian)
+    grasps/positive (ΣG,) bool          q of each (object, grasp) in the scene
+    views/..., labels/...               as an object's, pose_index 0; instance k = k-th object
 """
 
 from __future__ import annotations
@@ -35,6 +42,8 @@ COMMITS = "commits"
 COMMIT_ATTRIBUTE = "commit"
 LEASE = "lease"  # the driver's lease: a group whose attributes["lease"] names its holder
 OBJECTS = "objects"
+SCENES = "scenes"
+SCENE_COMMITS = "scene_commits"
 ROOT_KEY = "gpnet_datagen"
 DEPTH_UNIT = 1e-4  # metres per stored depth step
 DEPTH_MAX = 65535 * DEPTH_UNIT
@@ -84,10 +93,29 @@ def commit_key(object_id: str) -> str:
     return f"{commit_prefix(object_id)}/zarr.json"
 
 
-def is_commit_key(key: str) -> bool:
-    """Whether ``key`` (from a listing of the store) names an object's commit."""
+def is_commit_key(key: str, folder: str = COMMITS) -> bool:
+    """Whether ``key`` (from a listing of the store) names a commit in ``folder`` (an
+    object's, or a scene's in ``SCENE_COMMITS``)."""
     parts = key.split("/")
-    return len(parts) == 3 and parts[0] == COMMITS and parts[2] == "zarr.json"
+    return len(parts) == 3 and parts[0] == folder and parts[2] == "zarr.json"
+
+
+def scene_commit_prefix(scene_id: str) -> str:
+    return f"{SCENE_COMMITS}/{check_object_id(scene_id)}"
+
+
+def scene_commit_key(scene_id: str) -> str:
+    """The one key whose presence makes a scene visible."""
+    return f"{scene_commit_prefix(scene_id)}/zarr.json"
+
+
+def scene_path(scene_id: str) -> str:
+    return f"{SCENES}/{check_object_id(scene_id)}"
+
+
+def scene_id(index: int) -> str:
+    """The id of the run's scene number ``index``."""
+    return f"scene-{index:06d}"
 
 
 def group_metadata(attributes: dict[str, Any]) -> bytes:

@@ -14,7 +14,7 @@ import zarr
 from zarr.abc.store import Store
 from zarr.core.sync import sync
 
-from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest
+from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest, SceneCommit
 from gpnet_datagen.storage.chunks import ChunkReader, rows
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
@@ -23,9 +23,11 @@ from gpnet_datagen.storage.layout import (
     FLOAT_COLUMNS,
     INT_COLUMNS,
     ROW_CHUNK,
+    SCENE_COMMITS,
     group_attributes,
     is_commit_key,
     object_path,
+    scene_path,
 )
 from gpnet_datagen.storage.store import array, get_bytes, list_prefix, open_store, read
 from gpnet_datagen.storage.writer import read_manifest
@@ -71,6 +73,19 @@ def read_commits(store: Store) -> list[ObjectCommit]:
     return sorted(commits, key=lambda c: c.object_id)
 
 
+def read_scene_commits(store: Store) -> list[SceneCommit]:
+    """Every readable scene commit, sorted by scene id; a half-written one counts as none."""
+    commits = []
+    for key in list_prefix(store, f"{SCENE_COMMITS}/"):
+        if is_commit_key(key, SCENE_COMMITS):
+            try:
+                attributes = group_attributes(get_bytes(store, key) or b"")
+                commits.append(SceneCommit.model_validate(attributes[COMMIT_ATTRIBUTE]))
+            except (ValueError, KeyError):
+                continue
+    return sorted(commits, key=lambda c: c.scene_id)
+
+
 def parse_commit(raw: bytes | None) -> ObjectCommit | None:
     """The commit held by a commit group's ``zarr.json``, or ``None`` where it holds none."""
     try:
@@ -98,11 +113,12 @@ def unpack_rows(ints: np.ndarray, floats: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-class _ObjectViews:
-    """Open arrays and the small per-view tables of one object."""
+class _Views:
+    """Open arrays and the small per-view tables of one object's or one scene's group: both
+    hold the same view arrays."""
 
-    def __init__(self, store: Store, object_id: str) -> None:
-        group = zarr.open_group(store, path=object_path(object_id), mode="r")
+    def __init__(self, store: Store, path: str) -> None:
+        group = zarr.open_group(store, path=path, mode="r")
         self.group = group
         self._depth = ChunkReader(store, array(group, "views/depth"))
         self._instance = ChunkReader(store, array(group, "views/instance"))
@@ -130,39 +146,63 @@ class _ObjectViews:
 
 
 class Dataset:
-    """The committed views of a store, in a fixed order (object id, then view).
+    """The committed views of a store, in a fixed order: every object's (object id, then
+    view), then every scene's (scene id, then view). A lone object is the smallest scene:
+    its views carry the same fields, with one object.
 
     ``len(ds)`` views; ``ds[i]`` a :class:`ViewSample`; ``ds.dense_targets(i)`` the training
     maps of SPEC §8; ``ds.split(seed)`` view indices split by object.
     """
 
-    def __init__(self, store: Store, manifest: RunManifest, commits: list[ObjectCommit]):
+    def __init__(
+        self,
+        store: Store,
+        manifest: RunManifest,
+        commits: list[ObjectCommit],
+        scene_commits: list[SceneCommit] | None = None,
+    ):
         self.store = store
         self.manifest = manifest
         self.commits = commits
         self.objects = [c for c in commits if c.status == "ok"]
         self.failures = [c for c in commits if c.status == "failed"]
-        counts = np.array([c.views for c in self.objects], dtype=np.int64)
-        self._starts = np.concatenate([[0], np.cumsum(counts)])
-        self._handle = lru_cache(maxsize=128)(self._open_object)
+        self.scene_commits = scene_commits or []
+        self.scenes = [c for c in self.scene_commits if c.status == "ok"]
+        # every view group in order: (path, id, object ids of its instances, scene id)
+        self._groups: list[tuple[str, str, tuple[str, ...], str | None]] = [
+            (object_path(c.object_id), c.object_id, (c.object_id,), None) for c in self.objects
+        ] + [(scene_path(c.scene_id), c.scene_id, c.object_ids, c.scene_id) for c in self.scenes]
+        counts = [c.views for c in self.objects] + [c.views for c in self.scenes]
+        self._starts = np.concatenate([[0], np.cumsum(np.array(counts, dtype=np.int64))])
+        self._handle = lru_cache(maxsize=128)(self._open_group)
 
     def __len__(self) -> int:
         return int(self._starts[-1])
 
-    def locate(self, index: int) -> tuple[str, int]:
-        """(object id, view number within the object) of global view ``index``."""
+    @property
+    def object_view_count(self) -> int:
+        """Views of single objects; scene views follow them."""
+        return int(self._starts[len(self.objects)])
+
+    def _group_of(self, index: int) -> tuple[int, int]:
         if not -len(self) <= index < len(self):
             raise IndexError(f"view {index} out of range for {len(self)} views")
         index %= len(self)
         k = int(np.searchsorted(self._starts, index, side="right")) - 1
-        return self.objects[k].object_id, index - int(self._starts[k])
+        return k, index - int(self._starts[k])
+
+    def locate(self, index: int) -> tuple[str, int]:
+        """(object or scene id, view number within it) of global view ``index``."""
+        k, j = self._group_of(index)
+        return self._groups[k][1], j
 
     def __getitem__(self, index: int) -> ViewSample:
-        object_id, j = self.locate(index)
-        handle = self._handle(object_id)
+        k, j = self._group_of(index)
+        path, gid, object_ids, scene = self._groups[k]
+        handle = self._handle(path)
         steps, instance, ints, floats = handle.read(j)
         return ViewSample(
-            object_id=object_id,
+            object_id=gid,
             pose_index=int(handle.pose_index[j]),
             view_index=int(handle.view_index[j]),
             depth=np.multiply(steps, np.float32(DEPTH_UNIT), dtype=np.float32),
@@ -171,7 +211,8 @@ class Dataset:
             T_world_camera=handle.T_world_camera[j],
             labels=unpack_rows(ints, floats),
             instance=instance,
-            object_ids=(object_id,),
+            object_ids=object_ids,
+            scene_id=scene,
         )
 
     def dense_targets(self, index: int) -> dict[str, np.ndarray]:
@@ -185,14 +226,26 @@ class Dataset:
         k = [c.object_id for c in self.objects].index(object_id)
         return range(int(self._starts[k]), int(self._starts[k + 1]))
 
+    def scene_views(self, scene_id: str) -> range:
+        """Global indices of the views of scene ``scene_id``."""
+        k = len(self.objects) + [c.scene_id for c in self.scenes].index(scene_id)
+        return range(int(self._starts[k]), int(self._starts[k + 1]))
+
     def object_group(self, object_id: str) -> zarr.Group:
         """The zarr group of a committed object (its record arrays and mesh)."""
-        return self._handle(object_id).group
+        return self._handle(object_path(object_id)).group
+
+    def scene_group(self, scene_id: str) -> zarr.Group:
+        """The zarr group of a committed scene (its poses, grasp flags and views)."""
+        return self._handle(scene_path(scene_id)).group
 
     def split(
         self, seed: int, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
     ) -> dict[str, np.ndarray]:
-        """Train/val/test view indices, whole objects to one split (seeded shuffle of ids)."""
+        """Train/val/test view indices, whole objects to one split (seeded shuffle of ids).
+
+        A scene goes to the most held-out split of any of its objects (test before val
+        before train), so that no object of a val or test view is seen in training."""
         if len(fractions) != 3 or abs(sum(fractions) - 1.0) > 1e-9 or min(fractions) < 0:
             raise ValueError(
                 f"fractions must be three non-negative numbers summing to 1, got {fractions}"
@@ -201,17 +254,24 @@ class Dataset:
         order = np.random.default_rng(seed).permutation(len(ids))
         bounds = np.round(np.cumsum(fractions) * len(ids)).astype(int)
         parts = np.split(order, bounds[:-1])
-        out = {}
+        out: dict[str, list[np.ndarray]] = {}
         for name, part in zip(("train", "val", "test"), parts, strict=True):
             views = [
                 np.arange(r.start, r.stop)
                 for r in (self.object_views(ids[k]) for k in sorted(part))
             ]
-            out[name] = np.concatenate(views) if views else np.zeros(0, dtype=np.int64)
-        return out
+            out[name] = views
+        rank = {ids[k]: r for r, part in enumerate(parts) for k in part}
+        for scene in self.scenes:
+            r = max(rank.get(oid, 0) for oid in scene.object_ids)
+            found = self.scene_views(scene.scene_id)
+            out[("train", "val", "test")[r]].append(np.arange(found.start, found.stop))
+        return {
+            name: np.concatenate(v) if v else np.zeros(0, dtype=np.int64) for name, v in out.items()
+        }
 
-    def _open_object(self, object_id: str) -> _ObjectViews:
-        return _ObjectViews(self.store, object_id)
+    def _open_group(self, path: str) -> _Views:
+        return _Views(self.store, path)
 
 
 def open_dataset(url: str | Path, **storage_options: Any) -> Dataset:
@@ -223,7 +283,7 @@ def open_dataset(url: str | Path, **storage_options: Any) -> Dataset:
         raise FileNotFoundError(f"{url} is not a gpnet-datagen store: it does not exist") from err
     if manifest is None:
         raise FileNotFoundError(f"{url} is not a gpnet-datagen store (no run manifest)")
-    return Dataset(store, manifest, read_commits(store))
+    return Dataset(store, manifest, read_commits(store), read_scene_commits(store))
 
 
 def manifest_json(dataset: Dataset) -> str:

@@ -16,6 +16,7 @@ from gpnet_datagen.schemas.records import (
     ObjectAnnotation,
     StablePoseTable,
 )
+from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
 from gpnet_datagen.storage.layout import DEPTH_UNIT
 from gpnet_datagen.storage.store import read as read_array
@@ -73,4 +74,19 @@ def view_record(
         intrinsics=intrinsics,
         T_world_camera=T_world_camera,
         labels=LabelRows(**rows),
+    )
+
+
+def scene_record(group: zarr.Group) -> SceneRecord:
+    """The :class:`SceneRecord` stored in a scene's group (validated again)."""
+    from gpnet_datagen.workers.scene_grasps import unpack_free
+
+    attrs: dict[str, Any] = dict(group.attrs["scene"])  # type: ignore[arg-type]
+    steps = round(360.0 / float(attrs["step_deg"]))
+    return SceneRecord(
+        **attrs,
+        T_world_object=read_array(group, "scene/T_world_object"),
+        grasp_offsets=read_array(group, "grasps/offsets"),
+        free=unpack_free(read_array(group, "grasps/free"), steps),
+        positive=read_array(group, "grasps/positive"),
     )

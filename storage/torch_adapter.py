@@ -6,6 +6,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gpnet_datagen.storage.reader import Dataset, open_dataset
 from gpnet_datagen.storage.targets import dense_targets
 
@@ -16,8 +18,8 @@ def torch_views(
     transform: Callable[[Any], Any] | None = None,
     **storage_options: Any,
 ):
-    """A map-style torch dataset of views: each item is a dict of tensors (``depth``, ``mask``,
-    ``intrinsics``, ``T_world_camera`` and the dense targets ``has_label``, ``q``,
+    """A map-style torch dataset of views, objects' and scenes' alike: each item is a dict of
+    tensors (``depth``, ``mask``, ``instance``, ``T_world_camera`` and the dense targets ``has_label``, ``q``,
     ``quaternion``, ``width``). ``indices`` picks views (a split); ``transform`` maps the
     :class:`storage.reader.ViewSample` first (e.g. Kinect noise). Every DataLoader worker
     opens the store itself, so it works with ``num_workers > 0``."""
@@ -49,6 +51,8 @@ def torch_views(
             item = {
                 "depth": torch.from_numpy(sample.depth),
                 "mask": torch.from_numpy(sample.mask),
+                # int32: torch has few uint16 operations; 0 = no object, k = k-th object
+                "instance": torch.from_numpy(sample.instance.astype(np.int32)),
                 "intrinsics": torch.from_numpy(sample.intrinsics),
                 "T_world_camera": torch.from_numpy(sample.T_world_camera),
             }

@@ -11,12 +11,22 @@ import numpy as np
 import zarr
 from pydantic import ValidationError
 
-from gpnet_datagen.schemas.manifest import ObjectCommit
-from gpnet_datagen.storage.layout import COMMITS, DEPTH_UNIT, commit_key, is_commit_key, object_path
-from gpnet_datagen.storage.reader import read_commits, unpack_rows
-from gpnet_datagen.storage.records import object_record, view_record
+from gpnet_datagen.schemas.manifest import ObjectCommit, SceneCommit
+from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.storage.layout import (
+    COMMITS,
+    DEPTH_UNIT,
+    SCENE_COMMITS,
+    commit_key,
+    is_commit_key,
+    object_path,
+    scene_commit_key,
+    scene_path,
+)
+from gpnet_datagen.storage.reader import read_commits, read_scene_commits, unpack_rows
+from gpnet_datagen.storage.records import object_record, scene_record, view_record
 from gpnet_datagen.storage.store import list_prefix, open_store, read
-from gpnet_datagen.storage.writer import read_manifest, scalars_digest
+from gpnet_datagen.storage.writer import read_manifest, scalars_digest, scene_scalars
 
 
 @dataclass(frozen=True)
@@ -56,7 +66,74 @@ def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
     for commit in commits:
         if commit.status == "ok":
             problems += _check_object(store, commit, tolerance)
+    scenes = read_scene_commits(store)
+    readable = {scene_commit_key(c.scene_id) for c in scenes}
+    for key in list_prefix(store, f"{SCENE_COMMITS}/"):
+        if is_commit_key(key, SCENE_COMMITS) and key not in readable:
+            problems.append(Problem(key.split("/")[1], None, f"{key} does not parse as a commit"))
+    grasps = {c.object_id: c.grasps for c in commits if c.status == "ok"}
+    for scene in scenes:
+        if scene.status == "ok":
+            problems += _check_scene(store, scene, grasps, tolerance)
     return problems
+
+
+def _check_scene(
+    store: Any, commit: SceneCommit, grasps: dict[str, int], tolerance: float
+) -> list[Problem]:
+    """A scene's record against its commit and its objects, and its views (instances, and
+    rows against instances, depth and the scene's grasp flags)."""
+    sid = commit.scene_id
+    try:
+        group = zarr.open_group(store, path=scene_path(sid), mode="r")
+        scene = scene_record(group)
+    except (FileNotFoundError, KeyError, ValueError) as err:  # ValidationError included
+        return [Problem(sid, None, f"scene record: {_brief(err)}")]
+    problems = []
+    if scalars_digest(scene_scalars(scene)) != commit.record_sha256:
+        problems.append(Problem(sid, None, "scene attributes differ from their commit"))
+    if scene.object_ids != commit.object_ids:
+        problems.append(Problem(sid, None, "scene objects differ from its commit"))
+    for k, oid in enumerate(scene.object_ids, start=1):
+        rows = scene.object_rows(k)
+        if oid not in grasps:
+            problems.append(Problem(sid, None, f"object {oid} is not a committed object"))
+        elif rows.stop - rows.start != grasps[oid]:
+            problems.append(Problem(sid, None, f"object {oid}: grasp flags for another count"))
+    for name, expected in commit.arrays.items():
+        if name in ("views/depth", "views/instance"):
+            continue  # read view by view below
+        try:
+            data = read(group, name)
+        except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
+            problems.append(Problem(sid, None, f"{name}: cannot be read ({_brief(err)})"))
+            continue
+        problems += _compare(sid, None, name, data, expected)
+    if problems:
+        return problems
+    return _check_views(sid, group, commit, tolerance, _scene_rows(sid, scene))
+
+
+def _scene_rows(sid: str, scene: SceneRecord):
+    """The per-view check of a scene's instance map and rows against its grasp flags."""
+    count = len(scene.object_ids)
+    start = scene.grasp_offsets[:-1]
+    sizes = np.diff(scene.grasp_offsets)
+
+    def check(j: int, instance: np.ndarray, rows: dict[str, np.ndarray]) -> list[Problem]:
+        if instance.max(initial=0) > count:
+            return [Problem(sid, j, f"instance map names an object past the scene's {count}")]
+        k, g = rows["object_index"].astype(np.int64), rows["grasp_id"].astype(np.int64)
+        if np.any(k > count) or np.any(g >= sizes[np.minimum(k, count) - 1]):
+            return [Problem(sid, j, "a row names an object or grasp the scene does not hold")]
+        flat = start[k - 1] + g
+        if not np.array_equal(rows["q"].astype(bool), scene.positive[flat]):
+            return [Problem(sid, j, "row q disagrees with the scene's grasp flags")]
+        if not np.array_equal(rows["collision_free"], scene.free[flat].any(axis=1)):
+            return [Problem(sid, j, "row collision_free disagrees with the scene's flags")]
+        return []
+
+    return check
 
 
 def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Problem]:
@@ -93,8 +170,14 @@ def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Pr
 
 
 def _check_views(
-    oid: str, group: zarr.Group, commit: ObjectCommit, tolerance: float
+    oid: str,
+    group: zarr.Group,
+    commit: ObjectCommit | SceneCommit,
+    tolerance: float,
+    check_rows: Any = None,
 ) -> list[Problem]:
+    """Every view of an object's or a scene's group: schema, §7a depths, the image digests;
+    ``check_rows(j, instance, rows)`` adds a scene's own checks."""
     problems: list[Problem] = []
     try:
         offsets = read(group, "labels/offsets")
@@ -132,6 +215,8 @@ def _check_views(
             problems.append(Problem(oid, j, _brief(err)))
             continue
         problems += _check_row_depths(oid, j, steps, rows, tolerance)
+        if check_rows is not None:
+            problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
         for name, h in (("views/depth", depth_hash), ("views/instance", instance_hash)):
             if h.hexdigest() != commit.arrays[name].sha256:

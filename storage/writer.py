@@ -20,8 +20,9 @@ import zarr
 from zarr.abc.store import Store
 
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest
+from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest, SceneCommit
 from gpnet_datagen.schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnnotation
+from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.schemas.sources import CatalogueInfo
 from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.storage.layout import (
@@ -35,11 +36,16 @@ from gpnet_datagen.storage.layout import (
     OBJECTS,
     ROOT_KEY,
     ROW_CHUNK,
+    SCENE_COMMITS,
+    SCENES,
     commit_key,
     commit_prefix,
     compressors,
     group_metadata,
     object_path,
+    scene_commit_key,
+    scene_commit_prefix,
+    scene_path,
 )
 from gpnet_datagen.storage.store import (
     delete_key,
@@ -102,8 +108,8 @@ def create_store(
         )
     root = zarr.open_group(store, mode="a")  # never "w": that would clear the location
     root.attrs[ROOT_KEY] = manifest.model_dump(mode="json")
-    root.create_group(OBJECTS)
-    root.create_group(COMMITS)
+    for name in (OBJECTS, COMMITS, SCENES, SCENE_COMMITS):
+        root.create_group(name)
     return store
 
 
@@ -149,22 +155,7 @@ def write_object(
     scalars = _scalars(record)
     group.attrs["record"] = scalars
     arrays = _object_arrays(record) | _view_arrays(views)
-    digests = {}
-    for name, (array, chunks, shards) in arrays.items():
-        group.create_array(
-            name,
-            shape=array.shape,
-            dtype=array.dtype,
-            chunks=chunks,
-            shards=shards,
-            compressors=compressors(),
-            fill_value=0,
-            # every chunk and shard is written, so that a missing file means damage
-            config={"write_empty_chunks": True},
-        )[...] = array
-        digests[name] = digest(array)
-        if on_array is not None:
-            on_array(name)
+    digests = _write_arrays(group, arrays, on_array)
     offsets = arrays["labels/offsets"][0]
     positive = arrays["labels/floats"][0][:, FLOAT_COLUMNS.index("q")] > 0.5
     commit = ObjectCommit(
@@ -183,6 +174,103 @@ def write_object(
     )
     _write_commit(store, commit)
     return commit
+
+
+def write_scene(
+    store: Store,
+    record: SceneRecord,
+    views: list[ViewRecord],
+    on_array: Callable[[str], None] | None = None,
+) -> SceneCommit:
+    """Replace the scene's output with ``record`` and its ``views``, then commit (the same
+    protocol as :func:`write_object`)."""
+    sid = record.scene_id
+    if any(v.object_id != sid for v in views):
+        raise ValueError(f"views of another scene given with {sid}")
+    _uncommit_scene(store, sid)
+    group = zarr.open_group(store, path=scene_path(sid), mode="w")
+    scalars = scene_scalars(record)
+    group.attrs["scene"] = scalars
+    arrays = _scene_arrays(record) | _view_arrays(views)
+    digests = _write_arrays(group, arrays, on_array)
+    offsets = arrays["labels/offsets"][0]
+    positive = arrays["labels/floats"][0][:, FLOAT_COLUMNS.index("q")] > 0.5
+    commit = SceneCommit(
+        scene_id=sid,
+        status="ok",
+        mode=record.mode,
+        object_ids=record.object_ids,
+        requested=record.requested,
+        removed=len(record.removed),
+        views=len(views),
+        label_rows=int(offsets[-1]),
+        positive_rows=int(positive.sum()),
+        depth_rule_dropped=int(sum(v.depth_rule_dropped for v in views)),
+        arrays=digests,
+        record_sha256=scalars_digest(scalars),
+    )
+    _write_scene_commit(store, commit)
+    return commit
+
+
+def write_scene_failure(store: Store, scene_id: str, reason: str, message: str) -> SceneCommit:
+    """Record a scene that could not be composed: a commit with its reason and no arrays."""
+    _uncommit_scene(store, scene_id)
+    commit = SceneCommit(scene_id=scene_id, status="failed", reason=reason, message=message)
+    _write_scene_commit(store, commit)
+    return commit
+
+
+def _write_scene_commit(store: Store, commit: SceneCommit) -> None:
+    attributes = {COMMIT_ATTRIBUTE: commit.model_dump(mode="json")}
+    set_bytes(store, scene_commit_key(commit.scene_id), group_metadata(attributes))
+
+
+def _uncommit_scene(store: Store, sid: str) -> None:
+    delete_key(store, scene_commit_key(sid))
+    delete_prefix(store, scene_commit_prefix(sid))
+    delete_prefix(store, scene_path(sid))
+
+
+def scene_scalars(record: SceneRecord) -> dict[str, Any]:
+    """The scene record's scalar fields as stored in its group's attributes."""
+    return record.model_dump(
+        mode="json", exclude={"T_world_object", "grasp_offsets", "free", "positive"}
+    )
+
+
+def _scene_arrays(record: SceneRecord) -> dict[str, tuple]:
+    from gpnet_datagen.workers.scene_grasps import pack_free
+
+    return {
+        "scene/T_world_object": _whole(record.T_world_object),
+        "grasps/offsets": _whole(record.grasp_offsets),
+        "grasps/free": _whole(pack_free(record.free)),
+        "grasps/positive": _whole(record.positive),
+    }
+
+
+def _write_arrays(
+    group: zarr.Group, arrays: dict[str, tuple], on_array: Callable[[str], None] | None
+) -> dict[str, ArrayDigest]:
+    """Write every (array, chunks, shards) of ``arrays`` into ``group``; their digests."""
+    digests = {}
+    for name, (array, chunks, shards) in arrays.items():
+        group.create_array(
+            name,
+            shape=array.shape,
+            dtype=array.dtype,
+            chunks=chunks,
+            shards=shards,
+            compressors=compressors(),
+            fill_value=0,
+            # every chunk and shard is written, so that a missing file means damage
+            config={"write_empty_chunks": True},
+        )[...] = array
+        digests[name] = digest(array)
+        if on_array is not None:
+            on_array(name)
+    return digests
 
 
 def write_failure(

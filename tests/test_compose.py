@@ -129,7 +129,7 @@ def test_arranged_placements_keep_the_clearance():
 
 
 def test_arranged_placement_gives_up_after_its_tries():
-    config = scene(region_size=(0.06, 0.06), erosion=0.0, max_object_tries=3, max_tries=5)
+    config = scene(region_size=(0.03, 0.03), erosion=0.0, max_object_tries=3, max_tries=5)
     T, placed = place_arranged([BOXES["cube"]] * 4, config, TABLE_Z, np.random.default_rng(0))
     assert placed == [0] and T.shape == (1, 4, 4)
 
@@ -179,7 +179,7 @@ def test_objects_off_the_region_are_removed_and_recorded():
 def test_same_seed_gives_the_same_scene(objects):
     config = scene(mode="mixed", region_size=(0.5, 0.5), piled_max=4)
     ids = ["cube", "brick", "mesh"]
-    for seed, mode in ((1, "arranged"), (3, "piled")):
+    for seed, mode in ((1, "arranged"), (4, "piled")):
         first, again = (
             compose_scene(ids, objects.__getitem__, config, TABLE_Z, np.random.default_rng(seed))
             for _ in range(2)

@@ -1,0 +1,87 @@
+"""Views of a composed scene: cameras about the region, one ray-cast scene of every object,
+instance maps from the hit triangles, label rows over every object (SPEC §9)."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from gpnet_datagen.render.cameras import sample_camera
+from gpnet_datagen.render.depth import RayCastRenderer
+from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
+from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.schemas.config import CameraConfig, RenderConfig, SceneConfig
+from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.schemas.views import ViewRecord
+from gpnet_datagen.workers.seeding import object_rng, scene_checksum
+
+
+def scene_mesh(
+    records: list[ObjectAnnotation], T_world_object: np.ndarray
+) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """Every object's mesh placed in the world as one mesh, and the instance (1..K) of each
+    of its faces (F,) uint16."""
+    meshes = [
+        trimesh.Trimesh(r.vertices, r.faces, process=False).apply_transform(T)
+        for r, T in zip(records, T_world_object, strict=True)
+    ]
+    sizes = [len(m.faces) for m in meshes]
+    instance = np.repeat(np.arange(1, len(meshes) + 1, dtype=np.uint16), sizes)
+    return trimesh.util.concatenate(meshes), instance
+
+
+def placed_grasps(scene: SceneRecord, records: list[ObjectAnnotation]) -> list[PlacedGrasps]:
+    """Each object's grasps with the scene's flags, instance k for the k-th object."""
+    return [
+        PlacedGrasps(
+            grasps=record.grasps,
+            T_world_object=scene.T_world_object[k - 1],
+            free=scene.free[scene.object_rows(k)],
+            positive=scene.positive[scene.object_rows(k)],
+            step_deg=scene.step_deg,
+            index=k,
+        )
+        for k, record in enumerate(records, start=1)
+    ]
+
+
+def scene_cameras(scenes: SceneConfig, cameras: CameraConfig) -> CameraConfig:
+    """§6's camera bounds with the scene's look-at offset about the region's centre."""
+    return cameras.model_copy(update={"lookat_offset": scenes.lookat_offset})
+
+
+def render_scene_views(
+    scene: SceneRecord,
+    records: list[ObjectAnnotation],
+    cameras: CameraConfig,
+    scenes: SceneConfig,
+    config: RenderConfig,
+    seed: int,
+) -> list[ViewRecord]:
+    """``scenes.views_per_scene`` validated views of ``scene`` (``records`` in its order)."""
+    mesh, face_instance = scene_mesh(records, scene.T_world_object)
+    world = Scene(mesh, np.eye(4), scene.support_z, config.table_size, face_instance)
+    objects = placed_grasps(scene, records)
+    bounds = scene_cameras(scenes, cameras)
+    renderer = RayCastRenderer()
+    views = []
+    for view_index in range(scenes.views_per_scene):
+        rng = object_rng(seed, scene_checksum(scene.scene_id), f"view/{view_index}")
+        camera = sample_camera(bounds, rng, np.asarray(scene.region_center), scene.support_z)
+        depth, instance = renderer.render_instances(world, camera)
+        labels, dropped = scene_labels(objects, camera, depth, instance, config)
+        views.append(
+            ViewRecord(
+                object_id=scene.scene_id,
+                pose_index=0,
+                view_index=view_index,
+                depth=depth,
+                instance=instance,
+                intrinsics=camera.intrinsics,
+                T_world_camera=camera.T_world_camera,
+                labels=labels,
+                depth_rule_dropped=dropped,
+            )
+        )
+    return views

@@ -1,0 +1,99 @@
+"""Records of one composed scene (SPEC §9), validated on construction.
+
+Frames: ``world`` as SPEC §0, the support's top at ``support_z``; each object's grasps stay in
+its own object frame, placed by ``T_world_object``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
+
+_RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+SCENE_REMOVAL_REASONS = ("no_placement", "left_region", "below_support")
+
+
+class RemovedObject(BaseModel):
+    """An object drawn for the scene that is not in it, and why."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    object_id: str
+    reason: Literal["no_placement", "left_region", "below_support"]
+
+
+class SceneRecord(BaseModel):
+    """One settled scene and its objects' grasps there.
+
+    object_ids : (K,) the objects in scene order; the k-th (from 1) has instance k
+    T_world_object : (K, 4, 4) float64 settled poses
+    grasp_offsets : (K + 1,) int64, object k's grasps are rows offsets[k - 1]:offsets[k]
+    free : (ΣG, H) bool, orientation h of the grasp is free of the object, the other objects
+        and the support (SPEC §9)
+    positive : (ΣG,) bool, q = ε >= δ and some orientation free
+    """
+
+    model_config = _RECORD
+    scene_id: str
+    seed: int = Field(ge=0)
+    mode: Literal["arranged", "piled"]
+    requested: int = Field(ge=1, description="Objects drawn for the scene.")
+    redraws: int = Field(ge=0, description="Draws rejected before this one.")
+    removed: tuple[RemovedObject, ...]
+    support: Literal["table"] = "table"
+    support_z: float
+    region_center: tuple[float, float]
+    region_size: tuple[float, float]
+    step_deg: float = Field(gt=0)
+    object_ids: tuple[str, ...] = Field(min_length=1)
+    T_world_object: Any
+    grasp_offsets: Any
+    free: Any
+    positive: Any
+
+    @field_validator("T_world_object")
+    @classmethod
+    def _poses(cls, v: Any) -> np.ndarray:
+        array = check_array(v, "scene.T_world_object", (None, 4, 4), np.float64, finite=True)
+        check_rigid_transforms(array, "scene.T_world_object")
+        return array
+
+    @field_validator("grasp_offsets")
+    @classmethod
+    def _offsets(cls, v: Any) -> np.ndarray:
+        return check_array(v, "scene.grasp_offsets", (None,), np.int64, low=0)
+
+    @field_validator("free")
+    @classmethod
+    def _free(cls, v: Any) -> np.ndarray:
+        return check_array(v, "scene.free", (None, None), np.bool_)
+
+    @field_validator("positive")
+    @classmethod
+    def _positive(cls, v: Any) -> np.ndarray:
+        return check_array(v, "scene.positive", (None,), np.bool_)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SceneRecord:
+        k = len(self.object_ids)
+        if self.T_world_object.shape[0] != k or len(self.grasp_offsets) != k + 1:
+            raise ValueError("scene: poses or grasp offsets do not match its objects")
+        o = self.grasp_offsets
+        if o[0] != 0 or np.any(np.diff(o) < 0) or o[-1] != len(self.free):
+            raise ValueError("scene.grasp_offsets: not the CSR offsets of scene.free")
+        if len(self.positive) != len(self.free):
+            raise ValueError("scene.positive: length differs from scene.free")
+        if self.free.shape[1] != round(360.0 / self.step_deg):
+            raise ValueError("scene.free: orientations do not match the hinge step")
+        if np.any(self.positive & ~self.free.any(axis=1)):
+            raise ValueError("scene.positive: a positive grasp must have a free orientation")
+        if k + len(self.removed) > self.requested:
+            raise ValueError("scene: more objects placed and removed than drawn")
+        return self
+
+    def object_rows(self, k: int) -> slice:
+        """Rows of ``free`` and ``positive`` of the scene's k-th object (k from 1)."""
+        return slice(int(self.grasp_offsets[k - 1]), int(self.grasp_offsets[k]))

@@ -1,0 +1,78 @@
+"""The per-scene entry point: compose from annotated objects, settle, and flag every
+object's grasps in the scene (SPEC §9)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.schemas.scenes import RemovedObject, SceneRecord
+from gpnet_datagen.workers.compose import SceneObject, compose_scene
+from gpnet_datagen.workers.scene_grasps import scene_free
+from gpnet_datagen.workers.seeding import object_rng, scene_checksum
+
+
+def scene_object(record: ObjectAnnotation) -> SceneObject:
+    """What composing needs of an annotation: its exact pieces and its stable poses."""
+    return SceneObject(
+        object_id=record.object_id,
+        pieces=record.collision.pieces(),
+        stable_poses=record.stable_poses.transforms,
+        probabilities=record.stable_poses.probabilities,
+        volume=record.volume,
+    )
+
+
+def build_scene(
+    scene_id: str,
+    object_ids: Sequence[str],
+    load: Callable[[str], ObjectAnnotation],
+    config: RunConfig,
+    seed: int,
+) -> tuple[SceneRecord, list[ObjectAnnotation]]:
+    """The scene ``scene_id`` drawn from ``object_ids`` (annotated objects, read through
+    ``load``, each at most once) and the annotations of its objects in scene order; raises
+    :class:`SceneError` when no draw leaves enough objects standing.
+
+    The same seed, id, objects and config give the same record, whatever ran before."""
+    cache: dict[str, ObjectAnnotation] = {}
+
+    def record(oid: str) -> ObjectAnnotation:
+        if oid not in cache:
+            cache[oid] = load(oid)
+        return cache[oid]
+
+    support_z = config.annotation.table.top_z
+    rng = object_rng(seed, scene_checksum(scene_id), "compose")
+    composition = compose_scene(
+        list(object_ids), lambda oid: scene_object(record(oid)), config.scenes, support_z, rng
+    )
+    records = [record(oid) for oid in composition.object_ids]
+    free = scene_free(records, composition.T_world_object, config.annotation.gripper, support_z)
+    positive = [
+        f.any(axis=-1) & (r.grasps.epsilon >= r.quality_threshold)
+        for f, r in zip(free, records, strict=True)
+    ]
+    sizes = [len(f) for f in free]
+    scenes = config.scenes
+    scene = SceneRecord(
+        scene_id=scene_id,
+        seed=seed,
+        mode=composition.mode,
+        requested=composition.requested,
+        redraws=composition.redraws,
+        removed=tuple(RemovedObject(object_id=o, reason=r) for o, r in composition.removed),
+        support_z=support_z,
+        region_center=scenes.region_center,
+        region_size=scenes.region_size,
+        step_deg=config.annotation.gripper.hinge_step_deg,
+        object_ids=composition.object_ids,
+        T_world_object=composition.T_world_object,
+        grasp_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+        free=np.concatenate(free),
+        positive=np.concatenate(positive),
+    )
+    return scene, records

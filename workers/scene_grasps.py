@@ -1,0 +1,70 @@
+"""Each object's grasps in a scene: the hinge orientations free of the other objects and of
+the support as well as of the object itself (SPEC §9).
+
+Frames: every object's grasps and hinge frames stay in its own object frame; the other
+objects are brought into it with their settled poses ``T_world_object``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from gpnet_datagen.schemas.config import GripperConfig
+from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
+from gpnet_datagen.workers.hinge import hinge_frames, object_collisions, table_collisions
+
+
+def scene_free(
+    records: list[ObjectAnnotation],
+    T_world_object: np.ndarray,
+    gripper: GripperConfig,
+    support_z: float,
+) -> list[np.ndarray]:
+    """Per object k its collision-free orientations (G_k, H) bool in the scene: free of
+    itself (its annotation's ``object_free``), of every other object (python-fcl, box against
+    triangles, swept along the approach as SPEC §5) and of the support top at ``support_z``
+    (closed form; an approach that starts below the top is never free).
+
+    records : the K objects' annotations, in scene order; T_world_object : (K, 4, 4) settled.
+    """
+    meshes = [trimesh.Trimesh(r.vertices, r.faces, process=False) for r in records]
+    swept = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
+    reach = float(np.linalg.norm(box_corners(swept).reshape(-1, 3), axis=-1).max())
+    out = []
+    for k, record in enumerate(records):
+        grasps = record.grasps
+        frames = hinge_frames(grasps.centres, grasps.axes, gripper.num_hinge_steps)
+        free = record.hinge.object_free.copy()
+        free &= ~table_collisions(frames, T_world_object[k][None], gripper, support_z)[0]
+        T_object_world = np.linalg.inv(T_world_object[k])
+        others = [
+            meshes[j].copy().apply_transform(T_object_world @ T_world_object[j])
+            for j in range(len(records))
+            if j != k
+        ]
+        if others and len(grasps):
+            other = trimesh.util.concatenate(others)
+            # broad phase: a grasp whose whole swept gripper cannot reach the others' bounds
+            low, high = other.bounds
+            gap = np.linalg.norm(
+                np.maximum(0.0, np.maximum(low - grasps.centres, grasps.centres - high)), axis=-1
+            )
+            near = np.flatnonzero(gap <= reach)
+            if len(near):
+                blocked = object_collisions(other, frames[near], gripper)
+                free[near] &= ~blocked
+        out.append(free)
+    return out
+
+
+def pack_free(free: np.ndarray) -> np.ndarray:
+    """(n, H) bool to (n, ⌈H/8⌉) uint8, bit h of orientation h (little-endian bit order):
+    24 orientations are a 24-bit mask."""
+    return np.packbits(free, axis=-1, bitorder="little")
+
+
+def unpack_free(packed: np.ndarray, steps: int) -> np.ndarray:
+    """Inverse of :func:`pack_free`: (n, ⌈H/8⌉) uint8 to (n, H) bool."""
+    return np.unpackbits(packed, axis=-1, count=steps, bitorder="little").astype(bool)
