@@ -149,9 +149,7 @@ def run(
                 submit = _Submitter(ray, task, config, seed, url, options, summary)
                 _drive(ray, submit, pending, cap, summary, progress)
             if config.scenes.count:
-                scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(
-                    process_scene
-                )
+                scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                 _run_scenes(ray, scene_task, store, config, seed, url, options, cap, summary)
         finally:

@@ -70,9 +70,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def downscale(sample: ViewSample, scale: float) -> ViewSample:
-    """The view at ``scale``: depth, mask and instance (H, W) -> (h, w) by nearest neighbour, label rows
-    moved to the pixel their (u, v) falls in (positives written last, so they win a shared
-    pixel), intrinsics (3, 3) scaled to match. A torch_views ``transform``."""
+    """The view at ``scale``: depth, mask and instance (H, W) -> (h, w) by nearest neighbour,
+    label rows moved to the pixel their (u, v) falls in (positives written last, so they win a
+    shared pixel), intrinsics (3, 3) scaled to match. A torch_views ``transform``."""
     if scale == 1:
         return sample
     height, width = sample.mask.shape

@@ -19,9 +19,10 @@ def torch_views(
     **storage_options: Any,
 ):
     """A map-style torch dataset of views, objects' and scenes' alike: each item is a dict of
-    tensors (``depth``, ``mask``, ``instance``, ``T_world_camera`` and the dense targets ``has_label``, ``q``,
-    ``quaternion``, ``width``). ``indices`` picks views (a split); ``transform`` maps the
-    :class:`storage.reader.ViewSample` first (e.g. Kinect noise). Every DataLoader worker
+    tensors (``depth``, ``mask``, ``instance``, ``intrinsics``, ``T_world_camera`` and the
+    dense targets ``has_label``, ``q``, ``quaternion``, ``width``). ``indices`` picks views
+    (a split); ``transform`` maps the :class:`storage.reader.ViewSample` first (e.g. Kinect
+    noise). Every DataLoader worker
     opens the store itself, so it works with ``num_workers > 0``."""
     try:
         import torch
