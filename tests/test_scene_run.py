@@ -1,0 +1,135 @@
+"""Scene runs (SPEC §9) on a real local Ray: objects first, then scenes read from the store;
+the same bytes with 1 and 2 workers, a killed worker or driver costing only time."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import CATALOGUE, descendants, driver_command, kill_all
+from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.validate import validate_store
+
+SCENES = 4
+
+
+@pytest.fixture(scope="module")
+def catalogue(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("scene-catalogue")
+    for name in ("000", "001", "003"):
+        shutil.copytree(CATALOGUE / name, folder / name)
+    return folder
+
+
+def run_cli(cpus: int, *args: str) -> int:
+    return main(["run", "--num-cpus", str(cpus), "--quiet", "--scenes", str(SCENES), *args])
+
+
+@pytest.fixture(scope="module")
+def reference(catalogue, tmp_path_factory) -> str:
+    """A mini scene run on one worker, undisturbed."""
+    url = str(tmp_path_factory.mktemp("scene-reference") / "reference.zarr")
+    assert run_cli(1, "--catalogue", str(catalogue), "--output", url) == 0
+    return url
+
+
+def store_files(url: str) -> dict[str, bytes]:
+    """Every file of a local store but the driver's lease, by relative path."""
+    root = Path(url)
+    return {
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and not str(p.relative_to(root)).startswith("lease")
+    }
+
+
+def test_a_scene_run_validates_and_counts_its_scenes(reference):
+    assert validate_store(reference) == []
+    info = store_info(reference)
+    assert info["objects_ok"] == 3 and info["scenes"] + info["scenes_failed"] == SCENES
+    assert info["scenes"] >= 1 and info["scene_views"] == 5 * info["scenes"]
+    ds = open_dataset(reference)
+    assert len(ds) == ds.object_view_count + info["scene_views"]
+    sample = ds[len(ds) - 1]
+    assert sample.scene_id == sample.object_id and sample.scene_id.startswith("scene-")
+    k = sample.labels["object_index"]
+    u, v = sample.labels["uv"][:, 0], sample.labels["uv"][:, 1]
+    assert len(k) and np.array_equal(sample.instance[v, u], k)
+    assert set(np.unique(sample.instance)) <= set(range(len(sample.object_ids) + 1))
+    assert np.array_equal(sample.mask, sample.instance > 0)
+    # a lone object's view is the smallest scene: the same fields, one object
+    first = ds[0]
+    assert first.scene_id is None and first.object_ids == (first.object_id,)
+    assert set(np.unique(first.labels["object_index"])) <= {1}
+
+
+def test_two_workers_and_a_killed_scene_worker_give_the_same_bytes(
+    catalogue, reference, tmp_path, monkeypatch
+):
+    marker = tmp_path / "died"
+    monkeypatch.setenv("DATAGEN_FAULT", f"scene-000001:writing:{marker}")
+    url = str(tmp_path / "two.zarr")
+    assert run_cli(2, "--catalogue", str(catalogue), "--output", url) == 0
+    assert marker.exists()  # the scene's worker did die once, half-way through its arrays
+    a, b = store_files(url), store_files(reference)
+    assert a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []
+
+
+def test_a_killed_driver_resumes_the_scenes_it_had_not_committed(
+    catalogue, reference, tmp_path
+):
+    url = str(tmp_path / "killed.zarr")
+    command = [*driver_command(catalogue, url), "--scenes", str(SCENES)]
+    driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    commits = Path(url) / "scene_commits"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < 1:
+        time.sleep(0.05)
+    tree = descendants(driver.pid)
+    os.kill(driver.pid, signal.SIGKILL)
+    driver.wait(timeout=30)
+    kill_all(tree)
+    committed = len(list(commits.glob("*/zarr.json")))
+    assert 1 <= committed < SCENES
+    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+    from gpnet_datagen.datagen.driver import run
+    from gpnet_datagen.datagen.presets import build_config
+
+    config = build_config("mini", None)
+    config = config.model_copy(
+        update={"scenes": config.scenes.model_copy(update={"count": SCENES})}
+    )
+    sources = resolve_catalogue(str(catalogue)).entries
+    summary = run(
+        sources, object_ids(sources), config, 0, url, resume=True, num_cpus=2, progress=False
+    )
+    assert summary.skipped == 3 and summary.scenes_skipped == committed
+    assert summary.scenes_ok + summary.scenes_failed == SCENES - committed
+    a, b = store_files(url), store_files(reference)
+    assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
+
+
+def test_scene_views_load_through_the_torch_adapter(reference):
+    torch = pytest.importorskip("torch", reason="the optional torch extra")
+    from gpnet_datagen.storage.torch_adapter import torch_views
+
+    ds = open_dataset(reference)
+    scene_views = np.arange(ds.object_view_count, len(ds))
+    loader = torch.utils.data.DataLoader(
+        torch_views(reference, indices=scene_views), batch_size=2, num_workers=2
+    )
+    batch = next(iter(loader))
+    assert batch["instance"].shape == (2, 480, 640) and batch["instance"].max() >= 1
+    # dense targets: every non-object pixel is a negative with a loss, as for an object
+    off = batch["instance"] == 0
+    assert batch["has_label"][off].all() and (batch["q"][off] == 0).all()
