@@ -1,0 +1,203 @@
+"""Scenes in closed form (SPEC §9): grasp flags against the other objects and the support,
+occlusion between objects, instance maps from the hit geometry."""
+
+from __future__ import annotations
+
+import fcl
+import numpy as np
+import pytest
+import trimesh
+
+from gpnet_datagen.render.cameras import Camera, look_at_pose, project
+from gpnet_datagen.render.depth import RayCastRenderer
+from gpnet_datagen.render.labels import scene_labels
+from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.render.scene_views import placed_grasps, scene_mesh
+from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, RenderConfig
+from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
+from gpnet_datagen.workers.hinge import hinge_frames
+from gpnet_datagen.workers.scene_grasps import pack_free, scene_free, unpack_free
+
+GRIPPER = GripperConfig()
+RENDER = RenderConfig()
+# cubes of 5-5.5 cm: narrower than the gripper's 8 cm opening, so that many grasps are free
+CONFIG = AnnotationConfig.model_validate(
+    {"stable_poses": {"max_poses": 1}, "mesh": {"width_min": 0.05, "width_max": 0.055}}
+)
+
+
+@pytest.fixture(scope="module")
+def cube():
+    return annotate_object(trimesh.creation.box((0.06, 0.06, 0.06)), CONFIG, seed=0)
+
+
+def placed(record, x: float, y: float = 0.0) -> np.ndarray:
+    """T_world_object of ``record``'s first stable pose moved to (x, y)."""
+    T = record.stable_poses.transforms[0].copy()
+    T[:2, 3] = (x, y)
+    return T
+
+
+def side(record) -> float:
+    return float(np.ptp(record.vertices, axis=0).max())
+
+
+def swept_world(record, T_world_object: np.ndarray) -> np.ndarray:
+    """Per (grasp, orientation, box) the swept gripper box's (rotation, centre, extents)."""
+    frames = T_world_object @ hinge_frames(
+        record.grasps.centres, record.grasps.axes, GRIPPER.num_hinge_steps
+    )
+    boxes = gripper_boxes(GRIPPER, GRIPPER.approach_distance, GRIPPER.clearance)
+    centres = frames[..., None, :3, 3] + np.einsum(
+        "ghij,bj->ghbi", frames[..., :3, :3], boxes.mean(axis=1)
+    )
+    return frames, centres, boxes[:, 1] - boxes[:, 0]
+
+
+def test_grasps_blocked_by_a_neighbour_are_free_once_it_moves_away(cube):
+    s = side(cube)
+    T_a = placed(cube, 0.0)
+    near, far = placed(cube, s + 0.01), placed(cube, 1.0)
+    free_near = scene_free([cube, cube], np.stack([T_a, near]), GRIPPER, 0.0)[0]
+    free_far = scene_free([cube, cube], np.stack([T_a, far]), GRIPPER, 0.0)[0]
+    # alone on the table, the scene's flags are the stable pose's own
+    np.testing.assert_array_equal(free_far, cube.hinge.free[0])
+    assert not np.any(free_near & ~free_far)
+    lost = free_far & ~free_near
+    assert lost.sum() > 0.05 * free_far.sum()
+    # independently, with python-fcl boxes: every orientation lost reaches the neighbour's
+    # box, every orientation kept stays clear of it
+    frames, centres, extents = swept_world(cube, T_a)
+    neighbour = fcl.CollisionObject(fcl.Box(s, s, s), fcl.Transform(near[:3, :3], near[:3, 3]))
+    probes = [fcl.CollisionObject(fcl.Box(*e)) for e in extents]
+    for g, h in zip(*np.nonzero(free_far), strict=True):
+        hit = False
+        for b, probe in enumerate(probes):
+            probe.setTransform(fcl.Transform(frames[g, h, :3, :3], centres[g, h, b]))
+            hit |= fcl.collide(probe, neighbour, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+        assert hit == bool(lost[g, h]), (g, h)
+
+
+def test_no_free_orientation_reaches_below_the_support(cube):
+    s = side(cube)
+    poses = np.stack([placed(cube, 0.0), placed(cube, s + 0.01)])
+    free = scene_free([cube, cube], poses, GRIPPER, 0.0)
+    corners = box_corners(gripper_boxes(GRIPPER, GRIPPER.approach_distance)).reshape(-1, 3)
+    for k in range(2):
+        frames = poses[k] @ hinge_frames(
+            cube.grasps.centres, cube.grasps.axes, GRIPPER.num_hinge_steps
+        )
+        lowest = (frames[..., 2, :3] @ corners.T).min(axis=-1) + frames[..., 2, 3]
+        assert free[k].any() and np.all(lowest[free[k]] >= -1e-9)
+        # an approach that starts below the top, from underneath, is never free
+        start = frames[..., 2, 3] - GRIPPER.approach_distance * frames[..., 2, 2]
+        assert not np.any(free[k] & (start < 0.0))
+
+
+def test_free_masks_pack_into_24_bits():
+    rng = np.random.default_rng(0)
+    free = rng.random((50, 24)) < 0.5
+    packed = pack_free(free)
+    assert packed.shape == (50, 3) and packed.dtype == np.uint8
+    np.testing.assert_array_equal(unpack_free(packed, 24), free)
+    bits = packed[:, 0].astype(int) | packed[:, 1].astype(int) << 8 | packed[:, 2].astype(int) << 16
+    np.testing.assert_array_equal(bits, (free * (1 << np.arange(24))).sum(axis=1))
+
+
+def scene_of(records, poses) -> SceneRecord:
+    free = scene_free(records, poses, GRIPPER, 0.0)
+    positive = [f.any(-1) & (r.grasps.epsilon >= 0.5) for f, r in zip(free, records, strict=True)]
+    return SceneRecord(
+        scene_id="scene-test",
+        seed=0,
+        mode="arranged",
+        requested=len(records),
+        redraws=0,
+        removed=(),
+        support_z=0.0,
+        region_center=(0.0, 0.0),
+        region_size=(0.3, 0.3),
+        step_deg=GRIPPER.hinge_step_deg,
+        object_ids=tuple(f"o{k}" for k in range(len(records))),
+        T_world_object=poses,
+        grasp_offsets=np.concatenate([[0], np.cumsum([len(f) for f in free])]).astype(np.int64),
+        free=np.concatenate(free),
+        positive=np.concatenate(positive),
+    )
+
+
+def camera(position, target, azimuth=0.0) -> Camera:
+    k = np.array([[530.0, 0.0, 320.0], [0.0, 530.0, 240.0], [0.0, 0.0, 1.0]])
+    pose = look_at_pose(np.asarray(position, float), np.asarray(target, float), azimuth)
+    return Camera(k, pose, 640, 480)
+
+
+def test_a_box_in_front_hides_the_contacts_behind_it(cube):
+    blocker = annotate_object(trimesh.creation.box((0.06, 0.06, 0.06)), CONFIG, seed=1)
+    s, b = side(cube), side(blocker)
+    tall = np.eye(4)
+    tall[:3, 3] = (0.12, 0.035, b / 2)  # between the camera and the +y half of the cube
+    poses = np.stack([placed(cube, 0.0), tall])
+    scene = scene_of([cube, blocker], poses)
+    mesh, faces = scene_mesh([cube, blocker], poses)
+    cam = camera((0.6, 0.0, 0.12), (0.0, 0.0, s / 2), azimuth=np.pi)
+    depth, instance = RayCastRenderer().render_instances(
+        Scene(mesh, np.eye(4), 0.0, RENDER.table_size, faces), cam
+    )
+    rows, _ = scene_labels(placed_grasps(scene, [cube, blocker]), cam, depth, instance, RENDER)
+    # independently, in closed form: the ray from the camera centre to each contact of the
+    # cube against the blocker's box (slabs); a convex cube shows the contacts facing the camera
+    contacts = cube.grasps.contacts @ poses[0][:3, :3].T + poses[0][:3, 3]  # (G, 2, 3) world
+    origin = cam.T_world_camera[:3, 3]
+    low, high = (
+        blocker.vertices.min(axis=0) + tall[:3, 3],
+        blocker.vertices.max(axis=0) + tall[:3, 3],
+    )
+    towards = contacts - origin
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (low - origin) / towards, (high - origin) / towards
+    enter = np.minimum(t0, t1).max(axis=-1)
+    leave = np.maximum(t0, t1).min(axis=-1)
+    hidden = (enter < leave) & (enter < 1.0 - 1e-3) & (leave > 0)
+    normals = cube.grasps.normals @ poses[0][:3, :3].T
+    facing = np.sum(normals * -towards, axis=-1) / np.linalg.norm(towards, axis=-1) > 0.5
+    seen = facing & ~hidden
+    assert hidden.any() and seen.any()
+    mine = rows.object_index == 1
+    assert mine.any() and (rows.object_index == 2).any()
+    camera_contacts = contacts @ cam.T_camera_world[:3, :3].T + cam.T_camera_world[:3, 3]
+    pixels = np.round(project(camera_contacts.reshape(-1, 3), cam.intrinsics)).reshape(-1, 2, 2)
+    for uv, g in zip(rows.uv[mine], rows.grasp_id[mine], strict=True):
+        anchors = np.flatnonzero(np.all(pixels[g] == uv, axis=-1))
+        assert len(anchors) and not hidden[g, anchors].all()  # the row's contact is not hidden
+    # the pixels of the contacts the cast sees carry a row of the cube (one grasp a pixel)
+    labelled = {tuple(uv) for uv in rows.uv[mine]}
+    targets = {tuple(pixels[g, c]) for g, c in zip(*np.nonzero(seen), strict=True)}
+    on_image = [t for t in targets if 0 <= t[0] < 640 and 0 <= t[1] < 480]
+    assert len(labelled & set(on_image)) >= 0.9 * len(on_image)
+
+
+def test_instances_come_from_the_geometry_at_a_depth_tie(cube):
+    s = side(cube)
+    poses = np.stack([placed(cube, 0.0), placed(cube, s)])  # face to face, tops level
+    mesh, faces = scene_mesh([cube, cube], poses)
+    cam = camera((s / 2, 0.0, 0.5), (s / 2, 0.0, 0.0))
+    depth, instance = RayCastRenderer().render_instances(
+        Scene(mesh, np.eye(4), 0.0, RENDER.table_size, faces), cam
+    )
+    # where each pixel's ray meets the tops' plane z = s, in closed form
+    v, u = np.mgrid[0:480, 0:640]
+    rays = np.stack([(u - 320.0) / 530.0, (v - 240.0) / 530.0, np.ones_like(u, float)], -1)
+    world = rays @ cam.T_world_camera[:3, :3].T
+    t = (s - cam.T_world_camera[2, 3]) / world[..., 2]
+    x = cam.T_world_camera[0, 3] + t * world[..., 0]
+    y = cam.T_world_camera[1, 3] + t * world[..., 1]
+    pixel = 0.5 / 530.0 * 0.5 * 2  # a pixel's footprint at this height, about 1 mm
+    inner = np.abs(y) < s / 2 - 2 * pixel
+    left = inner & (x > -s / 2 + 2 * pixel) & (x < s / 2 - 2 * pixel)
+    right = inner & (x > s / 2 + 2 * pixel) & (x < 1.5 * s - 2 * pixel)
+    assert left.sum() > 1000 and right.sum() > 1000
+    assert np.all(instance[left] == 1) and np.all(instance[right] == 2)
+    np.testing.assert_allclose(depth[left | right], 0.5 - s, atol=1e-5)
