@@ -7,7 +7,8 @@ the same physical test, so drawing pairs first keeps the trials apart.
 
 Each row becomes a grasp in the world: the object in the row's stable pose, the grasp centre
 from the grasp table, and the orientation the row stores (camera frame) turned into the world
-by the view's camera pose.
+by the view's camera pose. A scene's row lifts its object where the scene settled it, with the
+scene's other objects in place as free bodies (SPEC §9); its pairs are (scene, object, grasp).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +34,7 @@ from gpnet_datagen.schemas.audit import (
 from gpnet_datagen.schemas.config import ForceClosureConfig
 from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS
 from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
-from gpnet_datagen.storage.records import object_record
+from gpnet_datagen.storage.records import object_record, scene_record
 from gpnet_datagen.storage.store import read
 from gpnet_datagen.workers.frames import matrix_from_wxyz
 from gpnet_datagen.workers.lift import LiftSimulator
@@ -53,42 +55,61 @@ def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float,
 
 @dataclass(frozen=True)
 class _Rows:
-    """Every label row of the store, (R,) each: object number, view, row within the view,
-    stable pose, grasp id and stratum (an index into ``STRATA``)."""
+    """Every label row of the store, (R,) each: group number (objects, then scenes, as the
+    dataset orders them), view, row within the view, stable pose, the row's object's instance,
+    grasp id and stratum (an index into ``STRATA``)."""
 
     objects: np.ndarray
     views: np.ndarray
     rows: np.ndarray
     poses: np.ndarray
+    instances: np.ndarray
     grasps: np.ndarray
     strata: np.ndarray
 
 
+def _groups(dataset: Dataset) -> list[tuple[str, Any]]:
+    """(id, zarr group) of every object, then every scene, in the dataset's order."""
+    return [(c.object_id, dataset.object_group(c.object_id)) for c in dataset.objects] + [
+        (c.scene_id, dataset.scene_group(c.scene_id)) for c in dataset.scenes
+    ]
+
+
 def _all_rows(dataset: Dataset) -> _Rows:
     q_col, free_col = FLOAT_COLUMNS.index("q"), FLOAT_COLUMNS.index("collision_free")
-    grasp_col = INT_COLUMNS.index("grasp_id")
+    grasp_col, index_col = INT_COLUMNS.index("grasp_id"), INT_COLUMNS.index("object_index")
     parts: list[tuple[np.ndarray, ...]] = []
-    for k, commit in enumerate(dataset.objects):
-        group = dataset.object_group(commit.object_id)
+    for k, (_, group) in enumerate(_groups(dataset)):
         offsets = read(group, "labels/offsets")
         floats = read(group, "labels/floats")
-        grasps = read(group, "labels/ints")[:, grasp_col]
+        ints = read(group, "labels/ints")
         views = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
         within = np.arange(len(floats)) - offsets[views]
         poses = read(group, "views/pose_index")[views]
         strata = np.where(floats[:, q_col] > 0.5, 0, np.where(floats[:, free_col] > 0.5, 1, 2))
-        parts.append((np.full(len(floats), k), views, within, poses, grasps, strata))
+        parts.append(
+            (
+                np.full(len(floats), k),
+                views,
+                within,
+                poses,
+                ints[:, index_col],
+                ints[:, grasp_col],
+                strata,
+            )
+        )
     if not parts:
-        return _Rows(*(np.zeros(0, np.int64) for _ in range(6)))
+        return _Rows(*(np.zeros(0, np.int64) for _ in range(7)))
     return _Rows(*(np.concatenate(column).astype(np.int64) for column in zip(*parts, strict=True)))
 
 
 def sample_rows(dataset: Dataset, sample: int, seed: int) -> list[tuple[int, int, int, int]]:
-    """``sample`` rows split evenly over the strata: (object number, view, row, stratum).
+    """``sample`` rows split evenly over the strata: (group number, view, row, stratum); the
+    group numbers count objects (``dataset.objects``), then scenes (``dataset.scenes``).
 
-    Within a stratum, distinct (object, pose, grasp) pairs are drawn without replacement and
-    one row of each; a stratum with fewer pairs than its share gives all it has. Sorted by
-    object, view and row.
+    Within a stratum, distinct (object, pose, grasp) pairs, or (scene, object, grasp), are
+    drawn without replacement and one row of each; a stratum with fewer pairs than its share
+    gives all it has. Sorted by group, view and row.
     """
     rows = _all_rows(dataset)
     rng = np.random.default_rng(seed)
@@ -96,7 +117,7 @@ def sample_rows(dataset: Dataset, sample: int, seed: int) -> list[tuple[int, int
     chosen = []
     for s, share in enumerate(shares):
         members = np.flatnonzero(rows.strata == s)
-        keys = np.stack([rows.objects, rows.poses, rows.grasps], axis=1)[members]
+        keys = np.stack([rows.objects, rows.poses, rows.instances, rows.grasps], axis=1)[members]
         _, pair, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
         pair = pair.ravel()
         picked = rng.choice(len(counts), size=min(share, len(counts)), replace=False)
@@ -147,29 +168,31 @@ def trial_friction(
     return max(0.0, float(rng.normal(labels.friction_mean, labels.friction_sigma)))
 
 
-def _audit_object(
+def _audit_group(
     url: str,
-    object_id: str,
+    group_id: str,
     picks: list[tuple[int, int, int]],
     config: AuditConfig,
     seed: int = 0,
-) -> tuple[str, list[Trial]]:
-    """Lift-test rows ``picks`` (view, row, stratum) of one object; (collision model, trials)."""
+) -> tuple[dict[str, str], list[Trial]]:
+    """Lift-test rows ``picks`` (view, row, stratum) of one object's or one scene's views;
+    (collision model per object, trials)."""
     dataset = open_dataset(url)
     run_config = dataset.manifest.config
-    group = dataset.object_group(object_id)
-    record = object_record(group)
+    scene = None
+    if any(c.object_id == group_id for c in dataset.objects):
+        group = dataset.object_group(group_id)
+        records = [object_record(group)]
+    else:
+        group = dataset.scene_group(group_id)
+        scene = scene_record(group)
+        records = [object_record(dataset.object_group(oid)) for oid in scene.object_ids]
     offsets = read(group, "labels/offsets")
     poses = read(group, "views/pose_index")
     cameras = read(group, "views/T_world_camera")
+    simulators: dict[int, LiftSimulator] = {}
     trials = []
-    with LiftSimulator(
-        record.collision.pieces(),
-        run_config.annotation.gripper,
-        run_config.annotation.table,
-        config,
-        run_config.render.table_size,
-    ) as simulator:
+    try:
         for view, row, stratum in picks:
             at = int(offsets[view]) + row
             labels = unpack_rows(
@@ -177,7 +200,26 @@ def _audit_object(
                 read(group, "labels/floats", slice(at, at + 1)),
             )
             grasp_id, pose = int(labels["grasp_id"][0]), int(poses[view])
-            T_world_object = record.stable_poses.transforms[pose]
+            k = int(labels["object_index"][0])
+            record = records[k - 1]
+            if scene is None:
+                T_world_object = record.stable_poses.transforms[pose]
+                neighbours = []
+            else:
+                T_world_object = scene.T_world_object[k - 1]
+                neighbours = [
+                    (other.collision.pieces(), scene.T_world_object[j])
+                    for j, other in enumerate(records)
+                    if j != k - 1
+                ]
+            if k not in simulators:
+                simulators[k] = LiftSimulator(
+                    record.collision.pieces(),
+                    run_config.annotation.gripper,
+                    run_config.annotation.table,
+                    config,
+                    run_config.render.table_size,
+                )
             T_world_grasp = row_grasp(
                 record.grasps.contacts[grasp_id],
                 T_world_object,
@@ -185,16 +227,18 @@ def _audit_object(
                 labels["quaternion"][0],
             )
             friction = trial_friction(
-                config, run_config.annotation.force_closure, seed, object_id, view, row
+                config, run_config.annotation.force_closure, seed, group_id, view, row
             )
-            result = simulator.run(T_world_object, T_world_grasp, friction)
+            result = simulators[k].run(T_world_object, T_world_grasp, friction, neighbours)
             trials.append(
                 Trial(
-                    object_id=object_id,
+                    object_id=record.object_id,
                     view=view,
                     row=row,
                     grasp_id=grasp_id,
                     pose_index=pose,
+                    scene_id=None if scene is None else group_id,
+                    object_index=k,
                     stratum=STRATA[stratum],
                     epsilon=float(labels["epsilon"][0]),
                     outcome=result.outcome,
@@ -205,7 +249,10 @@ def _audit_object(
                     friction=friction,
                 )
             )
-    return record.collision.method, trials
+    finally:
+        for simulator in simulators.values():
+            simulator.close()
+    return {r.object_id: r.collision.method for r in records}, trials
 
 
 def run_audit(
@@ -227,20 +274,21 @@ def run_audit(
     chosen = sample_rows(dataset, sample, seed)
     if not chosen:
         raise ValueError(f"{url} has no label rows to audit")
+    ids = [gid for gid, _ in _groups(dataset)]
     by_object: dict[str, list[tuple[int, int, int]]] = {}
     for obj, view, row, stratum in chosen:
-        by_object.setdefault(dataset.objects[obj].object_id, []).append((view, row, stratum))
+        by_object.setdefault(ids[obj], []).append((view, row, stratum))
     bar = _progress(len(chosen), progress)
-    results: dict[str, tuple[str, list[Trial]]] = {}
+    results: dict[str, tuple[dict[str, str], list[Trial]]] = {}
     if workers <= 1:
         for object_id, picks in by_object.items():
-            results[object_id] = _audit_object(str(url), object_id, picks, config, seed)
+            results[object_id] = _audit_group(str(url), object_id, picks, config, seed)
             bar.update(len(picks))
     else:
         context = multiprocessing.get_context("spawn")  # no fork of zarr's I/O thread
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
             futures = {
-                object_id: pool.submit(_audit_object, str(url), object_id, picks, config, seed)
+                object_id: pool.submit(_audit_group, str(url), object_id, picks, config, seed)
                 for object_id, picks in by_object.items()
             }
             for object_id, future in futures.items():
@@ -248,6 +296,7 @@ def run_audit(
                 bar.update(len(by_object[object_id]))
     bar.close()
     trials = [t for object_id in by_object for t in results[object_id][1]]
+    models = {k: v for object_id in by_object for k, v in results[object_id][0].items()}
     calibration = calibrate(trials)
     return AuditReport(
         store=str(url),
@@ -258,7 +307,7 @@ def run_audit(
         strata=summarise(trials),
         calibration=calibration,
         calibration_error=calibration_error(calibration),
-        collision_models={object_id: results[object_id][0] for object_id in by_object},
+        collision_models=dict(sorted(models.items())),
         unstable_poses=sum(t.outcome == "unstable_pose" for t in trials),
         trials=trials,
         seconds=time.perf_counter() - started,

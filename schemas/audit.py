@@ -111,10 +111,12 @@ class Trial(_Frozen):
     """One audited label row and what the lift test made of it."""
 
     object_id: str
-    view: int = Field(ge=0, description="View number within the object.")
+    view: int = Field(ge=0, description="View number within the object (or the scene).")
     row: int = Field(ge=0, description="Row number within the view.")
     grasp_id: int = Field(ge=0, description="The row's grasp in the object's grasp table.")
-    pose_index: int = Field(ge=0, description="The view's stable pose.")
+    pose_index: int = Field(ge=0, description="The view's stable pose (0 in a scene).")
+    scene_id: str | None = Field(None, description="The scene of the row; None: a lone object.")
+    object_index: int = Field(1, ge=1, description="The row's object's instance in its view.")
     stratum: Stratum
     epsilon: float = Field(ge=0, le=1, description="The row's robust force closure.")
     outcome: Outcome = Field(description="See schemas.audit.OUTCOMES.")

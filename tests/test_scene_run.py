@@ -85,9 +85,7 @@ def test_two_workers_and_a_killed_scene_worker_give_the_same_bytes(
     assert [k for k in a if a[k] != b[k]] == []
 
 
-def test_a_killed_driver_resumes_the_scenes_it_had_not_committed(
-    catalogue, reference, tmp_path
-):
+def test_a_killed_driver_resumes_the_scenes_it_had_not_committed(catalogue, reference, tmp_path):
     url = str(tmp_path / "killed.zarr")
     command = [*driver_command(catalogue, url), "--scenes", str(SCENES)]
     driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -133,3 +131,23 @@ def test_scene_views_load_through_the_torch_adapter(reference):
     # dense targets: every non-object pixel is a negative with a loss, as for an object
     off = batch["instance"] == 0
     assert batch["has_label"][off].all() and (batch["q"][off] == 0).all()
+
+
+def test_audit_lifts_scene_rows_with_their_neighbours(reference):
+    from gpnet_datagen.datagen.audit import run_audit, sample_rows
+
+    ds = open_dataset(reference)
+    chosen = sample_rows(ds, 400, seed=0)
+    groups = len(ds.objects) + len(ds.scenes)
+    assert any(g >= len(ds.objects) for g, *_ in chosen) and all(g < groups for g, *_ in chosen)
+    report = run_audit(reference, 12, seed=2)
+    assert len(report.trials) == 12 and any(t.scene_id for t in report.trials)
+    scenes = {c.scene_id: c for c in ds.scenes}
+    for trial in report.trials:
+        if trial.scene_id is not None:
+            objects = scenes[trial.scene_id].object_ids
+            assert objects[trial.object_index - 1] == trial.object_id
+            sample = ds[ds.scene_views(trial.scene_id)[trial.view]]
+            assert sample.labels["grasp_id"][trial.row] == trial.grasp_id
+            assert sample.labels["object_index"][trial.row] == trial.object_index
+    assert set(report.collision_models) <= {c.object_id for c in ds.objects}

@@ -201,3 +201,24 @@ def test_instances_come_from_the_geometry_at_a_depth_tie(cube):
     assert left.sum() > 1000 and right.sum() > 1000
     assert np.all(instance[left] == 1) and np.all(instance[right] == 2)
     np.testing.assert_allclose(depth[left | right], 0.5 - s, atol=1e-5)
+
+
+def test_a_lift_in_a_scene_meets_the_other_objects_in_place(cube):
+    from gpnet_datagen.schemas.audit import AuditConfig
+    from gpnet_datagen.schemas.config import TableConfig
+    from gpnet_datagen.workers.lift import LiftSimulator
+
+    s = side(cube)
+    T_object = placed(cube, 0.0)
+    down = np.eye(4)  # closing along world x, approaching straight down onto the cube's centre
+    down[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+    down[:3, 3] = T_object[:3, 3]
+    # a neighbour where the +x finger comes down (the finger spans x = 4 to 5 cm)
+    neighbour = placed(cube, 0.045 + s / 2 - 0.002)
+    with LiftSimulator(
+        cube.collision.pieces(), GRIPPER, TableConfig(), AuditConfig(friction=0.8)
+    ) as simulator:
+        alone = simulator.run(T_object, down)
+        crowded = simulator.run(T_object, down, neighbours=[(cube.collision.pieces(), neighbour)])
+    assert alone.outcome == "lifted" and not alone.approach_contact
+    assert crowded.outcome == "pregrasp_contact" or crowded.approach_contact

@@ -10,6 +10,7 @@ joints along x and close under a bounded force.
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from gpnet_datagen.schemas.audit import AuditConfig, Outcome
 from gpnet_datagen.schemas.config import GripperConfig, TableConfig
 from gpnet_datagen.workers.frames import xyzw_from_matrix
 from gpnet_datagen.workers.gripper import gripper_boxes
-from gpnet_datagen.workers.settle import write_pieces_obj
+from gpnet_datagen.workers.settle import convex_body, write_pieces_obj
 
 
 @dataclass(frozen=True)
@@ -86,12 +87,18 @@ class LiftSimulator:
         self.close()
 
     def run(
-        self, T_world_object: np.ndarray, T_world_grasp: np.ndarray, friction: float | None = None
+        self,
+        T_world_object: np.ndarray,
+        T_world_grasp: np.ndarray,
+        friction: float | None = None,
+        neighbours: Sequence[tuple[list[np.ndarray], np.ndarray]] = (),
     ) -> LiftResult:
         """Settle, pre-grasp, approach, close, lift and hold.
 
         ``friction`` is the object's friction for this test (default: the config's, which must
-        then be a number).
+        then be a number). ``neighbours`` are the other objects of a scene, each its convex
+        pieces (object frame) and ``T_world_object`` (4, 4): free bodies of the same mass and
+        friction, in place, that the gripper must not touch before it grasps (SPEC §9).
 
         T_world_object, T_world_grasp : (4, 4) float64. The object first settles alone on the
         table; the grasp then moves with it, so a pose that sinks or shifts a little (contact
@@ -111,6 +118,7 @@ class LiftSimulator:
                 raise ValueError("friction 'sampled' needs each trial's friction drawn first")
             friction = float(cfg.friction)
         body = self._object(T_world_object, friction)
+        others = [self._neighbour(pieces, T, friction) for pieces, T in neighbours]
         self._settle(cfg.settle_time)
         T_settled = self._pose(body)
         shift = T_settled @ np.linalg.inv(T_world_object)
@@ -125,14 +133,16 @@ class LiftSimulator:
         T_pre = T_world_grasp @ _translation(0.0, 0.0, -cfg.pregrasp_distance)
         gripper, arm = self._gripper(T_pre)
         p.performCollisionDetection(physicsClientId=c)
-        if self._touching(gripper, body) or self._touching(gripper, table):
+        if any(self._touching(gripper, b) for b in (body, table, *others)):
             return LiftResult("pregrasp_contact", 0.0, False, 0.0)
 
         approach_contact = False
         for pose in _path(T_pre, T_world_grasp, cfg.pregrasp_distance, cfg):
             self._move(arm, pose)
             p.stepSimulation(physicsClientId=c)
-            approach_contact = approach_contact or self._touching(gripper, body)
+            approach_contact = approach_contact or any(
+                self._touching(gripper, b) for b in (body, *others)
+            )
         if approach_contact and cfg.fail_on_approach_contact:
             return LiftResult("approach_contact", 0.0, True, 0.0)
 
@@ -210,6 +220,23 @@ class LiftSimulator:
             physicsClientId=c,
         )
         return int(body)
+
+    def _neighbour(
+        self, pieces: list[np.ndarray], T_world_object: np.ndarray, friction: float
+    ) -> int:
+        """Another object of the scene, free, in place."""
+        p, c = self._p, self.client
+        body = convex_body(p, c, pieces, self.config.object_mass, friction)
+        p.resetBasePositionAndOrientation(
+            body,
+            T_world_object[:3, 3].tolist(),
+            xyzw_from_matrix(T_world_object[:3, :3]),
+            physicsClientId=c,
+        )
+        p.changeDynamics(
+            body, -1, spinningFriction=self.config.torsional_friction, physicsClientId=c
+        )
+        return body
 
     def _gripper(self, T_world_grasp: np.ndarray) -> tuple[int, int]:
         """The open gripper at a grasp pose; returns (body, arm constraint)."""
