@@ -1,4 +1,5 @@
-"""Pictures of a labelled view: jet depth, mask outline, label pixels by q, gripper outlines.
+"""Pictures of a labelled view: jet depth, instance outlines, label pixels by q, gripper
+outlines.
 
 Images are (H, W, 3) uint8 BGR, as OpenCV writes them.
 """
@@ -25,13 +26,15 @@ _EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count(
 def draw_view(
     sample: ViewSample, gripper: GripperConfig | None = None, rows: np.ndarray | None = None
 ) -> np.ndarray:
-    """The view's depth in jet, the mask outline, every label pixel (green q = 1, red q = 0)
-    and, for each row number in ``rows``, the open gripper at that row's grasp."""
+    """The view's depth in jet, the outline of each object instance (so that objects that touch
+    in a scene stay apart), every label pixel (green q = 1, red q = 0) and, for each row number
+    in ``rows``, the open gripper at that row's grasp."""
     image = jet(sample.depth)
-    outline, _ = cv2.findContours(
-        sample.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
-    )
-    cv2.drawContours(image, outline, -1, OUTLINE, 1)
+    for k in np.unique(sample.instance[sample.instance > 0]):
+        outline, _ = cv2.findContours(
+            (sample.instance == k).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+        )
+        cv2.drawContours(image, outline, -1, OUTLINE, 1)
     labels = sample.labels
     for (u, v), q in zip(labels["uv"], labels["q"], strict=True):
         cv2.circle(image, (int(u), int(v)), 2, POSITIVE if q else NEGATIVE, -1)

@@ -90,8 +90,10 @@ def write_report(
             raise OSError(f"could not write {folder / name}")
         figures[name] = name
 
-    if len(dataset):
+    if dataset.object_view_count:
         save("views.png", _view_grid(dataset, views, seed))
+    if dataset.scenes:
+        save("scenes.png", _scene_grid(dataset, views, seed))
     edges = np.linspace(0.0, 1.0, EPSILON_BINS + 1)
     labels, positive = histogram(counts.epsilon[counts.free & (counts.epsilon >= threshold)], edges)
     _, free_negative = histogram(counts.epsilon[counts.free & (counts.epsilon < threshold)], edges)
@@ -172,6 +174,33 @@ def _view_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
         crop = object_crop(image, sample.mask, pad=70, aspect=TILE[0] / TILE[1])
         text = (
             f"{sample.object_id} pose {sample.pose_index} view {sample.view_index}: "
+            f"{len(sample.labels['q'])} rows, {int(sample.labels['q'].sum())} q=1"
+        )
+        tiles.append(caption(cv2.resize(crop, TILE, interpolation=cv2.INTER_AREA), text))
+    return tile(tiles, columns=min(GRID_COLUMNS, len(tiles)), size=TILE)
+
+
+def _scene_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
+    """``count`` scene views, one per scene as far as they go, drawn and cropped to the
+    objects, each instance outlined."""
+    rng = np.random.default_rng([seed, 1])
+    gripper = dataset.manifest.config.annotation.gripper
+    scenes = [c.scene_id for c in dataset.scenes]
+    order = rng.permutation(len(scenes))
+    total = len(dataset) - dataset.object_view_count
+    picks: list[int] = []
+    while len(picks) < min(count, total):
+        for k in order:
+            candidates = [i for i in dataset.scene_views(scenes[k]) if i not in picks]
+            if candidates and len(picks) < count:
+                picks.append(int(rng.choice(candidates)))
+    tiles = []
+    for index in sorted(picks):
+        sample = dataset[index]
+        image = draw_view(sample, gripper, pick_rows(sample, GRASPS_PER_VIEW, rng))
+        crop = object_crop(image, sample.mask, pad=40, aspect=TILE[0] / TILE[1])
+        text = (
+            f"{sample.scene_id} view {sample.view_index}: {len(sample.object_ids)} objects, "
             f"{len(sample.labels['q'])} rows, {int(sample.labels['q'].sum())} q=1"
         )
         tiles.append(caption(cv2.resize(crop, TILE, interpolation=cv2.INTER_AREA), text))
@@ -264,6 +293,15 @@ def _page(
         ),
         ("bytes per view", f"{info['bytes_per_view']:,.0f}"),
     ]
+    if info["scenes"] or info["scenes_failed"]:
+        summary += [
+            ("scenes composed", f"{info['scenes']:,}"),
+            ("scenes not composed", f"{info['scenes_failed']:,}"),
+            ("objects placed in scenes", f"{info['scene_objects']:,}"),
+            ("scene views", f"{info['scene_views']:,}"),
+            ("scene label rows", f"{info['scene_label_rows']:,}"),
+            ("scene positive rows", f"{info['scene_positive_rows']:,}"),
+        ]
     reasons: dict[str, int] = {}
     for failure in info["failures"]:
         reasons[failure["reason"]] = reasons.get(failure["reason"], 0) + 1
@@ -293,6 +331,14 @@ def _page(
             "label pixels green (q = 1) or red (q = 0), and a few grasps drawn as the open "
             "gripper's boxes at the row's stored pose.</p>",
             '<img id=views src="views.png" alt="grid of labelled sample views">',
+        ]
+    if "scenes.png" in figures:
+        parts += [
+            "<h2>Sample scene views</h2>",
+            "<p>Cluttered scenes of the annotated objects, settled by physics: every object "
+            "instance outlined in white, label pixels and grasps as above; another object in "
+            "front of a contact hides it.</p>",
+            '<img id=scenes src="scenes.png" alt="grid of labelled scene views">',
         ]
     parts += [
         "<h2>Grasp quality</h2>",

@@ -151,3 +151,24 @@ def test_audit_lifts_scene_rows_with_their_neighbours(reference):
             assert sample.labels["grasp_id"][trial.row] == trial.grasp_id
             assert sample.labels["object_index"][trial.row] == trial.object_index
     assert set(report.collision_models) <= {c.object_id for c in ds.objects}
+
+
+def test_report_shows_scene_tiles_with_instance_outlines(reference, tmp_path):
+    import cv2
+
+    from gpnet_datagen.datagen.overlay import OUTLINE, draw_view
+    from gpnet_datagen.datagen.report import write_report
+
+    page = write_report(reference, tmp_path / "report", views=4)
+    html = page.read_text()
+    assert "Sample scene views" in html and "scenes composed" in html
+    assert cv2.imread(str(tmp_path / "report" / "scenes.png")) is not None
+    # every instance is outlined on its own: the outline runs along each object's boundary
+    ds = open_dataset(reference)
+    sample = ds[len(ds) - 1]
+    image = draw_view(sample)
+    for k in np.unique(sample.instance[sample.instance > 0]):
+        region = (sample.instance == k).astype(np.uint8)
+        edge = region - cv2.erode(region, np.ones((3, 3), np.uint8))
+        drawn = np.all(image == OUTLINE, axis=-1)
+        assert drawn[edge > 0].mean() > 0.5
