@@ -97,3 +97,14 @@ class SceneRecord(BaseModel):
     def object_rows(self, k: int) -> slice:
         """Rows of ``free`` and ``positive`` of the scene's k-th object (k from 1)."""
         return slice(int(self.grasp_offsets[k - 1]), int(self.grasp_offsets[k]))
+
+
+def pack_free(free: np.ndarray) -> np.ndarray:
+    """(n, H) bool to (n, ⌈H/8⌉) uint8, bit h of orientation h (little-endian bit order):
+    24 orientations are a 24-bit mask."""
+    return np.packbits(free, axis=-1, bitorder="little")
+
+
+def unpack_free(packed: np.ndarray, steps: int) -> np.ndarray:
+    """Inverse of :func:`pack_free`: (n, ⌈H/8⌉) uint8 to (n, H) bool."""
+    return np.unpackbits(packed, axis=-1, count=steps, bitorder="little").astype(bool)

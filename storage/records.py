@@ -16,7 +16,7 @@ from gpnet_datagen.schemas.records import (
     ObjectAnnotation,
     StablePoseTable,
 )
-from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.schemas.scenes import SceneRecord, unpack_free
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
 from gpnet_datagen.storage.layout import DEPTH_UNIT
 from gpnet_datagen.storage.store import read as read_array
@@ -79,8 +79,6 @@ def view_record(
 
 def scene_record(group: zarr.Group) -> SceneRecord:
     """The :class:`SceneRecord` stored in a scene's group (validated again)."""
-    from gpnet_datagen.workers.scene_grasps import unpack_free
-
     attrs: dict[str, Any] = dict(group.attrs["scene"])  # type: ignore[arg-type]
     steps = round(360.0 / float(attrs["step_deg"]))
     return SceneRecord(

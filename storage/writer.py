@@ -22,7 +22,7 @@ from zarr.abc.store import Store
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest, SceneCommit
 from gpnet_datagen.schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnnotation
-from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.schemas.scenes import SceneRecord, pack_free
 from gpnet_datagen.schemas.sources import CatalogueInfo
 from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.storage.layout import (
@@ -240,8 +240,6 @@ def scene_scalars(record: SceneRecord) -> dict[str, Any]:
 
 
 def _scene_arrays(record: SceneRecord) -> dict[str, tuple]:
-    from gpnet_datagen.workers.scene_grasps import pack_free
-
     return {
         "scene/T_world_object": _whole(record.T_world_object),
         "grasps/offsets": _whole(record.grasp_offsets),

@@ -14,11 +14,11 @@ from gpnet_datagen.render.labels import scene_labels
 from gpnet_datagen.render.scene import Scene
 from gpnet_datagen.render.scene_views import placed_grasps, scene_mesh
 from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, RenderConfig
-from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.schemas.scenes import SceneRecord, pack_free, unpack_free
 from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
 from gpnet_datagen.workers.hinge import hinge_frames
-from gpnet_datagen.workers.scene_grasps import pack_free, scene_free, unpack_free
+from gpnet_datagen.workers.scene_grasps import scene_free
 
 GRIPPER = GripperConfig()
 RENDER = RenderConfig()
