@@ -276,14 +276,18 @@ def _info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
+    width = max(len(key) for key in info) + 2
     for key, value in info.items():
         if key == "failures":
             for failure in value:
                 print(f"  failed {failure['object']}: {failure['reason']}")
+        elif key == "scene_failures":
+            for failure in value:
+                print(f"  not composed {failure['scene']}: {failure['reason']}")
         elif key == "bytes_per_view":
-            print(f"{key:<16}{value:,.0f}")
+            print(f"{key:<{width}}{value:,.0f}")
         else:
-            print(f"{key:<16}{value:,}")
+            print(f"{key:<{width}}{value:,}")
     return 0
 
 

@@ -52,8 +52,10 @@ def store_files(url: str) -> dict[str, bytes]:
     }
 
 
-def test_a_scene_run_validates_and_counts_its_scenes(reference):
+def test_a_scene_run_validates_and_counts_its_scenes(reference, capsys):
     assert validate_store(reference) == []
+    assert main(["info", reference]) == 0
+    assert "scene_views" in capsys.readouterr().out
     info = store_info(reference)
     assert info["objects_ok"] == 3 and info["scenes"] + info["scenes_failed"] == SCENES
     assert info["scenes"] >= 1 and info["scene_views"] == 5 * info["scenes"]
