@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
-SCENE_REMOVAL_REASONS = ("no_placement", "left_region", "below_support")
+SCENE_REMOVAL_REASONS = ("no_placement", "left_region", "below_support", "no_headroom")
 
 
 class RemovedObject(BaseModel):
@@ -22,7 +22,7 @@ class RemovedObject(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     object_id: str
-    reason: Literal["no_placement", "left_region", "below_support"]
+    reason: Literal["no_placement", "left_region", "below_support", "no_headroom"]
 
 
 class SceneRecord(BaseModel):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import fcl
 import numpy as np
@@ -60,6 +61,43 @@ class Composition:
     settle_steps: int
 
 
+@dataclass(frozen=True)
+class _Site:
+    """Where a scene stands: the support's static boxes (B, 2, 3) world min/max corners, the
+    top objects stand on (``top``), the region (``centre`` (2,), ``size`` (2,)), the height
+    an object's top may reach above ``top`` (``space``, inf when open above), and the height
+    ``rest`` the objects' stable poses rest on."""
+
+    boxes: np.ndarray
+    top: float
+    centre: np.ndarray
+    size: np.ndarray
+    space: float
+    rest: float
+
+    def lift(self, z: float) -> float:
+        """A resting height ``z`` of the stable poses moved onto this site's top."""
+        return z if self.top == self.rest else z - self.rest + self.top
+
+
+def site_of(config: SceneConfig, table_z: float, support: Any = None, margin: float = 0.0) -> _Site:
+    """The open 2 x 2 m table at ``table_z`` (``support`` None), or a furniture unit
+    (:class:`workers.furniture.Unit`: its boxes, surface and region, the region centred on
+    ``config.region_center``), objects keeping ``margin`` below the board above."""
+    centre = np.asarray(config.region_center, dtype=np.float64)
+    if support is None:
+        table = np.array([[[-1.0, -1.0, table_z - 0.1], [1.0, 1.0, table_z]]])
+        return _Site(table, table_z, centre, np.asarray(config.region_size), np.inf, table_z)
+    return _Site(
+        boxes=np.asarray(support.boxes, dtype=np.float64),
+        top=float(support.surface_z),
+        centre=centre,
+        size=np.minimum(np.asarray(support.region_size), np.asarray(config.region_size)),
+        space=float(support.headroom) - margin,
+        rest=table_z,
+    )
+
+
 def draw_mode(config: SceneConfig, rng: np.random.Generator) -> str:
     """``config.mode``, or for "mixed" "arranged" or "piled" with equal odds."""
     if config.mode != "mixed":
@@ -81,17 +119,22 @@ def compose_scene(
     config: SceneConfig,
     table_z: float,
     rng: np.random.Generator,
+    support: Any = None,
+    headroom: float = 0.0,
 ) -> Composition:
     """Draw, place and settle a scene; redraw (same mode) while too few objects stay or two
     interpenetrate by more than ``config.max_penetration``; raise :class:`SceneError` after
-    ``config.max_redraws`` redraws."""
+    ``config.max_redraws`` redraws. ``table_z`` is the height the objects' stable poses rest
+    on; ``support`` a furniture unit to stand them on instead of the table (SPEC §10), their
+    tops ``headroom`` below the board above."""
+    site = site_of(config, table_z, support, headroom)
     mode = draw_mode(config, rng)
     reason = "too_few_objects"
     for redraws in range(config.max_redraws + 1):
         count = draw_count(mode, config, rng)
         ids = [object_ids[int(i)] for i in rng.integers(len(object_ids), size=count)]
         objects = [load(i) for i in ids]
-        T, kept, removed, steps = _draw(mode, objects, config, table_z, rng)
+        T, kept, removed, steps = _draw(mode, objects, config, site, rng)
         log.debug("scene draw %d: %s, %d of %d objects stay", redraws, mode, len(kept), count)
         if len(kept) < config.min_objects:
             reason = "too_few_objects"
@@ -121,29 +164,37 @@ def _draw(
     mode: str,
     objects: list[SceneObject],
     config: SceneConfig,
-    table_z: float,
+    site: _Site,
     rng: np.random.Generator,
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     """Place (arranged) or drop (piled) ``objects`` and settle them; as :func:`settle_scene`,
     the objects never placed first among the removed."""
     if mode == "piled":
-        return _pile(objects, config, table_z, rng)
-    T, placed = place_arranged(objects, config, table_z, rng)
+        return _pile(objects, config, site, rng)
+    T, placed = _place(objects, config, site, rng)
     skipped = [(o.object_id, "no_placement") for k, o in enumerate(objects) if k not in placed]
-    T, kept, removed, steps = settle_scene([objects[k] for k in placed], T, config, table_z)
+    T, kept, removed, steps = _settle_site([objects[k] for k in placed], T, config, site)
     return T, [placed[k] for k in kept], skipped + removed, steps
 
 
 def place_arranged(
     objects: list[SceneObject], config: SceneConfig, table_z: float, rng: np.random.Generator
 ) -> tuple[np.ndarray, list[int]]:
+    """:func:`_place` on the open table at ``table_z``."""
+    return _place(objects, config, site_of(config, table_z), rng)
+
+
+def _place(
+    objects: list[SceneObject], config: SceneConfig, site: _Site, rng: np.random.Generator
+) -> tuple[np.ndarray, list[int]]:
     """Each object in a stable pose (by probability), a uniform yaw and a uniform position of
     its centre of mass on the eroded region, lifted ``config.lift``; a try is kept when every
     placed object is at least ``config.clearance`` away (python-fcl). Returns T_world_object
     (K, 4, 4) and the indices (K,) of the objects placed, in order; the others ran out of
-    tries (``config.max_object_tries`` each, ``config.max_tries`` in all)."""
-    half = np.asarray(config.region_size) / 2.0 - config.erosion
-    low, high = np.asarray(config.region_center) - half, np.asarray(config.region_center) + half
+    tries (``config.max_object_tries`` each, ``config.max_tries`` in all). A pose whose top
+    would reach past the site's free space above is a failed try."""
+    half = site.size / 2.0 - config.erosion
+    low, high = site.centre - half, site.centre + half
     poses: list[np.ndarray] = []
     placed: list[int] = []
     shapes: list[list[fcl.CollisionObject]] = []
@@ -158,7 +209,9 @@ def place_arranged(
             yaw = trimesh.transformations.rotation_matrix(rng.uniform(0.0, 2.0 * np.pi), (0, 0, 1))
             T[:3, :3] = yaw[:3, :3] @ stable[:3, :3]
             T[:2, 3] = rng.uniform(low, high)
-            T[2, 3] = stable[2, 3] + config.lift
+            T[2, 3] = site.lift(stable[2, 3]) + config.lift
+            if _top(obj, T) - site.top > site.space:
+                continue
             near = _near([obj, *(objects[i] for i in placed)], np.asarray([T, *poses]))
             candidates = [shapes[j] for j in np.flatnonzero(near[0, 1:] < config.clearance)]
             if _min_distance(pieces, T, candidates) >= config.clearance:
@@ -175,14 +228,20 @@ def settle_scene(
     """Settle ``objects`` from T_world_object (K, 4, 4) in a fresh world and remove those that
     leave the region; returns the settled poses (K', 4, 4), the kept indices (K',), the
     removed (id, reason) and the physics steps taken."""
+    return _settle_site(objects, T_world_object, config, site_of(config, table_z))
+
+
+def _settle_site(
+    objects: list[SceneObject], T_world_object: np.ndarray, config: SceneConfig, site: _Site
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     import pybullet as p
 
-    client = _world(p, config, table_z)
+    client = _world(p, config, site)
     try:
         bodies = [
             _body(p, client, o, T, config) for o, T in zip(objects, T_world_object, strict=True)
         ]
-        return _settle_and_remove(p, client, bodies, objects, config, table_z, 0)
+        return _settle_and_remove(p, client, bodies, objects, config, site, 0)
     finally:
         p.disconnect(client)
 
@@ -206,25 +265,27 @@ def penetration_depths(objects: list[SceneObject], T_world_object: np.ndarray) -
 
 
 def _pile(
-    objects: list[SceneObject], config: SceneConfig, table_z: float, rng: np.random.Generator
+    objects: list[SceneObject], config: SceneConfig, site: _Site, rng: np.random.Generator
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     """Drop each object in a uniform rotation into walls around the region, settling after
-    each; remove the walls and settle; as :func:`settle_scene`."""
+    each; remove the walls and settle; as :func:`settle_scene`. Under a board the drop starts
+    as high as the object's bounding sphere leaves room for."""
     import pybullet as p
 
-    client = _world(p, config, table_z)
+    client = _world(p, config, site)
     try:
-        walls, bodies, steps = _walls(p, client, config, table_z), [], 0
+        walls, bodies, steps = _walls(p, client, config, site), [], 0
         for obj in objects:
             quaternion = rng.normal(size=4)  # a normal 4-vector's direction: uniform rotation
             T = np.eye(4)
             T[:3, :3] = trimesh.transformations.quaternion_matrix(quaternion)[:3, :3]
-            T[:3, 3] = (*config.region_center, table_z + config.drop_height)
+            height = min(config.drop_height, site.space - _radius(obj))
+            T[:3, 3] = (*site.centre, site.top + height)
             bodies.append(_body(p, client, obj, T, config))
             steps += _settle(p, client, bodies, config)
         for wall in walls:
             p.removeBody(wall, physicsClientId=client)
-        return _settle_and_remove(p, client, bodies, objects, config, table_z, steps)
+        return _settle_and_remove(p, client, bodies, objects, config, site, steps)
     finally:
         p.disconnect(client)
 
@@ -235,24 +296,30 @@ def _settle_and_remove(
     bodies: list[int],
     objects: list[SceneObject],
     config: SceneConfig,
-    table_z: float,
+    site: _Site,
     steps: int,
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     """Settle, remove every body whose centre of mass left the region footprint ("left_region",
-    first) or lies below the table top ("below_support"), and again until none is removed;
-    ``steps`` taken before are added to the count. As :func:`settle_scene`."""
-    centre, half = np.asarray(config.region_center), np.asarray(config.region_size) / 2.0
+    first), lies below the support's top ("below_support") or whose top reaches past the free
+    space under the board above ("no_headroom"), and again until none is removed; ``steps``
+    taken before are added to the count. As :func:`settle_scene`."""
+    centre, half = site.centre, site.size / 2.0
     kept, removed = list(range(len(bodies))), []
     while True:
         steps += _settle(p, client, [bodies[i] for i in kept], config)
         T = np.asarray([_pose(p, client, bodies[i]) for i in kept]).reshape(-1, 4, 4)
         outside = np.any(np.abs(T[:, :2, 3] - centre) > half, axis=1)
-        below = T[:, 2, 3] < table_z
-        if not np.any(outside | below):
+        below = T[:, 2, 3] < site.top
+        tall = np.array(
+            [_top(objects[i], t) - site.top > site.space for i, t in zip(kept, T, strict=True)],
+            dtype=bool,
+        )
+        if not np.any(outside | below | tall):
             return T, kept, removed, steps
-        for i, out, low in zip(list(kept), outside, below, strict=True):
-            if out or low:
-                removed.append((objects[i].object_id, "left_region" if out else "below_support"))
+        for i, out, low, high in zip(list(kept), outside, below, tall, strict=True):
+            if out or low or high:
+                reason = "left_region" if out else ("below_support" if low else "no_headroom")
+                removed.append((objects[i].object_id, reason))
                 p.removeBody(bodies[i], physicsClientId=client)
                 kept.remove(i)
 
@@ -271,9 +338,8 @@ def _settle(p, client: int, bodies: list[int], config: SceneConfig) -> int:
     return limit
 
 
-def _world(p, config: SceneConfig, table_z: float) -> int:
-    """A fresh DIRECT client with gravity and the table, a static 2 × 2 m box topped at
-    table_z."""
+def _world(p, config: SceneConfig, site: _Site) -> int:
+    """A fresh DIRECT client with gravity and the support, its boxes static."""
     client = p.connect(p.DIRECT)
     p.setGravity(0, 0, -9.81, physicsClientId=client)
     p.setPhysicsEngineParameter(
@@ -281,15 +347,18 @@ def _world(p, config: SceneConfig, table_z: float) -> int:
         numSolverIterations=config.solver_iterations,
         physicsClientId=client,
     )
-    _box(p, client, (1.0, 1.0, 0.05), (0.0, 0.0, table_z - 0.05), config.support_friction)
+    for low, high in site.boxes:
+        half, centre = (high - low) / 2.0, (high + low) / 2.0
+        _box(p, client, tuple(half), tuple(centre), config.support_friction)
     return client
 
 
-def _walls(p, client: int, config: SceneConfig, table_z: float) -> list[int]:
-    """Four static boxes ``config.wall_height`` tall whose inner faces bound the region."""
-    (cx, cy), (hx, hy) = config.region_center, np.asarray(config.region_size) / 2.0
-    t, hz = _WALL / 2.0, config.wall_height / 2.0
-    z = table_z + hz
+def _walls(p, client: int, config: SceneConfig, site: _Site) -> list[int]:
+    """Four static boxes ``config.wall_height`` tall (at most the free space above) whose
+    inner faces bound the region."""
+    (cx, cy), (hx, hy) = site.centre, site.size / 2.0
+    t, hz = _WALL / 2.0, min(config.wall_height, site.space) / 2.0
+    z = site.top + hz
     specs = [
         ((t, hy + _WALL, hz), (cx - hx - t, cy, z)),
         ((t, hy + _WALL, hz), (cx + hx + t, cy, z)),
@@ -322,6 +391,16 @@ def _pose(p, client: int, body: int) -> np.ndarray:
     T[:3, :3] = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
     T[:3, 3] = position
     return T
+
+
+def _top(obj: SceneObject, T: np.ndarray) -> float:
+    """World z of the object's highest point at T_world_object (4, 4)."""
+    return max(float((piece @ T[2, :3]).max()) for piece in obj.pieces) + float(T[2, 3])
+
+
+def _radius(obj: SceneObject) -> float:
+    """Radius of the object's bounding sphere about its centre of mass, m."""
+    return max(float(np.linalg.norm(piece, axis=1).max()) for piece in obj.pieces)
 
 
 def _near(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:
