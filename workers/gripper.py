@@ -39,3 +39,17 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
     """The 8 corners (B, 8, 3) of boxes given as (B, 2, 3) min/max corners."""
     bits = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
     return np.where(bits[None].astype(bool), boxes[:, None, 1], boxes[:, None, 0])
+
+
+def wrist_box(
+    config: GripperConfig, size: tuple[float, float, float], sweep: float = 0.0
+) -> np.ndarray:
+    """The wrist proxy (SPEC §10): a box of ``size`` (x, y, z) right behind the palm along -z,
+    lengthened by ``sweep`` along -z as :func:`gripper_boxes`. Returns (1, 2, 3) float64 min
+    and max corners in the grasp frame, grown by ``config.clearance`` as the gripper is."""
+    base = config.fingertip_depth - config.finger_size[2] - config.palm_size[2]
+    wx, wy, wz = size
+    box = np.array([[[-wx / 2, -wy / 2, base - wz - sweep], [wx / 2, wy / 2, base]]])
+    box[:, 0] -= config.clearance
+    box[:, 1] += config.clearance
+    return box

@@ -12,7 +12,8 @@ import trimesh
 
 from gpnet_datagen.schemas.config import GripperConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
-from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
+from gpnet_datagen.workers.box_overlap import boxes_overlap
+from gpnet_datagen.workers.gripper import box_corners, gripper_boxes, wrist_box
 from gpnet_datagen.workers.hinge import hinge_frames, object_collisions, table_collisions
 
 
@@ -21,11 +22,15 @@ def scene_free(
     T_world_object: np.ndarray,
     gripper: GripperConfig,
     support_z: float,
+    support_boxes: np.ndarray | None = None,
+    wrist_size: tuple[float, float, float] | None = None,
 ) -> list[np.ndarray]:
     """Per object k its collision-free orientations (G_k, H) bool in the scene: free of
     itself (its annotation's ``object_free``), of every other object (python-fcl, box against
     triangles, swept along the approach as SPEC §5) and of the support top at ``support_z``
-    (closed form; an approach that starts below the top is never free).
+    (closed form; an approach that starts below the top is never free). On a furniture unit
+    (SPEC §10) also free of every box of ``support_boxes`` (U, 2, 3) world min/max corners,
+    for the swept gripper and the swept wrist proxy of ``wrist_size`` (closed form).
 
     records : the K objects' annotations, in scene order; T_world_object : (K, 4, 4) settled.
     """
@@ -38,6 +43,8 @@ def scene_free(
         frames = hinge_frames(grasps.centres, grasps.axes, gripper.num_hinge_steps)
         free = record.hinge.object_free.copy()
         free &= ~table_collisions(frames, T_world_object[k][None], gripper, support_z)[0]
+        if support_boxes is not None and len(grasps):
+            free &= ~unit_collisions(T_world_object[k] @ frames, gripper, support_boxes, wrist_size)
         T_object_world = np.linalg.inv(T_world_object[k])
         others = [
             meshes[j].copy().apply_transform(T_object_world @ T_world_object[j])
@@ -57,3 +64,27 @@ def scene_free(
                 free[near] &= ~blocked
         out.append(free)
     return out
+
+
+def unit_collisions(
+    frames: np.ndarray,
+    gripper: GripperConfig,
+    boxes: np.ndarray,
+    wrist_size: tuple[float, float, float] | None,
+) -> np.ndarray:
+    """Whether the swept gripper (and wrist proxy) at world grasp frames (G, H, 4, 4) meets
+    any of ``boxes`` (U, 2, 3): (G, H) bool, by the separating axis test."""
+    swept = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
+    if wrist_size is not None:
+        swept = np.concatenate([swept, wrist_box(gripper, wrist_size, gripper.approach_distance)])
+    rotation = frames[..., :3, :3]  # (G, H, 3, 3)
+    centres = frames[..., None, :3, 3] + np.einsum("ghij,bj->ghbi", rotation, swept.mean(axis=1))
+    shape = centres.shape[:3]
+    hit = boxes_overlap(
+        centres.reshape(-1, 3),
+        np.broadcast_to(rotation[:, :, None], (*shape, 3, 3)).reshape(-1, 3, 3),
+        np.broadcast_to((swept[:, 1] - swept[:, 0]) / 2.0, (*shape, 3)).reshape(-1, 3),
+        boxes[:, 0],
+        boxes[:, 1],
+    )
+    return hit.any(axis=-1).reshape(shape).any(axis=-1)
