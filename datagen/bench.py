@@ -1,7 +1,9 @@
 """``datagen bench`` (also ``benchmarks/run.py``): the whole service measured on this machine,
 every figure beside its baseline from the same run.
 
-    datagen bench [--quick] [--objects N] [--json FILE]
+    datagen bench [--quick] [--objects N] [--scenes N] [--json FILE]
+
+The scene figures (arranged scenes, SPEC §9) come from :mod:`datagen.bench_scenes`.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from gpnet_datagen.datagen.bench_scenes import print_scenes, scene_bench
 from gpnet_datagen.datagen.catalogue import default_catalogue
 from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
@@ -300,6 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="datagen bench", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a smaller run (about 2 minutes)")
     parser.add_argument("--objects", type=int, help="objects end to end (default 10; quick 3)")
+    parser.add_argument("--scenes", type=int, help="arranged scenes (default 10; quick 2)")
     parser.add_argument("--json", type=Path, help="write the figures to this file")
     args = parser.parse_args(argv)
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
@@ -327,6 +331,8 @@ def main(argv: list[str] | None = None) -> int:
         floor = floors(paths[0], paper, folder)
         info = store_info(url)
         loader = loader_rate(url, 200 if args.quick else 500)
+        pool = paths if n >= 3 else usable(3)  # the objects the scenes draw from
+        scenes = scene_bench(pool, paper, folder, args.scenes or (2 if args.quick else 10))
         worker_rss = max(worker_rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
         elapsed = time.perf_counter() - t0
     rate, tiny_rate = views / cpu, tiny_views / tiny_cpu
@@ -352,12 +358,14 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in phases.items()
         },
         "floors_ms_per_view": floor,
+        "scenes": scenes,
         "objects": len(paths),
         "views": views,
         "quick": args.quick,
         "seconds": elapsed,
     }
     _print(figures, batched, looped, one, two, len(paths), len(tiny_paths))
+    print_scenes(scenes, figures)
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1))
     return 0

@@ -1,7 +1,12 @@
 """`datagen bench` runs end to end and writes every figure the issue names (no timing asserted)."""
 
+import contextlib
+import io
 import json
 
+import pytest
+
+from gpnet_datagen.datagen.bench_scenes import SCENE_PHASES
 from gpnet_datagen.datagen.cli import main
 
 KEYS = {
@@ -19,10 +24,18 @@ KEYS = {
 }
 
 
-def test_bench_quick_writes_every_figure(tmp_path, capsys):
-    out = tmp_path / "bench.json"
-    assert main(["bench", "--quick", "--objects", "1", "--json", str(out)]) == 0
-    figures = json.loads(out.read_text())
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory) -> tuple[dict, str]:
+    """One quick bench for every test here: its figures and what it printed."""
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["bench", "--quick", "--objects", "1", "--json", str(out)]) == 0
+    return json.loads(out.read_text()), printed.getvalue()
+
+
+def test_bench_quick_writes_every_figure(quick):
+    figures, out = quick
     assert KEYS <= set(figures)
     assert set(figures["phases"]) == {
         "prepare",
@@ -39,5 +52,23 @@ def test_bench_quick_writes_every_figure(tmp_path, capsys):
     assert set(floors) == {"render", "compress", "write"} and all(v > 0 for v in floors.values())
     # a floor is the same work done alone: never slower than the phase that contains it
     assert floors["render"] <= figures["phases"]["render"]["ms_per_view"]
-    out = capsys.readouterr().out
     assert "speed-up vs TinyRenderer" in out and "x floor" in out
+
+
+def test_bench_quick_writes_the_scene_figures(quick):
+    figures, out = quick
+    scenes = figures["scenes"]
+    assert set(scenes["phases"]) == set(SCENE_PHASES)
+    shares = [p["share"] for p in scenes["phases"].values()]
+    assert abs(sum(shares) - 1.0) < 1e-9 and all(s > 0 for s in shares)
+    assert scenes["scenes"] == 2 and scenes["scenes_failed"] == 0
+    assert scenes["views"] == 20 * scenes["scenes"]
+    assert 2 <= scenes["objects_per_scene_mean"] <= 6 and scenes["objects_range"] == [2, 6]
+    assert scenes["objects_requested_mean"] >= scenes["objects_per_scene_mean"]
+    assert 1 <= scenes["objects_annotated"] <= 3  # the quick pool, each object once
+    assert scenes["views_per_core_second"] > 0
+    # the annotation is counted in the rate: without it the same views cost less
+    assert scenes["views_per_core_second_without_annotation"] > scenes["views_per_core_second"]
+    assert 0 < scenes["settle_seconds_mean"] <= scenes["settle_seconds_max"]
+    assert scenes["settle_steps_mean"] >= 1
+    assert "scene views per core-second" in out and "settle per scene" in out
