@@ -149,7 +149,9 @@ def process_scene(
         log.info("%s: not composed: %s", scene_id, err)
         return write_scene_failure(store, scene_id, err.reason, err.message)
     fault.at("annotated")
-    views = render_scene_views(scene, records, config.cameras, config.scenes, config.render, seed)
+    views = render_scene_views(
+        scene, records, config.cameras, config.scenes, config.render, seed, config.furniture
+    )
     fault.at("rendered")
     written = 0
 

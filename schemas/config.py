@@ -422,6 +422,17 @@ class FurnitureConfig(_Frozen):
     camera_tries: int = Field(
         200, gt=0, description="Head cameras drawn before a view gives up (inside or blocked)."
     )
+    floor_size: tuple[float, float] = Field(
+        (6.0, 6.0), description="Extent of the floor rendered around a unit (x, y), m."
+    )
+    board_visible_fraction: float = Field(
+        0.05,
+        ge=0,
+        lt=1,
+        description="A board counts as seen (SPEC §10: an unseen board is not used) when more "
+        "than this fraction of camera_tries head draws sees its region centre; a board seen "
+        "from a sliver of positions would leave its views without a camera.",
+    )
 
     @model_validator(mode="after")
     def _ranges(self) -> FurnitureConfig:

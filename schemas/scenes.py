@@ -43,8 +43,20 @@ class SceneRecord(BaseModel):
     requested: int = Field(ge=1, description="Objects drawn for the scene.")
     redraws: int = Field(ge=0, description="Draws rejected before this one.")
     removed: tuple[RemovedObject, ...]
-    support: Literal["table"] = "table"
-    support_z: float
+    support: Literal["table", "desk", "sideboard", "shelf", "cabinet"] = "table"
+    support_z: float = Field(description="Height of the top the objects stand on, m.")
+    support_headroom: float | None = Field(
+        None, gt=0, description="From the top to the board above, m; None: open above."
+    )
+    support_params: dict[str, float] = Field(
+        default_factory=dict, description="Every number drawn for a furniture unit."
+    )
+    support_boxes: Any = Field(
+        None,
+        validate_default=True,
+        description="(U, 2, 3) float64 world min/max corners of the unit's boxes; none for "
+        "the open table (drawn in closed form).",
+    )
     region_center: tuple[float, float]
     region_size: tuple[float, float]
     step_deg: float = Field(gt=0)
@@ -59,6 +71,15 @@ class SceneRecord(BaseModel):
     def _poses(cls, v: Any) -> np.ndarray:
         array = check_array(v, "scene.T_world_object", (None, 4, 4), np.float64, finite=True)
         check_rigid_transforms(array, "scene.T_world_object")
+        return array
+
+    @field_validator("support_boxes")
+    @classmethod
+    def _boxes(cls, v: Any) -> np.ndarray:
+        boxes = np.zeros((0, 2, 3)) if v is None else v
+        array = check_array(boxes, "scene.support_boxes", (None, 2, 3), np.float64, finite=True)
+        if np.any(array[:, 1] < array[:, 0]):
+            raise ValueError("scene.support_boxes: a max corner below its min corner")
         return array
 
     @field_validator("grasp_offsets")

@@ -27,6 +27,7 @@ scenes/<scene>/                    group; attributes["scene"] = the scene record
     grasps/offsets (K + 1,) i8          object k's grasps: rows offsets[k-1]:offsets[k] (CSR)
     grasps/free (ΣG, ⌈H/8⌉) u1          free orientations, bit h = orientation h (little-endian)
     grasps/positive (ΣG,) bool          q of each (object, grasp) in the scene
+    support/boxes (U, 2, 3) f8          a furniture unit's boxes, world min/max (0 rows: table)
     views/..., labels/...               as an object's, pose_index 0; instance k = k-th object
 """
 

@@ -87,4 +87,5 @@ def scene_record(group: zarr.Group) -> SceneRecord:
         grasp_offsets=read_array(group, "grasps/offsets"),
         free=unpack_free(read_array(group, "grasps/free"), steps),
         positive=read_array(group, "grasps/positive"),
+        support_boxes=read_array(group, "support/boxes"),
     )

@@ -235,7 +235,8 @@ def _uncommit_scene(store: Store, sid: str) -> None:
 def scene_scalars(record: SceneRecord) -> dict[str, Any]:
     """The scene record's scalar fields as stored in its group's attributes."""
     return record.model_dump(
-        mode="json", exclude={"T_world_object", "grasp_offsets", "free", "positive"}
+        mode="json",
+        exclude={"T_world_object", "grasp_offsets", "free", "positive", "support_boxes"},
     )
 
 
@@ -245,6 +246,7 @@ def _scene_arrays(record: SceneRecord) -> dict[str, tuple]:
         "grasps/offsets": _whole(record.grasp_offsets),
         "grasps/free": _whole(pack_free(record.free)),
         "grasps/positive": _whole(record.positive),
+        "support/boxes": _whole(record.support_boxes),
     }
 
 

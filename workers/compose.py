@@ -81,17 +81,18 @@ class _Site:
 
 
 def site_of(config: SceneConfig, table_z: float, support: Any = None, margin: float = 0.0) -> _Site:
-    """The open 2 x 2 m table at ``table_z`` (``support`` None), or a furniture unit
-    (:class:`workers.furniture.Unit`: its boxes, surface and region, the region centred on
-    ``config.region_center``), objects keeping ``margin`` below the board above."""
-    centre = np.asarray(config.region_center, dtype=np.float64)
+    """The open 2 x 2 m table at ``table_z`` (``support`` None), its region centred on
+    ``config.region_center``; or a furniture unit (:class:`workers.furniture.Unit`: its boxes,
+    surface and region, centred on world x = y = 0), objects keeping ``margin`` below the
+    board above."""
     if support is None:
+        centre = np.asarray(config.region_center, dtype=np.float64)
         table = np.array([[[-1.0, -1.0, table_z - 0.1], [1.0, 1.0, table_z]]])
         return _Site(table, table_z, centre, np.asarray(config.region_size), np.inf, table_z)
     return _Site(
         boxes=np.asarray(support.boxes, dtype=np.float64),
         top=float(support.surface_z),
-        centre=centre,
+        centre=np.zeros(2),
         size=np.minimum(np.asarray(support.region_size), np.asarray(config.region_size)),
         space=float(support.headroom) - margin,
         rest=table_z,

@@ -3,16 +3,21 @@ object's grasps in the scene (SPEC §9)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.errors import SceneError
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import RemovedObject, SceneRecord
 from gpnet_datagen.workers.compose import SceneObject, compose_scene
+from gpnet_datagen.workers.furniture import Unit, draw_kind, draw_unit
 from gpnet_datagen.workers.scene_grasps import scene_free
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
+
+_UNIT_DRAWS = 20  # units drawn before a scene gives up on its support (1 in 300 has no board)
 
 
 def scene_object(record: ObjectAnnotation) -> SceneObject:
@@ -24,6 +29,32 @@ def scene_object(record: ObjectAnnotation) -> SceneObject:
         probabilities=record.stable_poses.probabilities,
         volume=record.volume,
     )
+
+
+def draw_support(scene_id: str, config: RunConfig, seed: int) -> Unit | None:
+    """The scene's furniture unit (SPEC §10), or None for the open table; drawn from its own
+    generator, so that table scenes do not depend on the furniture config. A unit left with no
+    region or no visible board is drawn again."""
+    furniture = config.furniture
+    rng = object_rng(seed, scene_checksum(scene_id), "support")
+    kind = draw_kind(furniture, rng)
+    if kind == "table":
+        return None
+    error: SceneError | None = None
+    for _ in range(_UNIT_DRAWS):
+        try:
+            return draw_unit(
+                kind,
+                furniture,
+                config.scenes.region_size,
+                config.scenes.erosion,
+                rng,
+                cameras=config.cameras,
+            )
+        except SceneError as err:
+            error = err
+    assert error is not None
+    raise error
 
 
 def build_scene(
@@ -45,13 +76,28 @@ def build_scene(
             cache[oid] = load(oid)
         return cache[oid]
 
-    support_z = config.annotation.table.top_z
+    table_z = config.annotation.table.top_z
+    unit = draw_support(scene_id, config, seed)
     rng = object_rng(seed, scene_checksum(scene_id), "compose")
     composition = compose_scene(
-        list(object_ids), lambda oid: scene_object(record(oid)), config.scenes, support_z, rng
+        list(object_ids),
+        lambda oid: scene_object(record(oid)),
+        config.scenes,
+        table_z,
+        rng,
+        support=unit,
+        headroom=config.furniture.headroom,
     )
     records = [record(oid) for oid in composition.object_ids]
-    free = scene_free(records, composition.T_world_object, config.annotation.gripper, support_z)
+    support_z = table_z if unit is None else unit.surface_z
+    free = scene_free(
+        records,
+        composition.T_world_object,
+        config.annotation.gripper,
+        support_z,
+        None if unit is None else unit.boxes,
+        config.furniture.wrist_size,
+    )
     positive = [
         f.any(axis=-1) & (r.grasps.epsilon >= r.quality_threshold)
         for f, r in zip(free, records, strict=True)
@@ -65,9 +111,13 @@ def build_scene(
         requested=composition.requested,
         redraws=composition.redraws,
         removed=tuple(RemovedObject(object_id=o, reason=r) for o, r in composition.removed),
+        support="table" if unit is None else unit.kind,
         support_z=support_z,
-        region_center=scenes.region_center,
-        region_size=scenes.region_size,
+        support_headroom=None if unit is None or math.isinf(unit.headroom) else unit.headroom,
+        support_params={} if unit is None else unit.params,
+        support_boxes=None if unit is None else unit.boxes,
+        region_center=scenes.region_center if unit is None else (0.0, 0.0),
+        region_size=scenes.region_size if unit is None else unit.region_size,
         step_deg=config.annotation.gripper.hinge_step_deg,
         object_ids=composition.object_ids,
         T_world_object=composition.T_world_object,
