@@ -151,6 +151,25 @@ def row_grasp(
     return T
 
 
+def retreat_distance(
+    T_world_grasp: np.ndarray,
+    T_world_object: np.ndarray,
+    vertices: np.ndarray,
+    boxes: np.ndarray,
+    config: AuditConfig,
+) -> float:
+    """How far a grasp under a board takes the object back along its approach before the
+    lift: until the object's bounding sphere clears the unit's front (the largest x of its
+    boxes; SPEC §10 units face +x), at least ``config.pregrasp_distance`` and at most 1 m; the
+    pre-grasp distance alone when the approach does not come from the front."""
+    back = -T_world_grasp[:3, 2]  # world direction of the retreat
+    if back[0] <= 0.2:
+        return float(config.pregrasp_distance)
+    radius = float(np.linalg.norm(vertices, axis=1).max())
+    needed = (float(boxes[:, 1, 0].max()) + radius - T_world_object[0, 3]) / back[0]
+    return float(np.clip(needed, config.pregrasp_distance, 1.0))
+
+
 def trial_friction(
     config: AuditConfig,
     labels: ForceClosureConfig,
@@ -229,7 +248,16 @@ def _audit_group(
             friction = trial_friction(
                 config, run_config.annotation.force_closure, seed, group_id, view, row
             )
-            result = simulators[k].run(T_world_object, T_world_grasp, friction, neighbours)
+            boxes, retreat = None, 0.0
+            if scene is not None and scene.support != "table":
+                boxes = scene.support_boxes
+                if scene.support_headroom is not None:
+                    retreat = retreat_distance(
+                        T_world_grasp, T_world_object, record.vertices, boxes, config
+                    )
+            result = simulators[k].run(
+                T_world_object, T_world_grasp, friction, neighbours, boxes, retreat
+            )
             trials.append(
                 Trial(
                     object_id=record.object_id,

@@ -3,7 +3,8 @@
     datagen run [--catalogue PATH|GLOB|URL] [--output URL] [--config FILE]
                 [--preset mini|paper] [--max-objects N] [--seed S] [--num-cpus N]
                 [--address ADDR] [--resume] [--endpoint-url URL] [--shared-filesystem]
-                [--scenes N] [--scene-mode arranged|piled|mixed] [-v]
+                [--scenes N] [--scene-mode arranged|piled|mixed]
+                [--support table|desk|sideboard|shelf|cabinet|mixed] [-v]
 
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
                      [--output URL]
@@ -150,12 +151,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print("datagen: --seed must be >= 0", file=sys.stderr)
         return 2
-    if args.scenes is not None or args.scene_mode is not None:
-        scenes = config.scenes.model_dump()
-        scenes.update({"count": args.scenes} if args.scenes is not None else {})
-        scenes.update({"mode": args.scene_mode} if args.scene_mode is not None else {})
+    if args.scenes is not None or args.scene_mode is not None or args.support is not None:
+        data = config.model_dump()
+        data["scenes"].update({"count": args.scenes} if args.scenes is not None else {})
+        data["scenes"].update({"mode": args.scene_mode} if args.scene_mode is not None else {})
+        data["furniture"].update({"support": args.support} if args.support is not None else {})
         try:
-            config = RunConfig.model_validate(config.model_dump() | {"scenes": scenes})
+            config = RunConfig.model_validate(data)
         except ValidationError as err:
             return _invalid_config(args.config, err)
     if args.endpoint_url:
@@ -281,6 +283,9 @@ def _info(args: argparse.Namespace) -> int:
         if key == "failures":
             for failure in value:
                 print(f"  failed {failure['object']}: {failure['reason']}")
+        elif key == "scene_supports":
+            shown = ", ".join(f"{kind} {n}" for kind, n in value.items()) or "-"
+            print(f"{key:<{width}}{shown}")
         elif key == "scene_failures":
             for failure in value:
                 print(f"  not composed {failure['scene']}: {failure['reason']}")
@@ -400,6 +405,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--scene-mode",
         choices=("arranged", "piled", "mixed"),
         help="how scenes are composed (default: the config's, arranged)",
+    )
+    run.add_argument(
+        "--support",
+        choices=("table", "desk", "sideboard", "shelf", "cabinet", "mixed"),
+        help="what scenes stand on (default: the config's, the open table); a single object "
+        "on a unit is a scene of one: scenes.arranged_objects [1, 1]",
     )
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     run.set_defaults(run=_run)

@@ -186,6 +186,7 @@ def _scene_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng([seed, 1])
     gripper = dataset.manifest.config.annotation.gripper
     scenes = [c.scene_id for c in dataset.scenes]
+    supports = {c.scene_id: c.support for c in dataset.scenes}
     order = rng.permutation(len(scenes))
     total = len(dataset) - dataset.object_view_count
     picks: list[int] = []
@@ -200,7 +201,8 @@ def _scene_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
         image = draw_view(sample, gripper, pick_rows(sample, GRASPS_PER_VIEW, rng))
         crop = object_crop(image, sample.mask, pad=40, aspect=TILE[0] / TILE[1])
         text = (
-            f"{sample.scene_id} view {sample.view_index}: {len(sample.object_ids)} objects, "
+            f"{sample.scene_id} ({supports[sample.scene_id]}) view {sample.view_index}: "
+            f"{len(sample.object_ids)} objects, "
             f"{len(sample.labels['q'])} rows, {int(sample.labels['q'].sum())} q=1"
         )
         tiles.append(caption(cv2.resize(crop, TILE, interpolation=cv2.INTER_AREA), text))

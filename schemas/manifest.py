@@ -73,6 +73,7 @@ class SceneCommit(BaseModel):
     scene_id: str
     status: Literal["ok", "failed"]
     mode: str = ""
+    support: str = Field("table", description="The table, or the furniture unit's kind.")
     reason: str = ""
     message: str = ""
     object_ids: tuple[str, ...] = ()

@@ -36,6 +36,10 @@ def store_info(url: str | Path, **storage_options: Any) -> dict[str, Any]:
         "scene_failures": [
             {"scene": c.scene_id, "reason": c.reason} for c in scenes if c.status == "failed"
         ],
+        "scene_supports": {
+            kind: sum(c.support == kind for c in composed)
+            for kind in sorted({c.support for c in composed})
+        },
         "scene_objects": sum(len(c.object_ids) for c in composed),
         "scene_views": scene_views,
         "scene_label_rows": sum(c.label_rows for c in composed),

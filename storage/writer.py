@@ -199,6 +199,7 @@ def write_scene(
         scene_id=sid,
         status="ok",
         mode=record.mode,
+        support=record.support,
         object_ids=record.object_ids,
         requested=record.requested,
         removed=len(record.removed),

@@ -92,6 +92,8 @@ class LiftSimulator:
         T_world_grasp: np.ndarray,
         friction: float | None = None,
         neighbours: Sequence[tuple[list[np.ndarray], np.ndarray]] = (),
+        support_boxes: np.ndarray | None = None,
+        retreat: float = 0.0,
     ) -> LiftResult:
         """Settle, pre-grasp, approach, close, lift and hold.
 
@@ -99,6 +101,10 @@ class LiftSimulator:
         then be a number). ``neighbours`` are the other objects of a scene, each its convex
         pieces (object frame) and ``T_world_object`` (4, 4): free bodies of the same mass and
         friction, in place, that the gripper must not touch before it grasps (SPEC §9).
+        ``support_boxes`` (U, 2, 3) world min/max corners are a furniture unit's static boxes
+        (SPEC §10), which the gripper must not touch before it grasps either; under a board
+        the held object first retreats ``retreat`` metres along the approach's reverse, then
+        lifts.
 
         T_world_object, T_world_grasp : (4, 4) float64. The object first settles alone on the
         table; the grasp then moves with it, so a pose that sinks or shifts a little (contact
@@ -113,6 +119,8 @@ class LiftSimulator:
             physicsClientId=c,
         )
         table = self._table()
+        boxes = support_boxes if support_boxes is not None else np.zeros((0, 2, 3))
+        unit = [self._static_box(low, high) for low, high in boxes]
         if friction is None:
             if not isinstance(cfg.friction, float | int):
                 raise ValueError("friction 'sampled' needs each trial's friction drawn first")
@@ -133,7 +141,7 @@ class LiftSimulator:
         T_pre = T_world_grasp @ _translation(0.0, 0.0, -cfg.pregrasp_distance)
         gripper, arm = self._gripper(T_pre)
         p.performCollisionDetection(physicsClientId=c)
-        if any(self._touching(gripper, b) for b in (body, table, *others)):
+        if any(self._touching(gripper, b) for b in (body, table, *others, *unit)):
             return LiftResult("pregrasp_contact", 0.0, False, 0.0)
 
         approach_contact = False
@@ -160,8 +168,14 @@ class LiftSimulator:
         self._settle(closed / cfg.speed + cfg.squeeze_time)
         T_held = np.linalg.inv(self._pose(gripper)) @ self._pose(body)
 
-        T_lift = _translation(0.0, 0.0, cfg.lift_height) @ T_world_grasp
-        for pose in _path(T_world_grasp, T_lift, cfg.lift_height, cfg):
+        T_from = T_world_grasp
+        if retreat > 0:  # out from under the board above, along the way the gripper came in
+            T_from = T_world_grasp @ _translation(0.0, 0.0, -retreat)
+            for pose in _path(T_world_grasp, T_from, retreat, cfg):
+                self._move(arm, pose)
+                p.stepSimulation(physicsClientId=c)
+        T_lift = _translation(0.0, 0.0, cfg.lift_height) @ T_from
+        for pose in _path(T_from, T_lift, cfg.lift_height, cfg):
             self._move(arm, pose)
             p.stepSimulation(physicsClientId=c)
         self._settle(cfg.hold_time)
@@ -219,6 +233,16 @@ class LiftSimulator:
             spinningFriction=self.config.torsional_friction,
             physicsClientId=c,
         )
+        return int(body)
+
+    def _static_box(self, low: np.ndarray, high: np.ndarray) -> int:
+        """A static box of a furniture unit, friction as the table's."""
+        p, c = self._p, self.client
+        half = ((np.asarray(high) - np.asarray(low)) / 2.0).tolist()
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        centre = ((np.asarray(high) + np.asarray(low)) / 2.0).tolist()
+        body = p.createMultiBody(0.0, shape, basePosition=centre, physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)
         return int(body)
 
     def _neighbour(
