@@ -211,7 +211,7 @@ def _place(
             T[:3, :3] = yaw[:3, :3] @ stable[:3, :3]
             T[:2, 3] = rng.uniform(low, high)
             T[2, 3] = site.lift(stable[2, 3]) + config.lift
-            if _top(obj, T) - site.top > site.space:
+            if _top(obj, T) - config.lift - site.top > site.space:  # as it will rest
                 continue
             near = _near([obj, *(objects[i] for i in placed)], np.asarray([T, *poses]))
             candidates = [shapes[j] for j in np.flatnonzero(near[0, 1:] < config.clearance)]
