@@ -174,3 +174,51 @@ def test_report_shows_scene_tiles_with_instance_outlines(reference, tmp_path):
         edge = region - cv2.erode(region, np.ones((3, 3), np.uint8))
         drawn = np.all(image == OUTLINE, axis=-1)
         assert drawn[edge > 0].mean() > 0.5
+
+
+def test_scenes_on_furniture_units_end_to_end(catalogue, tmp_path):
+    from gpnet_datagen.datagen.audit import run_audit
+
+    urls = [str(tmp_path / f"units-{cpus}.zarr") for cpus in (2, 1)]
+    for cpus, url in zip((2, 1), urls, strict=True):
+        assert (
+            main(
+                [
+                    "run",
+                    "--num-cpus",
+                    str(cpus),
+                    "--quiet",
+                    "--scenes",
+                    "3",
+                    "--support",
+                    "mixed",
+                    "--catalogue",
+                    str(catalogue),
+                    "--output",
+                    url,
+                ]
+            )
+            == 0
+        )
+    a, b = store_files(urls[0]), store_files(urls[1])
+    assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
+    assert validate_store(urls[0]) == []
+    info = store_info(urls[0])
+    assert info["scenes"] >= 1 and "table" not in info["scene_supports"]
+    ds = open_dataset(urls[0])
+    for commit in ds.scenes:
+        group = ds.scene_group(commit.scene_id)
+        boxes = np.asarray(group["support/boxes"][...])
+        assert len(boxes) >= 1
+        sample = ds[ds.scene_views(commit.scene_id).start]
+        # the unit shows in the depth but is no object: instance 0, no rows
+        camera = sample.T_world_camera[:3, 3]
+        assert 1.0 <= camera[2] <= 1.5 and not np.any(
+            np.all((camera >= boxes[:, 0]) & (camera <= boxes[:, 1]), axis=1)
+        )
+        unit_pixels = (sample.depth > 0) & (sample.instance == 0)
+        assert unit_pixels.any()
+        u, v = sample.labels["uv"][:, 0], sample.labels["uv"][:, 1]
+        assert np.all(sample.instance[v, u] > 0)
+    report = run_audit(urls[0], 9, seed=0)
+    assert any(t.scene_id for t in report.trials)
