@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from gpnet_datagen.datagen.bench_scenes import print_scenes, scene_bench
+from gpnet_datagen.datagen.bench_scenes import print_scenes, print_units, scene_bench
 from gpnet_datagen.datagen.catalogue import default_catalogue
 from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
@@ -332,7 +332,13 @@ def main(argv: list[str] | None = None) -> int:
         info = store_info(url)
         loader = loader_rate(url, 200 if args.quick else 500)
         pool = paths if n >= 3 else usable(3)  # the objects the scenes draw from
-        scenes = scene_bench(pool, paper, folder, args.scenes or (2 if args.quick else 10))
+        count = args.scenes or (2 if args.quick else 10)
+        scenes = scene_bench(pool, paper, folder, count)
+        # the same scenes on furniture units (SPEC §10), against the open table of this run
+        units = {
+            kind: scene_bench(pool, paper, folder, max(1, count // 2), support=kind)
+            for kind in ("desk", "shelf")
+        }
         worker_rss = max(worker_rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
         elapsed = time.perf_counter() - t0
     rate, tiny_rate = views / cpu, tiny_views / tiny_cpu
@@ -359,6 +365,7 @@ def main(argv: list[str] | None = None) -> int:
         },
         "floors_ms_per_view": floor,
         "scenes": scenes,
+        "scenes_on_units": units,
         "objects": len(paths),
         "views": views,
         "quick": args.quick,
@@ -366,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     _print(figures, batched, looped, one, two, len(paths), len(tiny_paths))
     print_scenes(scenes, figures)
+    print_units(units, scenes)
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1))
     return 0

@@ -19,6 +19,7 @@ from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.workers.furniture import Unit
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
+from gpnet_datagen.workers.timing import timed
 
 
 def scene_mesh(
@@ -86,10 +87,12 @@ def render_scene_views(
     config: RenderConfig,
     seed: int,
     furniture: FurnitureConfig | None = None,
+    clock: dict[str, float] | None = None,
 ) -> list[ViewRecord]:
     """``scenes.views_per_scene`` validated views of ``scene`` (``records`` in its order): on
     the open table from §6's cameras about the region, on a furniture unit from a robot's head
-    (SPEC §10), the unit's pixels instance 0 and the floor at z = 0 beyond it."""
+    (SPEC §10), the unit's pixels instance 0 and the floor at z = 0 beyond it. ``clock``
+    (optional) gathers the seconds of "render" (cameras included), "labels" and "validate"."""
     furniture = furniture or FurnitureConfig()
     unit = scene_unit(scene)
     mesh, face_instance = scene_mesh(records, scene.T_world_object, scene.support_boxes)
@@ -103,14 +106,17 @@ def render_scene_views(
     views = []
     for view_index in range(scenes.views_per_scene):
         rng = object_rng(seed, scene_checksum(scene.scene_id), f"view/{view_index}")
-        if unit is None:
-            camera = sample_camera(bounds, rng, np.asarray(scene.region_center), scene.support_z)
-        else:
-            camera = head_camera(unit, furniture, cameras, scenes.lookat_offset, rng)
-        depth, instance = renderer.render_instances(world, camera)
-        labels, dropped = scene_labels(objects, camera, depth, instance, config)
-        views.append(
-            ViewRecord(
+        with timed(clock, "render"):
+            if unit is None:
+                centre = np.asarray(scene.region_center)
+                camera = sample_camera(bounds, rng, centre, scene.support_z)
+            else:
+                camera = head_camera(unit, furniture, cameras, scenes.lookat_offset, rng)
+            depth, instance = renderer.render_instances(world, camera)
+        with timed(clock, "labels"):
+            labels, dropped = scene_labels(objects, camera, depth, instance, config)
+        with timed(clock, "validate"):
+            view = ViewRecord(
                 object_id=scene.scene_id,
                 pose_index=0,
                 view_index=view_index,
@@ -121,5 +127,5 @@ def render_scene_views(
                 labels=labels,
                 depth_rule_dropped=dropped,
             )
-        )
+        views.append(view)
     return views

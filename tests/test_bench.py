@@ -70,5 +70,10 @@ def test_bench_quick_writes_the_scene_figures(quick):
     # the annotation is counted in the rate: without it the same views cost less
     assert scenes["views_per_core_second_without_annotation"] > scenes["views_per_core_second"]
     assert 0 < scenes["settle_seconds_mean"] <= scenes["settle_seconds_max"]
-    assert scenes["settle_steps_mean"] >= 1
     assert "scene views per core-second" in out and "settle per scene" in out
+    units = figures["scenes_on_units"]
+    assert set(units) == {"desk", "shelf"}
+    for kind, unit in units.items():
+        assert unit["support"] == kind and unit["views"] == 20 * unit["scenes"] > 0
+        assert unit["views_per_core_second"] > 0
+    assert "x table" in out

@@ -16,6 +16,7 @@ from gpnet_datagen.workers.compose import SceneObject, compose_scene
 from gpnet_datagen.workers.furniture import Unit, draw_kind, draw_unit
 from gpnet_datagen.workers.scene_grasps import scene_free
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
+from gpnet_datagen.workers.timing import timed
 
 _UNIT_DRAWS = 20  # units drawn before a scene gives up on its support (1 in 300 has no board)
 
@@ -63,12 +64,15 @@ def build_scene(
     load: Callable[[str], ObjectAnnotation],
     config: RunConfig,
     seed: int,
+    clock: dict[str, float] | None = None,
 ) -> tuple[SceneRecord, list[ObjectAnnotation]]:
     """The scene ``scene_id`` drawn from ``object_ids`` (annotated objects, read through
     ``load``, each at most once) and the annotations of its objects in scene order; raises
     :class:`SceneError` when no draw leaves enough objects standing.
 
-    The same seed, id, objects and config give the same record, whatever ran before."""
+    The same seed, id, objects and config give the same record, whatever ran before.
+    ``clock`` (optional) gathers the seconds of "compose_settle" (support, placement and
+    physics, with ``load``) and "scene_grasps"."""
     cache: dict[str, ObjectAnnotation] = {}
 
     def record(oid: str) -> ObjectAnnotation:
@@ -77,27 +81,29 @@ def build_scene(
         return cache[oid]
 
     table_z = config.annotation.table.top_z
-    unit = draw_support(scene_id, config, seed)
-    rng = object_rng(seed, scene_checksum(scene_id), "compose")
-    composition = compose_scene(
-        list(object_ids),
-        lambda oid: scene_object(record(oid)),
-        config.scenes,
-        table_z,
-        rng,
-        support=unit,
-        headroom=config.furniture.headroom,
-    )
+    with timed(clock, "compose_settle"):
+        unit = draw_support(scene_id, config, seed)
+        rng = object_rng(seed, scene_checksum(scene_id), "compose")
+        composition = compose_scene(
+            list(object_ids),
+            lambda oid: scene_object(record(oid)),
+            config.scenes,
+            table_z,
+            rng,
+            support=unit,
+            headroom=config.furniture.headroom,
+        )
     records = [record(oid) for oid in composition.object_ids]
     support_z = table_z if unit is None else unit.surface_z
-    free = scene_free(
-        records,
-        composition.T_world_object,
-        config.annotation.gripper,
-        support_z,
-        None if unit is None else unit.boxes,
-        config.furniture.wrist_size,
-    )
+    with timed(clock, "scene_grasps"):
+        free = scene_free(
+            records,
+            composition.T_world_object,
+            config.annotation.gripper,
+            support_z,
+            None if unit is None else unit.boxes,
+            config.furniture.wrist_size,
+        )
     positive = [
         f.any(axis=-1) & (r.grasps.epsilon >= r.quality_threshold)
         for f, r in zip(free, records, strict=True)
