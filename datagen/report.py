@@ -29,7 +29,7 @@ from gpnet_datagen.datagen.files import write_text_atomic
 from gpnet_datagen.datagen.overlay import draw_view, object_crop, pick_rows
 from gpnet_datagen.schemas.audit import OUTCOMES, AuditReport, StratumResult
 from gpnet_datagen.storage.info import store_info
-from gpnet_datagen.storage.reader import Dataset, open_dataset
+from gpnet_datagen.storage.reader import Dataset, ViewSample, open_dataset
 from gpnet_datagen.storage.store import read
 
 TILE = (360, 270)  # pixels (w, h) of one sample view in the grid
@@ -157,55 +157,51 @@ def write_report(
 
 def _view_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
     """``count`` views, one per object as far as they go, drawn and cropped to the object."""
-    rng = np.random.default_rng(seed)
-    gripper = dataset.manifest.config.annotation.gripper
-    objects = [c.object_id for c in dataset.objects]
-    picks: list[int] = []
-    order = rng.permutation(len(objects))
-    while len(picks) < min(count, len(dataset)):
-        for k in order:
-            candidates = [i for i in dataset.object_views(objects[k]) if i not in picks]
-            if candidates and len(picks) < count:
-                picks.append(int(rng.choice(candidates)))
-    tiles = []
-    for index in sorted(picks):
-        sample = dataset[index]
-        image = draw_view(sample, gripper, pick_rows(sample, GRASPS_PER_VIEW, rng))
-        crop = object_crop(image, sample.mask, pad=70, aspect=TILE[0] / TILE[1])
-        text = (
-            f"{sample.object_id} pose {sample.pose_index} view {sample.view_index}: "
-            f"{len(sample.labels['q'])} rows, {int(sample.labels['q'].sum())} q=1"
-        )
-        tiles.append(caption(cv2.resize(crop, TILE, interpolation=cv2.INTER_AREA), text))
-    return tile(tiles, columns=min(GRID_COLUMNS, len(tiles)), size=TILE)
+    groups = [dataset.object_views(c.object_id) for c in dataset.objects]
+
+    def text(sample: ViewSample) -> str:
+        return f"{sample.object_id} pose {sample.pose_index} view {sample.view_index}: "
+
+    return _grid(dataset, groups, count, np.random.default_rng(seed), text, pad=70)
 
 
 def _scene_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
     """``count`` scene views, one per scene as far as they go, drawn and cropped to the
     objects, each instance outlined."""
-    rng = np.random.default_rng([seed, 1])
-    gripper = dataset.manifest.config.annotation.gripper
-    scenes = [c.scene_id for c in dataset.scenes]
+    groups = [dataset.scene_views(c.scene_id) for c in dataset.scenes]
     supports = {c.scene_id: c.support for c in dataset.scenes}
-    order = rng.permutation(len(scenes))
-    total = len(dataset) - dataset.object_view_count
+
+    def text(sample: ViewSample) -> str:
+        scene = sample.scene_id or ""
+        return (
+            f"{scene} ({supports[scene]}) view {sample.view_index}: "
+            f"{len(sample.object_ids)} objects, "
+        )
+
+    return _grid(dataset, groups, count, np.random.default_rng([seed, 1]), text, pad=40)
+
+
+def _grid(dataset: Dataset, groups: list[range], count: int, rng, text, pad: int) -> np.ndarray:
+    """Up to ``count`` views of ``groups`` (view ranges), one per group as far as they go,
+    each drawn with a few grasps, cropped to its objects and captioned ``text(sample)``."""
+    gripper = dataset.manifest.config.annotation.gripper
+    total = sum(len(g) for g in groups)
+    order = rng.permutation(len(groups))
     picks: list[int] = []
     while len(picks) < min(count, total):
         for k in order:
-            candidates = [i for i in dataset.scene_views(scenes[k]) if i not in picks]
+            candidates = [i for i in groups[k] if i not in picks]
             if candidates and len(picks) < count:
                 picks.append(int(rng.choice(candidates)))
     tiles = []
     for index in sorted(picks):
         sample = dataset[index]
         image = draw_view(sample, gripper, pick_rows(sample, GRASPS_PER_VIEW, rng))
-        crop = object_crop(image, sample.mask, pad=40, aspect=TILE[0] / TILE[1])
-        text = (
-            f"{sample.scene_id} ({supports[sample.scene_id]}) view {sample.view_index}: "
-            f"{len(sample.object_ids)} objects, "
-            f"{len(sample.labels['q'])} rows, {int(sample.labels['q'].sum())} q=1"
+        crop = object_crop(image, sample.mask, pad=pad, aspect=TILE[0] / TILE[1])
+        rows = f"{len(sample.labels['q'])} rows, {int(sample.labels['q'].sum())} q=1"
+        tiles.append(
+            caption(cv2.resize(crop, TILE, interpolation=cv2.INTER_AREA), text(sample) + rows)
         )
-        tiles.append(caption(cv2.resize(crop, TILE, interpolation=cv2.INTER_AREA), text))
     return tile(tiles, columns=min(GRID_COLUMNS, len(tiles)), size=TILE)
 
 

@@ -100,15 +100,7 @@ def _check_scene(
             problems.append(Problem(sid, None, f"object {oid} is not a committed object"))
         elif rows.stop - rows.start != grasps[oid]:
             problems.append(Problem(sid, None, f"object {oid}: grasp flags for another count"))
-    for name, expected in commit.arrays.items():
-        if name in ("views/depth", "views/instance"):
-            continue  # read view by view below
-        try:
-            data = read(group, name)
-        except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
-            problems.append(Problem(sid, None, f"{name}: cannot be read ({_brief(err)})"))
-            continue
-        problems += _compare(sid, None, name, data, expected)
+    problems += _check_arrays(sid, group, commit)
     if problems:
         return problems
     return _check_views(sid, group, commit, tolerance, _scene_rows(sid, scene))
@@ -136,6 +128,21 @@ def _scene_rows(sid: str, scene: SceneRecord):
     return check
 
 
+def _check_arrays(gid: str, group: Any, commit: ObjectCommit | SceneCommit) -> list[Problem]:
+    """Every array of a group but the images (read view by view) against its commit."""
+    problems = []
+    for name, expected in commit.arrays.items():
+        if name in ("views/depth", "views/instance"):
+            continue
+        try:
+            data = read(group, name)
+        except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
+            problems.append(Problem(gid, None, f"{name}: cannot be read ({_brief(err)})"))
+            continue
+        problems += _compare(gid, None, name, data, expected)
+    return problems
+
+
 def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Problem]:
     oid = commit.object_id
     try:
@@ -143,15 +150,7 @@ def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Pr
     except (FileNotFoundError, KeyError, ValueError) as err:
         return [Problem(oid, None, f"committed but its group cannot be opened: {err}")]
     problems = _check_views(oid, group, commit, tolerance)
-    for name, expected in commit.arrays.items():
-        if name in ("views/depth", "views/instance"):
-            continue  # read view by view above
-        try:
-            data = read(group, name)
-        except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
-            problems.append(Problem(oid, None, f"{name}: cannot be read ({_brief(err)})"))
-            continue
-        problems += _compare(oid, None, name, data, expected)
+    problems += _check_arrays(oid, group, commit)
     stored: Any = group.attrs.get("record", {})
     if scalars_digest(dict(stored)) != commit.record_sha256:
         problems.append(Problem(oid, None, "record attributes differ from their commit"))

@@ -148,16 +148,12 @@ def write_object(
     ``on_array`` is called with each array's name once it is written (progress, fault tests).
     """
     oid = record.object_id
-    if any(v.object_id != oid for v in views):
-        raise ValueError(f"views of another object given with {oid}")
+    _same_id(oid, views)
     _uncommit(store, oid)
-    group = zarr.open_group(store, path=object_path(oid), mode="w")
     scalars = _scalars(record)
-    group.attrs["record"] = scalars
-    arrays = _object_arrays(record) | _view_arrays(views)
-    digests = _write_arrays(group, arrays, on_array)
-    offsets = arrays["labels/offsets"][0]
-    positive = arrays["labels/floats"][0][:, FLOAT_COLUMNS.index("q")] > 0.5
+    counts = _write_group(
+        store, object_path(oid), ("record", scalars), _object_arrays(record), views, on_array
+    )
     commit = ObjectCommit(
         object_id=oid,
         status="ok",
@@ -165,15 +161,42 @@ def write_object(
         checksum=record.checksum,
         stable_poses=len(record.stable_poses),
         grasps=len(record.grasps),
-        views=len(views),
-        label_rows=int(offsets[-1]),
-        positive_rows=int(positive.sum()),
-        depth_rule_dropped=int(sum(v.depth_rule_dropped for v in views)),
-        arrays=digests,
+        **counts,
         record_sha256=scalars_digest(scalars),
     )
     _write_commit(store, commit)
     return commit
+
+
+def _same_id(gid: str, views: list[ViewRecord]) -> None:
+    """Refuse, before anything is removed, views that belong to another object or scene."""
+    if any(v.object_id != gid for v in views):
+        raise ValueError(f"views of another object or scene given with {gid}")
+
+
+def _write_group(
+    store: Store,
+    path: str,
+    attribute: tuple[str, dict[str, Any]],
+    arrays: dict[str, tuple],
+    views: list[ViewRecord],
+    on_array: Callable[[str], None] | None,
+) -> dict[str, Any]:
+    """Write an object's or a scene's group at ``path``: its scalars as one attribute, its
+    own ``arrays`` and its views' arrays; the counts and digests its commit records."""
+    group = zarr.open_group(store, path=path, mode="w")
+    group.attrs[attribute[0]] = attribute[1]
+    arrays = arrays | _view_arrays(views)
+    digests = _write_arrays(group, arrays, on_array)
+    offsets = arrays["labels/offsets"][0]
+    positive = arrays["labels/floats"][0][:, FLOAT_COLUMNS.index("q")] > 0.5
+    return {
+        "views": len(views),
+        "label_rows": int(offsets[-1]),
+        "positive_rows": int(positive.sum()),
+        "depth_rule_dropped": int(sum(v.depth_rule_dropped for v in views)),
+        "arrays": digests,
+    }
 
 
 def write_scene(
@@ -185,16 +208,12 @@ def write_scene(
     """Replace the scene's output with ``record`` and its ``views``, then commit (the same
     protocol as :func:`write_object`)."""
     sid = record.scene_id
-    if any(v.object_id != sid for v in views):
-        raise ValueError(f"views of another scene given with {sid}")
+    _same_id(sid, views)
     _uncommit_scene(store, sid)
-    group = zarr.open_group(store, path=scene_path(sid), mode="w")
     scalars = scene_scalars(record)
-    group.attrs["scene"] = scalars
-    arrays = _scene_arrays(record) | _view_arrays(views)
-    digests = _write_arrays(group, arrays, on_array)
-    offsets = arrays["labels/offsets"][0]
-    positive = arrays["labels/floats"][0][:, FLOAT_COLUMNS.index("q")] > 0.5
+    counts = _write_group(
+        store, scene_path(sid), ("scene", scalars), _scene_arrays(record), views, on_array
+    )
     commit = SceneCommit(
         scene_id=sid,
         status="ok",
@@ -203,11 +222,7 @@ def write_scene(
         object_ids=record.object_ids,
         requested=record.requested,
         removed=len(record.removed),
-        views=len(views),
-        label_rows=int(offsets[-1]),
-        positive_rows=int(positive.sum()),
-        depth_rule_dropped=int(sum(v.depth_rule_dropped for v in views)),
-        arrays=digests,
+        **counts,
         record_sha256=scalars_digest(scalars),
     )
     _write_scene_commit(store, commit)

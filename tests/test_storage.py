@@ -160,9 +160,18 @@ def test_info_keys_counts_and_size(tmp_path, objects):
         "label_rows",
         "positive_rows",
         "depth_rule_dropped",
+        "scenes",
+        "scenes_failed",
+        "scene_failures",
+        "scene_supports",
+        "scene_objects",
+        "scene_views",
+        "scene_label_rows",
+        "scene_positive_rows",
         "bytes",
         "bytes_per_view",
     ]
+    assert info["scenes"] == info["scene_views"] == 0 and info["scene_supports"] == {}
     views = [v for _, vs in objects for v in vs]
     assert info["views"] == len(views)
     assert info["label_rows"] == sum(len(v.labels) for v in views)
