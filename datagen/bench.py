@@ -157,7 +157,7 @@ def floors(path: Path, config: RunConfig, folder: Path, limit: int = 60) -> dict
             if rays is not None:
                 caster = renderer.caster(scene.mesh)
                 clock = time.perf_counter()
-                caster.distances(rays[1], rays[2])
+                caster.hits(rays[1], rays[2])
                 cast += time.perf_counter() - clock
             steps = encode_depth(depth)
             clock = time.perf_counter()

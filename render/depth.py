@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 import trimesh
 
-from gpnet_datagen.render.cameras import Camera, pixel_rays, project
+from gpnet_datagen.render.cameras import Camera, project
 from gpnet_datagen.render.raycaster import DepthCaster
 from gpnet_datagen.render.scene import Scene
 
@@ -29,6 +29,7 @@ class RayCastRenderer:
 
     def __init__(self) -> None:
         self._casters: dict[int, tuple[trimesh.Trimesh, DepthCaster]] = {}
+        self._vertex_groups: dict[int, list[np.ndarray]] = {}
 
     def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
         depth, instance = self.render_instances(scene, camera)
@@ -41,21 +42,19 @@ class RayCastRenderer:
         h, w = camera.height, camera.width
         depth = _table_depth(scene, camera)
         instance = np.zeros((h, w), dtype=np.uint16)
-        rays = object_rays(scene, camera)
+        rays = object_rays(scene, camera, self._groups(scene))
         if rays is None:
             return depth, instance
-        (u0, u1, v0, v1), origins, directions, scale = rays
-        distance, triangle = self.caster(scene.mesh).hits(origins, directions)
-        z = distance / scale  # rays have camera z = 1 per unit of their unscaled length
-        window = depth[v0:v1, u0:u1].ravel()
-        nearer = np.isfinite(z) & ((window <= 0) | (z < window))
-        shape = (v1 - v0, u1 - u0)
-        depth[v0:v1, u0:u1] = np.where(nearer, z, window).reshape(shape)
+        (v, u), origins, directions = rays
+        # directions have camera z = 1 per unit of t: the hit's t is its depth
+        z, triangle = self.caster(scene.mesh).hits(origins, directions)
+        under = depth[v, u]
+        nearer = np.isfinite(z) & ((under <= 0) | (z < under))
+        depth[v, u] = np.where(nearer, z, under)
         if scene.face_instance is None:
-            hit = nearer.astype(np.uint16)
+            instance[v, u] = nearer
         else:
-            hit = np.where(nearer, scene.face_instance[np.maximum(triangle, 0)], 0)
-        instance[v0:v1, u0:u1] = hit.reshape(shape)
+            instance[v, u] = np.where(nearer, scene.face_instance[np.maximum(triangle, 0)], 0)
         return depth, instance
 
     def caster(self, mesh: trimesh.Trimesh) -> DepthCaster:
@@ -63,27 +62,53 @@ class RayCastRenderer:
         key = id(mesh)
         if key not in self._casters:  # keep the mesh referenced so its id stays unique
             self._casters = {key: (mesh, DepthCaster(mesh))}
+            self._vertex_groups = {}
         return self._casters[key][1]
+
+    def _groups(self, scene: Scene) -> list[np.ndarray]:
+        """The vertices (n_k, 3) of each instance of the scene's mesh (the objects, then a
+        unit as one group), kept with the mesh's caster: each casts rays over its own
+        projected bounds, so the pixels between objects cost no rays."""
+        self.caster(scene.mesh)
+        if scene.face_instance is None:
+            return [scene.mesh.vertices]
+        key = id(scene.mesh)
+        if key not in self._vertex_groups:
+            faces, vertices = scene.mesh.faces, scene.mesh.vertices
+            groups = []
+            for k in np.unique(scene.face_instance):
+                groups.append(vertices[np.unique(faces[scene.face_instance == k])])
+            self._vertex_groups = {key: groups}
+        return self._vertex_groups[key]
 
 
 def object_rays(
-    scene: Scene, camera: Camera
-) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray, np.ndarray] | None:
-    """The rays cast for the object's pixels: its projected bounds (u0, u1, v0, v1), and per
-    pixel of them the origin and unit direction (n, 3) float32 in the object frame and the
-    direction's length per unit of camera z (n,); None when the object is out of view."""
+    scene: Scene, camera: Camera, groups: list[np.ndarray] | None = None
+) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | None:
+    """The rays cast for a view: the pixels (v, u) (n,) inside the projected bounds of any
+    vertex group (n_k, 3) of the mesh (default: all its vertices), row by row, and per pixel
+    the ray's origin and direction (n, 3) float32 in the mesh frame, the direction scaled to
+    camera z = 1; None when nothing is in view."""
     T_camera_object = camera.T_camera_world @ scene.T_world_object
-    box = _projected_bounds(scene.mesh.vertices, T_camera_object, camera)
-    if box is None:
+    boxes = [_projected_bounds(g, T_camera_object, camera) for g in groups or [scene.mesh.vertices]]
+    boxes = [b for b in boxes if b is not None]
+    if not boxes:
         return None
-    u0, u1, v0, v1 = box
-    v, u = np.mgrid[v0:v1, u0:u1].astype(np.float32)
-    rays = pixel_rays(camera, u.ravel(), v.ravel())
-    T_object_camera = np.linalg.inv(T_camera_object)
-    directions = rays @ T_object_camera[:3, :3].T.astype(np.float32)
-    scale = np.linalg.norm(directions, axis=-1)
-    origins = np.broadcast_to(T_object_camera[:3, 3].astype(np.float32), directions.shape)
-    return box, origins, directions / scale[:, None], scale
+    if len(boxes) == 1:
+        u0, u1, v0, v1 = boxes[0]
+        v, u = (a.ravel() for a in np.mgrid[v0:v1, u0:u1])
+    else:
+        cast = np.zeros((camera.height, camera.width), dtype=bool)
+        for u0, u1, v0, v1 in boxes:
+            cast[v0:v1, u0:u1] = True
+        v, u = np.nonzero(cast)
+    k = camera.intrinsics
+    R = np.linalg.inv(T_camera_object)[:3, :3].astype(np.float32)  # camera axes, mesh frame
+    x = ((u - k[0, 2]) / k[0, 0]).astype(np.float32)
+    y = ((v - k[1, 2]) / k[1, 1]).astype(np.float32)
+    directions = x[:, None] * R[:, 0] + y[:, None] * R[:, 1] + R[:, 2]
+    origin = np.linalg.inv(T_camera_object)[:3, 3].astype(np.float32)
+    return (v, u), np.broadcast_to(origin, directions.shape), directions
 
 
 def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:

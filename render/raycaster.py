@@ -25,8 +25,9 @@ class DepthCaster:
         return self.hits(origins, directions)[0]
 
     def hits(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(n,) float32 distances (inf where a ray misses) and (n,) int32 index of the
-        triangle hit first (-1 where none is)."""
+        """(n,) float32 ray parameter t of the first hit (inf where a ray misses; the distance
+        for unit directions, else in units of each direction's length) and (n,) int32 index of
+        the triangle hit first (-1 where none is)."""
         result = self._scene.run(
             np.ascontiguousarray(origins, dtype=np.float32),
             np.ascontiguousarray(directions, dtype=np.float32),
