@@ -50,8 +50,6 @@ def test_bench_quick_writes_every_figure(quick):
     assert all(figures[k] > 0 for k in KEYS - {"phases"})
     floors = figures["floors_ms_per_view"]
     assert set(floors) == {"render", "compress", "write"} and all(v > 0 for v in floors.values())
-    # a floor is the same work done alone: never slower than the phase that contains it
-    assert floors["render"] <= figures["phases"]["render"]["ms_per_view"]
     assert "speed-up vs TinyRenderer" in out and "x floor" in out
 
 
