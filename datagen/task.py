@@ -135,7 +135,7 @@ def process_scene(
     from gpnet_datagen.storage.layout import object_path
     from gpnet_datagen.storage.records import object_record
     from gpnet_datagen.storage.writer import write_scene, write_scene_failure
-    from gpnet_datagen.workers.scene import build_scene
+    from gpnet_datagen.workers.scene import build_scene, support_kind
 
     store = open_store(url, **(storage_options or {}))
     fault = Fault.from_environment(scene_id)
@@ -143,16 +143,6 @@ def process_scene(
     def load(oid: str) -> ObjectAnnotation:
         return object_record(zarr.open_group(store, path=object_path(oid), mode="r"))
 
-    try:
-        scene, records = build_scene(scene_id, object_ids, load, config, seed)
-    except SceneError as err:
-        log.info("%s: not composed: %s", scene_id, err)
-        return write_scene_failure(store, scene_id, err.reason, err.message)
-    fault.at("annotated")
-    views = render_scene_views(
-        scene, records, config.cameras, config.scenes, config.render, seed, config.furniture
-    )
-    fault.at("rendered")
     written = 0
 
     def on_array(name: str) -> None:
@@ -161,6 +151,17 @@ def process_scene(
         if written == 4:
             fault.at("writing")
 
+    try:
+        scene, records = build_scene(scene_id, object_ids, load, config, seed)
+        fault.at("annotated")
+        views = render_scene_views(
+            scene, records, config.cameras, config.scenes, config.render, seed, config.furniture
+        )
+    except SceneError as err:  # no draw stood, or no head camera sees the region
+        log.info("%s: not composed: %s", scene_id, err)
+        support = support_kind(scene_id, config, seed)
+        return write_scene_failure(store, scene_id, err.reason, err.message, support)
+    fault.at("rendered")
     commit = write_scene(store, scene, views, on_array)
     log.info("%s: committed %d views, %d rows", scene_id, commit.views, commit.label_rows)
     return commit

@@ -229,10 +229,14 @@ def write_scene(
     return commit
 
 
-def write_scene_failure(store: Store, scene_id: str, reason: str, message: str) -> SceneCommit:
+def write_scene_failure(
+    store: Store, scene_id: str, reason: str, message: str, support: str = "table"
+) -> SceneCommit:
     """Record a scene that could not be composed: a commit with its reason and no arrays."""
     _uncommit_scene(store, scene_id)
-    commit = SceneCommit(scene_id=scene_id, status="failed", reason=reason, message=message)
+    commit = SceneCommit(
+        scene_id=scene_id, status="failed", reason=reason, message=message, support=support
+    )
     _write_scene_commit(store, commit)
     return commit
 

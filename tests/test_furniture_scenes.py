@@ -156,3 +156,26 @@ def test_the_audit_lifts_out_from_under_a_board_and_a_blocked_grasp_fails_at_pre
         blocked = simulator.run(T, top_down, support_boxes=unit.boxes, retreat=back)
     assert lifted.outcome == "lifted" and not lifted.approach_contact
     assert blocked.outcome == "pregrasp_contact"
+
+
+def test_a_scene_that_cannot_stand_on_its_unit_is_committed_failed_naming_it(cube, tmp_path):
+    from gpnet_datagen.datagen.task import process_scene
+    from gpnet_datagen.schemas.config import RunConfig
+    from gpnet_datagen.storage.info import store_info
+    from gpnet_datagen.storage.writer import create_store, write_object
+
+    config = RunConfig.model_validate(
+        {
+            "scenes": {"count": 1, "max_redraws": 1},
+            "furniture": {"support": "shelf", "shelf_width": [0.6, 0.6]},
+            "annotation": {"mesh": {"width_min": 0.2, "width_max": 0.2}},
+        }
+    )  # objects wider than any shelf's region: none can be placed
+    big = annotate_object(trimesh.creation.box((0.06, 0.06, 0.06)), config.annotation, seed=0)
+    url = str(tmp_path / "failed.zarr")
+    store = create_store(url, config, 0)
+    write_object(store, big, [])
+    commit = process_scene("scene-000000", [big.object_id], config, 0, url)
+    assert commit.status == "failed" and commit.support == "shelf"
+    assert commit.reason in {"too_few_objects", "no_visible_board", "no_region"}
+    assert store_info(url)["scene_failures"] == [{"scene": "scene-000000", "reason": commit.reason}]

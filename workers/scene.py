@@ -38,7 +38,7 @@ def draw_support(scene_id: str, config: RunConfig, seed: int) -> Unit | None:
     region or no visible board is drawn again."""
     furniture = config.furniture
     rng = object_rng(seed, scene_checksum(scene_id), "support")
-    kind = draw_kind(furniture, rng)
+    kind = draw_kind(furniture, rng)  # the first draw: support_kind repeats it
     if kind == "table":
         return None
     error: SceneError | None = None
@@ -56,6 +56,11 @@ def draw_support(scene_id: str, config: RunConfig, seed: int) -> Unit | None:
             error = err
     assert error is not None
     raise error
+
+
+def support_kind(scene_id: str, config: RunConfig, seed: int) -> str:
+    """The kind of support :func:`draw_support` draws for the scene (without the unit)."""
+    return draw_kind(config.furniture, object_rng(seed, scene_checksum(scene_id), "support"))
 
 
 def build_scene(
