@@ -21,7 +21,13 @@ from typing import Any
 
 import numpy as np
 
-from gpnet_datagen.datagen.bench_scenes import print_scenes, print_units, scene_bench
+from gpnet_datagen.datagen.bench_scenes import (
+    Annotations,
+    arranged,
+    print_scenes,
+    print_units,
+    scene_bench,
+)
 from gpnet_datagen.datagen.catalogue import default_catalogue
 from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
@@ -333,10 +339,13 @@ def main(argv: list[str] | None = None) -> int:
         loader = loader_rate(url, 200 if args.quick else 500)
         pool = paths if n >= 3 else usable(3)  # the objects the scenes draw from
         count = args.scenes or (2 if args.quick else 10)
-        scenes = scene_bench(pool, paper, folder, count)
-        # the same scenes on furniture units (SPEC §10), against the open table of this run
+        annotations = Annotations(pool, arranged(paper), 0)
+        scenes = scene_bench(pool, paper, folder, count, objects=annotations)
+        # scenes on furniture units (SPEC §10) of the same objects, against the table's
         units = {
-            kind: scene_bench(pool, paper, folder, max(1, count // 2), support=kind)
+            kind: scene_bench(
+                pool, paper, folder, max(1, count // 2), support=kind, objects=annotations
+            )
             for kind in ("desk", "shelf")
         }
         worker_rss = max(worker_rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)

@@ -77,18 +77,21 @@ def scene_bench(
     count: int,
     seed: int = 0,
     support: str = "table",
+    objects: Annotations | None = None,
 ):
     """``count`` arranged scenes (ids as a run's) on ``support`` drawn from the objects at
     ``paths``, through ``build_scene``, ``render_scene_views`` and ``write_scene`` with their
     phase clocks; returns the figures: scene views per core-second with annotation counted,
     the settle (wall seconds of support, placement and physics) per scene, seconds per
-    phase."""
+    phase. ``objects`` shares the annotations of an earlier call (only the objects it has not
+    annotated yet count here)."""
     config = arranged(config)
     config = config.model_copy(
         update={"furniture": config.furniture.model_copy(update={"support": support})}
     )
     store = create_store(folder / f"scenes-{support}.zarr", config, seed)
-    objects = Annotations(paths, config, seed)
+    objects = objects or Annotations(paths, config, seed)
+    annotated, annotating, annotating_cpu = len(objects.records), objects.seconds, objects.cpu
     t = dict.fromkeys(SCENE_PHASES, 0.0)
     settled: list[tuple[float, SceneRecord]] = []
     views, failed = 0, 0
@@ -127,9 +130,9 @@ def scene_bench(
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     if not settled:
         raise SceneError(f"none of the {count} bench scenes was composed: nothing to measure")
-    t["annotate"] = objects.seconds
-    rates = views / cpu, views / (cpu - objects.cpu)
-    out = figures(t, rates, views, settled, failed, len(objects.records), config)
+    t["annotate"] = objects.seconds - annotating
+    rates = views / cpu, views / (cpu - (objects.cpu - annotating_cpu))
+    out = figures(t, rates, views, settled, failed, len(objects.records) - annotated, config)
     return out | {"cpu_seconds": cpu, "seconds": wall, "support": support}
 
 
@@ -217,16 +220,18 @@ def print_scenes(s: dict, f: dict) -> None:
 
 
 def print_units(units: dict[str, dict], table: dict) -> None:
-    """Scene views per core-second on each furniture unit against the open table's."""
-    base = table["views_per_core_second"]
-    print(f"\n{'support':<12}{'scenes':>8}{'views/core-s':>14}{'x table':>9}{'render ms':>11}")
+    """Scene views per core-second on each furniture unit against the open table's, the
+    annotation left out (the units reuse the table scenes' annotations)."""
+    base = table["views_per_core_second_without_annotation"]
+    print(f"\n{'support':<12}{'scenes':>8}{'views/core-s*':>14}{'x table':>9}{'render ms':>11}")
     print(
         f"{'table':<12}{table['scenes']:>8}{base:>14.1f}{1.0:>9.2f}"
         f"{table['phases']['render']['ms_per_view']:>11.1f}"
     )
     for kind, s in units.items():
-        rate = s["views_per_core_second"]
+        rate = s["views_per_core_second_without_annotation"]
         print(
             f"{kind:<12}{s['scenes']:>8}{rate:>14.1f}{rate / base:>9.2f}"
             f"{s['phases']['render']['ms_per_view']:>11.1f}"
         )
+    print("* scene views per core-second, annotation left out")

@@ -46,10 +46,28 @@ def arrays(url) -> dict[str, np.ndarray]:
     return out
 
 
-def test_mini_run_end_to_end_then_validate(catalogue, tmp_path, capsys):
-    url = str(tmp_path / "mini.zarr")
-    assert run_cli("--catalogue", str(catalogue), "--output", url) == 0
-    out = capsys.readouterr().out
+@pytest.fixture(scope="module")
+def mini(catalogue, tmp_path_factory):
+    """A mini run of the four objects on two workers: (store URL, what the run printed)."""
+    import contextlib
+    import io
+
+    url = str(tmp_path_factory.mktemp("mini") / "mini.zarr")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert run_cli("--catalogue", str(catalogue), "--output", url) == 0
+    return url, printed.getvalue()
+
+
+def copy_of(url: str, folder: Path) -> str:
+    """A copy of a finished store, to be changed by one test alone."""
+    target = folder / Path(url).name
+    shutil.copytree(url, target)
+    return str(target)
+
+
+def test_mini_run_end_to_end_then_validate(catalogue, mini, tmp_path):
+    url, out = mini
     assert "rejected 168: non_finite_vertices" in out and f"store: {url}" in out
     info = store_info(url)
     assert info["objects_ok"] == 3 and info["objects_failed"] == 1
@@ -71,7 +89,7 @@ def test_mini_run_end_to_end_then_validate(catalogue, tmp_path, capsys):
     assert all(np.array_equal(a[k], b[k]) for k in a)
 
 
-def test_resume_after_a_stopped_run(catalogue, tmp_path):
+def test_resume_after_a_stopped_run(catalogue, mini, tmp_path):
     url = str(tmp_path / "resume.zarr")
     command = driver_command(catalogue, url)
     driver = subprocess.Popen(
@@ -91,15 +109,12 @@ def test_resume_after_a_stopped_run(catalogue, tmp_path):
     assert run_cli("--catalogue", str(catalogue), "--output", url) == 2
     assert run_cli("--catalogue", str(catalogue), "--output", url, "--resume") == 0
     assert store_info(url)["objects_ok"] + store_info(url)["objects_failed"] == 4
-    reference = str(tmp_path / "reference.zarr")
-    assert run_cli("--catalogue", str(catalogue), "--output", reference) == 0
-    a, b = arrays(url), arrays(reference)
+    a, b = arrays(url), arrays(mini[0])  # an undisturbed run of the same catalogue
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
-def test_changed_config_is_refused_naming_the_reason(catalogue, tmp_path, capsys):
-    url = str(tmp_path / "c.zarr")
-    assert run_cli("--catalogue", str(catalogue / "000"), "--output", url) == 0
+def test_changed_config_is_refused_naming_the_reason(catalogue, mini, tmp_path, capsys):
+    url = copy_of(mini[0], tmp_path)
     changed = tmp_path / "changed.yaml"
     changed.write_text("cameras:\n  views_per_pose: 2\n")
     code = run_cli(
@@ -108,13 +123,12 @@ def test_changed_config_is_refused_naming_the_reason(catalogue, tmp_path, capsys
     assert code == 2 and "config" in capsys.readouterr().err
 
 
-def test_a_second_run_on_the_same_output_refuses(catalogue, tmp_path, capsys):
-    url = str(tmp_path / "busy.zarr")
-    assert run_cli("--catalogue", str(catalogue / "000"), "--output", url) == 0
+def test_a_second_run_on_the_same_output_refuses(catalogue, mini, tmp_path, capsys):
+    url = copy_of(mini[0], tmp_path)
     lease = Lease(open_store(url))
     lease.acquire()  # a live run holds the store
     try:
-        code = run_cli("--catalogue", str(catalogue / "000"), "--output", url, "--resume")
+        code = run_cli("--catalogue", str(catalogue), "--output", url, "--resume")
         assert code == 2 and "another run" in capsys.readouterr().err
     finally:
         lease.release()
@@ -145,10 +159,9 @@ def test_an_output_that_is_a_file_is_refused(tmp_path, capsys):
     assert "is a file" in capsys.readouterr().err
 
 
-def test_info_json_is_machine_readable(catalogue, tmp_path, capsys):
-    url = str(tmp_path / "i.zarr")
-    assert run_cli("--catalogue", str(catalogue / "168"), "--output", url) == 0
-    capsys.readouterr()
+def test_info_json_is_machine_readable(mini, capsys):
+    url = mini[0]
     assert main(["info", url, "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["objects_failed"] == 1 and info["views"] == 0
+    assert info["objects_failed"] == 1 and info["failures"][0]["object"] == "168"
+    assert info["views"] == sum(c.views for c in open_dataset(url).objects) > 0
