@@ -10,12 +10,13 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from conftest import CATALOGUE, free_port, processes_under
+from conftest import CATALOGUE, descendants, free_port, kill_all, processes_under
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.validate import validate_store
@@ -148,63 +149,133 @@ def datagen(*args: str, env: dict[str, str] | None = None) -> subprocess.Complet
     )
 
 
-CLUSTER = environment(cluster=True)
+class Driver:
+    """``datagen`` as a separate driver process started now, in the background; :meth:`result`
+    waits for it (600 s from its start, as :func:`datagen`). Its output goes to files, which a
+    driver cannot fill up as it would a pipe. A local run (not ``cluster``) gets a Ray temp
+    folder of its own, which names every process of its Ray instance; :meth:`stop` stops
+    those left, by their ids."""
+
+    def __init__(
+        self,
+        folder: Path,
+        name: str,
+        *args: str,
+        cluster: bool = False,
+        extra: dict[str, str] | None = None,
+    ):
+        self.stdout, self.stderr = folder / f"{name}.stdout", folder / f"{name}.stderr"
+        self.ray_temp = None if cluster else tempfile.mkdtemp(prefix="rayl-", dir="/tmp")
+        env = environment(cluster) | ({"RAY_TMPDIR": self.ray_temp} if self.ray_temp else {})
+        self.deadline = time.monotonic() + 600
+        with self.stdout.open("w") as out, self.stderr.open("w") as err:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "gpnet_datagen.datagen.cli", *args],
+                env=env | (extra or {}),
+                stdout=out,
+                stderr=err,
+            )
+
+    def result(self) -> subprocess.CompletedProcess:
+        try:
+            self.process.wait(max(0.0, self.deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            self.stop()
+            raise
+        out, err = self.stdout.read_text(), self.stderr.read_text()
+        return subprocess.CompletedProcess(self.process.args, self.process.returncode, out, err)
+
+    def stop(self) -> None:
+        """Stop the driver if it still runs, with every process below it, by their ids, listed
+        first (orphans are re-parented); then any process of its Ray instance left."""
+        if self.process.poll() is None:
+            kill_all([*descendants(self.process.pid), self.process.pid])
+        self.process.wait()
+        if self.ray_temp is None:
+            return
+        if left := processes_under(self.ray_temp):
+            kill_all(left)
+            time.sleep(0.5)
+        left = processes_under(self.ray_temp)
+        shutil.rmtree(self.ray_temp, ignore_errors=True)
+        assert not left, f"Ray processes left behind: {left}"
 
 
-def same_arrays(a: str, b: str, options_a: dict, options_b: dict) -> None:
-    """Two stores hold the same objects with the same array contents (their commits' hashes)."""
-    left, right = open_dataset(a, **options_a), open_dataset(b, **options_b)
-    assert [c.object_id for c in left.objects] == [c.object_id for c in right.objects]
-    for x, y in zip(left.objects, right.objects, strict=True):
-        assert x.arrays == y.arrays, x.object_id
-        assert x.checksum == y.checksum
+def stop_all(drivers) -> None:
+    """Stop every driver, then say which left Ray processes behind."""
+    errors = []
+    for driver in drivers:
+        try:
+            driver.stop()
+        except AssertionError as err:
+            errors.append(str(err))
+    assert not errors, "; ".join(errors)
 
 
-def test_a_node_without_the_catalogue_annotates_every_object_into_s3(
-    two_nodes, s3, catalogue, config_file, tmp_path
-):
-    options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": s3}}
-    url = "s3://cluster/cluster.zarr"
-    common = ["--catalogue", str(catalogue), "--config", str(config_file), "-q"]
-    done = datagen(
-        "run", *common, "--output", url, "--endpoint-url", s3, "--address", two_nodes, env=CLUSTER
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "3 sent as bytes by the driver" in done.stdout
-    skipped = next(line for line in done.stdout.splitlines() if line.startswith("skipped "))
-    assert "neither meshes nor URDFs" in skipped and "meshes/README.txt" in skipped
-    assert "secret" not in (done.stdout + done.stderr).lower()
-    info = store_info(url, **options)
-    assert info["objects_ok"] == 2
-    assert info["failures"] == [{"object": "168", "reason": "non_finite_vertices"}]
-    assert validate_store(url, **options) == []
-    ds = open_dataset(url, **options)
-    assert {c.source for c in ds.objects} == {
-        f"{catalogue}/001/001.urdf",
-        f"{catalogue}/003/003.urdf",
+# The driver runs that the tests read, started in this order before this module's first test.
+# A run spends much of its time waiting on Ray (its start, its workers' imports), so the runs
+# go side by side, and beside the tests that need none: the longest local chain (a failing run
+# and its resume) while the cluster starts, then the cluster's runs (the longest path), then
+# the single-node references.
+BACKGROUND = ("unreachable_runs", "s3_cluster_run", "runs", "single_node_run", "s3_folder_run")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def started_together(request):
+    """Start, at once, the background runs that this module's selected tests read. One that
+    cannot start (no cluster as another user than root) fails the tests that read it only."""
+    wanted = {
+        name
+        for item in request.session.items
+        if getattr(item, "module", None) is request.module
+        for name in item.fixturenames
     }
-    manifest = ds.manifest
-    assert manifest.catalogue is not None and manifest.catalogue.entries == 3
-    assert (
-        "endpoint" not in manifest.model_dump_json() and "secret" not in manifest.model_dump_json()
-    )
-    # the same seed on one local node gives the same arrays
-    local = str(tmp_path / "local.zarr")
-    alone = datagen("run", *common, "--output", local, "--num-cpus", "2")
-    assert alone.returncode == 0, alone.stderr
-    same_arrays(url, local, options, {})
-
-    # a local output on this cluster is refused before any work
-    refused = datagen(
-        "run", *common, "--output", str(tmp_path / "x.zarr"), "--address", two_nodes, env=CLUSTER
-    )
-    assert refused.returncode == 2
-    assert "s3://" in refused.stderr and "--shared-filesystem" in refused.stderr
-    assert not (tmp_path / "x.zarr").exists()
+    for name in BACKGROUND:
+        if name in wanted:
+            try:
+                request.getfixturevalue(name)
+            except (Exception, pytest.fail.Exception, pytest.skip.Exception):
+                pass  # pytest keeps the error and raises it in each test that asks for it
 
 
-def test_a_catalogue_on_s3_is_read_by_the_workers(two_nodes, s3, config_file, tmp_path):
-    options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": s3}}
+def s3_options(endpoint: str) -> dict:
+    return {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": endpoint}}
+
+
+@pytest.fixture(scope="module")
+def single_node_run(catalogue, config_file, tmp_path_factory):
+    """The catalogue folder on one local node (2 CPUs) into a local store: the arrays the
+    cluster's run must give, and a store that a resume with another catalogue must refuse."""
+    folder = tmp_path_factory.mktemp("single-node")
+    url = str(folder / "local.zarr")
+    args = ["--catalogue", str(catalogue), "--config", str(config_file), "-q"]
+    driver = Driver(folder, "alone", "run", *args, "--output", url, "--num-cpus", "2")
+    yield driver, url
+    driver.stop()
+
+
+@pytest.fixture(scope="module")
+def runs(two_nodes, s3, catalogue, config_file, tmp_path_factory):
+    """On the cluster, the catalogue folder (which its worker node cannot see) into S3, and
+    the same into a local output, which must be refused before any work."""
+    folder = tmp_path_factory.mktemp("cluster-runs")
+    common = ["run", "--catalogue", str(catalogue), "--config", str(config_file), "-q"]
+    common += ["--address", two_nodes]
+    url, refused = "s3://cluster/cluster.zarr", folder / "x.zarr"
+    drivers = {
+        "done": Driver(
+            folder, "done", *common, "--output", url, "--endpoint-url", s3, cluster=True
+        ),
+        "refused": Driver(folder, "refused", *common, "--output", str(refused), cluster=True),
+    }
+    yield drivers, url, refused
+    stop_all(drivers.values())
+
+
+@pytest.fixture(scope="module")
+def s3_catalogue(s3, tmp_path_factory) -> Path:
+    """A catalogue on S3, ``s3://cluster/meshes/``: two URDFs with their meshes beside them, a
+    loose mesh, and a URDF whose mesh is missing; returns a local copy of it."""
     fs = filesystem(s3)
     for index in ("001", "003"):
         for path in (CATALOGUE / index).iterdir():  # a URDF with its mesh beside it
@@ -214,73 +285,102 @@ def test_a_catalogue_on_s3_is_read_by_the_workers(two_nodes, s3, config_file, tm
     fs.pipe_file(
         "cluster/meshes/lost/lost.urdf", (lost + "</geometry></visual></link></robot>").encode()
     )
-    url = "s3://cluster/from-s3.zarr"
-    done = datagen(
-        "run",
-        "--catalogue",
-        "s3://cluster/meshes/",
-        "--config",
-        str(config_file),
-        "--output",
-        url,
-        "--endpoint-url",
-        s3,
-        "--address",
-        two_nodes,
-        "-q",
-        env=CLUSTER,
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
-    # three read by the workers; the lost mesh's URDF was sent again as bytes by the driver,
-    # which saw its mesh missing too, so that verdict is committed
-    assert "read by workers from their URL" in done.stdout
-    info = store_info(url, **options)
-    assert info["objects_ok"] == 3
-    assert info["failures"] == [{"object": "lost", "reason": "missing_file"}]
-    ds = open_dataset(url, **options)
-    assert "s3://cluster/meshes/001/001.urdf" in {c.source for c in ds.objects}
-    assert validate_store(url, **options) == []
-    # the same meshes from a local folder give the same arrays
-    folder = tmp_path / "meshes"
+    folder = tmp_path_factory.mktemp("s3-copy") / "meshes"
     fs.get("cluster/meshes/", str(folder), recursive=True)
-    local = str(tmp_path / "local.zarr")
-    alone = datagen(
-        "run", "--catalogue", str(folder), "--config", str(config_file), "--output", local, "-q"
-    )
-    assert alone.returncode == 0, alone.stderr
-    same_arrays(url, local, options, {})
+    return folder
 
 
-def test_a_worker_that_cannot_read_its_source_is_retried_reported_then_resumed(
-    s3, config_file, tmp_path
-):
-    options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": s3}}
-    fs = filesystem(s3)
-    for path in (CATALOGUE / "001").iterdir():
-        fs.put_file(str(path), f"cluster/unreachable/001/{path.name}")
-    url = "s3://cluster/unreachable.zarr"
-    marker = tmp_path / "attempts"
-    args = ["run", "--catalogue", "s3://cluster/unreachable/", "--config", str(config_file)]
-    args += ["--output", url, "--endpoint-url", s3, "--num-cpus", "1", "-q"]
-    failing = datagen(*args, env=environment() | {"DATAGEN_FAULT": f"001:reading:{marker}"})
-    assert failing.returncode == 1, failing.stderr
-    assert "a worker cannot read the source" in failing.stdout
-    assert len(marker.read_text().splitlines()) == 4  # the first try and 3 retries
-    assert store_info(url, **options)["objects_ok"] == 0  # reported, not committed
-    assert store_info(url, **options)["objects_failed"] == 0
-    resumed = datagen(*args, "--resume")
-    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
-    assert store_info(url, **options)["objects_ok"] == 1
+@pytest.fixture(scope="module")
+def s3_cluster_run(two_nodes, s3, s3_catalogue, config_file, tmp_path_factory):
+    """The catalogue on S3, on the cluster, into S3."""
+    url = "s3://cluster/from-s3.zarr"
+    args = ["run", "--catalogue", "s3://cluster/meshes/", "--config", str(config_file)]
+    args += ["--output", url, "--endpoint-url", s3, "--address", two_nodes, "-q"]
+    driver = Driver(tmp_path_factory.mktemp("s3-cluster"), "done", *args, cluster=True)
+    yield driver, url
+    driver.stop()
 
 
-def test_resume_with_another_catalogue_is_refused(catalogue, config_file, tmp_path):
-    url = str(tmp_path / "one.zarr")
-    common = ["--config", str(config_file), "--output", url, "--num-cpus", "1", "-q"]
-    assert datagen("run", "--catalogue", str(catalogue / "001"), *common).returncode == 0
-    other = datagen("run", "--catalogue", str(catalogue / "003"), *common, "--resume")
-    assert other.returncode == 2
-    assert "another catalogue" in other.stderr
-    assert "Ray" not in other.stderr  # refused from the manifest, before Ray starts
+@pytest.fixture(scope="module")
+def s3_folder_run(s3_catalogue, config_file, tmp_path_factory):
+    """The local copy of the catalogue on S3, on one local node."""
+    folder = tmp_path_factory.mktemp("s3-folder")
+    url = str(folder / "local.zarr")
+    args = ["run", "--catalogue", str(s3_catalogue), "--config", str(config_file)]
+    driver = Driver(folder, "alone", *args, "--output", url, "-q")
+    yield driver, url
+    driver.stop()
+
+
+class FailThenResume:
+    """A run whose worker cannot read the only source, on any attempt (``DATAGEN_FAULT``);
+    what it left (the attempts' marker, the store's counts); then ``--resume`` without the
+    fault and the store's counts again. In a thread, beside the other runs and tests."""
+
+    def __init__(self, s3: str, config_file: Path, folder: Path) -> None:
+        fs = filesystem(s3)
+        for path in (CATALOGUE / "001").iterdir():
+            fs.put_file(str(path), f"cluster/unreachable/001/{path.name}")
+        self.url, self.options = "s3://cluster/unreachable.zarr", s3_options(s3)
+        self.folder, self.marker = folder, folder / "attempts"
+        args = ["run", "--catalogue", "s3://cluster/unreachable/", "--config", str(config_file)]
+        self.args = [*args, "--output", self.url, "--endpoint-url", s3, "--num-cpus", "1", "-q"]
+        self.drivers: list[Driver] = []
+        self.lock, self.stopping = threading.Lock(), False
+        self.failing = self.resumed = None
+        self.attempts: list[str] = []
+        self.after_failure = self.after_resume = None
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._go, daemon=True)
+        self.thread.start()
+
+    def _run(self, name: str, *args: str, extra: dict[str, str] | None = None):
+        with self.lock:
+            if self.stopping:
+                raise RuntimeError("stopped before the run started")
+            self.drivers.append(Driver(self.folder, name, *self.args, *args, extra=extra))
+        return self.drivers[-1].result()
+
+    def _go(self) -> None:
+        try:
+            fault = {"DATAGEN_FAULT": f"001:reading:{self.marker}"}
+            self.failing = self._run("failing", extra=fault)
+            if self.marker.exists():
+                self.attempts = self.marker.read_text().splitlines()
+            self.after_failure = store_info(self.url, **self.options)
+            self.resumed = self._run("resumed", "--resume")
+            self.after_resume = store_info(self.url, **self.options)
+        except BaseException as err:  # raised again in the test that reads this
+            self.error = err
+
+    def wait(self) -> FailThenResume:
+        self.thread.join(2 * 600 + 60)
+        assert not self.thread.is_alive(), "the failing run or its resume did not end"
+        return self
+
+    def stop(self) -> None:
+        with self.lock:
+            self.stopping = True
+        try:
+            stop_all(self.drivers)
+        finally:
+            self.thread.join(60)
+
+
+@pytest.fixture(scope="module")
+def unreachable_runs(s3, config_file, tmp_path_factory):
+    runs = FailThenResume(s3, config_file, tmp_path_factory.mktemp("unreachable"))
+    yield runs
+    runs.stop()
+
+
+def same_arrays(a: str, b: str, options_a: dict, options_b: dict) -> None:
+    """Two stores hold the same objects with the same array contents (their commits' hashes)."""
+    left, right = open_dataset(a, **options_a), open_dataset(b, **options_b)
+    assert [c.object_id for c in left.objects] == [c.object_id for c in right.objects]
+    for x, y in zip(left.objects, right.objects, strict=True):
+        assert x.arrays == y.arrays, x.object_id
+        assert x.checksum == y.checksum
 
 
 def test_listing_a_large_url_catalogue_reads_no_source(monkeypatch):
@@ -334,3 +434,91 @@ def test_a_memory_catalogue_travels_to_workers_as_bytes(config_file, tmp_path):
     ds = open_dataset(url)
     assert ds.objects[0].source == f"memory://{root}/001/001.urdf"
     fs.rm(root, recursive=True)
+
+
+def test_a_node_without_the_catalogue_annotates_every_object_into_s3(
+    runs, single_node_run, s3, catalogue
+):
+    drivers, url, refused_output = runs
+    options = s3_options(s3)
+    done = drivers["done"].result()
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "3 sent as bytes by the driver" in done.stdout
+    skipped = next(line for line in done.stdout.splitlines() if line.startswith("skipped "))
+    assert "neither meshes nor URDFs" in skipped and "meshes/README.txt" in skipped
+    assert "secret" not in (done.stdout + done.stderr).lower()
+    info = store_info(url, **options)
+    assert info["objects_ok"] == 2
+    assert info["failures"] == [{"object": "168", "reason": "non_finite_vertices"}]
+    assert validate_store(url, **options) == []
+    ds = open_dataset(url, **options)
+    assert {c.source for c in ds.objects} == {
+        f"{catalogue}/001/001.urdf",
+        f"{catalogue}/003/003.urdf",
+    }
+    manifest = ds.manifest
+    assert manifest.catalogue is not None and manifest.catalogue.entries == 3
+    assert (
+        "endpoint" not in manifest.model_dump_json() and "secret" not in manifest.model_dump_json()
+    )
+    # the same seed on one local node gives the same arrays
+    single_node, local = single_node_run
+    alone = single_node.result()
+    assert alone.returncode == 0, alone.stderr
+    same_arrays(url, local, options, {})
+
+    # a local output on this cluster is refused before any work
+    refused = drivers["refused"].result()
+    assert refused.returncode == 2
+    assert "s3://" in refused.stderr and "--shared-filesystem" in refused.stderr
+    assert not refused_output.exists()
+
+
+def test_a_catalogue_on_s3_is_read_by_the_workers(s3_cluster_run, s3_folder_run, s3):
+    cluster_run, url = s3_cluster_run
+    options = s3_options(s3)
+    done = cluster_run.result()
+    assert done.returncode == 0, done.stdout + done.stderr
+    # three read by the workers; the lost mesh's URDF was sent again as bytes by the driver,
+    # which saw its mesh missing too, so that verdict is committed
+    assert "read by workers from their URL" in done.stdout
+    info = store_info(url, **options)
+    assert info["objects_ok"] == 3
+    assert info["failures"] == [{"object": "lost", "reason": "missing_file"}]
+    ds = open_dataset(url, **options)
+    assert "s3://cluster/meshes/001/001.urdf" in {c.source for c in ds.objects}
+    assert validate_store(url, **options) == []
+    # the same meshes from a local folder give the same arrays
+    folder_run, local = s3_folder_run
+    alone = folder_run.result()
+    assert alone.returncode == 0, alone.stderr
+    same_arrays(url, local, options, {})
+
+
+def test_a_worker_that_cannot_read_its_source_is_retried_reported_then_resumed(
+    unreachable_runs,
+):
+    runs = unreachable_runs.wait()
+    failing = runs.failing
+    assert failing is not None, runs.error
+    assert failing.returncode == 1, failing.stderr
+    assert "a worker cannot read the source" in failing.stdout
+    assert len(runs.attempts) == 4  # the first try and 3 retries
+    # the store's counts as the failing run left them, read before the resume started
+    assert runs.after_failure is not None, runs.error
+    assert runs.after_failure["objects_ok"] == 0  # reported, not committed
+    assert runs.after_failure["objects_failed"] == 0
+    resumed = runs.resumed
+    assert resumed is not None and runs.after_resume is not None, runs.error
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert runs.after_resume["objects_ok"] == 1
+
+
+def test_resume_with_another_catalogue_is_refused(single_node_run, catalogue, config_file):
+    single_node, url = single_node_run  # a store made from the whole catalogue folder
+    assert single_node.result().returncode == 0
+    common = ["--config", str(config_file), "--output", url, "--num-cpus", "1", "-q"]
+    other = datagen("run", "--catalogue", str(catalogue / "003"), *common, "--resume")
+    assert other.returncode == 2
+    assert "another catalogue" in other.stderr
+    assert "Ray" not in other.stderr  # refused from the manifest, before Ray starts
