@@ -148,13 +148,16 @@ def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
     last = np.floor(np.clip(high * k[0, 0] + k[0, 2], -1, camera.width + 1)).astype(int)
     first, last = np.maximum(first, 0), np.where(flat_ok, np.minimum(last, camera.width - 1), -1)
     columns = np.arange(camera.width)
-    on_table = (columns[None] >= first[:, None]) & (columns[None] <= last[:, None])
+    # first <= j <= last as one unsigned compare: j - first wraps past every span when j < first
+    span = np.maximum(last - first + 1, 0).astype(np.uint16)
+    offset = (columns[None].astype(np.int16) - first[:, None].astype(np.int16)).view(np.uint16)
+    on_table = offset < span[:, None]
     x = ((columns - k[0, 2]) / k[0, 0]).astype(np.float32)
     inv = (np.float32(inverse[0]) * x)[None] + (inverse[1] * y + inverse[2]).astype(np.float32)[
         :, None
     ]
-    with np.errstate(divide="ignore"):
-        return np.where(on_table, np.float32(1.0) / inv, np.float32(0.0))
+    depth = np.zeros((camera.height, camera.width), dtype=np.float32)
+    return np.divide(np.float32(1.0), inv, out=depth, where=on_table)
 
 
 def _projected_bounds(
