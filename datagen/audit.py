@@ -160,14 +160,15 @@ def retreat_distance(
 ) -> float:
     """How far a grasp under a board takes the object back along its approach before the
     lift: until the object's bounding sphere clears the unit's front (the largest x of its
-    boxes; SPEC §10 units face +x), at least ``config.pregrasp_distance`` and at most 1 m; the
-    pre-grasp distance alone when the approach does not come from the front."""
+    boxes; SPEC §10 units face +x), at least ``config.pregrasp_distance`` and at most
+    ``config.retreat_max``; the pre-grasp distance alone when the retreat does not point out
+    of the front by more than ``config.retreat_front`` (a cosine)."""
     back = -T_world_grasp[:3, 2]  # world direction of the retreat
-    if back[0] <= 0.2:
+    if back[0] <= config.retreat_front:
         return float(config.pregrasp_distance)
     radius = float(np.linalg.norm(vertices, axis=1).max())
     needed = (float(boxes[:, 1, 0].max()) + radius - T_world_object[0, 3]) / back[0]
-    return float(np.clip(needed, config.pregrasp_distance, 1.0))
+    return float(np.clip(needed, config.pregrasp_distance, config.retreat_max))
 
 
 def trial_friction(

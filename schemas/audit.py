@@ -91,6 +91,14 @@ class AuditConfig(_Frozen):
     pregrasp_distance: float = Field(
         0.05, gt=0, description="Pre-grasp stand-off back along the approach (-z), m."
     )
+    retreat_front: float = Field(
+        0.2,
+        ge=0,
+        le=1,
+        description="Under a board, a grasp whose retreat (the approach reversed) points out of "
+        "the unit's front (+x) by more than this cosine retreats until the object clears it.",
+    )
+    retreat_max: float = Field(1.0, gt=0, description="The longest retreat from under a board, m.")
     lift_height: float = Field(0.10, gt=0, description="Height of the lift, world +z, m.")
     speed: float = Field(0.1, gt=0, description="Speed of approach, closing and lift, m/s.")
     hold_time: float = Field(0.5, ge=0, description="Time held after the lift, s.")

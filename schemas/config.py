@@ -326,6 +326,15 @@ class SceneConfig(_Frozen):
         0.2, gt=0, description="Piled: centre of mass this high above the region centre, m."
     )
     wall_height: float = Field(0.4, gt=0, description="Piled: height of the temporary walls, m.")
+    wall_thickness: float = Field(
+        0.05, gt=0, description="Piled: thickness of the temporary walls, m (ours)."
+    )
+    collision_margin: float = Field(
+        1e-4,
+        gt=0,
+        description="Bullet's padding of every convex piece in the settle, m (ours; its default "
+        "1 mm leaves settled objects that far above the support and 2 mm apart).",
+    )
     density: float = Field(
         500.0, gt=0, description="Objects' density in the settle, kg/m³ (mass = it × volume)."
     )
@@ -421,6 +430,12 @@ class FurnitureConfig(_Frozen):
     )
     camera_tries: int = Field(
         200, gt=0, description="Head cameras drawn before a view gives up (inside or blocked)."
+    )
+    unit_draws: int = Field(
+        20,
+        gt=0,
+        description="Units drawn before a scene gives up on its support (ours: about 1 in 300 "
+        "cabinets has no visible board).",
     )
     floor_size: tuple[float, float] = Field(
         (6.0, 6.0), description="Extent of the floor rendered around a unit (x, y), m."

@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +106,20 @@ def driver_command(catalogue: Path, url: str) -> list[str]:
         "--output",
         url,
     ]
+
+
+def kill_driver_after(command: list[str], commits: Path, count: int, seconds: float) -> int:
+    """Start the driver ``command``, SIGKILL it (and then its Ray processes, by id) once
+    ``count`` commits lie in ``commits`` or ``seconds`` pass; the commits there then."""
+    driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < count:
+        time.sleep(0.05)
+    tree = descendants(driver.pid)
+    os.kill(driver.pid, signal.SIGKILL)
+    driver.wait(timeout=30)
+    kill_all(tree)  # whatever of its Ray processes outlived it
+    return len(list(commits.glob("*/zarr.json")))
 
 
 def descendants(pid: int) -> list[int]:

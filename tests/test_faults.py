@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import os
 import shutil
-import signal
 import struct
-import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 
-from conftest import CATALOGUE, descendants, driver_command, kill_all
+from conftest import CATALOGUE, driver_command, kill_driver_after
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
@@ -70,16 +66,7 @@ def test_a_worker_killed_mid_task_is_retried_and_loses_nothing(
 def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, tmp_path):
     url = str(tmp_path / "killed.zarr")
     command = driver_command(catalogue, url)
-    driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    commits = Path(url) / "commits"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < 2:
-        time.sleep(0.1)
-    tree = descendants(driver.pid)
-    os.kill(driver.pid, signal.SIGKILL)
-    driver.wait(timeout=30)
-    kill_all(tree)  # its Ray processes, by process id
-    committed = len(list(commits.glob("*/zarr.json")))
+    committed = kill_driver_after(command, Path(url) / "commits", 2, 120)
     assert 2 <= committed < 4
     from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
     from gpnet_datagen.datagen.driver import run

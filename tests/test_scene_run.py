@@ -3,17 +3,13 @@ the same bytes with 1 and 2 workers, a killed worker or driver costing only time
 
 from __future__ import annotations
 
-import os
 import shutil
-import signal
-import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import CATALOGUE, descendants, driver_command, kill_all
+from conftest import CATALOGUE, driver_command, kill_driver_after
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
@@ -90,16 +86,7 @@ def test_two_workers_and_a_killed_scene_worker_give_the_same_bytes(
 def test_a_killed_driver_resumes_the_scenes_it_had_not_committed(catalogue, reference, tmp_path):
     url = str(tmp_path / "killed.zarr")
     command = [*driver_command(catalogue, url), "--scenes", str(SCENES)]
-    driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    commits = Path(url) / "scene_commits"
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < 1:
-        time.sleep(0.05)
-    tree = descendants(driver.pid)
-    os.kill(driver.pid, signal.SIGKILL)
-    driver.wait(timeout=30)
-    kill_all(tree)
-    committed = len(list(commits.glob("*/zarr.json")))
+    committed = kill_driver_after(command, Path(url) / "scene_commits", 1, 180)
     assert 1 <= committed < SCENES
     from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
     from gpnet_datagen.datagen.driver import run

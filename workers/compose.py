@@ -24,11 +24,6 @@ from gpnet_datagen.workers.settle import convex_body
 
 log = logging.getLogger(__name__)
 
-_WALL = 0.05  # m: thickness of the piled scenes' temporary walls
-# m: Bullet pads each convex by 1 mm by default, which leaves settled objects floating that
-# far above the table and 2 mm apart; a tenth of a millimetre keeps the pieces near exact.
-_MARGIN = 1e-4
-
 
 @dataclass(frozen=True)
 class SceneObject:
@@ -80,14 +75,22 @@ class _Site:
         return z if self.top == self.rest else z - self.rest + self.top
 
 
-def site_of(config: SceneConfig, table_z: float, support: Any = None, margin: float = 0.0) -> _Site:
-    """The open 2 x 2 m table at ``table_z`` (``support`` None), its region centred on
+def site_of(
+    config: SceneConfig,
+    table_z: float,
+    support: Any = None,
+    margin: float = 0.0,
+    table_size: tuple[float, float] = (2.0, 2.0),
+) -> _Site:
+    """The open table of ``table_size`` (x, y) at ``table_z`` (``support`` None), 0.1 m thick,
+    its region centred on
     ``config.region_center``; or a furniture unit (:class:`workers.furniture.Unit`: its boxes,
     surface and region, centred on world x = y = 0), objects keeping ``margin`` below the
     board above."""
     if support is None:
         centre = np.asarray(config.region_center, dtype=np.float64)
-        table = np.array([[[-1.0, -1.0, table_z - 0.1], [1.0, 1.0, table_z]]])
+        hx, hy = table_size[0] / 2.0, table_size[1] / 2.0
+        table = np.array([[[-hx, -hy, table_z - 0.1], [hx, hy, table_z]]])
         return _Site(table, table_z, centre, np.asarray(config.region_size), np.inf, table_z)
     return _Site(
         boxes=np.asarray(support.boxes, dtype=np.float64),
@@ -122,13 +125,14 @@ def compose_scene(
     rng: np.random.Generator,
     support: Any = None,
     headroom: float = 0.0,
+    table_size: tuple[float, float] = (2.0, 2.0),
 ) -> Composition:
     """Draw, place and settle a scene; redraw (same mode) while too few objects stay or two
     interpenetrate by more than ``config.max_penetration``; raise :class:`SceneError` after
     ``config.max_redraws`` redraws. ``table_z`` is the height the objects' stable poses rest
     on; ``support`` a furniture unit to stand them on instead of the table (SPEC §10), their
     tops ``headroom`` below the board above."""
-    site = site_of(config, table_z, support, headroom)
+    site = site_of(config, table_z, support, headroom, table_size)
     mode = draw_mode(config, rng)
     reason = "too_few_objects"
     for redraws in range(config.max_redraws + 1):
@@ -358,13 +362,14 @@ def _walls(p, client: int, config: SceneConfig, site: _Site) -> list[int]:
     """Four static boxes ``config.wall_height`` tall (at most the free space above) whose
     inner faces bound the region."""
     (cx, cy), (hx, hy) = site.centre, site.size / 2.0
-    t, hz = _WALL / 2.0, min(config.wall_height, site.space) / 2.0
+    wall = config.wall_thickness
+    t, hz = wall / 2.0, min(config.wall_height, site.space) / 2.0
     z = site.top + hz
     specs = [
-        ((t, hy + _WALL, hz), (cx - hx - t, cy, z)),
-        ((t, hy + _WALL, hz), (cx + hx + t, cy, z)),
-        ((hx + _WALL, t, hz), (cx, cy - hy - t, z)),
-        ((hx + _WALL, t, hz), (cx, cy + hy + t, z)),
+        ((t, hy + wall, hz), (cx - hx - t, cy, z)),
+        ((t, hy + wall, hz), (cx + hx + t, cy, z)),
+        ((hx + wall, t, hz), (cx, cy - hy - t, z)),
+        ((hx + wall, t, hz), (cx, cy + hy + t, z)),
     ]
     return [_box(p, client, h, c, config.support_friction) for h, c in specs]
 
@@ -378,7 +383,7 @@ def _box(p, client: int, half_extents, centre, friction: float) -> int:
 
 def _body(p, client: int, obj: SceneObject, T: np.ndarray, config: SceneConfig) -> int:
     body = convex_body(p, client, obj.pieces, config.density * obj.volume, config.object_friction)
-    p.changeDynamics(body, -1, collisionMargin=_MARGIN, physicsClientId=client)
+    p.changeDynamics(body, -1, collisionMargin=config.collision_margin, physicsClientId=client)
     p.resetBasePositionAndOrientation(
         body, T[:3, 3].tolist(), xyzw_from_matrix(T[:3, :3]), physicsClientId=client
     )

@@ -18,8 +18,6 @@ from gpnet_datagen.workers.scene_grasps import scene_free
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
 from gpnet_datagen.workers.timing import timed
 
-_UNIT_DRAWS = 20  # units drawn before a scene gives up on its support (1 in 300 has no board)
-
 
 def scene_object(record: ObjectAnnotation) -> SceneObject:
     """What composing needs of an annotation: its exact pieces and its stable poses."""
@@ -42,7 +40,7 @@ def draw_support(scene_id: str, config: RunConfig, seed: int) -> Unit | None:
     if kind == "table":
         return None
     error: SceneError | None = None
-    for _ in range(_UNIT_DRAWS):
+    for _ in range(furniture.unit_draws):
         try:
             return draw_unit(
                 kind,
@@ -97,6 +95,7 @@ def build_scene(
             rng,
             support=unit,
             headroom=config.furniture.headroom,
+            table_size=config.render.table_size,
         )
     records = [record(oid) for oid in composition.object_ids]
     support_z = table_z if unit is None else unit.surface_z
