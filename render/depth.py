@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import cv2
 import numpy as np
 import trimesh
 
@@ -47,14 +48,21 @@ class RayCastRenderer:
             return depth, instance
         (v, u), origins, directions = rays
         # directions have camera z = 1 per unit of t: the hit's t is its depth
-        z, triangle = self.caster(scene.mesh).hits(origins, directions)
-        under = depth[v, u]
-        nearer = np.isfinite(z) & ((under <= 0) | (z < under))
-        depth[v, u] = np.where(nearer, z, under)
+        caster = self.caster(scene.mesh)
         if scene.face_instance is None:
-            instance[v, u] = nearer
+            z = caster.distances(origins, directions)
         else:
-            instance[v, u] = np.where(nearer, scene.face_instance[np.maximum(triangle, 0)], 0)
+            z, triangle = caster.hits(origins, directions)
+        flat = v * w + u
+        under = depth.ravel()[flat]
+        nearer = np.isfinite(z) & ((under <= 0) | (z < under))
+        depth.ravel()[flat] = np.where(nearer, z, under)
+        if scene.face_instance is None:
+            instance.ravel()[flat] = nearer
+        else:
+            instance.ravel()[flat] = np.where(
+                nearer, scene.face_instance[np.maximum(triangle, 0)], 0
+            )
         return depth, instance
 
     def caster(self, mesh: trimesh.Trimesh) -> DepthCaster:
@@ -85,30 +93,76 @@ class RayCastRenderer:
 def object_rays(
     scene: Scene, camera: Camera, groups: list[np.ndarray] | None = None
 ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | None:
-    """The rays cast for a view: the pixels (v, u) (n,) inside the projected bounds of any
-    vertex group (n_k, 3) of the mesh (default: all its vertices), row by row, and per pixel
-    the ray's origin and direction (n, 3) float32 in the mesh frame, the direction scaled to
-    camera z = 1; None when nothing is in view."""
+    """The rays cast for a view: the pixels (v, u) (n,) that can show a vertex group
+    (n_k, 3) of the mesh (default: all its vertices), row by row, and per pixel the ray's
+    origin and direction (n, 3) float32 in the mesh frame, the direction scaled to camera
+    z = 1; None when nothing is in view.
+
+    A group's surface lies inside the convex hull of its vertices, so its pixels lie inside
+    the hull of their projections (grown by a pixel, so that no pixel centre on the boundary
+    is lost): the rays outside it could only miss, and are not cast.
+    """
     T_camera_object = camera.T_camera_world @ scene.T_world_object
-    boxes = [_projected_bounds(g, T_camera_object, camera) for g in groups or [scene.mesh.vertices]]
-    boxes = [b for b in boxes if b is not None]
-    if not boxes:
+    shapes = [_outline(g, T_camera_object, camera) for g in groups or [scene.mesh.vertices]]
+    shapes = [s for s in shapes if s is not None]
+    if not shapes:
         return None
-    if len(boxes) == 1:
-        u0, u1, v0, v1 = boxes[0]
-        v, u = (a.ravel() for a in np.mgrid[v0:v1, u0:u1])
-    else:
-        cast = np.zeros((camera.height, camera.width), dtype=bool)
-        for u0, u1, v0, v1 in boxes:
-            cast[v0:v1, u0:u1] = True
-        v, u = np.nonzero(cast)
+    v, u = _pixels(shapes, camera.height, camera.width)
     k = camera.intrinsics
     R = np.linalg.inv(T_camera_object)[:3, :3].astype(np.float32)  # camera axes, mesh frame
-    x = ((u - k[0, 2]) / k[0, 0]).astype(np.float32)
-    y = ((v - k[1, 2]) / k[1, 1]).astype(np.float32)
-    directions = x[:, None] * R[:, 0] + y[:, None] * R[:, 1] + R[:, 2]
+    x = ((np.arange(camera.width) - k[0, 2]) / k[0, 0]).astype(np.float32)[u]
+    y = ((np.arange(camera.height) - k[1, 2]) / k[1, 1]).astype(np.float32)[v]
+    directions = np.empty((3, len(u)), np.float32)  # per axis, then seen as (n, 3)
+    for j in range(3):
+        np.multiply(x, R[j, 0], out=directions[j])
+        directions[j] += y * R[j, 1]
+        directions[j] += R[j, 2]
     origin = np.linalg.inv(T_camera_object)[:3, 3].astype(np.float32)
-    return (v, u), np.broadcast_to(origin, directions.shape), directions
+    return (v, u), np.broadcast_to(origin, (len(u), 3)), directions.T
+
+
+_GROW = np.ones((3, 3), np.uint8)
+_SHIFT = 4  # sub-pixel bits of the hull's corners
+
+
+def _outline(
+    vertices: np.ndarray, T_camera_object: np.ndarray, camera: Camera
+) -> np.ndarray | None:
+    """The projected convex hull (m, 1, 2) int32 of ``vertices`` (n, 3), object frame, in
+    pixels scaled by 2**_SHIFT; an empty (0, 1, 2) array for the whole image (the camera is
+    inside the group's extent); None when none is in front of the camera."""
+    points = vertices @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    if np.all(points[:, 2] <= 0):
+        return None
+    if np.any(points[:, 2] <= 0):
+        return np.zeros((0, 1, 2), np.int32)
+    uv = project(points, camera.intrinsics)
+    if np.abs(uv).max() > 8 * max(camera.height, camera.width):  # near the camera plane
+        return np.zeros((0, 1, 2), np.int32)
+    hull = cv2.convexHull(np.round(uv * (1 << _SHIFT)).astype(np.int32))
+    low, high = hull.min(axis=(0, 1)) >> _SHIFT, hull.max(axis=(0, 1)) >> _SHIFT
+    if np.any(high < -1) or low[0] > camera.width or low[1] > camera.height:
+        return None  # wholly outside the image
+    return hull
+
+
+def _pixels(shapes: list[np.ndarray], h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns (n,) int64, row by row, of the pixels inside any outline (grown by
+    one pixel), within the image; they are marked in the window of the outlines' bounds."""
+    if any(len(s) == 0 for s in shapes):  # the whole image
+        v, u = np.nonzero(np.ones((h, w), bool))
+        return v, u
+    corners = np.concatenate(shapes)[:, 0] >> _SHIFT
+    u0, v0 = np.maximum(corners.min(axis=0) - 2, 0)
+    u1, v1 = np.minimum(corners.max(axis=0) + 3, (w, h))
+    if u0 >= u1 or v0 >= v1:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    window = np.zeros((v1 - v0, u1 - u0), np.uint8)
+    offset = np.array([u0, v0], np.int32) << _SHIFT
+    for hull in shapes:
+        cv2.fillConvexPoly(window, hull - offset, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    v, u = np.nonzero(cv2.dilate(window, _GROW))
+    return v + v0, u + u0
 
 
 def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
@@ -158,22 +212,3 @@ def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
     ]
     depth = np.zeros((camera.height, camera.width), dtype=np.float32)
     return np.divide(np.float32(1.0), inv, out=depth, where=on_table)
-
-
-def _projected_bounds(
-    vertices: np.ndarray, T_camera_object: np.ndarray, camera: Camera
-) -> tuple[int, int, int, int] | None:
-    """Pixel window (u0, u1, v0, v1), end exclusive, that holds the object's projection."""
-    points = vertices @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
-    if np.all(points[:, 2] <= 0):
-        return None
-    if np.any(points[:, 2] <= 0):  # the camera is inside the object's extent: cast them all
-        return 0, camera.width, 0, camera.height
-    uv = project(points, camera.intrinsics)
-    u0, v0 = np.floor(uv.min(axis=0)).astype(int) - 1
-    u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 2
-    u0, u1 = max(u0, 0), min(u1, camera.width)
-    v0, v1 = max(v0, 0), min(v1, camera.height)
-    if u0 >= u1 or v0 >= v1:
-        return None
-    return int(u0), int(u1), int(v0), int(v1)

@@ -6,9 +6,12 @@ import numpy as np
 import trimesh
 
 
+_MISS = np.float32(1e37)  # embreex's initial t: a ray that keeps it hit nothing
+
+
 class DepthCaster:
     """Embree scene of one mesh (its own frame). ``distances`` gives the first-hit distance
-    of each ray (inf where it misses); directions must be unit."""
+    of each ray."""
 
     def __init__(self, mesh: trimesh.Trimesh) -> None:
         from embreex import mesh_construction, rtcore_scene
@@ -21,8 +24,17 @@ class DepthCaster:
         )
 
     def distances(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
-        """(n,) float32 distances along unit ``directions`` (n, 3) from ``origins`` (n, 3)."""
-        return self.hits(origins, directions)[0]
+        """(n,) float32 ray parameter t of the first hit of each ray (inf where it misses):
+        the distance for unit ``directions`` (n, 3) from ``origins`` (n, 3), else in units
+        of each direction's length. The same t as :meth:`hits`, without the triangle."""
+        # embree reads strided and broadcast rows as they are: no copies
+        t = self._scene.run(
+            np.asarray(origins, dtype=np.float32),
+            np.asarray(directions, dtype=np.float32),
+            query="DISTANCE",
+        )
+        t[t >= _MISS] = np.inf
+        return t
 
     def hits(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n,) float32 ray parameter t of the first hit (inf where a ray misses; the distance

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
+import pybullet_data
 import pytest
 import trimesh
 
@@ -90,6 +92,49 @@ def test_fast_renderer_by_hand_top_down_over_a_box():
     side = 500 * 0.05 / 0.96  # the box top spans 26 pixels
     assert abs(mask.sum() - side**2) < 4 * side
     assert not mask[10, 10] and mask[240, 320]
+
+
+def test_the_rays_left_out_of_a_view_all_miss():
+    """The caster casts only the pixels inside the projected convex hull of each object's
+    vertices: casting every pixel of the image gives the same depth and instances, for the
+    concave meshes of pybullet_data (a duck, a bunny) and a scene of two objects."""
+    data = Path(pybullet_data.getDataPath())
+    rng = np.random.default_rng(3)
+    renderer = RayCastRenderer()
+    duck = trimesh.load(data / "duck.obj", force="mesh")
+    bunny = trimesh.load(data / "bunny.obj", force="mesh")
+    meshes = [m.apply_scale(0.08 / max(m.extents)) for m in (duck, bunny)]
+    pair = trimesh.util.concatenate(
+        [meshes[0], meshes[1].copy().apply_translation([0.09, 0.0, 0.0])]
+    )
+    instance_of = np.repeat([1, 2], [len(meshes[0].faces), len(meshes[1].faces)]).astype("u2")
+    cases = [(m, None) for m in meshes] + [(pair, instance_of)]
+    for mesh, face_instance in cases:
+        lift = np.eye(4)
+        lift[2, 3] = -mesh.bounds[0, 2]
+        scene = Scene(mesh, lift, 0.0, RENDER.table_size, face_instance)
+        for _ in range(6):
+            camera = sample_camera(CAMERAS, rng, np.zeros(2), 0.0)
+            depth, instance = renderer.render_instances(scene, camera)
+            v, u = (a.ravel() for a in np.mgrid[0 : camera.height, 0 : camera.width])
+            directions = pixel_rays(camera, u.astype(float), v.astype(float))
+            R = (camera.T_camera_world @ lift)[:3, :3]
+            origin = np.linalg.inv(camera.T_camera_world @ lift)[:3, 3]
+            z, triangle = renderer.caster(mesh).hits(
+                np.broadcast_to(origin, directions.shape), directions @ R
+            )
+            shown = np.isfinite(z).reshape(depth.shape) & (instance == 0)
+            table = depth > 0
+            nearer = np.isfinite(z).reshape(depth.shape) & (
+                ~table | (z.reshape(depth.shape) < depth)
+            )
+            assert not (shown & nearer).any(), "a pixel the caster left out shows the object"
+            assert instance.any()
+            hit = instance > 0
+            np.testing.assert_allclose(depth[hit], z.reshape(depth.shape)[hit], atol=1e-5)
+            if face_instance is not None:
+                first = face_instance[np.maximum(triangle, 0)].reshape(depth.shape)
+                assert np.array_equal(instance[hit], first[hit])
 
 
 def test_the_two_renderers_agree_on_catalogue_objects():
