@@ -4,6 +4,7 @@ a pixel, over every object the view shows."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -30,6 +31,11 @@ class PlacedGrasps:
     positive: np.ndarray
     step_deg: float
     index: int = 1
+
+    @cached_property
+    def approaches(self) -> ApproachTable:
+        """The view-independent part of the approach choice, computed once."""
+        return ApproachTable.of(self)
 
     @classmethod
     def in_pose(cls, record: ObjectAnnotation, pose_index: int) -> PlacedGrasps:
@@ -131,7 +137,7 @@ def _candidates(
     quaternion = Rotation.from_matrix(R_camera_grasp).as_quat()[:, [3, 0, 1, 2]]
     quaternion *= np.where(quaternion[:, :1] < 0, -1.0, 1.0)
 
-    collision_free = placed.free[ids].any(axis=-1)
+    collision_free = ~placed.approaches.blocked[ids]
     centre = grasps.centres[ids] @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
     return {
         "uv": pixel[ids, anchor],
@@ -155,21 +161,41 @@ def _approaches(placed: PlacedGrasps, camera: Camera, ids: np.ndarray) -> np.nda
     camera's principal ray: among region medians, or among all orientations when the whole
     circle is free. Without a free orientation: the approach closest to straight down onto
     the support (the authors' fallback for negatives)."""
-    free = placed.free[ids]
-    axes = placed.grasps.axes[ids]
-    R_world_object = placed.T_world_object[:3, :3]
-    ray = R_world_object.T @ camera.T_world_camera[:3, 2]  # principal ray, object frame
-    steps = free.shape[-1]
-    medians_deg, _, full = free_regions(free, placed.step_deg)
-    medians = np.radians(medians_deg)  # (n, R), NaN padded
-    every = np.broadcast_to(np.arange(steps) * (2 * np.pi / steps), (len(ids), steps))
-    width = max(medians.shape[1], steps)
-    candidates = np.full((len(ids), width), np.nan)
-    candidates[:, : medians.shape[1]] = medians
-    candidates[full, :steps] = every[full]
-    directions = approach_directions(axes, np.nan_to_num(candidates))
-    alignment = np.where(np.isnan(candidates), -np.inf, directions @ ray)
+    table = placed.approaches
+    ray = placed.T_world_object[:3, :3].T @ camera.T_world_camera[:3, 2]  # object frame
+    directions = table.directions[ids]
+    alignment = np.where(table.candidate[ids], directions @ ray, -np.inf)
     best = directions[np.arange(len(ids)), np.argmax(alignment, axis=1)]
-    down = reference_approach(axes @ R_world_object.T) @ R_world_object  # world -z, object
-    blocked = ~free.any(axis=-1)
-    return np.where(blocked[:, None], down, best)
+    return np.where(table.blocked[ids, None], table.down[ids], best)
+
+
+@dataclass(frozen=True)
+class ApproachTable:
+    """The approaches a view chooses among, per grasp of one placed object (the same for
+    every view of it). directions : (G, K, 3) object frame; candidate : (G, K) bool, the
+    region medians (or every orientation when the whole circle is free); blocked : (G,) no
+    free orientation; down : (G, 3) the fallback approach closest to straight down."""
+
+    directions: np.ndarray
+    candidate: np.ndarray
+    blocked: np.ndarray
+    down: np.ndarray
+
+    @classmethod
+    def of(cls, placed: PlacedGrasps) -> ApproachTable:
+        free, axes = placed.free, placed.grasps.axes
+        R_world_object = placed.T_world_object[:3, :3]
+        steps = free.shape[-1]
+        medians_deg, _, full = free_regions(free, placed.step_deg)
+        medians = np.radians(medians_deg)  # (G, R), NaN padded
+        every = np.broadcast_to(np.arange(steps) * (2 * np.pi / steps), (len(axes), steps))
+        width = max(medians.shape[1], steps)
+        candidates = np.full((len(axes), width), np.nan)
+        candidates[:, : medians.shape[1]] = medians
+        candidates[full, :steps] = every[full]
+        return cls(
+            directions=approach_directions(axes, np.nan_to_num(candidates)),
+            candidate=~np.isnan(candidates),
+            blocked=~free.any(axis=-1),
+            down=reference_approach(axes @ R_world_object.T) @ R_world_object,  # world -z
+        )

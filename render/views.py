@@ -9,7 +9,7 @@ import trimesh
 
 from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import DepthRenderer, RayCastRenderer
-from gpnet_datagen.render.labels import project_labels
+from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
 from gpnet_datagen.render.scene import Scene
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
 from gpnet_datagen.schemas.config import CameraConfig, RenderConfig
@@ -41,12 +41,13 @@ def render_views(
     try:
         for pose_index, T_world_object in enumerate(record.stable_poses.transforms):
             scene = Scene(mesh, T_world_object, table_z, config.table_size)
+            placed = [PlacedGrasps.in_pose(record, pose_index)]  # one per pose: its tables
             for view_index in range(cameras.views_per_pose):
                 rng = view_rng(seed, record.checksum, pose_index, view_index)
                 camera = sample_camera(cameras, rng, T_world_object[:2, 3], table_z)
                 depth, mask = renderer.render(scene, camera)
-                labels, dropped = project_labels(record, pose_index, camera, depth, mask, config)
                 instance = mask.astype(np.uint16)
+                labels, dropped = scene_labels(placed, camera, depth, instance, config)
                 views.append(
                     ViewRecord(
                         object_id=record.object_id,
