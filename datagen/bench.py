@@ -31,13 +31,14 @@ from gpnet_datagen.datagen.bench_scenes import (
 from gpnet_datagen.datagen.catalogue import default_catalogue
 from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
-from gpnet_datagen.render.labels import project_labels
+from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
 from gpnet_datagen.render.scene import Scene
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
 from gpnet_datagen.render.views import view_rng
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.views import ViewRecord
+from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.targets import dense_targets
@@ -97,27 +98,29 @@ def pipeline(
         a,
         seed,
     )
-    views = []
+    views = EncodedViews(record.object_id)
     for p, T in enumerate(poses):
         scene = Scene(mesh, T, a.table.top_z, config.render.table_size)
+        placed = [PlacedGrasps.in_pose(record, p)]  # as render.views does: once per pose
         for v in range(config.cameras.views_per_pose):
             camera = sample_camera(
                 config.cameras, view_rng(seed, raw.checksum, p, v), T[:2, 3], a.table.top_z
             )
             clock = time.perf_counter()
             depth, mask = renderer.render(scene, camera)
+            instance = mask.astype(np.uint16)
             t["render"] += time.perf_counter() - clock
             clock = time.perf_counter()
-            labels, dropped = project_labels(record, p, camera, depth, mask, config.render)
+            labels, dropped = scene_labels(placed, camera, depth, instance, config.render)
             t["label_projection"] += time.perf_counter() - clock
             clock = time.perf_counter()
-            views.append(
+            views.add(
                 ViewRecord(
                     object_id=record.object_id,
                     pose_index=p,
                     view_index=v,
                     depth=depth,
-                    instance=mask.astype(np.uint16),
+                    instance=instance,
                     intrinsics=camera.intrinsics,
                     T_world_camera=camera.T_world_camera,
                     labels=labels,
@@ -140,7 +143,7 @@ def floors(path: Path, config: RunConfig, folder: Path, limit: int = 60) -> dict
     import trimesh
 
     from gpnet_datagen.render.depth import object_rays
-    from gpnet_datagen.storage.writer import encode_depth
+    from gpnet_datagen.storage.encoded_views import encode_depth
     from gpnet_datagen.workers.annotate import annotate_object
 
     a = config.annotation

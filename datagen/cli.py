@@ -114,10 +114,10 @@ def _annotate(args: argparse.Namespace) -> int:
             continue
         views, rows = 0, 0
         if store is not None:
-            from gpnet_datagen.render import render_views
+            from gpnet_datagen.render import iter_views
             from gpnet_datagen.storage.writer import write_object
 
-            rendered = render_views(
+            rendered = iter_views(  # encoded one at a time as the writer takes them
                 record, config.cameras, config.render, args.seed, config.annotation.table.top_z
             )
             commit = write_object(store, record, rendered)

@@ -8,13 +8,14 @@ import signal
 from pathlib import Path
 from typing import Any
 
-from gpnet_datagen.render import render_views
+from gpnet_datagen.render import iter_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SceneError, SourceUnavailable
 from gpnet_datagen.schemas.manifest import ObjectCommit, SceneCommit
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
+from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.storage.writer import write_failure, write_object
 from gpnet_datagen.workers import annotate_object
@@ -67,7 +68,11 @@ def _pipeline(store, source, object_id, config, seed, fault) -> ObjectCommit:
     record = annotate_object(source, config.annotation, seed, object_id=object_id)
     log.info("%s: %d poses, %d grasps", object_id, len(record.stable_poses), len(record.grasps))
     fault.at("annotated")
-    views = render_views(record, config.cameras, config.render, seed, config.annotation.table.top_z)
+    table_z = config.annotation.table.top_z
+    # each view is encoded as it is rendered: the worker never holds an object's images
+    views = EncodedViews.of(
+        object_id, iter_views(record, config.cameras, config.render, seed, table_z)
+    )
     log.info("%s: %d views rendered", object_id, len(views))
     fault.at("rendered")
     written = 0

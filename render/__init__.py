@@ -1,5 +1,5 @@
 """Views of annotated objects: cameras, depth and mask rendering, sparse label rows."""
 
-from gpnet_datagen.render.views import render_views
+from gpnet_datagen.render.views import iter_views, render_views
 
-__all__ = ["render_views"]
+__all__ = ["iter_views", "render_views"]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-
 _MISS = np.float32(1e37)  # embreex's initial t: a ray that keeps it hit nothing
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 
 import numpy as np
 import trimesh
@@ -33,11 +34,22 @@ def render_views(
     table_z: float,
 ) -> list[ViewRecord]:
     """``cameras.views_per_pose`` validated views for every stable pose of ``record``."""
+    return list(iter_views(record, cameras, config, seed, table_z))
+
+
+def iter_views(
+    record: ObjectAnnotation,
+    cameras: CameraConfig,
+    config: RenderConfig,
+    seed: int,
+    table_z: float,
+) -> Iterator[ViewRecord]:
+    """The views of :func:`render_views`, one at a time, pose by pose (so that a writer can
+    encode each and let it go)."""
     mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
     renderer: DepthRenderer
     tiny = TinyRenderer(config.near, config.far) if config.renderer == "tinyrenderer" else None
     renderer = tiny if tiny is not None else RayCastRenderer()
-    views = []
     try:
         for pose_index, T_world_object in enumerate(record.stable_poses.transforms):
             scene = Scene(mesh, T_world_object, table_z, config.table_size)
@@ -48,21 +60,18 @@ def render_views(
                 depth, mask = renderer.render(scene, camera)
                 instance = mask.astype(np.uint16)
                 labels, dropped = scene_labels(placed, camera, depth, instance, config)
-                views.append(
-                    ViewRecord(
-                        object_id=record.object_id,
-                        pose_index=pose_index,
-                        view_index=view_index,
-                        depth=depth,
-                        instance=instance,
-                        intrinsics=camera.intrinsics,
-                        T_world_camera=camera.T_world_camera,
-                        labels=labels,
-                        depth_rule_dropped=dropped,
-                    )
+                yield ViewRecord(
+                    object_id=record.object_id,
+                    pose_index=pose_index,
+                    view_index=view_index,
+                    depth=depth,
+                    instance=instance,
+                    intrinsics=camera.intrinsics,
+                    T_world_camera=camera.T_world_camera,
+                    labels=labels,
+                    depth_rule_dropped=dropped,
                 )
             log.debug("%s: pose %d rendered", record.object_id, pose_index)
     finally:
         if tiny is not None:
             tiny.close()
-    return views

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.sources import CatalogueInfo
@@ -29,12 +29,25 @@ class RunManifest(BaseModel):
 
 
 class ArrayDigest(BaseModel):
-    """Shape, dtype and SHA-256 of one array's decoded bytes, to find silent corruption."""
+    """Shape, dtype and a digest of one array's decoded bytes, to find silent corruption:
+    SHA-256 for the tables, CRC32C for the image arrays (each of their chunks carries its own
+    CRC32C too; a second cryptographic hash of every image would cost more than writing it)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     shape: tuple[int, ...]
     dtype: str
-    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$")
+    crc32c: str | None = Field(None, pattern=r"^[0-9a-f]{8}$")
+
+    @model_validator(mode="after")
+    def _one(self) -> ArrayDigest:
+        if (self.sha256 is None) == (self.crc32c is None):
+            raise ValueError("an array digest holds exactly one of sha256 and crc32c")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _without_the_other(self, handler: Any) -> dict[str, Any]:
+        return {k: v for k, v in handler(self).items() if v is not None}
 
 
 class ObjectCommit(BaseModel):

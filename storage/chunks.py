@@ -1,24 +1,30 @@
-"""Direct reads of single chunks of the sharded arrays this package writes.
+"""Direct writes and reads of the chunks of the arrays this package writes.
 
-zarr-python's generic read path costs about 1.5 ms per sharded read; a training loader needs a
-view in well under that. The writer's arrays use one fixed codec chain (sharding, then per
-chunk: little-endian bytes, blosc, crc32c; the shard index: bytes, crc32c, at the end), so a
-chunk is one ranged read of its shard, a CRC check and a blosc decompress, following the zarr
-v3 sharding specification. Arrays with any other chain are read through zarr instead.
+zarr-python's generic paths cost about 1.5 ms per sharded read and several ms per array
+written; a training loader needs a view in well under that, and a worker writes hundreds of
+views a second. The writer's arrays use one fixed codec chain (per chunk: little-endian bytes,
+blosc zstd level 1 with byte shuffle, crc32c; sharded arrays hold their chunks in order and
+an index of (offset, size) pairs, bytes then crc32c, at the end), so a chunk is encoded or
+decoded here directly, following the zarr v3 specification, into the very bytes zarr writes
+(the tests compare them). Arrays with any other chain are read through zarr instead.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from functools import lru_cache
+from itertools import product
 from typing import Any
 
 import google_crc32c
 import numpy as np
 import zarr
-from numcodecs import blosc
+from numcodecs import Blosc, blosc
 from zarr.abc.store import RangeByteRequest, Store, SuffixByteRequest
 from zarr.core.buffer import default_buffer_prototype
 
 _EMPTY = np.uint64(2**64 - 1)
+CNAME, CLEVEL = "zstd", 1  # the blosc settings of :func:`storage.layout.compressors`
 _EXPECTED_INNER = ["bytes", "blosc", "crc32c"]
 _EXPECTED_INDEX = ["bytes", "crc32c"]
 
@@ -107,4 +113,60 @@ async def rows(readers: tuple[ChunkReader, ...], a: int, b: int, chunk: int) -> 
         parts = [await reader.chunk(k) for k in range(first, last + 1)]
         block = np.concatenate(parts) if len(parts) > 1 else parts[0]
         out.append(block[a - first * chunk : b - first * chunk])
+    return out
+
+
+@lru_cache(maxsize=16)
+def _codec(typesize: int) -> Blosc:
+    return Blosc(cname=CNAME, clevel=CLEVEL, shuffle=Blosc.SHUFFLE, blocksize=0, typesize=typesize)
+
+
+def encode_chunk(block: np.ndarray) -> bytes:
+    """One chunk's stored bytes: its little-endian bytes, blosc-compressed, then their CRC32C
+    (4 bytes, little-endian)."""
+    data = np.ascontiguousarray(block, dtype=block.dtype.newbyteorder("<"))
+    packed = _codec(data.dtype.itemsize).encode(data)
+    return packed + np.uint32(google_crc32c.value(packed)).tobytes()
+
+
+def shard(chunks: list[bytes]) -> bytes:
+    """A shard of encoded ``chunks`` (in the shard's C order, none empty): the chunks, then
+    the index of (offset, size) pairs as little-endian uint64 and its CRC32C."""
+    sizes = np.array([len(c) for c in chunks], dtype="<u8")
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype("<u8")
+    index = np.stack([offsets, sizes], axis=-1).tobytes()
+    return b"".join(chunks) + index + np.uint32(google_crc32c.value(index)).tobytes()
+
+
+def array_blobs(
+    array: np.ndarray, chunks: tuple[int, ...], shards: tuple[int, ...] | None
+) -> Iterator[tuple[str, bytes]]:
+    """The stored keys (relative to the array, ``c/i/j...``) and bytes of ``array`` with
+    ``chunks`` (and ``shards`` of whole chunks, or None), fill value 0. Partial chunks at the
+    array's end are padded with 0, as zarr does; a shard never holds a chunk wholly past the
+    end (the writer's shards are rounded to whole chunks of the data)."""
+    outer = shards or chunks
+    grid = [range(-(-n // c)) for n, c in zip(array.shape, outer, strict=True)]
+    for at in product(*grid):
+        lo = [i * c for i, c in zip(at, outer, strict=True)]
+        key = "c/" + "/".join(str(i) for i in at)
+        if shards is None:
+            yield key, encode_chunk(_padded(array, lo, chunks))
+            continue
+        inner = [range(s // c) for s, c in zip(shards, chunks, strict=True)]
+        parts = []
+        for within in product(*inner):
+            start = [a + w * c for a, w, c in zip(lo, within, chunks, strict=True)]
+            if any(s >= n for s, n in zip(start, array.shape, strict=True)):
+                raise ValueError("a shard would hold an empty chunk")
+            parts.append(encode_chunk(_padded(array, start, chunks)))
+        yield key, shard(parts)
+
+
+def _padded(array: np.ndarray, start: list[int], shape: tuple[int, ...]) -> np.ndarray:
+    block = array[tuple(slice(s, s + n) for s, n in zip(start, shape, strict=True))]
+    if block.shape == tuple(shape):
+        return block
+    out = np.zeros(shape, dtype=array.dtype)
+    out[tuple(slice(0, n) for n in block.shape)] = block
     return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,18 @@ def get_bytes(store: Store, key: str) -> bytes | None:
 def set_bytes(store: Store, key: str, data: bytes) -> None:
     """Write ``key`` in one operation (an atomic rename locally, one PUT on object stores)."""
     sync(store.set(key, default_buffer_prototype().buffer.from_bytes(data)))
+
+
+def set_many(store: Store, items: dict[str, bytes]) -> None:
+    """Write every key of ``items``, each in one operation, concurrently."""
+    prototype = default_buffer_prototype()
+
+    async def put() -> None:
+        await asyncio.gather(
+            *(store.set(key, prototype.buffer.from_bytes(data)) for key, data in items.items())
+        )
+
+    sync(put())
 
 
 def delete_key(store: Store, key: str) -> None:

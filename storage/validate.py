@@ -7,12 +7,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import google_crc32c
 import numpy as np
 import zarr
 from pydantic import ValidationError
 
-from gpnet_datagen.schemas.manifest import ObjectCommit, SceneCommit
+from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, SceneCommit
 from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS
 from gpnet_datagen.storage.layout import (
     COMMITS,
     DEPTH_UNIT,
@@ -132,7 +134,7 @@ def _check_arrays(gid: str, group: Any, commit: ObjectCommit | SceneCommit) -> l
     """Every array of a group but the images (read view by view) against its commit."""
     problems = []
     for name, expected in commit.arrays.items():
-        if name in ("views/depth", "views/instance"):
+        if name in IMAGE_ARRAYS:
             continue
         try:
             data = read(group, name)
@@ -189,15 +191,15 @@ def _check_views(
     if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
         problems.append(Problem(oid, None, "label offsets disagree with the commit"))
         return problems
-    depth_hash, instance_hash = hashlib.sha256(), hashlib.sha256()
+    depth_hash, instance_hash = (_ImageDigest(commit.arrays.get(n)) for n in IMAGE_ARRAYS)
     for j in range(commit.views):
         try:
             steps, instance = read(group, "views/depth", j), read(group, "views/instance", j)
         except Exception as err:
             problems.append(Problem(oid, j, f"image chunk cannot be read ({_brief(err)})"))
             continue
-        depth_hash.update(np.ascontiguousarray(steps).tobytes())
-        instance_hash.update(np.ascontiguousarray(instance).tobytes())
+        depth_hash.update(steps)
+        instance_hash.update(instance)
         rows = unpack_rows(ints[offsets[j] : offsets[j + 1]], floats[offsets[j] : offsets[j + 1]])
         try:
             view_record(
@@ -218,9 +220,33 @@ def _check_views(
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
         for name, h in (("views/depth", depth_hash), ("views/instance", instance_hash)):
-            if h.hexdigest() != commit.arrays[name].sha256:
+            if not h.matches():
                 problems.append(Problem(oid, None, f"{name}: content differs from its commit"))
     return problems
+
+
+class _ImageDigest:
+    """The digest a commit gives of an image array, computed view by view: CRC32C (what
+    this version writes) or SHA-256 (earlier stores)."""
+
+    def __init__(self, expected: ArrayDigest | None) -> None:
+        self.expected = expected
+        self._sha = hashlib.sha256() if expected is not None and expected.sha256 else None
+        self._crc = 0
+
+    def update(self, image: np.ndarray) -> None:
+        data = np.ascontiguousarray(image).tobytes()
+        if self._sha is not None:
+            self._sha.update(data)
+        else:
+            self._crc = google_crc32c.extend(self._crc, data)
+
+    def matches(self) -> bool:
+        if self.expected is None:
+            return False
+        if self._sha is not None:
+            return self._sha.hexdigest() == self.expected.sha256
+        return f"{self._crc:08x}" == self.expected.crc32c
 
 
 def _check_row_depths(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -25,13 +25,12 @@ from gpnet_datagen.schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnno
 from gpnet_datagen.schemas.scenes import SceneRecord, pack_free
 from gpnet_datagen.schemas.sources import CatalogueInfo
 from gpnet_datagen.schemas.views import ViewRecord
+from gpnet_datagen.storage.chunks import array_blobs
+from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, EncodedViews
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     COMMITS,
-    DEPTH_MAX,
-    DEPTH_UNIT,
     FLOAT_COLUMNS,
-    INT_COLUMNS,
     LEASE,
     OBJECTS,
     ROOT_KEY,
@@ -54,6 +53,7 @@ from gpnet_datagen.storage.store import (
     list_prefix,
     open_store,
     set_bytes,
+    set_many,
 )
 
 
@@ -140,15 +140,18 @@ def read_manifest(store: Store) -> RunManifest | None:
 def write_object(
     store: Store,
     record: ObjectAnnotation,
-    views: list[ViewRecord],
+    views: Iterable[ViewRecord] | EncodedViews,
     on_array: Callable[[str], None] | None = None,
 ) -> ObjectCommit:
     """Replace the object's output with ``record`` and its ``views``, then commit.
 
-    ``on_array`` is called with each array's name once it is written (progress, fault tests).
+    ``views`` may be a generator: each view is encoded as it comes (see
+    :class:`EncodedViews`), and nothing of the object's old output is removed before the
+    last one is in. ``on_array`` is called with each array's name once it is written
+    (progress, fault tests).
     """
     oid = record.object_id
-    _same_id(oid, views)
+    views = _encoded(oid, views)
     _uncommit(store, oid)
     scalars = _scalars(record)
     counts = _write_group(
@@ -168,10 +171,13 @@ def write_object(
     return commit
 
 
-def _same_id(gid: str, views: list[ViewRecord]) -> None:
-    """Refuse, before anything is removed, views that belong to another object or scene."""
-    if any(v.object_id != gid for v in views):
-        raise ValueError(f"views of another object or scene given with {gid}")
+def _encoded(gid: str, views: Iterable[ViewRecord] | EncodedViews) -> EncodedViews:
+    """The views encoded (refusing, before anything is removed, views of another group)."""
+    if isinstance(views, EncodedViews):
+        if views.group_id != gid:
+            raise ValueError(f"views of another object or scene given with {gid}")
+        return views
+    return EncodedViews.of(gid, views)
 
 
 def _write_group(
@@ -179,36 +185,88 @@ def _write_group(
     path: str,
     attribute: tuple[str, dict[str, Any]],
     arrays: dict[str, tuple],
-    views: list[ViewRecord],
+    views: EncodedViews,
     on_array: Callable[[str], None] | None,
 ) -> dict[str, Any]:
     """Write an object's or a scene's group at ``path``: its scalars as one attribute, its
-    own ``arrays`` and its views' arrays; the counts and digests its commit records."""
-    group = zarr.open_group(store, path=path, mode="w")
-    group.attrs[attribute[0]] = attribute[1]
-    arrays = arrays | _view_arrays(views)
-    digests = _write_arrays(group, arrays, on_array)
-    offsets = arrays["labels/offsets"][0]
-    positive = arrays["labels/floats"][0][:, FLOAT_COLUMNS.index("q")] > 0.5
+    own ``arrays`` and its views' arrays; the counts and digests its commit records.
+
+    Every file is the one zarr would write (its metadata is made by zarr, its chunks by
+    :mod:`storage.chunks`), written directly, array by array."""
+    n, h, w = views.image_shape()
+    image = ((1, max(h, 1), max(w, 1)), (max(n, 1), max(h, 1), max(w, 1)))
+    tables = arrays | _view_tables(views)
+    specs = {
+        name: (a.shape, a.dtype, chunks, shards) for name, (a, chunks, shards) in tables.items()
+    }
+    for name in IMAGE_ARRAYS:
+        specs[name] = ((n, h, w), np.dtype(np.uint16), *image)
+    order = list(arrays) + list(IMAGE_ARRAYS) + [k for k in tables if k not in arrays]
+    metadata = _metadata(attribute, {name: specs[name] for name in order})
+    set_many(store, {f"{path}/{key}": data for key, data in metadata.items() if "/" not in key})
+    shards = views.image_shards() if n else {}
+    digests = {}
+    for name in order:
+        files = {f"{name}/zarr.json": metadata[f"{name}/zarr.json"]}
+        if name in IMAGE_ARRAYS:
+            if n:
+                files[f"{name}/c/0/0/0"] = shards[name]
+            digests[name] = ArrayDigest(
+                shape=(n, h, w), dtype="uint16", crc32c=f"{views.crc32c[name]:08x}"
+            )
+        else:
+            array, chunks, shard_shape = tables[name]
+            files |= {
+                f"{name}/{key}": blob for key, blob in array_blobs(array, chunks, shard_shape)
+            }
+            digests[name] = digest(array)
+        parent = name.rsplit("/", 1)[0] + "/zarr.json"
+        if parent in metadata:
+            files[parent] = metadata.pop(parent)
+        set_many(store, {f"{path}/{key}": data for key, data in files.items()})
+        if on_array is not None:
+            on_array(name)
+    table = tables["labels/floats"][0]
     return {
-        "views": len(views),
-        "label_rows": int(offsets[-1]),
-        "positive_rows": int(positive.sum()),
-        "depth_rule_dropped": int(sum(v.depth_rule_dropped for v in views)),
+        "views": n,
+        "label_rows": int(tables["labels/offsets"][0][-1]),
+        "positive_rows": int(np.count_nonzero(table[:, FLOAT_COLUMNS.index("q")] > 0.5)),
+        "depth_rule_dropped": int(tables["views/depth_rule_dropped"][0].sum()),
         "arrays": digests,
     }
+
+
+def _metadata(attribute: tuple[str, dict[str, Any]], specs: dict[str, tuple]) -> dict[str, bytes]:
+    """Every ``zarr.json`` (keys relative to the group) of a group with ``attribute`` and
+    arrays of ``specs`` (shape, dtype, chunks, shards): made by zarr in memory, so that they
+    are exactly the files it would write."""
+    memory = zarr.storage.MemoryStore()
+    group = zarr.open_group(memory, mode="w")
+    group.attrs[attribute[0]] = attribute[1]
+    for name, (shape, dtype, chunks, shards) in specs.items():
+        group.create_array(
+            name,
+            shape=shape,
+            dtype=dtype,
+            chunks=chunks,
+            shards=shards,
+            compressors=compressors(),
+            fill_value=0,
+            config={"write_empty_chunks": True},
+        )
+    return {key: get_bytes(memory, key) or b"" for key in list_prefix(memory, "")}
 
 
 def write_scene(
     store: Store,
     record: SceneRecord,
-    views: list[ViewRecord],
+    views: Iterable[ViewRecord] | EncodedViews,
     on_array: Callable[[str], None] | None = None,
 ) -> SceneCommit:
     """Replace the scene's output with ``record`` and its ``views``, then commit (the same
     protocol as :func:`write_object`)."""
     sid = record.scene_id
-    _same_id(sid, views)
+    views = _encoded(sid, views)
     _uncommit_scene(store, sid)
     scalars = scene_scalars(record)
     counts = _write_group(
@@ -270,29 +328,6 @@ def _scene_arrays(record: SceneRecord) -> dict[str, tuple]:
     }
 
 
-def _write_arrays(
-    group: zarr.Group, arrays: dict[str, tuple], on_array: Callable[[str], None] | None
-) -> dict[str, ArrayDigest]:
-    """Write every (array, chunks, shards) of ``arrays`` into ``group``; their digests."""
-    digests = {}
-    for name, (array, chunks, shards) in arrays.items():
-        group.create_array(
-            name,
-            shape=array.shape,
-            dtype=array.dtype,
-            chunks=chunks,
-            shards=shards,
-            compressors=compressors(),
-            fill_value=0,
-            # every chunk and shard is written, so that a missing file means damage
-            config={"write_empty_chunks": True},
-        )[...] = array
-        digests[name] = digest(array)
-        if on_array is not None:
-            on_array(name)
-    return digests
-
-
 def write_failure(
     store: Store, object_id: str, source: str, reason: str, message: str
 ) -> ObjectCommit:
@@ -321,14 +356,6 @@ def digest(array: np.ndarray) -> ArrayDigest:
     data = np.ascontiguousarray(array)
     sha = hashlib.sha256(memoryview(data).cast("B") if data.size else b"").hexdigest()  # type: ignore[arg-type]
     return ArrayDigest(shape=data.shape, dtype=str(data.dtype), sha256=sha)
-
-
-def encode_depth(depth: np.ndarray) -> np.ndarray:
-    """Metres (..., H, W) float32 to 0.1 mm steps uint16; beyond 6.55 m becomes 0 (no return)."""
-    steps = np.multiply(depth, np.float32(1.0 / DEPTH_UNIT), dtype=np.float32)
-    steps[steps > DEPTH_MAX / DEPTH_UNIT] = 0.0
-    steps += np.float32(0.5)
-    return steps.astype(np.uint16)
 
 
 def _uncommit(store: Store, oid: str) -> None:
@@ -379,69 +406,12 @@ def _object_arrays(record: ObjectAnnotation) -> dict[str, tuple]:
     return out
 
 
-def _view_arrays(views: list[ViewRecord]) -> dict[str, tuple]:
-    if views:
-        h, w = views[0].depth.shape
-    else:
-        h, w = 0, 0
-    n = len(views)
-    image_chunks, image_shards = (1, max(h, 1), max(w, 1)), (max(n, 1), max(h, 1), max(w, 1))
-    depth = np.zeros((n, h, w), np.uint16)
-    instance = np.zeros((n, h, w), np.uint16)
-    for i, view in enumerate(views):  # one image at a time keeps the temporaries small
-        depth[i] = encode_depth(view.depth)
-        instance[i] = view.instance
-    counts = np.array([len(v.labels) for v in views], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    ints, floats = _rows(views)
-    rows = max(len(ints), 1)
-    row_shard = -(-rows // ROW_CHUNK) * ROW_CHUNK
-    return {
-        "views/depth": (depth, image_chunks, image_shards),
-        "views/instance": (instance, image_chunks, image_shards),
-        "views/intrinsics": _whole(_stack([v.intrinsics for v in views], (0, 3, 3))),
-        "views/T_world_camera": _whole(_stack([v.T_world_camera for v in views], (0, 4, 4))),
-        "views/pose_index": _whole(np.array([v.pose_index for v in views], dtype=np.int32)),
-        "views/view_index": _whole(np.array([v.view_index for v in views], dtype=np.int32)),
-        "views/depth_rule_dropped": _whole(
-            np.array([v.depth_rule_dropped for v in views], dtype=np.int32)
-        ),
-        "labels/offsets": _whole(offsets),
-        "labels/ints": (ints, (ROW_CHUNK, len(INT_COLUMNS)), (row_shard, len(INT_COLUMNS))),
-        "labels/floats": (
-            floats,
-            (ROW_CHUNK, len(FLOAT_COLUMNS)),
-            (row_shard, len(FLOAT_COLUMNS)),
-        ),
-    }
-
-
-def _stack(items: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:
-    return np.stack(items) if items else np.zeros(empty)
-
-
-def _rows(views: list[ViewRecord]) -> tuple[np.ndarray, np.ndarray]:
-    """All label rows of the views packed as (R, 4) int32 and (R, 12) float32 columns."""
-    if not views:
-        return np.zeros((0, len(INT_COLUMNS)), np.int32), np.zeros((0, len(FLOAT_COLUMNS)), "f4")
-    labels = [v.labels for v in views]
-    cat = {
-        name: np.concatenate([getattr(lab, name) for lab in labels])
-        for name in type(labels[0]).model_fields
-    }
-    ints = np.column_stack(
-        [cat["uv"][:, 0], cat["uv"][:, 1], cat["grasp_id"], cat["object_index"]]
-    ).astype(np.int32)
-    floats = np.column_stack(
-        [
-            cat["q"],
-            cat["epsilon"],
-            cat["collision_free"],
-            cat["quaternion"],
-            cat["width"],
-            cat["contact_depth"],
-            cat["tcp_uv"],
-            cat["tcp_depth"],
-        ]
-    ).astype(np.float32)
-    return ints.reshape(-1, len(INT_COLUMNS)), floats.reshape(-1, len(FLOAT_COLUMNS))
+def _view_tables(views: EncodedViews) -> dict[str, tuple]:
+    """The views' arrays but the images, with their chunks and shards."""
+    out = {name: _whole(array) for name, array in views.arrays().items()}
+    for name in ("labels/ints", "labels/floats"):
+        table = out[name][0]
+        rows = max(len(table), 1)
+        row_shard = -(-rows // ROW_CHUNK) * ROW_CHUNK
+        out[name] = (table, (ROW_CHUNK, table.shape[1]), (row_shard, table.shape[1]))
+    return out

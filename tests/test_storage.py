@@ -408,3 +408,52 @@ def test_a_store_of_another_schema_is_refused(tmp_path):
     meta.write_text(json.dumps(document))
     with pytest.raises(StoreError, match="schema 1"):
         create_store(url, CONFIG, 0)
+
+
+@pytest.mark.parametrize(
+    "array, chunks, shards",
+    [
+        (
+            np.arange(7 * 48 * 64, dtype=np.uint16).reshape(7, 48, 64) % 977,
+            (1, 48, 64),
+            (7, 48, 64),
+        ),
+        (np.random.default_rng(0).random((5000, 12)).astype(np.float32), (4096, 12), (8192, 12)),
+        (np.random.default_rng(1).random((40, 24)) > 0.5, (40, 24), None),
+        (np.arange(30, dtype=np.int64).reshape(10, 3), (10, 3), None),
+        (np.zeros((0, 4), np.int32), (4096, 4), (4096, 4)),
+    ],
+    ids=["images", "padded-rows", "bool", "int64", "empty"],
+)
+def test_the_writers_chunks_are_the_bytes_zarr_writes(tmp_path, array, chunks, shards):
+    """Arrays are written without zarr's write path; every file must be the one zarr writes
+    (and reads back) for the same array, codecs and chunking."""
+    import zarr
+
+    from gpnet_datagen.storage.chunks import array_blobs
+    from gpnet_datagen.storage.layout import compressors
+
+    z = zarr.create_array(
+        tmp_path / "a.zarr",
+        shape=array.shape,
+        dtype=array.dtype,
+        chunks=chunks,
+        shards=shards,
+        compressors=compressors(),
+        fill_value=0,
+        config={"write_empty_chunks": True},
+    )
+    z[...] = array
+    ours = dict(array_blobs(array, chunks, shards))
+    theirs = (
+        {
+            str(p.relative_to(tmp_path / "a.zarr")): p.read_bytes()
+            for p in (tmp_path / "a.zarr" / "c").rglob("*")
+            if p.is_file()
+        }
+        if (tmp_path / "a.zarr" / "c").exists()
+        else {}
+    )
+    assert ours.keys() == theirs.keys()
+    for key in ours:
+        assert ours[key] == theirs[key], key

@@ -1,0 +1,132 @@
+"""A group's views encoded as they are rendered: compressed image chunks and label rows.
+
+A worker keeps no view's images once it is encoded, only their stored bytes (about 27 kB a
+view at the paper's numbers, against 1.8 MB of float depth and instance map), so its memory
+does not grow with an object's views; the group is written, then committed, once every view
+is in (nothing is visible before the commit).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import google_crc32c
+import numpy as np
+
+from gpnet_datagen.schemas.views import ViewRecord
+from gpnet_datagen.storage.chunks import encode_chunk, shard
+from gpnet_datagen.storage.layout import DEPTH_MAX, DEPTH_UNIT, FLOAT_COLUMNS, INT_COLUMNS
+
+IMAGE_ARRAYS = ("views/depth", "views/instance")
+
+
+def encode_depth(depth: np.ndarray) -> np.ndarray:
+    """Metres (..., H, W) float32 to 0.1 mm steps uint16; beyond 6.55 m becomes 0 (no return)."""
+    steps = np.multiply(depth, np.float32(1.0 / DEPTH_UNIT), dtype=np.float32)
+    steps[steps > DEPTH_MAX / DEPTH_UNIT] = 0.0
+    steps += np.float32(0.5)
+    return steps.astype(np.uint16)
+
+
+class EncodedViews:
+    """The views of one object or scene, in order, each encoded when :meth:`add` takes it.
+
+    Holds per view: the stored bytes of its depth (uint16 0.1 mm steps) and instance chunks,
+    a running CRC32C of each image array's decoded bytes (the commit's digest of the images),
+    its label rows packed as :func:`pack_rows` does, and its small fields.
+    """
+
+    def __init__(self, group_id: str) -> None:
+        self.group_id = group_id
+        self.shape: tuple[int, int] | None = None
+        self.chunks: dict[str, list[bytes]] = {name: [] for name in IMAGE_ARRAYS}
+        self.crc32c = dict.fromkeys(IMAGE_ARRAYS, 0)
+        self._ints: list[np.ndarray] = []
+        self._floats: list[np.ndarray] = []
+        self._intrinsics: list[np.ndarray] = []
+        self._poses: list[np.ndarray] = []
+        self._index: list[tuple[int, int, int]] = []
+
+    @classmethod
+    def of(cls, group_id: str, views: Iterable[ViewRecord]) -> EncodedViews:
+        out = cls(group_id)
+        for view in views:
+            out.add(view)
+        return out
+
+    def add(self, view: ViewRecord) -> None:
+        """Encode ``view`` (of this group, the same image size as the others) and keep it."""
+        if view.object_id != self.group_id:
+            raise ValueError(f"views of another object or scene given with {self.group_id}")
+        if self.shape is None:
+            self.shape = view.depth.shape
+        elif view.depth.shape != self.shape:
+            raise ValueError(f"{self.group_id}: views of different image sizes")
+        for name, image in zip(
+            IMAGE_ARRAYS, (encode_depth(view.depth), view.instance), strict=True
+        ):
+            self.chunks[name].append(encode_chunk(image))
+            self.crc32c[name] = google_crc32c.extend(self.crc32c[name], image.tobytes())
+        ints, floats = pack_rows(view)
+        self._ints.append(ints)
+        self._floats.append(floats)
+        self._intrinsics.append(view.intrinsics)
+        self._poses.append(view.T_world_camera)
+        self._index.append((view.pose_index, view.view_index, view.depth_rule_dropped))
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def image_shape(self) -> tuple[int, int, int]:
+        h, w = self.shape or (0, 0)
+        return len(self), h, w
+
+    def image_shards(self) -> dict[str, bytes]:
+        """The single shard of each image array (every view's chunk, in order)."""
+        return {name: shard(chunks) for name, chunks in self.chunks.items()}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every per-view and per-row array but the images."""
+        n = len(self)
+        counts = np.array([len(i) for i in self._ints], dtype=np.int64)
+        index = np.array(self._index, dtype=np.int32).reshape(n, 3)
+        return {
+            "views/intrinsics": _stack(self._intrinsics, (0, 3, 3)),
+            "views/T_world_camera": _stack(self._poses, (0, 4, 4)),
+            "views/pose_index": index[:, 0].copy(),
+            "views/view_index": index[:, 1].copy(),
+            "views/depth_rule_dropped": index[:, 2].copy(),
+            "labels/offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+            "labels/ints": _concatenate(self._ints, len(INT_COLUMNS), np.int32),
+            "labels/floats": _concatenate(self._floats, len(FLOAT_COLUMNS), np.float32),
+        }
+
+
+def pack_rows(view: ViewRecord) -> tuple[np.ndarray, np.ndarray]:
+    """A view's label rows packed as (R, 4) int32 and (R, 12) float32 columns."""
+    lab = view.labels
+    ints = np.column_stack([lab.uv[:, 0], lab.uv[:, 1], lab.grasp_id, lab.object_index])
+    floats = np.column_stack(
+        [
+            lab.q,
+            lab.epsilon,
+            lab.collision_free,
+            lab.quaternion,
+            lab.width,
+            lab.contact_depth,
+            lab.tcp_uv,
+            lab.tcp_depth,
+        ]
+    )
+    return (
+        ints.astype(np.int32).reshape(-1, len(INT_COLUMNS)),
+        floats.astype(np.float32).reshape(-1, len(FLOAT_COLUMNS)),
+    )
+
+
+def _stack(items: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:
+    return np.stack(items) if items else np.zeros(empty)
+
+
+def _concatenate(parts: list[np.ndarray], columns: int, dtype: type) -> np.ndarray:
+    return np.concatenate(parts) if parts else np.zeros((0, columns), dtype)
