@@ -11,9 +11,11 @@ decoded here directly, following the zarr v3 specification, into the very bytes 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from functools import lru_cache
 from itertools import product
+from pathlib import Path
 from typing import Any
 
 import google_crc32c
@@ -22,6 +24,7 @@ import zarr
 from numcodecs import Blosc, blosc
 from zarr.abc.store import RangeByteRequest, Store, SuffixByteRequest
 from zarr.core.buffer import default_buffer_prototype
+from zarr.storage import LocalStore
 
 _EMPTY = np.uint64(2**64 - 1)
 CNAME, CLEVEL = "zstd", 1  # the blosc settings of :func:`storage.layout.compressors`
@@ -56,6 +59,50 @@ class ChunkReader:
         )
         self.dtype = np.dtype(array.dtype).newbyteorder("<")
         self._index: dict[tuple[int, ...], np.ndarray] = {}
+        # a local store's files are read here directly, without zarr's event loop
+        root = getattr(store, "root", None)
+        self._folder = Path(root) if isinstance(store, LocalStore) and root else None
+        self._kept: tuple[int, np.ndarray] | None = None
+
+    @property
+    def local(self) -> bool:
+        """Whether :meth:`chunk_now` can read without zarr (a direct chain, local files)."""
+        return self.direct and self._folder is not None
+
+    def chunk_now(self, k: int, keep: bool = False) -> np.ndarray:
+        """:meth:`chunk` read synchronously from local files (only where :attr:`local`);
+        with ``keep``, the chunk is kept and a read of the same chunk next returns it (the
+        row tables: consecutive views share their 4096-row chunks). Never write into it."""
+        if keep and self._kept is not None and self._kept[0] == k:
+            return self._kept[1]
+        out = self._read_now(k)
+        if keep:
+            self._kept = (k, out)
+        return out
+
+    def _read_now(self, k: int) -> np.ndarray:
+        shard = (k // self.per_shard[0],) + (0,) * (len(self.shard_shape) - 1)
+        within = k % self.per_shard[0]
+        key = self._shard_key(shard)
+        path = self._folder / key  # type: ignore[operator]
+        try:
+            with open(path, "rb") as file:
+                if shard not in self._index:
+                    n = int(np.prod(self.per_shard))
+                    file.seek(-(16 * n + 4), 2)
+                    index = _checked(file.read(16 * n + 4), key)
+                    self._index[shard] = np.frombuffer(index, "<u8").reshape(n, 2)
+                offset, nbytes = self._index[shard][within * int(np.prod(self.per_shard[1:]))]
+                if offset == _EMPTY:
+                    return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
+                data = os.pread(file.fileno(), int(nbytes), int(offset))
+        except FileNotFoundError:
+            raise FileNotFoundError(f"shard {key} is missing") from None
+        if len(data) != nbytes:
+            raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
+        out = np.empty(self.chunk_shape, dtype=self.dtype)
+        blosc.decompress(_checked(data, key), out)
+        return out
 
     async def chunk(self, k: int) -> np.ndarray:
         """Chunk ``k`` along axis 0 (all of its other axes), as an array of chunk shape."""
@@ -101,6 +148,19 @@ def _checked(data: bytes, key: str) -> bytes:
     if np.uint32(google_crc32c.value(body)).tobytes() != stored:
         raise ValueError(f"checksum mismatch in {key}: the stored bytes are corrupt")
     return body
+
+
+def rows_now(readers: tuple[ChunkReader, ...], a: int, b: int, chunk: int) -> list[Any]:
+    """:func:`rows` read synchronously (every reader :attr:`ChunkReader.local`)."""
+    if b <= a:
+        return [np.zeros((0, *r.chunk_shape[1:]), r.dtype) for r in readers]
+    first, last = a // chunk, (b - 1) // chunk
+    out = []
+    for reader in readers:
+        parts = [reader.chunk_now(k, keep=True) for k in range(first, last + 1)]
+        block = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        out.append(block[a - first * chunk : b - first * chunk].copy())  # never the kept one
+    return out
 
 
 async def rows(readers: tuple[ChunkReader, ...], a: int, b: int, chunk: int) -> list[Any]:

@@ -15,7 +15,7 @@ from zarr.abc.store import Store
 from zarr.core.sync import sync
 
 from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest, SceneCommit
-from gpnet_datagen.storage.chunks import ChunkReader, rows
+from gpnet_datagen.storage.chunks import ChunkReader, rows, rows_now
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     COMMITS,
@@ -131,8 +131,13 @@ class _Views:
         self.view_index = read(group, "views/view_index")
 
     def read(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Depth steps, instance map and packed rows of view ``j``, fetched concurrently."""
+        """Depth steps, instance map and packed rows of view ``j``: read directly from local
+        files, else fetched concurrently through the store."""
         a, b = int(self.offsets[j]), int(self.offsets[j + 1])
+        readers = (self._depth, self._instance, self._ints, self._floats)
+        if all(r.local for r in readers):
+            ints, floats = rows_now((self._ints, self._floats), a, b, ROW_CHUNK)
+            return self._depth.chunk_now(j)[0], self._instance.chunk_now(j)[0], ints, floats
 
         async def fetch() -> tuple[Any, ...]:
             depth, instance, labels = await asyncio.gather(
