@@ -16,6 +16,7 @@ import subprocess
 import tempfile
 import threading
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +115,7 @@ def pipeline(
             labels, dropped = scene_labels(placed, camera, depth, instance, config.render)
             t["label_projection"] += time.perf_counter() - clock
             clock = time.perf_counter()
+            depth.flags.writeable = instance.flags.writeable = False  # as render.views does
             views.add(
                 ViewRecord(
                     object_id=record.object_id,
@@ -283,13 +285,88 @@ def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, 
     return seconds[0], seconds[1], sampler.peak_mb
 
 
-def loader_rate(url: Path, reads: int) -> float:
+def loader_rates(url: Path, reads: int) -> dict[str, float]:
+    """Views per second with dense targets, one process: in random order and in store order;
+    and the floor, the raw decompression of the same views' chunks (images and row chunks)
+    alone, in random order."""
+    from numcodecs import blosc
+
     ds = open_dataset(url)
     order = np.random.default_rng(0).integers(0, len(ds), reads)
-    start = time.perf_counter()
+    out = {}
+    for name, indices in (("random", order), ("in_order", np.arange(min(reads, len(ds))))):
+        for i in indices[:20]:  # open every group first
+            dense_targets(ds[int(i)])
+        start = time.perf_counter()
+        for i in indices:
+            dense_targets(ds[int(i)])
+        out[name] = len(indices) / (time.perf_counter() - start)
+    blobs = []
     for i in order:
-        dense_targets(ds[int(i)])
-    return reads / (time.perf_counter() - start)
+        k, j = ds._group_of(int(i))
+        views = ds._handle(ds._groups[k][0])
+        a, b = int(views.offsets[j]), int(views.offsets[j + 1])
+        chunks = [(views._depth, j), (views._instance, j)]
+        chunks += [(r, c) for r in (views._ints, views._floats) for c in _row_chunks(a, b)]
+        blobs.append([(_stored_chunk(r, c), r.chunk_shape, r.dtype) for r, c in chunks])
+    start = time.perf_counter()
+    for view in blobs:
+        for data, shape, dtype in view:
+            blosc.decompress(data, np.empty(shape, dtype))
+    out["floor"] = len(blobs) / (time.perf_counter() - start)
+    return out
+
+
+def _row_chunks(a: int, b: int) -> range:
+    from gpnet_datagen.storage.layout import ROW_CHUNK
+
+    return range(a // ROW_CHUNK, (b - 1) // ROW_CHUNK + 1) if b > a else range(0)
+
+
+def _stored_chunk(reader: Any, k: int) -> bytes:
+    """The compressed bytes of chunk ``k`` of a local sharded array, CRC32C cut off."""
+    reader.chunk_now(k)  # reads the shard's index
+    shard = (k // reader.per_shard[0],) + (0,) * (len(reader.shard_shape) - 1)
+    offset, size = reader._index[shard][k % reader.per_shard[0]]
+    path = reader._folder / reader._shard_key(shard)
+    with open(path, "rb") as file:
+        file.seek(int(offset))
+        return file.read(int(size) - 4)
+
+
+def torch_rates(url: Path, reads: int, workers: tuple[int, ...] = (1, 2, 4)) -> dict[int, float]:
+    """Views per second through the torch adapter and a DataLoader (batches of 8, shuffled)
+    with each number of worker processes, the workers' start-up left out; empty without
+    torch."""
+    try:
+        import torch
+        from torch.utils.data import DataLoader
+    except ImportError:
+        return {}
+    from gpnet_datagen.storage.torch_adapter import torch_views
+
+    data = torch_views(url)
+    out = {}
+    for n in workers:
+        with warnings.catch_warnings():  # 4 workers on fewer cores is the point here
+            warnings.filterwarnings("ignore", message="This DataLoader will create")
+            loader = DataLoader(
+                data,
+                batch_size=8,
+                shuffle=True,
+                num_workers=n,
+                generator=torch.Generator().manual_seed(0),
+            )
+            batches = iter(loader)
+        next(batches)  # every worker started and serving
+        count, start = 0, time.perf_counter()
+        for batch in batches:
+            count += len(batch["depth"])
+            if count >= reads:
+                break
+        out[n] = count / (time.perf_counter() - start)
+        del batches
+    return out
 
 
 def usable(count: int, skip: int = 0) -> list[Path]:
@@ -339,7 +416,8 @@ def main(argv: list[str] | None = None) -> int:
         batched, looped, eps_speedup = epsilon_speedup(paths[0], paper)
         floor = floors(paths[0], paper, folder)
         info = store_info(url)
-        loader = loader_rate(url, 200 if args.quick else 500)
+        loader = loader_rates(url, 200 if args.quick else 500)
+        torch_loader = torch_rates(url, 200 if args.quick else 600)
         pool = paths if n >= 3 else usable(3)  # the objects the scenes draw from
         count = args.scenes or (2 if args.quick else 10)
         annotations = Annotations(pool, arranged(paper), 0)
@@ -364,7 +442,10 @@ def main(argv: list[str] | None = None) -> int:
         "worker_peak_rss_mb": worker_rss,
         "driver_peak_rss_mb": driver_rss,
         "bytes_per_view": info["bytes_per_view"],
-        "loader_views_per_second": loader,
+        "loader_views_per_second": loader["random"],
+        "loader_views_per_second_in_order": loader["in_order"],
+        "loader_floor_views_per_second": loader["floor"],
+        "torch_views_per_second_by_workers": torch_loader,
         "paper_scale_cpu_hours": PAPER_VIEWS / rate / 3600,
         "phases": {
             k: {
@@ -392,10 +473,16 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _print(f: dict, batched: float, looped: float, one: float, two: float, n: int, nt: int) -> None:
+    torch_rates = f["torch_views_per_second_by_workers"]
+    torch_line = (
+        " / ".join(f"{v:.0f}" for v in torch_rates.values()) + " views/s"
+        if torch_rates
+        else "not installed"
+    )
     rows = [
-        ("labelled views per core-second", f"{f['views_per_core_second']:.1f}", ">= 25"),
+        ("labelled views per core-second", f"{f['views_per_core_second']:.1f}", ">= 100"),
         ("  same with TinyRenderer", f"{f['views_per_core_second_tinyrenderer']:.1f}", "baseline"),
-        ("  speed-up vs TinyRenderer", f"{f['speedup_vs_tinyrenderer']:.2f}x", ">= 3x"),
+        ("  speed-up vs TinyRenderer", f"{f['speedup_vs_tinyrenderer']:.2f}x", ">= 6x"),
         (
             "epsilon: batch vs per-grasp loop",
             f"{f['epsilon_batch_speedup']:.1f}x",
@@ -404,13 +491,19 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         (
             "scaling 1 -> 2 workers",
             f"{f['scaling_efficiency']:.2f}",
-            f">= 0.85 ({one:.1f} s vs {two:.1f} s)",
+            f">= 0.9 ({one:.1f} s vs {two:.1f} s)",
         ),
-        ("worker peak RSS", f"{f['worker_peak_rss_mb']:.0f} MB", "<= 1500 MB"),
+        ("worker peak RSS", f"{f['worker_peak_rss_mb']:.0f} MB", "<= 400 MB"),
         ("driver peak RSS", f"{f['driver_peak_rss_mb']:.0f} MB", ""),
         ("bytes per view", f"{f['bytes_per_view'] / 1e3:.1f} kB", "<= 250 kB"),
-        ("loader, dense targets", f"{f['loader_views_per_second']:.0f} views/s", ">= 300"),
-        ("paper scale (260,340 views)", f"{f['paper_scale_cpu_hours']:.2f} CPU-hours", "< 3"),
+        (
+            "loader, dense targets, random",
+            f"{f['loader_views_per_second']:.0f} views/s",
+            f">= 500 (floor {f['loader_floor_views_per_second']:.0f}: decompression alone)",
+        ),
+        ("  same, in store order", f"{f['loader_views_per_second_in_order']:.0f} views/s", ""),
+        ("torch DataLoader, 1 / 2 / 4 workers", torch_line, f"{os.cpu_count()} cores"),
+        ("paper scale (260,340 views)", f"{f['paper_scale_cpu_hours']:.2f} CPU-hours", "<= 0.75"),
     ]
     print(
         f"{n} objects, {f['views']} views end to end (TinyRenderer on {nt}); "
@@ -423,8 +516,10 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         "render": floor["render"],  # the raw embree cast of the same rays
         "validate_write": floor["compress"] + floor["write"],  # the codec and the disk alone
     }
+    targets = {"render": 4.0, "label_projection": 0.7, "validate_write": 1.5}  # ms per view
     print(
-        f"\n{'phase':<20}{'share':>8}{'ms/view':>10}{'s/object':>10}{'floor ms':>10}{'x floor':>9}"
+        f"\n{'phase':<20}{'share':>8}{'ms/view':>10}{'s/object':>10}{'floor ms':>10}"
+        f"{'x floor':>9}{'target':>9}"
     )
     for name, p in f["phases"].items():
         line = (
@@ -432,6 +527,10 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         )
         if name in floors:
             line += f"{floors[name]:>10.2f}{p['ms_per_view'] / max(floors[name], 1e-9):>8.1f}x"
+        elif name in targets:
+            line += f"{'':>19}"
+        if name in targets:
+            line += f"{'<= ' + format(targets[name], '.1f'):>9}"
         print(line)
     print(
         "floors, same run: render = embree alone on the renderer's rays; validate_write = "

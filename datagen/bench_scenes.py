@@ -175,7 +175,7 @@ def print_scenes(s: dict, f: dict) -> None:
     rate, base = s["views_per_core_second"], f["views_per_core_second"]
     annotate = sum(f["phases"][k]["seconds_per_object"] for k in OBJECT_PHASES["annotate"])
     rows = [
-        ("scene views per core-second", f"{rate:.1f}", f">= 20 ({rate / base:.2f}x objects')"),
+        ("scene views per core-second", f"{rate:.1f}", f">= 40 ({rate / base:.2f}x objects')"),
         (
             "  without annotation",
             f"{s['views_per_core_second_without_annotation']:.1f}",

@@ -116,6 +116,7 @@ def render_scene_views(
         with timed(clock, "labels"):
             labels, dropped = scene_labels(objects, camera, depth, instance, config)
         with timed(clock, "validate"):
+            depth.flags.writeable = instance.flags.writeable = False  # held, not copied
             view = ViewRecord(
                 object_id=scene.scene_id,
                 pose_index=0,

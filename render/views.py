@@ -60,6 +60,7 @@ def iter_views(
                 depth, mask = renderer.render(scene, camera)
                 instance = mask.astype(np.uint16)
                 labels, dropped = scene_labels(placed, camera, depth, instance, config)
+                depth.flags.writeable = instance.flags.writeable = False  # held, not copied
                 yield ViewRecord(
                     object_id=record.object_id,
                     pose_index=pose_index,

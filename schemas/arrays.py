@@ -32,12 +32,21 @@ def check_array(
         want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
     ):
         raise ValueError(f"{name}: shape {array.shape} does not match {tuple(shape)}")
-    if finite and array.dtype.kind == "f" and not np.isfinite(array).all():
-        raise ValueError(f"{name}: contains non-finite values")
-    if low is not None and np.any(array < low):
-        raise ValueError(f"{name}: values below {low}")
-    if high is not None and np.any(array > high):
-        raise ValueError(f"{name}: values above {high}")
+    if finite and array.dtype.kind == "f" and array.size:
+        # min and max carry any NaN or infinity, and bound every element: two passes, no
+        # temporaries (these checks run on every image)
+        least, most = array.min(), array.max()
+        if not (np.isfinite(least) and np.isfinite(most)):
+            raise ValueError(f"{name}: contains non-finite values")
+        if low is not None and least < low:
+            raise ValueError(f"{name}: values below {low}")
+        if high is not None and most > high:
+            raise ValueError(f"{name}: values above {high}")
+    else:
+        if low is not None and np.any(array < low):
+            raise ValueError(f"{name}: values below {low}")
+        if high is not None and np.any(array > high):
+            raise ValueError(f"{name}: values above {high}")
     if array.flags.writeable or array.base is not None:  # freeze a copy, never the caller's
         array = array.copy()
         array.flags.writeable = False

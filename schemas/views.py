@@ -147,7 +147,7 @@ class ViewRecord(BaseModel):
         h, w = self.depth.shape
         if self.instance.shape != (h, w):
             raise ValueError("instance: shape differs from depth")
-        if np.any(self.depth[self.instance > 0] <= 0):
+        if np.any(self.instance[self.depth <= 0]):  # few pixels have no depth: gather them
             raise ValueError("depth: an object pixel has no depth")
         uv = self.labels.uv
         if len(uv):

@@ -1,6 +1,7 @@
 """`datagen bench` runs end to end and writes every figure the issue names (no timing asserted)."""
 
 import contextlib
+import importlib.util
 import io
 import json
 
@@ -19,6 +20,8 @@ KEYS = {
     "driver_peak_rss_mb",
     "bytes_per_view",
     "loader_views_per_second",
+    "loader_views_per_second_in_order",
+    "loader_floor_views_per_second",
     "paper_scale_cpu_hours",
     "phases",
 }
@@ -51,6 +54,11 @@ def test_bench_quick_writes_every_figure(quick):
     floors = figures["floors_ms_per_view"]
     assert set(floors) == {"render", "compress", "write"} and all(v > 0 for v in floors.values())
     assert "speed-up vs TinyRenderer" in out and "x floor" in out
+    torch_rates = figures["torch_views_per_second_by_workers"]
+    if importlib.util.find_spec("torch") is not None:  # the torch extra: 1, 2 and 4 workers
+        assert set(torch_rates) == {"1", "2", "4"} and all(v > 0 for v in torch_rates.values())
+    else:
+        assert torch_rates == {} and "not installed" in out
 
 
 def test_bench_quick_writes_the_scene_figures(quick):
