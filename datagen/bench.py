@@ -227,14 +227,18 @@ class WorkerMemory:
     def __init__(self) -> None:
         self.peak_mb = 0.0
         self._done = threading.Event()
-        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread: threading.Thread | None = None
 
     def start(self) -> None:
+        self._done.clear()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
         self._done.set()
-        self._thread.join()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
 
     def _sample(self) -> None:
         while not self._done.is_set():
@@ -246,19 +250,22 @@ class WorkerMemory:
             time.sleep(0.2)
 
 
-def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, float, float]:
+def scaling(
+    paths: list[Path], config: RunConfig, folder: Path, heavy: list[Path], paper: RunConfig
+) -> tuple[float, float, float]:
     """Wall seconds of the same objects on 1 and 2 Ray workers (Ray start-up excluded), and the
-    largest worker RSS seen (MB)."""
+    largest RSS (MB) of a worker: its own peak once it has run one of the ``heavy`` objects at
+    the ``paper`` config (after the timed runs, on the 2-worker cluster), or any worker's
+    sampled RSS if larger."""
     import ray
 
     from gpnet_datagen.datagen.task import process_object
     from gpnet_datagen.workers.mesh_io import read_bundle
 
     bundles = [read_bundle(str(p), str(p)) for p in paths]
-
     sampler = WorkerMemory()
     sampler.start()
-    seconds = []
+    seconds, peaks = [], [0.0]
     try:
         for cpus in (1, 2):
             url = str(folder / f"scale{cpus}.zarr")
@@ -278,11 +285,29 @@ def scaling(paths: list[Path], config: RunConfig, folder: Path) -> tuple[float, 
                     ]
                 )
                 seconds.append(time.perf_counter() - start)
+                if cpus == 2:  # each worker's own peak, after a paper object
+                    url = str(folder / "memory.zarr")
+                    create_store(url, paper, 0)
+                    measured = ray.remote(_peak_rss_after)
+                    peaks = ray.get(
+                        [
+                            measured.remote(read_bundle(str(p), str(p)), p.parent.name, paper, url)
+                            for p in heavy
+                        ]
+                    )
             finally:
                 ray.shutdown()
     finally:
         sampler.stop()
-    return seconds[0], seconds[1], sampler.peak_mb
+    return seconds[0], seconds[1], max(max(peaks), sampler.peak_mb)
+
+
+def _peak_rss_after(bundle: Any, object_id: str, config: RunConfig, url: str) -> float:
+    """Run one object in this worker; the worker's peak RSS (MB) since it started."""
+    from gpnet_datagen.datagen.task import process_object
+
+    process_object(bundle, object_id, config, 0, url)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def loader_rates(url: Path, reads: int) -> dict[str, float]:
@@ -407,7 +432,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         t0, driver_rss = time.perf_counter(), 0.0
-        one, two, worker_rss = scaling(usable(6 if args.quick else 12, skip=n), mini, folder)
+        one, two, worker_rss = scaling(
+            usable(6 if args.quick else 12, skip=n), mini, folder, paths[:2], paper
+        )
         driver_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         views, cpu, phases, url = end_to_end(paths, paper, RayCastRenderer(), folder, "fast")
         with TinyRenderer(paper.render.near, paper.render.far) as tiny:
@@ -429,7 +456,6 @@ def main(argv: list[str] | None = None) -> int:
             )
             for kind in ("desk", "shelf")
         }
-        worker_rss = max(worker_rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
         elapsed = time.perf_counter() - t0
     rate, tiny_rate = views / cpu, tiny_views / tiny_cpu
     total = sum(phases.values())
