@@ -105,7 +105,7 @@ def main() -> None:
     )
     print(
         f"worker peak RSS over {args.objects} paper-preset objects: {worker:.0f} MB "
-        "(target <= 1500 MB)"
+        "(target <= 400 MB)"
     )
 
 
