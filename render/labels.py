@@ -134,7 +134,8 @@ def _candidates(
     y = np.cross(approach, x)
     R_object_grasp = np.stack([x, y, approach], axis=-1)
     R_camera_grasp = T_camera_object[:3, :3] @ R_object_grasp
-    quaternion = Rotation.from_matrix(R_camera_grasp).as_quat()[:, [3, 0, 1, 2]]
+    # orthonormal by construction: no estimate of the nearest rotation (the same quaternions)
+    quaternion = Rotation.from_matrix(R_camera_grasp, assume_valid=True).as_quat()[:, [3, 0, 1, 2]]
     quaternion *= np.where(quaternion[:, :1] < 0, -1.0, 1.0)
 
     collision_free = ~placed.approaches.blocked[ids]
