@@ -66,9 +66,15 @@ PHASES = (
 
 
 def pipeline(
-    path: Path, config: RunConfig, seed: int, store: Any, renderer: Any
+    path: Path,
+    config: RunConfig,
+    seed: int,
+    store: Any,
+    renderer: Any,
+    floor: Floors | None = None,
 ) -> tuple[dict, int]:
-    """One object through every stage, timed; returns (seconds per phase, views)."""
+    """One object through every stage, timed; returns (seconds per phase, views). With
+    ``floor``, every view's floors are measured too, apart from the phases' clocks."""
     a = config.annotation
     t: dict[str, float] = dict.fromkeys(PHASES, 0.0)
     clock = time.perf_counter()
@@ -130,69 +136,73 @@ def pipeline(
                 )
             )
             t["validate_write"] += time.perf_counter() - clock
+            if floor is not None:
+                floor.measure(renderer, scene, camera, depth, instance)
     clock = time.perf_counter()
     write_object(store, record, views)
     t["validate_write"] += time.perf_counter() - clock
     return t, len(views)
 
 
-def floors(path: Path, config: RunConfig, folder: Path, limit: int = 60) -> dict[str, float]:
-    """What this machine can do at best for the same work, ms per view, over up to ``limit``
-    views of one object: the raw embree cast of the very rays the renderer casts, the raw
-    blosc compression of the same depth and mask arrays (the store's codec), and the raw
-    write of the same compressed bytes to files."""
-    import numcodecs
-    import trimesh
+class Floors:
+    """What this machine can do at best for the same work as the timed phases, on the very
+    same views: the raw embree cast of the rays the renderer casts, the raw blosc compression
+    of the same depth steps and instance map (the store's codec), and the raw write of those
+    compressed bytes to files. Sums in seconds; :meth:`ms_per_view` averages them."""
 
-    from gpnet_datagen.render.depth import object_rays
-    from gpnet_datagen.storage.encoded_views import encode_depth
-    from gpnet_datagen.workers.annotate import annotate_object
+    def __init__(self, folder: Path) -> None:
+        import numcodecs
 
-    a = config.annotation
-    record = annotate_object(path, a, 0, object_id=path.parent.name)
-    renderer = RayCastRenderer()
-    codec = numcodecs.Blosc(cname="zstd", clevel=1, shuffle=numcodecs.Blosc.SHUFFLE)
-    cast = compress = write = 0.0
-    count = 0
-    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
-    for p, T in enumerate(record.stable_poses.transforms):
-        scene = Scene(mesh, T, a.table.top_z, config.render.table_size)
-        for v in range(config.cameras.views_per_pose):
-            if count == limit:
-                break
-            camera = sample_camera(
-                config.cameras, view_rng(0, record.checksum, p, v), T[:2, 3], a.table.top_z
-            )
-            depth, mask = renderer.render(scene, camera)
-            rays = object_rays(scene, camera)
-            if rays is not None:
-                caster = renderer.caster(scene.mesh)
-                clock = time.perf_counter()
-                caster.hits(rays[1], rays[2])
-                cast += time.perf_counter() - clock
-            steps = encode_depth(depth)
+        self.folder = folder
+        self.codec = numcodecs.Blosc(cname="zstd", clevel=1, shuffle=numcodecs.Blosc.SHUFFLE)
+        self.seconds = {"render": 0.0, "compress": 0.0, "write": 0.0}
+        self.views = 0
+
+    def measure(
+        self, renderer: Any, scene: Scene, camera: Any, depth: np.ndarray, instance: np.ndarray
+    ) -> None:
+        from gpnet_datagen.render.depth import object_rays
+        from gpnet_datagen.storage.encoded_views import encode_depth
+
+        rays = object_rays(scene, camera)
+        if rays is not None:
+            caster = renderer.caster(scene.mesh)
             clock = time.perf_counter()
-            blobs = [codec.encode(steps), codec.encode(mask.astype(np.uint16))]
-            compress += time.perf_counter() - clock
-            clock = time.perf_counter()
-            for k, blob in enumerate(blobs):
-                (folder / f"floor-{count}-{k}").write_bytes(blob)
-            write += time.perf_counter() - clock
-            count += 1
-    n = max(count, 1)
-    return {"render": 1e3 * cast / n, "compress": 1e3 * compress / n, "write": 1e3 * write / n}
+            caster.distances(rays[1], rays[2])
+            self.seconds["render"] += time.perf_counter() - clock
+        steps = encode_depth(depth)
+        clock = time.perf_counter()
+        blobs = [self.codec.encode(steps), self.codec.encode(instance)]
+        self.seconds["compress"] += time.perf_counter() - clock
+        clock = time.perf_counter()
+        for k, blob in enumerate(blobs):
+            (self.folder / f"floor-{self.views % 64}-{k}").write_bytes(blob)
+        self.seconds["write"] += time.perf_counter() - clock
+        self.views += 1
+
+    def ms_per_view(self) -> dict[str, float]:
+        return {k: 1e3 * v / max(self.views, 1) for k, v in self.seconds.items()}
 
 
-def end_to_end(paths: list[Path], config: RunConfig, renderer: Any, folder: Path, name: str):
+def end_to_end(
+    paths: list[Path],
+    config: RunConfig,
+    renderer: Any,
+    folder: Path,
+    name: str,
+    floor: Floors | None = None,
+):
+    """The objects through :func:`pipeline`: (views, CPU seconds, seconds per phase, store);
+    the floors' own time is left out of the CPU seconds."""
     store = create_store(folder / f"{name}.zarr", config, 0)
     totals, views = dict.fromkeys(PHASES, 0.0), 0
     cpu = time.process_time()
     for path in paths:
-        phase, n = pipeline(path, config, 0, store, renderer)
+        phase, n = pipeline(path, config, 0, store, renderer, floor)
         views += n
         for k in PHASES:
             totals[k] += phase[k]
-    cpu = time.process_time() - cpu
+    cpu = time.process_time() - cpu - (sum(floor.seconds.values()) if floor else 0.0)
     return views, cpu, totals, folder / f"{name}.zarr"
 
 
@@ -436,12 +446,15 @@ def main(argv: list[str] | None = None) -> int:
             usable(6 if args.quick else 12, skip=n), mini, folder, paths[:2], paper
         )
         driver_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        views, cpu, phases, url = end_to_end(paths, paper, RayCastRenderer(), folder, "fast")
+        floor_run = Floors(folder)
+        views, cpu, phases, url = end_to_end(
+            paths, paper, RayCastRenderer(), folder, "fast", floor_run
+        )
         with TinyRenderer(paper.render.near, paper.render.far) as tiny:
             tiny_paths = paths[: max(1, n // 3)]
             tiny_views, tiny_cpu, _, _ = end_to_end(tiny_paths, paper, tiny, folder, "tiny")
         batched, looped, eps_speedup = epsilon_speedup(paths[0], paper)
-        floor = floors(paths[0], paper, folder)
+        floor = floor_run.ms_per_view()
         info = store_info(url)
         loader = loader_rates(url, 200 if args.quick else 500)
         torch_loader = torch_rates(url, 200 if args.quick else 600)

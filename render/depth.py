@@ -161,8 +161,32 @@ def _pixels(shapes: list[np.ndarray], h: int, w: int) -> tuple[np.ndarray, np.nd
     offset = np.array([u0, v0], np.int32) << _SHIFT
     for hull in shapes:
         cv2.fillConvexPoly(window, hull - offset, 1, lineType=cv2.LINE_8, shift=_SHIFT)
-    v, u = np.nonzero(cv2.dilate(window, _GROW))
-    return v + v0, u + u0
+    if len(shapes) > 1:  # several hulls: their union, grown
+        v, u = np.nonzero(cv2.dilate(window, _GROW))
+        return v + v0, u + u0
+    return _grown_spans(window, v0, u0)
+
+
+def _grown_spans(window: np.ndarray, v0: int, u0: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pixels (v, u) of one filled convex shape in ``window`` (h, w) uint8, grown by one
+    pixel: each row holds the span from the leftmost to the rightmost filled pixel of it and
+    its two neighbour rows, one pixel wider on each side (a superset of the shape grown by a
+    3 x 3 square), generated span by span without a pass over the pixels."""
+    h, w = window.shape
+    filled = window.any(axis=1)
+    first = np.where(filled, window.argmax(axis=1), w)
+    last = np.where(filled, w - 1 - window[:, ::-1].argmax(axis=1), -1)
+    pad_first, pad_last = np.full(h + 2, w), np.full(h + 2, -1)
+    pad_first[1:-1], pad_last[1:-1] = first, last
+    low = np.minimum(np.minimum(pad_first[:-2], pad_first[1:-1]), pad_first[2:]) - 1
+    high = np.maximum(np.maximum(pad_last[:-2], pad_last[1:-1]), pad_last[2:]) + 1
+    low, high = np.maximum(low, 0), np.minimum(high, w - 1)
+    rows = np.flatnonzero(high >= low)
+    counts = high[rows] - low[rows] + 1
+    starts = np.cumsum(counts) - counts  # index of each span's first pixel
+    v = np.repeat(rows + v0, counts)
+    u = np.arange(int(counts.sum())) - np.repeat(starts - low[rows] - u0, counts)
+    return v, u
 
 
 def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
