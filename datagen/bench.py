@@ -326,6 +326,9 @@ def loader_rates(url: Path, reads: int) -> dict[str, float]:
     alone, in random order."""
     from numcodecs import blosc
 
+    from gpnet_datagen.storage.chunks import row_chunks
+    from gpnet_datagen.storage.layout import ROW_CHUNK
+
     ds = open_dataset(url)
     order = np.random.default_rng(0).integers(0, len(ds), reads)
     out = {}
@@ -342,7 +345,9 @@ def loader_rates(url: Path, reads: int) -> dict[str, float]:
         views = ds._handle(ds._groups[k][0])
         a, b = int(views.offsets[j]), int(views.offsets[j + 1])
         chunks = [(views._depth, j), (views._instance, j)]
-        chunks += [(r, c) for r in (views._ints, views._floats) for c in _row_chunks(a, b)]
+        chunks += [
+            (r, c) for r in (views._ints, views._floats) for c in row_chunks(a, b, ROW_CHUNK)
+        ]
         blobs.append([(_stored_chunk(r, c), r.chunk_shape, r.dtype) for r, c in chunks])
     start = time.perf_counter()
     for view in blobs:
@@ -350,12 +355,6 @@ def loader_rates(url: Path, reads: int) -> dict[str, float]:
             blosc.decompress(data, np.empty(shape, dtype))
     out["floor"] = len(blobs) / (time.perf_counter() - start)
     return out
-
-
-def _row_chunks(a: int, b: int) -> range:
-    from gpnet_datagen.storage.layout import ROW_CHUNK
-
-    return range(a // ROW_CHUNK, (b - 1) // ROW_CHUNK + 1) if b > a else range(0)
 
 
 def _stored_chunk(reader: Any, k: int) -> bytes:

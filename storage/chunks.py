@@ -152,28 +152,33 @@ def _checked(data: bytes, key: str) -> bytes:
 
 def rows_now(readers: tuple[ChunkReader, ...], a: int, b: int, chunk: int) -> list[Any]:
     """:func:`rows` read synchronously (every reader :attr:`ChunkReader.local`)."""
-    if b <= a:
-        return [np.zeros((0, *r.chunk_shape[1:]), r.dtype) for r in readers]
-    first, last = a // chunk, (b - 1) // chunk
-    out = []
-    for reader in readers:
-        parts = [reader.chunk_now(k, keep=True) for k in range(first, last + 1)]
-        block = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        out.append(block[a - first * chunk : b - first * chunk].copy())  # never the kept one
-    return out
+    spans = row_chunks(a, b, chunk)
+    parts = [[r.chunk_now(k, keep=True) for k in spans] for r in readers]
+    return [_cut(r, p, a, b, chunk, copy=True) for r, p in zip(readers, parts, strict=True)]
 
 
 async def rows(readers: tuple[ChunkReader, ...], a: int, b: int, chunk: int) -> list[Any]:
     """Rows ``a:b`` of row-chunked arrays (every reader's chunks hold ``chunk`` rows)."""
-    if b <= a:
-        return [np.zeros((0, *r.chunk_shape[1:]), r.dtype) for r in readers]
-    first, last = a // chunk, (b - 1) // chunk
-    out = []
-    for reader in readers:
-        parts = [await reader.chunk(k) for k in range(first, last + 1)]
-        block = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        out.append(block[a - first * chunk : b - first * chunk])
-    return out
+    spans = row_chunks(a, b, chunk)
+    parts = [[await r.chunk(k) for k in spans] for r in readers]
+    return [_cut(r, p, a, b, chunk) for r, p in zip(readers, parts, strict=True)]
+
+
+def row_chunks(a: int, b: int, chunk: int) -> range:
+    """The chunks (of ``chunk`` rows) that hold rows ``a:b``."""
+    return range(a // chunk, (b - 1) // chunk + 1) if b > a else range(0)
+
+
+def _cut(
+    reader: ChunkReader, parts: list[np.ndarray], a: int, b: int, chunk: int, copy: bool = False
+) -> np.ndarray:
+    """Rows ``a:b`` of the consecutive chunks ``parts`` (a copy where they may be kept)."""
+    if not parts:
+        return np.zeros((0, *reader.chunk_shape[1:]), reader.dtype)
+    block = np.concatenate(parts) if len(parts) > 1 else parts[0]
+    start = a - (a // chunk) * chunk
+    out = block[start : start + b - a]
+    return out.copy() if copy and len(parts) == 1 else out
 
 
 @lru_cache(maxsize=16)

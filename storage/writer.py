@@ -408,7 +408,7 @@ def _object_arrays(record: ObjectAnnotation) -> dict[str, tuple]:
 
 def _view_tables(views: EncodedViews) -> dict[str, tuple]:
     """The views' arrays but the images, with their chunks and shards."""
-    out = {name: _whole(array) for name, array in views.arrays().items()}
+    out: dict[str, tuple] = {name: _whole(array) for name, array in views.arrays().items()}
     for name in ("labels/ints", "labels/floats"):
         table = out[name][0]
         rows = max(len(table), 1)
