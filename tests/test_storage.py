@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import catalogue_urdf
-from gpnet_datagen.render import render_views
+from gpnet_datagen.render import iter_views, render_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.manifest import SCHEMA_VERSION
@@ -132,6 +132,27 @@ def test_rewriting_an_object_gives_identical_bytes(tmp_path, objects):
     other = tmp_path / "b.zarr"
     write_all(other, objects[::-1])  # another order, same bytes
     assert snapshot(other) == before
+    streamed = tmp_path / "c.zarr"  # views encoded one by one as a generator yields them
+    store = create_store(streamed, CONFIG, 0)
+    for record, _ in objects:
+        write_object(store, record, iter_views(record, CONFIG.cameras, CONFIG.render, 0, 0.0))
+    assert snapshot(streamed) == before
+
+
+def test_a_stream_with_a_foreign_view_removes_nothing(tmp_path, objects):
+    """A generator of views is consumed before anything is removed: a view of another
+    object refuses the write and leaves the committed object as it was."""
+    store, _ = write_all(tmp_path / "a.zarr", objects)
+    (record, views), (_, others) = objects
+
+    def stream():
+        yield from views[:2]
+        yield others[0]
+
+    with pytest.raises(ValueError, match="another object"):
+        write_object(store, record, stream())
+    assert validate_store(tmp_path / "a.zarr") == []
+    assert len(open_dataset(tmp_path / "a.zarr").object_views(record.object_id)) == len(views)
 
 
 def test_failures_are_recorded_with_their_reason(url, objects):
