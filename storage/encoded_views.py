@@ -23,7 +23,8 @@ IMAGE_ARRAYS = ("views/depth", "views/instance")
 def encode_depth(depth: np.ndarray) -> np.ndarray:
     """Metres (..., H, W) float32 to 0.1 mm steps uint16; beyond 6.55 m becomes 0 (no return)."""
     steps = np.multiply(depth, np.float32(1.0 / DEPTH_UNIT), dtype=np.float32)
-    steps[steps > DEPTH_MAX / DEPTH_UNIT] = 0.0
+    if steps.size and steps.max() > DEPTH_MAX / DEPTH_UNIT:  # rare: mask only then
+        steps[steps > DEPTH_MAX / DEPTH_UNIT] = 0.0
     steps += np.float32(0.5)
     return steps.astype(np.uint16)
 
