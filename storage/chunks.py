@@ -11,6 +11,7 @@ decoded here directly, following the zarr v3 specification, into the very bytes 
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterator
 from functools import lru_cache
@@ -235,3 +236,42 @@ def _padded(array: np.ndarray, start: list[int], shape: tuple[int, ...]) -> np.n
     out = np.zeros(shape, dtype=array.dtype)
     out[tuple(slice(0, n) for n in block.shape)] = block
     return out
+
+
+def array_metadata(
+    shape: tuple[int, ...],
+    dtype: np.dtype,
+    chunks: tuple[int, ...],
+    shards: tuple[int, ...] | None,
+) -> bytes:
+    """The ``zarr.json`` zarr writes for an array of the writer's codecs with ``shape``,
+    ``chunks`` and ``shards``: zarr's own document for the dtype and layout (made once, in
+    memory), with the shape and chunk shapes set, dumped as zarr dumps it."""
+    document = json.loads(_metadata_template(np.dtype(dtype).str, len(shape), shards is not None))
+    if shards is None:
+        document["chunk_grid"]["configuration"]["chunk_shape"] = list(chunks)
+    else:
+        document["chunk_grid"]["configuration"]["chunk_shape"] = list(shards)
+        document["codecs"][0]["configuration"]["chunk_shape"] = list(chunks)
+    document["shape"] = list(shape)
+    return json.dumps(document, allow_nan=True, indent=zarr.config.get("json_indent")).encode()
+
+
+@lru_cache(maxsize=64)
+def _metadata_template(dtype: str, ndim: int, sharded: bool) -> str:
+    from zarr.storage import MemoryStore
+
+    from gpnet_datagen.storage.layout import compressors
+
+    one = (1,) * ndim
+    array = zarr.create_array(
+        MemoryStore(),
+        shape=one,
+        dtype=np.dtype(dtype),
+        chunks=one,
+        shards=one if sharded else None,
+        compressors=compressors(),
+        fill_value=0,
+        config={"write_empty_chunks": True},
+    )
+    return json.dumps(array.metadata.to_dict())

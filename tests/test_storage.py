@@ -447,11 +447,11 @@ def test_a_store_of_another_schema_is_refused(tmp_path):
     ids=["images", "padded-rows", "bool", "int64", "empty"],
 )
 def test_the_writers_chunks_are_the_bytes_zarr_writes(tmp_path, array, chunks, shards):
-    """Arrays are written without zarr's write path; every file must be the one zarr writes
-    (and reads back) for the same array, codecs and chunking."""
+    """Arrays are written without zarr's write path; every file, chunks and ``zarr.json``,
+    must be the one zarr writes for the same array, codecs and chunking."""
     import zarr
 
-    from gpnet_datagen.storage.chunks import array_blobs
+    from gpnet_datagen.storage.chunks import array_blobs, array_metadata
     from gpnet_datagen.storage.layout import compressors
 
     z = zarr.create_array(
@@ -478,3 +478,5 @@ def test_the_writers_chunks_are_the_bytes_zarr_writes(tmp_path, array, chunks, s
     assert ours.keys() == theirs.keys()
     for key in ours:
         assert ours[key] == theirs[key], key
+    metadata = array_metadata(array.shape, array.dtype, chunks, shards)
+    assert metadata == (tmp_path / "a.zarr" / "zarr.json").read_bytes()
