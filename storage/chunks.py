@@ -90,8 +90,10 @@ class ChunkReader:
             with open(path, "rb") as file:
                 if shard not in self._index:
                     n = int(np.prod(self.per_shard))
-                    file.seek(-(16 * n + 4), 2)
-                    index = _checked(file.read(16 * n + 4), key)
+                    size = os.fstat(file.fileno()).st_size
+                    if size < 16 * n + 4:
+                        raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
+                    index = _checked(os.pread(file.fileno(), 16 * n + 4, size - 16 * n - 4), key)
                     self._index[shard] = np.frombuffer(index, "<u8").reshape(n, 2)
                 offset, nbytes = self._index[shard][within * int(np.prod(self.per_shard[1:]))]
                 if offset == _EMPTY:

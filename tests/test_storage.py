@@ -336,6 +336,12 @@ def test_a_corrupt_chunk_fails_loudly_in_the_loader(tmp_path, objects):
     shard.write_bytes(bytes(data))
     with pytest.raises(ValueError, match="checksum"):
         open_dataset(url)[0]
+    shard.write_bytes(bytes(data[:10]))  # shorter than its own index
+    with pytest.raises(ValueError, match="truncated"):
+        open_dataset(url)[0]
+    shard.unlink()
+    with pytest.raises(FileNotFoundError, match="missing"):
+        open_dataset(url)[0]
 
 
 def test_torch_adapter_with_a_multi_worker_loader(tmp_path, objects):
