@@ -35,10 +35,9 @@ from gpnet_datagen.render.depth import RayCastRenderer
 from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
 from gpnet_datagen.render.scene import Scene
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
-from gpnet_datagen.render.views import view_rng
+from gpnet_datagen.render.views import rendered_view, view_rng
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
@@ -121,19 +120,8 @@ def pipeline(
             labels, dropped = scene_labels(placed, camera, depth, instance, config.render)
             t["label_projection"] += time.perf_counter() - clock
             clock = time.perf_counter()
-            depth.flags.writeable = instance.flags.writeable = False  # as render.views does
             views.add(
-                ViewRecord(
-                    object_id=record.object_id,
-                    pose_index=p,
-                    view_index=v,
-                    depth=depth,
-                    instance=instance,
-                    intrinsics=camera.intrinsics,
-                    T_world_camera=camera.T_world_camera,
-                    labels=labels,
-                    depth_rule_dropped=dropped,
-                )
+                rendered_view(record.object_id, p, v, camera, depth, instance, labels, dropped)
             )
             t["validate_write"] += time.perf_counter() - clock
             if floor is not None:
@@ -151,10 +139,10 @@ class Floors:
     compressed bytes to files. Sums in seconds; :meth:`ms_per_view` averages them."""
 
     def __init__(self, folder: Path) -> None:
-        import numcodecs
+        from gpnet_datagen.storage.chunks import blosc_codec
 
         self.folder = folder
-        self.codec = numcodecs.Blosc(cname="zstd", clevel=1, shuffle=numcodecs.Blosc.SHUFFLE)
+        self.codec = blosc_codec(2)  # the store's, for the uint16 images
         self.seconds = {"render": 0.0, "compress": 0.0, "write": 0.0}
         self.views = 0
 

@@ -13,6 +13,7 @@ from gpnet_datagen.render.depth import RayCastRenderer
 from gpnet_datagen.render.head_cameras import head_camera
 from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
 from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.render.views import rendered_view
 from gpnet_datagen.schemas.config import CameraConfig, FurnitureConfig, RenderConfig, SceneConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import SceneRecord
@@ -116,17 +117,8 @@ def render_scene_views(
         with timed(clock, "labels"):
             labels, dropped = scene_labels(objects, camera, depth, instance, config)
         with timed(clock, "validate"):
-            depth.flags.writeable = instance.flags.writeable = False  # held, not copied
-            view = ViewRecord(
-                object_id=scene.scene_id,
-                pose_index=0,
-                view_index=view_index,
-                depth=depth,
-                instance=instance,
-                intrinsics=camera.intrinsics,
-                T_world_camera=camera.T_world_camera,
-                labels=labels,
-                depth_rule_dropped=dropped,
+            view = rendered_view(
+                scene.scene_id, 0, view_index, camera, depth, instance, labels, dropped
             )
         views.append(view)
     return views

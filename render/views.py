@@ -8,14 +8,14 @@ from collections.abc import Iterator
 import numpy as np
 import trimesh
 
-from gpnet_datagen.render.cameras import sample_camera
+from gpnet_datagen.render.cameras import Camera, sample_camera
 from gpnet_datagen.render.depth import DepthRenderer, RayCastRenderer
 from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
 from gpnet_datagen.render.scene import Scene
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
 from gpnet_datagen.schemas.config import CameraConfig, RenderConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
-from gpnet_datagen.schemas.views import ViewRecord
+from gpnet_datagen.schemas.views import LabelRows, ViewRecord
 from gpnet_datagen.workers.seeding import object_rng
 
 log = logging.getLogger(__name__)
@@ -35,6 +35,32 @@ def render_views(
 ) -> list[ViewRecord]:
     """``cameras.views_per_pose`` validated views for every stable pose of ``record``."""
     return list(iter_views(record, cameras, config, seed, table_z))
+
+
+def rendered_view(
+    group_id: str,
+    pose_index: int,
+    view_index: int,
+    camera: Camera,
+    depth: np.ndarray,
+    instance: np.ndarray,
+    labels: LabelRows,
+    dropped: int,
+) -> ViewRecord:
+    """The validated record of a view just rendered: its images (depth (H, W) float32,
+    instance (H, W) uint16, fresh arrays of the caller's) are frozen and held, not copied."""
+    depth.flags.writeable = instance.flags.writeable = False
+    return ViewRecord(
+        object_id=group_id,
+        pose_index=pose_index,
+        view_index=view_index,
+        depth=depth,
+        instance=instance,
+        intrinsics=camera.intrinsics,
+        T_world_camera=camera.T_world_camera,
+        labels=labels,
+        depth_rule_dropped=dropped,
+    )
 
 
 def iter_views(
@@ -60,17 +86,15 @@ def iter_views(
                 depth, mask = renderer.render(scene, camera)
                 instance = mask.astype(np.uint16)
                 labels, dropped = scene_labels(placed, camera, depth, instance, config)
-                depth.flags.writeable = instance.flags.writeable = False  # held, not copied
-                yield ViewRecord(
-                    object_id=record.object_id,
-                    pose_index=pose_index,
-                    view_index=view_index,
-                    depth=depth,
-                    instance=instance,
-                    intrinsics=camera.intrinsics,
-                    T_world_camera=camera.T_world_camera,
-                    labels=labels,
-                    depth_rule_dropped=dropped,
+                yield rendered_view(
+                    record.object_id,
+                    pose_index,
+                    view_index,
+                    camera,
+                    depth,
+                    instance,
+                    labels,
+                    dropped,
                 )
             log.debug("%s: pose %d rendered", record.object_id, pose_index)
     finally:

@@ -27,8 +27,9 @@ from zarr.abc.store import RangeByteRequest, Store, SuffixByteRequest
 from zarr.core.buffer import default_buffer_prototype
 from zarr.storage import LocalStore
 
+from gpnet_datagen.storage.layout import BLOSC_CLEVEL, BLOSC_CNAME, compressors
+
 _EMPTY = np.uint64(2**64 - 1)
-CNAME, CLEVEL = "zstd", 1  # the blosc settings of :func:`storage.layout.compressors`
 _EXPECTED_INNER = ["bytes", "blosc", "crc32c"]
 _EXPECTED_INDEX = ["bytes", "crc32c"]
 
@@ -185,15 +186,22 @@ def _cut(
 
 
 @lru_cache(maxsize=16)
-def _codec(typesize: int) -> Blosc:
-    return Blosc(cname=CNAME, clevel=CLEVEL, shuffle=Blosc.SHUFFLE, blocksize=0, typesize=typesize)
+def blosc_codec(typesize: int) -> Blosc:
+    """The chunk compressor of :func:`storage.layout.compressors` for items of ``typesize``."""
+    return Blosc(
+        cname=BLOSC_CNAME,
+        clevel=BLOSC_CLEVEL,
+        shuffle=Blosc.SHUFFLE,
+        blocksize=0,
+        typesize=typesize,
+    )
 
 
 def encode_chunk(block: np.ndarray) -> bytes:
     """One chunk's stored bytes: its little-endian bytes, blosc-compressed, then their CRC32C
     (4 bytes, little-endian)."""
     data = np.ascontiguousarray(block, dtype=block.dtype.newbyteorder("<"))
-    packed = _codec(data.dtype.itemsize).encode(data)
+    packed = blosc_codec(data.dtype.itemsize).encode(data)
     return packed + np.uint32(google_crc32c.value(packed)).tobytes()
 
 
@@ -262,8 +270,6 @@ def array_metadata(
 @lru_cache(maxsize=64)
 def _metadata_template(dtype: str, ndim: int, sharded: bool) -> str:
     from zarr.storage import MemoryStore
-
-    from gpnet_datagen.storage.layout import compressors
 
     one = (1,) * ndim
     array = zarr.create_array(

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import json
 import re
-from typing import Any
+from typing import Any, Literal
 
 from zarr.codecs import BloscCodec, Crc32cCodec
 
@@ -67,10 +67,14 @@ FLOAT_COLUMNS = (
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
 
+BLOSC_CNAME: Literal["zstd"] = "zstd"  # level 1: fast, and far under the size budget
+BLOSC_CLEVEL = 1
+
+
 def compressors() -> list:
-    """Blosc zstd (level 1: fast, and far under the size budget) with byte shuffle, then a CRC32C
-    so that a flipped byte fails loudly."""
-    return [BloscCodec(cname="zstd", clevel=1, shuffle="shuffle"), Crc32cCodec()]
+    """Blosc zstd (level 1) with byte shuffle, then a CRC32C so that a flipped byte fails
+    loudly."""
+    return [BloscCodec(cname=BLOSC_CNAME, clevel=BLOSC_CLEVEL, shuffle="shuffle"), Crc32cCodec()]
 
 
 def check_object_id(object_id: str) -> str:
