@@ -136,7 +136,9 @@ class Floors:
     """What this machine can do at best for the same work as the timed phases, on the very
     same views: the raw embree cast of the rays the renderer casts, the raw blosc compression
     of the same depth steps and instance map (the store's codec), and the raw write of those
-    compressed bytes to files. Sums in seconds; :meth:`ms_per_view` averages them."""
+    compressed bytes to files. Sums in seconds; :meth:`ms_per_view` averages them.
+    ``cpu`` is the CPU time of every measurement, rebuilding the rays included: the
+    end-to-end figure leaves it out."""
 
     def __init__(self, folder: Path) -> None:
         from gpnet_datagen.storage.chunks import blosc_codec
@@ -145,6 +147,7 @@ class Floors:
         self.codec = blosc_codec(2)  # the store's, for the uint16 images
         self.seconds = {"render": 0.0, "compress": 0.0, "write": 0.0}
         self.views = 0
+        self.cpu = 0.0
 
     def measure(
         self, renderer: Any, scene: Scene, camera: Any, depth: np.ndarray, instance: np.ndarray
@@ -152,6 +155,7 @@ class Floors:
         from gpnet_datagen.render.depth import object_rays
         from gpnet_datagen.storage.encoded_views import encode_depth
 
+        cpu = time.process_time()
         rays = object_rays(scene, camera)
         if rays is not None:
             caster = renderer.caster(scene.mesh)
@@ -167,6 +171,7 @@ class Floors:
             (self.folder / f"floor-{self.views % 64}-{k}").write_bytes(blob)
         self.seconds["write"] += time.perf_counter() - clock
         self.views += 1
+        self.cpu += time.process_time() - cpu
 
     def ms_per_view(self) -> dict[str, float]:
         return {k: 1e3 * v / max(self.views, 1) for k, v in self.seconds.items()}
@@ -181,7 +186,7 @@ def end_to_end(
     floor: Floors | None = None,
 ):
     """The objects through :func:`pipeline`: (views, CPU seconds, seconds per phase, store);
-    the floors' own time is left out of the CPU seconds."""
+    the floors' own CPU time (all of it, the rays they rebuild too) is left out."""
     store = create_store(folder / f"{name}.zarr", config, 0)
     totals, views = dict.fromkeys(PHASES, 0.0), 0
     cpu = time.process_time()
@@ -190,7 +195,7 @@ def end_to_end(
         views += n
         for k in PHASES:
             totals[k] += phase[k]
-    cpu = time.process_time() - cpu - (sum(floor.seconds.values()) if floor else 0.0)
+    cpu = time.process_time() - cpu - (floor.cpu if floor else 0.0)
     return views, cpu, totals, folder / f"{name}.zarr"
 
 

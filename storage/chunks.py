@@ -267,6 +267,15 @@ def array_metadata(
     return json.dumps(document, allow_nan=True, indent=zarr.config.get("json_indent")).encode()
 
 
+def group_metadata_document(attributes: dict[str, Any]) -> bytes:
+    """The ``zarr.json`` zarr writes for a group holding ``attributes``, made by zarr's own
+    group metadata (no group is created)."""
+    from zarr.core.group import GroupMetadata
+
+    buffers = GroupMetadata(attributes=attributes).to_buffer_dict(default_buffer_prototype())
+    return buffers["zarr.json"].to_bytes()
+
+
 @lru_cache(maxsize=64)
 def _metadata_template(dtype: str, ndim: int, sharded: bool) -> str:
     from zarr.storage import MemoryStore

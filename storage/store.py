@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import os
+import uuid
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -36,11 +38,17 @@ def get_bytes(store: Store, key: str) -> bytes | None:
 
 def set_bytes(store: Store, key: str, data: bytes) -> None:
     """Write ``key`` in one operation (an atomic rename locally, one PUT on object stores)."""
-    sync(store.set(key, default_buffer_prototype().buffer.from_bytes(data)))
+    set_many(store, {key: data})
 
 
 def set_many(store: Store, items: dict[str, bytes]) -> None:
-    """Write every key of ``items``, each in one operation, concurrently."""
+    """Write every key of ``items``, each in one operation: concurrently on object stores;
+    on a local store with plain file writes in this thread, each to a temporary file then
+    renamed over the key (what zarr's own local store does, without an event-loop hop and
+    a thread per file)."""
+    if isinstance(store, zarr.storage.LocalStore):
+        _write_files(store, items)
+        return
     prototype = default_buffer_prototype()
 
     async def put() -> None:
@@ -49,6 +57,25 @@ def set_many(store: Store, items: dict[str, bytes]) -> None:
         )
 
     sync(put())
+
+
+def _write_files(store: zarr.storage.LocalStore, items: dict[str, bytes]) -> None:
+    if store.read_only:
+        raise ValueError("store was opened read-only")
+    folders: set[Path] = set()
+    for key, data in items.items():
+        path = store.root / key
+        if path.parent not in folders:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            folders.add(path.parent)
+        partial = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
+        try:
+            with open(partial, "wb") as file:
+                file.write(data)
+            os.replace(partial, path)
+        except BaseException:
+            partial.unlink(missing_ok=True)
+            raise
 
 
 def delete_key(store: Store, key: str) -> None:

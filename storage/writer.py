@@ -25,7 +25,7 @@ from gpnet_datagen.schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnno
 from gpnet_datagen.schemas.scenes import SceneRecord, pack_free
 from gpnet_datagen.schemas.sources import CatalogueInfo
 from gpnet_datagen.schemas.views import ViewRecord
-from gpnet_datagen.storage.chunks import array_blobs, array_metadata
+from gpnet_datagen.storage.chunks import array_blobs, array_metadata, group_metadata_document
 from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, EncodedViews
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
@@ -238,13 +238,11 @@ def _write_group(
 def _metadata(attribute: tuple[str, dict[str, Any]], specs: dict[str, tuple]) -> dict[str, bytes]:
     """Every ``zarr.json`` (keys relative to the group) of a group with ``attribute`` and
     arrays of ``specs`` (shape, dtype, chunks, shards), exactly the files zarr would write:
-    the groups' made by zarr in memory, the arrays' by :func:`storage.chunks.array_metadata`."""
-    memory = zarr.storage.MemoryStore()
-    group = zarr.open_group(memory, mode="w")
-    group.attrs[attribute[0]] = attribute[1]
+    by :func:`storage.chunks.group_metadata_document` for the groups and
+    :func:`storage.chunks.array_metadata` for the arrays."""
+    out = {"zarr.json": group_metadata_document({attribute[0]: attribute[1]})}
     for name in sorted({n.rsplit("/", 1)[0] for n in specs if "/" in n}):
-        group.require_group(name)
-    out = {key: get_bytes(memory, key) or b"" for key in list_prefix(memory, "")}
+        out[f"{name}/zarr.json"] = group_metadata_document({})
     for name, spec in specs.items():
         out[f"{name}/zarr.json"] = array_metadata(*spec)
     return out
