@@ -141,10 +141,7 @@ class Floors:
     end-to-end figure leaves it out."""
 
     def __init__(self, folder: Path) -> None:
-        from gpnet_datagen.storage.chunks import blosc_codec
-
         self.folder = folder
-        self.codec = blosc_codec(2)  # the store's, for the uint16 images
         self.seconds = {"render": 0.0, "compress": 0.0, "write": 0.0}
         self.views = 0
         self.cpu = 0.0
@@ -153,6 +150,7 @@ class Floors:
         self, renderer: Any, scene: Scene, camera: Any, depth: np.ndarray, instance: np.ndarray
     ) -> None:
         from gpnet_datagen.render.depth import object_rays
+        from gpnet_datagen.storage.chunks import compress
         from gpnet_datagen.storage.encoded_views import encode_depth
 
         cpu = time.process_time()
@@ -164,7 +162,7 @@ class Floors:
             self.seconds["render"] += time.perf_counter() - clock
         steps = encode_depth(depth)
         clock = time.perf_counter()
-        blobs = [self.codec.encode(steps), self.codec.encode(instance)]
+        blobs = [compress(steps), compress(instance)]  # the store's codec
         self.seconds["compress"] += time.perf_counter() - clock
         clock = time.perf_counter()
         for k, blob in enumerate(blobs):

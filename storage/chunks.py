@@ -22,7 +22,7 @@ from typing import Any
 import google_crc32c
 import numpy as np
 import zarr
-from numcodecs import Blosc, blosc
+from numcodecs import blosc
 from zarr.abc.store import RangeByteRequest, Store, SuffixByteRequest
 from zarr.core.buffer import default_buffer_prototype
 from zarr.storage import LocalStore
@@ -185,23 +185,32 @@ def _cut(
     return out.copy() if copy and len(parts) == 1 else out
 
 
-@lru_cache(maxsize=16)
-def blosc_codec(typesize: int) -> Blosc:
-    """The chunk compressor of :func:`storage.layout.compressors` for items of ``typesize``."""
-    return Blosc(
-        cname=BLOSC_CNAME,
-        clevel=BLOSC_CLEVEL,
-        shuffle=Blosc.SHUFFLE,
-        blocksize=0,
-        typesize=typesize,
-    )
+def compress(data: np.ndarray) -> bytes:
+    """``data`` (contiguous) blosc-compressed with the store's settings
+    (:mod:`storage.layout`), its items of ``data.dtype.itemsize`` bytes shuffled.
+
+    Always in this one thread: blosc's own threads put the blocks of a buffer in the order
+    they finish and their number follows the machine's cores, so the same chunk would get
+    other bytes from run to run and from machine to machine. One thread writes them in order,
+    as zarr does (it compresses in its worker threads, where numcodecs does not use blosc's).
+    """
+    previous = blosc.use_threads
+    blosc.use_threads = False
+    try:
+        return blosc.compress(
+            data, _CNAME, BLOSC_CLEVEL, blosc.SHUFFLE, blosc.AUTOBLOCKS, data.dtype.itemsize
+        )
+    finally:
+        blosc.use_threads = previous
+
+
+_CNAME = BLOSC_CNAME.encode()
 
 
 def encode_chunk(block: np.ndarray) -> bytes:
-    """One chunk's stored bytes: its little-endian bytes, blosc-compressed, then their CRC32C
-    (4 bytes, little-endian)."""
-    data = np.ascontiguousarray(block, dtype=block.dtype.newbyteorder("<"))
-    packed = blosc_codec(data.dtype.itemsize).encode(data)
+    """One chunk's stored bytes: its little-endian bytes, blosc-compressed (:func:`compress`),
+    then their CRC32C (4 bytes, little-endian)."""
+    packed = compress(np.ascontiguousarray(block, dtype=block.dtype.newbyteorder("<")))
     return packed + np.uint32(google_crc32c.value(packed)).tobytes()
 
 

@@ -486,3 +486,40 @@ def test_the_writers_chunks_are_the_bytes_zarr_writes(tmp_path, array, chunks, s
         assert ours[key] == theirs[key], key
     metadata = array_metadata(array.shape, array.dtype, chunks, shards)
     assert metadata == (tmp_path / "a.zarr" / "zarr.json").read_bytes()
+
+
+def test_a_chunks_bytes_do_not_depend_on_blosc_threads(tmp_path):
+    """A full-size image spans many blosc blocks, which blosc's own threads store in the order
+    they finish: the writer's bytes must be the same with any thread count, run after run,
+    and the ones zarr writes."""
+    import zarr
+    from numcodecs import blosc
+
+    from gpnet_datagen.storage.chunks import encode_chunk
+    from gpnet_datagen.storage.layout import compressors
+
+    rng = np.random.default_rng(3)
+    ramp = np.add.outer(np.arange(480), np.arange(640)) * 7
+    image = (ramp + rng.integers(0, 40, (480, 640))).astype(np.uint16)
+    z = zarr.create_array(
+        tmp_path / "a.zarr",
+        shape=image.shape,
+        dtype=image.dtype,
+        chunks=image.shape,
+        compressors=compressors(),
+        fill_value=0,
+        config={"write_empty_chunks": True},
+    )
+    z[...] = image
+    theirs = (tmp_path / "a.zarr" / "c" / "0" / "0").read_bytes()
+    threads, before = blosc.get_nthreads(), blosc.use_threads
+    try:
+        blosc.use_threads = True
+        for n in (1, 2, 4, 8):
+            blosc.set_nthreads(n)
+            for _ in range(5):
+                assert encode_chunk(image) == theirs, n
+        assert blosc.use_threads is True  # the caller's setting is left as it was
+    finally:
+        blosc.set_nthreads(threads)
+        blosc.use_threads = before

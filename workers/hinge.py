@@ -70,9 +70,9 @@ def object_collisions(
     local_centres = boxes.mean(axis=1)
     rotation = frames[..., :3, :3]  # (G, H, 3, 3)
     centres = frames[..., None, :3, 3] + np.einsum("ghij,bj->ghbi", rotation, local_centres)
-    hits = np.zeros(centres.shape[:3], dtype=bool)
-    if hits.size == 0:
-        return hits.any(axis=-1)
+    blocked = np.zeros(centres.shape[:2], dtype=bool)
+    if blocked.size == 0:
+        return blocked
     bvh = fcl.BVHModel()
     bvh.beginModel(len(mesh.vertices), len(mesh.faces))
     bvh.addSubModel(mesh.vertices, mesh.faces)
@@ -80,12 +80,22 @@ def object_collisions(
     target = fcl.CollisionObject(bvh, fcl.Transform())
     request = fcl.CollisionRequest()
     probes = [fcl.CollisionObject(fcl.Box(*e), fcl.Transform()) for e in extents]
-    for g, h, b in np.ndindex(hits.shape):  # the narrow phase runs in C++: ~8 µs a box
-        probes[b].setTransform(fcl.Transform(rotation[g, h], centres[g, h, b]))
-        hits[g, h, b] = fcl.collide(probes[b], target, request, fcl.CollisionResult()) > 0
+    # one box that meets the object settles the orientation: the palm's sweep (box 2)
+    # meets it most often, so it goes first (about 1.4 boxes an orientation, not 3)
+    order = [len(probes) - 1, *range(len(probes) - 1)]
+    for g in range(blocked.shape[0]):  # the narrow phase runs in C++: ~8 µs a box
+        for h in range(blocked.shape[1]):
+            for b in order:
+                probes[b].setTransform(fcl.Transform(rotation[g, h], centres[g, h, b]))
+                if fcl.collide(probes[b], target, request, fcl.CollisionResult()) > 0:
+                    blocked[g, h] = True
+                    break
     # a box wholly inside the object meets no triangle: its centre is then inside the mesh
-    hits |= mesh.contains(centres.reshape(-1, 3)).reshape(hits.shape)
-    return hits.any(axis=-1)
+    open_ = ~blocked
+    if open_.any():
+        inside = mesh.contains(centres[open_].reshape(-1, 3))
+        blocked[open_] = inside.reshape(-1, centres.shape[2]).any(axis=-1)
+    return blocked
 
 
 def table_collisions(
