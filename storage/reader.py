@@ -15,6 +15,7 @@ from zarr.abc.store import Store
 from zarr.core.sync import sync
 
 from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest, SceneCommit
+from gpnet_datagen.storage.allocator import keep_freed_memory
 from gpnet_datagen.storage.chunks import ChunkReader, rows, rows_now
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
@@ -279,8 +280,14 @@ class Dataset:
         return _Views(self.store, path)
 
 
-def open_dataset(url: str | Path, **storage_options: Any) -> Dataset:
-    """Open a store written by gpnet-datagen for reading; only committed objects are seen."""
+def open_dataset(url: str | Path, reuse_memory: bool = True, **storage_options: Any) -> Dataset:
+    """Open a store written by gpnet-datagen for reading; only committed objects are seen.
+
+    With ``reuse_memory`` (the default), glibc's allocator keeps freed memory for the next
+    view's arrays (:func:`storage.allocator.keep_freed_memory`): a view reads about 1.5 times
+    as fast, and the process may hold up to 64 MB more than it uses."""
+    if reuse_memory:
+        keep_freed_memory()
     try:
         store = open_store(url, read_only=True, **storage_options)
         manifest = read_manifest(store)

@@ -523,3 +523,48 @@ def test_a_chunks_bytes_do_not_depend_on_blosc_threads(tmp_path):
     finally:
         blosc.set_nthreads(threads)
         blosc.use_threads = before
+
+
+def test_freed_view_arrays_are_reused_without_fresh_pages():
+    """A loader's view makes about 10 MB of arrays (depth, mask, instance, steps, the dense
+    maps) and drops them before the next view. Once :func:`keep_freed_memory` has tuned
+    glibc's allocator (``open_dataset`` does it by default) the next view's arrays take the
+    freed memory; untuned, in a fresh process, every view faults in thousands of pages."""
+    import subprocess
+    import sys
+
+    from gpnet_datagen.storage.allocator import keep_freed_memory
+
+    if not keep_freed_memory():
+        pytest.skip("the C library is not glibc: mallopt thresholds do not apply")
+    script = """
+import resource, sys
+import numpy as np
+from gpnet_datagen.storage.allocator import keep_freed_memory
+if sys.argv[1] == "1":
+    assert keep_freed_memory()
+pixels = 480 * 640
+sizes = [4 * pixels, pixels, 2 * pixels, 2 * pixels, 16 * pixels, 4 * pixels, 4 * pixels, pixels]
+def view():  # every array of the view alive at once, then all dropped
+    arrays = [np.ones(n, np.uint8) for n in sizes]
+    return sum(int(a[-1]) for a in arrays)
+for _ in range(5):
+    view()
+faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    view()
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / 20)
+"""
+
+    def faults_per_view(reuse: bool) -> float:
+        run = subprocess.run(
+            [sys.executable, "-c", script, "1" if reuse else "0"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return float(run.stdout.split()[-1])
+
+    fresh, reused = faults_per_view(False), faults_per_view(True)
+    assert fresh > 200, fresh
+    assert reused < 0.05 * fresh, (fresh, reused)
