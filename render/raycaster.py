@@ -26,7 +26,7 @@ class DepthCaster:
         """(n,) float32 ray parameter t of the first hit of each ray (inf where it misses):
         the distance for unit ``directions`` (n, 3) from ``origins`` (n, 3), else in units
         of each direction's length. The same t as :meth:`hits`, without the triangle."""
-        # embree reads strided and broadcast rows as they are: no copies
+        # embree reads strided and broadcast rows as they are (here and in hits): no copies
         t = self._scene.run(
             np.asarray(origins, dtype=np.float32),
             np.asarray(directions, dtype=np.float32),
@@ -40,8 +40,8 @@ class DepthCaster:
         for unit directions, else in units of each direction's length) and (n,) int32 index of
         the triangle hit first (-1 where none is)."""
         result = self._scene.run(
-            np.ascontiguousarray(origins, dtype=np.float32),
-            np.ascontiguousarray(directions, dtype=np.float32),
+            np.asarray(origins, dtype=np.float32),
+            np.asarray(directions, dtype=np.float32),
             output=1,
         )
         triangle = result["primID"]
