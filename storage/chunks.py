@@ -59,6 +59,8 @@ class ChunkReader:
         self.per_shard = tuple(
             s // c for s, c in zip(self.shard_shape, self.chunk_shape, strict=True)
         )
+        self._per_shard_total = int(np.prod(self.per_shard))  # chunks a shard holds
+        self._per_row = int(np.prod(self.per_shard[1:]))  # chunks a step along axis 0 spans
         self.dtype = np.dtype(array.dtype).newbyteorder("<")
         self._index: dict[tuple[int, ...], np.ndarray] = {}
         # a local store's files are read here directly, without zarr's event loop
@@ -86,22 +88,24 @@ class ChunkReader:
         shard = (k // self.per_shard[0],) + (0,) * (len(self.shard_shape) - 1)
         within = k % self.per_shard[0]
         key = self._shard_key(shard)
-        path = self._folder / key  # type: ignore[operator]
         try:
-            with open(path, "rb") as file:
-                if shard not in self._index:
-                    n = int(np.prod(self.per_shard))
-                    size = os.fstat(file.fileno()).st_size
-                    if size < 16 * n + 4:
-                        raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
-                    index = _checked(os.pread(file.fileno(), 16 * n + 4, size - 16 * n - 4), key)
-                    self._index[shard] = np.frombuffer(index, "<u8").reshape(n, 2)
-                offset, nbytes = self._index[shard][within * int(np.prod(self.per_shard[1:]))]
-                if offset == _EMPTY:
-                    return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
-                data = os.pread(file.fileno(), int(nbytes), int(offset))
+            fd = os.open(self._folder / key, os.O_RDONLY)  # type: ignore[operator]
         except FileNotFoundError:
             raise FileNotFoundError(f"shard {key} is missing") from None
+        try:
+            if shard not in self._index:
+                n = self._per_shard_total
+                size = os.fstat(fd).st_size
+                if size < 16 * n + 4:
+                    raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
+                index = _checked(os.pread(fd, 16 * n + 4, size - 16 * n - 4), key)
+                self._index[shard] = np.frombuffer(index, "<u8").reshape(n, 2)
+            offset, nbytes = self._index[shard][within * self._per_row].tolist()
+            if offset == int(_EMPTY):
+                return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
+            data = os.pread(fd, nbytes, offset)
+        finally:
+            os.close(fd)
         if len(data) != nbytes:
             raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
         out = np.empty(self.chunk_shape, dtype=self.dtype)
