@@ -313,11 +313,11 @@ def _peak_rss_after(bundle: Any, object_id: str, config: RunConfig, url: str) ->
 
 def loader_rates(url: Path, reads: int) -> dict[str, float]:
     """Views per second with dense targets, one process: in random order and in store order;
-    and the floor, the raw decompression of the same views' chunks (images and row chunks)
-    alone, in random order."""
+    and the floor, the same decoding alone in random order: blosc on the view's two image
+    chunks and on the blocks of its row chunks that hold its rows."""
     from numcodecs import blosc
 
-    from gpnet_datagen.storage.chunks import row_chunks
+    from gpnet_datagen.storage.chunks import decode_range, row_chunks
     from gpnet_datagen.storage.layout import ROW_CHUNK
 
     ds = open_dataset(url)
@@ -330,33 +330,31 @@ def loader_rates(url: Path, reads: int) -> dict[str, float]:
         for i in indices:
             dense_targets(ds[int(i)])
         out[name] = len(indices) / (time.perf_counter() - start)
-    blobs = []
+    images, ranges = [], []
     for i in order:
         k, j = ds._group_of(int(i))
         views = ds._handle(ds._groups[k][0])
         a, b = int(views.offsets[j]), int(views.offsets[j + 1])
-        chunks = [(views._depth, j), (views._instance, j)]
-        chunks += [
-            (r, c) for r in (views._ints, views._floats) for c in row_chunks(a, b, ROW_CHUNK)
+        images += [
+            (_stored_chunk(r, j), r.chunk_shape, r.dtype) for r in (views._depth, views._instance)
         ]
-        blobs.append([(_stored_chunk(r, c), r.chunk_shape, r.dtype) for r, c in chunks])
+        for r in (views._ints, views._floats):
+            row = r.chunk_shape[1] * r.dtype.itemsize
+            for c in row_chunks(a, b, ROW_CHUNK):
+                lo, hi = max(a - c * ROW_CHUNK, 0), min(b - c * ROW_CHUNK, ROW_CHUNK)
+                ranges.append((_stored_chunk(r, c), lo * row, hi * row))
     start = time.perf_counter()
-    for view in blobs:
-        for data, shape, dtype in view:
-            blosc.decompress(data, np.empty(shape, dtype))
-    out["floor"] = len(blobs) / (time.perf_counter() - start)
+    for data, shape, dtype in images:
+        blosc.decompress(data, np.empty(shape, dtype))
+    for data, lo, hi in ranges:
+        decode_range(data, lo, hi)
+    out["floor"] = len(order) / (time.perf_counter() - start)
     return out
 
 
 def _stored_chunk(reader: Any, k: int) -> bytes:
     """The compressed bytes of chunk ``k`` of a local sharded array, CRC32C cut off."""
-    reader.chunk_now(k)  # reads the shard's index
-    shard = (k // reader.per_shard[0],) + (0,) * (len(reader.shard_shape) - 1)
-    offset, size = reader._index[shard][k % reader.per_shard[0]]
-    path = reader._folder / reader._shard_key(shard)
-    with open(path, "rb") as file:
-        file.seek(int(offset))
-        return file.read(int(size) - 4)
+    return reader.stored_now(k)
 
 
 def torch_rates(url: Path, reads: int, workers: tuple[int, ...] = (1, 2, 4)) -> dict[int, float]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from collections.abc import Iterator
 from functools import lru_cache
 from itertools import product
@@ -22,7 +23,7 @@ from typing import Any
 import google_crc32c
 import numpy as np
 import zarr
-from numcodecs import blosc
+from numcodecs import blosc, zstd
 from zarr.abc.store import RangeByteRequest, Store, SuffixByteRequest
 from zarr.core.buffer import default_buffer_prototype
 from zarr.storage import LocalStore
@@ -66,25 +67,38 @@ class ChunkReader:
         # a local store's files are read here directly, without zarr's event loop
         root = getattr(store, "root", None)
         self._folder = Path(root) if isinstance(store, LocalStore) and root else None
-        self._kept: tuple[int, np.ndarray] | None = None
 
     @property
     def local(self) -> bool:
         """Whether :meth:`chunk_now` can read without zarr (a direct chain, local files)."""
         return self.direct and self._folder is not None
 
-    def chunk_now(self, k: int, keep: bool = False) -> np.ndarray:
-        """:meth:`chunk` read synchronously from local files (only where :attr:`local`);
-        with ``keep``, the chunk is kept and a read of the same chunk next returns it (the
-        row tables: consecutive views share their 4096-row chunks). Never write into it."""
-        if keep and self._kept is not None and self._kept[0] == k:
-            return self._kept[1]
-        out = self._read_now(k)
-        if keep:
-            self._kept = (k, out)
+    def chunk_now(self, k: int) -> np.ndarray:
+        """:meth:`chunk` read synchronously from local files (only where :attr:`local`)."""
+        data = self.stored_now(k)
+        if data is None:
+            return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
+        out = np.empty(self.chunk_shape, dtype=self.dtype)
+        blosc.decompress(data, out)
         return out
 
-    def _read_now(self, k: int) -> np.ndarray:
+    def items_now(self, k: int, start: int, stop: int) -> np.ndarray:
+        """Items ``start:stop`` along axis 0 of chunk ``k``, read as :meth:`chunk_now` reads,
+        decoding only the blosc blocks that hold them (a view's rows are a few kB of a
+        4096-row chunk). A fresh array of its own."""
+        data = self.stored_now(k)
+        shape = (stop - start, *self.chunk_shape[1:])
+        if data is None:
+            return np.full(shape, self.array.fill_value, dtype=self.dtype)
+        item = int(np.prod(self.chunk_shape[1:], dtype=np.int64)) * self.dtype.itemsize
+        raw = decode_range(data, start * item, stop * item)
+        out = np.empty(shape, dtype=self.dtype)
+        out.reshape(-1).view(np.uint8)[:] = np.frombuffer(raw, np.uint8)
+        return out
+
+    def stored_now(self, k: int) -> bytes | None:
+        """The compressed bytes of chunk ``k`` from local files, their CRC32C checked and cut
+        off; None where the chunk is empty (never written: the fill value)."""
         shard = (k // self.per_shard[0],) + (0,) * (len(self.shard_shape) - 1)
         within = k % self.per_shard[0]
         key = self._shard_key(shard)
@@ -102,15 +116,13 @@ class ChunkReader:
                 self._index[shard] = np.frombuffer(index, "<u8").reshape(n, 2)
             offset, nbytes = self._index[shard][within * self._per_row].tolist()
             if offset == int(_EMPTY):
-                return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
+                return None
             data = os.pread(fd, nbytes, offset)
         finally:
             os.close(fd)
         if len(data) != nbytes:
             raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
-        out = np.empty(self.chunk_shape, dtype=self.dtype)
-        blosc.decompress(_checked(data, key), out)
-        return out
+        return _checked(data, key)
 
     async def chunk(self, k: int) -> np.ndarray:
         """Chunk ``k`` along axis 0 (all of its other axes), as an array of chunk shape."""
@@ -159,10 +171,17 @@ def _checked(data: bytes, key: str) -> bytes:
 
 
 def rows_now(readers: tuple[ChunkReader, ...], a: int, b: int, chunk: int) -> list[Any]:
-    """:func:`rows` read synchronously (every reader :attr:`ChunkReader.local`)."""
-    spans = row_chunks(a, b, chunk)
-    parts = [[r.chunk_now(k, keep=True) for k in spans] for r in readers]
-    return [_cut(r, p, a, b, chunk, copy=True) for r, p in zip(readers, parts, strict=True)]
+    """:func:`rows` read synchronously (every reader :attr:`ChunkReader.local`), decoding
+    only the blosc blocks that hold the rows."""
+    spans = [(k, max(a - k * chunk, 0), min(b - k * chunk, chunk)) for k in row_chunks(a, b, chunk)]
+    out = []
+    for reader in readers:
+        parts = [reader.items_now(k, lo, hi) for k, lo, hi in spans]
+        if not parts:
+            out.append(np.zeros((0, *reader.chunk_shape[1:]), reader.dtype))
+        else:
+            out.append(np.concatenate(parts) if len(parts) > 1 else parts[0])
+    return out
 
 
 async def rows(readers: tuple[ChunkReader, ...], a: int, b: int, chunk: int) -> list[Any]:
@@ -177,16 +196,57 @@ def row_chunks(a: int, b: int, chunk: int) -> range:
     return range(a // chunk, (b - 1) // chunk + 1) if b > a else range(0)
 
 
-def _cut(
-    reader: ChunkReader, parts: list[np.ndarray], a: int, b: int, chunk: int, copy: bool = False
-) -> np.ndarray:
-    """Rows ``a:b`` of the consecutive chunks ``parts`` (a copy where they may be kept)."""
+def _cut(reader: ChunkReader, parts: list[np.ndarray], a: int, b: int, chunk: int) -> np.ndarray:
+    """Rows ``a:b`` of the consecutive chunks ``parts``."""
     if not parts:
         return np.zeros((0, *reader.chunk_shape[1:]), reader.dtype)
     block = np.concatenate(parts) if len(parts) > 1 else parts[0]
     start = a - (a // chunk) * chunk
-    out = block[start : start + b - a]
-    return out.copy() if copy and len(parts) == 1 else out
+    return block[start : start + b - a]
+
+
+def decode_range(data: bytes, start: int, stop: int) -> bytes:
+    """Bytes ``start:stop`` of what the blosc buffer ``data`` decodes to, decoding only the
+    blocks that hold them where the buffer is the store's kind (blosc 1 format: zstd, byte
+    shuffle, one stream a block); any other buffer is decoded whole.
+
+    The buffer is a 16-byte header (flags at byte 2, the shuffled item size at 3, then the
+    decoded size, the block size and the buffer size, uint32), the start of each block
+    (int32), then per block its stream: its size (int32) and a zstd frame, or the block's
+    shuffled bytes as they are where the frame would be no smaller.
+    """
+    flags, typesize = data[2], data[3]
+    nbytes, blocksize, _ = struct.unpack_from("<III", data, 4)
+    stop = min(stop, nbytes)
+    if start >= stop:
+        return b""
+    if flags & _MEMCPYED:
+        return bytes(data[16 + start : 16 + stop])
+    ours = flags & (_BITSHUFFLE | _DONT_SPLIT | _CODEC) == _DONT_SPLIT | _ZSTD
+    if not ours or blocksize % typesize or nbytes % typesize:
+        whole = np.empty(nbytes, np.uint8)
+        blosc.decompress(data, whole)
+        return whole[start:stop].tobytes()
+    first, last = start // blocksize, (stop - 1) // blocksize
+    starts = struct.unpack_from(f"<{last - first + 1}i", data, 16 + 4 * first)
+    blocks = []
+    for b, at in zip(range(first, last + 1), starts, strict=True):
+        size = min(blocksize, nbytes - b * blocksize)
+        (stream,) = struct.unpack_from("<i", data, at)
+        raw = data[at + 4 : at + 4 + stream]
+        if stream != size:
+            raw = zstd.decompress(raw)
+        if flags & _SHUFFLE and typesize > 1:
+            items = size // typesize  # whole items: blosc's blocks are multiples of them
+            raw = np.frombuffer(raw, np.uint8).reshape(typesize, items).T.tobytes()
+        blocks.append(raw)
+    joined = b"".join(blocks)
+    offset = first * blocksize
+    return joined[start - offset : stop - offset]
+
+
+_SHUFFLE, _MEMCPYED, _BITSHUFFLE, _DONT_SPLIT = 0x1, 0x2, 0x4, 0x10  # blosc 1 header flags
+_CODEC, _ZSTD = 0xE0, 4 << 5  # the compressor's code, in the top three bits
 
 
 def compress(data: np.ndarray) -> bytes:

@@ -568,3 +568,43 @@ print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / 20)
     fresh, reused = faults_per_view(False), faults_per_view(True)
     assert fresh > 200, fresh
     assert reused < 0.05 * fresh, (fresh, reused)
+
+
+def test_a_byte_range_decodes_like_the_whole_chunk():
+    """The loader decodes a view's rows from only the blosc blocks that hold them: any byte
+    range must equal the same range of the whole chunk decoded by blosc, for compressible
+    and incompressible blocks in one chunk, a whole chunk stored raw, a short last block and
+    the images' uint16."""
+    import struct
+
+    from numcodecs import blosc
+
+    from gpnet_datagen.storage.chunks import decode_range, encode_chunk
+
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 2**31, (4096, 4)).astype(np.int32)
+    mixed = np.concatenate([noise[:2048], np.zeros((2048, 4), np.int32)])
+    cases = {
+        "floats": rng.random((4096, 12)).astype(np.float32),
+        "ints": rng.integers(0, 640, (4096, 4)).astype(np.int32),
+        "short last block": rng.random((1000, 12)).astype(np.float32),
+        "zeros": np.zeros((4096, 12), np.float32),
+        "incompressible": noise,
+        "raw and compressed blocks": mixed,
+        "image": (rng.random((480, 640)) * 1000).astype(np.uint16),
+    }
+    for name, array in cases.items():
+        data = encode_chunk(array)[:-4]
+        whole = np.empty(array.shape, array.dtype)
+        blosc.decompress(data, whole)
+        raw = whole.tobytes()
+        assert raw == array.tobytes()
+        for start, stop in [(0, len(raw)), (0, 1), (len(raw) - 5, len(raw))] + [
+            tuple(sorted(rng.integers(0, len(raw) + 1, 2))) for _ in range(200)
+        ]:
+            assert decode_range(data, int(start), int(stop)) == raw[start:stop], (name, start)
+    data = encode_chunk(mixed)[:-4]
+    nbytes, blocksize, _ = struct.unpack_from("<III", data, 4)
+    starts = struct.unpack_from(f"<{-(-nbytes // blocksize)}i", data, 16)
+    streams = [struct.unpack_from("<i", data, at)[0] for at in starts]
+    assert blocksize in streams and min(streams) < blocksize  # both kinds of block
