@@ -210,10 +210,10 @@ def decode_range(data: bytes, start: int, stop: int) -> bytes:
     blocks that hold them where the buffer is the store's kind (blosc 1 format: zstd, byte
     shuffle, one stream a block); any other buffer is decoded whole.
 
-    The buffer is a 16-byte header (flags at byte 2, the shuffled item size at 3, then the
-    decoded size, the block size and the buffer size, uint32), the start of each block
-    (int32), then per block its stream: its size (int32) and a zstd frame, or the block's
-    shuffled bytes as they are where the frame would be no smaller.
+    The buffer is a 16-byte header (the format version at byte 0, flags at 2, the shuffled
+    item size at 3, then the decoded size, the block size and the buffer size, uint32), the
+    start of each block (int32), then per block its stream: its size (int32) and a zstd
+    frame, or the block's shuffled bytes as they are where the frame would be no smaller.
     """
     flags, typesize = data[2], data[3]
     nbytes, blocksize, _ = struct.unpack_from("<III", data, 4)
@@ -222,7 +222,9 @@ def decode_range(data: bytes, start: int, stop: int) -> bytes:
         return b""
     if flags & _MEMCPYED:
         return bytes(data[16 + start : 16 + stop])
-    ours = flags & (_BITSHUFFLE | _DONT_SPLIT | _CODEC) == _DONT_SPLIT | _ZSTD
+    ours = (
+        data[0] == _FORMAT and flags & (_BITSHUFFLE | _DONT_SPLIT | _CODEC) == _DONT_SPLIT | _ZSTD
+    )
     if not ours or blocksize % typesize or nbytes % typesize:
         whole = np.empty(nbytes, np.uint8)
         blosc.decompress(data, whole)
@@ -247,6 +249,7 @@ def decode_range(data: bytes, start: int, stop: int) -> bytes:
 
 _SHUFFLE, _MEMCPYED, _BITSHUFFLE, _DONT_SPLIT = 0x1, 0x2, 0x4, 0x10  # blosc 1 header flags
 _CODEC, _ZSTD = 0xE0, 4 << 5  # the compressor's code, in the top three bits
+_FORMAT = 2  # the buffer format version of blosc 1
 
 
 def compress(data: np.ndarray) -> bytes:
