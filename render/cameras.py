@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpnet_datagen.schemas.config import CameraConfig
+from gpnet_datagen.workers.frames import cross
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,7 @@ def look_at_pose(position: np.ndarray, target: np.ndarray, azimuth: float) -> np
     x = x - np.dot(x, z) * z
     x, _ = _unit(x)
     pose = np.eye(4)
-    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, np.cross(z, x), z, position
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, cross(z, x), z, position
     return pose
 
 

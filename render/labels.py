@@ -13,6 +13,7 @@ from gpnet_datagen.render.cameras import Camera, project
 from gpnet_datagen.schemas.config import RenderConfig
 from gpnet_datagen.schemas.records import GraspTable, ObjectAnnotation
 from gpnet_datagen.schemas.views import LabelRows
+from gpnet_datagen.workers.frames import cross
 from gpnet_datagen.workers.hinge import approach_directions, free_regions, reference_approach
 
 
@@ -131,7 +132,7 @@ def _candidates(
 
     approach = _approaches(placed, camera, ids)  # (n, 3) object frame
     x = grasps.axes[ids] * np.where(anchor == 0, 1.0, -1.0)[:, None]
-    y = np.cross(approach, x)
+    y = cross(approach, x)
     R_object_grasp = np.stack([x, y, approach], axis=-1)
     R_camera_grasp = T_camera_object[:3, :3] @ R_object_grasp
     # orthonormal by construction: no estimate of the nearest rotation (the same quaternions)

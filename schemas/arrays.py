@@ -53,13 +53,21 @@ def check_array(
     return array
 
 
+def all_close(a: np.ndarray, b: np.ndarray | float | list, atol: float = 1e-8) -> bool:
+    """``np.allclose(a, b, rtol=1e-5, atol=atol)`` for finite arrays (a NaN is never close),
+    without its general machinery: these checks run on every view."""
+    a, b = np.asarray(a), np.asarray(b)
+    return bool(np.all(np.abs(a - b) <= atol + 1e-5 * np.abs(b)))
+
+
 def check_rigid_transforms(value: np.ndarray, name: str, atol: float = 1e-6) -> None:
-    """Raise ``ValueError`` unless every ``(..., 4, 4)`` matrix is a proper rigid transform."""
+    """Raise ``ValueError`` unless every ``(..., 4, 4)`` matrix is a proper rigid transform
+    (finite: :func:`check_array` with ``finite`` first)."""
     rotation = value[..., :3, :3]
     eye = np.eye(3)
-    if not np.allclose(np.swapaxes(rotation, -1, -2) @ rotation, eye, atol=atol):
+    if not all_close(np.swapaxes(rotation, -1, -2) @ rotation, eye, atol=atol):
         raise ValueError(f"{name}: rotation part is not orthonormal")
-    if not np.allclose(np.linalg.det(rotation), 1.0, atol=atol):
+    if not all_close(np.linalg.det(rotation), 1.0, atol=atol):
         raise ValueError(f"{name}: rotation part is not right-handed")
-    if not np.allclose(value[..., 3, :], [0.0, 0.0, 0.0, 1.0]):
+    if not all_close(value[..., 3, :], [0.0, 0.0, 0.0, 1.0]):
         raise ValueError(f"{name}: last row is not (0, 0, 0, 1)")

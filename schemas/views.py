@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
+from gpnet_datagen.schemas.arrays import all_close, check_array, check_rigid_transforms
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 
@@ -75,7 +75,7 @@ class LabelRows(BaseModel):
             raise ValueError("labels.epsilon: values must lie in [0, 1]")
         if np.any(self.q.astype(bool) & ~self.collision_free):
             raise ValueError("labels.q: a positive row must be collision-free")
-        if not np.allclose(np.linalg.norm(self.quaternion, axis=-1), 1.0, atol=1e-4):
+        if not all_close(np.linalg.norm(self.quaternion, axis=-1), 1.0, atol=1e-4):
             raise ValueError("labels.quaternion: not unit")
         if np.any(self.quaternion[:, 0] < 0):
             raise ValueError("labels.quaternion: w must be >= 0")
@@ -131,7 +131,7 @@ class ViewRecord(BaseModel):
     @classmethod
     def _intrinsics(cls, v: Any) -> np.ndarray:
         k = check_array(v, "intrinsics", (3, 3), np.float64, finite=True)
-        if k[0, 0] <= 0 or k[1, 1] <= 0 or not np.allclose(k[2], [0, 0, 1]) or k[1, 0] != 0:
+        if k[0, 0] <= 0 or k[1, 1] <= 0 or not all_close(k[2], [0, 0, 1]) or k[1, 0] != 0:
             raise ValueError("intrinsics: not a pinhole matrix")
         return k
 

@@ -17,6 +17,16 @@ def normalize(vectors: np.ndarray, eps: float = 1e-12) -> tuple[np.ndarray, np.n
     return unit, valid
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of (..., 3) vectors, the same products and differences (the same bits)
+    without its axis handling, which costs more than the arithmetic on a view's ~100
+    grasps or on one camera's axes."""
+    a, b = np.asarray(a), np.asarray(b)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def tangent_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit tangents ``t1, t2`` (n, 3) with ``(t1, t2, normal)`` right-handed."""
     helper = np.where(
