@@ -126,6 +126,8 @@ def pipeline(
             t["validate_write"] += time.perf_counter() - clock
             if floor is not None:
                 floor.measure(renderer, scene, camera, depth, instance)
+    if floor is not None:
+        floor.flush()
     clock = time.perf_counter()
     write_object(store, record, views)
     t["validate_write"] += time.perf_counter() - clock
@@ -136,7 +138,8 @@ class Floors:
     """What this machine can do at best for the same work as the timed phases, on the very
     same views: the raw embree cast of the rays the renderer casts, the raw blosc compression
     of the same depth steps and instance map (the store's codec), and the raw write of those
-    compressed bytes to files. Sums in seconds; :meth:`ms_per_view` averages them.
+    compressed bytes, an object's in one file per image array as the store's shards hold
+    them (:meth:`flush` after each object). Sums in seconds; :meth:`ms_per_view` averages them.
     ``cpu`` is the CPU time of every measurement, rebuilding the rays included: the
     end-to-end figure leaves it out."""
 
@@ -145,6 +148,7 @@ class Floors:
         self.seconds = {"render": 0.0, "compress": 0.0, "write": 0.0}
         self.views = 0
         self.cpu = 0.0
+        self._pending: list[list[bytes]] = []
 
     def measure(
         self, renderer: Any, scene: Scene, camera: Any, depth: np.ndarray, instance: np.ndarray
@@ -164,11 +168,19 @@ class Floors:
         clock = time.perf_counter()
         blobs = [compress(steps), compress(instance)]  # the store's codec
         self.seconds["compress"] += time.perf_counter() - clock
-        clock = time.perf_counter()
-        for k, blob in enumerate(blobs):
-            (self.folder / f"floor-{self.views % 64}-{k}").write_bytes(blob)
-        self.seconds["write"] += time.perf_counter() - clock
+        self._pending.append(blobs)
         self.views += 1
+        self.cpu += time.process_time() - cpu
+
+    def flush(self) -> None:
+        """Write the bytes of the views measured since the last flush as the store does: one
+        file per image array of the object, each view's chunk after the other."""
+        cpu = time.process_time()
+        clock = time.perf_counter()
+        for k, blobs in enumerate(zip(*self._pending, strict=True)):
+            (self.folder / f"floor-{k}").write_bytes(b"".join(blobs))
+        self.seconds["write"] += time.perf_counter() - clock
+        self._pending = []
         self.cpu += time.process_time() - cpu
 
     def ms_per_view(self) -> dict[str, float]:
