@@ -56,9 +56,13 @@ def hinge_frames(centres: np.ndarray, axes: np.ndarray, steps: int) -> np.ndarra
 
 
 def object_collisions(
-    mesh: trimesh.Trimesh, frames: np.ndarray, gripper: GripperConfig
+    mesh: trimesh.Trimesh,
+    frames: np.ndarray,
+    gripper: GripperConfig,
+    where: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Whether the gripper, swept along its approach, meets the object: (G, H) bool.
+    """Whether the gripper, swept along its approach, meets the object: (G, H) bool; with
+    ``where`` (G, H) bool, only those orientations are tested (the others come back False).
 
     Each swept box is tested against the mesh with python-fcl, box against triangles (the box
     is solid, so an object wholly inside it collides); a box wholly inside the object meets
@@ -83,15 +87,15 @@ def object_collisions(
     # one box that meets the object settles the orientation: the palm's sweep (box 2)
     # meets it most often, so it goes first (about 1.4 boxes an orientation, not 3)
     order = [len(probes) - 1, *range(len(probes) - 1)]
-    for g in range(blocked.shape[0]):  # the narrow phase runs in C++: ~8 µs a box
-        for h in range(blocked.shape[1]):
-            for b in order:
-                probes[b].setTransform(fcl.Transform(rotation[g, h], centres[g, h, b]))
-                if fcl.collide(probes[b], target, request, fcl.CollisionResult()) > 0:
-                    blocked[g, h] = True
-                    break
+    tested = np.ones(blocked.shape, dtype=bool) if where is None else where
+    for g, h in zip(*np.nonzero(tested), strict=True):  # the narrow phase runs in C++
+        for b in order:
+            probes[b].setTransform(fcl.Transform(rotation[g, h], centres[g, h, b]))
+            if fcl.collide(probes[b], target, request, fcl.CollisionResult()) > 0:
+                blocked[g, h] = True
+                break
     # a box wholly inside the object meets no triangle: its centre is then inside the mesh
-    open_ = ~blocked
+    open_ = tested & ~blocked
     if open_.any():
         inside = mesh.contains(centres[open_].reshape(-1, 3))
         blocked[open_] = inside.reshape(-1, centres.shape[2]).any(axis=-1)

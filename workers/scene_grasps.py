@@ -59,8 +59,8 @@ def scene_free(
                 np.maximum(0.0, np.maximum(low - grasps.centres, grasps.centres - high)), axis=-1
             )
             near = np.flatnonzero(gap <= reach)
-            if len(near):
-                blocked = object_collisions(other, frames[near], gripper)
+            if len(near):  # only what is still free can be blocked by the others
+                blocked = object_collisions(other, frames[near], gripper, where=free[near])
                 free[near] &= ~blocked
         out.append(free)
     return out
