@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import fcl
@@ -39,6 +40,15 @@ class SceneObject:
     stable_poses: np.ndarray
     probabilities: np.ndarray
     volume: float
+
+    @cached_property
+    def hulls(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Each piece's convex hull, made once: vertices (n, 3) float64, faces (f, 3)."""
+        out = []
+        for piece in self.pieces:
+            hull = trimesh.convex.convex_hull(piece)
+            out.append((np.asarray(hull.vertices, np.float64), np.asarray(hull.faces)))
+        return out
 
 
 @dataclass(frozen=True)
@@ -420,10 +430,9 @@ def _near(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:
 def _fcl(obj: SceneObject, T: np.ndarray | None = None) -> list[fcl.CollisionObject]:
     """The object's convex pieces as python-fcl convexes, at T_world_object (4, 4) if given."""
     shapes = []
-    for piece in obj.pieces:
-        hull = trimesh.convex.convex_hull(piece)
-        faces = np.column_stack([np.full(len(hull.faces), 3), hull.faces]).ravel()
-        convex = fcl.Convex(np.asarray(hull.vertices, np.float64), len(hull.faces), faces)
+    for vertices, triangles in obj.hulls:
+        faces = np.column_stack([np.full(len(triangles), 3), triangles]).ravel()
+        convex = fcl.Convex(vertices, len(triangles), faces)
         shapes.append(fcl.CollisionObject(convex, _transform(np.eye(4) if T is None else T)))
     return shapes
 
