@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -222,35 +224,36 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress) -> None:
             summary.errors.append((oid, f"the driver cannot read the source: {err}"))
             bar.update(1)
 
-    while queue or running:
-        while queue and len(running) < cap:
-            start(*queue.pop(0))
-        if not running:
-            continue
-        ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
-        for ref in ready:
-            entry, oid, as_bytes = running.pop(ref)
-            try:
-                commit: ObjectCommit = ray.get(ref)
-            except SourceUnavailable as err:  # the worker could not read it, retries included
-                if not as_bytes and _driver_sees_content_verdict(submit, entry):
-                    start(entry, oid, as_bytes=True)  # the worker commits what its content says
-                    continue
-                summary.errors.append((oid, f"a worker cannot read the source: {_first(err)}"))
-                log.warning("%s: a worker cannot read %s: %s", oid, entry.source, err)
-            except Exception as err:  # the task raised, or its worker died past its retries
-                summary.errors.append((oid, f"{type(err).__name__}: {_first(err)}"))
-                log.warning("%s: task failed: %s", oid, err)
-            else:
-                _count(summary, commit)
-            bar.update(1)
-            bar.set_postfix(
-                ok=summary.ok,
-                failed=summary.failed + len(summary.errors),
-                views=summary.views,
-                rows=summary.label_rows,
-                refresh=False,
-            )
+    with _cancelled_on_interrupt(ray, running):
+        while queue or running:
+            while queue and len(running) < cap:
+                start(*queue.pop(0))
+            if not running:
+                continue
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
+            for ref in ready:
+                entry, oid, as_bytes = running.pop(ref)
+                try:
+                    commit: ObjectCommit = ray.get(ref)
+                except SourceUnavailable as err:  # the worker could not read it, retries included
+                    if not as_bytes and _driver_sees_content_verdict(submit, entry):
+                        start(entry, oid, as_bytes=True)  # the worker commits what its content says
+                        continue
+                    summary.errors.append((oid, f"a worker cannot read the source: {_first(err)}"))
+                    log.warning("%s: a worker cannot read %s: %s", oid, entry.source, err)
+                except Exception as err:  # the task raised, or its worker died past its retries
+                    summary.errors.append((oid, f"{type(err).__name__}: {_first(err)}"))
+                    log.warning("%s: task failed: %s", oid, err)
+                else:
+                    _count(summary, commit)
+                bar.update(1)
+                bar.set_postfix(
+                    ok=summary.ok,
+                    failed=summary.failed + len(summary.errors),
+                    views=summary.views,
+                    rows=summary.label_rows,
+                    refresh=False,
+                )
     bar.close()
 
 
@@ -271,26 +274,41 @@ def _run_scenes(ray, task, store, config, seed, url, options, cap, summary) -> N
     pending = [sid for sid in wanted if sid not in done]
     summary.scenes_skipped = len(wanted) - len(pending)
     running: dict[Any, str] = {}
-    while pending or running:
-        while pending and len(running) < cap:
-            sid = pending.pop(0)
-            running[task.remote(sid, object_ids, config, seed, url, options)] = sid
-        ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
-        for ref in ready:
-            sid = running.pop(ref)
-            try:
-                commit: SceneCommit = ray.get(ref)
-            except Exception as err:  # the task raised, or its worker died past its retries
-                summary.scene_errors.append((sid, f"{type(err).__name__}: {_first(err)}"))
-                log.warning("%s: task failed: %s", sid, err)
-                continue
-            if commit.status == "ok":
-                summary.scenes_ok += 1
-                summary.scene_views += commit.views
-                summary.scene_label_rows += commit.label_rows
-            else:
-                summary.scenes_failed += 1
-                summary.scene_failures.append((sid, commit.reason))
+    with _cancelled_on_interrupt(ray, running):
+        while pending or running:
+            while pending and len(running) < cap:
+                sid = pending.pop(0)
+                running[task.remote(sid, object_ids, config, seed, url, options)] = sid
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
+            for ref in ready:
+                sid = running.pop(ref)
+                try:
+                    commit: SceneCommit = ray.get(ref)
+                except Exception as err:  # the task raised, or its worker died past its retries
+                    summary.scene_errors.append((sid, f"{type(err).__name__}: {_first(err)}"))
+                    log.warning("%s: task failed: %s", sid, err)
+                    continue
+                if commit.status == "ok":
+                    summary.scenes_ok += 1
+                    summary.scene_views += commit.views
+                    summary.scene_label_rows += commit.label_rows
+                else:
+                    summary.scenes_failed += 1
+                    summary.scene_failures.append((sid, commit.reason))
+
+
+@contextlib.contextmanager
+def _cancelled_on_interrupt(ray: Any, running: dict[Any, Any]) -> Iterator[None]:
+    """On Ctrl-C the tasks still running are cancelled, their workers stopped, before the run
+    stops: a stopped run stops now, not once the work handed out is done. What they had
+    written is not committed, and ``--resume`` redoes it."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        for ref in list(running):
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        raise
 
 
 def _driver_sees_content_verdict(submit: _Submitter, entry: CatalogueEntry) -> bool:

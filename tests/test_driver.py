@@ -98,7 +98,7 @@ def test_resume_after_a_stopped_run(catalogue, mini, tmp_path):
     commits = Path(url) / "commits"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < 1:
-        time.sleep(0.2)
+        time.sleep(0.02)  # the objects take well under a second each: stop at the first
     tree = descendants(driver.pid)
     os.killpg(driver.pid, signal.SIGINT)  # the user presses Ctrl-C
     driver.wait(timeout=60)

@@ -21,7 +21,7 @@ import trimesh
 from gpnet_datagen.schemas.config import SceneConfig
 from gpnet_datagen.schemas.errors import SceneError
 from gpnet_datagen.workers.frames import xyzw_from_matrix
-from gpnet_datagen.workers.settle import convex_body
+from gpnet_datagen.workers.settle import convex_body, piece_hulls
 
 log = logging.getLogger(__name__)
 
@@ -43,12 +43,8 @@ class SceneObject:
 
     @cached_property
     def hulls(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Each piece's convex hull, made once: vertices (n, 3) float64, faces (f, 3)."""
-        out = []
-        for piece in self.pieces:
-            hull = trimesh.convex.convex_hull(piece)
-            out.append((np.asarray(hull.vertices, np.float64), np.asarray(hull.faces)))
-        return out
+        """Each piece's convex hull (:func:`workers.settle.piece_hulls`), made once."""
+        return piece_hulls(self.pieces)
 
 
 @dataclass(frozen=True)
@@ -392,7 +388,8 @@ def _box(p, client: int, half_extents, centre, friction: float) -> int:
 
 
 def _body(p, client: int, obj: SceneObject, T: np.ndarray, config: SceneConfig) -> int:
-    body = convex_body(p, client, obj.pieces, config.density * obj.volume, config.object_friction)
+    mass = config.density * obj.volume
+    body = convex_body(p, client, obj.pieces, mass, config.object_friction, obj.hulls)
     p.changeDynamics(body, -1, collisionMargin=config.collision_margin, physicsClientId=client)
     p.resetBasePositionAndOrientation(
         body, T[:3, 3].tolist(), xyzw_from_matrix(T[:3, :3]), physicsClientId=client

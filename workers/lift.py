@@ -20,7 +20,7 @@ from gpnet_datagen.schemas.audit import AuditConfig, Outcome
 from gpnet_datagen.schemas.config import GripperConfig, TableConfig
 from gpnet_datagen.workers.frames import xyzw_from_matrix
 from gpnet_datagen.workers.gripper import gripper_boxes
-from gpnet_datagen.workers.settle import convex_body, write_pieces_obj
+from gpnet_datagen.workers.settle import convex_body, piece_hulls, write_pieces_obj
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,7 @@ class LiftSimulator:
         self._folder = tempfile.TemporaryDirectory(prefix="datagen-lift-")
         self._pieces_file = Path(self._folder.name, "object.obj")
         if len(pieces) > 1:
-            write_pieces_obj(pieces, self._pieces_file)
+            write_pieces_obj(piece_hulls(pieces), self._pieces_file)
         self.client = pybullet.connect(pybullet.DIRECT)
 
     def close(self) -> None:

@@ -75,10 +75,18 @@ def _object(p, client: int, pieces: list[np.ndarray], config: StablePoseConfig) 
     return convex_body(p, client, pieces, _MASS, config.settle_friction)
 
 
-def convex_body(p, client: int, pieces: list[np.ndarray], mass: float, friction: float) -> int:
+def convex_body(
+    p,
+    client: int,
+    pieces: list[np.ndarray],
+    mass: float,
+    friction: float,
+    hulls: list[tuple[np.ndarray, np.ndarray]] | None = None,
+) -> int:
     """A rigid compound of the convex ``pieces`` ((n_k, 3) float64, object frame, origin =
     centre of mass) in pybullet ``client``; its base frame is the object frame (the inertial
-    frame sits at the base origin), placed at the world origin."""
+    frame sits at the base origin), placed at the world origin. ``hulls``: the pieces'
+    :func:`piece_hulls`, where the caller keeps them."""
     if len(pieces) == 1:
         shape = p.createCollisionShape(
             p.GEOM_MESH, vertices=pieces[0].tolist(), physicsClientId=client
@@ -86,20 +94,29 @@ def convex_body(p, client: int, pieces: list[np.ndarray], mass: float, friction:
     else:  # pybullet reads an OBJ's objects as the convex parts of one compound shape
         with tempfile.TemporaryDirectory(prefix="datagen-settle-") as folder:
             path = Path(folder, "pieces.obj")
-            write_pieces_obj(pieces, path)
+            write_pieces_obj(hulls or piece_hulls(pieces), path)
             shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(path), physicsClientId=client)
     body = p.createMultiBody(mass, shape, physicsClientId=client)
     p.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=client)
     return int(body)
 
 
-def write_pieces_obj(pieces: list[np.ndarray], path: Path) -> None:
-    """One OBJ with an ``o`` object per convex hull; pybullet loads it as a compound shape."""
-    lines, offset = [], 1
-    for k, piece in enumerate(pieces):
+def piece_hulls(pieces: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each convex piece's hull: vertices (n, 3) float64 and triangles (f, 3), outward."""
+    out = []
+    for piece in pieces:
         hull = trimesh.convex.convex_hull(piece)
+        out.append((np.asarray(hull.vertices, np.float64), np.asarray(hull.faces)))
+    return out
+
+
+def write_pieces_obj(hulls: list[tuple[np.ndarray, np.ndarray]], path: Path) -> None:
+    """One OBJ with an ``o`` object per convex hull (:func:`piece_hulls`); pybullet loads it
+    as a compound shape."""
+    lines, offset = [], 1
+    for k, (vertices, faces) in enumerate(hulls):
         lines.append(f"o piece{k}")
-        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in hull.vertices]
-        lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in hull.faces]
-        offset += len(hull.vertices)
+        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
+        lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in faces]
+        offset += len(vertices)
     path.write_text("\n".join(lines) + "\n")
