@@ -92,9 +92,15 @@ def test_mini_run_end_to_end_then_validate(catalogue, mini, tmp_path):
 def test_resume_after_a_stopped_run(catalogue, mini, tmp_path):
     url = str(tmp_path / "resume.zarr")
     command = driver_command(catalogue, url)
-    driver = subprocess.Popen(
-        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-    )
+    # started from a background job, this process may have inherited SIGINT ignored, and the
+    # driver with it: it would never see the Ctrl-C. It gets the default disposition here.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        driver = subprocess.Popen(
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
+    finally:
+        signal.signal(signal.SIGINT, previous)
     commits = Path(url) / "commits"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < 1:
