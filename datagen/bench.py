@@ -442,8 +442,10 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         t0, driver_rss = time.perf_counter(), 0.0
+        # 24 objects: a run of 12 took about 2 s on 2 workers, decided by whichever object
+        # came last (the efficiency measured the tail, not the throughput)
         one, two, worker_rss = scaling(
-            usable(6 if args.quick else 12, skip=n), mini, folder, paths[:2], paper
+            usable(6 if args.quick else 24, skip=n), mini, folder, paths[:2], paper
         )
         driver_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         floor_run = Floors(folder)
