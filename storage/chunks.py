@@ -67,6 +67,7 @@ class ChunkReader:
         # a local store's files are read here directly, without zarr's event loop
         root = getattr(store, "root", None)
         self._folder = Path(root) if isinstance(store, LocalStore) and root else None
+        self._blocks: tuple[int, dict[int, bytes]] = (-1, {})  # chunk, its decoded blocks
 
     @property
     def local(self) -> bool:
@@ -91,7 +92,12 @@ class ChunkReader:
         if data is None:
             return np.full(shape, self.array.fill_value, dtype=self.dtype)
         item = int(np.prod(self.chunk_shape[1:], dtype=np.int64)) * self.dtype.itemsize
-        raw = decode_range(data, start * item, stop * item)
+        if self._blocks[0] != k:  # consecutive views share blocks: the last ones are kept
+            self._blocks = (k, {})
+        kept = self._blocks[1]
+        raw = decode_range(data, start * item, stop * item, kept)
+        for b in sorted(kept)[:-2]:
+            del kept[b]
         out = np.empty(shape, dtype=self.dtype)
         out.reshape(-1).view(np.uint8)[:] = np.frombuffer(raw, np.uint8)
         return out
@@ -205,10 +211,13 @@ def _cut(reader: ChunkReader, parts: list[np.ndarray], a: int, b: int, chunk: in
     return block[start : start + b - a]
 
 
-def decode_range(data: bytes, start: int, stop: int) -> bytes:
+def decode_range(
+    data: bytes, start: int, stop: int, decoded: dict[int, bytes] | None = None
+) -> bytes:
     """Bytes ``start:stop`` of what the blosc buffer ``data`` decodes to, decoding only the
     blocks that hold them where the buffer is the store's kind (blosc 1 format: zstd, byte
-    shuffle, one stream a block); any other buffer is decoded whole.
+    shuffle, one stream a block); any other buffer is decoded whole. ``decoded`` (block
+    index: its bytes), where given, serves the blocks it holds and takes those decoded here.
 
     The buffer is a 16-byte header (the format version at byte 0, flags at 2, the shuffled
     item size at 3, then the decoded size, the block size and the buffer size, uint32), the
@@ -233,6 +242,9 @@ def decode_range(data: bytes, start: int, stop: int) -> bytes:
     starts = struct.unpack_from(f"<{last - first + 1}i", data, 16 + 4 * first)
     blocks = []
     for b, at in zip(range(first, last + 1), starts, strict=True):
+        if decoded is not None and b in decoded:
+            blocks.append(decoded[b])
+            continue
         size = min(blocksize, nbytes - b * blocksize)
         (stream,) = struct.unpack_from("<i", data, at)
         raw = data[at + 4 : at + 4 + stream]
@@ -242,6 +254,8 @@ def decode_range(data: bytes, start: int, stop: int) -> bytes:
             items = size // typesize  # whole items: blosc's blocks are multiples of them
             raw = np.frombuffer(raw, np.uint8).reshape(typesize, items).T.tobytes()
         blocks.append(raw)
+        if decoded is not None:
+            decoded[b] = raw
     joined = b"".join(blocks)
     offset = first * blocksize
     return joined[start - offset : stop - offset]

@@ -603,6 +603,10 @@ def test_a_byte_range_decodes_like_the_whole_chunk():
             tuple(sorted(rng.integers(0, len(raw) + 1, 2))) for _ in range(200)
         ]:
             assert decode_range(data, int(start), int(stop)) == raw[start:stop], (name, start)
+        kept: dict[int, bytes] = {}  # blocks kept from one range to the next, as the loader does
+        for start in range(0, len(raw), len(raw) // 7 + 1):
+            stop = min(start + len(raw) // 5, len(raw))
+            assert decode_range(data, start, stop, kept) == raw[start:stop], (name, start)
     data = encode_chunk(mixed)[:-4]
     nbytes, blocksize, _ = struct.unpack_from("<III", data, 4)
     starts = struct.unpack_from(f"<{-(-nbytes // blocksize)}i", data, 16)
