@@ -540,7 +540,7 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         (
             "loader, dense targets, random",
             f"{f['loader_views_per_second']:.0f} views/s",
-            f">= 500 (floor {f['loader_floor_views_per_second']:.0f}: decompression alone)",
+            f">= 500 (floor {f['loader_floor_views_per_second']:.0f}: the same decoding alone)",
         ),
         ("  same, in store order", f"{f['loader_views_per_second_in_order']:.0f} views/s", ""),
         ("torch DataLoader, 1 / 2 / 4 workers", torch_line, f"{os.cpu_count()} cores"),
