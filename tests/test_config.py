@@ -48,3 +48,20 @@ def test_digest_is_stable_and_sensitive():
     assert AnnotationConfig().digest() == AnnotationConfig().digest()
     other = AnnotationConfig.model_validate({"sampling": {"target_grasps": 99}})
     assert other.digest() != AnnotationConfig().digest()
+
+
+def test_all_close_agrees_with_numpy_allclose_on_finite_arrays():
+    import numpy as np
+
+    from gpnet_datagen.schemas.arrays import all_close
+
+    rng = np.random.default_rng(4)
+    for atol in (1e-8, 1e-6, 1e-4):
+        for scale in (0.0, 1e-9, 1e-7, 1e-5, 1e-3):
+            a = rng.normal(size=(20, 3, 3))
+            b = a + rng.normal(size=a.shape) * scale
+            assert all_close(a, b, atol=atol) == np.allclose(a, b, atol=atol), (atol, scale)
+            assert all_close(a[0, 0, 0], 1.0, atol) == np.allclose(a[0, 0, 0], 1.0, atol=atol)
+    a = np.ones(4)
+    a[2] = np.nan
+    assert not all_close(a, 1.0) and not np.allclose(a, 1.0)

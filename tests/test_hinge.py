@@ -249,3 +249,51 @@ def test_clearance_frees_only_orientations_that_keep_their_distance():
     assert table_collisions(side, poses, GripperConfig(clearance=0.011), 0.0).all()
     # the audit's physical gripper is never grown
     assert np.array_equal(gripper_boxes(far), gripper_boxes(GRIPPER))
+
+
+def test_the_first_colliding_box_settles_an_orientation():
+    """The boxes of an orientation are tested until one meets the object, and containment
+    only where none did: the result must be that of testing every box, fcl against the mesh
+    and each box centre for containment, on a concave mesh (pybullet_data's duck). ``where``
+    tests only the orientations it names and leaves the others False."""
+    from pathlib import Path
+
+    import fcl
+    import pybullet_data
+
+    duck = trimesh.load(Path(pybullet_data.getDataPath()) / "duck.obj", force="mesh")
+    duck.apply_scale(0.08 / max(duck.extents)).apply_translation(-duck.centroid)
+    rng = np.random.default_rng(5)
+    centres = rng.uniform(-0.02, 0.02, (6, 3))
+    axes = rng.normal(size=(6, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    frames = hinge_frames(centres, axes, GRIPPER.num_hinge_steps)
+    boxes = gripper_boxes(GRIPPER, GRIPPER.approach_distance, GRIPPER.clearance)
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(duck.vertices), len(duck.faces))
+    bvh.addSubModel(duck.vertices, duck.faces)
+    bvh.endModel()
+    target = fcl.CollisionObject(bvh, fcl.Transform())
+    every = np.zeros(frames.shape[:2] + (len(boxes),), bool)
+    for g, h, b in np.ndindex(every.shape):  # the reference: every box, no shortcut
+        R, t = frames[g, h, :3, :3], frames[g, h, :3, 3]
+        centre = t + R @ boxes[b].mean(axis=0)
+        probe = fcl.CollisionObject(fcl.Box(*(boxes[b, 1] - boxes[b, 0])), fcl.Transform(R, centre))
+        met = fcl.collide(probe, target, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+        every[g, h, b] = met or bool(duck.contains(centre[None])[0])
+    expected = every.any(axis=-1)
+    assert expected.any() and not expected.all()  # both outcomes occur
+    assert np.array_equal(object_collisions(duck, frames, GRIPPER), expected)
+    where = rng.random(expected.shape) < 0.5
+    assert np.array_equal(object_collisions(duck, frames, GRIPPER, where=where), expected & where)
+    with pytest.raises(ValueError, match="where: shape"):
+        object_collisions(duck, frames, GRIPPER, where=where[:2])
+
+
+def test_cross_gives_the_bits_of_numpy_cross():
+    from gpnet_datagen.workers.frames import cross
+
+    rng = np.random.default_rng(2)
+    a, b = rng.normal(size=(50, 4, 3)), rng.normal(size=(50, 4, 3))
+    assert np.array_equal(cross(a, b), np.cross(a, b))
+    assert np.array_equal(cross(a[0, 0], b[0, 0]), np.cross(a[0, 0], b[0, 0]))

@@ -529,20 +529,17 @@ def test_freed_view_arrays_are_reused_without_fresh_pages():
     """A loader's view makes about 10 MB of arrays (depth, mask, instance, steps, the dense
     maps) and drops them before the next view. Once :func:`keep_freed_memory` has tuned
     glibc's allocator (``open_dataset`` does it by default) the next view's arrays take the
-    freed memory; untuned, in a fresh process, every view faults in thousands of pages."""
+    freed memory; untuned, in a fresh process, every view faults in thousands of pages.
+    Where the C library is not glibc, the call must say so (False) and change nothing."""
+    import platform
     import subprocess
     import sys
 
-    from gpnet_datagen.storage.allocator import keep_freed_memory
-
-    if not keep_freed_memory():
-        pytest.skip("the C library is not glibc: mallopt thresholds do not apply")
     script = """
 import resource, sys
 import numpy as np
 from gpnet_datagen.storage.allocator import keep_freed_memory
-if sys.argv[1] == "1":
-    assert keep_freed_memory()
+tuned = keep_freed_memory() if sys.argv[1] == "1" else False
 pixels = 480 * 640
 sizes = [4 * pixels, pixels, 2 * pixels, 2 * pixels, 16 * pixels, 4 * pixels, 4 * pixels, pixels]
 def view():  # every array of the view alive at once, then all dropped
@@ -553,21 +550,26 @@ for _ in range(5):
 faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(20):
     view()
-print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / 20)
+print(tuned, (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / 20)
 """
 
-    def faults_per_view(reuse: bool) -> float:
-        run = subprocess.run(
+    def run(reuse: bool) -> tuple[bool, float]:
+        done = subprocess.run(
             [sys.executable, "-c", script, "1" if reuse else "0"],
             capture_output=True,
             text=True,
             check=True,
         )
-        return float(run.stdout.split()[-1])
+        tuned, faults = done.stdout.split()[-2:]
+        return tuned == "True", float(faults)
 
-    fresh, reused = faults_per_view(False), faults_per_view(True)
-    assert fresh > 200, fresh
-    assert reused < 0.05 * fresh, (fresh, reused)
+    (_, fresh), (tuned, reused) = run(False), run(True)
+    if sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc":
+        assert tuned
+        assert fresh > 200, fresh
+        assert reused < 0.05 * fresh, (fresh, reused)
+    else:
+        assert not tuned
 
 
 def test_a_byte_range_decodes_like_the_whole_chunk():
@@ -612,3 +614,21 @@ def test_a_byte_range_decodes_like_the_whole_chunk():
     starts = struct.unpack_from(f"<{-(-nbytes // blocksize)}i", data, 16)
     streams = [struct.unpack_from("<i", data, at)[0] for at in starts]
     assert blocksize in streams and min(streams) < blocksize  # both kinds of block
+
+
+def test_a_local_write_is_whole_or_absent_and_refused_read_only(tmp_path):
+    """Local keys are written to a temporary file renamed over the key: a rewrite replaces
+    the bytes whole and leaves no temporary file; a read-only store refuses to write."""
+    from gpnet_datagen.storage.store import get_bytes, open_store, set_bytes, set_many
+
+    store = open_store(tmp_path / "s.zarr")
+    set_many(store, {"a/b/c": b"one", "a/zarr.json": b"{}"})
+    set_bytes(store, "a/b/c", b"two")
+    assert get_bytes(store, "a/b/c") == b"two" and get_bytes(store, "a/zarr.json") == b"{}"
+    assert sorted(p.name for p in (tmp_path / "s.zarr").rglob("*") if p.is_file()) == [
+        "c",
+        "zarr.json",
+    ]
+    with pytest.raises(ValueError, match="read-only"):
+        set_bytes(open_store(tmp_path / "s.zarr", read_only=True), "a/b/c", b"three")
+    assert get_bytes(store, "a/b/c") == b"two"

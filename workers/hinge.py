@@ -87,7 +87,9 @@ def object_collisions(
     # one box that meets the object settles the orientation: the palm's sweep (box 2)
     # meets it most often, so it goes first (about 1.4 boxes an orientation, not 3)
     order = [len(probes) - 1, *range(len(probes) - 1)]
-    tested = np.ones(blocked.shape, dtype=bool) if where is None else where
+    tested = np.ones(blocked.shape, dtype=bool) if where is None else np.asarray(where, bool)
+    if tested.shape != blocked.shape:
+        raise ValueError(f"where: shape {tested.shape}, not the frames' {blocked.shape}")
     for g, h in zip(*np.nonzero(tested), strict=True):  # the narrow phase runs in C++
         for b in order:
             probes[b].setTransform(fcl.Transform(rotation[g, h], centres[g, h, b]))
