@@ -225,14 +225,27 @@ def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
     first = np.ceil(np.clip(low * k[0, 0] + k[0, 2], -1, camera.width + 1)).astype(int)
     last = np.floor(np.clip(high * k[0, 0] + k[0, 2], -1, camera.width + 1)).astype(int)
     first, last = np.maximum(first, 0), np.where(flat_ok, np.minimum(last, camera.width - 1), -1)
-    columns = np.arange(camera.width)
-    # first <= j <= last as one unsigned compare: j - first wraps past every span when j < first
-    span = np.maximum(last - first + 1, 0).astype(np.uint16)
-    offset = (columns[None].astype(np.int16) - first[:, None].astype(np.int16)).view(np.uint16)
-    on_table = offset < span[:, None]
-    x = ((columns - k[0, 2]) / k[0, 0]).astype(np.float32)
-    inv = (np.float32(inverse[0]) * x)[None] + (inverse[1] * y + inverse[2]).astype(np.float32)[
-        :, None
-    ]
-    depth = np.zeros((camera.height, camera.width), dtype=np.float32)
-    return np.divide(np.float32(1.0), inv, out=depth, where=on_table)
+    x = ((np.arange(camera.width) - k[0, 2]) / k[0, 0]).astype(np.float32)
+    depth = np.empty((camera.height, camera.width), dtype=np.float32)
+    np.add(
+        (np.float32(inverse[0]) * x)[None],
+        (inverse[1] * y + inverse[2]).astype(np.float32)[:, None],
+        out=depth,
+    )
+    with np.errstate(divide="ignore"):  # off the table: overwritten below
+        np.divide(np.float32(1.0), depth, out=depth)
+    # every pixel is divided (one vector pass), then the few off the table are zeroed
+    span = last - first + 1
+    depth[span <= 0] = 0
+    cut = np.flatnonzero((span > 0) & ((first > 0) | (last < camera.width - 1)))
+    starts = np.concatenate([cut * camera.width, cut * camera.width + last[cut] + 1])
+    counts = np.concatenate([first[cut], camera.width - 1 - last[cut]])
+    depth.ravel()[span_indices(starts, counts)] = 0
+    return depth
+
+
+def span_indices(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The indices (sum(counts),) int64 of the spans ``starts[i] .. starts[i] + counts[i] - 1``
+    (starts, counts (n,) int, counts >= 0), span after span."""
+    ends = np.cumsum(counts)
+    return np.arange(int(ends[-1]) if len(ends) else 0) + np.repeat(starts - ends + counts, counts)

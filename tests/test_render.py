@@ -94,6 +94,45 @@ def test_fast_renderer_by_hand_top_down_over_a_box():
     assert not mask[10, 10] and mask[240, 320]
 
 
+def test_the_table_depth_is_every_pixel_ray_meeting_the_table_top():
+    """Per pixel, in float64: the ray meets z = table_z inside the table's edges, in front
+    of the camera; else 0. Cameras that see all table, its edges across the image, the
+    horizon, only the sky, and the table from below."""
+    k = np.array([[400.0, 0, 320], [0, 420.0, 240], [0, 0, 1]])
+    table = (0.6, 0.5)
+    poses = [
+        look_at_pose(np.array([0.0, 0.0, 0.32]), np.zeros(3), 0.0),  # all table
+        look_at_pose(np.array([0.5, 0.2, 0.4]), np.array([0.2, 0.1, 0.0]), 0.7),  # a corner
+        look_at_pose(np.array([-0.9, 0.1, 0.3]), np.array([0.0, 0.0, 0.1]), 0.2),  # the horizon
+        look_at_pose(np.array([0.0, 0.0, 0.5]), np.array([0.0, 0.0, 1.0]), 0.0),  # the sky
+        look_at_pose(np.array([0.1, 0.0, -0.5]), np.zeros(3), 0.0),  # from below
+    ]
+    box = trimesh.creation.box((0.01, 0.01, 0.01))
+    u, v = np.meshgrid(np.arange(640.0), np.arange(480.0))
+    seen = []
+    for pose in poses:
+        camera = Camera(k, pose, 640, 480)
+        far = np.eye(4)
+        far[:3, 3] = (50.0, 50.0, 50.0)  # the object out of view: the table alone
+        depth, mask = RayCastRenderer().render(Scene(box, far, 0.02, table), camera)
+        rays = pixel_rays(camera, u.ravel(), v.ravel()) @ pose[:3, :3].T  # world, camera z = 1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (0.02 - pose[2, 3]) / rays[:, 2]
+        hit = pose[:3, 3] + t[:, None] * rays
+        inside = (t > 0) & (np.abs(hit[:, 0]) <= 0.3) & (np.abs(hit[:, 1]) <= 0.25)
+        expected = np.where(inside, t, 0.0).reshape(480, 640)
+        # membership may differ only within a micrometre of an edge (float32 against float64)
+        edge = np.minimum(0.3 - np.abs(hit[:, 0]), 0.25 - np.abs(hit[:, 1])).reshape(480, 640)
+        differ = (depth > 0) != (expected > 0)
+        assert not mask.any()
+        assert np.all(np.abs(edge[differ]) < 1e-6)
+        both = (depth > 0) & (expected > 0)
+        np.testing.assert_allclose(depth[both], expected[both], rtol=1e-5)
+        seen.append((expected > 0).mean())
+    assert seen[0] == 1.0 and 0.05 < seen[1] < 0.95 and 0.05 < seen[2] < 0.95
+    assert seen[3] == 0.0 and 0.05 < seen[4] < 0.95  # the plane is seen from below too
+
+
 def test_the_rays_left_out_of_a_view_all_miss():
     """The caster casts only the pixels inside the projected convex hull of each object's
     vertices: casting every pixel of the image gives the same depth and instances, for the
