@@ -153,12 +153,11 @@ class Floors:
     def measure(
         self, renderer: Any, scene: Scene, camera: Any, depth: np.ndarray, instance: np.ndarray
     ) -> None:
-        from gpnet_datagen.render.depth import object_rays
         from gpnet_datagen.storage.chunks import compress
         from gpnet_datagen.storage.encoded_views import encode_depth
 
         cpu = time.process_time()
-        rays = object_rays(scene, camera)
+        rays = renderer.rays(scene, camera)
         if rays is not None:
             caster = renderer.caster(scene.mesh)
             clock = time.perf_counter()

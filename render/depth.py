@@ -43,7 +43,7 @@ class RayCastRenderer:
         h, w = camera.height, camera.width
         depth = _table_depth(scene, camera)
         instance = np.zeros((h, w), dtype=np.uint16)
-        rays = object_rays(scene, camera, self._groups(scene))
+        rays = self.rays(scene, camera)
         if rays is None:
             return depth, instance
         (v, u), origins, directions = rays
@@ -65,6 +65,13 @@ class RayCastRenderer:
             )
         return depth, instance
 
+    def rays(
+        self, scene: Scene, camera: Camera
+    ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | None:
+        """The rays this renderer casts for a view (:func:`object_rays` over the hull
+        vertices of each of the scene's instances)."""
+        return object_rays(scene, camera, self._groups(scene))
+
     def caster(self, mesh: trimesh.Trimesh) -> DepthCaster:
         """The embree scene of ``mesh``, built once and kept while the mesh is the same."""
         key = id(mesh)
@@ -74,20 +81,39 @@ class RayCastRenderer:
         return self._casters[key][1]
 
     def _groups(self, scene: Scene) -> list[np.ndarray]:
-        """The vertices (n_k, 3) of each instance of the scene's mesh (the objects, then a
-        unit as one group), kept with the mesh's caster: each casts rays over its own
+        """The hull vertices (n_k, 3) of each instance of the scene's mesh (the objects, then
+        a unit as one group), kept with the mesh's caster: each casts rays over its own
         projected bounds, so the pixels between objects cost no rays."""
         self.caster(scene.mesh)
-        if scene.face_instance is None:
-            return [scene.mesh.vertices]
         key = id(scene.mesh)
         if key not in self._vertex_groups:
             faces, vertices = scene.mesh.faces, scene.mesh.vertices
-            groups = []
-            for k in np.unique(scene.face_instance):
-                groups.append(vertices[np.unique(faces[scene.face_instance == k])])
+            if scene.face_instance is None:
+                groups = [hull_vertices(vertices)]
+            else:
+                groups = [
+                    hull_vertices(vertices[np.unique(faces[scene.face_instance == k])])
+                    for k in np.unique(scene.face_instance)
+                ]
             self._vertex_groups = {key: groups}
         return self._vertex_groups[key]
+
+
+def hull_vertices(points: np.ndarray) -> np.ndarray:
+    """The vertices (m, 3) of the convex hull of ``points`` (n, 3), or all of them where the
+    hull is degenerate (flat or too few points).
+
+    A view needs only these: the projection of a convex hull is the hull of its vertices'
+    projections, and the nearest and farthest depths and the widest image coordinates of
+    the points are met at hull vertices, so :func:`object_rays` makes the same decisions
+    from them for a tenth of the vertices or fewer.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return points[np.sort(ConvexHull(points).vertices)]
+    except (QhullError, ValueError):
+        return points
 
 
 def object_rays(
