@@ -98,7 +98,7 @@ def scene_bench(
     cpu, wall = time.process_time(), time.perf_counter()
     for i in range(count):
         sid = scene_id(i)
-        annotating = objects.seconds
+        before = objects.seconds
         clock: dict[str, float] = {}
         try:
             scene, records = build_scene(
@@ -108,7 +108,7 @@ def scene_bench(
             failed += 1
             continue
         # the objects first drawn in this scene are annotated inside its composition
-        settle = clock["compose_settle"] - (objects.seconds - annotating)
+        settle = clock["compose_settle"] - (objects.seconds - before)
         rendered = render_scene_views(
             scene,
             records,
