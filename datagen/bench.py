@@ -113,8 +113,7 @@ def pipeline(
                 config.cameras, view_rng(seed, raw.checksum, p, v), T[:2, 3], a.table.top_z
             )
             clock = time.perf_counter()
-            depth, mask = renderer.render(scene, camera)
-            instance = mask.astype(np.uint16)
+            depth, instance = renderer.render_instances(scene, camera)
             t["render"] += time.perf_counter() - clock
             clock = time.perf_counter()
             labels, dropped = scene_labels(placed, camera, depth, instance, config.render)

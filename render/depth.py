@@ -19,9 +19,12 @@ from gpnet_datagen.render.scene import Scene
 
 
 class DepthRenderer(Protocol):
-    """Anything that renders a scene's depth and object mask for a camera."""
+    """Anything that renders a scene's depth and object mask (or instance map) for a
+    camera."""
 
     def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def render_instances(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class RayCastRenderer:

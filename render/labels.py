@@ -94,6 +94,8 @@ def scene_labels(
     first[1:] = key[order][1:] != key[order][:-1]
     keep = order[first]
     fields = {k: v[keep] for k, v in cat.items() if k != "score"}
+    for column in fields.values():  # fresh arrays of this call: the record holds them as they are
+        column.flags.writeable = False
     return LabelRows(**fields), int(behind)
 
 

@@ -59,6 +59,11 @@ class TinyRenderer:
         hit = segmentation >= 0
         return np.where(hit, depth, 0.0).astype(np.float32), segmentation == obj
 
+    def render_instances(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """depth (H, W) float32 and instance (H, W) uint16, 1 on the object's pixels."""
+        depth, mask = self.render(scene, camera)
+        return depth, mask.astype(np.uint16)
+
     def projection(self, camera: Camera) -> np.ndarray:
         """OpenGL projection (4, 4) of the pinhole intrinsics.
 

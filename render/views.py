@@ -83,8 +83,7 @@ def iter_views(
             for view_index in range(cameras.views_per_pose):
                 rng = view_rng(seed, record.checksum, pose_index, view_index)
                 camera = sample_camera(cameras, rng, T_world_object[:2, 3], table_z)
-                depth, mask = renderer.render(scene, camera)
-                instance = mask.astype(np.uint16)
+                depth, instance = renderer.render_instances(scene, camera)
                 labels, dropped = scene_labels(placed, camera, depth, instance, config)
                 yield rendered_view(
                     record.object_id,

@@ -24,10 +24,11 @@ def check_array(
     """
     array = np.asarray(value)
     target = np.dtype(dtype)
-    if array.dtype != target:
+    converted = array.dtype != target
+    if converted:
         if array.size and not np.can_cast(array.dtype, target, casting="same_kind"):
             raise ValueError(f"{name}: dtype {array.dtype} cannot be stored as {target}")
-        array = array.astype(target)
+        array = array.astype(target)  # a fresh array of its own: frozen below, not copied
     if array.ndim != len(shape) or any(
         want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
     ):
@@ -47,7 +48,9 @@ def check_array(
             raise ValueError(f"{name}: values below {low}")
         if high is not None and np.any(array > high):
             raise ValueError(f"{name}: values above {high}")
-    if array.flags.writeable or array.base is not None:  # freeze a copy, never the caller's
+    if converted:
+        array.flags.writeable = False
+    elif array.flags.writeable or array.base is not None:  # freeze a copy, never the caller's
         array = array.copy()
         array.flags.writeable = False
     return array

@@ -205,3 +205,17 @@ def test_record_arrays_do_not_follow_the_callers_buffer():
     frozen = check_array(view, "v", (3,), np.float64)
     base[0] = 1.0
     assert frozen[0] == 0.0
+
+
+def test_a_converted_record_array_is_its_own_frozen_copy():
+    """A value of another dtype is converted once, into an array of the record's own, frozen;
+    the caller's array stays writeable and its later writes do not reach the record."""
+    from gpnet_datagen.schemas.arrays import check_array
+
+    given = np.arange(4, dtype=np.float64)
+    held = check_array(given, "v", (4,), np.float32)
+    assert held.dtype == np.float32 and not held.flags.writeable and held.base is None
+    given[0] = 9.0
+    assert given.flags.writeable and held[0] == 0.0
+    with pytest.raises(ValueError):
+        held[1] = 5.0
