@@ -202,9 +202,10 @@ def _grown_spans(window: np.ndarray, v0: int, u0: int) -> tuple[np.ndarray, np.n
     its two neighbour rows, one pixel wider on each side (a superset of the shape grown by a
     3 x 3 square), generated span by span without a pass over the pixels."""
     h, w = window.shape
-    filled = window.any(axis=1)
-    first = np.where(filled, window.argmax(axis=1), w)
-    last = np.where(filled, w - 1 - window[:, ::-1].argmax(axis=1), -1)
+    marked = window.view(bool)  # 0 / 1: numpy's argmax is much faster on bool than on uint8
+    filled = marked.any(axis=1)
+    first = np.where(filled, marked.argmax(axis=1), w)
+    last = np.where(filled, w - 1 - marked[:, ::-1].argmax(axis=1), -1)
     pad_first, pad_last = np.full(h + 2, w), np.full(h + 2, -1)
     pad_first[1:-1], pad_last[1:-1] = first, last
     low = np.minimum(np.minimum(pad_first[:-2], pad_first[1:-1]), pad_first[2:]) - 1
