@@ -24,7 +24,7 @@ from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.layout import scene_id
 from gpnet_datagen.storage.writer import create_store, write_scene
 from gpnet_datagen.workers.annotate import annotate_object
-from gpnet_datagen.workers.scene import build_scene
+from gpnet_datagen.workers.scene import AnnotatedObjects, build_scene
 from gpnet_datagen.workers.timing import timed
 
 SCENE_PHASES = (
@@ -52,13 +52,15 @@ def arranged(config: RunConfig) -> RunConfig:
 
 class Annotations:
     """The objects at ``paths`` annotated on first use, each once, as ``load`` for a scene;
-    ``seconds`` (wall) and ``cpu`` (process) spent annotating."""
+    ``seconds`` (wall) and ``cpu`` (process) spent annotating. ``annotated`` serves them to
+    scenes as a worker does (:class:`workers.scene.AnnotatedObjects`)."""
 
     def __init__(self, paths: list[Path], config: RunConfig, seed: int) -> None:
         self.paths = {p.parent.name: p for p in paths}
         self.config, self.seed = config, seed
         self.records: dict[str, ObjectAnnotation] = {}
         self.seconds = self.cpu = 0.0
+        self.annotated = AnnotatedObjects(self.load, limit=max(32, len(self.paths)))
 
     def load(self, oid: str) -> ObjectAnnotation:
         if oid not in self.records:
@@ -102,7 +104,7 @@ def scene_bench(
         clock: dict[str, float] = {}
         try:
             scene, records = build_scene(
-                sid, sorted(objects.paths), objects.load, config, seed, clock
+                sid, sorted(objects.paths), objects.annotated, config, seed, clock
             )
         except SceneError:
             failed += 1

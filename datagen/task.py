@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import signal
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gpnet_datagen.render import iter_views
 from gpnet_datagen.schemas import MeshError
@@ -16,10 +17,13 @@ from gpnet_datagen.schemas.manifest import ObjectCommit, SceneCommit
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
 from gpnet_datagen.storage.encoded_views import EncodedViews
-from gpnet_datagen.storage.store import open_store
+from gpnet_datagen.storage.store import get_bytes, open_store
 from gpnet_datagen.storage.writer import write_failure, write_object
 from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.mesh_io import read_bundle
+
+if TYPE_CHECKING:
+    from gpnet_datagen.workers.scene import AnnotatedObjects
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +92,32 @@ def _pipeline(store, source, object_id, config, seed, fault) -> ObjectCommit:
     return commit
 
 
+_KEPT: dict[tuple[str, bytes], AnnotatedObjects] = {}
+
+
+def _annotated_objects(store: Any, url: str) -> AnnotatedObjects:
+    """The annotations this worker process has read from the store at ``url`` for earlier
+    scenes (reading one takes about 25 ms, its hulls a few more), kept for the next scene.
+    The key holds the digest of the store's manifest as well as its URL: a store made anew
+    at the same place for another run is never served another run's objects. One store's
+    objects are kept at a time."""
+    import zarr
+
+    from gpnet_datagen.storage.layout import object_path
+    from gpnet_datagen.storage.records import object_record
+    from gpnet_datagen.workers.scene import AnnotatedObjects
+
+    key = (url, hashlib.sha256(get_bytes(store, "zarr.json") or b"").digest())
+    if key not in _KEPT:
+
+        def load(oid: str) -> ObjectAnnotation:
+            return object_record(zarr.open_group(store, path=object_path(oid), mode="r"))
+
+        _KEPT.clear()
+        _KEPT[key] = AnnotatedObjects(load)
+    return _KEPT[key]
+
+
 class Fault:
     """Opt-in fault injection for reliability tests: ``DATAGEN_FAULT=object:phase:marker``
     makes the worker running ``object`` kill itself (SIGKILL) at ``phase`` ("annotated",
@@ -134,20 +164,13 @@ def process_scene(
     the store (never through the driver), composed, settled, rendered, written. A scene that
     cannot be composed is committed as a failure with its reason; any other error propagates
     (so that the task is retried)."""
-    import zarr
-
     from gpnet_datagen.render.scene_views import render_scene_views
-    from gpnet_datagen.storage.layout import object_path
-    from gpnet_datagen.storage.records import object_record
     from gpnet_datagen.storage.writer import write_scene, write_scene_failure
     from gpnet_datagen.workers.scene import build_scene, support_kind
 
     store = open_store(url, **(storage_options or {}))
     fault = Fault.from_environment(scene_id)
-
-    def load(oid: str) -> ObjectAnnotation:
-        return object_record(zarr.open_group(store, path=object_path(oid), mode="r"))
-
+    objects = _annotated_objects(store, url)
     written = 0
 
     def on_array(name: str) -> None:
@@ -157,7 +180,7 @@ def process_scene(
             fault.at("writing")
 
     try:
-        scene, records = build_scene(scene_id, object_ids, load, config, seed)
+        scene, records = build_scene(scene_id, object_ids, objects, config, seed)
         fault.at("annotated")
         views = render_scene_views(
             scene, records, config.cameras, config.scenes, config.render, seed, config.furniture

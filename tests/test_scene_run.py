@@ -209,3 +209,33 @@ def test_scenes_on_furniture_units_end_to_end(catalogue, tmp_path):
         assert np.all(sample.instance[v, u] > 0)
     report = run_audit(urls[0], 9, seed=0)
     assert any(t.scene_id for t in report.trials)
+
+
+def test_a_worker_keeps_the_objects_it_read_for_its_next_scenes(reference, tmp_path):
+    """One worker process composes every scene, newest first, sharing the objects it read
+    (each read once): the scenes' bytes are the reference's all the same. A store made anew
+    at the same place for another run is never served the kept objects."""
+    from gpnet_datagen.datagen import task
+    from gpnet_datagen.storage.reader import read_commits, read_scene_commits
+    from gpnet_datagen.storage.store import open_store
+    from gpnet_datagen.storage.writer import create_store, read_manifest
+
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(reference, copy)
+    for folder in ("scenes", "scene_commits"):  # the scenes go; their parent groups stay
+        for child in (copy / folder).iterdir():
+            if child.is_dir():
+                shutil.rmtree(child)
+    store = open_store(str(copy))
+    manifest = read_manifest(store)
+    ids = sorted(c.object_id for c in read_commits(store) if c.status == "ok")
+    done = sorted(c.scene_id for c in read_scene_commits(open_store(reference)))
+    for sid in reversed(done):
+        task.process_scene(sid, ids, manifest.config, manifest.seed, str(copy))
+    kept = task._annotated_objects(store, str(copy))
+    assert set(kept._kept) <= set(ids) and len(kept._kept) >= 2  # read once, kept
+    assert store_files(str(copy)) == store_files(reference)
+
+    shutil.rmtree(copy)
+    create_store(str(copy), manifest.config, manifest.seed + 1)
+    assert task._annotated_objects(open_store(str(copy)), str(copy)) is not kept

@@ -4,6 +4,7 @@ object's grasps in the scene (SPEC §9)."""
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -28,6 +29,34 @@ def scene_object(record: ObjectAnnotation) -> SceneObject:
         probabilities=record.stable_poses.probabilities,
         volume=record.volume,
     )
+
+
+class AnnotatedObjects:
+    """The annotations scenes draw from, each read through ``load`` once and kept with its
+    :class:`SceneObject` (whose pieces' hulls are the costly part of composing), so that the
+    scenes a worker composes one after another do not read or rebuild the same object again.
+    Holds the ``limit`` objects used last. Records in a store never change once committed:
+    one instance serves one store."""
+
+    def __init__(self, load: Callable[[str], ObjectAnnotation], limit: int = 32) -> None:
+        self.load, self.limit = load, limit
+        self._kept: OrderedDict[str, tuple[ObjectAnnotation, SceneObject]] = OrderedDict()
+
+    def record(self, oid: str) -> ObjectAnnotation:
+        return self._entry(oid)[0]
+
+    def scene_object(self, oid: str) -> SceneObject:
+        return self._entry(oid)[1]
+
+    def _entry(self, oid: str) -> tuple[ObjectAnnotation, SceneObject]:
+        if oid in self._kept:
+            self._kept.move_to_end(oid)
+        else:
+            record = self.load(oid)
+            self._kept[oid] = (record, scene_object(record))
+            while len(self._kept) > self.limit:
+                self._kept.popitem(last=False)
+        return self._kept[oid]
 
 
 def draw_support(scene_id: str, config: RunConfig, seed: int) -> Unit | None:
@@ -64,32 +93,25 @@ def support_kind(scene_id: str, config: RunConfig, seed: int) -> str:
 def build_scene(
     scene_id: str,
     object_ids: Sequence[str],
-    load: Callable[[str], ObjectAnnotation],
+    objects: AnnotatedObjects,
     config: RunConfig,
     seed: int,
     clock: dict[str, float] | None = None,
 ) -> tuple[SceneRecord, list[ObjectAnnotation]]:
     """The scene ``scene_id`` drawn from ``object_ids`` (annotated objects, read through
-    ``load``, each at most once) and the annotations of its objects in scene order; raises
+    ``objects``) and the annotations of its objects in scene order; raises
     :class:`SceneError` when no draw leaves enough objects standing.
 
     The same seed, id, objects and config give the same record, whatever ran before.
     ``clock`` (optional) gathers the seconds of "compose_settle" (support, placement and
-    physics, with ``load``) and "scene_grasps"."""
-    cache: dict[str, ObjectAnnotation] = {}
-
-    def record(oid: str) -> ObjectAnnotation:
-        if oid not in cache:
-            cache[oid] = load(oid)
-        return cache[oid]
-
+    physics, with any reading of ``objects``) and "scene_grasps"."""
     table_z = config.annotation.table.top_z
     with timed(clock, "compose_settle"):
         unit = draw_support(scene_id, config, seed)
         rng = object_rng(seed, scene_checksum(scene_id), "compose")
         composition = compose_scene(
             list(object_ids),
-            lambda oid: scene_object(record(oid)),
+            objects.scene_object,
             config.scenes,
             table_z,
             rng,
@@ -97,7 +119,7 @@ def build_scene(
             headroom=config.furniture.headroom,
             table_size=config.render.table_size,
         )
-    records = [record(oid) for oid in composition.object_ids]
+    records = [objects.record(oid) for oid in composition.object_ids]
     support_z = table_z if unit is None else unit.surface_z
     with timed(clock, "scene_grasps"):
         free = scene_free(
