@@ -439,3 +439,33 @@ def test_every_row_of_a_catalogue_store_matches_its_depth(tmp_path):
         assert np.all(np.abs(seen - sample.labels["contact_depth"]) <= 0.003 + 6e-5)
         rows += len(uv)
     assert rows > 100 and validate_store(url) == []
+
+
+def test_outlines_come_from_the_hull_vertices_alone():
+    """The corners of a cube among points inside it are its hull vertices; flat or too few
+    points have no hull and are kept whole; and a view of the duck casts the same rays from
+    its hull vertices as from all its vertices, give or take the boundary's rounding."""
+    from gpnet_datagen.render.depth import hull_vertices, object_rays
+
+    rng = np.random.default_rng(5)
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    points = np.concatenate([rng.uniform(0.1, 0.9, (50, 3)), corners])
+    assert {tuple(p) for p in hull_vertices(points)} == {tuple(c) for c in corners}
+    flat = np.column_stack([rng.random((20, 2)), np.zeros(20)])
+    assert hull_vertices(flat) is flat and hull_vertices(corners[:3]) is not None
+    assert len(hull_vertices(corners[:3])) == 3
+
+    duck = trimesh.load(Path(pybullet_data.getDataPath()) / "duck.obj", force="mesh")
+    duck.apply_scale(0.08 / max(duck.extents))
+    lift = np.eye(4)
+    lift[2, 3] = -duck.bounds[0, 2]
+    scene = Scene(duck, lift, 0.0, RENDER.table_size)
+    hull = [hull_vertices(np.asarray(duck.vertices))]
+    assert len(hull[0]) < len(duck.vertices) / 3
+    for _ in range(5):
+        camera = sample_camera(CAMERAS, rng, np.zeros(2), 0.0)
+        (v_all, u_all), _, _ = object_rays(scene, camera)
+        (v_hull, u_hull), _, _ = object_rays(scene, camera, hull)
+        every = set(zip(v_all.tolist(), u_all.tolist(), strict=True))
+        some = set(zip(v_hull.tolist(), u_hull.tolist(), strict=True))
+        assert len(every ^ some) <= 0.01 * len(every)
