@@ -213,10 +213,7 @@ def _grown_spans(window: np.ndarray, v0: int, u0: int) -> tuple[np.ndarray, np.n
     low, high = np.maximum(low, 0), np.minimum(high, w - 1)
     rows = np.flatnonzero(high >= low)
     counts = high[rows] - low[rows] + 1
-    starts = np.cumsum(counts) - counts  # index of each span's first pixel
-    v = np.repeat(rows + v0, counts)
-    u = np.arange(int(counts.sum())) - np.repeat(starts - low[rows] - u0, counts)
-    return v, u
+    return np.repeat(rows + v0, counts), span_indices(low[rows] + u0, counts)
 
 
 def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
@@ -262,7 +259,7 @@ def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
         (inverse[1] * y + inverse[2]).astype(np.float32)[:, None],
         out=depth,
     )
-    with np.errstate(divide="ignore"):  # off the table: overwritten below
+    with np.errstate(divide="ignore", over="ignore"):  # off the table: overwritten below
         np.divide(np.float32(1.0), depth, out=depth)
     # every pixel is divided (one vector pass), then the few off the table are zeroed
     span = last - first + 1
