@@ -114,20 +114,16 @@ def _candidates(
     uv = project(contacts.reshape(-1, 3), camera.intrinsics).reshape(-1, 2, 2)
     pixel = np.round(uv).astype(np.int64)
     z = contacts[..., 2]
-    inside = (
-        (z > 0)
-        & (pixel[..., 0] >= 0)
-        & (pixel[..., 0] < camera.width)
-        & (pixel[..., 1] >= 0)
-        & (pixel[..., 1] < camera.height)
-    )
-    row, col = np.where(inside, pixel[..., 1], 0), np.where(inside, pixel[..., 0], 0)
-    rendered = depth[row, col]
-    on_object = inside & (instance[row, col] == placed.index)
+    unsigned = pixel.view(np.uint64)  # a negative coordinate wraps past the image's size
+    inside = (z > 0) & (unsigned[..., 0] < camera.width) & (unsigned[..., 1] < camera.height)
+    at = np.where(inside[..., None], pixel, 0)  # (G, 2, 2) pixels, (0, 0) for those outside
+    rendered = depth[at[..., 1], at[..., 0]]
+    on_object = inside & (instance[at[..., 1], at[..., 0]] == placed.index)
     tolerance = config.visibility_tolerance
-    visible = on_object & (np.abs(rendered - z) <= tolerance)
+    error = np.abs(rendered - z)
+    visible = on_object & (error <= tolerance)
     behind = int(np.count_nonzero(on_object & (rendered > z + tolerance)))
-    mismatch = np.where(visible, np.abs(rendered - z), np.inf)
+    mismatch = np.where(visible, error, np.inf)
     anchor = np.argmin(mismatch, axis=1)  # (G,) 0 or 1
     ids = np.flatnonzero(visible.any(axis=1))
     anchor = anchor[ids]
