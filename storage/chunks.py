@@ -169,6 +169,55 @@ class ChunkReader:
         return self._index[shard]
 
 
+def whole_now(store: Store, path: str) -> np.ndarray | None:
+    """The whole array at ``path`` of a local store, read from its files directly where it
+    is one unsharded chunk of this package's chain (as every array of an object's or a
+    scene's own record is): its ``zarr.json``, then its one chunk, CRC32C checked; None
+    where it is not such an array (the caller reads it through zarr)."""
+    root = getattr(store, "root", None)
+    if not isinstance(store, LocalStore) or not root:
+        return None
+    folder = Path(root, path)
+    try:
+        metadata = json.loads((folder / "zarr.json").read_bytes())
+    except FileNotFoundError:
+        return None
+    codecs = metadata.get("codecs", [])
+    names = [c.get("name") for c in codecs]
+    endian = codecs[0].get("configuration", {}).get("endian") if codecs else None
+    shape = tuple(metadata.get("shape", ()))
+    chunk = tuple(metadata.get("chunk_grid", {}).get("configuration", {}).get("chunk_shape", ()))
+    separator = metadata.get("chunk_key_encoding", {}).get("configuration", {}).get("separator")
+    fill = metadata.get("fill_value")
+    one_byte = metadata.get("data_type") in ("bool", "int8", "uint8")  # no byte order
+    if (
+        metadata.get("node_type") != "array"
+        or names != _EXPECTED_INNER
+        or (endian != "little" and not (one_byte and endian is None))
+        or separator != "/"
+        or len(chunk) != len(shape)
+        or any(c < n for c, n in zip(chunk, shape, strict=True))  # more than one chunk
+        or not isinstance(fill, int | float)
+        or metadata.get("data_type") not in _DIRECT_DTYPES
+    ):
+        return None
+    dtype = np.dtype(metadata["data_type"]).newbyteorder("<")
+    key = "c/" + "/".join("0" * len(shape)) if shape else "c"
+    try:
+        data = (folder / key).read_bytes()
+    except FileNotFoundError:
+        return np.full(shape, fill, dtype=dtype)
+    out = np.empty(chunk, dtype=dtype)
+    blosc.decompress(_checked(data, f"{path}/{key}"), out)
+    return out[tuple(slice(0, n) for n in shape)]
+
+
+_DIRECT_DTYPES = {
+    "bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64",
+    "float32", "float64",
+}  # fmt: skip
+
+
 def _checked(data: bytes, key: str) -> bytes:
     body, stored = data[:-4], data[-4:]
     if np.uint32(google_crc32c.value(body)).tobytes() != stored:

@@ -111,5 +111,13 @@ def array(group: zarr.Group, name: str) -> zarr.Array:
 
 
 def read(group: zarr.Group, name: str, selection: Any = Ellipsis) -> np.ndarray:
-    """``group[name][selection]`` as a numpy array."""
+    """``group[name][selection]`` as a numpy array; a whole array of one chunk in a local
+    store is read from its files directly (:func:`storage.chunks.whole_now`: a tenth of the
+    time through zarr, whose every array costs about 1.5 ms of event-loop round trips)."""
+    if selection is Ellipsis:
+        from gpnet_datagen.storage.chunks import whole_now
+
+        direct = whole_now(group.store, f"{group.path}/{name}".strip("/"))
+        if direct is not None:
+            return direct
     return np.asarray(array(group, name)[selection])

@@ -632,3 +632,45 @@ def test_a_local_write_is_whole_or_absent_and_refused_read_only(tmp_path):
     with pytest.raises(ValueError, match="read-only"):
         set_bytes(open_store(tmp_path / "s.zarr", read_only=True), "a/b/c", b"three")
     assert get_bytes(store, "a/b/c") == b"two"
+
+
+def test_record_arrays_read_directly_are_zarrs_arrays(tmp_path, objects):
+    """Every one-chunk array of a store read from its files is what zarr reads (dtype, shape,
+    values), every array of an object's record is read so, and sharded arrays and remote
+    stores are left to zarr; a flipped byte is refused naming its chunk; a chunk never
+    written reads as the fill value, as zarr's."""
+    import zarr
+
+    from gpnet_datagen.storage.chunks import whole_now
+
+    url = tmp_path / "direct.zarr"
+    store, _ = write_all(url, objects)
+    direct = []
+    for meta in sorted(url.rglob("zarr.json")):
+        path = str(meta.parent.relative_to(url))
+        node = zarr.open(store, path=path, mode="r") if path != "." else None
+        if not isinstance(node, zarr.Array):
+            continue
+        read = whole_now(store, path)
+        if read is None:
+            assert node.shards is not None  # the image stacks and the row tables
+            continue
+        expected = np.asarray(node[...])
+        assert read.dtype == expected.dtype and read.shape == expected.shape
+        np.testing.assert_array_equal(read, expected)
+        direct.append(path)
+    record = {p.split("/", 2)[2] for p in direct if p.startswith("objects/001/")}
+    assert {"mesh/vertices", "grasps/epsilon", "hinge/free", "collision/offsets"} <= record
+    memory = f"memory://direct-{uuid.uuid4().hex}"
+    write_all(memory, objects[:1])
+    assert whole_now(open_store(memory), "objects/001/grasps/epsilon") is None
+
+    chunk = url / "objects" / "001" / "grasps" / "epsilon" / "c" / "0"
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    chunk.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="checksum mismatch in objects/001/grasps/epsilon/c/0"):
+        whole_now(store, "objects/001/grasps/epsilon")
+    chunk.unlink()
+    expected = np.asarray(zarr.open(store, path="objects/001/grasps/epsilon", mode="r")[...])
+    np.testing.assert_array_equal(whole_now(store, "objects/001/grasps/epsilon"), expected)
