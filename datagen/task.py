@@ -97,7 +97,8 @@ _KEPT: dict[tuple[str, bytes], AnnotatedObjects] = {}
 
 def _annotated_objects(store: Any, url: str) -> AnnotatedObjects:
     """The annotations this worker process has read from the store at ``url`` for earlier
-    scenes (reading one takes about 25 ms, its hulls a few more), kept for the next scene.
+    scenes (reading one takes about 4 ms, its pieces' hulls 5-9 ms more), kept for the next
+    scene.
     The key holds the digest of the store's manifest as well as its URL: a store made anew
     at the same place for another run is never served another run's objects. One store's
     objects are kept at a time."""
