@@ -222,3 +222,35 @@ def test_a_lift_in_a_scene_meets_the_other_objects_in_place(cube):
         crowded = simulator.run(T_object, down, neighbours=[(cube.collision.pieces(), neighbour)])
     assert alone.outcome == "lifted" and not alone.approach_contact
     assert crowded.outcome == "pregrasp_contact" or crowded.approach_contact
+
+
+def test_a_swept_box_that_misses_every_bounding_box_is_never_tested():
+    """The scene's shortcut: a swept gripper box found apart from every other object's
+    bounding box must be apart indeed (python-fcl, box against box); boxes that meet are
+    found, so that python-fcl decides them."""
+    from scipy.spatial.transform import Rotation
+
+    from gpnet_datagen.workers.scene_grasps import _meets_bounds
+
+    rng = np.random.default_rng(2)
+    boxes = gripper_boxes(GRIPPER, GRIPPER.approach_distance, GRIPPER.clearance)
+    bounds = np.array(
+        [[[0.05, -0.03, 0.0], [0.11, 0.03, 0.06]], [[-0.2, 0.1, 0.0], [-0.1, 0.2, 0.1]]]
+    )
+    frames = np.tile(np.eye(4), (400, 1, 1))
+    frames[:, :3, :3] = Rotation.random(400, random_state=3).as_matrix()
+    frames[:, :3, 3] = rng.uniform(-0.2, 0.2, (400, 3))
+    met = _meets_bounds(frames, boxes, bounds)
+    aabbs = [
+        fcl.CollisionObject(fcl.Box(*(hi - lo)), fcl.Transform(np.eye(3), (lo + hi) / 2))
+        for lo, hi in bounds
+    ]
+    for n, frame in enumerate(frames):
+        hit = False
+        for lo, hi in boxes:
+            centre = frame[:3, 3] + frame[:3, :3] @ ((lo + hi) / 2)
+            probe = fcl.CollisionObject(fcl.Box(*(hi - lo)), fcl.Transform(frame[:3, :3], centre))
+            for aabb in aabbs:
+                hit |= fcl.collide(probe, aabb, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+        assert met[n] or not hit, n
+    assert 0.1 < met.mean() < 0.9

@@ -59,11 +59,30 @@ def scene_free(
                 np.maximum(0.0, np.maximum(low - grasps.centres, grasps.centres - high)), axis=-1
             )
             near = np.flatnonzero(gap <= reach)
-            if len(near):  # only what is still free can be blocked by the others
-                blocked = object_collisions(other, frames[near], gripper, where=free[near])
+            # only what is still free can be blocked by the others, and only where a swept
+            # box meets one of their bounding boxes (else it meets none of their triangles
+            # and its centre lies in none of them)
+            bounds = np.array([o.bounds for o in others])  # (K - 1, 2, 3)
+            reached = free[near]
+            reached[reached] = _meets_bounds(frames[near][reached], swept, bounds)
+            if reached.any():
+                blocked = object_collisions(other, frames[near], gripper, where=reached)
                 free[near] &= ~blocked
         out.append(free)
     return out
+
+
+def _meets_bounds(frames: np.ndarray, boxes: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """Whether any of the swept ``boxes`` (B, 2, 3), grasp frame, at ``frames`` (N, 4, 4)
+    meets any of the axis-aligned ``bounds`` (U, 2, 3) min/max corners in the frames' own
+    frame: (N,) bool, by the separating axis test (touching counts)."""
+    rotation, origin = frames[:, :3, :3], frames[:, :3, 3]
+    met = np.zeros(len(frames), dtype=bool)
+    for low, high in boxes:
+        centres = origin + rotation @ ((low + high) / 2.0)
+        halves = np.broadcast_to((high - low) / 2.0, centres.shape)
+        met |= boxes_overlap(centres, rotation, halves, bounds[:, 0], bounds[:, 1]).any(axis=-1)
+    return met
 
 
 def unit_collisions(
