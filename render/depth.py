@@ -191,9 +191,23 @@ def _pixels(shapes: list[np.ndarray], h: int, w: int) -> tuple[np.ndarray, np.nd
     for hull in shapes:
         cv2.fillConvexPoly(window, hull - offset, 1, lineType=cv2.LINE_8, shift=_SHIFT)
     if len(shapes) > 1:  # several hulls: their union, grown
-        v, u = np.nonzero(cv2.dilate(window, _GROW))
-        return v + v0, u + u0
+        return _runs(cv2.dilate(window, _GROW), v0, u0)
     return _grown_spans(window, v0, u0)
+
+
+def _runs(window: np.ndarray, v0: int, u0: int) -> tuple[np.ndarray, np.ndarray]:
+    """The marked pixels (v, u) of ``window`` (h, w) uint8 0 / 1, row by row, from the runs
+    of each row (found where a row padded with a 0 on either side steps up or down), as
+    ``np.nonzero`` gives them, in a pass over the window and one over the runs."""
+    h, w = window.shape
+    padded = np.zeros((h, w + 2), np.int8)
+    padded[:, 1:-1] = window
+    step = np.diff(padded.ravel())
+    first, last = np.flatnonzero(step == 1) + 1, np.flatnonzero(step == -1)
+    rows = first // (w + 2)
+    return np.repeat(rows + v0, last - first + 1), span_indices(
+        first - rows * (w + 2) - 1 + u0, last - first + 1
+    )
 
 
 def _grown_spans(window: np.ndarray, v0: int, u0: int) -> tuple[np.ndarray, np.ndarray]:

@@ -469,3 +469,20 @@ def test_outlines_come_from_the_hull_vertices_alone():
         every = set(zip(v_all.tolist(), u_all.tolist(), strict=True))
         some = set(zip(v_hull.tolist(), u_hull.tolist(), strict=True))
         assert len(every ^ some) <= 0.01 * len(every)
+
+
+def test_the_runs_of_a_window_are_its_marked_pixels_in_order():
+    """A scene's union of hulls gives its rays from the runs of each row: the pixels and
+    order of ``np.nonzero``, for random windows from empty to full, one row and one column."""
+    from gpnet_datagen.render.depth import _runs
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        h, w = rng.integers(1, 40, 2)
+        window = (rng.random((h, w)) < rng.random()).astype(np.uint8)
+        v, u = _runs(window, 5, 9)
+        rows, columns = np.nonzero(window)
+        np.testing.assert_array_equal(v, rows + 5)
+        np.testing.assert_array_equal(u, columns + 9)
+    full = np.ones((3, 4), np.uint8)
+    assert len(_runs(full, 0, 0)[0]) == 12 and len(_runs(0 * full, 0, 0)[0]) == 0
