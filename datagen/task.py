@@ -108,14 +108,14 @@ def _annotated_objects(store: Any, url: str) -> AnnotatedObjects:
     from gpnet_datagen.storage.records import object_record
     from gpnet_datagen.workers.scene import AnnotatedObjects
 
+    def load(oid: str) -> ObjectAnnotation:  # through this task's store, never an older one
+        return object_record(zarr.open_group(store, path=object_path(oid), mode="r"))
+
     key = (url, hashlib.sha256(get_bytes(store, "zarr.json") or b"").digest())
     if key not in _KEPT:
-
-        def load(oid: str) -> ObjectAnnotation:
-            return object_record(zarr.open_group(store, path=object_path(oid), mode="r"))
-
         _KEPT.clear()
         _KEPT[key] = AnnotatedObjects(load)
+    _KEPT[key].load = load
     return _KEPT[key]
 
 
