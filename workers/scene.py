@@ -43,9 +43,11 @@ class AnnotatedObjects:
         self._kept: OrderedDict[str, tuple[ObjectAnnotation, SceneObject]] = OrderedDict()
 
     def record(self, oid: str) -> ObjectAnnotation:
+        """The annotation of object ``oid``."""
         return self._entry(oid)[0]
 
     def scene_object(self, oid: str) -> SceneObject:
+        """What composing needs of object ``oid`` (the same instance while it is kept)."""
         return self._entry(oid)[1]
 
     def _entry(self, oid: str) -> tuple[ObjectAnnotation, SceneObject]:
