@@ -44,15 +44,12 @@ class ChunkReader:
         metadata: Any = array.metadata.to_dict()
         codecs = metadata["codecs"]
         config = codecs[0].get("configuration", {}) if len(codecs) == 1 else {}
-        inner = [c["name"] for c in config.get("codecs", [])]
         index = [c["name"] for c in config.get("index_codecs", [])]
-        endian = config.get("codecs", [{}])[0].get("configuration", {}).get("endian", "little")
         self.direct = (
             codecs[0]["name"] == "sharding_indexed"
-            and inner == _EXPECTED_INNER
+            and _plain_chain(config.get("codecs", []), np.dtype(array.dtype))
             and index == _EXPECTED_INDEX
             and config.get("index_location", "end") == "end"
-            and endian == "little"
             and metadata["chunk_key_encoding"]["configuration"]["separator"] == "/"
         )
         self.chunk_shape = tuple(config.get("chunk_shape", array.chunks))
@@ -79,9 +76,7 @@ class ChunkReader:
         data = self.stored_now(k)
         if data is None:
             return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
-        out = np.empty(self.chunk_shape, dtype=self.dtype)
-        blosc.decompress(data, out)
-        return out
+        return _decoded(data, np.empty(self.chunk_shape, dtype=self.dtype), self._located(k)[2])
 
     def items_now(self, k: int, start: int, stop: int) -> np.ndarray:
         """Items ``start:stop`` along axis 0 of chunk ``k``, read as :meth:`chunk_now` reads,
@@ -105,9 +100,7 @@ class ChunkReader:
     def stored_now(self, k: int) -> bytes | None:
         """The compressed bytes of chunk ``k`` from local files, their CRC32C checked and cut
         off; None where the chunk is empty (never written: the fill value)."""
-        shard = (k // self.per_shard[0],) + (0,) * (len(self.shard_shape) - 1)
-        within = k % self.per_shard[0]
-        key = self._shard_key(shard)
+        shard, within, key = self._located(k)
         try:
             fd = os.open(self._folder / key, os.O_RDONLY)  # type: ignore[operator]
         except FileNotFoundError:
@@ -137,9 +130,7 @@ class ChunkReader:
             return np.asarray(
                 await self.array.async_array.getitem(slice(lo, lo + self.chunk_shape[0]))
             )
-        shard = (k // self.per_shard[0],) + (0,) * (len(self.shard_shape) - 1)
-        within = k % self.per_shard[0]
-        key = self._shard_key(shard)
+        shard, within, key = self._located(k)
         index = await self._shard_index(shard, key)
         offset, nbytes = index[within * int(np.prod(self.per_shard[1:]))]
         if offset == _EMPTY:
@@ -150,9 +141,12 @@ class ChunkReader:
         if raw is None:
             raise FileNotFoundError(f"shard {key} is missing")
         data = _checked(raw.to_bytes(), key)
-        out = np.empty(self.chunk_shape, dtype=self.dtype)
-        blosc.decompress(data, out)
-        return out
+        return _decoded(data, np.empty(self.chunk_shape, dtype=self.dtype), key)
+
+    def _located(self, k: int) -> tuple[tuple[int, ...], int, str]:
+        """Chunk ``k``'s shard, its place along axis 0 in the shard, and the shard's key."""
+        shard = (k // self.per_shard[0],) + (0,) * (len(self.shard_shape) - 1)
+        return shard, k % self.per_shard[0], self._shard_key(shard)
 
     def _shard_key(self, shard: tuple[int, ...]) -> str:
         return f"{self.array.path}/c/" + "/".join(str(i) for i in shard)
@@ -182,34 +176,54 @@ def whole_now(store: Store, path: str) -> np.ndarray | None:
         metadata = json.loads((folder / "zarr.json").read_bytes())
     except FileNotFoundError:
         return None
-    codecs = metadata.get("codecs", [])
-    names = [c.get("name") for c in codecs]
-    endian = codecs[0].get("configuration", {}).get("endian") if codecs else None
+    except ValueError as err:  # not JSON, or not UTF-8
+        raise ValueError(
+            f"{path}/zarr.json is not valid JSON: the stored bytes are corrupt"
+        ) from err
+    if not isinstance(metadata, dict) or metadata.get("data_type") not in _DIRECT_DTYPES:
+        return None
+    dtype = np.dtype(metadata["data_type"]).newbyteorder("<")
     shape = tuple(metadata.get("shape", ()))
     chunk = tuple(metadata.get("chunk_grid", {}).get("configuration", {}).get("chunk_shape", ()))
     separator = metadata.get("chunk_key_encoding", {}).get("configuration", {}).get("separator")
     fill = metadata.get("fill_value")
-    one_byte = metadata.get("data_type") in ("bool", "int8", "uint8")  # no byte order
     if (
         metadata.get("node_type") != "array"
-        or names != _EXPECTED_INNER
-        or (endian != "little" and not (one_byte and endian is None))
+        or not _plain_chain(metadata.get("codecs", []), dtype)
         or separator != "/"
         or len(chunk) != len(shape)
         or any(c < n for c, n in zip(chunk, shape, strict=True))  # more than one chunk
         or not isinstance(fill, int | float)
-        or metadata.get("data_type") not in _DIRECT_DTYPES
     ):
         return None
-    dtype = np.dtype(metadata["data_type"]).newbyteorder("<")
     key = "c/" + "/".join("0" * len(shape)) if shape else "c"
     try:
         data = (folder / key).read_bytes()
     except FileNotFoundError:
         return np.full(shape, fill, dtype=dtype)
-    out = np.empty(chunk, dtype=dtype)
-    blosc.decompress(_checked(data, f"{path}/{key}"), out)
+    out = _decoded(_checked(data, f"{path}/{key}"), np.empty(chunk, dtype=dtype), f"{path}/{key}")
     return out[tuple(slice(0, n) for n in shape)]
+
+
+def _plain_chain(codecs: list[dict[str, Any]], dtype: np.dtype) -> bool:
+    """Whether ``codecs`` are this package's chain for a chunk of ``dtype``: bytes
+    (little-endian; a one-byte type has no byte order), blosc, crc32c."""
+    if [c.get("name") for c in codecs] != _EXPECTED_INNER:
+        return False
+    endian = codecs[0].get("configuration", {}).get("endian")
+    return endian == "little" or (endian is None and dtype.itemsize == 1)
+
+
+def _decoded(data: bytes, out: np.ndarray, key: str) -> np.ndarray:
+    """``out`` filled by the blosc buffer ``data`` (CRC32C already checked), which must
+    decode to exactly its size: blosc fills a larger buffer in part and says nothing."""
+    if len(data) < 16 or struct.unpack_from("<I", data, 4)[0] != out.nbytes:
+        raise ValueError(
+            f"{key} does not decode to its array's {out.nbytes} bytes: the stored bytes or "
+            f"their metadata are corrupt"
+        )
+    blosc.decompress(data, out)
+    return out
 
 
 _DIRECT_DTYPES = {

@@ -452,8 +452,8 @@ def test_outlines_come_from_the_hull_vertices_alone():
     points = np.concatenate([rng.uniform(0.1, 0.9, (50, 3)), corners])
     assert {tuple(p) for p in hull_vertices(points)} == {tuple(c) for c in corners}
     flat = np.column_stack([rng.random((20, 2)), np.zeros(20)])
-    assert hull_vertices(flat) is flat and hull_vertices(corners[:3]) is not None
-    assert len(hull_vertices(corners[:3])) == 3
+    three = corners[:3]
+    assert hull_vertices(flat) is flat and hull_vertices(three) is three
 
     duck = trimesh.load(Path(pybullet_data.getDataPath()) / "duck.obj", force="mesh")
     duck.apply_scale(0.08 / max(duck.extents))

@@ -674,3 +674,15 @@ def test_record_arrays_read_directly_are_zarrs_arrays(tmp_path, objects):
     chunk.unlink()
     expected = np.asarray(zarr.open(store, path="objects/001/grasps/epsilon", mode="r")[...])
     np.testing.assert_array_equal(whole_now(store, "objects/001/grasps/epsilon"), expected)
+
+    # metadata that no longer fits its chunk, or is not JSON, is refused naming the array
+    meta = url / "objects" / "001" / "grasps" / "widths" / "zarr.json"
+    document = json.loads(meta.read_text())
+    n = document["shape"][0]
+    document["shape"] = document["chunk_grid"]["configuration"]["chunk_shape"] = [n + 7]
+    meta.write_text(json.dumps(document))
+    with pytest.raises(ValueError, match="objects/001/grasps/widths/c/0 does not decode"):
+        whole_now(store, "objects/001/grasps/widths")
+    meta.write_bytes(b"{not json")
+    with pytest.raises(ValueError, match="objects/001/grasps/widths/zarr.json is not valid JSON"):
+        whole_now(store, "objects/001/grasps/widths")
