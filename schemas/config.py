@@ -11,7 +11,9 @@ import json
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field
+
+from gpnet_datagen.schemas.cross_checks import cross_check
 
 
 class _Frozen(BaseModel):
@@ -61,7 +63,7 @@ class MeshConfig(_Frozen):
         ),
     )
 
-    @model_validator(mode="after")
+    @cross_check
     def _ranges(self) -> MeshConfig:
         if self.width_min > self.width_max:
             raise ValueError("mesh.width_min must not exceed mesh.width_max")
@@ -201,7 +203,7 @@ class GripperConfig(_Frozen):
         ),
     )
 
-    @model_validator(mode="after")
+    @cross_check
     def _positive(self) -> GripperConfig:
         if min(self.finger_size) <= 0 or min(self.palm_size) <= 0:
             raise ValueError("gripper.finger_size and gripper.palm_size must be positive")
@@ -246,7 +248,7 @@ class CameraConfig(_Frozen):
     cy_min: float = Field(238.0, description="Principal point y lower bound, pixels.")
     cy_max: float = Field(242.0, description="Principal point y upper bound, pixels.")
 
-    @model_validator(mode="after")
+    @cross_check
     def _ranges(self) -> CameraConfig:
         for low, high in (
             ("distance_min", "distance_max"),
@@ -285,7 +287,7 @@ class RenderConfig(_Frozen):
         ),
     )
 
-    @model_validator(mode="after")
+    @cross_check
     def _planes(self) -> RenderConfig:
         if self.near >= self.far:
             raise ValueError("render.near must be below render.far")
@@ -360,7 +362,7 @@ class SceneConfig(_Frozen):
         0.1, ge=0, description="Look-at point within ±this of the region centre in x and y, m."
     )
 
-    @model_validator(mode="after")
+    @cross_check
     def _ranges(self) -> SceneConfig:
         low, high = self.arranged_objects
         if not 1 <= low <= high:
@@ -449,7 +451,7 @@ class FurnitureConfig(_Frozen):
         "from a sliver of positions would leave its views without a camera.",
     )
 
-    @model_validator(mode="after")
+    @cross_check
     def _ranges(self) -> FurnitureConfig:
         for name in (
             "desk_height_range",

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.cross_checks import cross_check
 from gpnet_datagen.schemas.sources import CatalogueInfo
 
 # 2: commits and the lease are zarr groups (a plain zarr walk sees no stray key)
@@ -39,7 +40,7 @@ class ArrayDigest(BaseModel):
     sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$")
     crc32c: str | None = Field(None, pattern=r"^[0-9a-f]{8}$")
 
-    @model_validator(mode="after")
+    @cross_check
     def _one(self) -> ArrayDigest:
         if (self.sha256 is None) == (self.crc32c is None):
             raise ValueError("an array digest holds exactly one of sha256 and crc32c")

@@ -9,16 +9,10 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    ValidationInfo,
-    field_validator,
-    model_validator,
-)
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
+from gpnet_datagen.schemas.cross_checks import cross_check
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 GRASP_ARRAYS = ("contacts", "normals", "axes", "widths", "epsilon")
@@ -58,7 +52,7 @@ class StablePoseTable(BaseModel):
             v, "stable_poses.probabilities", (None,), np.float64, finite=True, low=0, high=1
         )
 
-    @model_validator(mode="after")
+    @cross_check
     def _lengths(self) -> StablePoseTable:
         if len(self.transforms) != len(self.probabilities):
             raise ValueError("stable_poses: transforms and probabilities differ in length")
@@ -119,7 +113,7 @@ class GraspTable(BaseModel):
     def _epsilon(cls, v: Any) -> np.ndarray:
         return check_array(v, "grasps.epsilon", (None,), np.float64, finite=True, low=0, high=1)
 
-    @model_validator(mode="after")
+    @cross_check
     def _consistent(self) -> GraspTable:
         n = len(self.contacts)
         for name in ("normals", "axes", "widths", "epsilon"):
@@ -188,7 +182,7 @@ class HingeTable(BaseModel):
     def _counts(cls, v: Any) -> np.ndarray:
         return check_array(v, "hinge.region_counts", (None, None), np.int16, low=0)
 
-    @model_validator(mode="after")
+    @cross_check
     def _consistent(self) -> HingeTable:
         p, g, h = self.free.shape
         if round(360.0 / self.step_deg) != h:
@@ -241,7 +235,7 @@ class CollisionTable(BaseModel):
     def _offsets(cls, v: Any) -> np.ndarray:
         return check_array(v, "collision.offsets", (None,), np.int64, low=0)
 
-    @model_validator(mode="after")
+    @cross_check
     def _pieces(self) -> CollisionTable:
         o = self.offsets
         if len(o) < 2 or o[0] != 0 or o[-1] != len(self.vertices) or np.any(np.diff(o) < 4):
@@ -313,7 +307,7 @@ class ObjectAnnotation(BaseModel):
     def _faces(cls, v: Any) -> np.ndarray:
         return check_array(v, "faces", (None, 3), np.int64, low=0)
 
-    @model_validator(mode="after")
+    @cross_check
     def _consistent(self) -> ObjectAnnotation:
         if len(self.faces) == 0 or self.faces.max() >= len(self.vertices):
             raise ValueError("faces: empty or index past the vertices")

@@ -9,9 +9,10 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
+from gpnet_datagen.schemas.cross_checks import cross_check
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 SCENE_REMOVAL_REASONS = ("no_placement", "left_region", "below_support", "no_headroom")
@@ -97,7 +98,7 @@ class SceneRecord(BaseModel):
     def _positive(cls, v: Any) -> np.ndarray:
         return check_array(v, "scene.positive", (None,), np.bool_)
 
-    @model_validator(mode="after")
+    @cross_check
     def _consistent(self) -> SceneRecord:
         k = len(self.object_ids)
         if self.T_world_object.shape[0] != k or len(self.grasp_offsets) != k + 1:

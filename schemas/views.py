@@ -9,9 +9,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from gpnet_datagen.schemas.arrays import all_close, check_array, check_rigid_transforms
+from gpnet_datagen.schemas.cross_checks import cross_check
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 
@@ -63,7 +64,7 @@ class LabelRows(BaseModel):
         shape, dtype = _ROW_FIELDS[name]
         return check_array(v, f"labels.{name}", shape, dtype, finite=True)
 
-    @model_validator(mode="after")
+    @cross_check
     def _rows(self) -> LabelRows:
         n = len(self.uv)
         for name in _ROW_FIELDS:
@@ -142,7 +143,7 @@ class ViewRecord(BaseModel):
         check_rigid_transforms(t, "T_world_camera")
         return t
 
-    @model_validator(mode="after")
+    @cross_check
     def _consistent(self) -> ViewRecord:
         h, w = self.depth.shape
         if self.instance.shape != (h, w):

@@ -65,3 +65,52 @@ def test_all_close_agrees_with_numpy_allclose_on_finite_arrays():
     a = np.ones(4)
     a[2] = np.nan
     assert not all_close(a, 1.0) and not np.allclose(a, 1.0)
+
+
+def test_a_records_cross_field_rules_run_once_when_it_is_built():
+    """pydantic reruns mode="after" model validators on a built instance handed to another
+    model's field; our rules run when a record is built from data, and a built one is taken
+    as it is (its arrays read-only, the record frozen)."""
+    import importlib
+    import inspect
+
+    from pydantic import BaseModel, ConfigDict
+
+    from gpnet_datagen.schemas.cross_checks import cross_check
+
+    runs = []
+
+    class Inner(BaseModel):
+        model_config = ConfigDict(frozen=True)
+        low: int
+        high: int
+
+        @cross_check
+        def _ordered(self):
+            runs.append(self)
+            if self.low > self.high:
+                raise ValueError("low above high")
+            return self
+
+    class Outer(BaseModel):
+        inner: Inner
+
+    inner = Inner(low=1, high=2)
+    assert len(runs) == 1
+    assert Outer(inner=inner).inner is inner and len(runs) == 1
+    assert Outer.model_validate({"inner": {"low": 0, "high": 0}}).inner.high == 0
+    assert len(runs) == 2
+    with pytest.raises(ValidationError, match="low above high"):
+        Outer.model_validate({"inner": {"low": 3, "high": 2}})
+    with pytest.raises(ValidationError, match="low above high"):
+        Inner(low=3, high=2)
+
+    # every record and configuration model of the package declares its rules this way
+    for name in ("config", "manifest", "records", "scenes", "views", "audit", "sources"):
+        module = importlib.import_module(f"gpnet_datagen.schemas.{name}")
+        for _, model in inspect.getmembers(module, inspect.isclass):
+            if issubclass(model, BaseModel) and model.__module__ == module.__name__:
+                modes = [
+                    d.info.mode for d in model.__pydantic_decorators__.model_validators.values()
+                ]
+                assert "after" not in modes, f"{model.__name__} has a mode='after' validator"
