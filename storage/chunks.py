@@ -64,6 +64,7 @@ class ChunkReader:
         # a local store's files are read here directly, without zarr's event loop
         root = getattr(store, "root", None)
         self._folder = Path(root) if isinstance(store, LocalStore) and root else None
+        self._files: dict[str, str] = {}  # shard key: its file's path (joined once)
         self._blocks: tuple[int, dict[int, bytes]] = (-1, {})  # chunk, its decoded blocks
 
     @property
@@ -102,7 +103,7 @@ class ChunkReader:
         off; None where the chunk is empty (never written: the fill value)."""
         shard, within, key = self._located(k)
         try:
-            fd = os.open(self._folder / key, os.O_RDONLY)  # type: ignore[operator]
+            fd = os.open(self._file(key), os.O_RDONLY)
         except FileNotFoundError:
             raise FileNotFoundError(f"shard {key} is missing") from None
         try:
@@ -147,6 +148,11 @@ class ChunkReader:
         """Chunk ``k``'s shard, its place along axis 0 in the shard, and the shard's key."""
         shard = (k // self.per_shard[0],) + (0,) * (len(self.shard_shape) - 1)
         return shard, k % self.per_shard[0], self._shard_key(shard)
+
+    def _file(self, key: str) -> str:
+        if key not in self._files:
+            self._files[key] = str(Path(self._folder or "", key))
+        return self._files[key]
 
     def _shard_key(self, shard: tuple[int, ...]) -> str:
         return f"{self.array.path}/c/" + "/".join(str(i) for i in shard)
@@ -279,8 +285,9 @@ def decode_range(
 ) -> bytes:
     """Bytes ``start:stop`` of what the blosc buffer ``data`` decodes to, decoding only the
     blocks that hold them where the buffer is the store's kind (blosc 1 format: zstd, byte
-    shuffle, one stream a block); any other buffer is decoded whole. ``decoded`` (block
-    index: its bytes), where given, serves the blocks it holds and takes those decoded here.
+    shuffle, one stream a block), and unshuffling only the items wanted; any other buffer is
+    decoded whole. ``decoded`` (block index: its bytes as zstd gives them, still shuffled),
+    where given, serves the blocks it holds and takes those decoded here.
 
     The buffer is a 16-byte header (the format version at byte 0, flags at 2, the shuffled
     item size at 3, then the decoded size, the block size and the buffer size, uint32), the
@@ -303,25 +310,27 @@ def decode_range(
         return whole[start:stop].tobytes()
     first, last = start // blocksize, (stop - 1) // blocksize
     starts = struct.unpack_from(f"<{last - first + 1}i", data, 16 + 4 * first)
-    blocks = []
+    shuffled = bool(flags & _SHUFFLE) and typesize > 1
+    pieces = []
     for b, at in zip(range(first, last + 1), starts, strict=True):
-        if decoded is not None and b in decoded:
-            blocks.append(decoded[b])
-            continue
         size = min(blocksize, nbytes - b * blocksize)
-        (stream,) = struct.unpack_from("<i", data, at)
-        raw = data[at + 4 : at + 4 + stream]
-        if stream != size:
-            raw = zstd.decompress(raw)
-        if flags & _SHUFFLE and typesize > 1:
-            items = size // typesize  # whole items: blosc's blocks are multiples of them
-            raw = np.frombuffer(raw, np.uint8).reshape(typesize, items).T.tobytes()
-        blocks.append(raw)
-        if decoded is not None:
-            decoded[b] = raw
-    joined = b"".join(blocks)
-    offset = first * blocksize
-    return joined[start - offset : stop - offset]
+        if decoded is not None and b in decoded:
+            raw = decoded[b]
+        else:
+            (stream,) = struct.unpack_from("<i", data, at)
+            raw = data[at + 4 : at + 4 + stream]
+            if stream != size:
+                raw = zstd.decompress(raw)
+            if decoded is not None:
+                decoded[b] = raw
+        lo, hi = max(start - b * blocksize, 0), min(stop - b * blocksize, size)
+        if shuffled:  # byte j of item i sits at j * items + i: gather the items wanted only
+            items, i0, i1 = size // typesize, lo // typesize, -(-hi // typesize)
+            wanted = np.frombuffer(raw, np.uint8).reshape(typesize, items)[:, i0:i1]
+            pieces.append(wanted.T.tobytes()[lo - i0 * typesize : hi - i0 * typesize])
+        else:
+            pieces.append(raw[lo:hi])
+    return b"".join(pieces)
 
 
 _SHUFFLE, _MEMCPYED, _BITSHUFFLE, _DONT_SPLIT = 0x1, 0x2, 0x4, 0x10  # blosc 1 header flags
