@@ -33,16 +33,8 @@ def check_array(
         want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
     ):
         raise ValueError(f"{name}: shape {array.shape} does not match {tuple(shape)}")
-    if finite and array.dtype.kind == "f" and array.size:
-        # min and max carry any NaN or infinity, and bound every element: two passes, no
-        # temporaries (these checks run on every image)
-        least, most = array.min(), array.max()
-        if not (np.isfinite(least) and np.isfinite(most)):
-            raise ValueError(f"{name}: contains non-finite values")
-        if low is not None and least < low:
-            raise ValueError(f"{name}: values below {low}")
-        if high is not None and most > high:
-            raise ValueError(f"{name}: values above {high}")
+    if finite and array.dtype.kind == "f":
+        finite_bounds(array, name, low, high)
     else:
         if low is not None and np.any(array < low):
             raise ValueError(f"{name}: values below {low}")
@@ -54,6 +46,25 @@ def check_array(
         array = array.copy()
         array.flags.writeable = False
     return array
+
+
+def finite_bounds(
+    array: np.ndarray, name: str, low: float | None = None, high: float | None = None
+) -> tuple[float, float]:
+    """The least and the largest element of a float ``array`` ((inf, -inf) when empty), or
+    ``ValueError`` naming it where an element is NaN or infinite, or out of ``low``/``high``
+    (inclusive). Min and max carry any NaN or infinity and bound every element: two passes,
+    no temporaries (these checks run on every image)."""
+    if not array.size:
+        return np.inf, -np.inf
+    least, most = array.min(), array.max()
+    if not (np.isfinite(least) and np.isfinite(most)):
+        raise ValueError(f"{name}: contains non-finite values")
+    if low is not None and least < low:
+        raise ValueError(f"{name}: values below {low}")
+    if high is not None and most > high:
+        raise ValueError(f"{name}: values above {high}")
+    return float(least), float(most)
 
 
 def all_close(a: np.ndarray, b: np.ndarray | float | list, atol: float = 1e-8) -> bool:

@@ -11,7 +11,12 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-from gpnet_datagen.schemas.arrays import all_close, check_array, check_rigid_transforms
+from gpnet_datagen.schemas.arrays import (
+    all_close,
+    check_array,
+    check_rigid_transforms,
+    finite_bounds,
+)
 from gpnet_datagen.schemas.cross_checks import cross_check
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
@@ -121,7 +126,8 @@ class ViewRecord(BaseModel):
     @field_validator("depth")
     @classmethod
     def _depth(cls, v: Any) -> np.ndarray:
-        return check_array(v, "depth", (None, None), np.float32, finite=True, low=0)
+        # finite and >= 0: checked with the instance map, from the same two passes
+        return check_array(v, "depth", (None, None), np.float32)
 
     @field_validator("instance")
     @classmethod
@@ -148,7 +154,10 @@ class ViewRecord(BaseModel):
         h, w = self.depth.shape
         if self.instance.shape != (h, w):
             raise ValueError("instance: shape differs from depth")
-        if np.any(self.instance[self.depth <= 0]):  # few pixels have no depth: gather them
+        least, _ = finite_bounds(self.depth, "depth", low=0)
+        # an object pixel must have a depth: only a view with pixels of none (sky, or past
+        # the table) can break this, and few pixels have none: they are gathered
+        if least <= 0 and np.any(self.instance[self.depth <= 0]):
             raise ValueError("depth: an object pixel has no depth")
         uv = self.labels.uv
         if len(uv):

@@ -114,3 +114,46 @@ def test_a_records_cross_field_rules_run_once_when_it_is_built():
                     d.info.mode for d in model.__pydantic_decorators__.model_validators.values()
                 ]
                 assert "after" not in modes, f"{model.__name__} has a mode='after' validator"
+
+
+def test_a_view_record_refuses_depth_that_is_not_finite_negative_or_missing_on_an_object():
+    import numpy as np
+
+    from gpnet_datagen.schemas.views import _ROW_FIELDS, LabelRows, ViewRecord
+
+    rows = LabelRows(
+        **{name: np.zeros((0, *shape[1:]), dtype) for name, (shape, dtype) in _ROW_FIELDS.items()}
+    )
+    k = np.array([[500.0, 0.0, 3.5], [0.0, 500.0, 2.5], [0.0, 0.0, 1.0]])
+
+    def view(depth, instance):
+        return ViewRecord(
+            object_id="x",
+            pose_index=0,
+            view_index=0,
+            depth=np.asarray(depth, np.float32),
+            instance=np.asarray(instance, np.uint16),
+            intrinsics=k,
+            T_world_camera=np.eye(4),
+            labels=rows,
+        )
+
+    depth = np.full((6, 8), 0.5, np.float32)
+    instance = np.zeros((6, 8), np.uint16)
+    instance[2:4, 3:5] = 1
+    assert view(depth, instance).mask.sum() == 4
+    sky = depth.copy()
+    sky[0] = 0.0  # no return off the object: allowed
+    assert view(sky, instance).depth[0].max() == 0
+    for bad, message in (
+        (np.where(instance > 0, 0.0, depth), "an object pixel has no depth"),
+        (np.where(instance > 0, np.nan, depth), "non-finite"),
+        (np.where(instance > 0, np.inf, depth), "non-finite"),
+        (np.where(instance > 0, -0.1, depth), "values below 0"),
+    ):
+        with pytest.raises(ValidationError, match=f"depth: .*{message}"):
+            view(bad, instance)
+    hole = sky.copy()
+    hole[2, 3] = 0.0  # one object pixel without depth, beside other pixels without one
+    with pytest.raises(ValidationError, match="an object pixel has no depth"):
+        view(hole, instance)
