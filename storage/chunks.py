@@ -418,15 +418,50 @@ def array_metadata(
 ) -> bytes:
     """The ``zarr.json`` zarr writes for an array of the writer's codecs with ``shape``,
     ``chunks`` and ``shards``: zarr's own document for the dtype and layout (made once, in
-    memory), with the shape and chunk shapes set, dumped as zarr dumps it."""
-    document = json.loads(_metadata_template(np.dtype(dtype).str, len(shape), shards is not None))
-    if shards is None:
-        document["chunk_grid"]["configuration"]["chunk_shape"] = list(chunks)
+    memory), with the shape and chunk shapes set, as zarr dumps it. The document's text is
+    kept per layout with a marker for each shape, each filled in as ``json.dumps`` renders
+    a list there (its pure-Python indenting encoder cost about 10 ms a group's arrays)."""
+    indent = zarr.config.get("json_indent")
+    text = _metadata_text(np.dtype(dtype).str, len(shape), shards is not None, indent)
+    grid = chunks if shards is None else shards
+    lists = {"shape": shape, "grid": grid, "inner": chunks if shards is not None else ()}
+    for name, values in lists.items():
+        text = _fill(text, f'"{_MARK}{name}"', values, indent)
+    return text.encode()
+
+
+_MARK = "@gpnet-datagen@"  # a string no zarr document holds
+
+
+def _fill(text: str, marker: str, values: tuple[int, ...], indent: int | str | None) -> str:
+    """``text`` with the JSON string ``marker`` (found at most once) replaced by the list
+    of ints ``values`` as ``json.dumps`` with ``indent`` writes it at that place."""
+    at = text.find(marker)
+    if at < 0:
+        return text
+    items = [str(int(v)) for v in values]
+    if not items:
+        rendered = "[]"
+    elif indent is None:
+        rendered = "[" + ", ".join(items) + "]"
     else:
-        document["chunk_grid"]["configuration"]["chunk_shape"] = list(shards)
-        document["codecs"][0]["configuration"]["chunk_shape"] = list(chunks)
-    document["shape"] = list(shape)
-    return json.dumps(document, allow_nan=True, indent=zarr.config.get("json_indent")).encode()
+        step = " " * indent if isinstance(indent, int) else str(indent)
+        line = text[text.rfind("\n", 0, at) + 1 : at]
+        base = line[: len(line) - len(line.lstrip(" "))]  # the marker's line's indentation
+        inner = "\n" + base + step
+        rendered = "[" + inner + ("," + inner).join(items) + "\n" + base + "]"
+    return text[:at] + rendered + text[at + len(marker) :]
+
+
+@lru_cache(maxsize=64)
+def _metadata_text(dtype: str, ndim: int, sharded: bool, indent: int | str | None) -> str:
+    """The dumped ``zarr.json`` of a layout, its shape and chunk shapes left as markers."""
+    document = json.loads(_metadata_template(dtype, ndim, sharded))
+    document["shape"] = f"{_MARK}shape"
+    document["chunk_grid"]["configuration"]["chunk_shape"] = f"{_MARK}grid"
+    if sharded:
+        document["codecs"][0]["configuration"]["chunk_shape"] = f"{_MARK}inner"
+    return json.dumps(document, allow_nan=True, indent=indent)
 
 
 def group_metadata_document(attributes: dict[str, Any]) -> bytes:

@@ -62,19 +62,21 @@ def set_many(store: Store, items: dict[str, bytes]) -> None:
 def _write_files(store: zarr.storage.LocalStore, items: dict[str, bytes]) -> None:
     if store.read_only:
         raise ValueError("store was opened read-only")
-    folders: set[Path] = set()
+    root = str(store.root)
     for key, data in items.items():
-        path = store.root / key
-        if path.parent not in folders:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            folders.add(path.parent)
-        partial = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
+        path = os.path.join(root, key)
+        partial = f"{path}.{uuid.uuid4().hex}.partial"
         try:
-            with open(partial, "wb") as file:
+            try:
+                file = open(partial, "wb")
+            except FileNotFoundError:  # a new folder: made on the first file it holds
+                os.makedirs(os.path.dirname(partial), exist_ok=True)
+                file = open(partial, "wb")
+            with file:
                 file.write(data)
             os.replace(partial, path)
         except BaseException:
-            partial.unlink(missing_ok=True)
+            Path(partial).unlink(missing_ok=True)
             raise
 
 

@@ -488,6 +488,46 @@ def test_the_writers_chunks_are_the_bytes_zarr_writes(tmp_path, array, chunks, s
     assert metadata == (tmp_path / "a.zarr" / "zarr.json").read_bytes()
 
 
+def test_array_metadata_is_the_document_zarr_writes_for_any_layout():
+    """The writer fills shapes into a kept document text: for arrays of 0 to 4 axes, empty
+    ones included, sharded or not, of several dtypes and under zarr's indent settings, its
+    ``zarr.json`` must be zarr's own, byte for byte."""
+    import zarr
+    from zarr.core.buffer import default_buffer_prototype
+
+    from gpnet_datagen.storage.chunks import array_metadata
+    from gpnet_datagen.storage.layout import compressors
+    from gpnet_datagen.storage.store import sync
+
+    rng = np.random.default_rng(9)
+    for indent in (2, 4, None):
+        with zarr.config.set({"json_indent": indent}):
+            for dtype in ("uint16", "float32", "int64", "bool"):
+                for ndim in range(5):
+                    for sharded in (False, True):
+                        if sharded and ndim == 0:
+                            continue
+                        chunks = tuple(int(c) for c in rng.integers(1, 40, ndim))
+                        shards = tuple(c * int(rng.integers(1, 4)) for c in chunks)
+                        shape = tuple(int(n) for n in rng.integers(0, 120, ndim))
+                        store = zarr.storage.MemoryStore()
+                        zarr.create_array(
+                            store,
+                            shape=shape,
+                            dtype=dtype,
+                            chunks=chunks,
+                            shards=shards if sharded else None,
+                            compressors=compressors(),
+                            fill_value=0,
+                            config={"write_empty_chunks": True},
+                        )
+                        theirs = sync(store.get("zarr.json", default_buffer_prototype()))
+                        ours = array_metadata(
+                            shape, np.dtype(dtype), chunks, shards if sharded else None
+                        )
+                        assert ours == theirs.to_bytes(), (indent, dtype, shape, sharded)
+
+
 def test_a_chunks_bytes_do_not_depend_on_blosc_threads(tmp_path):
     """A full-size image spans many blosc blocks, which blosc's own threads store in the order
     they finish: the writer's bytes must be the same with any thread count, run after run,
