@@ -420,25 +420,24 @@ def array_metadata(
     ``chunks`` and ``shards``: zarr's own document for the dtype and layout (made once, in
     memory), with the shape and chunk shapes set, as zarr dumps it. The document's text is
     kept per layout with a marker for each shape, each filled in as ``json.dumps`` renders
-    a list there (its pure-Python indenting encoder cost about 10 ms a group's arrays)."""
+    a list there (its pure-Python indenting encoder took 0.12 ms a document, about 5 ms for
+    a group's arrays)."""
     indent = zarr.config.get("json_indent")
     text = _metadata_text(np.dtype(dtype).str, len(shape), shards is not None, indent)
-    grid = chunks if shards is None else shards
-    lists = {"shape": shape, "grid": grid, "inner": chunks if shards is not None else ()}
-    for name, values in lists.items():
-        text = _fill(text, f'"{_MARK}{name}"', values, indent)
-    return text.encode()
+    text = _fill(text, "shape", shape, indent)
+    if shards is None:
+        return _fill(text, "grid", chunks, indent).encode()
+    return _fill(_fill(text, "grid", shards, indent), "inner", chunks, indent).encode()
 
 
 _MARK = "@gpnet-datagen@"  # a string no zarr document holds
 
 
-def _fill(text: str, marker: str, values: tuple[int, ...], indent: int | str | None) -> str:
-    """``text`` with the JSON string ``marker`` (found at most once) replaced by the list
+def _fill(text: str, name: str, values: tuple[int, ...], indent: int | str | None) -> str:
+    """``text`` with its marker ``name`` (a JSON string, there once) replaced by the list
     of ints ``values`` as ``json.dumps`` with ``indent`` writes it at that place."""
-    at = text.find(marker)
-    if at < 0:
-        return text
+    marker = f'"{_MARK}{name}"'
+    at = text.index(marker)
     items = [str(int(v)) for v in values]
     if not items:
         rendered = "[]"
