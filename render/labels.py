@@ -87,7 +87,12 @@ def scene_labels(
     """
     parts = [_candidates(o, camera, depth, instance, config) for o in objects]
     behind = sum(p.pop("behind") for p in parts)
-    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    # a lone object's candidates as they are: every column is gathered into fresh rows below
+    cat = (
+        parts[0]
+        if len(parts) == 1
+        else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    )
     key = cat["uv"][:, 1].astype(np.int64) * camera.width + cat["uv"][:, 0]
     order = np.lexsort((cat["grasp_id"], cat["object_index"], -cat["score"], key))
     first = np.ones(len(order), dtype=bool)
