@@ -88,6 +88,7 @@ class ChunkReader:
         if data is None:
             return np.full(shape, self.array.fill_value, dtype=self.dtype)
         item = int(np.prod(self.chunk_shape[1:], dtype=np.int64)) * self.dtype.itemsize
+        _sized(data, self.chunk_shape[0] * item, self._located(k)[2])
         if self._blocks[0] != k:  # consecutive views share blocks: the last ones are kept
             self._blocks = (k, {})
         kept = self._blocks[1]
@@ -223,13 +224,20 @@ def _plain_chain(codecs: list[dict[str, Any]], dtype: np.dtype) -> bool:
 def _decoded(data: bytes, out: np.ndarray, key: str) -> np.ndarray:
     """``out`` filled by the blosc buffer ``data`` (CRC32C already checked), which must
     decode to exactly its size: blosc fills a larger buffer in part and says nothing."""
-    if len(data) < 16 or struct.unpack_from("<I", data, 4)[0] != out.nbytes:
-        raise ValueError(
-            f"{key} does not decode to its array's {out.nbytes} bytes: the stored bytes or "
-            f"their metadata are corrupt"
-        )
+    _sized(data, out.nbytes, key)
     blosc.decompress(data, out)
     return out
+
+
+def _sized(data: bytes, nbytes: int, key: str) -> None:
+    """Raise ``ValueError`` naming ``key`` unless the blosc buffer ``data`` decodes to
+    ``nbytes``, the size its array's metadata gives a chunk (an edited shape would read
+    other bytes as its items)."""
+    if len(data) < 16 or struct.unpack_from("<I", data, 4)[0] != nbytes:
+        raise ValueError(
+            f"{key} does not decode to its array's {nbytes} bytes: the stored bytes or "
+            f"their metadata are corrupt"
+        )
 
 
 _DIRECT_DTYPES = {

@@ -344,6 +344,26 @@ def test_a_corrupt_chunk_fails_loudly_in_the_loader(tmp_path, objects):
         open_dataset(url)[0]
 
 
+def test_label_rows_under_an_edited_shape_are_refused_not_misread(tmp_path, objects):
+    """The loader decodes a view's rows from part of a chunk: a ``zarr.json`` edited to
+    another column count must be refused naming the chunk, not read as shifted rows."""
+    import json
+
+    url = tmp_path / "e.zarr"
+    write_all(url, objects[:1])
+    meta = url / "objects" / "001" / "labels" / "floats" / "zarr.json"
+    document = json.loads(meta.read_bytes())
+    for shape in (
+        document["shape"],
+        document["chunk_grid"]["configuration"]["chunk_shape"],
+        document["codecs"][0]["configuration"]["chunk_shape"],
+    ):
+        shape[1] += 1
+    meta.write_text(json.dumps(document))
+    with pytest.raises(ValueError, match="labels/floats/c/0/0 does not decode"):
+        open_dataset(url)[0]
+
+
 def test_torch_adapter_with_a_multi_worker_loader(tmp_path, objects):
     torch = pytest.importorskip(
         "torch", reason="PyTorch is not installed (optional extra: gpnet-datagen[torch])"
