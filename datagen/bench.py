@@ -367,38 +367,45 @@ def _stored_chunk(reader: Any, k: int) -> bytes:
     return reader.stored_now(k)
 
 
-def torch_rates(url: Path, reads: int, workers: tuple[int, ...] = (1, 2, 4)) -> dict[int, float]:
-    """Views per second through the torch adapter and a DataLoader (batches of 8, shuffled)
-    with each number of worker processes, the workers' start-up left out; empty without
-    torch."""
+def torch_rates(
+    url: Path, reads: int, workers: tuple[int, ...] = (1, 2, 4)
+) -> dict[str, dict[int, float]]:
+    """Views per second in batches of 8, shuffled, with each number of worker processes (their
+    start-up left out), by path: ``dataloader``, a DataLoader over ``torch_views`` (the workers
+    send the dense maps), and ``torch_loader`` (they send the stored arrays and rows, the
+    maps are made here); empty without torch."""
     try:
         import torch
         from torch.utils.data import DataLoader
     except ImportError:
         return {}
-    from gpnet_datagen.storage.torch_adapter import torch_views
+    from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
 
-    data = torch_views(url)
-    out = {}
+    def loaders(n: int) -> dict[str, Any]:
+        options = {"batch_size": 8, "shuffle": True, "num_workers": n}
+        return {
+            "dataloader": DataLoader(
+                torch_views(url), generator=torch.Generator().manual_seed(0), **options
+            ),
+            "torch_loader": torch_loader(
+                url, generator=torch.Generator().manual_seed(0), **options
+            ),
+        }
+
+    out: dict[str, dict[int, float]] = {"dataloader": {}, "torch_loader": {}}
     for n in workers:
         with warnings.catch_warnings():  # 4 workers on fewer cores is the point here
             warnings.filterwarnings("ignore", message="This DataLoader will create")
-            loader = DataLoader(
-                data,
-                batch_size=8,
-                shuffle=True,
-                num_workers=n,
-                generator=torch.Generator().manual_seed(0),
-            )
-            batches = iter(loader)
-        next(batches)  # every worker started and serving
-        count, start = 0, time.perf_counter()
-        for batch in batches:
-            count += len(batch["depth"])
-            if count >= reads:
-                break
-        out[n] = count / (time.perf_counter() - start)
-        del batches
+            for name, loader in loaders(n).items():
+                batches = iter(loader)
+                next(batches)  # every worker started and serving
+                count, start = 0, time.perf_counter()
+                for batch in batches:
+                    count += len(batch["depth"])
+                    if count >= reads:
+                        break
+                out[name][n] = count / (time.perf_counter() - start)
+                del batches
     return out
 
 
@@ -457,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
         floor = floor_run.ms_per_view()
         info = store_info(url)
         loader = loader_rates(url, 200 if args.quick else 500)
-        torch_loader = torch_rates(url, 200 if args.quick else 600)
+        torch_figures = torch_rates(url, 200 if args.quick else 600)
         pool = paths if n >= 3 else usable(3)  # the objects the scenes draw from
         count = args.scenes or (2 if args.quick else 10)
         annotations = Annotations(pool, arranged(paper), 0)
@@ -484,7 +491,7 @@ def main(argv: list[str] | None = None) -> int:
         "loader_views_per_second": loader["random"],
         "loader_views_per_second_in_order": loader["in_order"],
         "loader_floor_views_per_second": loader["floor"],
-        "torch_views_per_second_by_workers": torch_loader,
+        "torch_views_per_second_by_workers": torch_figures,
         "paper_scale_cpu_hours": PAPER_VIEWS / rate / 3600,
         "phases": {
             k: {
@@ -513,11 +520,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _print(f: dict, batched: float, looped: float, one: float, two: float, n: int, nt: int) -> None:
     torch_rates = f["torch_views_per_second_by_workers"]
-    torch_line = (
-        " / ".join(f"{v:.0f}" for v in torch_rates.values()) + " views/s"
-        if torch_rates
-        else "not installed"
-    )
+    torch_lines = {
+        name: " / ".join(f"{v:.0f}" for v in rates.values()) + " views/s"
+        for name, rates in torch_rates.items()
+    } or dict.fromkeys(("dataloader", "torch_loader"), "not installed")
     rows = [
         ("labelled views per core-second", f"{f['views_per_core_second']:.1f}", ">= 100"),
         ("  same with TinyRenderer", f"{f['views_per_core_second_tinyrenderer']:.1f}", "baseline"),
@@ -541,7 +547,12 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
             f">= 500 (floor {f['loader_floor_views_per_second']:.0f}: the same decoding alone)",
         ),
         ("  same, in store order", f"{f['loader_views_per_second_in_order']:.0f} views/s", ""),
-        ("torch DataLoader, 1 / 2 / 4 workers", torch_line, f"{os.cpu_count()} cores"),
+        (
+            "torch_views DataLoader, 1/2/4 workers",
+            torch_lines["dataloader"],
+            f"{os.cpu_count()} cores; workers send dense maps",
+        ),
+        ("torch_loader, 1 / 2 / 4 workers", torch_lines["torch_loader"], "the same batches"),
         ("paper scale (260,340 views)", f"{f['paper_scale_cpu_hours']:.2f} CPU-hours", "<= 0.75"),
     ]
     print(

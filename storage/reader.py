@@ -206,20 +206,38 @@ class Dataset:
         k, j = self._group_of(index)
         path, gid, object_ids, scene = self._groups[k]
         handle = self._handle(path)
-        steps, instance, ints, floats = handle.read(j)
+        steps, instance, intrinsics, T_world_camera, labels = self._stored(handle, j)
         return ViewSample(
             object_id=gid,
             pose_index=int(handle.pose_index[j]),
             view_index=int(handle.view_index[j]),
             depth=np.multiply(steps, np.float32(DEPTH_UNIT), dtype=np.float32),
             mask=instance > 0,
-            intrinsics=handle.intrinsics[j],
-            T_world_camera=handle.T_world_camera[j],
-            labels=unpack_rows(ints, floats),
+            intrinsics=intrinsics,
+            T_world_camera=T_world_camera,
+            labels=labels,
             instance=instance,
             object_ids=object_ids,
             scene_id=scene,
         )
+
+    def stored_view(
+        self, index: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """View ``index`` as the store holds it, before :class:`ViewSample`'s conversions:
+        depth steps (H, W) uint16 (metres = steps x ``DEPTH_UNIT``, 0 = no return), instance
+        (H, W) uint16 (its mask is ``instance > 0``), intrinsics (3, 3), T_world_camera (4, 4)
+        and the label rows by name."""
+        k, j = self._group_of(index)
+        return self._stored(self._handle(self._groups[k][0]), j)
+
+    @staticmethod
+    def _stored(
+        handle: _Views, j: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        steps, instance, ints, floats = handle.read(j)
+        labels = unpack_rows(ints, floats)
+        return steps, instance, handle.intrinsics[j], handle.T_world_camera[j], labels
 
     def dense_targets(self, index: int) -> dict[str, np.ndarray]:
         """SPEC §8 training maps of view ``index`` (see :func:`storage.targets.dense_targets`)."""

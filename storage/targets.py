@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -14,16 +15,32 @@ def dense_targets(sample: Any) -> dict[str, np.ndarray]:
     q : (H, W) float32, the row's q at label pixels, 0 elsewhere (off-object = negative)
     quaternion : (H, W, 4) float32, (w, x, y, z) camera frame at label pixels, 0 elsewhere
     width : (H, W) float32, metres at label pixels, 0 elsewhere
+
+    Where two rows share a pixel (a stored view has one row a pixel; a transform may move
+    rows together) the later row's values are kept.
     """
-    h, w = sample.mask.shape
     labels = sample.labels
-    u, v = labels["uv"][:, 0], labels["uv"][:, 1]
-    has_label = ~sample.mask
-    has_label[v, u] = True
-    q = np.zeros((h, w), np.float32)
-    q[v, u] = labels["q"]
-    quaternion = np.zeros((h, w, 4), np.float32)
-    quaternion[v, u] = labels["quaternion"]
-    width = np.zeros((h, w), np.float32)
-    width[v, u] = labels["width"]
+    at = labels["uv"][:, 1], labels["uv"][:, 0]
+    values = [labels["q"].astype(np.float32), labels["quaternion"], labels["width"]]
+    return label_maps(~sample.mask, at, values, lambda shape: np.zeros(shape, np.float32))
+
+
+def label_maps(
+    off_object: Any, at: tuple[Any, ...], values: list[Any], zeros: Callable[[tuple], Any]
+) -> dict[str, Any]:
+    """The maps of :func:`dense_targets` for one view or a batch, in numpy or torch.
+
+    off_object : (..., H, W) bool, True off every object, a fresh array (it becomes
+    ``has_label``); at : the index arrays of the rows' pixels into it, (v, u) for a view,
+    (batch, v, u) for a batch; values : the rows' q (R,), quaternion (R, 4) and width (R,),
+    float32, of the same library; zeros : float32 zeros of a given shape, of that library.
+    """
+    has_label = off_object
+    has_label[at] = True
+    q, quaternion, width = (
+        zeros(off_object.shape),
+        zeros((*off_object.shape, 4)),
+        zeros(off_object.shape),
+    )
+    q[at], quaternion[at], width[at] = values
     return {"has_label": has_label, "q": q, "quaternion": quaternion, "width": width}

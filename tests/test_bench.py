@@ -56,7 +56,9 @@ def test_bench_quick_writes_every_figure(quick):
     assert "speed-up vs TinyRenderer" in out and "x floor" in out
     torch_rates = figures["torch_views_per_second_by_workers"]
     if importlib.util.find_spec("torch") is not None:  # the torch extra: 1, 2 and 4 workers
-        assert set(torch_rates) == {"1", "2", "4"} and all(v > 0 for v in torch_rates.values())
+        assert set(torch_rates) == {"dataloader", "torch_loader"}
+        for rates in torch_rates.values():
+            assert set(rates) == {"1", "2", "4"} and all(v > 0 for v in rates.values())
     else:
         assert torch_rates == {} and "not installed" in out
 

@@ -3,6 +3,7 @@ the same bytes with 1 and 2 workers, a killed worker or driver costing only time
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -120,6 +121,63 @@ def test_scene_views_load_through_the_torch_adapter(reference):
     # dense targets: every non-object pixel is a negative with a loss, as for an object
     off = batch["instance"] == 0
     assert batch["has_label"][off].all() and (batch["q"][off] == 0).all()
+
+
+def halved(sample):
+    """A view at half size (every other pixel), its rows moved to the pixel they fall in: rows
+    come to share pixels, as a user's downscaling transform makes them."""
+    labels = dict(sample.labels, uv=sample.labels["uv"] // 2)
+    return dataclasses.replace(
+        sample,
+        depth=sample.depth[::2, ::2].copy(),
+        mask=sample.mask[::2, ::2].copy(),
+        instance=sample.instance[::2, ::2].copy(),
+        labels=labels,
+    )
+
+
+def test_the_torch_loader_gives_a_dataloaders_batches_of_torch_views(reference):
+    torch = pytest.importorskip("torch", reason="the optional torch extra")
+    from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
+
+    ds = open_dataset(reference)
+    picked = np.r_[0 : ds.object_view_count : 4, ds.object_view_count : len(ds) : 2]
+    shared = [
+        len(uv) - len(np.unique(uv, axis=0))
+        for uv in (halved(ds[int(i)]).labels["uv"] for i in picked)
+    ]
+    assert sum(shared) > 0  # the halved views' rows share pixels: the later row wins there
+    # spawned workers (macOS's default) find both datasets' classes by name when unpickling
+    runs = [(None, {"num_workers": 2}, None), (halved, {}, None), (None, {}, "cpu")]
+    runs.append((halved, {"num_workers": 1, "multiprocessing_context": "spawn"}, None))
+    for transform, workers, device in runs:
+        options = {"batch_size": 3, "shuffle": True, **workers}
+        theirs = torch.utils.data.DataLoader(
+            torch_views(reference, picked, transform),
+            generator=torch.Generator().manual_seed(5),
+            **options,
+        )
+        ours = torch_loader(
+            reference,
+            picked,
+            transform,
+            device=device,
+            generator=torch.Generator().manual_seed(5),
+            **options,
+        )
+        assert len(ours) == len(theirs)
+        count, instances = 0, 0
+        for a, b in zip(theirs, ours, strict=True):
+            assert list(a) == list(b)
+            for name in a:
+                assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape, name
+                assert torch.equal(a[name], b[name]), name
+            count, instances = count + len(b["depth"]), max(instances, int(b["instance"].max()))
+        assert count == len(picked) and instances >= 2  # scene views came through
+    with pytest.raises(TypeError, match="collate_fn"):
+        torch_loader(reference, collate_fn=list)
+    with pytest.raises(TypeError, match="batch_size"):
+        torch_loader(reference, batch_size=None)
 
 
 def test_audit_lifts_scene_rows_with_their_neighbours(reference):
