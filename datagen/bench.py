@@ -548,11 +548,11 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         ),
         ("  same, in store order", f"{f['loader_views_per_second_in_order']:.0f} views/s", ""),
         (
-            "torch_views DataLoader, 1/2/4 workers",
+            "DataLoader(torch_views), 1/2/4 w.",
             torch_lines["dataloader"],
             f"{os.cpu_count()} cores; workers send dense maps",
         ),
-        ("torch_loader, 1 / 2 / 4 workers", torch_lines["torch_loader"], "the same batches"),
+        ("torch_loader, 1/2/4 workers", torch_lines["torch_loader"], "the same batches"),
         ("paper scale (260,340 views)", f"{f['paper_scale_cpu_hours']:.2f} CPU-hours", "<= 0.75"),
     ]
     print(
