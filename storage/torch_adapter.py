@@ -182,7 +182,7 @@ class _StoredViews(_StoreViews):
                 sample.T_world_camera,
                 sample.labels,
             )
-        width = images["instance"].shape[1]
+        width = images["mask" if "mask" in images else "instance"].shape[-1]  # the maps' width
         key = labels["uv"][:, 1].astype(np.int64) * width + labels["uv"][:, 0]
         # the row dense_targets keeps on each pixel: the last one on it
         _, last = np.unique(key[::-1], return_index=True)
