@@ -16,13 +16,28 @@ def dense_targets(sample: Any) -> dict[str, np.ndarray]:
     quaternion : (H, W, 4) float32, (w, x, y, z) camera frame at label pixels, 0 elsewhere
     width : (H, W) float32, metres at label pixels, 0 elsewhere
 
-    Where two rows share a pixel (a stored view has one row a pixel; a transform may move
-    rows together) the later row's values are kept.
+    Where rows share a pixel (a stored view has one row a pixel; a transform may move rows
+    together) the last of them gives the pixel's values (:func:`last_on_pixel`).
     """
     labels = sample.labels
-    at = labels["uv"][:, 1], labels["uv"][:, 0]
-    values = [labels["q"].astype(np.float32), labels["quaternion"], labels["width"]]
+    kept = last_on_pixel(labels["uv"], sample.mask.shape[-1])
+    uv = labels["uv"][kept]
+    values = [labels["q"][kept].astype(np.float32), labels["quaternion"][kept]]
+    values.append(labels["width"][kept])
+    at = uv[:, 1], uv[:, 0]
     return label_maps(~sample.mask, at, values, lambda shape: np.zeros(shape, np.float32))
+
+
+def last_on_pixel(uv: np.ndarray, width: int) -> np.ndarray | slice:
+    """The rows (R, 2) (u, v) to keep, one a pixel: the last row on each pixel, as indices
+    (K,) ascending; ``slice(None)`` (all) where the rows are in (v, u) order, one a pixel, as
+    a stored view's are. Scatters with a pixel twice leave its winner unspecified (numpy's
+    and torch's alike), so the maps are made from these rows only."""
+    key = uv[:, 1].astype(np.int64) * width + uv[:, 0]
+    if np.all(key[1:] > key[:-1]):
+        return slice(None)
+    _, last = np.unique(key[::-1], return_index=True)
+    return np.sort(len(key) - 1 - last)
 
 
 def label_maps(
@@ -32,8 +47,9 @@ def label_maps(
 
     off_object : (..., H, W) bool, True off every object, a fresh array (it becomes
     ``has_label``); at : the index arrays of the rows' pixels into it, (v, u) for a view,
-    (batch, v, u) for a batch; values : the rows' q (R,), quaternion (R, 4) and width (R,),
-    float32, of the same library; zeros : float32 zeros of a given shape, of that library.
+    (batch, v, u) for a batch, no pixel twice; values : the rows' q (R,), quaternion (R, 4)
+    and width (R,), float32, of the same library; zeros : float32 zeros of a given shape, of
+    that library.
     """
     has_label = off_object
     has_label[at] = True

@@ -12,7 +12,7 @@ import numpy as np
 
 from gpnet_datagen.storage.layout import DEPTH_UNIT
 from gpnet_datagen.storage.reader import Dataset, open_dataset
-from gpnet_datagen.storage.targets import dense_targets, label_maps
+from gpnet_datagen.storage.targets import dense_targets, label_maps, last_on_pixel
 
 TORCH_HINT = "needs PyTorch: pip install 'gpnet-datagen[torch]'"
 
@@ -182,11 +182,8 @@ class _StoredViews(_StoreViews):
                 sample.T_world_camera,
                 sample.labels,
             )
-        width = images["mask" if "mask" in images else "instance"].shape[-1]  # the maps' width
-        key = labels["uv"][:, 1].astype(np.int64) * width + labels["uv"][:, 0]
-        # the row dense_targets keeps on each pixel: the last one on it
-        _, last = np.unique(key[::-1], return_index=True)
-        kept = np.sort(len(key) - 1 - last)
+        # the rows dense_targets makes the maps from
+        kept = last_on_pixel(labels["uv"], images.get("mask", images["instance"]).shape[-1])
         return images | {
             "intrinsics": intrinsics,
             "T_world_camera": T_world_camera,

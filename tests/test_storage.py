@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import uuid
 from pathlib import Path
@@ -250,6 +251,24 @@ def test_dense_targets_follow_the_rows_and_mark_off_object_pixels_negative(tmp_p
     unlabelled[v, u] = False
     assert not maps["has_label"][unlabelled].any()
     assert maps["quaternion"].shape == (*sample.mask.shape, 4)
+
+
+def test_dense_targets_take_the_last_of_the_rows_that_share_a_pixel(tmp_path, objects):
+    url = tmp_path / "t.zarr"
+    write_all(url, objects[:1])
+    sample = open_dataset(url)[1]
+    rows = sample.labels
+    assert len(rows["q"]) >= 5
+    other = dict(rows, width=np.full_like(rows["width"], 0.123), q=1 - rows["q"])
+    u, v = rows["uv"][:5, 0], rows["uv"][:5, 1]
+    for first, last in ((rows, other), (other, rows)):  # five pixels with two rows each
+        merged = {name: np.concatenate([first[name], last[name][:5]]) for name in rows}
+        maps = dense_targets(dataclasses.replace(sample, labels=merged))
+        np.testing.assert_array_equal(maps["width"][v, u], last["width"][:5])
+        np.testing.assert_array_equal(maps["q"][v, u], last["q"][:5])
+        np.testing.assert_array_equal(
+            maps["width"][rows["uv"][5:, 1], rows["uv"][5:, 0]], first["width"][5:]
+        )
 
 
 def test_splits_are_by_object_seeded_and_cover_every_view(tmp_path, objects):
