@@ -22,10 +22,14 @@ def dense_targets(sample: Any) -> dict[str, np.ndarray]:
     labels = sample.labels
     kept = last_on_pixel(labels["uv"], sample.mask.shape[-1])
     uv = labels["uv"][kept]
-    values = [labels["q"][kept].astype(np.float32), labels["quaternion"][kept]]
-    values.append(labels["width"][kept])
-    at = uv[:, 1], uv[:, 0]
-    return label_maps(~sample.mask, at, values, lambda shape: np.zeros(shape, np.float32))
+    return label_maps(
+        sample.mask,
+        (uv[:, 1], uv[:, 0]),
+        labels["q"][kept].astype(np.float32),
+        labels["quaternion"][kept],
+        labels["width"][kept],
+        lambda shape: np.zeros(shape, np.float32),
+    )
 
 
 def last_on_pixel(uv: np.ndarray, width: int) -> np.ndarray | slice:
@@ -41,22 +45,28 @@ def last_on_pixel(uv: np.ndarray, width: int) -> np.ndarray | slice:
 
 
 def label_maps(
-    off_object: Any, at: tuple[Any, ...], values: list[Any], zeros: Callable[[tuple], Any]
+    mask: Any,
+    at: tuple[Any, ...],
+    q: Any,
+    quaternion: Any,
+    width: Any,
+    zeros: Callable[[tuple], Any],
 ) -> dict[str, Any]:
-    """The maps of :func:`dense_targets` for one view or a batch, in numpy or torch.
+    """The maps of :func:`dense_targets` for one view or a batch, in numpy or in torch.
 
-    off_object : (..., H, W) bool, True off every object, a fresh array (it becomes
-    ``has_label``); at : the index arrays of the rows' pixels into it, (v, u) for a view,
-    (batch, v, u) for a batch, no pixel twice; values : the rows' q (R,), quaternion (R, 4)
-    and width (R,), float32, of the same library; zeros : float32 zeros of a given shape, of
-    that library.
+    mask : (..., H, W) bool object pixels; at : the index arrays of the rows' pixels into
+    it, (v, u) for a view, (batch, v, u) for a batch, no pixel twice; q (R,), quaternion
+    (R, 4), width (R,) : the rows' values, float32, of the same library as ``mask``;
+    zeros : float32 zeros of a given shape, of that library.
     """
-    has_label = off_object
+    has_label = ~mask
     has_label[at] = True
-    q, quaternion, width = (
-        zeros(off_object.shape),
-        zeros((*off_object.shape, 4)),
-        zeros(off_object.shape),
-    )
-    q[at], quaternion[at], width[at] = values
-    return {"has_label": has_label, "q": q, "quaternion": quaternion, "width": width}
+    maps = {"has_label": has_label}
+    for name, values, shape in (
+        ("q", q, mask.shape),
+        ("quaternion", quaternion, (*mask.shape, 4)),
+        ("width", width, mask.shape),
+    ):
+        maps[name] = zeros(shape)
+        maps[name][at] = values
+    return maps

@@ -1,6 +1,7 @@
 """A store as torch data (needs the optional ``torch`` extra): ``torch_views``, a map-style
 ``Dataset`` of dense items, and ``torch_loader``, the same batches from worker processes that
-send the stored arrays and sparse rows, not the dense maps."""
+send the stored arrays and sparse rows, not the dense maps. Importing this module does not
+import torch."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ import numpy as np
 
 from gpnet_datagen.storage.layout import DEPTH_UNIT
 from gpnet_datagen.storage.reader import Dataset, open_dataset
-from gpnet_datagen.storage.targets import dense_targets, label_maps, last_on_pixel
+from gpnet_datagen.storage.targets import label_maps, last_on_pixel
 
 TORCH_HINT = "needs PyTorch: pip install 'gpnet-datagen[torch]'"
+_ROWS = ("uv", "q", "quaternion", "width")  # the row columns the dense maps are made from
 
 
 def torch_views(
@@ -27,46 +29,16 @@ def torch_views(
     tensors (``depth``, ``mask``, ``instance``, ``intrinsics``, ``T_world_camera`` and the
     dense targets ``has_label``, ``q``, ``quaternion``, ``width``). ``indices`` picks views
     (a split); ``transform`` maps the :class:`storage.reader.ViewSample` first (e.g. Kinect
-    noise). Every DataLoader worker
-    opens the store itself, so it works with ``num_workers > 0``."""
+    noise). Every DataLoader worker opens the store itself, so it works with
+    ``num_workers > 0``, forked or spawned."""
     try:
-        views = __getattr__("TorchViews")
+        from gpnet_datagen.storage.torch_dataset import TorchViews
     except ImportError as err:
         raise ImportError(f"torch_views {TORCH_HINT}") from err
-    return views(url, indices, transform, storage_options)
+    return TorchViews(url, indices, transform, storage_options)
 
 
-def __getattr__(name: str) -> Any:
-    """``TorchViews``, the ``torch.utils.data.Dataset`` of :func:`torch_views`, made when first
-    asked for: this module imports without torch, and a worker process that unpickles the
-    dataset (the ``spawn`` start method, macOS's default) finds the class by its name."""
-    if name != "TorchViews":
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    if name in globals():
-        return globals()[name]
-    import torch
-    from torch.utils.data import Dataset as TorchDataset
-
-    class TorchViews(TorchDataset, _StoreViews):
-        def __getitem__(self, i: int) -> dict[str, Any]:
-            sample = self._sample(i)
-            item = {
-                "depth": torch.from_numpy(sample.depth),
-                "mask": torch.from_numpy(sample.mask),
-                # int32: torch has few uint16 operations; 0 = no object, k = k-th object
-                "instance": torch.from_numpy(sample.instance.astype(np.int32)),
-                "intrinsics": torch.from_numpy(sample.intrinsics),
-                "T_world_camera": torch.from_numpy(sample.T_world_camera),
-            }
-            item.update({k: torch.from_numpy(v) for k, v in dense_targets(sample).items()})
-            return item
-
-    TorchViews.__module__, TorchViews.__qualname__ = __name__, "TorchViews"
-    globals()["TorchViews"] = TorchViews
-    return TorchViews
-
-
-class _StoreViews:
+class ViewSource:
     """The views ``indices`` (default: all) of the store at ``url``, ``transform`` applied;
     each process opens the store itself (a DataLoader worker included)."""
 
@@ -117,29 +89,36 @@ def torch_loader(
 
     A view's dense maps are about 10 MB at 640 x 480, and a DataLoader worker sends each batch
     to the training process through new shared memory: sending costs more than reading.
-    Here the workers send what the store holds, depth steps and instance maps (uint16) and the
-    label rows (the transformed depth, mask and instance where ``transform`` is given, and of
-    two rows on one pixel only the one the dense maps keep), and the training process makes
-    the dense maps on ``device`` (default: the CPU), a GPU included.
+    Here the workers send what the store holds, depth steps and instance maps (uint16) and
+    the label rows, about 1.2 MB a view; with a ``transform``, its depth, mask and instance
+    instead (about 2.1 MB at 640 x 480). Of the rows on one pixel they send the one the dense
+    maps keep. The training process makes the dense maps, on ``device`` where one is given
+    (a GPU; the camera arrays are float64 and go there too), else on the CPU.
 
     ``loader_options`` are ``torch.utils.data.DataLoader``'s (``batch_size`` (default 1),
-    ``shuffle``, ``num_workers``, ``generator``, ``pin_memory``, ...), but for ``collate_fn``,
-    which is this loader's; ``storage_options`` go to :func:`open_dataset`.
+    ``shuffle``, ``num_workers``, ``generator``, ``sampler``, ...), but for ``collate_fn``,
+    which is this loader's. ``pin_memory`` pins what the workers send, which speeds its move
+    to ``device``; maps made on the CPU are not pinned. ``storage_options`` go to
+    :func:`open_dataset` (``torch_views`` takes them as keywords).
     """
     try:
         import torch  # noqa: F401
     except ImportError as err:
         raise ImportError(f"torch_loader {TORCH_HINT}") from err
-    for name in ("collate_fn", "batch_sampler"):
-        if name in loader_options:
-            raise TypeError(f"torch_loader makes its own {name}; leave it out")
+    if "collate_fn" in loader_options:
+        raise TypeError("torch_loader makes its own collate_fn; leave it out")
     if loader_options.get("batch_size", 1) is None:
         raise TypeError("torch_loader batches views: batch_size must be a positive integer")
     return TorchLoader(url, indices, transform, device, storage_options or {}, loader_options)
 
 
 class TorchLoader:
-    """Iterable of batches (see :func:`torch_loader`); ``len`` is the number of batches."""
+    """Iterable of batches (see :func:`torch_loader`), each a dict of tensors: ``depth``
+    (B, H, W) float32 metres, ``mask`` (B, H, W) bool, ``instance`` (B, H, W) int32,
+    ``intrinsics`` (B, 3, 3) and ``T_world_camera`` (B, 4, 4) float64, ``has_label``
+    (B, H, W) bool, ``q`` and ``width`` (B, H, W) float32, ``quaternion`` (B, H, W, 4)
+    float32. ``len`` is the number of batches; ``dataloader`` the DataLoader of the workers'
+    packed batches (its ``sampler``, ``batch_size``, ...)."""
 
     def __init__(
         self,
@@ -154,20 +133,23 @@ class TorchLoader:
         from torch.utils.data import DataLoader
 
         # a map-style dataset by its methods (torch.utils.data.Dataset is imported lazily)
-        views: Any = _StoredViews(url, indices, transform, storage_options)
+        views: Any = CompactViews(url, indices, transform, storage_options)
         self.device = torch.device(device) if device is not None else None
-        self.loader: Any = DataLoader(views, collate_fn=_pack, **loader_options)
+        self.dataloader: Any = DataLoader(views, collate_fn=pack_views, **loader_options)
 
     def __len__(self) -> int:
-        return len(self.loader)
+        return len(self.dataloader)
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
-        for packed in self.loader:
-            yield _expand(packed, self.device)
+        for packed in self.dataloader:
+            yield expand_views(packed, self.device)
 
 
-class _StoredViews(_StoreViews):
-    """Views as the workers send them (see :func:`_pack`)."""
+class CompactViews(ViewSource):
+    """Views as the workers send them: per view a dict of ``steps`` and ``instance`` (H, W)
+    uint16 as stored, or a transform's ``depth``, ``mask`` and ``instance``; ``intrinsics``
+    (3, 3), ``T_world_camera`` (4, 4); and the rows the dense maps are made from, ``uv``
+    (R, 2), ``q`` (R,), ``quaternion`` (R, 4), ``width`` (R,)."""
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
         if self.transform is None:
@@ -177,36 +159,24 @@ class _StoredViews(_StoreViews):
         else:
             sample = self._sample(i)
             images = {"depth": sample.depth, "mask": sample.mask, "instance": sample.instance}
-            intrinsics, T_world_camera, labels = (
-                sample.intrinsics,
-                sample.T_world_camera,
-                sample.labels,
-            )
-        # the rows dense_targets makes the maps from
+            intrinsics, T_world_camera = sample.intrinsics, sample.T_world_camera
+            labels = sample.labels
         kept = last_on_pixel(labels["uv"], images.get("mask", images["instance"]).shape[-1])
-        return images | {
-            "intrinsics": intrinsics,
-            "T_world_camera": T_world_camera,
-            "uv": labels["uv"][kept],
-            "q": labels["q"][kept],
-            "quaternion": labels["quaternion"][kept],
-            "width": labels["width"][kept],
-        }
+        rows = {name: labels[name][kept] for name in _ROWS}
+        return images | {"intrinsics": intrinsics, "T_world_camera": T_world_camera} | rows
 
 
-def _pack(items: list[dict[str, np.ndarray]]) -> dict[str, Any]:
-    """A batch as a worker sends it: each image and camera array stacked (B, ...), the rows
-    of all views concatenated (R, ...) with their count per view ``rows`` (B,); uint16 arrays
-    sent as int16 bits (torch has few uint16 operations, fewer still on a GPU), their names
-    in ``unsigned``."""
+def pack_views(items: list[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """A batch of :class:`CompactViews` items as a worker sends it: each image and camera
+    array stacked (B, ...), the rows of all views concatenated (R, ...) with their count
+    per view ``rows`` (B,) int64. uint16 arrays go as int16 bits (torch moves few uint16
+    operations to a GPU), their names in ``unsigned``."""
     import torch
 
     out: dict[str, Any] = {"unsigned": ()}
     for name in items[0]:
-        if name in _ROWS:
-            stacked = np.concatenate([item[name] for item in items])
-        else:
-            stacked = np.stack([item[name] for item in items])
+        join = np.concatenate if name in _ROWS else np.stack
+        stacked = join([item[name] for item in items])
         if stacked.dtype == np.uint16:
             stacked, out["unsigned"] = stacked.view(np.int16), (*out["unsigned"], name)
         out[name] = torch.from_numpy(stacked)
@@ -214,38 +184,34 @@ def _pack(items: list[dict[str, np.ndarray]]) -> dict[str, Any]:
     return out
 
 
-_ROWS = ("uv", "q", "quaternion", "width")
-
-
-def _expand(packed: dict[str, Any], device: Any) -> dict[str, Any]:
-    """The batch of dense items (as torch_views' items batched) from a packed one
-    (:func:`_pack`), on ``device`` (None: where it is)."""
+def expand_views(packed: dict[str, Any], device: Any) -> dict[str, Any]:
+    """The batch :class:`TorchLoader` yields (the items of ``torch_views``, collated) from a
+    packed one (:func:`pack_views`), on ``device`` (None: the CPU)."""
     import torch
 
     unsigned = packed.pop("unsigned")
     p = {k: v if device is None else v.to(device, non_blocking=True) for k, v in packed.items()}
-    for name in unsigned:  # int16 bits back to their uint16 values
-        p[name] = p[name].to(torch.int32).bitwise_and_(0xFFFF)
+    for name in unsigned:  # the int16 bits as uint16 values: steps and instance widened
+        if name in ("steps", "instance"):
+            p[name] = p[name].to(torch.int32).bitwise_and_(0xFFFF)
+        else:  # a transform's uint16 array stays uint16, as torch_views gives it
+            p[name] = p[name].view(torch.uint16)
     instance = p["instance"].to(torch.int32)
-    if "steps" in p:  # as the reader converts them: float32 steps times the float32 unit
+    if "steps" in p:  # as Dataset.__getitem__ converts them: float32 steps x float32 unit
         unit = torch.tensor(DEPTH_UNIT, dtype=torch.float32, device=instance.device)
         depth = p["steps"].to(torch.float32).mul_(unit)
         mask = instance > 0
     else:
         depth, mask = p["depth"], p["mask"]
     views = torch.arange(len(p["rows"]), device=instance.device)
-    at = torch.repeat_interleave(views, p["rows"]), p["uv"][:, 1].long(), p["uv"][:, 0].long()
-    values = [p[name].to(torch.float32) for name in ("q", "quaternion", "width")]
-    targets = label_maps(
-        ~mask,
-        at,
-        values,
+    batch = torch.repeat_interleave(views, p["rows"], output_size=len(p["q"]))
+    maps = label_maps(
+        mask,
+        (batch, p["uv"][:, 1].long(), p["uv"][:, 0].long()),
+        p["q"].to(torch.float32),
+        p["quaternion"].to(torch.float32),
+        p["width"].to(torch.float32),
         lambda shape: torch.zeros(shape, dtype=torch.float32, device=instance.device),
     )
-    return {
-        "depth": depth,
-        "mask": mask,
-        "instance": instance,
-        "intrinsics": p["intrinsics"],
-        "T_world_camera": p["T_world_camera"],
-    } | targets
+    cameras = {"intrinsics": p["intrinsics"], "T_world_camera": p["T_world_camera"]}
+    return {"depth": depth, "mask": mask, "instance": instance} | cameras | maps

@@ -136,6 +136,11 @@ def halved(sample):
     )
 
 
+def in_steps(sample):
+    """The view with its depth in uint16 0.1 mm steps."""
+    return dataclasses.replace(sample, depth=np.round(sample.depth * 1e4).astype(np.uint16))
+
+
 def test_the_torch_loader_gives_a_dataloaders_batches_of_torch_views(reference):
     torch = pytest.importorskip("torch", reason="the optional torch extra")
     from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
@@ -149,6 +154,7 @@ def test_the_torch_loader_gives_a_dataloaders_batches_of_torch_views(reference):
     assert sum(shared) > 0  # the halved views' rows share pixels: the later row wins there
     # spawned workers (macOS's default) find both datasets' classes by name when unpickling
     runs = [(None, {"num_workers": 2}, None), (halved, {}, None), (None, {}, "cpu")]
+    runs.append((in_steps, {}, None))  # a transform's own uint16 array keeps its dtype
     runs.append((halved, {"num_workers": 1, "multiprocessing_context": "spawn"}, None))
     for transform, workers, device in runs:
         options = {"batch_size": 3, "shuffle": True, **workers}
