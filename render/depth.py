@@ -267,12 +267,11 @@ def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
     last = np.floor(np.clip(high * k[0, 0] + k[0, 2], -1, camera.width + 1)).astype(int)
     first, last = np.maximum(first, 0), np.where(flat_ok, np.minimum(last, camera.width - 1), -1)
     x = ((np.arange(camera.width) - k[0, 2]) / k[0, 0]).astype(np.float32)
+    # each row's constant first, then the row vector added: numpy adds two contiguous rows
+    # faster than it broadcasts a column (the same float32 sums, in either order)
     depth = np.empty((camera.height, camera.width), dtype=np.float32)
-    np.add(
-        (np.float32(inverse[0]) * x)[None],
-        (inverse[1] * y + inverse[2]).astype(np.float32)[:, None],
-        out=depth,
-    )
+    depth[:] = (inverse[1] * y + inverse[2]).astype(np.float32)[:, None]
+    np.add(depth, np.float32(inverse[0]) * x, out=depth)
     with np.errstate(divide="ignore", over="ignore"):  # off the table: overwritten below
         np.divide(np.float32(1.0), depth, out=depth)
     # every pixel is divided (one vector pass), then the few off the table are zeroed
