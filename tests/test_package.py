@@ -34,14 +34,14 @@ def test_installed_distribution_has_one_top_level_name(tmp_path):
         "print(d.read_text('top_level.txt').split())\n"
         f"print([n for n in {FOLDERS!r} if u.find_spec(n) is not None])\n"
         "import gpnet_datagen, sys\n"
-        "print(sorted(gpnet_datagen.__all__)[:3], 'ray' in sys.modules)\n"
+        "print(sorted(gpnet_datagen.__all__)[:3], 'ray' in sys.modules, 'torch' in sys.modules)\n"
     )
     out = outside_checkout(code, tmp_path)
     assert out.returncode == 0, out.stderr
     top, importable, api = out.stdout.splitlines()
     assert top == "['gpnet_datagen']"
     assert importable == "[]"
-    assert api.endswith("False"), "importing the package must not start Ray"
+    assert api.endswith("False False"), "importing the package must import neither Ray nor torch"
 
 
 def docker_build_context(folder: Path) -> Path:
