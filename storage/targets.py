@@ -20,7 +20,7 @@ def dense_targets(sample: Any) -> dict[str, np.ndarray]:
     together) the last of them gives the pixel's values (:func:`last_on_pixel`).
     """
     labels = sample.labels
-    kept = last_on_pixel(labels["uv"], sample.mask.shape[-1])
+    kept = last_on_pixel(labels["uv"], sample.mask.shape)
     uv = labels["uv"][kept]
     return label_maps(
         sample.mask,
@@ -32,11 +32,19 @@ def dense_targets(sample: Any) -> dict[str, np.ndarray]:
     )
 
 
-def last_on_pixel(uv: np.ndarray, width: int) -> np.ndarray | slice:
-    """The rows (R, 2) (u, v) to keep, one a pixel: the last row on each pixel, as indices
-    (K,) ascending; ``slice(None)`` (all) where the rows are in (v, u) order, one a pixel, as
-    a stored view's are. Scatters with a pixel twice leave its winner unspecified (numpy's
-    and torch's alike), so the maps are made from these rows only."""
+def last_on_pixel(uv: np.ndarray, shape: tuple[int, ...]) -> np.ndarray | slice:
+    """The rows (R, 2) (u, v) to keep, one a pixel of an image of ``shape`` (H, W): the last
+    row on each pixel, as indices (K,) ascending; ``slice(None)`` (all) where the rows are in
+    (v, u) order, one a pixel, as a stored view's are. Scatters with a pixel twice leave its
+    winner unspecified (numpy's and torch's alike), so the maps are made from these rows
+    only. ``ValueError`` where a row lies off the image (a transform that moved it there):
+    numpy and torch would wrap a negative index onto the image's other side."""
+    height, width = shape[-2:]
+    if len(uv) and (uv.min() < 0 or uv[:, 0].max() >= width or uv[:, 1].max() >= height):
+        raise ValueError(
+            f"labels.uv: rows off the {width} x {height} image (u in "
+            f"[{uv[:, 0].min()}, {uv[:, 0].max()}], v in [{uv[:, 1].min()}, {uv[:, 1].max()}])"
+        )
     key = uv[:, 1].astype(np.int64) * width + uv[:, 0]
     if np.all(key[1:] > key[:-1]):
         return slice(None)

@@ -161,7 +161,7 @@ class CompactViews(ViewSource):
             images = {"depth": sample.depth, "mask": sample.mask, "instance": sample.instance}
             intrinsics, T_world_camera = sample.intrinsics, sample.T_world_camera
             labels = sample.labels
-        kept = last_on_pixel(labels["uv"], images.get("mask", images["instance"]).shape[-1])
+        kept = last_on_pixel(labels["uv"], images.get("mask", images["instance"]).shape)
         rows = {name: labels[name][kept] for name in _ROWS}
         return images | {"intrinsics": intrinsics, "T_world_camera": T_world_camera} | rows
 

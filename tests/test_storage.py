@@ -363,6 +363,26 @@ def test_a_corrupt_chunk_fails_loudly_in_the_loader(tmp_path, objects):
         open_dataset(url)[0]
 
 
+def test_dense_targets_refuse_rows_off_the_image(tmp_path, objects):
+    """A transform that moves a row off the image gets an error naming the rows' range:
+    numpy would wrap a negative index onto the image's far side and write a target there."""
+    url = tmp_path / "o.zarr"
+    write_all(url, objects[:1])
+    sample = open_dataset(url)[1]
+    h, w = sample.mask.shape
+    for axis, value, named in (
+        (0, -1, r"u in \[-1, "),
+        (0, w, rf"u in \[\d+, {w}\]"),
+        (1, h, rf"v in \[\d+, {h}\]"),
+    ):
+        uv = sample.labels["uv"].copy()
+        uv[0, axis] = value
+        moved = dataclasses.replace(sample, labels=dict(sample.labels, uv=uv))
+        with pytest.raises(ValueError, match=rf"labels.uv: rows off the {w} x {h} image .*{named}"):
+            dense_targets(moved)
+    assert dense_targets(sample)["q"].shape == (h, w)  # the rows as stored are on the image
+
+
 def test_label_rows_under_an_edited_shape_are_refused_not_misread(tmp_path, objects):
     """The loader decodes a view's rows from part of a chunk: a ``zarr.json`` edited to
     another column count must be refused naming the chunk, not read as shifted rows."""
