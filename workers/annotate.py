@@ -109,7 +109,9 @@ def holding_poses(
     poses = config.stable_poses
     if not poses.settle:
         return T_world_object, probabilities, 0
-    moved, turned = settle_motion(bodies.pieces, T_world_object, config.table.top_z, poses)
+    moved, turned = settle_motion(
+        bodies.pieces, T_world_object, config.table.top_z, poses, bodies.hulls
+    )
     holds = (moved <= poses.max_translation) & (turned <= poses.max_rotation_deg)
     if not holds.any():
         raise MeshError(

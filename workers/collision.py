@@ -32,11 +32,14 @@ Method = Literal["source_pieces", "hull", "coacd"]
 @dataclass(frozen=True)
 class CollisionBodies:
     """pieces : list of (n_k, 3) float64 vertices of convex hulls, object frame, metres
-    outward_error : metres the pieces reach outside the surface at most (0 when inside)"""
+    outward_error : metres the pieces reach outside the surface at most (0 when inside)
+    hulls : each piece's hull as :func:`workers.settle.piece_hulls` gives it (vertices
+    (m_k, 3) float64, outward triangles (f_k, 3)), made once when the pieces were measured"""
 
     pieces: list[np.ndarray]
     method: Method
     outward_error: float
+    hulls: list[tuple[np.ndarray, np.ndarray]]
 
 
 def collision_bodies(
@@ -54,16 +57,18 @@ def collision_bodies(
     if hull.volume <= mesh.volume * (1.0 + config.convex_tolerance):
         candidates.append(("hull", [np.asarray(hull.vertices, dtype=np.float64)]))
     for method, candidate in candidates:
-        error = outward_error(mesh, candidate, config.error_samples, rng)
+        hulls = _hulls(candidate)
+        error = float(_errors(mesh, hulls, config.error_samples, rng).max())
         if error <= config.max_outward_error:
-            return CollisionBodies(candidate, method, error)
+            return CollisionBodies(candidate, method, error, _faces(hulls))
     pieces: list[np.ndarray] = []
     for threshold in config.coacd_thresholds:
         pieces = _coacd(mesh, threshold, int(rng.integers(2**31)))
-        errors = piece_errors(mesh, pieces, config.error_samples, rng)
+        hulls = _hulls(pieces)
+        errors = _errors(mesh, hulls, config.error_samples, rng)
         log.debug("CoACD at %.3g: %d pieces, %.3g m outside", threshold, len(pieces), errors.max())
         if errors.max() <= config.max_outward_error:
-            return CollisionBodies(pieces, "coacd", float(errors.max()))
+            return CollisionBodies(pieces, "coacd", float(errors.max()), _faces(hulls))
     # pull in the pieces that reach too far (a little past the limit, as the measure samples);
     # a piece that bridges a hollow may need more than one round, and fresh samples find
     # what earlier ones missed, so after three rounds a piece that still reaches out is
@@ -79,10 +84,11 @@ def collision_bodies(
                 if pulled is not None:
                     kept.append(pulled)
         pieces = kept or [pieces[int(np.argmin(errors))]]
-        errors = piece_errors(mesh, pieces, config.error_samples, rng)
+        hulls = _hulls(pieces)
+        errors = _errors(mesh, hulls, config.error_samples, rng)
         if errors.max() <= limit:
             break
-    return CollisionBodies(pieces, "coacd", float(errors.max()))
+    return CollisionBodies(pieces, "coacd", float(errors.max()), _faces(hulls))
 
 
 def outward_error(
@@ -99,7 +105,22 @@ def piece_errors(
     """(C,) metres each piece reaches outside ``mesh`` (0 where it stays inside), at its
     vertices and at ``samples`` points on the pieces' surfaces and as many in their volumes
     (a piece that bridges a hollow reaches furthest out inside, not on its faces)."""
-    hulls = [trimesh.convex.convex_hull(p) for p in pieces]
+    return _errors(mesh, _hulls(pieces), samples, rng)
+
+
+def _hulls(pieces: list[np.ndarray]) -> list[trimesh.Trimesh]:
+    return [trimesh.convex.convex_hull(p) for p in pieces]
+
+
+def _faces(hulls: list[trimesh.Trimesh]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The hulls as :func:`workers.settle.piece_hulls` gives them."""
+    return [(np.asarray(h.vertices, np.float64), np.asarray(h.faces)) for h in hulls]
+
+
+def _errors(
+    mesh: trimesh.Trimesh, hulls: list[trimesh.Trimesh], samples: int, rng: np.random.Generator
+) -> np.ndarray:
+    """:func:`piece_errors` of the pieces whose convex ``hulls`` are given."""
     areas = np.array([h.area for h in hulls])
     volumes = np.array([h.volume for h in hulls])
     on = np.maximum(1, np.round(samples * areas / areas.sum()).astype(int))
@@ -110,7 +131,7 @@ def piece_errors(
         points.append(np.concatenate([hull.vertices, surface, _inside(hull, int(within[k]), rng)]))
         owner.append(np.full(len(points[-1]), k))
     cloud, which = np.concatenate(points), np.concatenate(owner)
-    errors = np.zeros(len(pieces))
+    errors = np.zeros(len(hulls))
     outside = ~mesh.contains(cloud)
     if outside.any():
         _, distance, _ = trimesh.proximity.closest_point(mesh, cloud[outside])

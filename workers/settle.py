@@ -23,13 +23,14 @@ def settle_motion(
     T_world_object: np.ndarray,
     table_z: float,
     config: StablePoseConfig,
+    hulls: list[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """How far each pose moves when left alone on the table.
 
     pieces : list of (n_k, 3) float64 convex piece vertices, object frame (origin = centre of
     mass). T_world_object : (P, 4, 4). Returns the centre of mass's displacement (P,) metres
     and the rotation (P,) degrees after ``config.settle_seconds``; one fresh pybullet client
-    per call.
+    per call. ``hulls``: the pieces' :func:`piece_hulls`, where the caller has them.
     """
     import pybullet as p
 
@@ -48,7 +49,7 @@ def settle_motion(
             physicsClientId=client,
         )
         p.changeDynamics(table, -1, lateralFriction=1.0, physicsClientId=client)
-        body = _object(p, client, pieces, config)
+        body = convex_body(p, client, pieces, _MASS, config.settle_friction, hulls)
         steps = int(np.ceil(config.settle_seconds / config.settle_time_step))
         moved = np.zeros(len(T_world_object))
         turned = np.zeros(len(T_world_object))
@@ -68,11 +69,6 @@ def settle_motion(
         return moved, turned
     finally:
         p.disconnect(client)
-
-
-def _object(p, client: int, pieces: list[np.ndarray], config: StablePoseConfig) -> int:
-    """The object as one rigid compound of convex pieces, its base frame the object frame."""
-    return convex_body(p, client, pieces, _MASS, config.settle_friction)
 
 
 def convex_body(
