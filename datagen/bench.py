@@ -266,8 +266,10 @@ def scaling(
 ) -> tuple[float, float, float]:
     """Wall seconds of the same objects on 1 and 2 Ray workers (Ray start-up excluded), and the
     largest RSS (MB) of a worker: its own peak once it has run one of the ``heavy`` objects at
-    the ``paper`` config (after the timed runs, on the 2-worker cluster), or any worker's
-    sampled RSS if larger."""
+    the ``paper`` config (after the timed runs, on the 2-worker cluster), or any worker's peak
+    in the timed runs if larger. On Linux each worker's peak is read from /proc before the
+    cluster stops, so nothing runs beside the timed work (a ``ps`` every 0.2 s took about 3 %
+    of a core, from the 2-worker run's cores alone); elsewhere ``ps`` is sampled."""
     import ray
 
     from gpnet_datagen.datagen.task import process_object
@@ -275,7 +277,9 @@ def scaling(
 
     bundles = [read_bundle(str(p), str(p)) for p in paths]
     sampler = WorkerMemory()
-    sampler.start()
+    linux = worker_peaks_mb() is not None
+    if not linux:
+        sampler.start()
     seconds, peaks = [], [0.0]
     try:
         for cpus in (1, 2):
@@ -300,17 +304,40 @@ def scaling(
                     url = str(folder / "memory.zarr")
                     create_store(url, paper, 0)
                     measured = ray.remote(_peak_rss_after)
-                    peaks = ray.get(
+                    peaks += ray.get(
                         [
                             measured.remote(read_bundle(str(p), str(p)), p.parent.name, paper, url)
                             for p in heavy
                         ]
                     )
+                peaks.append(worker_peaks_mb() or 0.0)
             finally:
                 ray.shutdown()
     finally:
-        sampler.stop()
+        if not linux:
+            sampler.stop()
     return seconds[0], seconds[1], max(max(peaks), sampler.peak_mb)
+
+
+def worker_peaks_mb() -> float | None:
+    """The largest peak RSS (MB, Linux's VmHWM) of the Ray worker processes (``ray::...``)
+    running now, 0 where none is; None where /proc does not give it."""
+    proc = Path("/proc")
+    if not (proc / "self" / "status").is_file():
+        return None
+    peak = 0.0
+    for entry in proc.iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if not (entry / "cmdline").read_bytes().startswith(b"ray::"):
+                continue
+            for line in (entry / "status").read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    peak = max(peak, int(line.split()[1]) / 1024)
+        except OSError:  # the process exited meanwhile
+            continue
+    return peak
 
 
 def _peak_rss_after(bundle: Any, object_id: str, config: RunConfig, url: str) -> float:
