@@ -1,10 +1,10 @@
 """``datagen``: the command line.
 
-    datagen run [--catalogue PATH|GLOB|URL] [--output URL] [--config FILE]
+    datagen [-v] run [--catalogue PATH|GLOB|URL] [--output URL] [--config FILE]
                 [--preset mini|paper] [--max-objects N] [--seed S] [--num-cpus N]
                 [--address ADDR] [--resume] [--endpoint-url URL] [--shared-filesystem]
                 [--scenes N] [--scene-mode arranged|piled|mixed]
-                [--support table|desk|sideboard|shelf|cabinet|mixed] [-v]
+                [--support table|desk|sideboard|shelf|cabinet|mixed] [-q]
 
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
                      [--output URL]
@@ -151,18 +151,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print("datagen: --seed must be >= 0", file=sys.stderr)
         return 2
-    if args.scenes is not None or args.scene_mode is not None or args.support is not None:
-        data = config.model_dump()
-        data["scenes"].update({"count": args.scenes} if args.scenes is not None else {})
-        data["scenes"].update({"mode": args.scene_mode} if args.scene_mode is not None else {})
-        data["furniture"].update({"support": args.support} if args.support is not None else {})
-        try:
-            config = RunConfig.model_validate(data)
-        except ValidationError as err:
-            return _invalid_config(args.config, err)
-    if args.endpoint_url:
-        storage = config.storage.model_copy(update={"endpoint_url": args.endpoint_url})
-        config = config.model_copy(update={"storage": storage})
+    try:
+        config = with_run_options(config, args)
+    except ValidationError as err:
+        return _invalid_config(args.config, err)
     catalogue = _list_catalogue(args.catalogue, config)
     if catalogue is None:
         return 2
@@ -237,6 +229,23 @@ def _run(args: argparse.Namespace) -> int:
             print(f"  error {sid}: {reason} (not committed: --resume retries it)")
     print(f"store: {summary.url}")
     return 1 if summary.errors or summary.scene_errors or summary.scenes_waiting else 0
+
+
+def with_run_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:
+    """``config`` with what ``datagen run``'s options set over it (``--scenes``,
+    ``--scene-mode``, ``--support``, ``--endpoint-url``); ``ValidationError`` names a bad
+    value's field."""
+    if args.scenes is not None or args.scene_mode is not None or args.support is not None:
+        data = config.model_dump()
+        data["scenes"].update({"count": args.scenes} if args.scenes is not None else {})
+        data["scenes"].update({"mode": args.scene_mode} if args.scene_mode is not None else {})
+        data["furniture"].update({"support": args.support} if args.support is not None else {})
+        # storage is left out of dumps (it is not part of a run's identity): carried over
+        config = RunConfig.model_validate({**data, "storage": config.storage})
+    if args.endpoint_url:
+        storage = config.storage.model_copy(update={"endpoint_url": args.endpoint_url})
+        config = config.model_copy(update={"storage": storage})
+    return config
 
 
 def _validate(args: argparse.Namespace) -> int:

@@ -166,6 +166,7 @@ class Dataset:
         manifest: RunManifest,
         commits: list[ObjectCommit],
         scene_commits: list[SceneCommit] | None = None,
+        cached_groups: int = 1024,
     ):
         self.store = store
         self.manifest = manifest
@@ -180,7 +181,18 @@ class Dataset:
         ] + [(scene_path(c.scene_id), c.scene_id, c.object_ids, c.scene_id) for c in self.scenes]
         counts = [c.views for c in self.objects] + [c.views for c in self.scenes]
         self._starts = np.concatenate([[0], np.cumsum(np.array(counts, dtype=np.int64))])
-        self._handle = lru_cache(maxsize=128)(self._open_group)
+        self.cached_groups = cached_groups
+        self._handle = lru_cache(maxsize=cached_groups)(self._open_group)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without its open groups (a spawned DataLoader worker reopens them)."""
+        state = self.__dict__.copy()
+        del state["_handle"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._handle = lru_cache(maxsize=self.cached_groups)(self._open_group)
 
     def __len__(self) -> int:
         return int(self._starts[-1])
@@ -237,7 +249,9 @@ class Dataset:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         steps, instance, ints, floats = handle.read(j)
         labels = unpack_rows(ints, floats)
-        return steps, instance, handle.intrinsics[j], handle.T_world_camera[j], labels
+        # copies: the group's tables are kept for its next views, and a caller (a transform
+        # that scales the intrinsics in place) may write to what it is given
+        return steps, instance, handle.intrinsics[j].copy(), handle.T_world_camera[j].copy(), labels
 
     def dense_targets(self, index: int) -> dict[str, np.ndarray]:
         """SPEC §8 training maps of view ``index`` (see :func:`storage.targets.dense_targets`)."""
@@ -298,12 +312,18 @@ class Dataset:
         return _Views(self.store, path)
 
 
-def open_dataset(url: str | Path, reuse_memory: bool = True, **storage_options: Any) -> Dataset:
+def open_dataset(
+    url: str | Path, reuse_memory: bool = True, cached_groups: int = 1024, **storage_options: Any
+) -> Dataset:
     """Open a store written by gpnet-datagen for reading; only committed objects are seen.
 
     With ``reuse_memory`` (the default), glibc's allocator keeps freed memory for the next
     view's arrays (:func:`storage.allocator.keep_freed_memory`): a view reads about 1.5 times
-    as fast, and the process may hold up to 64 MB more than it uses."""
+    as fast, and the process may hold up to 64 MB more than it uses.
+
+    ``cached_groups`` objects and scenes are kept open, the most recently read (about 50 kB
+    each, 130 kB for an object of 500 views): opening one takes about 5 ms, five times a view's
+    read, so a shuffled epoch over more groups than this reopens one at most views."""
     if reuse_memory:
         keep_freed_memory()
     try:
@@ -313,7 +333,9 @@ def open_dataset(url: str | Path, reuse_memory: bool = True, **storage_options: 
         raise FileNotFoundError(f"{url} is not a gpnet-datagen store: it does not exist") from err
     if manifest is None:
         raise FileNotFoundError(f"{url} is not a gpnet-datagen store (no run manifest)")
-    return Dataset(store, manifest, read_commits(store), read_scene_commits(store))
+    if cached_groups < 1:
+        raise ValueError(f"cached_groups must be >= 1, got {cached_groups}")
+    return Dataset(store, manifest, read_commits(store), read_scene_commits(store), cached_groups)
 
 
 def manifest_json(dataset: Dataset) -> str:

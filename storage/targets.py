@@ -62,12 +62,13 @@ def label_maps(
 ) -> dict[str, Any]:
     """The maps of :func:`dense_targets` for one view or a batch, in numpy or in torch.
 
-    mask : (..., H, W) bool object pixels; at : the index arrays of the rows' pixels into
-    it, (v, u) for a view, (batch, v, u) for a batch, no pixel twice; q (R,), quaternion
-    (R, 4), width (R,) : the rows' values, float32, of the same library as ``mask``;
-    zeros : float32 zeros of a given shape, of that library.
+    mask : (..., H, W) object pixels, bool or nonzero numbers (a transform's resized uint8
+    mask); at : the index arrays of the rows' pixels into it, (v, u) for a view, (batch, v, u)
+    for a batch, no pixel twice; q (R,), quaternion (R, 4), width (R,) : the rows' values,
+    float32, of the same library as ``mask``; zeros : float32 zeros of a given shape, of that
+    library.
     """
-    has_label = ~mask
+    has_label = mask == 0  # bool off the objects, whatever the mask's dtype (~ flips bits)
     has_label[at] = True
     maps = {"has_label": has_label}
     for name, values, shape in (

@@ -21,13 +21,14 @@ class TorchViews(ViewSource, TorchDataset):
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         sample = self._sample(i)
+        # contiguous: torch takes no negative strides (a transform's flipped image)
         item = {
-            "depth": torch.from_numpy(sample.depth),
-            "mask": torch.from_numpy(sample.mask),
+            "depth": torch.from_numpy(np.ascontiguousarray(sample.depth)),
+            "mask": torch.from_numpy(np.ascontiguousarray(sample.mask)),
             # int32: torch has few uint16 operations; 0 = no object, k = k-th object
             "instance": torch.from_numpy(sample.instance.astype(np.int32)),
-            "intrinsics": torch.from_numpy(sample.intrinsics),
-            "T_world_camera": torch.from_numpy(sample.T_world_camera),
+            "intrinsics": torch.from_numpy(np.ascontiguousarray(sample.intrinsics)),
+            "T_world_camera": torch.from_numpy(np.ascontiguousarray(sample.T_world_camera)),
         }
         item.update({k: torch.from_numpy(v) for k, v in dense_targets(sample).items()})
         return item

@@ -157,3 +157,24 @@ def test_a_view_record_refuses_depth_that_is_not_finite_negative_or_missing_on_a
     hole[2, 3] = 0.0  # one object pixel without depth, beside other pixels without one
     with pytest.raises(ValidationError, match="an object pixel has no depth"):
         view(hole, instance)
+
+
+def test_run_options_keep_the_configs_storage_settings(tmp_path):
+    """--scenes, --scene-mode and --support rebuild the run config; the storage settings of
+    ``--config`` (left out of its dumps, as they are not part of the run's identity) stay."""
+    from gpnet_datagen.datagen.cli import build_parser, with_run_options
+    from gpnet_datagen.datagen.presets import build_config
+
+    path = tmp_path / "run.yaml"
+    path.write_text("storage:\n  endpoint_url: http://minio:9000\n  region: eu-west-1\n")
+    for options in (["--scenes", "2"], ["--scene-mode", "piled"], ["--support", "shelf"], []):
+        args = build_parser().parse_args(["run", "--config", str(path), *options])
+        config = with_run_options(build_config(args.preset, args.config), args)
+        assert config.storage.endpoint_url == "http://minio:9000", options
+        assert config.storage.region == "eu-west-1", options
+    args = build_parser().parse_args(
+        ["run", "--config", str(path), "--scenes", "3", "--endpoint-url", "http://s3:9000"]
+    )
+    config = with_run_options(build_config(args.preset, args.config), args)
+    assert config.scenes.count == 3 and config.storage.endpoint_url == "http://s3:9000"
+    assert config.storage.region == "eu-west-1"

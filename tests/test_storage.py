@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 import uuid
 from pathlib import Path
 
@@ -785,3 +786,74 @@ def test_record_arrays_read_directly_are_zarrs_arrays(tmp_path, objects):
     meta.write_bytes(b"{not json")
     with pytest.raises(ValueError, match="objects/001/grasps/widths/zarr.json is not valid JSON"):
         whole_now(store, "objects/001/grasps/widths")
+
+
+def test_a_samples_camera_is_its_own_and_a_dataset_pickles(tmp_path, objects):
+    """Writing to a sample's intrinsics (a transform that scales them in place) changes no
+    other read of the view; a dataset pickles (a spawned worker of the user's own loader) and
+    reads the same views after; ``cached_groups`` bounds the groups kept open."""
+    url = tmp_path / "c.zarr"
+    write_all(url, objects)
+    ds = open_dataset(url, cached_groups=1)
+    first = ds[0]
+    fx = float(first.intrinsics[0, 0])
+    first.intrinsics[:2] *= 0.5
+    first.T_world_camera[:3, 3] += 1.0
+    again = ds[0]
+    assert again.intrinsics[0, 0] == fx and not np.shares_memory(again.intrinsics, first.intrinsics)
+    np.testing.assert_array_equal(ds.stored_view(0)[3], again.T_world_camera)
+    last = len(ds) - 1
+    copy = pickle.loads(pickle.dumps(ds))
+    assert copy.cached_groups == 1 and len(copy) == len(ds)
+    for i in (0, last, 0):  # two groups through a cache of one
+        np.testing.assert_array_equal(copy[i].depth, ds[i].depth)
+        assert copy[i].labels.keys() == ds[i].labels.keys()
+    assert copy._handle.cache_info().currsize == 1
+    with pytest.raises(ValueError, match="cached_groups"):
+        open_dataset(url, cached_groups=0)
+
+
+def test_dense_targets_take_a_mask_of_numbers_as_its_nonzero_pixels(tmp_path, objects):
+    """A transform's mask resized as uint8 (0 / 1 or 0 / 255) gives the maps of the bool mask:
+    ``~`` on numbers flips bits and would mark every pixel as labelled."""
+    url = tmp_path / "m.zarr"
+    write_all(url, objects[:1])
+    sample = open_dataset(url)[1]
+    expected = dense_targets(sample)
+    for scale in (1, 255):
+        numbers = dataclasses.replace(sample, mask=sample.mask.astype(np.uint8) * scale)
+        maps = dense_targets(numbers)
+        assert maps["has_label"].dtype == bool
+        for name, value in expected.items():
+            np.testing.assert_array_equal(maps[name], value)
+
+
+def test_torch_views_take_a_transform_that_flips_the_image(tmp_path, objects):
+    """A flip gives arrays of negative strides, which torch.from_numpy refuses: the item is
+    made of contiguous copies, the flipped view's own values."""
+    torch = pytest.importorskip(
+        "torch", reason="PyTorch is not installed (optional extra: gpnet-datagen[torch])"
+    )
+    from gpnet_datagen.storage.torch_adapter import torch_views
+
+    def flip(sample):
+        uv = sample.labels["uv"].copy()
+        uv[:, 0] = sample.depth.shape[1] - 1 - uv[:, 0]
+        return dataclasses.replace(
+            sample,
+            depth=sample.depth[:, ::-1],
+            mask=sample.mask[:, ::-1],
+            instance=sample.instance[:, ::-1],
+            labels=dict(sample.labels, uv=uv),
+        )
+
+    url = tmp_path / "f.zarr"
+    write_all(url, objects[:1])
+    sample = open_dataset(url)[1]
+    item = torch_views(url, [1], flip)[0]
+    np.testing.assert_array_equal(item["depth"].numpy(), sample.depth[:, ::-1])
+    np.testing.assert_array_equal(item["mask"].numpy(), sample.mask[:, ::-1])
+    expected = dense_targets(flip(sample))
+    for name, value in expected.items():
+        np.testing.assert_array_equal(item[name].numpy(), value)
+    assert isinstance(item["depth"], torch.Tensor)
