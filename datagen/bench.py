@@ -454,7 +454,9 @@ def usable(count: int, skip: int = 0) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="datagen bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a smaller run (about 2 minutes)")
+    parser.add_argument(
+        "--quick", action="store_true", help="a smaller run (under a minute on 2 cores)"
+    )
     parser.add_argument("--objects", type=int, help="objects end to end (default 10; quick 3)")
     parser.add_argument("--scenes", type=int, help="arranged scenes (default 10; quick 2)")
     parser.add_argument("--json", type=Path, help="write the figures to this file")
