@@ -79,8 +79,11 @@ def project(points_camera: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
 
 
 def pixel_rays(camera: Camera, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Camera-frame ray directions (n, 3) through pixel centres (u, v), scaled to z = 1."""
-    k = camera.intrinsics.astype(u.dtype)
+    """Camera-frame ray directions (n, 3) through pixel centres (u, v) (n,), scaled to z = 1:
+    float32 for float32 pixels, else float64 (integer pixel indices included)."""
+    dtype = np.result_type(u, v, np.float32)
+    k = camera.intrinsics.astype(dtype)
+    u, v = np.asarray(u, dtype), np.asarray(v, dtype)
     return np.stack([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], np.ones_like(u)], -1)
 
 

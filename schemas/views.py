@@ -87,6 +87,8 @@ class LabelRows(BaseModel):
             raise ValueError("labels.quaternion: w must be >= 0")
         if np.any(self.object_index < 1):
             raise ValueError("labels.object_index: instances start at 1")
+        if np.any(self.grasp_id < 0):
+            raise ValueError("labels.grasp_id: rows of a grasp table start at 0")
         if np.any(self.width <= 0) or np.any(self.contact_depth <= 0):
             raise ValueError("labels.width and labels.contact_depth must be > 0")
         keys = self.uv[:, 1].astype(np.int64) * (1 << 20) + self.uv[:, 0]

@@ -118,13 +118,44 @@ def _scene_rows(sid: str, scene: SceneRecord):
         if instance.max(initial=0) > count:
             return [Problem(sid, j, f"instance map names an object past the scene's {count}")]
         k, g = rows["object_index"].astype(np.int64), rows["grasp_id"].astype(np.int64)
-        if np.any(k > count) or np.any(g >= sizes[np.minimum(k, count) - 1]):
+        if np.any((k < 1) | (k > count) | (g < 0)) or np.any(g >= sizes[np.clip(k, 1, count) - 1]):
             return [Problem(sid, j, "a row names an object or grasp the scene does not hold")]
         flat = start[k - 1] + g
         if not np.array_equal(rows["q"].astype(bool), scene.positive[flat]):
             return [Problem(sid, j, "row q disagrees with the scene's grasp flags")]
         if not np.array_equal(rows["collision_free"], scene.free[flat].any(axis=1)):
             return [Problem(sid, j, "row collision_free disagrees with the scene's flags")]
+        return []
+
+    return check
+
+
+def _object_rows(oid: str, group: Any) -> Any:
+    """The per-view check of an object's rows against its own tables: each row names a grasp
+    of its table, with that grasp's ε and width, and the q and collision-free flags of the
+    view's stable pose; None where a table cannot be read (its own check reports it)."""
+    try:
+        pose_index = read(group, "views/pose_index")
+        positive, free = read(group, "hinge/positive"), read(group, "hinge/collision_free")
+        epsilon, widths = read(group, "grasps/epsilon"), read(group, "grasps/widths")
+    except Exception:  # zarr raises codec-specific errors for corrupt chunks
+        return None
+
+    def check(j: int, instance: np.ndarray, rows: dict[str, np.ndarray]) -> list[Problem]:
+        g, p = rows["grasp_id"].astype(np.int64), int(pose_index[j])
+        if not 0 <= p < len(positive):
+            return [Problem(oid, j, f"view of stable pose {p}, which the object does not hold")]
+        if np.any((g < 0) | (g >= len(epsilon))):
+            return [Problem(oid, j, "a row names a grasp the object does not hold")]
+        if not np.array_equal(rows["q"].astype(bool), positive[p, g]):
+            return [Problem(oid, j, "row q disagrees with the object's hinge flags")]
+        if not np.array_equal(rows["collision_free"], free[p, g]):
+            return [Problem(oid, j, "row collision_free disagrees with the object's hinge")]
+        same = (rows["epsilon"] == epsilon[g].astype(np.float32)) & (
+            rows["width"] == widths[g].astype(np.float32)
+        )
+        if not same.all():
+            return [Problem(oid, j, "row epsilon or width differs from its grasp's")]
         return []
 
     return check
@@ -151,7 +182,7 @@ def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Pr
         group = zarr.open_group(store, path=object_path(oid), mode="r")
     except (FileNotFoundError, KeyError, ValueError) as err:
         return [Problem(oid, None, f"committed but its group cannot be opened: {err}")]
-    problems = _check_views(oid, group, commit, tolerance)
+    problems = _check_views(oid, group, commit, tolerance, _object_rows(oid, group))
     problems += _check_arrays(oid, group, commit)
     stored: Any = group.attrs.get("record", {})
     if scalars_digest(dict(stored)) != commit.record_sha256:

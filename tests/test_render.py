@@ -76,6 +76,11 @@ def test_pinhole_projection_by_hand():
     cam = Camera(k, np.eye(4), 640, 480)
     ray = pixel_rays(cam, np.array([320.5 + 66.25]), np.array([240.25 - 33.125]))
     np.testing.assert_allclose(ray[0] * 0.8, point[0])
+    # integer pixel indices (signed or not) give the rays of the same pixels as floats
+    expected = pixel_rays(cam, np.array([0.0, 400.0]), np.array([7.0, 0.0]))
+    for dtype in (np.int64, np.uint16):
+        rays = pixel_rays(cam, np.array([0, 400], dtype), np.array([7, 0], dtype))
+        np.testing.assert_allclose(rays, expected, rtol=1e-6)
 
 
 def test_fast_renderer_by_hand_top_down_over_a_box():

@@ -486,6 +486,43 @@ def test_validate_rejects_a_row_whose_pixel_shows_another_depth(tmp_path, object
     assert problems[0].view == views.index(view)
 
 
+@pytest.mark.parametrize(
+    "column, change, message",
+    [
+        ("q", lambda c: 1 - c, "row q disagrees with the object's hinge flags"),
+        ("grasp_id", lambda c: c + 10_000, "a row names a grasp the object does not hold"),
+        ("epsilon", lambda c: c * np.float32(0.5), "row epsilon or width differs"),
+    ],
+)
+def test_validate_checks_an_objects_rows_against_its_grasps_and_hinge(
+    tmp_path, objects, column, change, message
+):
+    """A row written with another grasp's flags, a grasp the object does not hold, or
+    another ε is reported for its view (the schema holds: only the object's tables tell)."""
+    record, views = objects[0]
+    view = next(v for v in views if len(v.labels) and v.labels.q.any())
+    rows = view.labels
+    edited = getattr(rows, column).copy()
+    edited[0] = change(edited[0])
+    update = {column: edited}
+    if column == "q":  # keep q => collision-free, which the schema checks itself
+        update["collision_free"] = np.where(np.arange(len(rows)) == 0, True, rows.collision_free)
+    labels = rows.model_copy(update=update)
+    bad = [view.model_copy(update={"labels": labels}) if v is view else v for v in views]
+    url = tmp_path / "rows.zarr"
+    write_object(create_store(url, CONFIG, 0), record, bad)
+    problems = validate_store(url)
+    assert [(p.view, message in p.message) for p in problems] == [(views.index(view), True)]
+
+
+def test_label_rows_refuse_a_negative_grasp_id(objects):
+    rows = next(v for v in objects[0][1] if len(v.labels)).labels
+    data = {name: getattr(rows, name) for name in type(rows).model_fields}
+    data["grasp_id"] = np.where(np.arange(len(rows)) == 0, -1, rows.grasp_id).astype(np.int32)
+    with pytest.raises(ValueError, match="grasp_id"):
+        type(rows)(**data)
+
+
 def test_a_store_of_another_schema_is_refused(tmp_path):
     url = tmp_path / "old.zarr"
     create_store(url, CONFIG, 0)
