@@ -88,6 +88,12 @@ class StablePoseConfig(_Frozen):
     settle_friction: float = Field(
         0.4, ge=0, description="Object-table friction of the settle (the labels' mean μ)."
     )
+    settle_collision_margin: float = Field(
+        1e-4,
+        gt=0,
+        description="Bullet's padding of the object's convex pieces in the settle, m (ours; "
+        "its default lifts a resting object about 1 mm, half the translation allowed).",
+    )
     max_translation: float = Field(
         0.002, gt=0, description="A pose whose centre of mass moves further than this (m) fails."
     )

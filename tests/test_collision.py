@@ -76,10 +76,10 @@ def test_a_pose_that_physics_topples_is_dropped_and_a_cubes_six_hold():
     cube = annotate_object(trimesh.creation.box((0.08, 0.08, 0.08)), FEW, 0)
     assert len(cube.stable_poses) == 6 and cube.dropped_poses == 0
     steady = annotate_object(oblique_prism(0.01), FEW, 0)
-    tipping = annotate_object(oblique_prism(0.001), FEW, 0)
+    tipping = annotate_object(oblique_prism(0.0002), FEW, 0)
     # the quasi-static list keeps the base (and its opposite face) for both prisms...
     assert len(steady.stable_poses) == 6 and steady.dropped_poses == 0
-    # ...but with its centre of mass 1 mm inside the edge, physics tips it over
+    # ...but with its centre of mass 0.2 mm inside the edge, physics tips it over
     assert tipping.dropped_poses == 2 and len(tipping.stable_poses) == 4
     moved, turned = settle_motion(
         tipping.collision.pieces(), tipping.stable_poses.transforms, 0.0, StablePoseConfig()

@@ -50,6 +50,9 @@ def settle_motion(
         )
         p.changeDynamics(table, -1, lateralFriction=1.0, physicsClientId=client)
         body = convex_body(p, client, pieces, _MASS, config.settle_friction, hulls)
+        p.changeDynamics(
+            body, -1, collisionMargin=config.settle_collision_margin, physicsClientId=client
+        )
         steps = int(np.ceil(config.settle_seconds / config.settle_time_step))
         moved = np.zeros(len(T_world_object))
         turned = np.zeros(len(T_world_object))
