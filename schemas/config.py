@@ -62,6 +62,15 @@ class MeshConfig(_Frozen):
             "volume are dropped as debris (stray triangles, slivers) before fusing."
         ),
     )
+    convex_piece_tolerance: float = Field(
+        1e-3,
+        ge=0,
+        description=(
+            "A piece counts as convex (its hull stands for it) when its hull exceeds its volume "
+            "by at most this fraction, or, for a piece with holes, when no vertex lies deeper "
+            "inside its hull than this fraction of the hull's largest extent (ours)."
+        ),
+    )
 
     @cross_check
     def _ranges(self) -> MeshConfig:

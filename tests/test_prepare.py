@@ -180,3 +180,53 @@ def test_urdf_with_several_meshes_is_refused_not_half_read(tmp_path):
     with pytest.raises(MeshError, match="2 meshes") as info:
         prepare(tmp_path / "two.urdf")
     assert info.value.reason == "unsupported_format"
+
+
+def open_tube(inner: float = 0.3, outer: float = 0.5, height: float = 1.0) -> trimesh.Trimesh:
+    """A thick-walled tube open at both ends (a handle modelled on its own): not convex."""
+    ring = trimesh.creation.annulus(r_min=inner, r_max=outer, height=height, sections=24)
+    caps = np.abs(ring.face_normals[:, 2]) > 0.9
+    return trimesh.Trimesh(ring.vertices, ring.faces[~caps])
+
+
+def test_a_piece_is_convex_up_to_the_tolerance_with_or_without_holes():
+    from gpnet_datagen.workers.fuse import nearly_convex
+
+    tol = MeshConfig().convex_piece_tolerance
+    box = trimesh.creation.box((1, 1, 1))
+    assert nearly_convex(box, tol)
+    # a decomposition's piece a hair off its hull: exact convexity says no, the tolerance yes
+    dented = box.subdivide()
+    centre = np.argmin(np.linalg.norm(dented.vertices - [0.5, 0, 0], axis=1))
+    dented.vertices[centre] -= [1e-3, 0, 0]
+    assert not dented.is_convex and nearly_convex(dented, tol)
+    assert not nearly_convex(dented, 1e-5)
+    ell = trimesh.boolean.union(
+        [
+            trimesh.creation.box((2, 1, 1)),
+            trimesh.creation.box((1, 1, 2)).apply_translation([-0.5, 0, 1]),
+        ],
+        engine="manifold",
+    )
+    assert ell.is_watertight and not nearly_convex(ell, tol)
+    # with holes: a box missing a face is its hull's piece; an open tube is not
+    holed = trimesh.Trimesh(box.vertices, box.faces[2:])
+    assert not holed.is_watertight and nearly_convex(holed, tol)
+    assert not nearly_convex(open_tube(), tol)
+
+
+def test_an_open_piece_that_is_not_convex_is_refused_not_filled_in():
+    """SPEC §1: a piece left open after repair is refused unless it is a convex piece with a
+    hole (its hull is what it meant). pybullet_data's mug models its handle as an open tube,
+    which its hull would fill in (the loop closed)."""
+    import pybullet_data
+
+    with pytest.raises(MeshError) as refused:
+        prepare(Path(pybullet_data.getDataPath()) / "objects" / "mug.obj")
+    assert refused.value.reason == "not_watertight" and "not convex" in str(refused.value)
+    # a convex piece with a hole beside another piece is still closed by its hull
+    cup = trimesh.creation.box((1.0, 1.0, 1.0))
+    lid = trimesh.creation.box((1.0, 1.0, 0.2))
+    lid = trimesh.Trimesh(lid.vertices + [0, 0, 0.6], lid.faces[2:])
+    assert not lid.is_watertight
+    check_body(prepare(trimesh.util.concatenate([cup, lid])))

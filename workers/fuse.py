@@ -7,17 +7,46 @@ import numpy as np
 import trimesh
 
 
-def fuse_pieces(pieces: list[trimesh.Trimesh], dilation: float) -> list[trimesh.Trimesh]:
+def fuse_pieces(
+    pieces: list[trimesh.Trimesh], dilation: float, convex_tolerance: float
+) -> list[trimesh.Trimesh]:
     """Boolean union of ``pieces``; returns the bodies of the result, largest first.
 
-    Convex pieces are first pushed outward by ``dilation`` (source units): the pieces of a
-    decomposition meet face to face, and a union of faces that merely touch (to float
-    precision) leaves the pieces apart. Non-convex pieces are used as they are.
+    Convex pieces (:func:`nearly_convex` within ``convex_tolerance``) are first replaced by
+    their hulls pushed outward by ``dilation`` (source units): the pieces of a decomposition
+    meet face to face, and a union of faces that merely touch (to float precision) leaves the
+    pieces apart. Other pieces are used as they are.
     """
-    solids = [_dilated_hull(p, dilation) if p.is_convex else _to_manifold(p) for p in pieces]
+    solids = [
+        _dilated_hull(p, dilation) if nearly_convex(p, convex_tolerance) else _to_manifold(p)
+        for p in pieces
+    ]
     union = mf.Manifold.batch_boolean(solids, mf.OpType.Add)
     bodies = [_to_trimesh(body) for body in union.decompose()]
     return sorted(bodies, key=lambda body: -body.volume)
+
+
+def nearly_convex(piece: trimesh.Trimesh, tolerance: float) -> bool:
+    """Whether ``piece`` is convex up to ``tolerance``: its hull exceeds its volume by at most
+    that fraction, or, where it has holes (no volume to compare), no vertex or triangle centre
+    lies deeper inside its hull than that fraction of the hull's largest extent (the centres
+    find a tube's inner wall, whose vertices all lie on the hull's end faces). trimesh's
+    ``is_convex`` is exact, and refuses the pieces of a decomposition that lie a hair off their
+    hulls."""
+    if piece.is_convex:
+        return True
+    hull = piece.convex_hull
+    if piece.is_watertight:
+        return bool(hull.volume <= abs(piece.volume) * (1.0 + tolerance))
+    limit = tolerance * float(hull.extents.max())
+    normals = hull.face_normals
+    offsets = np.einsum("ij,ij->i", normals, hull.triangles[:, 0])
+    points = np.concatenate([piece.vertices, piece.triangles_center])
+    for start in range(0, len(points), 1024):  # (1024, F) depths at a time
+        block = points[start : start + 1024]
+        if (offsets[None] - block @ normals.T).min(axis=1).max() > limit:
+            return False  # a vertex this deep inside: a tube, a cup, not a convex shell
+    return True
 
 
 def _dilated_hull(piece: trimesh.Trimesh, dilation: float) -> mf.Manifold:

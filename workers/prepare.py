@@ -9,7 +9,7 @@ import trimesh
 
 from gpnet_datagen.schemas.config import MeshConfig
 from gpnet_datagen.schemas.errors import MeshError
-from gpnet_datagen.workers.fuse import fuse_pieces
+from gpnet_datagen.workers.fuse import fuse_pieces, nearly_convex
 from gpnet_datagen.workers.mesh_io import RawMesh
 
 
@@ -62,7 +62,7 @@ def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> 
     vertices = (body.vertices - com) * scale
     prepared = trimesh.Trimesh(vertices, body.faces, process=False)
     convex = None
-    if len(solid) > 1 and all(piece.is_convex for piece in solid):
+    if len(solid) > 1 and all(nearly_convex(p, config.convex_piece_tolerance) for p in solid):
         convex = [(np.asarray(piece.vertices) - com) * scale for piece in solid]
     return PreparedMesh(prepared, float(scale), com, float(target), len(solid), convex)
 
@@ -81,8 +81,9 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, oid: str) -> trimesh.Tri
 def solid_pieces(mesh: trimesh.Trimesh, config: MeshConfig, oid: str) -> list[trimesh.Trimesh]:
     """The watertight pieces of a cleaned source that enclose a volume (debris dropped).
 
-    A piece of a convex decomposition with holes is replaced by its hull. Raises
-    :class:`MeshError` when no piece encloses a volume or a piece cannot be closed.
+    A convex piece of a decomposition with holes is replaced by its hull. Raises
+    :class:`MeshError` when no piece encloses a volume or a piece cannot be closed (a hull
+    would fill in a piece that is not convex: a handle's open tube, a scan's open shell).
     """
     pieces = mesh.split(only_watertight=False)
     box_volume = float(np.prod(np.maximum(mesh.extents, 1e-300)))
@@ -96,12 +97,17 @@ def solid_pieces(mesh: trimesh.Trimesh, config: MeshConfig, oid: str) -> list[tr
     for index, piece in enumerate(solid):
         if not piece.is_watertight:
             trimesh.repair.fill_holes(piece)
-        if not piece.is_watertight and len(solid) > 1:
-            # a piece of a convex decomposition with a hole: its hull is the piece it meant
+        if (
+            not piece.is_watertight
+            and len(solid) > 1
+            and nearly_convex(piece, config.convex_piece_tolerance)
+        ):
+            # a convex piece of a decomposition with a hole: its hull is the piece it meant
             solid[index] = piece = piece.convex_hull
         if not piece.is_watertight:
             raise MeshError(
-                f"a piece of {len(piece.faces)} faces has holes that could not be closed",
+                f"a piece of {len(piece.faces)} faces has holes that could not be closed"
+                + (" and is not convex (its hull would fill it in)" if len(solid) > 1 else ""),
                 oid,
                 "not_watertight",
             )
@@ -118,7 +124,9 @@ def _single_body(
     if len(solid) == 1:
         body = solid[0]
     else:
-        bodies = fuse_pieces(solid, config.fuse_dilation * float(mesh.extents.min()))
+        bodies = fuse_pieces(
+            solid, config.fuse_dilation * float(mesh.extents.min()), config.convex_piece_tolerance
+        )
         if len(bodies) > 1 and shells_connected(bodies, config.shell_gap * _smallest(mesh)):
             # shells a hair apart (a handle modelled on its own, a lid) move as one body
             bodies = [trimesh.util.concatenate(bodies)]
