@@ -38,25 +38,27 @@ from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.mesh_io import read_bundle
 
 
-def load_config(path: Path | None) -> RunConfig:
-    """The run config in a YAML or JSON file (defaults for what it leaves out)."""
-    if path is None:
-        return RunConfig()
-    text = path.read_text()
-    if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
-
-        data = yaml.safe_load(text) or {}
-    else:
-        data = json.loads(text)
-    return RunConfig.model_validate(data)
-
-
 def _invalid_config(path: Path | None, err: ValidationError) -> int:
-    """Report a config that does not validate, naming each bad field; exit status 2."""
+    """Report a config that does not validate, naming each bad field (and the file, where
+    the values came from one); exit status 2."""
     fields = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in err.errors())
-    print(f"datagen: invalid config {path}: {fields}", file=sys.stderr)
+    source = f"config {path}" if path is not None else "value"
+    print(f"datagen: invalid {source}: {fields}", file=sys.stderr)
     return 2
+
+
+def _read_config(args: argparse.Namespace) -> RunConfig | int:
+    """The run config of ``--preset`` (where the command has one) and ``--config``, or the
+    exit status 2 after saying what is wrong with them."""
+    from gpnet_datagen.datagen.presets import build_config
+
+    try:
+        return build_config(getattr(args, "preset", "paper"), args.config)
+    except ValidationError as err:
+        return _invalid_config(args.config, err)
+    except (OSError, ValueError) as err:
+        print(f"datagen: cannot read config {args.config}: {err}", file=sys.stderr)
+        return 2
 
 
 def _list_catalogue(spec: str | None, config: RunConfig) -> Catalogue | None:
@@ -71,10 +73,9 @@ def _list_catalogue(spec: str | None, config: RunConfig) -> Catalogue | None:
 
 
 def _annotate(args: argparse.Namespace) -> int:
-    try:
-        config = load_config(args.config)
-    except ValidationError as err:
-        return _invalid_config(args.config, err)
+    config = _read_config(args)
+    if isinstance(config, int):
+        return config
     entries = _list_catalogue(args.catalogue, config)
     if entries is None:
         return 2
@@ -138,23 +139,19 @@ def _annotate(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from gpnet_datagen.datagen.driver import run
     from gpnet_datagen.datagen.lease import LeaseHeld
-    from gpnet_datagen.datagen.presets import PRESET_MAX_OBJECTS, build_config
+    from gpnet_datagen.datagen.presets import PRESET_MAX_OBJECTS
     from gpnet_datagen.storage.writer import StoreError
 
-    try:
-        config = build_config(args.preset, args.config)
-    except ValidationError as err:
-        return _invalid_config(args.config, err)
-    except (OSError, ValueError) as err:
-        print(f"datagen: cannot read config {args.config}: {err}", file=sys.stderr)
-        return 2
+    config = _read_config(args)
+    if isinstance(config, int):
+        return config
     if args.seed < 0:
         print("datagen: --seed must be >= 0", file=sys.stderr)
         return 2
     try:
         config = with_run_options(config, args)
     except ValidationError as err:
-        return _invalid_config(args.config, err)
+        return _invalid_config(None, err)
     catalogue = _list_catalogue(args.catalogue, config)
     if catalogue is None:
         return 2

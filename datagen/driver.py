@@ -23,6 +23,7 @@ from gpnet_datagen.storage.writer import (
     check_catalogue,
     create_store,
     read_manifest,
+    refuse_foreign,
 )
 from gpnet_datagen.workers.mesh_io import read_bundle
 
@@ -76,11 +77,14 @@ def check_output(
         raise StoreError(f"{url} exists and is a file, not a store")
     if path is not None and not path.exists():
         return
-    existing = read_manifest(open_store(url, **storage_options))
-    if existing is not None and not resume:
+    store = open_store(url, **storage_options)
+    existing = read_manifest(store)
+    if existing is None:
+        refuse_foreign(store, url)  # before the lease is written into someone's folder
+        return
+    if not resume:
         raise StoreError(f"{url} already holds a run; pass --resume to finish it")
-    if existing is not None:
-        check_catalogue(url, existing, catalogue)
+    check_catalogue(url, existing, catalogue)
 
 
 def check_cluster_output(url: str, nodes: int, shared_filesystem: bool) -> None:
@@ -149,11 +153,13 @@ def run(
                 )(process_object)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                 submit = _Submitter(ray, task, config, seed, url, options, summary)
-                _drive(ray, submit, pending, cap, summary, progress)
+                _drive(ray, submit, pending, cap, summary, progress, lease.check)
             if config.scenes.count:
                 scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                _run_scenes(ray, scene_task, store, config, seed, url, options, cap, summary)
+                _run_scenes(
+                    ray, scene_task, store, config, seed, url, options, cap, summary, lease.check
+                )
         finally:
             lease.release()
     finally:
@@ -210,7 +216,9 @@ class _Submitter:
         )
 
 
-def _drive(ray, submit: _Submitter, pending, cap, summary, progress) -> None:
+def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check) -> None:
+    """Run every pending object's task, ``cap`` at a time; ``check()`` (the lease's) before
+    each wait stops the run, its tasks cancelled, once another run may write the store."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(pending), unit="obj", disable=not progress, dynamic_ncols=True)
@@ -226,6 +234,7 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress) -> None:
 
     with _cancelled_on_interrupt(ray, running):
         while queue or running:
+            check()
             while queue and len(running) < cap:
                 start(*queue.pop(0))
             if not running:
@@ -257,8 +266,9 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress) -> None:
     bar.close()
 
 
-def _run_scenes(ray, task, store, config, seed, url, options, cap, summary) -> None:
-    """Submit every scene not yet committed, over the ids of the annotated objects."""
+def _run_scenes(ray, task, store, config, seed, url, options, cap, summary, check) -> None:
+    """Submit every scene not yet committed, over the ids of the annotated objects;
+    ``check()`` as in :func:`_drive`."""
     commits = read_commits(store)
     if summary.errors:
         summary.scenes_waiting = (
@@ -276,6 +286,7 @@ def _run_scenes(ray, task, store, config, seed, url, options, cap, summary) -> N
     running: dict[Any, str] = {}
     with _cancelled_on_interrupt(ray, running):
         while pending or running:
+            check()
             while pending and len(running) < cap:
                 sid = pending.pop(0)
                 running[task.remote(sid, object_ids, config, seed, url, options)] = sid
@@ -299,12 +310,14 @@ def _run_scenes(ray, task, store, config, seed, url, options, cap, summary) -> N
 
 @contextlib.contextmanager
 def _cancelled_on_interrupt(ray: Any, running: dict[Any, Any]) -> Iterator[None]:
-    """On Ctrl-C the tasks still running are cancelled, their workers stopped, before the run
-    stops: a stopped run stops now, not once the work handed out is done. What they had
-    written is not committed, and ``--resume`` redoes it."""
+    """On Ctrl-C, or once the run has lost its lease, the tasks still running are cancelled,
+    their workers stopped, before the run stops: a stopped run stops now, not once the work
+    handed out is done. What they had written is not committed, and ``--resume`` redoes it."""
+    from gpnet_datagen.datagen.lease import LeaseHeld
+
     try:
         yield
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, LeaseHeld):
         for ref in list(running):
             with contextlib.suppress(Exception):
                 ray.cancel(ref, force=True)

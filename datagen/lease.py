@@ -13,10 +13,14 @@ from zarr.abc.store import Store
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
-from gpnet_datagen.storage.layout import LEASE, group_attributes, group_metadata
-from gpnet_datagen.storage.store import delete_key, delete_prefix, get_bytes, set_bytes
-
-LEASE_KEY = f"{LEASE}/zarr.json"  # a group, so that a plain zarr walk recognises it
+from gpnet_datagen.storage.layout import LEASE, LEASE_KEY, group_attributes, group_metadata
+from gpnet_datagen.storage.store import (
+    delete_key,
+    delete_prefix,
+    get_bytes,
+    list_prefix,
+    set_bytes,
+)
 
 
 class LeaseHeld(RuntimeError):
@@ -26,13 +30,16 @@ class LeaseHeld(RuntimeError):
 @dataclass
 class Lease:
     """The driver's claim on a store; stale after ``timeout`` seconds without renewal, or at
-    once when its process is gone from this host."""
+    once when its process is gone from this host. A run that holds it calls :meth:`check`
+    as it goes: once its keep-alive finds the lease taken by another run, or cannot renew it
+    for ``timeout`` seconds (when another run may take it), ``check`` raises ``LeaseHeld``."""
 
     store: Store
     timeout: float = 60.0
     owner: str = ""
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
+    _lost: str = ""
 
     def acquire(self, keep_alive: bool = False) -> None:
         """Take the lease (or refuse, saying whose it is); with ``keep_alive`` a background
@@ -66,9 +73,28 @@ class Lease:
             )
         set_bytes(self.store, LEASE_KEY, self._record())
 
+    def check(self) -> None:
+        """``LeaseHeld`` once the keep-alive has lost the lease (see the class)."""
+        if self._lost:
+            raise LeaseHeld(self._lost)
+
     def _keep_alive(self) -> None:
+        renewed = time.monotonic()
         while not self._stop.wait(self.timeout / 4):
-            self.renew()
+            try:
+                self.renew()
+            except LeaseHeld as err:
+                self._lost = f"{err}: this run stops writing"
+                return
+            except Exception as err:  # a store that does not answer: retried next time
+                if time.monotonic() - renewed >= self.timeout:
+                    self._lost = (
+                        f"this run could not renew its lease for {self.timeout:.0f} s "
+                        f"({type(err).__name__}: {err}), so another run may hold it: it stops"
+                    )
+                    return
+            else:
+                renewed = time.monotonic()
 
     def _record(self) -> bytes:
         record = {
@@ -86,7 +112,8 @@ class Lease:
         current = self._read()
         if current and current.get("owner") == self.owner:
             delete_key(self.store, LEASE_KEY)
-            delete_prefix(self.store, LEASE)
+            if not list_prefix(self.store, f"{LEASE}/"):  # only its empty folder: removed
+                delete_prefix(self.store, LEASE)
 
     def _read(self) -> dict | None:
         raw = get_bytes(self.store, LEASE_KEY)

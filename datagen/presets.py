@@ -32,12 +32,16 @@ def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
 
 
 def read_config_file(path: Path) -> dict[str, Any]:
-    """The mapping in a YAML or JSON file."""
+    """The mapping in a YAML or JSON file; ``ValueError`` saying where a file does not parse
+    (``OSError`` where it cannot be read)."""
     text = path.read_text()
     if path.suffix.lower() in (".yaml", ".yml"):
         import yaml
 
-        data = yaml.safe_load(text)
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as err:  # not a ValueError: said as one, with its place
+            raise ValueError(f"not valid YAML: {' '.join(str(err).split())}") from err
     else:
         import json
 

@@ -315,7 +315,13 @@ class SceneConfig(_Frozen):
     World frame as SPEC §0: the support's top at ``annotation.table.top_z``; the region is a
     rectangle of that top centred at ``region_center``."""
 
-    count: int = Field(0, ge=0, description="Scenes per run (datagen run --scenes N).")
+    count: int = Field(
+        0,
+        ge=0,
+        le=1_000_000,
+        description="Scenes per run (datagen run --scenes N); at most a million (20 million "
+        "views), so that a mistyped count is refused, not held in the driver's memory.",
+    )
     mode: Literal["arranged", "piled", "mixed"] = Field(
         "arranged",
         description="'arranged': stable poses placed apart; 'piled': dropped into walls; "

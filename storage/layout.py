@@ -42,6 +42,7 @@ from zarr.codecs import BloscCodec, Crc32cCodec
 COMMITS = "commits"
 COMMIT_ATTRIBUTE = "commit"
 LEASE = "lease"  # the driver's lease: a group whose attributes["lease"] names its holder
+LEASE_KEY = f"{LEASE}/zarr.json"  # its one key: a group, so that a plain zarr walk knows it
 OBJECTS = "objects"
 SCENES = "scenes"
 SCENE_COMMITS = "scene_commits"

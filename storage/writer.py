@@ -31,7 +31,7 @@ from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     COMMITS,
     FLOAT_COLUMNS,
-    LEASE,
+    LEASE_KEY,
     OBJECTS,
     ROOT_KEY,
     ROW_CHUNK,
@@ -67,6 +67,18 @@ def package_version() -> str:
         return "0+unknown"
 
 
+def refuse_foreign(store: Store, url: str | Path) -> None:
+    """``StoreError`` unless the location of a store not yet made holds nothing, or only a
+    run's lease (a fresh run takes it first): never write into someone else's files."""
+    if get_bytes(store, "zarr.json") is not None:
+        raise StoreError(f"{url} is a zarr store but not one of gpnet-datagen")
+    foreign = [key for key in list_prefix(store, "") if key != LEASE_KEY]
+    if foreign:
+        raise StoreError(
+            f"{url} is not empty and holds no run ({foreign[0]}, ...): choose a new location"
+        )
+
+
 def create_store(
     url: str | Path,
     config: RunConfig,
@@ -98,13 +110,7 @@ def create_store(
             )
         check_catalogue(url, existing, catalogue)
         return store
-    if get_bytes(store, "zarr.json") is not None:
-        raise StoreError(f"{url} is a zarr store but not one of gpnet-datagen")
-    foreign = [key for key in list_prefix(store, "") if not key.startswith(f"{LEASE}/")]
-    if foreign:
-        raise StoreError(
-            f"{url} is not empty and holds no run ({foreign[0]}, ...): choose a new location"
-        )
+    refuse_foreign(store, url)
     root = zarr.open_group(store, mode="a")  # never "w": that would clear the location
     root.attrs[ROOT_KEY] = manifest.model_dump(mode="json")
     for name in (OBJECTS, COMMITS, SCENES, SCENE_COMMITS):

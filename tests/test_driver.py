@@ -140,6 +140,47 @@ def test_a_second_run_on_the_same_output_refuses(catalogue, mini, tmp_path, caps
         lease.release()
 
 
+def test_a_folder_with_a_users_lease_folder_is_refused_and_left_as_it_was(
+    catalogue, tmp_path, capsys
+):
+    """A folder is a store's, or a fresh run's, only if it holds nothing but a lease: a run
+    refuses the user's own ``lease/`` files (the lease's release once removed the folder
+    whole) before it writes anything there."""
+    for extra in ({"notes.txt": "n"}, {}):
+        folder = tmp_path / f"project{len(extra)}"
+        (folder / "lease").mkdir(parents=True)
+        (folder / "lease" / "contract.pdf").write_text("precious")
+        for name, text in extra.items():
+            (folder / name).write_text(text)
+        before = sorted(p.relative_to(folder) for p in folder.rglob("*"))
+        code = run_cli("--catalogue", str(catalogue), "--output", str(folder))
+        assert code == 2 and "is not empty and holds no run" in capsys.readouterr().err
+        assert sorted(p.relative_to(folder) for p in folder.rglob("*")) == before
+        assert (folder / "lease" / "contract.pdf").read_text() == "precious"
+
+
+def test_a_lease_that_another_run_takes_is_lost_and_its_release_leaves_theirs(tmp_path):
+    """The keep-alive finds the lease taken: ``check`` raises from then on (the driver stops
+    its tasks and the run), and ``release`` leaves the other run's lease in place."""
+    from gpnet_datagen.datagen.lease import LeaseHeld
+    from gpnet_datagen.storage.layout import LEASE_KEY
+    from gpnet_datagen.storage.store import get_bytes, set_bytes
+
+    store = open_store(str(tmp_path / "s.zarr"))
+    lease = Lease(store, timeout=0.4)
+    lease.acquire(keep_alive=True)
+    lease.check()  # held: nothing raised
+    other = Lease(store, timeout=0.4, owner="another run")
+    set_bytes(store, LEASE_KEY, other._record())  # taken while this run was paused
+    deadline = time.monotonic() + 5.0
+    with pytest.raises(LeaseHeld, match="lost its lease"):
+        while time.monotonic() < deadline:
+            lease.check()
+            time.sleep(0.05)
+    lease.release()
+    assert b"another run" in get_bytes(store, LEASE_KEY)
+
+
 @pytest.mark.parametrize(
     ("text", "field"),
     [
@@ -148,6 +189,7 @@ def test_a_second_run_on_the_same_output_refuses(catalogue, mini, tmp_path, caps
         ("annotation:\n  sampling:\n    target_grasps: -3\n", "target_grasps"),
         ("annotation:\n  sampling:\n    grasp_cout: 3\n", "grasp_cout"),
         ("annotation:\n  mesh:\n    width_min: 0.2\n", "width_min"),
+        ("annotation: [\n", "not valid YAML"),  # a YAMLError is no ValueError: said, no trace
     ],
 )
 def test_bad_configs_exit_before_ray_naming_the_field(tmp_path, capsys, text, field):
@@ -155,6 +197,22 @@ def test_bad_configs_exit_before_ray_naming_the_field(tmp_path, capsys, text, fi
     config.write_text(text)
     assert run_cli("--config", str(config), "--output", str(tmp_path / "x.zarr")) == 2
     assert field in capsys.readouterr().err
+    assert not (tmp_path / "x.zarr").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["run", "--scenes", "-1"], "invalid value: scenes.count"),
+        (["run", "--scenes", "100000000000"], "invalid value: scenes.count"),
+        (["annotate", "--config", "missing.yaml"], "cannot read config missing.yaml"),
+    ],
+)
+def test_bad_options_exit_naming_the_option_not_a_file(tmp_path, capsys, args, said):
+    """A count past any run's size is refused before the driver holds a list of it."""
+    output = [] if args[0] == "annotate" else ["--output", str(tmp_path / "x.zarr")]
+    assert main([*args, *output]) == 2
+    assert said in capsys.readouterr().err
     assert not (tmp_path / "x.zarr").exists()
 
 
