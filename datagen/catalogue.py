@@ -88,6 +88,7 @@ def _local(spec: str) -> Catalogue:
         kept, skipped = _objects(
             names, {n for n, p in zip(names, found, strict=True) if not p.is_dir()}
         )
+        _refuse_empty(spec, kept, skipped)
         base = spec.rstrip("/")
         by_name = dict(zip(names, found, strict=True))
         return Catalogue(
@@ -120,6 +121,7 @@ def _remote(spec: str, storage_options: dict[str, Any]) -> Catalogue:
         files = sorted(fs.find(root))  # a listing: no source is read
         names = [PurePosixPath(posixpath.relpath(f, root)) for f in files]
         kept, skipped = _objects(names, set(names))
+        _refuse_empty(spec, kept, skipped)
         return Catalogue(
             spec,
             [entry(f"{root}/{n}") for n in kept],
@@ -128,6 +130,14 @@ def _remote(spec: str, storage_options: dict[str, Any]) -> Catalogue:
     if fs.isfile(path):
         return Catalogue(spec, [entry(path)])
     raise FileNotFoundError(f"catalogue {spec!r} matches no file")
+
+
+def _refuse_empty(spec: str, kept: list, skipped: list) -> None:
+    """``FileNotFoundError`` for a folder that holds no mesh or URDF (as for a glob that
+    matches nothing): a run over it would make an empty store and say it succeeded."""
+    if not kept:
+        others = f" ({len(skipped)} other files)" if skipped else ""
+        raise FileNotFoundError(f"catalogue {spec!r} holds no mesh or URDF{others}")
 
 
 def _objects(

@@ -470,7 +470,11 @@ def main(argv: list[str] | None = None) -> int:
         return bench(argv[1:])
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except KeyboardInterrupt:  # the run's tasks are cancelled and its lease released by now
+        print("\ndatagen: interrupted; what is committed stays (--resume goes on)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -134,12 +134,17 @@ def check_catalogue(
 
 
 def read_manifest(store: Store) -> RunManifest | None:
-    """The run manifest of a store, or ``None`` where it holds none."""
+    """The run manifest of a store, or ``None`` where it holds none; ``StoreError`` where its
+    root ``zarr.json`` is not JSON or its manifest does not validate (a damaged store)."""
     raw = get_bytes(store, "zarr.json")
     if raw is None:
         return None
-    attrs = json.loads(raw).get("attributes", {})
-    return RunManifest.model_validate(attrs[ROOT_KEY]) if ROOT_KEY in attrs else None
+    try:
+        attrs = json.loads(raw).get("attributes", {})
+        return RunManifest.model_validate(attrs[ROOT_KEY]) if ROOT_KEY in attrs else None
+    except (ValueError, AttributeError) as err:  # JSON and pydantic errors are ValueErrors
+        brief = " ".join(str(err).split())[:300]
+        raise StoreError(f"the store's zarr.json is damaged: {brief}") from err
 
 
 def write_object(

@@ -16,6 +16,7 @@ import pytest
 from conftest import CATALOGUE, descendants, driver_command, kill_all
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.datagen.lease import Lease
+from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.store import open_store
@@ -97,7 +98,7 @@ def test_resume_after_a_stopped_run(catalogue, mini, tmp_path):
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         driver = subprocess.Popen(
-            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
         )
     finally:
         signal.signal(signal.SIGINT, previous)
@@ -107,8 +108,10 @@ def test_resume_after_a_stopped_run(catalogue, mini, tmp_path):
         time.sleep(0.02)  # the objects take well under a second each: stop at the first
     tree = descendants(driver.pid)
     os.killpg(driver.pid, signal.SIGINT)  # the user presses Ctrl-C
-    driver.wait(timeout=60)
+    _, said = driver.communicate(timeout=60)
     kill_all(tree)  # whatever of its Ray processes did not stop with it
+    # said in a line, not a traceback, with the shell's status for an interrupt
+    assert driver.returncode == 130 and b"interrupted" in said and b"Traceback" not in said
     done = len(list(commits.glob("*/zarr.json")))
     assert 1 <= done < 4
     # rerunning without --resume refuses; with it, only the rest is computed
@@ -214,6 +217,39 @@ def test_bad_options_exit_naming_the_option_not_a_file(tmp_path, capsys, args, s
     assert main([*args, *output]) == 2
     assert said in capsys.readouterr().err
     assert not (tmp_path / "x.zarr").exists()
+
+
+def test_a_catalogue_folder_without_meshes_and_a_damaged_manifest_are_said(tmp_path, capsys):
+    """An empty folder is refused as a glob that matches nothing is (not an empty store and
+    exit 0); a store whose root zarr.json is not JSON is named as damaged."""
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "README.txt").write_text("meshes go here")
+    code = run_cli("--catalogue", str(tmp_path / "empty"), "--output", str(tmp_path / "x.zarr"))
+    assert code == 2 and "holds no mesh or URDF (1 other files)" in capsys.readouterr().err
+    assert not (tmp_path / "x.zarr").exists()
+    damaged = tmp_path / "damaged.zarr"
+    damaged.mkdir()
+    (damaged / "zarr.json").write_text("{not json")
+    assert run_cli("--output", str(damaged), "--resume") == 2
+    assert "zarr.json is damaged" in capsys.readouterr().err
+
+
+def test_a_urdf_naming_a_file_of_another_type_is_refused_without_reading_it(tmp_path):
+    """The mesh a URDF names is refused by its name before it is read: /dev/zero would be
+    read without end."""
+    from gpnet_datagen.workers.mesh_io import parse_bundle, read_bundle
+
+    urdf = tmp_path / "zero.urdf"
+    mesh = '<geometry><mesh filename="/dev/zero"/></geometry>'
+    urdf.write_text(
+        f'<robot name="z"><link name="l"><visual>{mesh}</visual>'
+        f"<collision>{mesh}</collision></link></robot>"
+    )
+    bundle = read_bundle(str(urdf), str(urdf))
+    assert bundle.mesh is None
+    with pytest.raises(MeshError) as refused:
+        parse_bundle(bundle, "z")
+    assert refused.value.reason == "unsupported_format"
 
 
 def test_an_output_that_is_a_file_is_refused(tmp_path, capsys):

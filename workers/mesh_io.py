@@ -86,6 +86,8 @@ def read_bundle(location: str, source: str, **storage_options: Any) -> SourceBun
         name, _ = urdf_mesh(main.data, "")
     except MeshError:  # parse_bundle reports it with the object's id
         return SourceBundle(source=source, main=main)
+    if _suffix(name) not in MESH_SUFFIXES:  # refused by its name: never read (/dev/zero...)
+        return SourceBundle(source=source, main=main, urdf_mesh_name=name)
     mesh_path = posixpath.normpath(posixpath.join(posixpath.dirname(path), name))
     mesh = _read_file(fs, mesh_path, _mesh_location(location, path, mesh_path))
     return SourceBundle(source=source, main=main, mesh=mesh, urdf_mesh_name=name)
