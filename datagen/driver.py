@@ -152,14 +152,12 @@ def run(
                     max_calls=max_calls,
                 )(process_object)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                submit = _Submitter(ray, task, config, seed, url, options, summary)
+                submit = _Submitter(ray, task, config, seed, url, options, summary, lease.owner)
                 _drive(ray, submit, pending, cap, summary, progress, lease.check)
             if config.scenes.count:
                 scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                _run_scenes(
-                    ray, scene_task, store, config, seed, url, options, cap, summary, lease.check
-                )
+                _run_scenes(ray, scene_task, store, config, seed, url, options, cap, summary, lease)
         finally:
             lease.release()
     finally:
@@ -193,6 +191,7 @@ class _Submitter:
     url: str
     options: dict[str, Any]
     summary: RunSummary
+    lease_owner: str
 
     def __call__(self, entry: CatalogueEntry, oid: str, as_bytes: bool = False) -> Any:
         source: Any = entry
@@ -207,6 +206,7 @@ class _Submitter:
             self.url,
             self.options,
             self.config.storage.options_for(entry.location),
+            self.lease_owner,
         )
 
     def read(self, entry: CatalogueEntry) -> SourceBundle:
@@ -266,9 +266,9 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check) -> N
     bar.close()
 
 
-def _run_scenes(ray, task, store, config, seed, url, options, cap, summary, check) -> None:
-    """Submit every scene not yet committed, over the ids of the annotated objects;
-    ``check()`` as in :func:`_drive`."""
+def _run_scenes(ray, task, store, config, seed, url, options, cap, summary, lease) -> None:
+    """Submit every scene not yet committed, over the ids of the annotated objects; the
+    run's ``lease`` checked as in :func:`_drive`, its owner fencing each task's writes."""
     commits = read_commits(store)
     if summary.errors:
         summary.scenes_waiting = (
@@ -286,10 +286,11 @@ def _run_scenes(ray, task, store, config, seed, url, options, cap, summary, chec
     running: dict[Any, str] = {}
     with _cancelled_on_interrupt(ray, running):
         while pending or running:
-            check()
+            lease.check()
             while pending and len(running) < cap:
                 sid = pending.pop(0)
-                running[task.remote(sid, object_ids, config, seed, url, options)] = sid
+                ref = task.remote(sid, object_ids, config, seed, url, options, lease.owner)
+                running[ref] = sid
             ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
             for ref in ready:
                 sid = running.pop(ref)

@@ -7,6 +7,7 @@ import socket
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from zarr.abc.store import Store
@@ -25,6 +26,33 @@ from gpnet_datagen.storage.store import (
 
 class LeaseHeld(RuntimeError):
     """Another run is writing this store."""
+
+
+def lease_record(store: Store) -> dict | None:
+    """The lease's record (``owner``, ``host``, ``pid``, ``renewed``), None where there is
+    none or it is unreadable."""
+    raw = get_bytes(store, LEASE_KEY)
+    try:
+        record = group_attributes(raw)["lease"] if raw else None
+    except (ValueError, KeyError):
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def holder_fence(store: Store, owner: str) -> Callable[[], None]:
+    """A check for a run's tasks to make before they remove or commit output: ``LeaseHeld``
+    unless the lease of ``store`` is still ``owner``'s (a driver that lost it may not have
+    cancelled its tasks yet; the run that took over writes the same objects)."""
+
+    def fence() -> None:
+        current = lease_record(store) or {}
+        if current.get("owner") != owner:
+            raise LeaseHeld(
+                f"the run that started this task no longer holds the store's lease (held by "
+                f"pid {current.get('pid')} on {current.get('host')}): nothing is written"
+            )
+
+    return fence
 
 
 @dataclass
@@ -116,12 +144,7 @@ class Lease:
                 delete_prefix(self.store, LEASE)
 
     def _read(self) -> dict | None:
-        raw = get_bytes(self.store, LEASE_KEY)
-        try:
-            record = group_attributes(raw)["lease"] if raw else None
-        except (ValueError, KeyError):
-            return None
-        return record if isinstance(record, dict) else None
+        return lease_record(self.store)
 
     def _stale(self, record: dict) -> bool:
         if time.time() - float(record.get("renewed", 0)) > self.timeout:

@@ -9,6 +9,7 @@ import signal
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gpnet_datagen.datagen.lease import holder_fence
 from gpnet_datagen.render import iter_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
@@ -36,6 +37,7 @@ def process_object(
     url: str,
     storage_options: dict[str, Any] | None = None,
     source_options: dict[str, Any] | None = None,
+    lease_owner: str | None = None,
 ) -> ObjectCommit:
     """Everything for one object, ending in its commit; a mesh error is committed as a
     failure with its reason, any other error propagates (so that the task is retried).
@@ -43,15 +45,17 @@ def process_object(
     ``source`` is the object's bytes (read by the driver) or, for a source at a URL every node
     reaches, its catalogue entry, read here with ``source_options``. This worker never opens a
     path of the driver's disk, and a source it cannot read completely is a task error
-    (:class:`SourceUnavailable`), never a verdict on the mesh."""
+    (:class:`SourceUnavailable`), never a verdict on the mesh. With ``lease_owner`` (the
+    driver's), nothing is removed or committed once that run no longer holds the lease."""
     store = open_store(url, **(storage_options or {}))
+    fence = holder_fence(store, lease_owner) if lease_owner else None
     fault = Fault.from_environment(object_id)
     bundle = fetch_source(source, source_options or {}, fault)
     try:
-        return _pipeline(store, bundle, object_id, config, seed, fault)
+        return _pipeline(store, bundle, object_id, config, seed, fault, fence)
     except MeshError as err:
         log.info("%s: rejected: %s", object_id, err)
-        return write_failure(store, object_id, bundle.source, str(err.reason), err.message)
+        return write_failure(store, object_id, bundle.source, str(err.reason), err.message, fence)
 
 
 def fetch_source(
@@ -68,7 +72,7 @@ def fetch_source(
     return bundle
 
 
-def _pipeline(store, source, object_id, config, seed, fault) -> ObjectCommit:
+def _pipeline(store, source, object_id, config, seed, fault, fence=None) -> ObjectCommit:
     record = annotate_object(source, config.annotation, seed, object_id=object_id)
     log.info("%s: %d poses, %d grasps", object_id, len(record.stable_poses), len(record.grasps))
     fault.at("annotated")
@@ -87,7 +91,7 @@ def _pipeline(store, source, object_id, config, seed, fault) -> ObjectCommit:
         if written == 8:  # half-way through the object's arrays
             fault.at("writing")
 
-    commit = write_object(store, record, views, on_array)
+    commit = write_object(store, record, views, on_array, fence)
     log.info("%s: committed %d views, %d rows", object_id, commit.views, commit.label_rows)
     return commit
 
@@ -160,6 +164,7 @@ def process_scene(
     seed: int,
     url: str,
     storage_options: dict[str, Any] | None = None,
+    lease_owner: str | None = None,
 ) -> SceneCommit:
     """Everything for one scene, ending in its commit: its objects' annotations are read from
     the store (never through the driver), composed, settled, rendered, written. A scene that
@@ -170,6 +175,7 @@ def process_scene(
     from gpnet_datagen.workers.scene import build_scene, support_kind
 
     store = open_store(url, **(storage_options or {}))
+    fence = holder_fence(store, lease_owner) if lease_owner else None
     fault = Fault.from_environment(scene_id)
     objects = _annotated_objects(store, url)
     written = 0
@@ -189,8 +195,8 @@ def process_scene(
     except SceneError as err:  # no draw stood, or no head camera sees the region
         log.info("%s: not composed: %s", scene_id, err)
         support = support_kind(scene_id, config, seed)
-        return write_scene_failure(store, scene_id, err.reason, err.message, support)
+        return write_scene_failure(store, scene_id, err.reason, err.message, support, fence)
     fault.at("rendered")
-    commit = write_scene(store, scene, views, on_array)
+    commit = write_scene(store, scene, views, on_array, fence)
     log.info("%s: committed %d views, %d rows", scene_id, commit.views, commit.label_rows)
     return commit

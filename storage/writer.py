@@ -152,16 +152,19 @@ def write_object(
     record: ObjectAnnotation,
     views: Iterable[ViewRecord] | EncodedViews,
     on_array: Callable[[str], None] | None = None,
+    fence: Callable[[], None] | None = None,
 ) -> ObjectCommit:
     """Replace the object's output with ``record`` and its ``views``, then commit.
 
     ``views`` may be a generator: each view is encoded as it comes (see
     :class:`EncodedViews`), and nothing of the object's old output is removed before the
     last one is in. ``on_array`` is called with each array's name once it is written
-    (progress, fault tests).
+    (progress, fault tests). ``fence()`` runs before the old output is removed and before the
+    commit, and raises where this writer may no longer write (the run lost its lease).
     """
     oid = record.object_id
     views = _encoded(oid, views)
+    _fenced(fence)
     _uncommit(store, oid)
     scalars = _scalars(record)
     counts = _write_group(
@@ -177,6 +180,7 @@ def write_object(
         **counts,
         record_sha256=scalars_digest(scalars),
     )
+    _fenced(fence)
     _write_commit(store, commit)
     return commit
 
@@ -264,11 +268,13 @@ def write_scene(
     record: SceneRecord,
     views: Iterable[ViewRecord] | EncodedViews,
     on_array: Callable[[str], None] | None = None,
+    fence: Callable[[], None] | None = None,
 ) -> SceneCommit:
     """Replace the scene's output with ``record`` and its ``views``, then commit (the same
-    protocol as :func:`write_object`)."""
+    protocol as :func:`write_object`, ``fence`` included)."""
     sid = record.scene_id
     views = _encoded(sid, views)
+    _fenced(fence)
     _uncommit_scene(store, sid)
     scalars = scene_scalars(record)
     counts = _write_group(
@@ -285,14 +291,21 @@ def write_scene(
         **counts,
         record_sha256=scalars_digest(scalars),
     )
+    _fenced(fence)
     _write_scene_commit(store, commit)
     return commit
 
 
 def write_scene_failure(
-    store: Store, scene_id: str, reason: str, message: str, support: str = "table"
+    store: Store,
+    scene_id: str,
+    reason: str,
+    message: str,
+    support: str = "table",
+    fence: Callable[[], None] | None = None,
 ) -> SceneCommit:
     """Record a scene that could not be composed: a commit with its reason and no arrays."""
+    _fenced(fence)
     _uncommit_scene(store, scene_id)
     commit = SceneCommit(
         scene_id=scene_id, status="failed", reason=reason, message=message, support=support
@@ -331,15 +344,26 @@ def _scene_arrays(record: SceneRecord) -> dict[str, tuple]:
 
 
 def write_failure(
-    store: Store, object_id: str, source: str, reason: str, message: str
+    store: Store,
+    object_id: str,
+    source: str,
+    reason: str,
+    message: str,
+    fence: Callable[[], None] | None = None,
 ) -> ObjectCommit:
     """Record a rejected object: a commit with its reason and no arrays."""
+    _fenced(fence)
     _uncommit(store, object_id)
     commit = ObjectCommit(
         object_id=object_id, status="failed", source=source, reason=reason, message=message
     )
     _write_commit(store, commit)
     return commit
+
+
+def _fenced(fence: Callable[[], None] | None) -> None:
+    if fence is not None:
+        fence()
 
 
 def _write_commit(store: Store, commit: ObjectCommit) -> None:

@@ -184,6 +184,33 @@ def test_a_lease_that_another_run_takes_is_lost_and_its_release_leaves_theirs(tm
     assert b"another run" in get_bytes(store, LEASE_KEY)
 
 
+def test_a_task_of_a_run_that_lost_its_lease_writes_nothing(tmp_path):
+    """A task carries its driver's lease owner: where another run holds the lease, it
+    neither removes the object's output nor commits (the run that took over writes it)."""
+    from conftest import catalogue_urdf
+    from gpnet_datagen.datagen.lease import LeaseHeld
+    from gpnet_datagen.datagen.presets import build_config
+    from gpnet_datagen.datagen.task import process_object
+    from gpnet_datagen.storage.writer import create_store
+    from gpnet_datagen.workers.mesh_io import read_bundle
+
+    config = build_config("mini", None)
+    url = str(tmp_path / "fenced.zarr")
+    create_store(url, config, 0)
+    lease = Lease(open_store(url))
+    lease.acquire()
+    bundle = read_bundle(str(catalogue_urdf(1)), "001.urdf")
+    try:
+        with pytest.raises(LeaseHeld, match="no longer holds"):
+            process_object(bundle, "001", config, 0, url, lease_owner="a run that lost it")
+        assert not list((tmp_path / "fenced.zarr").glob("commits/*/zarr.json"))
+        assert not (tmp_path / "fenced.zarr" / "objects" / "001").exists()
+        commit = process_object(bundle, "001", config, 0, url, lease_owner=lease.owner)
+        assert commit.status == "ok" and store_info(url)["objects_ok"] == 1
+    finally:
+        lease.release()
+
+
 @pytest.mark.parametrize(
     ("text", "field"),
     [
