@@ -191,16 +191,19 @@ def trial_friction(
 def _audit_group(
     url: str,
     group_id: str,
+    is_scene: bool,
     picks: list[tuple[int, int, int]],
     config: AuditConfig,
     seed: int = 0,
+    storage_options: dict[str, Any] | None = None,
 ) -> tuple[dict[str, str], list[Trial]]:
-    """Lift-test rows ``picks`` (view, row, stratum) of one object's or one scene's views;
-    (collision model per object, trials)."""
-    dataset = open_dataset(url)
+    """Lift-test rows ``picks`` (view, row, stratum) of one object's or (``is_scene``) one
+    scene's views; (collision model per object, trials). Said which, not found by the id: an
+    object may be named like a scene."""
+    dataset = open_dataset(url, **(storage_options or {}))
     run_config = dataset.manifest.config
     scene = None
-    if any(c.object_id == group_id for c in dataset.objects):
+    if not is_scene:
         group = dataset.object_group(group_id)
         records = [object_record(group)]
     else:
@@ -291,38 +294,44 @@ def run_audit(
     config: AuditConfig | None = None,
     workers: int = 1,
     progress: bool = False,
+    storage_options: dict[str, Any] | None = None,
 ) -> AuditReport:
-    """Lift-test ``sample`` stratified rows of the store at ``url``.
+    """Lift-test ``sample`` stratified rows of the store at ``url`` (opened with
+    ``storage_options``, in every worker too).
 
     ``workers`` processes share the objects; the report does not depend on how many.
     Raises ValueError when the store has no label rows.
     """
     config = config or AuditConfig()
+    options = storage_options or {}
     started = time.perf_counter()
-    dataset = open_dataset(url)
+    dataset = open_dataset(url, **options)
     chosen = sample_rows(dataset, sample, seed)
     if not chosen:
         raise ValueError(f"{url} has no label rows to audit")
     ids = [gid for gid, _ in _groups(dataset)]
-    by_object: dict[str, list[tuple[int, int, int]]] = {}
+    # by group number: an object and a scene may share an id
+    by_object: dict[int, list[tuple[int, int, int]]] = {}
     for obj, view, row, stratum in chosen:
-        by_object.setdefault(ids[obj], []).append((view, row, stratum))
+        by_object.setdefault(obj, []).append((view, row, stratum))
+    scenes_from = len(dataset.objects)
     bar = _progress(len(chosen), progress)
-    results: dict[str, tuple[dict[str, str], list[Trial]]] = {}
+    results: dict[int, tuple[dict[str, str], list[Trial]]] = {}
+
+    def arguments(k: int) -> tuple:
+        return (str(url), ids[k], k >= scenes_from, by_object[k], config, seed, options)
+
     if workers <= 1:
-        for object_id, picks in by_object.items():
-            results[object_id] = _audit_group(str(url), object_id, picks, config, seed)
+        for k, picks in by_object.items():
+            results[k] = _audit_group(*arguments(k))
             bar.update(len(picks))
     else:
         context = multiprocessing.get_context("spawn")  # no fork of zarr's I/O thread
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            futures = {
-                object_id: pool.submit(_audit_group, str(url), object_id, picks, config, seed)
-                for object_id, picks in by_object.items()
-            }
-            for object_id, future in futures.items():
-                results[object_id] = future.result()
-                bar.update(len(by_object[object_id]))
+            futures = {k: pool.submit(_audit_group, *arguments(k)) for k in by_object}
+            for k, future in futures.items():
+                results[k] = future.result()
+                bar.update(len(by_object[k]))
     bar.close()
     trials = [t for object_id in by_object for t in results[object_id][1]]
     models = {k: v for object_id in by_object for k, v in results[object_id][0].items()}

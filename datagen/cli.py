@@ -263,24 +263,30 @@ def _store_options(args: argparse.Namespace) -> dict:
     return StorageConfig(endpoint_url=args.endpoint_url).options_for(args.url)
 
 
-def _is_store(url: str, options: dict | None = None) -> bool:
+def _not_a_store(url: str, options: dict | None = None) -> str | None:
+    """None where ``url`` holds a gpnet-datagen store, else why not (said, never raised: a
+    bucket that does not exist, an endpoint that does not answer)."""
     from gpnet_datagen.storage.store import open_store
     from gpnet_datagen.storage.writer import read_manifest
 
     try:
-        return read_manifest(open_store(url, read_only=True, **(options or {}))) is not None
+        if read_manifest(open_store(url, read_only=True, **(options or {}))) is not None:
+            return None
     except (FileNotFoundError, ValueError):
-        return False
+        pass
+    except Exception as err:  # fsspec backends raise their own (botocore's, aiohttp's)
+        return f"{url} cannot be opened: {type(err).__name__}: {err}"
+    return f"{url} is not a gpnet-datagen store"
 
 
 def _info(args: argparse.Namespace) -> int:
     from gpnet_datagen.storage.info import store_info
 
     options = _store_options(args)
-    info = store_info(args.url, **options)
-    if not info["objects_ok"] and not info["objects_failed"] and not _is_store(args.url, options):
-        print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
+    if problem := _not_a_store(args.url, options):
+        print(f"datagen: {problem}", file=sys.stderr)
         return 1
+    info = store_info(args.url, **options)
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
@@ -322,15 +328,25 @@ def _audit(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print("datagen: --seed must be >= 0", file=sys.stderr)
         return 2
+    if args.out and Path(args.out).is_dir():  # refused now, not after the lift tests
+        print(f"datagen: cannot write --out {args.out}: it is a folder", file=sys.stderr)
+        return 2
     if args.out and (problem := check_writable_folder(Path(args.out).resolve().parent)):
         print(f"datagen: cannot write --out {args.out}: {problem}", file=sys.stderr)
         return 2
-    if not _is_store(args.url):
-        print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
+    options = _store_options(args)
+    if problem := _not_a_store(args.url, options):
+        print(f"datagen: {problem}", file=sys.stderr)
         return 1
     try:
         report = run_audit(
-            args.url, args.sample, args.seed, config, workers=args.workers, progress=not args.quiet
+            args.url,
+            args.sample,
+            args.seed,
+            config,
+            workers=args.workers,
+            progress=not args.quiet,
+            storage_options=options,
         )
     except ValueError as err:
         print(f"datagen: {err}", file=sys.stderr)
@@ -353,8 +369,12 @@ def _report(args: argparse.Namespace) -> int:
     from gpnet_datagen.schemas.audit import AuditReport
     from gpnet_datagen.storage.reader import open_dataset
 
-    if not _is_store(args.url):
-        print(f"datagen: {args.url} is not a gpnet-datagen store", file=sys.stderr)
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        print(f"datagen: --out {args.out} is a file, not a folder", file=sys.stderr)
+        return 2
+    options = _store_options(args)
+    if problem := _not_a_store(args.url, options):
+        print(f"datagen: {problem}", file=sys.stderr)
         return 1
     audit = None
     if args.audit:
@@ -363,7 +383,7 @@ def _report(args: argparse.Namespace) -> int:
         except (OSError, ValidationError) as err:
             print(f"datagen: cannot read audit {args.audit}: {err}", file=sys.stderr)
             return 2
-        digest = open_dataset(args.url).manifest.config_digest
+        digest = open_dataset(args.url, **options).manifest.config_digest
         if audit.config_digest != digest:
             print(
                 f"datagen: {args.audit} audits another run (config {audit.config_digest[:12]}, "
@@ -374,7 +394,9 @@ def _report(args: argparse.Namespace) -> int:
     if args.views < 1:
         print("datagen: --views must be >= 1", file=sys.stderr)
         return 2
-    page = write_report(args.url, args.out, audit, views=args.views, seed=args.seed)
+    page = write_report(
+        args.url, args.out, audit, views=args.views, seed=args.seed, storage_options=options
+    )
     print(f"report: {page}")
     return 0
 
@@ -447,6 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     audit.add_argument("--out", help="also write the JSON report here (for datagen report)")
     audit.add_argument("--workers", type=int, default=1, help="processes sharing the objects")
     audit.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    audit.add_argument("--endpoint-url", help="S3-compatible endpoint for an s3:// URL")
     audit.set_defaults(run=_audit)
     report = commands.add_parser("report", help="an offline HTML page with figures of a store")
     report.add_argument("url")
@@ -454,6 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--audit", help="a report written by datagen audit --out")
     report.add_argument("--views", type=int, default=12, help="sample views in the grid")
     report.add_argument("--seed", type=int, default=0, help="which sample views")
+    report.add_argument("--endpoint-url", help="S3-compatible endpoint for an s3:// URL")
     report.set_defaults(run=_report)
     bench = commands.add_parser(
         "bench", help="measure the service (see datagen/bench.py)", add_help=False

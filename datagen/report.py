@@ -9,6 +9,7 @@ from __future__ import annotations
 import html
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -75,12 +76,14 @@ def write_report(
     audit: AuditReport | None = None,
     views: int = 12,
     seed: int = 0,
+    storage_options: dict[str, Any] | None = None,
 ) -> Path:
-    """Write ``index.html`` and its PNG figures into ``out``; returns the page's path."""
+    """Write ``index.html`` and its PNG figures into ``out``; returns the page's path. The
+    store is opened with ``storage_options`` (an S3-compatible endpoint)."""
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    dataset = open_dataset(url)
-    info = store_info(url)
+    dataset = open_dataset(url, **(storage_options or {}))
+    info = store_info(url, **(storage_options or {}))
     counts = _gather(dataset)
     threshold = dataset.manifest.config.annotation.force_closure.quality_threshold
     figures: dict[str, str] = {}

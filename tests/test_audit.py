@@ -208,3 +208,45 @@ def test_sampled_friction_draws_per_trial_and_reports_calibration(store, tmp_pat
     assert calibration_error(report.calibration) == pytest.approx(expected)
     again = run_audit(store, 9, 0, AuditConfig(friction="sampled"))
     assert [t.friction for t in again.trials] == frictions
+
+
+def test_an_object_named_like_a_scene_is_audited_apart_from_the_scene(tmp_path):
+    """Picks are grouped by group, not by id: an object whose file is named like a scene
+    (``scene-000000.obj``) and that scene each replay their own rows, on their own data."""
+    import shutil
+
+    from conftest import CATALOGUE
+
+    folder = tmp_path / "catalogue"
+    folder.mkdir()
+    for k, name in ((0, "scene-000000"), (1, "plain")):
+        shutil.copy(CATALOGUE / f"{k:03d}" / f"{k:03d}.obj", folder / f"{name}.obj")
+    url = str(tmp_path / "s.zarr")
+    argv = ["run", "--catalogue", str(folder), "--output", url, "--preset", "mini"]
+    assert main([*argv, "--scenes", "1", "--num-cpus", "2", "-q"]) == 0
+    dataset = open_dataset(url)
+    assert {c.object_id for c in dataset.objects} >= {"scene-000000"}
+    assert [c.scene_id for c in dataset.scenes] == ["scene-000000"]
+    report = run_audit(url, 40, seed=0)
+    scene_objects = set(dataset.scenes[0].object_ids)
+    in_scene = [t for t in report.trials if t.scene_id is not None]
+    alone = [t for t in report.trials if t.scene_id is None]
+    assert in_scene and alone  # both groups were sampled, each replayed as what it is
+    assert all(t.object_id in scene_objects for t in in_scene)
+    views = {"scene-000000": dataset.scene_views("scene-000000")}
+    assert all(t.view < len(views["scene-000000"]) for t in in_scene)
+
+
+def test_audit_and_report_refuse_a_bad_out_before_any_work(store, tmp_path, capsys):
+    """An --out that is a folder (audit) or a file (report) is refused at once, not after
+    every lift test; a store that cannot be reached is said, not a traceback."""
+    folder = tmp_path / "out"
+    folder.mkdir()
+    assert main(["audit", store, "--sample", "3", "-q", "--out", str(folder)]) == 2
+    assert "it is a folder" in capsys.readouterr().err
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert main(["report", store, "--out", str(afile)]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    assert main(["info", "s3://no-bucket/x.zarr", "--endpoint-url", "http://127.0.0.1:9"]) == 1
+    assert "cannot be opened" in capsys.readouterr().err

@@ -108,3 +108,15 @@ def test_ray_workers_write_one_s3_store(s3, ray_cluster, tmp_path):
         np.testing.assert_array_equal(a.depth, b.depth)
         for name in a.labels:
             np.testing.assert_array_equal(a.labels[name], b.labels[name])
+    # audit and report reach the S3 store with --endpoint-url, as info and validate do
+    from gpnet_datagen.datagen.audit import run_audit
+    from gpnet_datagen.datagen.cli import main
+
+    endpoint = s3["client_kwargs"]["endpoint_url"]
+    assert run_audit(url, 4, storage_options=s3).trials == run_audit(str(local), 4).trials
+    assert main(["audit", url, "--sample", "4", "-q", "--endpoint-url", endpoint]) == 0
+    page = tmp_path / "report"
+    assert (
+        main(["report", url, "--out", str(page), "--views", "2", "--endpoint-url", endpoint]) == 0
+    )
+    assert (page / "index.html").is_file()
