@@ -392,10 +392,10 @@ class SceneConfig(_Frozen):
             raise ValueError("scenes.erosion leaves no region")
         return self
 
-    @property
-    def min_objects(self) -> int:
-        """A scene with fewer objects is redrawn (1 where arranged scenes hold one object)."""
-        return 1 if self.arranged_objects[1] == 1 else 2
+    def min_objects(self, mode: str) -> int:
+        """A scene of ``mode`` with fewer objects is redrawn: 2, or 1 for an arranged scene
+        where arranged scenes hold one object (SPEC §9; a piled scene always needs 2)."""
+        return 1 if mode == "arranged" and self.arranged_objects[1] == 1 else 2
 
 
 class FurnitureConfig(_Frozen):

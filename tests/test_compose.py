@@ -155,7 +155,7 @@ def test_piled_cubes_stand_after_the_walls_go():
     )
     assert composition.mode == "piled" and composition.requested == 6
     assert len(composition.object_ids) + len(composition.removed) == composition.requested
-    assert len(composition.object_ids) >= config.min_objects
+    assert len(composition.object_ids) >= config.min_objects("piled")
     # settled after each of the drops, then once more without walls
     assert composition.settle_steps > composition.requested
     check_standing(composition, BOXES, config)
@@ -195,3 +195,11 @@ def test_a_scene_that_cannot_hold_two_objects_fails_after_its_redraws():
     with pytest.raises(SceneError) as caught:
         compose_scene(["cube"], BOXES.__getitem__, config, TABLE_Z, np.random.default_rng(0))
     assert caught.value.reason == "too_few_objects"
+
+
+def test_a_piled_scene_needs_two_objects_even_where_arranged_ones_hold_one():
+    """SPEC §9: fewer than 2 objects is redrawn, 1 only for arranged with a single-object
+    config: a piled draw of that config that keeps one object is redrawn too."""
+    single = scene(arranged_objects=(1, 1))
+    assert single.min_objects("arranged") == 1 and single.min_objects("piled") == 2
+    assert scene().min_objects("arranged") == 2

@@ -179,3 +179,42 @@ def test_a_scene_that_cannot_stand_on_its_unit_is_committed_failed_naming_it(cub
     assert commit.status == "failed" and commit.support == "shelf"
     assert commit.reason in {"too_few_objects", "no_visible_board", "no_region"}
     assert store_info(url)["scene_failures"] == [{"scene": "scene-000000", "reason": commit.reason}]
+
+
+def test_no_object_is_left_inside_the_units_boxes(cube):
+    """SPEC §9: after settling no two bodies interpenetrate by more than 1 mm, the support's
+    boxes included. A block standing on half the board takes placements the arranged draw
+    does not test against the unit; physics cannot push a cube out of it, and such draws
+    (seeds 3 and 4 left a cube 114 and 92 mm deep) are redrawn."""
+    from gpnet_datagen.workers.compose import support_penetration
+
+    objects = {cube.object_id: scene_object(cube)}
+    block = [[-0.15, -0.15, BOARD], [0.0, 0.15, BOARD + 0.3]]
+    unit = shelf(above=None, back=False)
+    unit = Unit(**{**unit.__dict__, "boxes": np.vstack([unit.boxes, [block]])})
+    config = SceneConfig(arranged_objects=(2, 3), max_redraws=3)
+    for seed in range(10):
+        composition = compose_scene(
+            sorted(objects),
+            objects.__getitem__,
+            config,
+            0.0,
+            np.random.default_rng(seed),
+            support=unit,
+            headroom=FURNITURE.headroom,
+        )
+        placed = [objects[i] for i in composition.object_ids]
+        depth = support_penetration(placed, composition.T_world_object, unit.boxes)
+        assert depth.max() <= config.max_penetration, seed
+
+
+def test_support_penetration_is_the_depth_inside_a_box(cube):
+    from gpnet_datagen.workers.compose import support_penetration
+
+    obj = scene_object(cube)
+    unit = shelf(above=None, back=False)
+    for sunk in (0.0, 0.005):
+        T = on_board(cube)
+        T[2, 3] -= sunk
+        depth = support_penetration([obj], T[None], unit.boxes)
+        assert depth[0] == pytest.approx(sunk, abs=2e-4)

@@ -147,11 +147,13 @@ def compose_scene(
         objects = [load(i) for i in ids]
         T, kept, removed, steps = _draw(mode, objects, config, site, rng)
         log.debug("scene draw %d: %s, %d of %d objects stay", redraws, mode, len(kept), count)
-        if len(kept) < config.min_objects:
+        if len(kept) < config.min_objects(mode):
             reason = "too_few_objects"
             continue
-        depth = penetration_depths([objects[i] for i in kept], T)
-        if depth.max(initial=0.0) > config.max_penetration:
+        placed = [objects[i] for i in kept]
+        depth = penetration_depths(placed, T)
+        into = support_penetration(placed, T, site.boxes)  # SPEC §9: the support is a body too
+        if max(depth.max(initial=0.0), into.max(initial=0.0)) > config.max_penetration:
             reason = "interpenetrating"
             continue
         return Composition(
@@ -164,7 +166,7 @@ def compose_scene(
             settle_steps=steps,
         )
     raise SceneError(
-        f"no {mode} scene kept {config.min_objects} or more objects on the region without "
+        f"no {mode} scene kept {config.min_objects(mode)} or more objects on the region without "
         f"overlap in {config.max_redraws + 1} draws; widen scenes.region_size or raise "
         "scenes.max_redraws",
         reason=reason,
@@ -272,6 +274,43 @@ def penetration_depths(objects: list[SceneObject], T_world_object: np.ndarray) -
                 if fcl.collide(pa, pb, request, result):
                     deepest = max(c.penetration_depth for c in result.contacts)
                     depth[a, b] = depth[b, a] = max(depth[a, b], deepest)
+    return depth
+
+
+def support_penetration(
+    objects: list[SceneObject], T_world_object: np.ndarray, boxes: np.ndarray
+) -> np.ndarray:
+    """(K,) float64 largest interpenetration depth, metres, of each object at T_world_object
+    (K, 4, 4) into the support's static boxes (B, 2, 3) world min/max corners (a unit's panel
+    or board, the table): python-fcl contacts between its convex pieces and each box whose
+    bounds its bounding sphere reaches; 0 where none."""
+    depth = np.zeros(len(objects))
+    if not len(boxes) or not objects:
+        return depth
+    low, high = boxes[:, 0], boxes[:, 1]
+    centres = T_world_object[:, :3, 3]
+    radii = np.array([max(np.linalg.norm(c, axis=1).max() for c in o.pieces) for o in objects])
+    # the sphere's distance to each box: a lower bound on the object's
+    gap = (
+        np.linalg.norm(
+            np.maximum(
+                np.maximum(low[None] - centres[:, None], 0.0), centres[:, None] - high[None]
+            ),
+            axis=2,
+        )
+        - radii[:, None]
+    )
+    solids = [
+        fcl.CollisionObject(fcl.Box(*(b - a)), fcl.Transform(np.eye(3), (a + b) / 2.0))
+        for a, b in zip(low, high, strict=True)
+    ]
+    request = fcl.CollisionRequest(num_max_contacts=16, enable_contact=True)
+    for k, j in zip(*np.nonzero(gap < 0.0), strict=True):
+        for piece in _fcl(objects[k], T_world_object[k]):
+            result = fcl.CollisionResult()
+            if fcl.collide(piece, solids[j], request, result):
+                deepest = max(c.penetration_depth for c in result.contacts)
+                depth[k] = max(depth[k], deepest)
     return depth
 
 
