@@ -68,6 +68,19 @@ def on_board(record, x: float = 0.0) -> np.ndarray:
     return T
 
 
+def on_unit(objects: dict, config: SceneConfig, unit: Unit, seed: int):
+    """A scene of ``objects`` (id: SceneObject) composed on ``unit``, drawn from ``seed``."""
+    return compose_scene(
+        sorted(objects),
+        objects.__getitem__,
+        config,
+        0.0,
+        np.random.default_rng(seed),
+        support=unit,
+        headroom=FURNITURE.headroom,
+    )
+
+
 def approaches(record, T: np.ndarray) -> np.ndarray:
     """World approach direction (G, H, 3) of every hinge orientation."""
     frames = hinge_frames(record.grasps.centres, record.grasps.axes, GRIPPER.num_hinge_steps)
@@ -118,15 +131,7 @@ def test_objects_too_tall_for_the_board_above_are_never_placed_there(cube):
     config = SceneConfig(arranged_objects=(3, 5), max_redraws=5)
     seen = 0
     for seed in range(8):
-        composition = compose_scene(
-            sorted(objects),
-            objects.__getitem__,
-            config,
-            0.0,
-            np.random.default_rng(seed),
-            support=unit,
-            headroom=FURNITURE.headroom,
-        )
+        composition = on_unit(objects, config, unit, seed)
         for oid, T in zip(composition.object_ids, composition.T_world_object, strict=True):
             pieces = objects[oid].pieces
             top = max(float((p @ T[2, :3]).max()) for p in pieces) + T[2, 3]
@@ -194,15 +199,7 @@ def test_no_object_is_left_inside_the_units_boxes(cube):
     unit = Unit(**{**unit.__dict__, "boxes": np.vstack([unit.boxes, [block]])})
     config = SceneConfig(arranged_objects=(2, 3), max_redraws=3)
     for seed in range(10):
-        composition = compose_scene(
-            sorted(objects),
-            objects.__getitem__,
-            config,
-            0.0,
-            np.random.default_rng(seed),
-            support=unit,
-            headroom=FURNITURE.headroom,
-        )
+        composition = on_unit(objects, config, unit, seed)
         placed = [objects[i] for i in composition.object_ids]
         depth = support_penetration(placed, composition.T_world_object, unit.boxes)
         assert depth.max() <= config.max_penetration, seed
