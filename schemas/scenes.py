@@ -15,7 +15,14 @@ from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
 from gpnet_datagen.schemas.cross_checks import cross_check
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
-SCENE_REMOVAL_REASONS = ("no_placement", "left_region", "below_support", "no_headroom")
+# "left_region": what stores of earlier versions wrote for an object that left the region
+SCENE_REMOVAL_REASONS = (
+    "no_placement",
+    "left_support",
+    "below_support",
+    "no_headroom",
+    "left_region",
+)
 
 
 class RemovedObject(BaseModel):
@@ -23,7 +30,7 @@ class RemovedObject(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     object_id: str
-    reason: Literal["no_placement", "left_region", "below_support", "no_headroom"]
+    reason: Literal["no_placement", "left_support", "below_support", "no_headroom", "left_region"]
 
 
 class SceneRecord(BaseModel):

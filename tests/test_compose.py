@@ -61,11 +61,11 @@ def scene(**fields) -> SceneConfig:
 
 
 def check_standing(composition, objects, config: SceneConfig) -> None:
-    """Every centre of mass on the region above the table, no overlap beyond 1 mm."""
+    """Every centre of mass on the table (2 x 2 m about the origin) above its top, no overlap
+    beyond 1 mm."""
     T = composition.T_world_object
     assert T.shape == (len(composition.object_ids), 4, 4)
-    half = np.asarray(config.region_size) / 2.0
-    assert np.all(np.abs(T[:, :2, 3] - config.region_center) <= half)
+    assert np.all(np.abs(T[:, :2, 3]) <= 1.0)
     assert np.all(T[:, 2, 3] > TABLE_Z)
     placed = [objects[i] for i in composition.object_ids]
     assert penetration_depths(placed, T).max(initial=0.0) <= 0.001
@@ -163,17 +163,20 @@ def test_piled_cubes_stand_after_the_walls_go():
     assert composition.T_world_object[:, 2, 3].max() > TABLE_Z + 0.05
 
 
-def test_objects_off_the_region_are_removed_and_recorded():
+def test_objects_off_the_support_are_removed_and_recorded():
+    """SPEC §9: an object whose centre of mass left the support's footprint is removed; one
+    beside the region, still on the table, stays."""
     cube = BOXES["cube"]
     config = scene(region_center=(0.95, 0.0), region_size=(0.3, 0.3))
-    T = np.repeat(cube.stable_poses, 3, axis=0)
-    T[:, 0, 3] = [0.9, 0.6, 1.05]  # on the region; on the table beside it; over the table's edge
+    T = np.repeat(cube.stable_poses, 4, axis=0)
+    # on the region; on the table beside it; centre past the table's edge; off the table
+    T[:, 0, 3] = [0.9, 0.6, 1.02, 1.2]
     T[:, 2, 3] += 0.001
-    others = [box("beside", (0.05,) * 3), box("falls", (0.05,) * 3)]
+    others = [box("beside", (0.05,) * 3), box("tips", (0.05,) * 3), box("falls", (0.05,) * 3)]
     settled, kept, removed, _ = settle_scene([cube, *others], T, config, TABLE_Z)
-    assert kept == [0]
-    assert removed == [("beside", "left_region"), ("falls", "below_support")]
-    assert settled.shape == (1, 4, 4) and settled[0, 0, 3] == pytest.approx(0.9, abs=1e-3)
+    assert kept == [0, 1]
+    assert removed == [("tips", "left_support"), ("falls", "left_support")]
+    np.testing.assert_allclose(settled[:, 0, 3], [0.9, 0.6], atol=1e-3)
 
 
 def test_same_seed_gives_the_same_scene(objects):

@@ -50,8 +50,9 @@ class SceneObject:
 @dataclass(frozen=True)
 class Composition:
     """A settled scene. T_world_object : (K, 4, 4) float64, the k-th object has instance k+1;
-    ``removed`` pairs (object id, reason) with reason "no_placement", "left_region" or
-    "below_support"; ``requested`` objects were drawn, ``redraws`` draws rejected before."""
+    ``removed`` pairs (object id, reason) with reason "no_placement", "left_support",
+    "below_support" or "no_headroom"; ``requested`` objects were drawn, ``redraws`` draws
+    rejected before."""
 
     mode: str
     requested: int
@@ -66,8 +67,9 @@ class Composition:
 class _Site:
     """Where a scene stands: the support's static boxes (B, 2, 3) world min/max corners, the
     top objects stand on (``top``), the region (``centre`` (2,), ``size`` (2,)), the height
-    an object's top may reach above ``top`` (``space``, inf when open above), and the height
-    ``rest`` the objects' stable poses rest on."""
+    an object's top may reach above ``top`` (``space``, inf when open above), the height
+    ``rest`` the objects' stable poses rest on, and the ``footprint`` (2, 2) world x, y min /
+    max corners of the face they stand on (the table's top, the unit's board)."""
 
     boxes: np.ndarray
     top: float
@@ -75,6 +77,7 @@ class _Site:
     size: np.ndarray
     space: float
     rest: float
+    footprint: np.ndarray
 
     def lift(self, z: float) -> float:
         """A resting height ``z`` of the stable poses moved onto this site's top."""
@@ -97,15 +100,32 @@ def site_of(
         centre = np.asarray(config.region_center, dtype=np.float64)
         hx, hy = table_size[0] / 2.0, table_size[1] / 2.0
         table = np.array([[[-hx, -hy, table_z - 0.1], [hx, hy, table_z]]])
-        return _Site(table, table_z, centre, np.asarray(config.region_size), np.inf, table_z)
+        size = np.asarray(config.region_size)
+        return _Site(table, table_z, centre, size, np.inf, table_z, table[0, :, :2])
+    boxes = np.asarray(support.boxes, dtype=np.float64)
+    top = float(support.surface_z)
     return _Site(
-        boxes=np.asarray(support.boxes, dtype=np.float64),
-        top=float(support.surface_z),
+        boxes=boxes,
+        top=top,
         centre=np.zeros(2),
         size=np.minimum(np.asarray(support.region_size), np.asarray(config.region_size)),
         space=float(support.headroom) - margin,
         rest=table_z,
+        footprint=_standing_face(boxes, top),
     )
+
+
+def _standing_face(boxes: np.ndarray, top: float) -> np.ndarray:
+    """(2, 2) x, y min / max corners of the box of ``boxes`` (B, 2, 3) whose top is ``top``
+    under the region's centre (world x = y = 0): the board a unit's objects stand on."""
+    under = (
+        np.isclose(boxes[:, 1, 2], top, atol=1e-9)
+        & np.all(boxes[:, 0, :2] <= 0.0, axis=1)
+        & np.all(boxes[:, 1, :2] >= 0.0, axis=1)
+    )
+    if not under.any():
+        raise ValueError(f"no box of the unit has its top at {top} m under the region's centre")
+    return boxes[int(np.argmax(under)), :, :2]
 
 
 def draw_mode(config: SceneConfig, rng: np.random.Generator) -> str:
@@ -349,16 +369,17 @@ def _settle_and_remove(
     site: _Site,
     steps: int,
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
-    """Settle, remove every body whose centre of mass left the region footprint ("left_region",
-    first), lies below the support's top ("below_support") or whose top reaches past the free
-    space under the board above ("no_headroom"), and again until none is removed; ``steps``
-    taken before are added to the count. As :func:`settle_scene`."""
-    centre, half = site.centre, site.size / 2.0
+    """Settle, remove every body whose centre of mass left the support's footprint (SPEC §9:
+    the face it stands on, not the region; "left_support", first), lies below the support's
+    top ("below_support") or whose top reaches past the free space under the board above
+    ("no_headroom"), and again until none is removed; ``steps`` taken before are added to the
+    count. As :func:`settle_scene`."""
+    low, high = site.footprint
     kept, removed = list(range(len(bodies))), []
     while True:
         steps += _settle(p, client, [bodies[i] for i in kept], config)
         T = np.asarray([_pose(p, client, bodies[i]) for i in kept]).reshape(-1, 4, 4)
-        outside = np.any(np.abs(T[:, :2, 3] - centre) > half, axis=1)
+        outside = np.any((T[:, :2, 3] < low) | (T[:, :2, 3] > high), axis=1)
         below = T[:, 2, 3] < site.top
         tall = np.array(
             [_top(objects[i], t) - site.top > site.space for i, t in zip(kept, T, strict=True)],
@@ -366,9 +387,9 @@ def _settle_and_remove(
         )
         if not np.any(outside | below | tall):
             return T, kept, removed, steps
-        for i, out, low, high in zip(list(kept), outside, below, tall, strict=True):
-            if out or low or high:
-                reason = "left_region" if out else ("below_support" if low else "no_headroom")
+        for i, out, sunk, over in zip(list(kept), outside, below, tall, strict=True):
+            if out or sunk or over:
+                reason = "left_support" if out else ("below_support" if sunk else "no_headroom")
                 removed.append((objects[i].object_id, reason))
                 p.removeBody(bodies[i], physicsClientId=client)
                 kept.remove(i)
