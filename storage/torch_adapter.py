@@ -52,7 +52,14 @@ class ViewSource:
         self.url, self.indices, self.transform = url, indices, transform
         self.storage_options = storage_options
         self._dataset: Dataset | None = None
-        self._length = len(indices) if indices is not None else len(self._open())
+        views = len(self._open())
+        if indices is not None and len(indices):
+            chosen = np.asarray(indices)
+            if chosen.min() < -views or chosen.max() >= views:  # said now, not in a worker
+                raise IndexError(
+                    f"indices in [{chosen.min()}, {chosen.max()}] for a store of {views} views"
+                )
+        self._length = len(indices) if indices is not None else views
         self._dataset = None  # opened again in each worker process
 
     def _open(self) -> Dataset:

@@ -202,7 +202,12 @@ def test_a_scene_that_cannot_hold_two_objects_fails_after_its_redraws():
 
 def test_a_piled_scene_needs_two_objects_even_where_arranged_ones_hold_one():
     """SPEC §9: fewer than 2 objects is redrawn, 1 only for arranged with a single-object
-    config: a piled draw of that config that keeps one object is redrawn too."""
-    single = scene(arranged_objects=(1, 1))
+    config: a piled draw of that config that keeps one object is redrawn, then refused."""
+    single = scene(arranged_objects=(1, 1), piled_max=1, max_redraws=1)
     assert single.min_objects("arranged") == 1 and single.min_objects("piled") == 2
-    assert scene().min_objects("arranged") == 2
+    arranged = compose_scene(["cube"], BOXES.__getitem__, single, TABLE_Z, np.random.default_rng(0))
+    assert arranged.object_ids == ("cube",)
+    piled = single.model_copy(update={"mode": "piled"})
+    with pytest.raises(SceneError) as refused:
+        compose_scene(["cube"], BOXES.__getitem__, piled, TABLE_Z, np.random.default_rng(0))
+    assert refused.value.reason == "too_few_objects"

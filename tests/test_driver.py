@@ -20,6 +20,7 @@ from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.store import open_store
+from gpnet_datagen.workers.mesh_io import read_bundle
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
@@ -186,28 +187,54 @@ def test_a_lease_that_another_run_takes_is_lost_and_its_release_leaves_theirs(tm
 
 def test_a_task_of_a_run_that_lost_its_lease_writes_nothing(tmp_path):
     """A task carries its driver's lease owner: where another run holds the lease, it
-    neither removes the object's output nor commits (the run that took over writes it)."""
+    neither removes the object's committed output nor commits; and a lease taken while it
+    writes stops it before its commit (the run that took over writes the object)."""
     from conftest import catalogue_urdf
-    from gpnet_datagen.datagen.lease import LeaseHeld
+    from gpnet_datagen.datagen.lease import LeaseHeld, holder_fence
     from gpnet_datagen.datagen.presets import build_config
     from gpnet_datagen.datagen.task import process_object
-    from gpnet_datagen.storage.writer import create_store
-    from gpnet_datagen.workers.mesh_io import read_bundle
+    from gpnet_datagen.render import iter_views
+    from gpnet_datagen.storage.layout import LEASE_KEY
+    from gpnet_datagen.storage.store import set_bytes
+    from gpnet_datagen.storage.writer import create_store, write_failure, write_object
+    from gpnet_datagen.workers import annotate_object
 
     config = build_config("mini", None)
-    url = str(tmp_path / "fenced.zarr")
-    create_store(url, config, 0)
-    lease = Lease(open_store(url))
+    folder = tmp_path / "fenced.zarr"
+    store = create_store(str(folder), config, 0)
+    lease = Lease(open_store(str(folder)))
     lease.acquire()
     bundle = read_bundle(str(catalogue_urdf(1)), "001.urdf")
+
+    def files() -> dict[str, bytes]:
+        return {
+            str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()
+        }
+
     try:
+        commit = process_object(bundle, "001", config, 0, str(folder), lease_owner=lease.owner)
+        assert commit.status == "ok"
+        before = {k: v for k, v in files().items() if not k.startswith("lease")}
+        lost = "a run that lost it"
         with pytest.raises(LeaseHeld, match="no longer holds"):
-            process_object(bundle, "001", config, 0, url, lease_owner="a run that lost it")
-        assert not list((tmp_path / "fenced.zarr").glob("commits/*/zarr.json"))
-        assert not (tmp_path / "fenced.zarr" / "objects" / "001").exists()
-        commit = process_object(bundle, "001", config, 0, url, lease_owner=lease.owner)
-        assert commit.status == "ok" and store_info(url)["objects_ok"] == 1
+            process_object(bundle, "001", config, 0, str(folder), lease_owner=lost)
+        with pytest.raises(LeaseHeld, match="no longer holds"):
+            write_failure(store, "001", "x", "unreadable", "m", holder_fence(store, lost))
+        assert {k: v for k, v in files().items() if not k.startswith("lease")} == before
+        # the lease taken between the task's first fence and its commit
+        other = Lease(open_store(str(folder)), owner="another run")
+
+        def taken(name: str) -> None:
+            set_bytes(store, LEASE_KEY, other._record())
+
+        a = config.annotation
+        record = annotate_object(str(catalogue_urdf(2)), a, 0, object_id="002")
+        views = iter_views(record, config.cameras, config.render, 0, a.table.top_z)
+        with pytest.raises(LeaseHeld, match="no longer holds"):
+            write_object(store, record, views, taken, holder_fence(store, lease.owner))
+        assert not (folder / "commits" / "002").exists()
     finally:
+        set_bytes(store, LEASE_KEY, lease._record())
         lease.release()
 
 

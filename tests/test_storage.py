@@ -894,3 +894,21 @@ def test_torch_views_take_a_transform_that_flips_the_image(tmp_path, objects):
     for name, value in expected.items():
         np.testing.assert_array_equal(item[name].numpy(), value)
     assert isinstance(item["depth"], torch.Tensor)
+
+
+def test_torch_paths_refuse_indices_past_the_store_when_made(tmp_path, objects):
+    """An index past the store is said when the dataset is made, not later in a worker."""
+    pytest.importorskip(
+        "torch", reason="PyTorch is not installed (optional extra: gpnet-datagen[torch])"
+    )
+    from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
+
+    url = tmp_path / "i.zarr"
+    write_all(url, objects[:1])
+    views = len(open_dataset(url))
+    for make in (torch_views, torch_loader):
+        with pytest.raises(IndexError, match=f"store of {views} views"):
+            make(url, [0, views])
+        with pytest.raises(IndexError, match=f"store of {views} views"):
+            make(url, [-views - 1])
+        assert len(make(url, [0, -1, views - 1])) == 3

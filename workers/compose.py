@@ -186,7 +186,7 @@ def compose_scene(
             settle_steps=steps,
         )
     raise SceneError(
-        f"no {mode} scene kept {config.min_objects(mode)} or more objects on the region without "
+        f"no {mode} scene kept {config.min_objects(mode)} or more objects on the support without "
         f"overlap in {config.max_redraws + 1} draws; widen scenes.region_size or raise "
         "scenes.max_redraws",
         reason=reason,
@@ -286,15 +286,22 @@ def penetration_depths(objects: list[SceneObject], T_world_object: np.ndarray) -
     depth = np.zeros((len(objects), len(objects)))
     near = np.triu(_near(objects, T_world_object) < 0.0, 1)
     shapes = [_fcl(o, T) for o, T in zip(objects, T_world_object, strict=True)]
-    request = fcl.CollisionRequest(num_max_contacts=16, enable_contact=True)
     for a, b in zip(*np.nonzero(near), strict=True):
-        for pa in shapes[a]:
-            for pb in shapes[b]:
-                result = fcl.CollisionResult()
-                if fcl.collide(pa, pb, request, result):
-                    deepest = max(c.penetration_depth for c in result.contacts)
-                    depth[a, b] = depth[b, a] = max(depth[a, b], deepest)
+        depth[a, b] = depth[b, a] = _deepest(shapes[a], shapes[b])
     return depth
+
+
+def _deepest(a: list[fcl.CollisionObject], b: list[fcl.CollisionObject]) -> float:
+    """The largest penetration depth, m, of python-fcl contacts (up to 16 a pair) between
+    any shape of ``a`` and any of ``b``; 0 where none touch."""
+    request = fcl.CollisionRequest(num_max_contacts=16, enable_contact=True)
+    deepest = 0.0
+    for pa in a:
+        for pb in b:
+            result = fcl.CollisionResult()
+            if fcl.collide(pa, pb, request, result):
+                deepest = max(deepest, *(c.penetration_depth for c in result.contacts))
+    return deepest
 
 
 def support_penetration(
@@ -309,28 +316,18 @@ def support_penetration(
         return depth
     low, high = boxes[:, 0], boxes[:, 1]
     centres = T_world_object[:, :3, 3]
-    radii = np.array([max(np.linalg.norm(c, axis=1).max() for c in o.pieces) for o in objects])
-    # the sphere's distance to each box: a lower bound on the object's
-    gap = (
-        np.linalg.norm(
-            np.maximum(
-                np.maximum(low[None] - centres[:, None], 0.0), centres[:, None] - high[None]
-            ),
-            axis=2,
-        )
-        - radii[:, None]
+    outside = np.maximum(
+        np.maximum(low[None] - centres[:, None], 0.0), centres[:, None] - high[None]
     )
+    # the bounding sphere's distance to each box (K, B): a lower bound on the object's
+    gap = np.linalg.norm(outside, axis=2) - _radii(objects)[:, None]
     solids = [
         fcl.CollisionObject(fcl.Box(*(b - a)), fcl.Transform(np.eye(3), (a + b) / 2.0))
         for a, b in zip(low, high, strict=True)
     ]
-    request = fcl.CollisionRequest(num_max_contacts=16, enable_contact=True)
-    for k, j in zip(*np.nonzero(gap < 0.0), strict=True):
-        for piece in _fcl(objects[k], T_world_object[k]):
-            result = fcl.CollisionResult()
-            if fcl.collide(piece, solids[j], request, result):
-                deepest = max(c.penetration_depth for c in result.contacts)
-                depth[k] = max(depth[k], deepest)
+    for k in np.flatnonzero((gap < 0.0).any(axis=1)):
+        near = [solids[j] for j in np.flatnonzero(gap[k] < 0.0)]
+        depth[k] = _deepest(_fcl(objects[k], T_world_object[k]), near)
     return depth
 
 
@@ -480,8 +477,13 @@ def _near(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:
     """(K, K) float64 gap between the objects' bounding spheres about their centres of mass at
     T_world_object (K, 4, 4), m: a lower bound on their distance."""
     centres = T_world_object[:, :3, 3]
-    radii = np.array([max(np.linalg.norm(c, axis=1).max() for c in o.pieces) for o in objects])
+    radii = _radii(objects)
     return np.linalg.norm(centres[:, None] - centres[None], axis=2) - radii[:, None] - radii
+
+
+def _radii(objects: list[SceneObject]) -> np.ndarray:
+    """(K,) radius, m, of each object's bounding sphere about its centre of mass."""
+    return np.array([max(np.linalg.norm(c, axis=1).max() for c in o.pieces) for o in objects])
 
 
 def _fcl(obj: SceneObject, T: np.ndarray | None = None) -> list[fcl.CollisionObject]:
