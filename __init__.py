@@ -29,11 +29,11 @@ from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import Dataset, ViewSample, open_dataset
+from gpnet_datagen.storage.software import package_version
 from gpnet_datagen.storage.targets import dense_targets
 from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
 from gpnet_datagen.storage.transforms import jet, kinect_noise
 from gpnet_datagen.storage.validate import Problem, validate_store
-from gpnet_datagen.storage.writer import package_version
 from gpnet_datagen.workers.annotate import annotate_object
 
 __version__ = package_version()

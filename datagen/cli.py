@@ -9,7 +9,7 @@
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
                      [--output URL]
     datagen validate URL
-    datagen info URL [--json]
+    datagen info URL [--json] [--digest]
     datagen audit URL [--sample N] [--seed S] [--config FILE] [--workers N] [--json]
                   [--out FILE]
     datagen report URL --out DIR [--audit FILE] [--views N] [--seed S]
@@ -286,7 +286,7 @@ def _info(args: argparse.Namespace) -> int:
     if problem := _not_a_store(args.url, options):
         print(f"datagen: {problem}", file=sys.stderr)
         return 1
-    info = store_info(args.url, **options)
+    info = store_info(args.url, with_digest=args.digest, **options)
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
@@ -303,6 +303,13 @@ def _info(args: argparse.Namespace) -> int:
                 print(f"  not composed {failure['scene']}: {failure['reason']}")
         elif key == "bytes_per_view":
             print(f"{key:<{width}}{value:,.0f}")
+        elif key == "software":
+            print(f"{key:<{width}}{'' if value else 'not recorded (a store made before 0.2)'}")
+            inner = max([width - 2, *(len(name) + 2 for name in value)])
+            for name, version in value.items():
+                print(f"  {name:<{inner}}{version}")
+        elif key == "data_sha256":
+            print(f"{key:<{width}}{value}")
         else:
             print(f"{key:<{width}}{value:,}")
     return 0
@@ -457,6 +464,12 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("url")
     info.add_argument("--endpoint-url", help="S3-compatible endpoint for an s3:// URL")
     info.add_argument("--json", action="store_true", help="print JSON")
+    info.add_argument(
+        "--digest",
+        action="store_true",
+        help="also print data_sha256, a digest of every byte but the software record "
+        "(reads the whole store): equal for two stores of one dataset",
+    )
     info.set_defaults(run=_info)
     audit = commands.add_parser(
         "audit", help="lift-test sampled label rows in pybullet (success rate per stratum)"

@@ -19,7 +19,7 @@ from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
 from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.store import get_bytes, open_store
-from gpnet_datagen.storage.writer import write_failure, write_object
+from gpnet_datagen.storage.writer import check_writer_software, write_failure, write_object
 from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.mesh_io import read_bundle
 
@@ -48,6 +48,7 @@ def process_object(
     (:class:`SourceUnavailable`), never a verdict on the mesh. With ``lease_owner`` (the
     driver's), nothing is removed or committed once that run no longer holds the lease."""
     store = open_store(url, **(storage_options or {}))
+    check_writer_software(store, url)
     fence = holder_fence(store, lease_owner) if lease_owner else None
     fault = Fault.from_environment(object_id)
     bundle = fetch_source(source, source_options or {}, fault)
@@ -175,6 +176,7 @@ def process_scene(
     from gpnet_datagen.workers.scene import build_scene, support_kind
 
     store = open_store(url, **(storage_options or {}))
+    check_writer_software(store, url)
     fence = holder_fence(store, lease_owner) if lease_owner else None
     fault = Fault.from_environment(scene_id)
     objects = _annotated_objects(store, url)

@@ -6,7 +6,7 @@ cluster_name: gpnet-datagen
 max_workers: 16
 upscaling_speed: 1.0
 docker:
-  image: gpnet-datagen:0.1.0
+  image: gpnet-datagen:0.2.0
   container_name: ray
   pull_before_run: true
   run_options:

@@ -26,7 +26,7 @@ spec:
             runAsUser: 1000
           containers:
             - name: ray-head
-              image: gpnet-datagen:0.1.0
+              image: gpnet-datagen:0.2.0
               env: &env
                 - name: RAY_AUTH_MODE
                   value: token
@@ -53,7 +53,7 @@ spec:
               runAsUser: 1000
             containers:
               - name: ray-worker
-                image: gpnet-datagen:0.1.0
+                image: gpnet-datagen:0.2.0
                 env: *env
                 envFrom: *envFrom
                 resources:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_serializer
@@ -15,6 +17,52 @@ from gpnet_datagen.schemas.sources import CatalogueInfo
 SCHEMA_VERSION = 3
 
 
+class SoftwareVersions(BaseModel):
+    """The software that made a store's bytes: Python, gpnet-datagen (its version and a digest
+    of its own source files, which tells two checkouts of one version apart) and each
+    dependency whose release can change an output byte."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    python: str = Field(description="The interpreter's version, e.g. 3.11.7.")
+    package: str = Field(description="The installed gpnet-datagen version.")
+    package_sha256: str = Field(
+        pattern=r"^[0-9a-f]{64}$", description="SHA-256 of the package's own source files."
+    )
+    dependencies: dict[str, str] = Field(
+        description="Distribution name to installed version ('' where it is not installed)."
+    )
+
+    def digest(self) -> str:
+        """SHA-256 of the record in canonical JSON: what each commit stores."""
+        text = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def differences(self, other: SoftwareVersions) -> list[str]:
+        """Each difference between ``self`` (a store's) and ``other`` (this machine's) that
+        can change the bytes, as "name: this (store) vs that (here)". Python counts by its
+        feature version (3.11), as its patch releases do not change numerics."""
+        out = []
+        if _feature(self.python) != _feature(other.python):
+            out.append(f"Python: {self.python} (store) vs {other.python} (here)")
+        if self.package != other.package:
+            out.append(f"gpnet-datagen: {self.package} (store) vs {other.package} (here)")
+        elif self.package_sha256 != other.package_sha256:
+            out.append(
+                f"gpnet-datagen's source: {self.package_sha256[:12]} (store) vs "
+                f"{other.package_sha256[:12]} (here), both version {self.package}"
+            )
+        for name in sorted(set(self.dependencies) | set(other.dependencies)):
+            old = self.dependencies.get(name, "") or "not installed"
+            new = other.dependencies.get(name, "") or "not installed"
+            if old != new:
+                out.append(f"{name}: {old} (store) vs {new} (here)")
+        return out
+
+
+def _feature(version: str) -> str:
+    return ".".join(version.split(".")[:2])
+
+
 class RunManifest(BaseModel):
     """Root attributes of a store: the full validated config, its hash, seed and versions."""
 
@@ -26,6 +74,9 @@ class RunManifest(BaseModel):
     config_digest: str = Field(pattern=r"^[0-9a-f]{64}$")
     catalogue: CatalogueInfo | None = Field(
         None, description="The catalogue the run was made from (None: written outside a run)."
+    )
+    software: SoftwareVersions | None = Field(
+        None, description="The software that made the store (None: a store made before 0.2)."
     )
 
 
@@ -75,6 +126,9 @@ class ObjectCommit(BaseModel):
     )
     arrays: dict[str, ArrayDigest] = {}
     record_sha256: str = Field("", description="SHA-256 of the record's scalar attributes.")
+    software_sha256: str = Field(
+        "", description="SoftwareVersions.digest() of the process that wrote it ('': not kept)."
+    )
 
 
 class SceneCommit(BaseModel):
@@ -99,3 +153,6 @@ class SceneCommit(BaseModel):
     depth_rule_dropped: int = Field(0, ge=0)
     arrays: dict[str, ArrayDigest] = {}
     record_sha256: str = Field("", description="SHA-256 of the scene's scalar attributes.")
+    software_sha256: str = Field(
+        "", description="SoftwareVersions.digest() of the process that wrote it ('': not kept)."
+    )

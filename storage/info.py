@@ -5,14 +5,22 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from gpnet_datagen.schemas.manifest import RunManifest
+from gpnet_datagen.storage.data_digest import data_digest
 from gpnet_datagen.storage.reader import read_commits, read_scene_commits
 from gpnet_datagen.storage.store import open_store, size_of
+from gpnet_datagen.storage.writer import read_manifest
 
 
-def store_info(url: str | Path, **storage_options: Any) -> dict[str, Any]:
+def store_info(
+    url: str | Path, with_digest: bool = False, **storage_options: Any
+) -> dict[str, Any]:
     """Counts over the committed objects and scenes, with exactly the keys ``datagen info
-    --json`` prints (``views``, ``label_rows``, ``positive_rows`` count objects' views only)."""
+    --json`` prints (``views``, ``label_rows``, ``positive_rows`` count objects' views only),
+    the software that made the store and, ``with_digest``, its :func:`data_digest` (which
+    reads every byte)."""
     store = open_store(url, read_only=True, **storage_options)
+    manifest = read_manifest(store)
     commits = read_commits(store)
     ok = [c for c in commits if c.status == "ok"]
     failed = [c for c in commits if c.status == "failed"]
@@ -46,4 +54,16 @@ def store_info(url: str | Path, **storage_options: Any) -> dict[str, Any]:
         "scene_positive_rows": sum(c.positive_rows for c in composed),
         "bytes": total,
         "bytes_per_view": total / (views + scene_views) if views + scene_views else 0.0,
-    }
+        "software": _software(manifest),
+    } | ({"data_sha256": data_digest(url, **storage_options)} if with_digest else {})
+
+
+def _software(manifest: RunManifest | None) -> dict[str, str]:
+    """Name to version of what made the store; ``{}`` where it was not recorded."""
+    software = manifest.software if manifest is not None else None
+    if software is None:
+        return {}
+    return {
+        "python": software.python,
+        "gpnet-datagen": f"{software.package} (source {software.package_sha256[:12]})",
+    } | {name: version or "not installed" for name, version in software.dependencies.items()}

@@ -12,7 +12,7 @@ import numpy as np
 import zarr
 from pydantic import ValidationError
 
-from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, SceneCommit
+from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest, SceneCommit
 from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS
 from gpnet_datagen.storage.layout import (
@@ -77,7 +77,37 @@ def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
     for scene in scenes:
         if scene.status == "ok":
             problems += _check_scene(store, scene, grasps, tolerance)
-    return problems
+    return problems + _software_problems(manifest, [*commits, *scenes])
+
+
+def _software_problems(
+    manifest: RunManifest, commits: list[ObjectCommit | SceneCommit]
+) -> list[Problem]:
+    """One problem per group of commits written under other software than the manifest
+    records (a resume forced past its check, a cluster node with other versions installed)."""
+    if manifest.software is None:
+        return []  # a store made before software was recorded: nothing to compare with
+    expected = manifest.software.digest()
+    others: dict[str, list[str]] = {}
+    for commit in commits:
+        if commit.software_sha256 != expected:
+            name = commit.object_id if isinstance(commit, ObjectCommit) else commit.scene_id
+            others.setdefault(commit.software_sha256, []).append(name)
+    return [
+        Problem(
+            "<store>",
+            None,
+            f"{len(names)} commit(s) ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''})"
+            + (
+                " record no software"
+                if not digest
+                else f" were written under software {digest[:12]}, not the manifest's "
+                f"{expected[:12]}"
+            )
+            + ": the store mixes the output of two software versions",
+        )
+        for digest, names in sorted(others.items())
+    ]
 
 
 def _check_scene(

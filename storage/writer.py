@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable, Iterable
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +44,7 @@ from gpnet_datagen.storage.layout import (
     scene_commit_prefix,
     scene_path,
 )
+from gpnet_datagen.storage.software import package_version, software_versions
 from gpnet_datagen.storage.store import (
     delete_key,
     delete_prefix,
@@ -58,13 +58,6 @@ from gpnet_datagen.storage.store import (
 
 class StoreError(ValueError):
     """The store cannot be used as asked (another run's config, not a store, unwritable)."""
-
-
-def package_version() -> str:
-    try:
-        return metadata.version("gpnet-datagen")
-    except metadata.PackageNotFoundError:  # running from a source tree
-        return "0+unknown"
 
 
 def refuse_foreign(store: Store, url: str | Path) -> None:
@@ -95,6 +88,7 @@ def create_store(
         config=config,
         config_digest=config.digest(),
         catalogue=catalogue,
+        software=software_versions(),
     )
     existing = read_manifest(store)
     if existing is not None:
@@ -109,6 +103,7 @@ def create_store(
                 f"{existing.seed}, not {manifest.config_digest[:12]} and {seed}"
             )
         check_catalogue(url, existing, catalogue)
+        check_software(url, existing)
         return store
     refuse_foreign(store, url)
     root = zarr.open_group(store, mode="a")  # never "w": that would clear the location
@@ -131,6 +126,31 @@ def check_catalogue(
             f"{catalogue.spec or 'the embedded default'} ({catalogue.entries} entries, "
             f"listing {catalogue.listing_sha256[:12]}); resume it with that catalogue"
         )
+
+
+def check_software(url: str | Path, existing: RunManifest) -> None:
+    """Refuse to add to ``existing``'s store under other software than made it, naming each
+    package that differs and both versions: one store never mixes the bytes of two versions
+    of its geometry stack."""
+    if existing.software is None:
+        raise StoreError(
+            f"{url} was made before stores recorded the software that made them, so this "
+            "run cannot tell whether its versions match: choose a new location"
+        )
+    moved = existing.software.differences(software_versions())
+    if moved:
+        raise StoreError(
+            f"{url} was made with other software than is installed here: {'; '.join(moved)}. "
+            "Install the store's versions (datagen info lists them) or choose a new location"
+        )
+
+
+def check_writer_software(store: Store, url: str | Path) -> None:
+    """:func:`check_software` for a task about to write into ``store``: a worker of a cluster
+    node with other software installed than the driver's writes nothing."""
+    manifest = read_manifest(store)
+    if manifest is not None and manifest.software is not None:
+        check_software(url, manifest)
 
 
 def read_manifest(store: Store) -> RunManifest | None:
@@ -179,6 +199,7 @@ def write_object(
         grasps=len(record.grasps),
         **counts,
         record_sha256=scalars_digest(scalars),
+        software_sha256=software_versions().digest(),
     )
     _fenced(fence)
     _write_commit(store, commit)
@@ -290,6 +311,7 @@ def write_scene(
         removed=len(record.removed),
         **counts,
         record_sha256=scalars_digest(scalars),
+        software_sha256=software_versions().digest(),
     )
     _fenced(fence)
     _write_scene_commit(store, commit)
@@ -308,7 +330,12 @@ def write_scene_failure(
     _fenced(fence)
     _uncommit_scene(store, scene_id)
     commit = SceneCommit(
-        scene_id=scene_id, status="failed", reason=reason, message=message, support=support
+        scene_id=scene_id,
+        status="failed",
+        reason=reason,
+        message=message,
+        support=support,
+        software_sha256=software_versions().digest(),
     )
     _write_scene_commit(store, commit)
     return commit
@@ -355,7 +382,12 @@ def write_failure(
     _fenced(fence)
     _uncommit(store, object_id)
     commit = ObjectCommit(
-        object_id=object_id, status="failed", source=source, reason=reason, message=message
+        object_id=object_id,
+        status="failed",
+        source=source,
+        reason=reason,
+        message=message,
+        software_sha256=software_versions().digest(),
     )
     _write_commit(store, commit)
     return commit

@@ -20,12 +20,39 @@ from scipy.stats import norm
 from gpnet_datagen.schemas import ForceClosureConfig
 
 CATALOGUE = Path(pybullet_data.getDataPath()) / "random_urdfs"
+CONSTRAINTS = Path(__file__).resolve().parents[1] / "constraints.txt"
 
 # Ray in tests: no usage reports, and every node address on loopback. Ray turns 127.0.0.1 into
 # the machine's reachable address unless clusters are off, which pins a single node to
 # loopback (its ports then listen on 127.0.0.1 only). Token authentication stays on.
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+
+def pinned_versions() -> dict[str, str]:
+    """Distribution name (lower case) to the exact version constraints.txt pins."""
+    pins = {}
+    for line in CONSTRAINTS.read_text().splitlines():
+        name, _, version = line.split("#")[0].strip().partition("==")
+        if version:
+            pins[name.lower().replace("_", "-")] = version.strip()
+    return pins
+
+
+def moved_from_pins() -> str:
+    """For the message of a ``pinned`` test: which of the dependencies that can change the
+    bytes are installed at other versions than constraints.txt pins."""
+    from gpnet_datagen.storage.software import BYTE_DEPENDENCIES, software_versions
+
+    pins, installed = pinned_versions(), software_versions().dependencies
+    moved = [
+        f"{name} {installed[name] or 'not installed'} (pinned {pins.get(name, 'nothing')})"
+        for name in BYTE_DEPENDENCIES
+        if installed[name] != pins.get(name, "")
+    ]
+    if not moved:
+        return "these figures were made with constraints.txt, whose versions are installed"
+    return "these figures were made with constraints.txt; installed here: " + ", ".join(moved)
 
 
 def small_config():

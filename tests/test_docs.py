@@ -7,12 +7,15 @@ import io
 import re
 from pathlib import Path
 
-from conftest import write_small_store
+import pytest
+
+from conftest import moved_from_pins, write_small_store
 from gpnet_datagen.storage.writer import write_failure
 
 DESIGN = Path(__file__).resolve().parents[1] / "docs" / "design.md"
 
 
+@pytest.mark.pinned
 def test_reading_a_store_with_zarr_alone_prints_what_the_design_says(tmp_path, monkeypatch):
     section = DESIGN.read_text().split("## 6. Reading a store with zarr and numpy only")[1]
     section = section.split("\n## 7.")[0]
@@ -25,4 +28,4 @@ def test_reading_a_store_with_zarr_alone_prints_what_the_design_says(tmp_path, m
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         exec(compile(script, "docs/design.md section 6", "exec"), {"__name__": "design"})  # noqa: S102
-    assert out.getvalue() == printed
+    assert out.getvalue() == printed, moved_from_pins()

@@ -68,13 +68,29 @@ def listening_addresses(pids: set[int]) -> set[str]:
     return found
 
 
+def submit_when_ready(client, seconds: float = 120.0, **job) -> str:
+    """``client.submit_job(**job)``, retried while the head's job agent has not yet
+    registered (the dashboard answers 500 "No available agent to submit job, please try
+    again later" for a while after ``ray start`` on a loaded machine), as a user's script
+    must; any other error, or an agent still missing after ``seconds``, fails."""
+    deadline = time.monotonic() + seconds
+    while True:
+        try:
+            return client.submit_job(**job)
+        except RuntimeError as err:
+            if "try again later" not in str(err) or time.monotonic() > deadline:
+                raise
+        time.sleep(1.0)
+
+
 def test_job_submission_writes_a_valid_store(ray_head, tmp_path):
     head_url, markers = ray_head
     from ray.job_submission import JobStatus, JobSubmissionClient
 
     client = JobSubmissionClient(head_url)
     url = tmp_path / "job.zarr"
-    job = client.submit_job(
+    job = submit_when_ready(
+        client,
         entrypoint=f"datagen run --preset mini --max-objects 2 --output {url} --address auto -q",
         runtime_env={"working_dir": str(REPO), "excludes": [".venv", ".git", "*.zarr"]},
     )

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
 
 from conftest import small_config, write_small_store
 from gpnet_datagen.datagen.cli import main
@@ -19,6 +20,7 @@ from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.records import object_record
 from gpnet_datagen.storage.writer import write_failure
+from gpnet_datagen.workers.frames import matrix_from_wxyz
 
 CONFIG = small_config()
 WINDOW = (1500, 1700)
@@ -75,8 +77,11 @@ def test_view_grid_has_a_tile_per_sample_view(store, tmp_path):
 
 
 def test_gripper_outline_straddles_the_contacts(store):
-    """The drawn fingers lie either side of the row's two contacts, along the line between
-    them (a wrong quaternion order or frame puts them elsewhere)."""
+    """Geometry, not figures: in the frame a label row gives (its TCP back-projected from
+    (tcp_uv, tcp_depth), its quaternion), the grasp's two contacts lie on the closing axis at
+    -w/2 and +w/2, between the open fingers; so the contacts' pixels lie inside the convex
+    hull of the drawn fingers' corners (a wrong quaternion order or frame puts them
+    elsewhere)."""
     ds = open_dataset(store)
     gripper = CONFIG.annotation.gripper
     checked = 0
@@ -88,26 +93,27 @@ def test_gripper_outline_straddles_the_contacts(store):
                 np.linalg.inv(sample.T_world_camera)
                 @ (record.stable_poses.transforms[sample.pose_index])
             )
+            k = sample.intrinsics
             for row, gid in enumerate(sample.labels["grasp_id"]):
-                if record.grasps.widths[gid] >= gripper.opening:
+                width = record.grasps.widths[gid]
+                if width >= gripper.opening:
                     continue  # contacts outside the open fingers
+                contacts = record.grasps.contacts[gid] @ T_camera_object[:3, :3].T
+                contacts += T_camera_object[:3, 3]
+                (u, v), depth = sample.labels["tcp_uv"][row], sample.labels["tcp_depth"][row]
+                tcp = np.array([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], 1.0]) * depth
+                R_camera_grasp = matrix_from_wxyz(sample.labels["quaternion"][row])
+                in_grasp = (contacts - tcp) @ R_camera_grasp  # (2, 3), grasp frame
+                # float32 rows: about 0.1 mm of rounding in the TCP and the quaternion
+                assert np.allclose(np.abs(in_grasp[:, 0]), width / 2, atol=5e-4), in_grasp
+                assert np.allclose(in_grasp[:, 1:], 0.0, atol=5e-4), in_grasp
+                assert in_grasp[0, 0] * in_grasp[1, 0] < 0, in_grasp  # one either side
                 segments = gripper_outline(sample, gripper, row)
                 assert segments.shape == (36, 2, 2)
-                left, right = segments[:24].reshape(2, -1, 2).mean(axis=1)  # finger centres
-                span = right - left
-                if np.linalg.norm(span) < 60:  # closing axis far from the image plane
-                    continue
-                contacts = record.grasps.contacts[gid] @ T_camera_object[:3, :3].T
-                pixels = project(contacts + T_camera_object[:3, 3], sample.intrinsics)
-                along = (pixels - left) @ span / (span @ span)
-                offset = pixels - left
-                across = np.abs(span[0] * offset[:, 1] - span[1] * offset[:, 0]) / np.linalg.norm(
-                    span
-                )
-                # the finger centres stand 5 mm outside the open fingers' inner faces: a
-                # contact near a finger, seen obliquely, may project a little past its centre
-                assert np.all((along > -0.05) & (along < 1.05)), (row, along)
-                assert np.all(across < 0.3 * np.linalg.norm(span) + 5), (row, across)
+                fingers = ConvexHull(segments[:24].reshape(-1, 2))  # both fingers' corners
+                pixels = project(contacts, k)
+                distance = pixels @ fingers.equations[:, :2].T + fingers.equations[:, 2]
+                assert np.all(distance.max(axis=1) < 0.5), (row, distance.max(axis=1))
                 checked += 1
     assert checked > 30
 

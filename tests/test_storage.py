@@ -193,7 +193,9 @@ def test_info_keys_counts_and_size(tmp_path, objects):
         "scene_positive_rows",
         "bytes",
         "bytes_per_view",
+        "software",
     ]
+    assert list(store_info(url, with_digest=True))[-1] == "data_sha256"
     assert info["scenes"] == info["scene_views"] == 0 and info["scene_supports"] == {}
     views = [v for _, vs in objects for v in vs]
     assert info["views"] == len(views)

@@ -6,11 +6,14 @@ import manifold3d as mf
 import numpy as np
 import trimesh
 
+from gpnet_datagen.workers.canonical_order import canonical_mesh
+
 
 def fuse_pieces(
     pieces: list[trimesh.Trimesh], dilation: float, convex_tolerance: float
 ) -> list[trimesh.Trimesh]:
-    """Boolean union of ``pieces``; returns the bodies of the result, largest first.
+    """Boolean union of ``pieces``; returns the bodies of the result, largest first, each
+    simplified and in canonical order (:func:`canonical_mesh`).
 
     Convex pieces (:func:`nearly_convex` within ``convex_tolerance``) are first replaced by
     their hulls pushed outward by ``dilation`` (source units): the pieces of a decomposition
@@ -21,8 +24,10 @@ def fuse_pieces(
         _dilated_hull(p, dilation) if nearly_convex(p, convex_tolerance) else _to_manifold(p)
         for p in pieces
     ]
+    # each body simplified at manifold's own tolerance (4.x leaves a few vertices that its
+    # union made redundant) and put in canonical order: its arrays follow from its geometry
     union = mf.Manifold.batch_boolean(solids, mf.OpType.Add)
-    bodies = [_to_trimesh(body) for body in union.decompose()]
+    bodies = [canonical_mesh(_to_trimesh(body.simplify(0.0))) for body in union.decompose()]
     return sorted(bodies, key=lambda body: -body.volume)
 
 

@@ -9,6 +9,7 @@ import trimesh
 
 from gpnet_datagen.schemas.config import MeshConfig
 from gpnet_datagen.schemas.errors import MeshError
+from gpnet_datagen.workers.canonical_order import canonical_mesh, canonical_points
 from gpnet_datagen.workers.fuse import fuse_pieces, nearly_convex
 from gpnet_datagen.workers.mesh_io import RawMesh
 
@@ -19,7 +20,8 @@ class PreparedMesh:
 
     center_of_mass : (3,) float64, in the scaled source frame
     convex_pieces : the source's pieces, (n_k, 3) float64 vertices each in the object frame,
-        where the source is a decomposition into two or more convex pieces; else None
+        where the source is a decomposition into two or more convex pieces; else None. The
+        mesh and the pieces are in canonical order (:mod:`workers.canonical_order`).
     """
 
     mesh: trimesh.Trimesh
@@ -63,7 +65,10 @@ def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> 
     prepared = trimesh.Trimesh(vertices, body.faces, process=False)
     convex = None
     if len(solid) > 1 and all(nearly_convex(p, config.convex_piece_tolerance) for p in solid):
-        convex = [(np.asarray(piece.vertices) - com) * scale for piece in solid]
+        convex = sorted(
+            (canonical_points((np.asarray(piece.vertices) - com) * scale) for piece in solid),
+            key=lambda points: tuple(points[0]),
+        )
     return PreparedMesh(prepared, float(scale), com, float(target), len(solid), convex)
 
 
@@ -139,6 +144,7 @@ def _single_body(
                 "multiple_bodies",
             )
         body = bodies[0]
+    body = canonical_mesh(body)  # its arrays follow from its geometry, whatever made it
     if not body.is_watertight:
         raise MeshError("the fused body is not watertight", oid, "not_watertight")
     if not body.volume > 0:

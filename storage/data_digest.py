@@ -1,0 +1,46 @@
+"""One digest of a store's data: what two stores of the same dataset share byte for byte."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from gpnet_datagen.storage.layout import (
+    COMMIT_ATTRIBUTE,
+    LEASE,
+    ROOT_KEY,
+    SCENE_COMMITS,
+    is_commit_key,
+)
+from gpnet_datagen.storage.store import get_bytes, list_prefix, open_store
+
+
+def data_digest(url: str | Path, **storage_options: Any) -> str:
+    """SHA-256 over every key of the store at ``url`` and its bytes, but the record of the
+    software that made it (the manifest's ``software``, each commit's ``software_sha256``)
+    and the lease of a run in progress.
+
+    Two runs of one catalogue, config and seed give the same digest wherever their software
+    makes the same bytes, whatever else differs in the versions they record."""
+    store = open_store(url, read_only=True, **storage_options)
+    digest = hashlib.sha256()
+    for key in list_prefix(store, ""):
+        if key.split("/", 1)[0] == LEASE:
+            continue
+        data = get_bytes(store, key) or b""
+        if key == "zarr.json":
+            data = _without(data, ROOT_KEY, "software")
+        elif is_commit_key(key) or is_commit_key(key, SCENE_COMMITS):
+            data = _without(data, COMMIT_ATTRIBUTE, "software_sha256")
+        digest.update(key.encode() + b"\0" + hashlib.sha256(data).digest())
+    return digest.hexdigest()
+
+
+def _without(document: bytes, attribute: str, field: str) -> bytes:
+    """A group's ``zarr.json`` with ``attributes[attribute][field]`` removed, as canonical
+    JSON."""
+    parsed = json.loads(document)
+    parsed.get("attributes", {}).get(attribute, {}).pop(field, None)
+    return json.dumps(parsed, sort_keys=True, separators=(",", ":")).encode()
