@@ -65,3 +65,8 @@ def test_dockerfile_pins_its_base_runs_as_non_root_and_drops_build_tools():
     # the package root (the public API) is the repository's own __init__.py
     copied = [line.split()[1:-1] for line in text.splitlines() if line.startswith("COPY ")]
     assert any("__init__.py" in files for files in copied)
+    # the image installs the exact versions of constraints.txt, as the tests ran with
+    build = text.split("FROM ")[1]
+    assert any("constraints.txt" in files for files in copied)
+    assert "pip wheel" in build and "-c constraints.txt" in build
+    assert "-c /tmp/constraints.txt" in runtime
