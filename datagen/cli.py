@@ -303,6 +303,9 @@ def _info(args: argparse.Namespace) -> int:
                 print(f"  not composed {failure['scene']}: {failure['reason']}")
         elif key == "bytes_per_view":
             print(f"{key:<{width}}{value:,.0f}")
+        elif key == "object_extent_m":
+            shown = ", ".join(f"{name} {value:.3f}" for name, value in value.items())
+            print(f"{key:<{width}}{shown or '-'}")
         elif key == "software":
             print(f"{key:<{width}}{'' if value else 'not recorded (a store made before 0.2)'}")
             inner = max([width - 2, *(len(name) + 2 for name in value)])

@@ -158,6 +158,23 @@ def write_report(
     return page
 
 
+def _dropped_poses(dataset: Dataset) -> list[tuple[str, float, float, float]]:
+    """(object id, probability, metres moved, degrees turned) of every dropped pose."""
+    out = []
+    for commit in dataset.objects:
+        group = dataset.object_group(commit.object_id)
+        if not commit.dropped_poses or "settle" not in group:
+            continue
+        kept = read(group, "settle/kept")
+        columns = [read(group, f"settle/{name}")[~kept] for name in ("probabilities", "moved")]
+        turned = read(group, "settle/turned")[~kept]
+        out += [
+            (commit.object_id, float(p), float(m), float(t))
+            for p, m, t in zip(*columns, turned, strict=True)
+        ]
+    return out
+
+
 def _view_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
     """``count`` views, one per object as far as they go, drawn and cropped to the object."""
     groups = [dataset.object_views(c.object_id) for c in dataset.objects]
@@ -293,6 +310,15 @@ def _page(
             f"{info['depth_rule_dropped']:,}",
         ),
         ("bytes per view", f"{info['bytes_per_view']:,.0f}"),
+        (
+            "quasi-static poses dropped by the settle (moved > 2 mm or 2°)",
+            f"{info['dropped_poses']:,}",
+        ),
+        (
+            "object sizes, largest extent (min / median / max)",
+            " / ".join(f"{v * 100:.1f} cm" for v in info["object_extent_m"].values()) or "-",
+        ),
+        ("objects scaled down to mesh.max_extent", f"{info['capped_objects']:,}"),
     ]
     if info["scenes"] or info["scenes_failed"]:
         summary += [
@@ -319,6 +345,20 @@ def _page(
         *(f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in summary),
         "</table>",
     ]
+    dropped = _dropped_poses(dataset)
+    if dropped:
+        parts += [
+            "<h3>Poses dropped by the settle</h3>",
+            "<p>Each quasi-static pose is settled for a second on the object's convex hull; "
+            "one that moves more than the allowed distance or angle is dropped.</p><table>",
+            "<tr><th>object</th><th>probability</th><th>moved</th><th>turned</th></tr>",
+        ]
+        parts += [
+            f"<tr><td>{e(oid)}</td><td>{p:.3f}</td><td>{moved * 1000:.1f} mm</td>"
+            f"<td>{turned:.1f}°</td></tr>"
+            for oid, p, moved, turned in dropped
+        ]
+        parts += ["</table>"]
     if reasons:
         parts += ["<h3>Rejected meshes by reason</h3><table>"]
         parts += [f"<tr><th>{e(r)}</th><td>{n}</td></tr>" for r, n in sorted(reasons.items())]

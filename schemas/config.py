@@ -23,6 +23,25 @@ class _Frozen(BaseModel):
 class MeshConfig(_Frozen):
     """Mesh preparation (SPEC §1)."""
 
+    rescale: Literal["smallest_extent", "none"] = Field(
+        "smallest_extent",
+        description=(
+            "smallest_extent: the oriented bounding box's smallest extent becomes a width drawn "
+            "from [width_min, width_max] (SPEC §1, the paper's rule for compact objects); none: "
+            "the source keeps its size, source_unit metres per unit (a catalogue of real scans)."
+        ),
+    )
+    source_unit: float = Field(
+        1.0, gt=0, description="Metres per source unit where rescale is none (0.001: mm)."
+    )
+    max_extent: float = Field(
+        0.30,
+        gt=0,
+        description=(
+            "An object whose largest extent would exceed this (m) is scaled down to it, and its "
+            "record says by how much: about what the nearest view's frame holds (SPEC §1)."
+        ),
+    )
     width_min: float = Field(0.06, gt=0, description="Lower bound of the drawn object width, m.")
     width_max: float = Field(0.10, gt=0, description="Upper bound of the drawn object width, m.")
     scale_factor_min: float = Field(
@@ -100,7 +119,7 @@ class StablePoseConfig(_Frozen):
     settle_collision_margin: float = Field(
         1e-4,
         gt=0,
-        description="Bullet's padding of the object's convex pieces in the settle, m (ours; "
+        description="Bullet's padding of the object's convex hull in the settle, m (ours; "
         "its default lifts a resting object about 1 mm, half the translation allowed).",
     )
     max_translation: float = Field(

@@ -117,6 +117,11 @@ class ObjectCommit(BaseModel):
     reason: str = ""
     message: str = ""
     stable_poses: int = Field(0, ge=0)
+    dropped_poses: int = Field(0, ge=0, description="Quasi-static poses that did not hold.")
+    extent: float = Field(0.0, ge=0, description="Largest extent, m (0: before 0.2).")
+    size_cap: float = Field(
+        1.0, gt=0, le=1, description="Factor by which mesh.max_extent scaled it down."
+    )
     grasps: int = Field(0, ge=0)
     views: int = Field(0, ge=0)
     label_rows: int = Field(0, ge=0)

@@ -16,6 +16,7 @@ from gpnet_datagen.schemas.cross_checks import cross_check
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 GRASP_ARRAYS = ("contacts", "normals", "axes", "widths", "epsilon")
+SETTLE_ARRAYS = ("probabilities", "moved", "turned", "kept")
 HINGE_ARRAYS = (
     "free",
     "object_free",
@@ -66,6 +67,55 @@ class StablePoseTable(BaseModel):
 
     def __len__(self) -> int:
         return len(self.probabilities)
+
+
+class SettleTable(BaseModel):
+    """The settle of SPEC §2a of every quasi-static pose, most probable first; the kept ones,
+    in order, are the object's ``stable_poses``.
+
+    probabilities : (Q,) float64 in [0, 1], the quasi-static probability of each pose
+    moved : (Q,) float64, the centre of mass's displacement in the settle, m (NaN: the settle
+        was off)
+    turned : (Q,) float64, the rotation in the settle, degrees (NaN: the settle was off)
+    kept : (Q,) bool, the pose held (moved and turned within the bounds) and was kept
+    """
+
+    model_config = _RECORD
+    probabilities: Any
+    moved: Any
+    turned: Any
+    kept: Any
+
+    @field_validator("probabilities", "moved", "turned")
+    @classmethod
+    def _floats(cls, v: Any, info: ValidationInfo) -> np.ndarray:
+        name = f"settle.{info.field_name}"
+        array = check_array(v, name, (None,), np.float64)
+        if np.any(array[np.isfinite(array)] < 0) or np.any(np.isinf(array)):
+            raise ValueError(f"{name}: values must be finite and >= 0, or NaN")
+        return array
+
+    @field_validator("kept")
+    @classmethod
+    def _kept(cls, v: Any) -> np.ndarray:
+        return check_array(v, "settle.kept", (None,), np.bool_)
+
+    @cross_check
+    def _lengths(self) -> SettleTable:
+        n = len(self.kept)
+        for name in ("probabilities", "moved", "turned"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"settle.{name}: length differs from settle.kept ({n})")
+        if np.isnan(self.probabilities).any():
+            raise ValueError("settle.probabilities: not a number")
+        if np.any(np.isnan(self.moved) != np.isnan(self.turned)):
+            raise ValueError("settle: moved and turned must be both measured or both NaN")
+        if np.any(np.isnan(self.moved) & ~self.kept):
+            raise ValueError("settle.kept: a pose that was not settled cannot be dropped")
+        return self
+
+    def __len__(self) -> int:
+        return len(self.kept)
 
 
 class GraspTable(BaseModel):
@@ -280,6 +330,15 @@ class ObjectAnnotation(BaseModel):
     center_of_mass: Any
     volume: float = Field(gt=0, description="Volume of the prepared mesh, m³.")
     width: float = Field(gt=0, description="Smallest oriented-bounding-box extent, m.")
+    extent: float = Field(
+        0.0, ge=0, description="Largest oriented-bounding-box extent, m (0: before 0.2)."
+    )
+    size_cap: float = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description="Factor by which mesh.max_extent scaled the object down (1: not capped).",
+    )
     source_pieces: int = Field(ge=1, description="Connected pieces fused into the body.")
     quality_threshold: float = Field(ge=0, le=1, description="δ: positive iff ε >= δ and free.")
     vertices: Any
@@ -287,6 +346,9 @@ class ObjectAnnotation(BaseModel):
     stable_poses: StablePoseTable
     dropped_poses: int = Field(
         0, ge=0, description="Quasi-static poses dropped because they did not hold (SPEC §2a)."
+    )
+    settle: SettleTable | None = Field(
+        None, description="Every quasi-static pose's settle (None: a store made before 0.2)."
     )
     collision: CollisionTable
     grasps: GraspTable
@@ -314,6 +376,12 @@ class ObjectAnnotation(BaseModel):
         p, g, _ = self.hinge.free.shape
         if p != len(self.stable_poses) or g != len(self.grasps):
             raise ValueError("hinge: shape does not match stable_poses x grasps")
+        if self.settle is not None:
+            kept = self.settle.kept
+            if kept.sum() != len(self.stable_poses) or (~kept).sum() != self.dropped_poses:
+                raise ValueError("settle.kept: disagrees with stable_poses and dropped_poses")
+            if not np.array_equal(self.settle.probabilities[kept], self.stable_poses.probabilities):
+                raise ValueError("settle.probabilities: the kept ones are not stable_poses'")
         good = self.grasps.epsilon >= self.quality_threshold
         if not np.array_equal(self.hinge.positive, self.hinge.collision_free & good[None]):
             raise ValueError("hinge.positive: is not collision_free & (epsilon >= threshold)")

@@ -34,6 +34,9 @@ def store_info(
         "objects_failed": len(failed),
         "failures": [{"object": c.object_id, "reason": c.reason} for c in failed],
         "stable_poses": sum(c.stable_poses for c in ok),
+        "dropped_poses": sum(c.dropped_poses for c in ok),
+        "capped_objects": sum(c.size_cap < 1.0 for c in ok),
+        "object_extent_m": _spread([c.extent for c in ok if c.extent > 0]),
         "grasps": sum(c.grasps for c in ok),
         "views": views,
         "label_rows": sum(c.label_rows for c in ok),
@@ -56,6 +59,16 @@ def store_info(
         "bytes_per_view": total / (views + scene_views) if views + scene_views else 0.0,
         "software": _software(manifest),
     } | ({"data_sha256": data_digest(url, **storage_options)} if with_digest else {})
+
+
+def _spread(values: list[float]) -> dict[str, float]:
+    """Smallest, median and largest of ``values``; ``{}`` where there are none."""
+    if not values:
+        return {}
+    ordered = sorted(values)
+    middle = len(ordered) // 2
+    median = ordered[middle] if len(ordered) % 2 else (ordered[middle - 1] + ordered[middle]) / 2
+    return {"min": ordered[0], "median": median, "max": ordered[-1]}
 
 
 def _software(manifest: RunManifest | None) -> dict[str, str]:

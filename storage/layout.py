@@ -8,6 +8,8 @@ objects/<object>/                  group; attributes["record"] = the record's sc
     mesh/vertices (V, 3) f8, mesh/faces (F, 3) i8     prepared mesh, object frame
     stable_poses/transforms (P, 4, 4) f8, stable_poses/probabilities (P,) f8
     collision/vertices (K, 3) f8, collision/offsets (C + 1,) i8   exact convex pieces (CSR)
+    settle/probabilities, moved (m), turned (deg) (Q,) f8, settle/kept (Q,) bool
+                               every quasi-static pose's settle (NaN: off); kept ones = poses
     grasps/contacts, normals (G, 2, 3) f8, axes (G, 3) f8, widths, epsilon (G,) f8
     hinge/free (P, G, H) bool, region_medians_deg (P, G, H/2) f8, region_counts (P, G) i2,
           full_circle, collision_free, positive (P, G) bool

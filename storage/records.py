@@ -10,10 +10,12 @@ import zarr
 from gpnet_datagen.schemas.records import (
     GRASP_ARRAYS,
     HINGE_ARRAYS,
+    SETTLE_ARRAYS,
     CollisionTable,
     GraspTable,
     HingeTable,
     ObjectAnnotation,
+    SettleTable,
     StablePoseTable,
 )
 from gpnet_datagen.schemas.scenes import SceneRecord, unpack_free
@@ -45,6 +47,11 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
             offsets=read("collision/offsets"),
             method=method,
             outward_error=outward,
+        ),
+        settle=(
+            SettleTable(**{k: read(f"settle/{k}") for k in SETTLE_ARRAYS})
+            if "settle" in group
+            else None  # a store made before 0.2
         ),
         grasps=GraspTable(**{k: read(f"grasps/{k}") for k in GRASP_ARRAYS}),
         hinge=HingeTable(

@@ -228,6 +228,12 @@ def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Pr
                 or len(record.stable_poses) != commit.stable_poses
             ):
                 problems.append(Problem(oid, None, "grasp or pose counts differ from the commit"))
+            if record.settle is not None and (
+                record.dropped_poses != commit.dropped_poses
+                or record.extent != commit.extent
+                or record.size_cap != commit.size_cap
+            ):
+                problems.append(Problem(oid, None, "dropped poses or size differ from the commit"))
     return problems
 
 

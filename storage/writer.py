@@ -20,7 +20,12 @@ from zarr.abc.store import Store
 
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest, SceneCommit
-from gpnet_datagen.schemas.records import GRASP_ARRAYS, HINGE_ARRAYS, ObjectAnnotation
+from gpnet_datagen.schemas.records import (
+    GRASP_ARRAYS,
+    HINGE_ARRAYS,
+    SETTLE_ARRAYS,
+    ObjectAnnotation,
+)
 from gpnet_datagen.schemas.scenes import SceneRecord, pack_free
 from gpnet_datagen.schemas.sources import CatalogueInfo
 from gpnet_datagen.schemas.views import ViewRecord
@@ -196,6 +201,9 @@ def write_object(
         source=record.source,
         checksum=record.checksum,
         stable_poses=len(record.stable_poses),
+        dropped_poses=record.dropped_poses,
+        extent=record.extent,
+        size_cap=record.size_cap,
         grasps=len(record.grasps),
         **counts,
         record_sha256=scalars_digest(scalars),
@@ -435,6 +443,8 @@ def _scalars(record: ObjectAnnotation) -> dict[str, Any]:
         "center_of_mass": record.center_of_mass.tolist(),
         "volume": record.volume,
         "width": record.width,
+        "extent": record.extent,
+        "size_cap": record.size_cap,
         "source_pieces": record.source_pieces,
         "quality_threshold": record.quality_threshold,
         "hinge_step_deg": record.hinge.step_deg,
@@ -457,6 +467,9 @@ def _object_arrays(record: ObjectAnnotation) -> dict[str, tuple]:
         "collision/vertices": _whole(record.collision.vertices),
         "collision/offsets": _whole(record.collision.offsets),
     }
+    if record.settle is not None:
+        for name in SETTLE_ARRAYS:
+            out[f"settle/{name}"] = _whole(getattr(record.settle, name))
     for name in GRASP_ARRAYS:
         out[f"grasps/{name}"] = _whole(getattr(record.grasps, name))
     for name in HINGE_ARRAYS:

@@ -11,7 +11,7 @@ from gpnet_datagen.schemas import AnnotationConfig, MeshError
 from gpnet_datagen.schemas.config import CollisionConfig, StablePoseConfig
 from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.collision import collision_bodies, outward_error
-from gpnet_datagen.workers.settle import settle_motion
+from gpnet_datagen.workers.settle import RigidHull, settle_motion
 
 FEW = AnnotationConfig(sampling={"target_grasps": 10})
 
@@ -81,8 +81,11 @@ def test_a_pose_that_physics_topples_is_dropped_and_a_cubes_six_hold():
     assert len(steady.stable_poses) == 6 and steady.dropped_poses == 0
     # ...but with its centre of mass 0.2 mm inside the edge, physics tips it over
     assert tipping.dropped_poses == 2 and len(tipping.stable_poses) == 4
+    assert tipping.settle.kept.tolist().count(False) == 2
+    assert np.all(tipping.settle.moved[~tipping.settle.kept] > 0.002)
+    mesh = trimesh.Trimesh(tipping.vertices, tipping.faces, process=False)
     moved, turned = settle_motion(
-        tipping.collision.pieces(), tipping.stable_poses.transforms, 0.0, StablePoseConfig()
+        RigidHull.of(mesh), tipping.stable_poses.transforms, 0.0, StablePoseConfig()
     )
     assert np.all(moved <= 0.002) and np.all(turned <= 2.0)  # the kept ones hold
 

@@ -24,9 +24,15 @@ def prepare(source, seed=0, config=MeshConfig()):
 def check_body(prepared, config=MeshConfig()):
     mesh = prepared.mesh
     assert mesh.is_watertight and mesh.body_count == 1 and mesh.volume > 0
-    assert config.width_min <= prepared.width <= config.width_max
     extents = mesh.bounding_box_oriented.primitive.extents
+    if prepared.size_cap < 1.0:  # a long object: its largest extent capped (SPEC §1)
+        assert prepared.extent == pytest.approx(config.max_extent, rel=1e-9)
+        assert prepared.width < config.width_max
+    else:
+        assert config.width_min <= prepared.width <= config.width_max
+        assert prepared.extent <= config.max_extent
     assert np.min(extents) == pytest.approx(prepared.width, rel=1e-3)
+    assert np.max(extents) == pytest.approx(prepared.extent, rel=1e-3)
     np.testing.assert_allclose(mesh.center_mass, 0.0, atol=1e-9)
 
 

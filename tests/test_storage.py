@@ -178,6 +178,9 @@ def test_info_keys_counts_and_size(tmp_path, objects):
         "objects_failed",
         "failures",
         "stable_poses",
+        "dropped_poses",
+        "capped_objects",
+        "object_extent_m",
         "grasps",
         "views",
         "label_rows",
@@ -204,7 +207,7 @@ def test_info_keys_counts_and_size(tmp_path, objects):
     assert info["grasps"] == sum(len(r.grasps) for r, _ in objects)
     assert info["bytes_per_view"] <= 250_000
     files = [p for p in (url / "objects" / "001").rglob("*") if p.is_file()]
-    assert len(files) <= 66  # shards: files per object do not grow with its views
+    assert len(files) <= 75  # shards: files per object do not grow with its views
 
 
 def test_validate_names_the_view_of_a_flipped_byte_and_a_truncated_shard(tmp_path, objects):
@@ -473,11 +476,12 @@ def test_a_changed_record_attribute_is_found(tmp_path, objects):
 
 
 def test_validate_rejects_a_row_whose_pixel_shows_another_depth(tmp_path, objects):
-    """SPEC §7a: a row whose contact depth is 5 mm off its pixel's depth is reported."""
+    """SPEC §7a: a row whose contact depth is 10 mm off (at least 7 mm off its pixel's depth,
+    which lay within 3 mm of it) is reported."""
     record, views = objects[0]
     view = next(v for v in views if len(v.labels))
     shifted = view.labels.contact_depth.copy()
-    shifted[0] += np.float32(0.005)
+    shifted[0] += np.float32(0.010)
     labels = view.labels.model_copy(update={"contact_depth": shifted})
     bad = [view.model_copy(update={"labels": labels}) if v is view else v for v in views]
     url = tmp_path / "off.zarr"

@@ -15,6 +15,7 @@ from gpnet_datagen.schemas.records import (
     GraspTable,
     HingeTable,
     ObjectAnnotation,
+    SettleTable,
     StablePoseTable,
 )
 from gpnet_datagen.schemas.sources import SourceBundle
@@ -29,7 +30,7 @@ from gpnet_datagen.workers.hinge import (
 from gpnet_datagen.workers.mesh_io import RawMesh, default_object_id, load_source
 from gpnet_datagen.workers.prepare import PreparedMesh, prepare_mesh
 from gpnet_datagen.workers.seeding import object_rng
-from gpnet_datagen.workers.settle import settle_motion
+from gpnet_datagen.workers.settle import RigidHull, settle_motion
 from gpnet_datagen.workers.stable_poses import stable_poses
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,11 @@ def annotate_object(
     T_world_object, probabilities = stable_poses(mesh, config.stable_poses, config.table.top_z, oid)
     log.debug("%s: %d stable poses", oid, len(probabilities))
 
+    T_world_object, probabilities, settle = holding_poses(
+        mesh, T_world_object, probabilities, config, oid
+    )
+    log.debug("%s: %d of %d poses hold", oid, settle.kept.sum(), len(settle))
+
     bodies = collision_bodies(
         mesh, prepared.convex_pieces, config.collision, object_rng(seed, raw.checksum, "collision")
     )
@@ -66,9 +72,6 @@ def annotate_object(
         len(bodies.pieces),
         bodies.method,
         bodies.outward_error,
-    )
-    T_world_object, probabilities, dropped = holding_poses(
-        bodies, T_world_object, probabilities, config, oid
     )
 
     grasps = sample_grasps(
@@ -81,7 +84,7 @@ def annotate_object(
         oid,
         raw,
         prepared,
-        (T_world_object, probabilities, dropped),
+        (T_world_object, probabilities, settle),
         bodies,
         grasps,
         free,
@@ -98,29 +101,38 @@ def annotate_object(
 
 
 def holding_poses(
-    bodies: CollisionBodies,
+    mesh: trimesh.Trimesh,
     T_world_object: np.ndarray,
     probabilities: np.ndarray,
     config: AnnotationConfig,
     oid: str,
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """The poses that hold when settled (SPEC §2a), their probabilities as they were (not
-    renormalised), and how many were dropped; ``MeshError`` when none holds."""
+) -> tuple[np.ndarray, np.ndarray, SettleTable]:
+    """The poses that hold when settled on the mesh's convex hull (SPEC §2a), their
+    probabilities as they were (not renormalised), and every pose's settle; ``MeshError``
+    when none holds."""
     poses = config.stable_poses
     if not poses.settle:
-        return T_world_object, probabilities, 0
-    moved, turned = settle_motion(
-        bodies.pieces, T_world_object, config.table.top_z, poses, bodies.hulls
-    )
+        nan = np.full(len(probabilities), np.nan)
+        kept = np.ones(len(probabilities), dtype=bool)
+        return (
+            T_world_object,
+            probabilities,
+            SettleTable(probabilities=probabilities, moved=nan, turned=nan, kept=kept),
+        )
+    moved, turned = settle_motion(RigidHull.of(mesh), T_world_object, config.table.top_z, poses)
     holds = (moved <= poses.max_translation) & (turned <= poses.max_rotation_deg)
     if not holds.any():
+        least = int(np.argmin(moved / poses.max_translation + turned / poses.max_rotation_deg))
         raise MeshError(
-            f"none of its {len(holds)} quasi-static poses holds when settled (the least "
-            f"motion: {moved.min() * 1000:.1f} mm, {turned.min():.1f} degrees)",
+            f"none of its {len(holds)} quasi-static poses holds when its convex hull is settled "
+            f"on the table (the least motion: {moved[least] * 1000:.1f} mm and "
+            f"{turned[least]:.1f} degrees, of {poses.max_translation * 1000:g} mm and "
+            f"{poses.max_rotation_deg:g} degrees allowed)",
             oid,
             "no_pose_holds",
         )
-    return T_world_object[holds], probabilities[holds], int((~holds).sum())
+    settle = SettleTable(probabilities=probabilities, moved=moved, turned=turned, kept=holds)
+    return T_world_object[holds], probabilities[holds], settle
 
 
 def hinge_free(
@@ -145,7 +157,7 @@ def assemble_record(
     oid: str,
     raw: RawMesh,
     prepared: PreparedMesh,
-    poses: tuple[np.ndarray, np.ndarray, int],
+    poses: tuple[np.ndarray, np.ndarray, SettleTable],
     bodies: CollisionBodies,
     grasps: SampledGrasps,
     hinge: tuple[np.ndarray, np.ndarray],
@@ -153,9 +165,9 @@ def assemble_record(
     seed: int,
 ) -> ObjectAnnotation:
     """The validated record of one object from its stages' results; ``poses`` is the kept
-    poses' ``T_world_object`` (P, 4, 4), their probabilities (P,) and how many were dropped;
+    poses' ``T_world_object`` (P, 4, 4), their probabilities (P,) and every pose's settle;
     ``hinge`` is :func:`hinge_free`'s (free (P, G, H), object_free (G, H))."""
-    T_world_object, probabilities, dropped = poses
+    T_world_object, probabilities, settle = poses
     free, object_free = hinge
     mesh = prepared.mesh
     span = grasps.contacts[:, 1] - grasps.contacts[:, 0]
@@ -174,12 +186,15 @@ def assemble_record(
         center_of_mass=prepared.center_of_mass,
         volume=float(mesh.volume),
         width=prepared.width,
+        extent=prepared.extent,
+        size_cap=prepared.size_cap,
         source_pieces=prepared.source_pieces,
         quality_threshold=config.force_closure.quality_threshold,
         vertices=mesh.vertices,
         faces=mesh.faces,
         stable_poses=StablePoseTable(transforms=T_world_object, probabilities=probabilities),
-        dropped_poses=dropped,
+        dropped_poses=int((~settle.kept).sum()),
+        settle=settle,
         collision=CollisionTable.from_pieces(bodies.pieces, bodies.method, bodies.outward_error),
         grasps=GraspTable(
             contacts=grasps.contacts,

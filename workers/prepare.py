@@ -1,4 +1,5 @@
-"""Mesh preparation (SPEC §1): repair, fuse, check, rescale to a drawn width, centre."""
+"""Mesh preparation (SPEC §1): repair, fuse, check, rescale (to a drawn width, or none, and
+never past the largest extent allowed), centre."""
 
 from __future__ import annotations
 
@@ -22,6 +23,9 @@ class PreparedMesh:
     convex_pieces : the source's pieces, (n_k, 3) float64 vertices each in the object frame,
         where the source is a decomposition into two or more convex pieces; else None. The
         mesh and the pieces are in canonical order (:mod:`workers.canonical_order`).
+    width : the smallest extent of the oriented bounding box, m, after rescaling
+    size_cap : the factor by which ``mesh.max_extent`` scaled the object down (1: it did not)
+    extent : the largest extent of the oriented bounding box, m, after rescaling
     """
 
     mesh: trimesh.Trimesh
@@ -30,6 +34,8 @@ class PreparedMesh:
     width: float
     source_pieces: int
     convex_pieces: list[np.ndarray] | None = None
+    size_cap: float = 1.0
+    extent: float = 0.0
 
 
 def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> PreparedMesh:
@@ -49,14 +55,21 @@ def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> 
     if raw.faces.min() < 0 or raw.faces.max() >= len(raw.vertices):
         raise MeshError("faces index vertices that do not exist", oid, "unreadable")
     body, solid = _single_body(clean_mesh(raw.vertices, raw.faces, oid), config, oid)
-    width = float(np.min(body.bounding_box_oriented.primitive.extents))
-    target = rng.uniform(config.width_min, config.width_max)
-    scale = target / width if width > 0 else np.inf
+    extents = np.sort(body.bounding_box_oriented.primitive.extents)
+    width = float(extents[0])
+    if config.rescale == "smallest_extent":
+        target = rng.uniform(config.width_min, config.width_max)
+        scale = target / width if width > 0 else np.inf
+    else:
+        scale = config.source_unit
+        target = width * scale
+    size_cap = min(1.0, config.max_extent / (float(extents[-1]) * scale)) if width > 0 else 1.0
+    scale *= size_cap
     if not config.scale_factor_min <= scale <= config.scale_factor_max:
         raise MeshError(
-            f"rescaling a {width:.3g}-unit-wide source to {target:.3g} m needs a factor of "
-            f"{scale:.3g}, outside [{config.scale_factor_min:g}, {config.scale_factor_max:g}] "
-            "(check the file's units)",
+            f"rescaling a {width:.3g}-unit-wide source to {width * scale:.3g} m needs a factor "
+            f"of {scale:.3g}, outside [{config.scale_factor_min:g}, "
+            f"{config.scale_factor_max:g}] (check the file's units)",
             oid,
             "scale_out_of_range",
         )
@@ -69,7 +82,9 @@ def prepare_mesh(raw: RawMesh, config: MeshConfig, rng: np.random.Generator) -> 
             (canonical_points((np.asarray(piece.vertices) - com) * scale) for piece in solid),
             key=lambda points: tuple(points[0]),
         )
-    return PreparedMesh(prepared, float(scale), com, float(target), len(solid), convex)
+    width = float(target * size_cap)
+    extent = float(extents[-1] * scale)
+    return PreparedMesh(prepared, float(scale), com, width, len(solid), convex, size_cap, extent)
 
 
 def clean_mesh(vertices: np.ndarray, faces: np.ndarray, oid: str) -> trimesh.Trimesh:

@@ -1,12 +1,16 @@
 """Do the stable poses hold? Each is settled in pybullet (SPEC §2a).
 
-World frame as SPEC §0: the table top at ``z = table_z``, gravity along -z. The object is its
-exact convex pieces (:mod:`workers.collision`), a compound of convex shapes, on a static box.
+World frame as SPEC §0: the table top at ``z = table_z``, gravity along -z. One body alone on
+a plane touches it only on its convex hull, so the object is its mesh's convex hull, with the
+mesh's own mass, centre of mass and inertia set explicitly (pybullet would take a hull's), on
+a static box. The exact convex pieces (:mod:`workers.collision`) are for contact with other
+bodies (:func:`convex_body`: scenes, furniture, fingers).
 """
 
 from __future__ import annotations
 
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,19 +22,42 @@ from gpnet_datagen.workers.frames import xyzw_from_matrix
 _MASS = 0.1  # kg: the motion of a rigid body resting under gravity does not depend on it
 
 
+@dataclass(frozen=True)
+class RigidHull:
+    """What the settle of one object needs: its convex hull and mass properties.
+
+    vertices : (n, 3) float64, the hull's vertices in the principal frame: object frame
+        rotated by ``R_object_principal`` (origin = centre of mass)
+    R_object_principal : (3, 3) float64, columns the principal axes in the object frame
+    inertia : (3,) float64, principal moments, kg m², of the mesh's own solid at ``_MASS``
+    """
+
+    vertices: np.ndarray
+    R_object_principal: np.ndarray
+    inertia: np.ndarray
+
+    @classmethod
+    def of(cls, mesh: trimesh.Trimesh) -> RigidHull:
+        """The hull and mass properties of the watertight ``mesh`` (object frame, centre of
+        mass at the origin): the solid's inertia, not the hull's (a cup is not its hull)."""
+        tensor = np.asarray(mesh.moment_inertia, dtype=np.float64) * (_MASS / mesh.mass)
+        moments, axes = np.linalg.eigh(tensor)
+        if np.linalg.det(axes) < 0:
+            axes[:, 2] = -axes[:, 2]
+        hull = np.asarray(mesh.convex_hull.vertices, dtype=np.float64)
+        return cls(hull @ axes, axes, np.maximum(moments, 1e-12))
+
+
 def settle_motion(
-    pieces: list[np.ndarray],
+    body: RigidHull,
     T_world_object: np.ndarray,
     table_z: float,
     config: StablePoseConfig,
-    hulls: list[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """How far each pose moves when left alone on the table.
 
-    pieces : list of (n_k, 3) float64 convex piece vertices, object frame (origin = centre of
-    mass). T_world_object : (P, 4, 4). Returns the centre of mass's displacement (P,) metres
-    and the rotation (P,) degrees after ``config.settle_seconds``; one fresh pybullet client
-    per call. ``hulls``: the pieces' :func:`piece_hulls`, where the caller has them.
+    T_world_object : (P, 4, 4). Returns the centre of mass's displacement (P,) metres and the
+    rotation (P,) degrees after ``config.settle_seconds``; one fresh pybullet client per call.
     """
     import pybullet as p
 
@@ -49,25 +76,34 @@ def settle_motion(
             physicsClientId=client,
         )
         p.changeDynamics(table, -1, lateralFriction=1.0, physicsClientId=client)
-        body = convex_body(p, client, pieces, _MASS, config.settle_friction, hulls)
+        shape = p.createCollisionShape(
+            p.GEOM_MESH, vertices=body.vertices.tolist(), physicsClientId=client
+        )
+        handle = p.createMultiBody(_MASS, shape, physicsClientId=client)
         p.changeDynamics(
-            body, -1, collisionMargin=config.settle_collision_margin, physicsClientId=client
+            handle,
+            -1,
+            lateralFriction=config.settle_friction,
+            localInertiaDiagonal=body.inertia.tolist(),
+            collisionMargin=config.settle_collision_margin,
+            physicsClientId=client,
         )
         steps = int(np.ceil(config.settle_seconds / config.settle_time_step))
         moved = np.zeros(len(T_world_object))
         turned = np.zeros(len(T_world_object))
         for k, T in enumerate(T_world_object):
             start = T[:3, 3].tolist()
+            R_start = T[:3, :3] @ body.R_object_principal  # the body's frame is the principal one
             p.resetBasePositionAndOrientation(
-                body, start, xyzw_from_matrix(T[:3, :3]), physicsClientId=client
+                handle, start, xyzw_from_matrix(R_start), physicsClientId=client
             )
-            p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=client)
+            p.resetBaseVelocity(handle, [0, 0, 0], [0, 0, 0], physicsClientId=client)
             for _ in range(steps):
                 p.stepSimulation(physicsClientId=client)
-            position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
+            position, orientation = p.getBasePositionAndOrientation(handle, physicsClientId=client)
             R = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
             moved[k] = float(np.linalg.norm(np.subtract(position, start)))
-            cosine = (np.trace(T[:3, :3].T @ R) - 1.0) / 2.0
+            cosine = (np.trace(R_start.T @ R) - 1.0) / 2.0
             turned[k] = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
         return moved, turned
     finally:
