@@ -81,11 +81,11 @@ def pipeline(
     prepared = prepare_mesh(raw, a.mesh, object_rng(seed, raw.checksum, "prepare"))
     mesh = prepared.mesh
     t["prepare"], clock = time.perf_counter() - clock, time.perf_counter()
-    poses, probabilities = stable_poses(mesh, a.stable_poses, a.table.top_z)
+    poses, probabilities = stable_poses(mesh, a.stable_poses, a.table.top_z, raw.object_id)
+    poses, probabilities, settle = holding_poses(mesh, poses, probabilities, a, raw.object_id)
     bodies = collision_bodies(
         mesh, prepared.convex_pieces, a.collision, object_rng(seed, raw.checksum, "collision")
     )
-    poses, probabilities, dropped = holding_poses(bodies, poses, probabilities, a, raw.object_id)
     t["stable_poses"], clock = time.perf_counter() - clock, time.perf_counter()
     grasps = sample_grasps(
         mesh, a.sampling, a.force_closure, object_rng(seed, raw.checksum, "grasps")
@@ -97,7 +97,7 @@ def pipeline(
         path.parent.name,
         raw,
         prepared,
-        (poses, probabilities, dropped),
+        (poses, probabilities, settle),
         bodies,
         grasps,
         free,
