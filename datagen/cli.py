@@ -22,11 +22,13 @@ reported (and recorded in the store) with their reason and the rest carries on.
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import logging
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -40,11 +42,44 @@ from gpnet_datagen.workers.mesh_io import read_bundle
 
 def _invalid_config(path: Path | None, err: ValidationError) -> int:
     """Report a config that does not validate, naming each bad field (and the file, where
-    the values came from one); exit status 2."""
-    fields = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in err.errors())
+    the values came from one), and for an unknown key the closest valid one and the
+    section's keys; exit status 2."""
+    model = err.title if isinstance(err.title, str) else ""
+    fields = "; ".join(_field_error(e, model) for e in err.errors())
     source = f"config {path}" if path is not None else "value"
     print(f"datagen: invalid {source}: {fields}", file=sys.stderr)
     return 2
+
+
+def _field_error(error: Any, model: str) -> str:
+    """One validation error as "section.key: what is wrong", an unknown key with the
+    closest valid key of its section and that section's keys."""
+    loc = [str(p) for p in error["loc"]]
+    where = ".".join(loc)
+    if error["type"] != "extra_forbidden":
+        return f"{where}: {error['msg']}"
+    keys = _section_keys(model, loc[:-1])
+    if not keys:
+        return f"{where}: unknown key"
+    close = difflib.get_close_matches(loc[-1], keys, n=1, cutoff=0.5)
+    hint = f"; did you mean `{close[0]}`?" if close else ""
+    section = ".".join(loc[:-1]) or "the config"
+    return f"{where}: unknown key{hint} ({section} takes: {', '.join(keys)})"
+
+
+def _section_keys(model: str, path: list[str]) -> list[str]:
+    """The keys the config section at ``path`` of the model named ``model`` takes."""
+    from pydantic import BaseModel
+
+    from gpnet_datagen.schemas.audit import AuditConfig
+
+    node: Any = {"RunConfig": RunConfig, "AuditConfig": AuditConfig}.get(model)
+    for part in path:
+        field = node.model_fields.get(part) if node is not None else None
+        node = field.annotation if field is not None else None
+        if not (isinstance(node, type) and issubclass(node, BaseModel)):
+            return []
+    return list(node.model_fields) if node is not None else []
 
 
 def _read_config(args: argparse.Namespace) -> RunConfig | int:
@@ -183,7 +218,8 @@ def _run(args: argparse.Namespace) -> int:
     except (StoreError, LeaseHeld, ValueError, OSError) as err:
         print(f"datagen: {err}", file=sys.stderr)
         return 2
-    rate = summary.views / summary.seconds if summary.seconds else 0.0
+    views = summary.views + summary.scene_views
+    rate = views / summary.seconds if summary.seconds else 0.0
     print(f"\n{'objects':<22}{len(entries):>10}")
     for label, value in (
         ("already committed", summary.skipped),
@@ -195,7 +231,10 @@ def _run(args: argparse.Namespace) -> int:
         ("positive rows", summary.positive_rows),
     ):
         print(f"{label:<22}{value:>10,}")
-    print(f"{'seconds':<22}{summary.seconds:>10.1f}\n{'views per second':<22}{rate:>10.1f}")
+    print(f"{'seconds':<22}{summary.seconds:>10.1f}")
+    # every view the run made, objects' and scenes', over the whole run's time
+    label = "views per second" + (" (objects and scenes)" if summary.scene_views else "")
+    print(f"{label:<22}{rate:>10.1f}")
     print(
         f"sources: {summary.transports['bytes']} sent as bytes by the driver, "
         f"{summary.transports['url']} read by workers from their URL"

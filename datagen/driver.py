@@ -13,7 +13,7 @@ from typing import Any
 
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SourceUnavailable
-from gpnet_datagen.schemas.manifest import ObjectCommit, SceneCommit
+from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest, SceneCommit
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
 from gpnet_datagen.storage.layout import scene_id
 from gpnet_datagen.storage.reader import read_commits, read_scene_commits
@@ -83,8 +83,24 @@ def check_output(
         refuse_foreign(store, url)  # before the lease is written into someone's folder
         return
     if not resume:
-        raise StoreError(f"{url} already holds a run; pass --resume to finish it")
+        raise StoreError(_held_run(store, url, existing))
     check_catalogue(url, existing, catalogue)
+
+
+def _held_run(store: Any, url: str, manifest: RunManifest) -> str:
+    """Why a run without --resume refuses ``url``: a complete run (--resume would compute
+    nothing) or an unfinished one, with how far it got."""
+    objects, scenes = len(read_commits(store)), len(read_scene_commits(store))
+    wanted = manifest.catalogue.entries if manifest.catalogue is not None else None
+    done = f"{objects} objects" + (f" of {wanted}" if wanted is not None else "")
+    if manifest.config.scenes.count:
+        done += f" and {scenes} of {manifest.config.scenes.count} scenes"
+    if wanted is not None and objects >= wanted and scenes >= manifest.config.scenes.count:
+        return (
+            f"{url} already holds a complete run ({done} committed): --resume would compute "
+            "nothing; choose another --output for a new run"
+        )
+    return f"{url} already holds an unfinished run ({done} committed); pass --resume to finish it"
 
 
 def check_cluster_output(url: str, nodes: int, shared_filesystem: bool) -> None:
@@ -157,7 +173,19 @@ def run(
             if config.scenes.count:
                 scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                _run_scenes(ray, scene_task, store, config, seed, url, options, cap, summary, lease)
+                _run_scenes(
+                    ray,
+                    scene_task,
+                    store,
+                    config,
+                    seed,
+                    url,
+                    options,
+                    cap,
+                    summary,
+                    lease,
+                    progress,
+                )
         finally:
             lease.release()
     finally:
@@ -266,9 +294,14 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check) -> N
     bar.close()
 
 
-def _run_scenes(ray, task, store, config, seed, url, options, cap, summary, lease) -> None:
+def _run_scenes(
+    ray, task, store, config, seed, url, options, cap, summary, lease, progress=True
+) -> None:
     """Submit every scene not yet committed, over the ids of the annotated objects; the
-    run's ``lease`` checked as in :func:`_drive`, its owner fencing each task's writes."""
+    run's ``lease`` checked as in :func:`_drive`, its owner fencing each task's writes; a
+    progress bar of its own counts the scenes."""
+    from tqdm import tqdm
+
     commits = read_commits(store)
     if summary.errors:
         summary.scenes_waiting = (
@@ -284,6 +317,7 @@ def _run_scenes(ray, task, store, config, seed, url, options, cap, summary, leas
     pending = [sid for sid in wanted if sid not in done]
     summary.scenes_skipped = len(wanted) - len(pending)
     running: dict[Any, str] = {}
+    bar = tqdm(total=len(pending), unit="scene", disable=not progress, dynamic_ncols=True)
     with _cancelled_on_interrupt(ray, running):
         while pending or running:
             lease.check()
@@ -294,6 +328,7 @@ def _run_scenes(ray, task, store, config, seed, url, options, cap, summary, leas
             ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
             for ref in ready:
                 sid = running.pop(ref)
+                bar.update(1)
                 try:
                     commit: SceneCommit = ray.get(ref)
                 except Exception as err:  # the task raised, or its worker died past its retries
@@ -307,6 +342,13 @@ def _run_scenes(ray, task, store, config, seed, url, options, cap, summary, leas
                 else:
                     summary.scenes_failed += 1
                     summary.scene_failures.append((sid, commit.reason))
+                bar.set_postfix(
+                    composed=summary.scenes_ok,
+                    failed=summary.scenes_failed + len(summary.scene_errors),
+                    views=summary.scene_views,
+                    refresh=False,
+                )
+    bar.close()
 
 
 @contextlib.contextmanager

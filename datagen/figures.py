@@ -118,11 +118,34 @@ def tile(images: list[np.ndarray], columns: int, size: tuple[int, int]) -> np.nd
 
 
 def caption(image: np.ndarray, text: str) -> np.ndarray:
-    """``image`` with ``text`` on a dark band along its top."""
+    """``image`` with ``text`` on a dark band along its top, in a smaller font or on more
+    lines where it would not fit the image's width."""
     out = image.copy()
-    cv2.rectangle(out, (0, 0), (out.shape[1], 22), (30, 30, 30), -1)
-    _text(out, text, (6, 16), 0.5, WHITE)
+    lines, scale = fit_text(text, out.shape[1] - 12)
+    step = int(round(32 * scale))
+    cv2.rectangle(out, (0, 0), (out.shape[1], 6 + step * len(lines)), (30, 30, 30), -1)
+    for k, line in enumerate(lines):
+        _text(out, line, (6, step * (k + 1)), scale, WHITE)
     return out
+
+
+def fit_text(text: str, width: int, scale: float = 0.5, smallest: float = 0.4):
+    """(lines, font scale): ``text`` at ``scale`` where it fits ``width`` pixels, else at a
+    smaller scale down to ``smallest``, else broken at spaces into lines that fit."""
+
+    def wide(words: str, at: float) -> int:
+        return cv2.getTextSize(words, FONT, at, 1)[0][0]
+
+    while scale > smallest and wide(text, scale) > width:
+        scale = round(scale - 0.05, 2)
+    lines = [""]
+    for word in text.split(" "):
+        joined = f"{lines[-1]} {word}".strip()
+        if lines[-1] and wide(joined, scale) > width:
+            lines.append(word)
+        else:
+            lines[-1] = joined
+    return lines, scale
 
 
 def _text(image, text, origin, scale, colour, thickness=1) -> None:

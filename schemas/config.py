@@ -138,17 +138,26 @@ class CollisionConfig(_Frozen):
         0.02, ge=0, description="Use the hull when its volume exceeds the mesh's by at most this."
     )
     max_outward_error: float = Field(
-        0.0005,
+        0.003,
         gt=0,
-        description="Pieces may lie at most this far (m) outside the surface; else refined.",
+        description=(
+            "Pieces may lie at most this far (m) outside the surface where they bridge a "
+            "concavity (SPEC §11: the dimples of real scans are 0.5-2.7 mm deep); past it, "
+            "the next threshold, else collision_body_inexact. Pieces are never pulled in."
+        ),
     )
     coacd_thresholds: tuple[float, ...] = Field(
-        (0.03,),
+        (0.03, 0.015),
         min_length=1,
         description=(
-            "CoACD concavity thresholds tried in turn until the outward error holds; past the "
-            "last, its pieces that reach too far are pulled in."
+            "CoACD concavity thresholds tried in turn until the outward error holds: the "
+            "first pass and one finer pass (SPEC §11)."
         ),
+    )
+    coacd_seconds: float = Field(
+        60.0,
+        gt=0,
+        description="No finer CoACD pass starts once the passes so far took this long, s.",
     )
     error_samples: int = Field(
         2000, gt=0, description="Surface points of the pieces at which the error is measured."

@@ -36,6 +36,7 @@ class MeshErrorReason(StrEnum):
     SCALE_OUT_OF_RANGE = "scale_out_of_range"
     NO_STABLE_POSE = "no_stable_pose"
     NO_POSE_HOLDS = "no_pose_holds"
+    COLLISION_BODY_INEXACT = "collision_body_inexact"
 
 
 class MeshError(DatagenError, ValueError):

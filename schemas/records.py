@@ -274,6 +274,9 @@ class CollisionTable(BaseModel):
     offsets: Any
     method: Literal["source_pieces", "hull", "coacd"]
     outward_error: float = Field(ge=0, description="Largest distance outside the surface, m.")
+    volume_ratio: float = Field(
+        0.0, ge=0, description="The pieces' volume over the mesh's (0: a store made before 0.2)."
+    )
 
     @field_validator("vertices")
     @classmethod
@@ -298,7 +301,11 @@ class CollisionTable(BaseModel):
 
     @classmethod
     def from_pieces(
-        cls, pieces: list[np.ndarray], method: str, outward_error: float
+        cls,
+        pieces: list[np.ndarray],
+        method: str,
+        outward_error: float,
+        volume_ratio: float = 0.0,
     ) -> CollisionTable:
         sizes = [len(p) for p in pieces]
         return cls(
@@ -306,6 +313,7 @@ class CollisionTable(BaseModel):
             offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
             method=method,
             outward_error=outward_error,
+            volume_ratio=volume_ratio,
         )
 
 

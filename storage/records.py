@@ -30,6 +30,7 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
     step = attrs.pop("hinge_step_deg")
     method = attrs.pop("collision_method")
     outward = attrs.pop("collision_outward_error")
+    volume_ratio = attrs.pop("collision_volume_ratio", 0.0)  # 0: a store made before 0.2
 
     def read(name: str) -> np.ndarray:
         return read_array(group, name)
@@ -47,6 +48,7 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
             offsets=read("collision/offsets"),
             method=method,
             outward_error=outward,
+            volume_ratio=volume_ratio,
         ),
         settle=(
             SettleTable(**{k: read(f"settle/{k}") for k in SETTLE_ARRAYS})

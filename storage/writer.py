@@ -451,6 +451,7 @@ def _scalars(record: ObjectAnnotation) -> dict[str, Any]:
         "dropped_poses": record.dropped_poses,
         "collision_method": record.collision.method,
         "collision_outward_error": record.collision.outward_error,
+        "collision_volume_ratio": record.collision.volume_ratio,
     }
 
 

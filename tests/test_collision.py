@@ -38,21 +38,24 @@ def test_a_catalogue_decomposition_uses_its_own_pieces():
     assert record.collision.outward_error <= 1e-5  # inside the fused (dilated) body
 
 
-def test_an_ell_decomposes_within_half_a_millimetre():
+def test_an_ell_decomposes_within_the_bound_and_keeps_its_volume():
     mesh = ell()
     bodies = collision_bodies(mesh, None, CollisionConfig(), np.random.default_rng(0))
     assert bodies.method == "coacd" and len(bodies.pieces) >= 2
-    assert bodies.outward_error <= 5e-4
+    assert bodies.outward_error <= CollisionConfig().max_outward_error
+    # never shrunk (SPEC §11): the pieces hold the whole L, overlaps aside
+    assert bodies.volume_ratio >= 0.98
     # the measure is independent of the decomposition: the hull is far outside the L
     hull = [np.asarray(mesh.convex_hull.vertices)]
     assert outward_error(mesh, hull, 2000, np.random.default_rng(1)) > 5e-3
 
 
-def test_a_cup_decomposes_within_half_a_millimetre_and_stays_open():
+def test_a_cup_decomposes_within_the_bound_keeps_its_volume_and_stays_open():
     mesh = cup()
     bodies = collision_bodies(mesh, None, CollisionConfig(), np.random.default_rng(0))
     assert bodies.method == "coacd"
-    assert bodies.outward_error <= 5e-4
+    assert bodies.outward_error <= CollisionConfig().max_outward_error
+    assert bodies.volume_ratio >= 0.95  # SPEC §11: no piece pulled in or dropped
     # a finger (1 x 2 x 5 cm) lowered into the cup meets none of the pieces
     finger = trimesh.creation.box((0.01, 0.02, 0.05))
     finger.apply_translation([0.0, 0.0, 0.03])
@@ -60,6 +63,18 @@ def test_a_cup_decomposes_within_half_a_millimetre_and_stays_open():
     for k, piece in enumerate(bodies.pieces):
         manager.add_object(str(k), trimesh.convex.convex_hull(piece))
     assert not manager.in_collision_single(finger)
+
+
+def test_a_decomposition_past_the_bound_fails_naming_its_error():
+    """Past the bound after the finer pass the object fails (SPEC §11): its pieces are never
+    pulled in or dropped to meet it."""
+    strict = CollisionConfig(max_outward_error=1e-7, coacd_thresholds=(0.3, 0.2))
+    with pytest.raises(MeshError) as refused:
+        collision_bodies(ell(), None, strict, np.random.default_rng(0), "ell")
+    assert refused.value.reason == "collision_body_inexact"
+    assert "mm outside the surface" in refused.value.message
+    assert "after 2 pass(es)" in refused.value.message
+    assert refused.value.object_id == "ell"
 
 
 def oblique_prism(margin: float) -> trimesh.Trimesh:

@@ -148,6 +148,20 @@ def test_a_second_run_on_the_same_output_refuses(catalogue, mini, tmp_path, caps
         lease.release()
 
 
+def test_a_run_on_a_complete_store_says_it_is_complete_and_resume_would_do_nothing(
+    catalogue, mini, tmp_path, capsys
+):
+    url = copy_of(mini[0], tmp_path)
+    assert run_cli("--catalogue", str(catalogue), "--output", url) == 2
+    err = capsys.readouterr().err
+    assert "already holds a complete run (4 objects of 4 committed)" in err, err
+    assert "--resume would compute nothing" in err
+    shutil.rmtree(Path(url) / "commits" / "003")
+    assert run_cli("--catalogue", str(catalogue), "--output", url) == 2
+    err = capsys.readouterr().err
+    assert "an unfinished run (3 objects of 4 committed); pass --resume" in err, err
+
+
 def test_a_folder_with_a_users_lease_folder_is_refused_and_left_as_it_was(
     catalogue, tmp_path, capsys
 ):
@@ -249,6 +263,14 @@ def test_a_task_of_a_run_that_lost_its_lease_writes_nothing(tmp_path):
         ("sampling:\n  target_grasps: 3\n", "sampling"),
         ("annotation:\n  sampling:\n    target_grasps: -3\n", "target_grasps"),
         ("annotation:\n  sampling:\n    grasp_cout: 3\n", "grasp_cout"),
+        # an unknown key: the closest valid one, and the section's keys
+        (
+            "annotation:\n  sampling:\n    target_grasp: 3\n",
+            "annotation.sampling.target_grasp: unknown key; did you mean `target_grasps`? "
+            "(annotation.sampling takes: ",
+        ),
+        ("cameras:\n  view_per_pose: 3\n", "did you mean `views_per_pose`?"),
+        ("camras: {}\n", "camras: unknown key; did you mean `cameras`? (the config takes: "),
         ("annotation:\n  mesh:\n    width_min: 0.2\n", "width_min"),
         ("annotation: [\n", "not valid YAML"),  # a YAMLError is no ValueError: said, no trace
     ],

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -67,6 +68,19 @@ def test_report_writes_the_page_and_its_figures(store, report):
     assert "non_finite_vertices" in page and "Physics audit" in page
     for stratum in ("positive", "free_negative", "colliding_negative"):
         assert f"<th>{stratum}</th>" in page
+    assert "object sizes, largest extent" in page and "dropped by the settle" in page
+
+
+def test_the_page_and_its_figures_get_the_users_umask(store, tmp_path):
+    """index.html was written 0600 (a temporary file renamed) beside 0644 PNGs: a page a
+    web server or a colleague could not read."""
+    old = os.umask(0o022)
+    try:
+        assert main(["report", store, "--out", str(tmp_path / "site"), "--views", "2"]) == 0
+    finally:
+        os.umask(old)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in (tmp_path / "site").iterdir()}
+    assert modes["index.html"] == 0o644 and set(modes.values()) == {0o644}, modes
 
 
 def test_view_grid_has_a_tile_per_sample_view(store, tmp_path):
@@ -180,3 +194,18 @@ def test_report_opens_offline_in_chromium_and_shows_the_grid(report, tmp_path):
     match = cv2.matchTemplate(screen, first_tile, cv2.TM_CCOEFF_NORMED)
     assert match.max() > 0.9, match.max()
     shutil.copy(shot, report / "screenshot.png")
+
+
+def test_a_long_caption_fits_its_tile():
+    """The scene tiles' captions ran past the tile's edge."""
+    from gpnet_datagen.datagen.figures import FONT, caption, fit_text
+
+    text = "scene-000123 (sideboard) view 17: 5 objects, 1,234 rows, 567 q=1"
+    width = 360 - 12
+    assert cv2.getTextSize(text, FONT, 0.5, 1)[0][0] > width  # too long at the old size
+    lines, scale = fit_text(text, width)
+    assert " ".join(lines) == text
+    assert all(cv2.getTextSize(line, FONT, scale, 1)[0][0] <= width for line in lines)
+    tile = caption(np.full((270, 360, 3), 255, np.uint8), text)
+    assert tile.shape == (270, 360, 3)
+    assert fit_text("short", width) == (["short"], 0.5)  # a caption that fits stays as it was

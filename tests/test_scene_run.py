@@ -303,3 +303,28 @@ def test_a_worker_keeps_the_objects_it_read_for_its_next_scenes(reference, tmp_p
     shutil.rmtree(copy)
     create_store(str(copy), manifest.config, manifest.seed + 1)
     assert task._annotated_objects(open_store(str(copy)), str(copy)) is not kept
+
+
+def test_the_scene_phase_has_its_progress_bar_and_the_rate_counts_its_views(
+    reference, catalogue, tmp_path, capsys
+):
+    """After the objects' bar reached 100 % the scenes ran with nothing on screen, and the
+    summary divided the objects' views alone by the whole run's time."""
+    url = tmp_path / "resumed.zarr"
+    shutil.copytree(reference, url)
+    for sid in ("scene-000002", "scene-000003"):
+        shutil.rmtree(url / "scene_commits" / sid)
+    capsys.readouterr()
+    args = ["run", "--num-cpus", "1", "--scenes", str(SCENES), "--catalogue", str(catalogue)]
+    assert main([*args, "--output", str(url), "--resume"]) == 0
+    out, err = capsys.readouterr()
+    assert "2/2" in err and "scene" in err, err  # tqdm's bar for the two scenes left
+    line = next(line for line in out.splitlines() if line.startswith("views per second"))
+    assert "(objects and scenes)" in line
+    seconds = float(next(x for x in out.splitlines() if x.startswith("seconds")).split()[-1])
+    views = sum(
+        int(x.split()[-1].replace(",", ""))
+        for x in out.splitlines()
+        if x.startswith(("views ", "scene views")) and not x.startswith("views per")
+    )
+    assert views > 0 and float(line.split()[-1]) == pytest.approx(views / seconds, abs=0.051)

@@ -12,6 +12,7 @@ from gpnet_datagen.schemas.config import AnnotationConfig
 from gpnet_datagen.workers.annotate import holding_poses
 from gpnet_datagen.workers.mesh_io import load_source
 from gpnet_datagen.workers.prepare import prepare_mesh
+from gpnet_datagen.workers.settle import RigidHull, settle_motion
 from gpnet_datagen.workers.stable_poses import stable_poses
 
 REAL_SIZE = AnnotationConfig.model_validate({"mesh": {"rescale": "none"}})
@@ -147,3 +148,25 @@ def test_no_pose_holds_names_the_least_motion_and_the_shape_settled():
         poses_that_hold(trimesh.creation.box((0.05, 0.06, 0.07)), strict)
     assert refused.value.reason == "no_pose_holds"
     assert "convex hull" in refused.value.message and "least motion" in refused.value.message
+
+
+def leaning_block(shift: float, side: float = 0.04, height: float = 0.06) -> trimesh.Trimesh:
+    """A parallelepiped on a ``side`` square base whose top is shifted by ``shift`` along x:
+    its centre of mass lies ``shift / 2`` along x from the base's centre."""
+    base = [(0, 0, 0), (side, 0, 0), (side, side, 0), (0, side, 0)]
+    points = base + [(x + shift, y, height) for x, y, _ in base]
+    return trimesh.convex.convex_hull(np.array(points, dtype=float))
+
+
+@pytest.mark.parametrize(("shift", "holds"), [(0.02, True), (0.06, False)])
+def test_a_body_tips_from_a_face_its_centre_of_mass_is_past(shift, holds):
+    """On its base, a block whose centre of mass lies over the base stays; one whose centre
+    of mass lies 1 cm past the base's edge (shift / 2 = 3 cm on a 4 cm base) tips over."""
+    block = leaning_block(shift)
+    mesh = trimesh.Trimesh(block.vertices - block.center_mass, block.faces)
+    T = np.eye(4)
+    T[2, 3] = -mesh.vertices[:, 2].min()  # the base on the table
+    moved, turned = settle_motion(RigidHull.of(mesh), T[None], 0.0, REAL_SIZE.stable_poses)
+    assert bool(moved[0] <= 0.002 and turned[0] <= 2.0) == holds, (moved, turned)
+    if not holds:
+        assert turned[0] > 20.0  # it falls onto its side, not a wobble

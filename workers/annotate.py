@@ -63,9 +63,8 @@ def annotate_object(
     )
     log.debug("%s: %d of %d poses hold", oid, settle.kept.sum(), len(settle))
 
-    bodies = collision_bodies(
-        mesh, prepared.convex_pieces, config.collision, object_rng(seed, raw.checksum, "collision")
-    )
+    rng = object_rng(seed, raw.checksum, "collision")
+    bodies = collision_bodies(mesh, prepared.convex_pieces, config.collision, rng, oid)
     log.debug(
         "%s: %d %s pieces, %.2g m outside",
         oid,
@@ -195,7 +194,9 @@ def assemble_record(
         stable_poses=StablePoseTable(transforms=T_world_object, probabilities=probabilities),
         dropped_poses=int((~settle.kept).sum()),
         settle=settle,
-        collision=CollisionTable.from_pieces(bodies.pieces, bodies.method, bodies.outward_error),
+        collision=CollisionTable.from_pieces(
+            bodies.pieces, bodies.method, bodies.outward_error, bodies.volume_ratio
+        ),
         grasps=GraspTable(
             contacts=grasps.contacts,
             normals=grasps.normals,

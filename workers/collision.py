@@ -6,16 +6,19 @@ annotation, the audit's lift tests and scenes. In order of preference:
   is their union, grown by the fusing dilation);
 - the convex hull, where its volume exceeds the body's by at most ``convex_tolerance``;
 - CoACD's decomposition at the first concavity threshold whose pieces stay within
-  ``max_outward_error`` of the surface; where none does, the pieces of the last threshold that
-  reach further out are pulled in (every face plane moved inward by the excess), so that no
-  piece lies more than ``max_outward_error`` outside.
-Each result records its outward error: the largest distance of the pieces outside the
-surface, measured at their vertices and at points sampled on them.
+  ``max_outward_error`` of the surface (a piece may bridge a concavity up to that far: SPEC
+  §11); the later thresholds are the finer passes, tried while the time cap allows. Where
+  none holds, the object fails as ``collision_body_inexact``: pieces are never pulled in or
+  dropped, since a body smaller than the object is not the object (SPEC §11).
+Each result records its outward error (the largest distance of the pieces outside the
+surface, measured at their vertices and at points sampled on and in them) and the pieces'
+volume relative to the mesh's.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 from typing import Literal
 
@@ -23,6 +26,7 @@ import numpy as np
 import trimesh
 
 from gpnet_datagen.schemas.config import CollisionConfig
+from gpnet_datagen.schemas.errors import MeshError
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +44,7 @@ class CollisionBodies:
     method: Method
     outward_error: float
     hulls: list[tuple[np.ndarray, np.ndarray]]
+    volume_ratio: float = 1.0
 
 
 def collision_bodies(
@@ -47,9 +52,12 @@ def collision_bodies(
     source_pieces: list[np.ndarray] | None,
     config: CollisionConfig,
     rng: np.random.Generator,
+    object_id: str = "",
 ) -> CollisionBodies:
     """The convex pieces of ``mesh`` (object frame); ``source_pieces`` are the vertices of
-    the source's convex pieces in the object frame, where it is a decomposition."""
+    the source's convex pieces in the object frame, where it is a decomposition. Raises
+    :class:`MeshError` (``collision_body_inexact``) where no decomposition stays within
+    ``config.max_outward_error``."""
     candidates: list[tuple[Method, list[np.ndarray]]] = []
     if source_pieces is not None and len(source_pieces) > 1:
         candidates.append(("source_pieces", [_hull_vertices(p) for p in source_pieces]))
@@ -60,35 +68,35 @@ def collision_bodies(
         hulls = _hulls(candidate)
         error = float(_errors(mesh, hulls, config.error_samples, rng).max())
         if error <= config.max_outward_error:
-            return CollisionBodies(candidate, method, error, _faces(hulls))
-    pieces: list[np.ndarray] = []
-    for threshold in config.coacd_thresholds:
+            return _bodies(mesh, candidate, method, error, hulls)
+    started, errors = time.perf_counter(), np.zeros(0)
+    for index, threshold in enumerate(config.coacd_thresholds):
+        if index and time.perf_counter() - started > config.coacd_seconds:
+            break  # no finer pass past the time cap
         pieces = _coacd(mesh, threshold, int(rng.integers(2**31)))
         hulls = _hulls(pieces)
         errors = _errors(mesh, hulls, config.error_samples, rng)
         log.debug("CoACD at %.3g: %d pieces, %.3g m outside", threshold, len(pieces), errors.max())
         if errors.max() <= config.max_outward_error:
-            return CollisionBodies(pieces, "coacd", float(errors.max()), _faces(hulls))
-    # pull in the pieces that reach too far (a little past the limit, as the measure samples);
-    # a piece that bridges a hollow may need more than one round, and fresh samples find
-    # what earlier ones missed, so after three rounds a piece that still reaches out is
-    # dropped: missing material is safer in physics than phantom material
-    limit = config.max_outward_error
-    for last in (False, False, False, True, True, True):
-        kept = []
-        for piece, error in zip(pieces, errors, strict=True):
-            if error <= (0.8 if last else 1.0) * limit:  # a margin for the next samples
-                kept.append(piece)
-            elif not last:
-                pulled = _pulled_in(piece, error - 0.5 * limit)
-                if pulled is not None:
-                    kept.append(pulled)
-        pieces = kept or [pieces[int(np.argmin(errors))]]
-        hulls = _hulls(pieces)
-        errors = _errors(mesh, hulls, config.error_samples, rng)
-        if errors.max() <= limit:
-            break
-    return CollisionBodies(pieces, "coacd", float(errors.max()), _faces(hulls))
+            return _bodies(mesh, pieces, "coacd", float(errors.max()), hulls)
+    raise MeshError(
+        f"its convex decomposition reaches {errors.max() * 1000:.1f} mm outside the surface, "
+        f"more than collision.max_outward_error ({config.max_outward_error * 1000:g} mm), "
+        f"after {index + 1} pass(es) of CoACD",
+        object_id,
+        "collision_body_inexact",
+    )
+
+
+def _bodies(
+    mesh: trimesh.Trimesh,
+    pieces: list[np.ndarray],
+    method: Method,
+    error: float,
+    hulls: list[trimesh.Trimesh],
+) -> CollisionBodies:
+    volume = float(sum(h.volume for h in hulls))
+    return CollisionBodies(pieces, method, error, _faces(hulls), volume / float(mesh.volume))
 
 
 def outward_error(
@@ -152,24 +160,6 @@ def _inside(hull: trimesh.Trimesh, count: int, rng: np.random.Generator) -> np.n
     tri = hull.triangles[face]
     on_face = tri[:, 0] + a * (tri[:, 1] - tri[:, 0]) + b * (tri[:, 2] - tri[:, 0])
     return centre + (on_face - centre) * np.cbrt(rng.random((count, 1)))
-
-
-def _pulled_in(piece: np.ndarray, depth: float) -> np.ndarray | None:
-    """The convex piece with every face plane moved ``depth`` inward (None if nothing is
-    left): a convex set inside the piece whose faces lie ``depth`` deeper."""
-    from scipy.spatial import HalfspaceIntersection
-
-    hull = trimesh.convex.convex_hull(piece)
-    normals = hull.face_normals
-    offsets = np.einsum("ij,ij->i", normals, hull.triangles[:, 0]) - depth
-    centre = hull.vertices.mean(axis=0)
-    if np.any(normals @ centre - offsets >= -1e-9):
-        return None  # thinner than twice the depth about its centre: the piece vanishes
-    try:  # halfspaces n . x - offset <= 0
-        points = HalfspaceIntersection(np.column_stack([normals, -offsets]), centre).intersections
-    except Exception:  # scipy's qhull raises QhullError for a degenerate intersection
-        return None
-    return _hull_vertices(points) if len(points) >= 4 else None
 
 
 def _hull_vertices(points: np.ndarray) -> np.ndarray:
