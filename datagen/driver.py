@@ -148,6 +148,8 @@ def run(
     options = config.storage.options_for(url)
     check_output(url, resume, catalogue, **options)
     summary = RunSummary(url=url)
+    own_ray = address is None and not os.environ.get("RAY_ADDRESS")  # shut down at the end
+    cancel = not own_ray
     _start_ray(ray, num_cpus, address, verbose)
     try:
         alive = sum(1 for node in ray.nodes() if node.get("Alive"))
@@ -169,7 +171,7 @@ def run(
                 )(process_object)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                 submit = _Submitter(ray, task, config, seed, url, options, summary, lease.owner)
-                _drive(ray, submit, pending, cap, summary, progress, lease.check)
+                _drive(ray, submit, pending, cap, summary, progress, lease.check, cancel)
             if config.scenes.count:
                 scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
@@ -185,11 +187,12 @@ def run(
                     summary,
                     lease,
                     progress,
+                    cancel,
                 )
         finally:
             lease.release()
     finally:
-        if address is None and not os.environ.get("RAY_ADDRESS"):
+        if own_ray:
             ray.shutdown()
         summary.seconds = time.perf_counter() - start
     return summary
@@ -244,9 +247,10 @@ class _Submitter:
         )
 
 
-def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check) -> None:
+def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check, cancel=True) -> None:
     """Run every pending object's task, ``cap`` at a time; ``check()`` (the lease's) before
-    each wait stops the run, its tasks cancelled, once another run may write the store."""
+    each wait stops the run, its tasks cancelled (``cancel``), once another run may write the
+    store."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(pending), unit="obj", disable=not progress, dynamic_ncols=True)
@@ -260,7 +264,7 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check) -> N
             summary.errors.append((oid, f"the driver cannot read the source: {err}"))
             bar.update(1)
 
-    with _cancelled_on_interrupt(ray, running):
+    with _cancelled_on_interrupt(ray, running, cancel):
         while queue or running:
             check()
             while queue and len(running) < cap:
@@ -279,6 +283,7 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check) -> N
                     summary.errors.append((oid, f"a worker cannot read the source: {_first(err)}"))
                     log.warning("%s: a worker cannot read %s: %s", oid, entry.source, err)
                 except Exception as err:  # the task raised, or its worker died past its retries
+                    _raise_if_interrupted(err)
                     summary.errors.append((oid, f"{type(err).__name__}: {_first(err)}"))
                     log.warning("%s: task failed: %s", oid, err)
                 else:
@@ -295,7 +300,7 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check) -> N
 
 
 def _run_scenes(
-    ray, task, store, config, seed, url, options, cap, summary, lease, progress=True
+    ray, task, store, config, seed, url, options, cap, summary, lease, progress=True, cancel=True
 ) -> None:
     """Submit every scene not yet committed, over the ids of the annotated objects; the
     run's ``lease`` checked as in :func:`_drive`, its owner fencing each task's writes; a
@@ -318,7 +323,7 @@ def _run_scenes(
     summary.scenes_skipped = len(wanted) - len(pending)
     running: dict[Any, str] = {}
     bar = tqdm(total=len(pending), unit="scene", disable=not progress, dynamic_ncols=True)
-    with _cancelled_on_interrupt(ray, running):
+    with _cancelled_on_interrupt(ray, running, cancel):
         while pending or running:
             lease.check()
             while pending and len(running) < cap:
@@ -332,6 +337,7 @@ def _run_scenes(
                 try:
                     commit: SceneCommit = ray.get(ref)
                 except Exception as err:  # the task raised, or its worker died past its retries
+                    _raise_if_interrupted(err)
                     summary.scene_errors.append((sid, f"{type(err).__name__}: {_first(err)}"))
                     log.warning("%s: task failed: %s", sid, err)
                     continue
@@ -351,17 +357,34 @@ def _run_scenes(
     bar.close()
 
 
+def _raise_if_interrupted(err: Exception) -> None:
+    """A task that a Ctrl-C stopped (one that took the interrupt before it could ignore it)
+    is the run's interrupt, not an error of the object: KeyboardInterrupt, so that the run
+    stops as interrupted (status 130)."""
+    if isinstance(getattr(err, "cause", None), KeyboardInterrupt) or type(err).__name__ in {
+        "TaskCancelledError"
+    }:
+        raise KeyboardInterrupt from err
+
+
 @contextlib.contextmanager
-def _cancelled_on_interrupt(ray: Any, running: dict[Any, Any]) -> Iterator[None]:
-    """On Ctrl-C, or once the run has lost its lease, the tasks still running are cancelled,
-    their workers stopped, before the run stops: a stopped run stops now, not once the work
-    handed out is done. What they had written is not committed, and ``--resume`` redoes it."""
+def _cancelled_on_interrupt(
+    ray: Any, running: dict[Any, Any], cancel: bool = True
+) -> Iterator[None]:
+    """On Ctrl-C, or once the run has lost its lease, the tasks still running are stopped
+    before the run stops: a stopped run stops now, not once the work handed out is done. What
+    they had written is not committed, and ``--resume`` redoes it.
+
+    On a cluster they are cancelled (their workers killed). With ``cancel`` off (the local
+    Ray this run started, which its shutdown stops whole) they are not: a task that finishes
+    while Ray force-cancels it can crash the driver's Ray core (its check "tried to complete
+    task that was not pending", Ray 2.61), which ends the run with status 1, not 130."""
     from gpnet_datagen.datagen.lease import LeaseHeld
 
     try:
         yield
     except (KeyboardInterrupt, LeaseHeld):
-        for ref in list(running):
+        for ref in list(running) if cancel else []:
             with contextlib.suppress(Exception):
                 ray.cancel(ref, force=True)
         raise

@@ -6,6 +6,7 @@ import hashlib
 import logging
 import os
 import signal
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -47,6 +48,7 @@ def process_object(
     path of the driver's disk, and a source it cannot read completely is a task error
     (:class:`SourceUnavailable`), never a verdict on the mesh. With ``lease_owner`` (the
     driver's), nothing is removed or committed once that run no longer holds the lease."""
+    ignore_interrupts()
     store = open_store(url, **(storage_options or {}))
     check_writer_software(store, url)
     fence = holder_fence(store, lease_owner) if lease_owner else None
@@ -57,6 +59,15 @@ def process_object(
     except MeshError as err:
         log.info("%s: rejected: %s", object_id, err)
         return write_failure(store, object_id, bundle.source, str(err.reason), err.message, fence)
+
+
+def ignore_interrupts() -> None:
+    """A worker ignores SIGINT from here on: a Ctrl-C in the terminal reaches every process
+    of its group, Ray's workers included, and is the driver's to handle (it cancels the tasks
+    and stops with status 130); a task that took it would fail as an error of its own. The
+    driver cancels tasks with SIGKILL (``force=True``), never SIGINT."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def fetch_source(
@@ -175,6 +186,7 @@ def process_scene(
     from gpnet_datagen.storage.writer import write_scene, write_scene_failure
     from gpnet_datagen.workers.scene import build_scene, support_kind
 
+    ignore_interrupts()
     store = open_store(url, **(storage_options or {}))
     check_writer_software(store, url)
     fence = holder_fence(store, lease_owner) if lease_owner else None

@@ -7,6 +7,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -108,15 +109,20 @@ def test_resume_after_a_stopped_run(catalogue, mini, tmp_path):
     while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < 1:
         time.sleep(0.02)  # the objects take well under a second each: stop at the first
     tree = descendants(driver.pid)
-    os.killpg(driver.pid, signal.SIGINT)  # the user presses Ctrl-C
-    _, said = driver.communicate(timeout=60)
+    # a loaded machine: once on CI the workers, in the driver's process group, took the
+    # Ctrl-C first and the run recorded their task errors and ended with status 1
+    load = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        os.killpg(driver.pid, signal.SIGINT)  # the user presses Ctrl-C
+        _, said = driver.communicate(timeout=60)
+    finally:
+        kill_all([p.pid for p in load])
+        for p in load:
+            p.wait()
     kill_all(tree)  # whatever of its Ray processes did not stop with it
-    # said in a line with the shell's status for an interrupt; once on a loaded CI machine the
-    # run ended with status 1 instead (its workers, in the same process group, took the Ctrl-C
-    # first and it recorded their task errors): allowed, and shown where it differs
-    assert driver.returncode in (130, 1), said
-    if driver.returncode == 130:
-        assert b"interrupted" in said and b"Traceback" not in said, said
+    # one line, the shell's status for an interrupt, every time
+    assert driver.returncode == 130, said
+    assert b"interrupted" in said and b"Traceback" not in said, said
     done = len(list(commits.glob("*/zarr.json")))
     assert 1 <= done < 4
     # rerunning without --resume refuses; with it, only the rest is computed
