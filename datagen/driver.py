@@ -361,9 +361,11 @@ def _raise_if_interrupted(err: Exception) -> None:
     """A task that a Ctrl-C stopped (one that took the interrupt before it could ignore it)
     is the run's interrupt, not an error of the object: KeyboardInterrupt, so that the run
     stops as interrupted (status 130)."""
-    if isinstance(getattr(err, "cause", None), KeyboardInterrupt) or type(err).__name__ in {
-        "TaskCancelledError"
-    }:
+    from ray.exceptions import TaskCancelledError
+
+    if isinstance(err, TaskCancelledError) or isinstance(
+        getattr(err, "cause", None), KeyboardInterrupt
+    ):
         raise KeyboardInterrupt from err
 
 

@@ -40,7 +40,13 @@ def data_digest(url: str | Path, **storage_options: Any) -> str:
 
 def _without(document: bytes, attribute: str, field: str) -> bytes:
     """A group's ``zarr.json`` with ``attributes[attribute][field]`` removed, as canonical
-    JSON."""
-    parsed = json.loads(document)
-    parsed.get("attributes", {}).get(attribute, {}).pop(field, None)
+    JSON; a document that does not parse (a damaged key, which ``validate`` reports) as it
+    is."""
+    try:
+        parsed = json.loads(document)
+    except ValueError:
+        return document
+    attributes = parsed.get("attributes") if isinstance(parsed, dict) else None
+    if isinstance(attributes, dict) and isinstance(attributes.get(attribute), dict):
+        attributes[attribute].pop(field, None)
     return json.dumps(parsed, sort_keys=True, separators=(",", ":")).encode()

@@ -63,6 +63,35 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
+def pinned_versions(constraints: str) -> dict[str, str]:
+    """Distribution name (lower case, ``-`` for ``_`` and ``.``) to the version that the
+    text of a pip constraints file pins with ``==``."""
+    pins = {}
+    for line in constraints.splitlines():
+        name, _, version = line.split("#")[0].strip().partition("==")
+        if version:
+            pins[_normal(name)] = version.strip()
+    return pins
+
+
+def moved_from(pins: dict[str, str]) -> dict[str, tuple[str, str]]:
+    """Each installed distribution (gpnet-datagen and pip aside) whose version differs from
+    ``pins``: name to (pinned, installed), the ones that can change the bytes first."""
+    installed = {_normal(d.metadata["Name"]): d.version for d in metadata.distributions()}
+    moved = {
+        name: (pins.get(name, "not pinned"), version)
+        for name, version in sorted(installed.items())
+        if name not in {"gpnet-datagen", "pip"} and pins.get(name) != version
+    }
+    missing = {n: (pins[n], "not installed") for n in BYTE_DEPENDENCIES if n not in installed}
+    first = {n: (moved | missing)[n] for n in BYTE_DEPENDENCIES if n in moved | missing}
+    return first | moved
+
+
+def _normal(name: str) -> str:
+    return name.strip().lower().replace("_", "-").replace(".", "-")
+
+
 def _installed(name: str) -> str:
     try:
         return metadata.version(name)

@@ -31,28 +31,21 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 def pinned_versions() -> dict[str, str]:
     """Distribution name (lower case) to the exact version constraints.txt pins."""
-    pins = {}
-    for line in CONSTRAINTS.read_text().splitlines():
-        name, _, version = line.split("#")[0].strip().partition("==")
-        if version:
-            pins[name.lower().replace("_", "-")] = version.strip()
-    return pins
+    from gpnet_datagen.storage.software import pinned_versions as parse
+
+    return parse(CONSTRAINTS.read_text())
 
 
 def moved_from_pins() -> str:
     """For the message of a ``pinned`` test: which of the dependencies that can change the
     bytes are installed at other versions than constraints.txt pins."""
-    from gpnet_datagen.storage.software import BYTE_DEPENDENCIES, software_versions
+    from gpnet_datagen.storage.software import BYTE_DEPENDENCIES, moved_from
 
-    pins, installed = pinned_versions(), software_versions().dependencies
-    moved = [
-        f"{name} {installed[name] or 'not installed'} (pinned {pins.get(name, 'nothing')})"
-        for name in BYTE_DEPENDENCIES
-        if installed[name] != pins.get(name, "")
-    ]
-    if not moved:
+    moved = moved_from(pinned_versions())
+    named = [f"{n} {moved[n][1]} (pinned {moved[n][0]})" for n in moved if n in BYTE_DEPENDENCIES]
+    if not named:
         return "these figures were made with constraints.txt, whose versions are installed"
-    return "these figures were made with constraints.txt; installed here: " + ", ".join(moved)
+    return "these figures were made with constraints.txt; installed here: " + ", ".join(named)
 
 
 def small_config():

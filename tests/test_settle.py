@@ -170,3 +170,23 @@ def test_a_body_tips_from_a_face_its_centre_of_mass_is_past(shift, holds):
     assert bool(moved[0] <= 0.002 and turned[0] <= 2.0) == holds, (moved, turned)
     if not holds:
         assert turned[0] > 20.0  # it falls onto its side, not a wobble
+
+
+def test_the_settled_body_carries_the_solids_mass_properties_not_its_hulls():
+    """A 4 x 6 x 10 cm box: principal moments m (b² + c²) / 12 at the settle's mass, axes a
+    proper rotation, the hull's vertices in that frame; a cup of the same hull has the cup's
+    own, smaller moments (pybullet would derive the hull's)."""
+    from gpnet_datagen.workers.settle import _MASS
+
+    a, b, c = 0.04, 0.06, 0.10
+    box = RigidHull.of(trimesh.creation.box((a, b, c)))
+    expected = _MASS / 12 * np.array([b * b + c * c, a * a + c * c, a * a + b * b])
+    assert np.allclose(np.sort(box.inertia), np.sort(expected), rtol=1e-9)
+    R = box.R_object_principal
+    assert np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+    hull = trimesh.creation.box((a, b, c)).convex_hull.vertices
+    assert np.allclose(np.sort(np.abs(box.vertices), axis=0), np.sort(np.abs(hull @ R), axis=0))
+    hollow = cup((a, b, c), wall=0.004)
+    centred = trimesh.Trimesh(hollow.vertices - hollow.center_mass, hollow.faces)
+    own, of_hull = RigidHull.of(centred), RigidHull.of(centred.convex_hull)
+    assert not np.allclose(np.sort(own.inertia), np.sort(of_hull.inertia), rtol=0.02)

@@ -252,3 +252,25 @@ def test_the_readme_commands_install_the_pins_and_ci_runs_the_test_command():
     assert len(commands) == 2 and all("-c constraints.txt" in c for c in commands), commands
     ci = (root / ".ci" / "run").read_text().splitlines()
     assert commands[1] in ci, "CI must run exactly the README's test command"
+
+
+def test_a_damaged_commit_still_has_a_data_digest_and_changes_it(small_store, tmp_path):
+    damaged = tmp_path / "damaged.zarr"
+    shutil.copytree(small_store, damaged)
+    (damaged / commit_key("003")).write_bytes(b"{not json")
+    assert data_digest(damaged) != data_digest(small_store)  # no traceback: validate says why
+
+
+def test_what_moved_from_the_pins_is_named_the_byte_dependencies_first():
+    from conftest import CONSTRAINTS
+    from gpnet_datagen.storage.software import moved_from, pinned_versions
+
+    pins = pinned_versions(CONSTRAINTS.read_text())
+    # the suite runs under the pins (extras such as torch add distributions of their own)
+    assert not set(moved_from(pins)) & set(BYTE_DEPENDENCIES)
+    pins["pyyaml"], pins["numpy"] = "0.1", "0.0"
+    del pins["zarr"]
+    moved = moved_from(pins)
+    assert list(moved)[:2] == ["numpy", "zarr"]  # BYTE_DEPENDENCIES' order, then the rest
+    assert moved["numpy"] == ("0.0", np.__version__)
+    assert moved["zarr"][0] == "not pinned" and "pyyaml" in moved
