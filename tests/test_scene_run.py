@@ -327,4 +327,6 @@ def test_the_scene_phase_has_its_progress_bar_and_the_rate_counts_its_views(
         for x in out.splitlines()
         if x.startswith(("views ", "scene views")) and not x.startswith("views per")
     )
-    assert views > 0 and float(line.split()[-1]) == pytest.approx(views / seconds, abs=0.051)
+    # both printed to 0.1: the rate lies within what the rounded seconds and its own rounding allow
+    rate = float(line.split()[-1])
+    assert views > 0 and views / (seconds + 0.05) - 0.05 <= rate <= views / (seconds - 0.05) + 0.05
