@@ -24,8 +24,8 @@ import trimesh  # noqa: E402
 from gpnet_datagen.render.cameras import sample_camera  # noqa: E402
 from gpnet_datagen.render.depth import RayCastRenderer  # noqa: E402
 from gpnet_datagen.render.labels import project_labels  # noqa: E402
-from gpnet_datagen.render.scene import Scene  # noqa: E402
 from gpnet_datagen.render.tinyrenderer import TinyRenderer  # noqa: E402
+from gpnet_datagen.render.world import RenderWorld  # noqa: E402
 from gpnet_datagen.schemas import AnnotationConfig, CameraConfig, MeshError, RenderConfig  # noqa: E402
 from gpnet_datagen.workers import annotate_object  # noqa: E402
 
@@ -55,7 +55,7 @@ def main() -> None:
             for view in range(args.views):
                 pose_index = view % len(record.stable_poses)
                 pose = record.stable_poses.transforms[pose_index]
-                scene = Scene(mesh, pose, 0.0, render_config.table_size)
+                scene = RenderWorld(mesh, pose, 0.0, render_config.table_size)
                 camera = sample_camera(cameras, rng, pose[:2, 3], 0.0)
                 for name, renderer in (("fast", fast), ("tinyrenderer", tiny)):
                     start = time.perf_counter()

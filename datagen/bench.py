@@ -17,6 +17,7 @@ import tempfile
 import threading
 import time
 import warnings
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -30,12 +31,10 @@ from gpnet_datagen.datagen.bench_scenes import (
     scene_bench,
 )
 from gpnet_datagen.datagen.catalogue import default_catalogue
-from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
-from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
-from gpnet_datagen.render.scene import Scene
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
-from gpnet_datagen.render.views import rendered_view, view_rng
+from gpnet_datagen.render.views import iter_views
+from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.storage.encoded_views import EncodedViews
@@ -43,14 +42,12 @@ from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.targets import dense_targets
 from gpnet_datagen.storage.writer import create_store, write_object
-from gpnet_datagen.workers.annotate import assemble_record, hinge_free, holding_poses
+from gpnet_datagen.workers.annotate import annotate_object
 from gpnet_datagen.workers.antipodal import sample_grasps
-from gpnet_datagen.workers.collision import collision_bodies
 from gpnet_datagen.workers.force_closure import draw_perturbations, robust_epsilon
 from gpnet_datagen.workers.mesh_io import load_source
 from gpnet_datagen.workers.prepare import prepare_mesh
-from gpnet_datagen.workers.seeding import object_rng
-from gpnet_datagen.workers.stable_poses import stable_poses
+from gpnet_datagen.workers.timing import timed
 
 PAPER_OBJECTS, PAPER_VIEWS = 1_400, 260_340
 PHASES = (
@@ -72,64 +69,47 @@ def pipeline(
     renderer: Any,
     floor: Floors | None = None,
 ) -> tuple[dict, int]:
-    """One object through every stage, timed; returns (seconds per phase, views). With
-    ``floor``, every view's floors are measured too, apart from the phases' clocks."""
-    a = config.annotation
-    t: dict[str, float] = dict.fromkeys(PHASES, 0.0)
-    clock = time.perf_counter()
-    raw = load_source(path, path.parent.name)
-    prepared = prepare_mesh(raw, a.mesh, object_rng(seed, raw.checksum, "prepare"))
-    mesh = prepared.mesh
-    t["prepare"], clock = time.perf_counter() - clock, time.perf_counter()
-    poses, probabilities = stable_poses(mesh, a.stable_poses, a.table.top_z, raw.object_id)
-    poses, probabilities, settle = holding_poses(mesh, poses, probabilities, a, raw.object_id)
-    bodies = collision_bodies(
-        mesh, prepared.convex_pieces, a.collision, object_rng(seed, raw.checksum, "collision")
+    """One object through the task's own stages (``annotate_object``, ``iter_views``, the
+    encoding and ``write_object``), timed by their clock hooks; returns (seconds per phase,
+    views). With ``floor``, every view's floors are measured too, apart from the clocks."""
+    clock: dict[str, float] = {}
+    record = annotate_object(
+        path, config.annotation, seed, object_id=path.parent.name, clock=clock
     )
-    t["stable_poses"], clock = time.perf_counter() - clock, time.perf_counter()
-    grasps = sample_grasps(
-        mesh, a.sampling, a.force_closure, object_rng(seed, raw.checksum, "grasps")
-    )
-    t["sampling_epsilon"], clock = time.perf_counter() - clock, time.perf_counter()
-    free = hinge_free(mesh, grasps.contacts, poses, a)
-    t["collision_hinge"], clock = time.perf_counter() - clock, time.perf_counter()
-    record = assemble_record(
-        path.parent.name,
-        raw,
-        prepared,
-        (poses, probabilities, settle),
-        bodies,
-        grasps,
-        free,
-        a,
+    observe = None if floor is None else partial(floor.measure, renderer)
+    rendered = iter_views(
+        record,
+        config.cameras,
+        config.render,
         seed,
+        config.annotation.table.top_z,
+        clock=clock,
+        renderer=renderer,
+        observe=observe,
     )
-    views = EncodedViews(record.object_id)
-    for p, T in enumerate(poses):
-        scene = Scene(mesh, T, a.table.top_z, config.render.table_size)
-        placed = [PlacedGrasps.in_pose(record, p)]  # as render.views does: once per pose
-        for v in range(config.cameras.views_per_pose):
-            camera = sample_camera(
-                config.cameras, view_rng(seed, raw.checksum, p, v), T[:2, 3], a.table.top_z
-            )
-            clock = time.perf_counter()
-            depth, instance = renderer.render_instances(scene, camera)
-            t["render"] += time.perf_counter() - clock
-            clock = time.perf_counter()
-            labels, dropped = scene_labels(placed, camera, depth, instance, config.render)
-            t["label_projection"] += time.perf_counter() - clock
-            clock = time.perf_counter()
-            views.add(
-                rendered_view(record.object_id, p, v, camera, depth, instance, labels, dropped)
-            )
-            t["validate_write"] += time.perf_counter() - clock
-            if floor is not None:
-                floor.measure(renderer, scene, camera, depth, instance)
-    if floor is not None:
+    before = sum(clock.get(k, 0.0) for k in ("render", "labels", "validate"))
+    start = time.perf_counter()
+    measured = floor.wall if floor is not None else 0.0
+    views = EncodedViews.of(record.object_id, rendered)
+    consumed = time.perf_counter() - start
+    if floor is not None:  # the floors' own seconds are not the encoder's
+        consumed -= floor.wall - measured
         floor.flush()
-    clock = time.perf_counter()
-    write_object(store, record, views)
-    t["validate_write"] += time.perf_counter() - clock
+    after = sum(clock.get(k, 0.0) for k in ("render", "labels", "validate"))
+    with timed(clock, "write"):
+        write_object(store, record, views)
+    t = {
+        "prepare": clock["prepare"],
+        "stable_poses": clock["stable_poses"],
+        "sampling_epsilon": clock["sampling_epsilon"],
+        "collision_hinge": clock["collision_hinge"],
+        "render": clock.get("render", 0.0),
+        "label_projection": clock.get("labels", 0.0),
+        "validate_write": clock["assemble"]
+        + clock.get("validate", 0.0)
+        + max(consumed - (after - before), 0.0)  # encoding each view as it comes
+        + clock["write"],
+    }
     return t, len(views)
 
 
@@ -147,18 +127,24 @@ class Floors:
         self.seconds = {"render": 0.0, "compress": 0.0, "write": 0.0}
         self.views = 0
         self.cpu = 0.0
+        self.wall = 0.0  # seconds inside measure(), to take out of the clock around it
         self._pending: list[list[bytes]] = []
 
     def measure(
-        self, renderer: Any, scene: Scene, camera: Any, depth: np.ndarray, instance: np.ndarray
+        self,
+        renderer: Any,
+        world: RenderWorld,
+        camera: Any,
+        depth: np.ndarray,
+        instance: np.ndarray,
     ) -> None:
         from gpnet_datagen.storage.chunks import compress
         from gpnet_datagen.storage.encoded_views import encode_depth
 
-        cpu = time.process_time()
-        rays = renderer.rays(scene, camera)
+        cpu, wall = time.process_time(), time.perf_counter()
+        rays = renderer.rays(world, camera)
         if rays is not None:
-            caster = renderer.caster(scene.mesh)
+            caster = renderer.caster(world.mesh)
             clock = time.perf_counter()
             caster.distances(rays[1], rays[2])
             self.seconds["render"] += time.perf_counter() - clock
@@ -169,6 +155,7 @@ class Floors:
         self._pending.append(blobs)
         self.views += 1
         self.cpu += time.process_time() - cpu
+        self.wall += time.perf_counter() - wall
 
     def flush(self) -> None:
         """Write the bytes of the views measured since the last flush as the store does: one

@@ -2,7 +2,7 @@
 every stage, timed by phase, beside the same run's single-object figures.
 
 Each scene goes through what a run's task calls (``datagen.task.process_scene``):
-``workers.scene.build_scene``, ``render.scene_views.render_scene_views`` and
+``workers.scene.build_scene``, ``render.views.render_scene_views`` and
 ``storage.writer.write_scene``, whose phase clocks time their stages apart. The objects a scene
 draws are annotated when it first draws them, once each, and that annotation counts towards
 the scenes' core-seconds.
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpnet_datagen.render.scene_views import render_scene_views
+from gpnet_datagen.render.views import render_scene_views
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SceneError
 from gpnet_datagen.schemas.records import ObjectAnnotation

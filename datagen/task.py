@@ -182,7 +182,7 @@ def process_scene(
     the store (never through the driver), composed, settled, rendered, written. A scene that
     cannot be composed is committed as a failure with its reason; any other error propagates
     (so that the task is retried)."""
-    from gpnet_datagen.render.scene_views import render_scene_views
+    from gpnet_datagen.render.views import render_scene_views
     from gpnet_datagen.storage.writer import write_scene, write_scene_failure
     from gpnet_datagen.workers.scene import build_scene, support_kind
 

@@ -15,16 +15,18 @@ import trimesh
 
 from gpnet_datagen.render.cameras import Camera, project
 from gpnet_datagen.render.raycaster import DepthCaster
-from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.render.world import RenderWorld
 
 
 class DepthRenderer(Protocol):
     """Anything that renders a scene's depth and object mask (or instance map) for a
     camera."""
 
-    def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]: ...
+    def render(self, scene: RenderWorld, camera: Camera) -> tuple[np.ndarray, np.ndarray]: ...
 
-    def render_instances(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]: ...
+    def render_instances(
+        self, scene: RenderWorld, camera: Camera
+    ) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class RayCastRenderer:
@@ -35,11 +37,11 @@ class RayCastRenderer:
         self._casters: dict[int, tuple[trimesh.Trimesh, DepthCaster]] = {}
         self._vertex_groups: dict[int, list[np.ndarray]] = {}
 
-    def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, scene: RenderWorld, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
         depth, instance = self.render_instances(scene, camera)
         return depth, instance > 0
 
-    def render_instances(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    def render_instances(self, scene: RenderWorld, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
         """depth (H, W) float32 and instance (H, W) uint16: 0 where the table or nothing is
         the nearest surface, else the instance of the triangle hit first (SPEC §9: from the
         hit geometry, never from comparing depths)."""
@@ -69,7 +71,7 @@ class RayCastRenderer:
         return depth, instance
 
     def rays(
-        self, scene: Scene, camera: Camera
+        self, scene: RenderWorld, camera: Camera
     ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | None:
         """The rays this renderer casts for a view (:func:`object_rays` over the hull
         vertices of each of the scene's instances)."""
@@ -83,7 +85,7 @@ class RayCastRenderer:
             self._vertex_groups = {}
         return self._casters[key][1]
 
-    def _groups(self, scene: Scene) -> list[np.ndarray]:
+    def _groups(self, scene: RenderWorld) -> list[np.ndarray]:
         """The hull vertices (n_k, 3) of each instance of the scene's mesh (the objects, then
         a unit as one group), kept with the mesh's caster: each casts rays over its own
         projected bounds, so the pixels between objects cost no rays."""
@@ -120,7 +122,7 @@ def hull_vertices(points: np.ndarray) -> np.ndarray:
 
 
 def object_rays(
-    scene: Scene, camera: Camera, groups: list[np.ndarray] | None = None
+    scene: RenderWorld, camera: Camera, groups: list[np.ndarray] | None = None
 ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | None:
     """The rays cast for a view: the pixels (v, u) (n,) that can show a vertex group
     (n_k, 3) of the mesh (default: all its vertices), row by row, and per pixel the ray's
@@ -230,7 +232,7 @@ def _grown_spans(window: np.ndarray, v0: int, u0: int) -> tuple[np.ndarray, np.n
     return np.repeat(rows + v0, counts), span_indices(low[rows] + u0, counts)
 
 
-def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
+def _table_depth(scene: RenderWorld, camera: Camera) -> np.ndarray:
     """Depth (H, W) float32 of the table top alone, 0 off the table or above the horizon.
 
     For the ray (x, y, 1) of pixel (u, v), 1 / depth and the hit's world x / depth and
@@ -239,8 +241,8 @@ def _table_depth(scene: Scene, camera: Camera) -> np.ndarray:
     """
     k = camera.intrinsics
     rotation, position = camera.T_world_camera[:3, :3], camera.T_world_camera[:3, 3]
-    height = scene.table_z - position[2]  # < 0 for a camera above the table
-    hx, hy = scene.table_size[0] / 2, scene.table_size[1] / 2
+    height = scene.floor_z - position[2]  # < 0 for a camera above the table
+    hx, hy = scene.floor_size[0] / 2, scene.floor_size[1] / 2
     inverse = rotation[2] / height  # 1 / depth = inverse · (x, y, 1)
     x_row = rotation[0] + position[0] * inverse  # world x / depth
     y_row = rotation[1] + position[1] * inverse

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from gpnet_datagen.render.cameras import Camera
-from gpnet_datagen.render.scene import Scene
+from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.workers.frames import xyzw_from_matrix
 
 _OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -37,7 +37,7 @@ class TinyRenderer:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def render(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, scene: RenderWorld, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
         p, cid = self._p, self._client
         obj, table = self._load(scene)
         position = scene.T_world_object[:3, 3]
@@ -59,7 +59,7 @@ class TinyRenderer:
         hit = segmentation >= 0
         return np.where(hit, depth, 0.0).astype(np.float32), segmentation == obj
 
-    def render_instances(self, scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    def render_instances(self, scene: RenderWorld, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
         """depth (H, W) float32 and instance (H, W) uint16, 1 on the object's pixels."""
         depth, mask = self.render(scene, camera)
         return depth, mask.astype(np.uint16)
@@ -83,7 +83,7 @@ class TinyRenderer:
             ]
         )
 
-    def _load(self, scene: Scene) -> tuple[int, int]:
+    def _load(self, scene: RenderWorld) -> tuple[int, int]:
         key = id(scene.mesh)
         if key not in self._bodies:
             p, cid = self._p, self._client
@@ -95,11 +95,11 @@ class TinyRenderer:
                 physicsClientId=cid,
             )
             obj = p.createMultiBody(baseVisualShapeIndex=shape, physicsClientId=cid)
-            half = [scene.table_size[0] / 2, scene.table_size[1] / 2, 0.025]
+            half = [scene.floor_size[0] / 2, scene.floor_size[1] / 2, 0.025]
             table_shape = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
             table = p.createMultiBody(
                 baseVisualShapeIndex=table_shape,
-                basePosition=[0.0, 0.0, scene.table_z - 0.025],
+                basePosition=[0.0, 0.0, scene.floor_z - 0.025],
                 physicsClientId=cid,
             )
             self._bodies = {key: (obj, table)}

@@ -1,40 +1,135 @@
-"""Views of an annotated object: cameras, depth and mask, label rows (SPEC §6-§7)."""
+"""The one view loop: any scene (a lone object in a stable pose on the open table, a clutter
+scene, a furniture unit's) rendered from its cameras, with its label rows (SPEC §6-§7, §9,
+§10).
+
+A scene's views come from :func:`scene_views`: its world is built once
+(:func:`render_world`), its objects' grasps placed once (:func:`placed_grasps`), then for
+each view a camera (from the caller's ``camera_at``), depth and instance map, label rows and
+the validated record. Where the cameras stand is the only thing that differs by kind of
+scene: :func:`pose_cameras` (SPEC §6, about the object), :func:`region_cameras` (§9, about
+the region) and :func:`head_cameras` (§10, from a robot's head).
+"""
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import trimesh
 
 from gpnet_datagen.render.cameras import Camera, sample_camera
 from gpnet_datagen.render.depth import DepthRenderer, RayCastRenderer
+from gpnet_datagen.render.head_cameras import head_camera
 from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
-from gpnet_datagen.render.scene import Scene
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
-from gpnet_datagen.schemas.config import CameraConfig, RenderConfig
+from gpnet_datagen.render.world import RenderWorld
+from gpnet_datagen.schemas.config import CameraConfig, FurnitureConfig, RenderConfig, SceneConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
-from gpnet_datagen.workers.seeding import object_rng
+from gpnet_datagen.workers.furniture import Unit
+from gpnet_datagen.workers.pose_scene import pose_scene
+from gpnet_datagen.workers.seeding import object_rng, scene_checksum
+from gpnet_datagen.workers.timing import timed
 
 log = logging.getLogger(__name__)
 
+CameraAt = Callable[[int], Camera]  # view index -> that view's camera
+# (world, camera, depth, instance) of each view just rendered, outside the clock (the bench's
+# floors measure the same rays and images)
+Observer = Callable[[RenderWorld, Camera, np.ndarray, np.ndarray], None]
 
-def view_rng(seed: int, checksum: str, pose_index: int, view_index: int) -> np.random.Generator:
-    """The generator of one view: any view can be rebuilt alone, in any order."""
-    return object_rng(seed, checksum, f"view/{pose_index}/{view_index}")
 
-
-def render_views(
-    record: ObjectAnnotation,
-    cameras: CameraConfig,
+def scene_views(
+    scene: SceneRecord,
+    records: list[ObjectAnnotation],
+    camera_at: CameraAt,
+    count: int,
     config: RenderConfig,
-    seed: int,
-    table_z: float,
-) -> list[ViewRecord]:
-    """``cameras.views_per_pose`` validated views for every stable pose of ``record``."""
-    return list(iter_views(record, cameras, config, seed, table_z))
+    renderer: DepthRenderer,
+    group_id: str,
+    pose_index: int = 0,
+    floor: tuple[float, tuple[float, float]] | None = None,
+    clock: dict[str, float] | None = None,
+    observe: Observer | None = None,
+) -> Iterator[ViewRecord]:
+    """``count`` validated views of ``scene`` (``records`` its objects' annotations, in scene
+    order), one at a time, so that a writer can encode each and let it go.
+
+    ``floor`` (z, (x, y) size) is the plane under everything: the open table's top by
+    default; the room floor at z = 0 under a unit. ``clock`` (optional) gathers the seconds of
+    "render" (cameras included), "labels" and "validate"; ``observe`` (optional) is shown each
+    view's world, camera and images."""
+    if floor is None:
+        floor = (scene.support_z, config.table_size)
+    world = render_world(scene, records, floor)
+    objects = placed_grasps(scene, records)
+    for view_index in range(count):
+        with timed(clock, "render"):
+            camera = camera_at(view_index)
+            depth, instance = renderer.render_instances(world, camera)
+        if observe is not None:
+            observe(world, camera, depth, instance)
+        with timed(clock, "labels"):
+            labels, dropped = scene_labels(objects, camera, depth, instance, config)
+        with timed(clock, "validate"):
+            view = rendered_view(
+                group_id, pose_index, view_index, camera, depth, instance, labels, dropped
+            )
+        yield view
+
+
+def render_world(
+    scene: SceneRecord,
+    records: list[ObjectAnnotation],
+    floor: tuple[float, tuple[float, float]],
+) -> RenderWorld:
+    """What the renderer casts against: a lone object's mesh in its own frame, placed by its
+    pose (the rays move, not its vertices); several objects' meshes placed in the world as
+    one mesh, then a unit's boxes (instance 0: SPEC §10, not an object)."""
+    if len(records) == 1 and not len(scene.support_boxes):
+        (record,) = records
+        mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
+        return RenderWorld(mesh, scene.T_world_object[0], floor[0], floor[1])
+    mesh, face_instance = scene_mesh(records, scene.T_world_object, scene.support_boxes)
+    return RenderWorld(mesh, np.eye(4), floor[0], floor[1], face_instance)
+
+
+def scene_mesh(
+    records: list[ObjectAnnotation],
+    T_world_object: np.ndarray,
+    boxes: np.ndarray | None = None,
+) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """Every object's mesh placed in the world as one mesh, then a furniture unit's boxes
+    (U, 2, 3) world min/max corners, if any; and the instance of each face (F,) uint16: k for
+    the k-th object, 0 for the unit (SPEC §10: not an object)."""
+    meshes = [
+        trimesh.Trimesh(r.vertices, r.faces, process=False).apply_transform(T)
+        for r, T in zip(records, T_world_object, strict=True)
+    ]
+    sizes = [len(m.faces) for m in meshes]
+    instance = np.repeat(np.arange(1, len(meshes) + 1, dtype=np.uint16), sizes)
+    if boxes is not None and len(boxes):
+        units = [trimesh.creation.box(bounds=np.asarray(b, dtype=np.float64)) for b in boxes]
+        meshes += units
+        instance = np.concatenate([instance, np.zeros(sum(len(u.faces) for u in units), np.uint16)])
+    return trimesh.util.concatenate(meshes), instance
+
+
+def placed_grasps(scene: SceneRecord, records: list[ObjectAnnotation]) -> list[PlacedGrasps]:
+    """Each object's grasps with the scene's flags, instance k for the k-th object."""
+    return [
+        PlacedGrasps(
+            grasps=record.grasps,
+            T_world_object=scene.T_world_object[k - 1],
+            free=scene.free[scene.object_rows(k)],
+            positive=scene.positive[scene.object_rows(k)],
+            step_deg=scene.step_deg,
+            index=k,
+        )
+        for k, record in enumerate(records, start=1)
+    ]
 
 
 def rendered_view(
@@ -51,7 +146,7 @@ def rendered_view(
     instance (H, W) uint16, fresh arrays of the caller's) are frozen and held, not copied."""
     depth.flags.writeable = instance.flags.writeable = False
     return ViewRecord(
-        object_id=group_id,
+        group_id=group_id,
         pose_index=pose_index,
         view_index=view_index,
         depth=depth,
@@ -63,39 +158,144 @@ def rendered_view(
     )
 
 
+def view_rng(seed: int, checksum: str, pose_index: int, view_index: int) -> np.random.Generator:
+    """The generator of one view of a lone object: any view can be rebuilt alone, in any
+    order."""
+    return object_rng(seed, checksum, f"view/{pose_index}/{view_index}")
+
+
+def pose_cameras(
+    record: ObjectAnnotation, pose_index: int, cameras: CameraConfig, seed: int, table_z: float
+) -> CameraAt:
+    """SPEC §6: the cameras of an object in stable pose ``pose_index``, about its origin."""
+    origin = record.stable_poses.transforms[pose_index][:2, 3]
+
+    def camera_at(view_index: int) -> Camera:
+        rng = view_rng(seed, record.checksum, pose_index, view_index)
+        return sample_camera(cameras, rng, origin, table_z)
+
+    return camera_at
+
+
+def region_cameras(
+    scene: SceneRecord, cameras: CameraConfig, scenes: SceneConfig, seed: int
+) -> CameraAt:
+    """SPEC §9: §6's camera bounds with the scene's look-at offset about the region's
+    centre on the open table."""
+    bounds = cameras.model_copy(update={"lookat_offset": scenes.lookat_offset})
+    centre = np.asarray(scene.region_center)
+
+    def camera_at(view_index: int) -> Camera:
+        return sample_camera(
+            bounds, scene_view_rng(seed, scene, view_index), centre, scene.support_z
+        )
+
+    return camera_at
+
+
+def head_cameras(
+    scene: SceneRecord,
+    cameras: CameraConfig,
+    scenes: SceneConfig,
+    furniture: FurnitureConfig,
+    seed: int,
+) -> CameraAt:
+    """SPEC §10: cameras on a robot's head in front of the scene's furniture unit."""
+    unit = scene_unit(scene)
+
+    def camera_at(view_index: int) -> Camera:
+        rng = scene_view_rng(seed, scene, view_index)
+        return head_camera(unit, furniture, cameras, scenes.lookat_offset, rng)
+
+    return camera_at
+
+
+def scene_view_rng(seed: int, scene: SceneRecord, view_index: int) -> np.random.Generator:
+    """The generator of one view of a clutter scene."""
+    return object_rng(seed, scene_checksum(scene.scene_id), f"view/{view_index}")
+
+
+def scene_unit(scene: SceneRecord) -> Unit:
+    """The furniture unit a scene record on a unit describes."""
+    boxes = scene.support_boxes
+    return Unit(
+        kind=scene.support,
+        boxes=boxes,
+        surface_z=scene.support_z,
+        region_size=scene.region_size,
+        headroom=np.inf if scene.support_headroom is None else scene.support_headroom,
+        front_x=float(boxes[:, 1, 0].max()),
+        params=dict(scene.support_params),
+    )
+
+
 def iter_views(
     record: ObjectAnnotation,
     cameras: CameraConfig,
     config: RenderConfig,
     seed: int,
     table_z: float,
+    clock: dict[str, float] | None = None,
+    renderer: DepthRenderer | None = None,
+    observe: Observer | None = None,
 ) -> Iterator[ViewRecord]:
-    """The views of :func:`render_views`, one at a time, pose by pose (so that a writer can
-    encode each and let it go)."""
-    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
-    renderer: DepthRenderer
-    tiny = TinyRenderer(config.near, config.far) if config.renderer == "tinyrenderer" else None
-    renderer = tiny if tiny is not None else RayCastRenderer()
+    """The paper's views of ``record``: each stable pose is a scene of one object on the open
+    table, ``cameras.views_per_pose`` views of it, pose by pose. ``renderer`` (optional, kept
+    by the caller) replaces the one of ``config.renderer``; the TinyRenderer baseline renders
+    these lone objects only. ``clock`` and ``observe`` as :func:`scene_views`'."""
+    tiny = None
+    if renderer is None:
+        if config.renderer == "tinyrenderer":
+            renderer = tiny = TinyRenderer(config.near, config.far)
+        else:
+            renderer = RayCastRenderer()
     try:
-        for pose_index, T_world_object in enumerate(record.stable_poses.transforms):
-            scene = Scene(mesh, T_world_object, table_z, config.table_size)
-            placed = [PlacedGrasps.in_pose(record, pose_index)]  # one per pose: its tables
-            for view_index in range(cameras.views_per_pose):
-                rng = view_rng(seed, record.checksum, pose_index, view_index)
-                camera = sample_camera(cameras, rng, T_world_object[:2, 3], table_z)
-                depth, instance = renderer.render_instances(scene, camera)
-                labels, dropped = scene_labels(placed, camera, depth, instance, config)
-                yield rendered_view(
-                    record.object_id,
-                    pose_index,
-                    view_index,
-                    camera,
-                    depth,
-                    instance,
-                    labels,
-                    dropped,
-                )
-            log.debug("%s: pose %d rendered", record.object_id, pose_index)
+        for p in range(len(record.stable_poses)):
+            scene = pose_scene(record, p, table_z)
+            camera_at = pose_cameras(record, p, cameras, seed, table_z)
+            yield from scene_views(
+                scene, [record], camera_at, cameras.views_per_pose, config, renderer,
+                record.object_id, pose_index=p, clock=clock, observe=observe,
+            )  # fmt: skip
+            log.debug("%s: pose %d rendered", record.object_id, p)
     finally:
         if tiny is not None:
             tiny.close()
+
+
+def render_views(
+    record: ObjectAnnotation,
+    cameras: CameraConfig,
+    config: RenderConfig,
+    seed: int,
+    table_z: float,
+) -> list[ViewRecord]:
+    """``cameras.views_per_pose`` validated views for every stable pose of ``record``."""
+    return list(iter_views(record, cameras, config, seed, table_z))
+
+
+def render_scene_views(
+    scene: SceneRecord,
+    records: list[ObjectAnnotation],
+    cameras: CameraConfig,
+    scenes: SceneConfig,
+    config: RenderConfig,
+    seed: int,
+    furniture: FurnitureConfig | None = None,
+    clock: dict[str, float] | None = None,
+) -> list[ViewRecord]:
+    """``scenes.views_per_scene`` validated views of a clutter scene (``records`` in its
+    order): on the open table from §6's cameras about the region, on a furniture unit from a
+    robot's head (SPEC §10), the unit's pixels instance 0 and the room floor at z = 0."""
+    furniture = furniture or FurnitureConfig()
+    if scene.support == "table":
+        camera_at = region_cameras(scene, cameras, scenes, seed)
+        floor = (scene.support_z, config.table_size)
+    else:
+        camera_at = head_cameras(scene, cameras, scenes, furniture, seed)
+        floor = (0.0, furniture.floor_size)
+    views = scene_views(
+        scene, records, camera_at, scenes.views_per_scene, config, RayCastRenderer(),
+        scene.scene_id, floor=floor, clock=clock,
+    )  # fmt: skip
+    return list(views)

@@ -34,7 +34,8 @@ class RemovedObject(BaseModel):
 
 
 class SceneRecord(BaseModel):
-    """One settled scene and its objects' grasps there.
+    """One scene and its objects' grasps there: a lone object in a stable pose on the open
+    table (the smallest scene), or a settled clutter scene on the table or a furniture unit.
 
     object_ids : (K,) the objects in scene order; the k-th (from 1) has instance k
     T_world_object : (K, 4, 4) float64 settled poses
@@ -47,7 +48,10 @@ class SceneRecord(BaseModel):
     model_config = _RECORD
     scene_id: str
     seed: int = Field(ge=0)
-    mode: Literal["arranged", "piled"]
+    mode: Literal["single", "arranged", "piled"] = Field(
+        description="single: one object in a stable pose on the open table (the paper's "
+        "views); arranged or piled: a clutter scene (SPEC §9)."
+    )
     requested: int = Field(ge=1, description="Objects drawn for the scene.")
     redraws: int = Field(ge=0, description="Draws rejected before this one.")
     removed: tuple[RemovedObject, ...]
@@ -126,6 +130,11 @@ class SceneRecord(BaseModel):
     def object_rows(self, k: int) -> slice:
         """Rows of ``free`` and ``positive`` of the scene's k-th object (k from 1)."""
         return slice(int(self.grasp_offsets[k - 1]), int(self.grasp_offsets[k]))
+
+
+def pose_scene_id(object_id: str, pose_index: int) -> str:
+    """The id of the scene of object ``object_id`` alone in stable pose ``pose_index``."""
+    return f"{object_id}.pose-{pose_index}"
 
 
 def pack_free(free: np.ndarray) -> np.ndarray:

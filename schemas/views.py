@@ -108,12 +108,12 @@ class ViewRecord(BaseModel):
         nothing), k where the scene's k-th object is; a single object's pixels are 1
     intrinsics : (3, 3) float64 pinhole matrix; T_world_camera : (4, 4) float64
 
-    ``object_id`` is the id of the object, or of the scene, the view belongs to; a scene's
-    views have ``pose_index`` 0.
+    ``group_id`` names the store group the view is written to: the object's, for its views in
+    its stable poses (``pose_index``), or the clutter scene's (``pose_index`` 0).
     """
 
     model_config = _RECORD
-    object_id: str
+    group_id: str
     pose_index: int = Field(ge=0)
     view_index: int = Field(ge=0)
     depth: Any

@@ -57,7 +57,7 @@ class EncodedViews:
 
     def add(self, view: ViewRecord) -> None:
         """Encode ``view`` (of this group, the same image size as the others) and keep it."""
-        if view.object_id != self.group_id:
+        if view.group_id != self.group_id:
             raise ValueError(f"views of another object or scene given with {self.group_id}")
         if self.shape is None:
             self.shape = view.depth.shape

@@ -15,6 +15,7 @@ from zarr.abc.store import Store
 from zarr.core.sync import sync
 
 from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest, SceneCommit
+from gpnet_datagen.schemas.scenes import pose_scene_id
 from gpnet_datagen.storage.allocator import keep_freed_memory
 from gpnet_datagen.storage.chunks import ChunkReader, rows, rows_now
 from gpnet_datagen.storage.layout import (
@@ -46,11 +47,13 @@ class ViewSample:
     collision_free (R,) bool, epsilon, width, contact_depth, tcp_depth (R,) float32,
     quaternion (R, 4) float32 (w, x, y, z), tcp_uv (R, 2) float32
 
-    A single object's view is the smallest scene: ``object_ids == (object_id,)``, instance 1
-    on its pixels, ``scene_id`` None. A scene's view has ``object_id`` set to its scene id.
+    Every view belongs to one scene, ``scene_id``: a lone object in one stable pose on the open
+    table is the smallest (``object_ids == (object_id,)``, instance 1 on its pixels, its id
+    ``<object_id>.pose-<pose_index>``); a clutter scene's views have ``object_id`` None and
+    ``pose_index`` 0. ``object_id`` always names an object, never a scene.
     """
 
-    object_id: str
+    object_id: str | None
     pose_index: int
     view_index: int
     depth: np.ndarray
@@ -60,7 +63,7 @@ class ViewSample:
     labels: dict[str, np.ndarray]
     instance: np.ndarray
     object_ids: tuple[str, ...]
-    scene_id: str | None = None
+    scene_id: str
 
 
 def read_commits(store: Store) -> list[ObjectCommit]:
@@ -216,12 +219,13 @@ class Dataset:
 
     def __getitem__(self, index: int) -> ViewSample:
         k, j = self._group_of(index)
-        path, gid, object_ids, scene = self._groups[k]
+        path, _, object_ids, scene = self._groups[k]
         handle = self._handle(path)
         steps, instance, intrinsics, T_world_camera, labels = self._stored(handle, j)
+        pose_index = int(handle.pose_index[j])
         return ViewSample(
-            object_id=gid,
-            pose_index=int(handle.pose_index[j]),
+            object_id=None if scene else object_ids[0],
+            pose_index=pose_index,
             view_index=int(handle.view_index[j]),
             depth=np.multiply(steps, np.float32(DEPTH_UNIT), dtype=np.float32),
             mask=instance > 0,
@@ -230,7 +234,7 @@ class Dataset:
             labels=labels,
             instance=instance,
             object_ids=object_ids,
-            scene_id=scene,
+            scene_id=scene or pose_scene_id(object_ids[0], pose_index),
         )
 
     def stored_view(

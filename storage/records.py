@@ -64,7 +64,7 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
 
 
 def view_record(
-    object_id: str,
+    group_id: str,
     pose_index: int,
     view_index: int,
     depth_steps: np.ndarray,
@@ -75,7 +75,7 @@ def view_record(
 ) -> ViewRecord:
     """A :class:`ViewRecord` from one stored view (validated again)."""
     return ViewRecord(
-        object_id=object_id,
+        group_id=group_id,
         pose_index=pose_index,
         view_index=view_index,
         depth=depth_steps.astype(np.float32) * np.float32(DEPTH_UNIT),

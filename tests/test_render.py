@@ -15,8 +15,8 @@ from gpnet_datagen.render import render_views
 from gpnet_datagen.render.cameras import Camera, look_at_pose, pixel_rays, project, sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
 from gpnet_datagen.render.labels import project_labels
-from gpnet_datagen.render.scene import Scene
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
+from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas import (
     AnnotationConfig,
     CameraConfig,
@@ -90,7 +90,7 @@ def test_fast_renderer_by_hand_top_down_over_a_box():
     k = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
     pose = look_at_pose(np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0)
     depth, mask = RayCastRenderer().render(
-        Scene(box, T_world_object, 0.0, (2.0, 2.0)), Camera(k, pose, 640, 480)
+        RenderWorld(box, T_world_object, 0.0, (2.0, 2.0)), Camera(k, pose, 640, 480)
     )
     assert depth[240, 320] == pytest.approx(0.96, abs=1e-6)  # box top 4 cm above the table
     assert depth[10, 10] == pytest.approx(1.0, abs=1e-6)  # the table
@@ -119,7 +119,7 @@ def test_the_table_depth_is_every_pixel_ray_meeting_the_table_top():
         camera = Camera(k, pose, 640, 480)
         far = np.eye(4)
         far[:3, 3] = (50.0, 50.0, 50.0)  # the object out of view: the table alone
-        depth, mask = RayCastRenderer().render(Scene(box, far, 0.02, table), camera)
+        depth, mask = RayCastRenderer().render(RenderWorld(box, far, 0.02, table), camera)
         rays = pixel_rays(camera, u.ravel(), v.ravel()) @ pose[:3, :3].T  # world, camera z = 1
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (0.02 - pose[2, 3]) / rays[:, 2]
@@ -156,7 +156,7 @@ def test_the_rays_left_out_of_a_view_all_miss():
     for mesh, face_instance in cases:
         lift = np.eye(4)
         lift[2, 3] = -mesh.bounds[0, 2]
-        scene = Scene(mesh, lift, 0.0, RENDER.table_size, face_instance)
+        scene = RenderWorld(mesh, lift, 0.0, RENDER.table_size, face_instance)
         for _ in range(6):
             camera = sample_camera(CAMERAS, rng, np.zeros(2), 0.0)
             depth, instance = renderer.render_instances(scene, camera)
@@ -191,7 +191,7 @@ def test_the_two_renderers_agree_on_catalogue_objects():
             mesh = trimesh.Trimesh(rec.vertices, rec.faces, process=False)
             for _ in range(3):
                 pose = rec.stable_poses.transforms[rng.integers(len(rec.stable_poses))]
-                scene = Scene(mesh, pose, 0.0, RENDER.table_size)
+                scene = RenderWorld(mesh, pose, 0.0, RENDER.table_size)
                 cam = sample_camera(CAMERAS, rng, pose[:2, 3], 0.0)
                 d_fast, m_fast = fast.render(scene, cam)
                 d_tiny, m_tiny = tiny.render(scene, cam)
@@ -242,7 +242,7 @@ def test_hidden_contacts_and_contacts_outside_the_image_get_no_row():
     mesh = trimesh.Trimesh(rec.vertices, rec.faces, process=False)
     upright = int(np.argmax(rec.stable_poses.transforms[:, 2, 2]))  # cap on top
     pose = rec.stable_poses.transforms[upright]
-    scene = Scene(mesh, pose, 0.0, RENDER.table_size)
+    scene = RenderWorld(mesh, pose, 0.0, RENDER.table_size)
     k = np.array([[530.0, 0, 320], [0, 530.0, 240], [0, 0, 1]])
     hidden_seen = outside_seen = 0
     for target_x in (0.0, 0.36):  # at the object, then with it on the image edge
@@ -397,7 +397,7 @@ def test_rows_on_a_depth_edge_are_dropped_rows_on_the_face_kept():
     mesh = trimesh.Trimesh(rec.vertices, rec.faces, process=False)
     upright = int(np.argmax(np.abs(rec.stable_poses.transforms[:, 2, 2])))
     pose = rec.stable_poses.transforms[upright]
-    scene = Scene(mesh, pose, 0.0, RENDER.table_size)
+    scene = RenderWorld(mesh, pose, 0.0, RENDER.table_size)
     k = np.array([[530.0, 0, 320], [0, 530.0, 240], [0, 0, 1]])
     top = pose[:3, 3] + [0, 0, 0.04]  # the centre of the top face
     # the eye 5 degrees above the top face: its depth changes by ~1 cm per pixel there
@@ -464,7 +464,7 @@ def test_outlines_come_from_the_hull_vertices_alone():
     duck.apply_scale(0.08 / max(duck.extents))
     lift = np.eye(4)
     lift[2, 3] = -duck.bounds[0, 2]
-    scene = Scene(duck, lift, 0.0, RENDER.table_size)
+    scene = RenderWorld(duck, lift, 0.0, RENDER.table_size)
     hull = [hull_vertices(np.asarray(duck.vertices))]
     assert len(hull[0]) < len(duck.vertices) / 3
     for _ in range(5):

@@ -11,8 +11,8 @@ import trimesh
 from gpnet_datagen.render.cameras import Camera, look_at_pose, project
 from gpnet_datagen.render.depth import RayCastRenderer
 from gpnet_datagen.render.labels import scene_labels
-from gpnet_datagen.render.scene import Scene
-from gpnet_datagen.render.scene_views import placed_grasps, scene_mesh
+from gpnet_datagen.render.views import placed_grasps, scene_mesh
+from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, RenderConfig
 from gpnet_datagen.schemas.scenes import SceneRecord, pack_free, unpack_free
 from gpnet_datagen.workers import annotate_object
@@ -144,7 +144,7 @@ def test_a_box_in_front_hides_the_contacts_behind_it(cube):
     mesh, faces = scene_mesh([cube, blocker], poses)
     cam = camera((0.6, 0.0, 0.12), (0.0, 0.0, s / 2), azimuth=np.pi)
     depth, instance = RayCastRenderer().render_instances(
-        Scene(mesh, np.eye(4), 0.0, RENDER.table_size, faces), cam
+        RenderWorld(mesh, np.eye(4), 0.0, RENDER.table_size, faces), cam
     )
     rows, _ = scene_labels(placed_grasps(scene, [cube, blocker]), cam, depth, instance, RENDER)
     # independently, in closed form: the ray from the camera centre to each contact of the
@@ -185,7 +185,7 @@ def test_instances_come_from_the_geometry_at_a_depth_tie(cube):
     mesh, faces = scene_mesh([cube, cube], poses)
     cam = camera((s / 2, 0.0, 0.5), (s / 2, 0.0, 0.0))
     depth, instance = RayCastRenderer().render_instances(
-        Scene(mesh, np.eye(4), 0.0, RENDER.table_size, faces), cam
+        RenderWorld(mesh, np.eye(4), 0.0, RENDER.table_size, faces), cam
     )
     # where each pixel's ray meets the tops' plane z = s, in closed form
     v, u = np.mgrid[0:480, 0:640]

@@ -70,7 +70,7 @@ def test_round_trip_of_views_labels_and_records(url, objects):
             sample = ds[i]
             i += 1
             assert (sample.object_id, sample.pose_index, sample.view_index) == (
-                view.object_id,
+                view.group_id,
                 view.pose_index,
                 view.view_index,
             )

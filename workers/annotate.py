@@ -32,6 +32,7 @@ from gpnet_datagen.workers.prepare import PreparedMesh, prepare_mesh
 from gpnet_datagen.workers.seeding import object_rng
 from gpnet_datagen.workers.settle import RigidHull, settle_motion
 from gpnet_datagen.workers.stable_poses import stable_poses
+from gpnet_datagen.workers.timing import timed
 
 log = logging.getLogger(__name__)
 
@@ -41,30 +42,33 @@ def annotate_object(
     config: AnnotationConfig,
     seed: int,
     object_id: str | None = None,
+    clock: dict[str, float] | None = None,
 ) -> ObjectAnnotation:
     """Annotate one object; raise :class:`schemas.MeshError` if its mesh cannot be used.
 
     The same source, config and seed give identical arrays: every random draw comes from
-    generators seeded by (seed, source checksum, stage).
+    generators seeded by (seed, source checksum, stage). ``clock`` (optional) gathers the
+    seconds of "prepare" (reading included), "stable_poses" (the settle and the collision
+    bodies included), "sampling_epsilon", "collision_hinge" and "assemble" (validation).
     """
     oid = object_id if object_id is not None else default_object_id(source)
-    raw = load_source(source, oid)
-    log.debug("%s: read %d faces from %s", oid, len(raw.faces), raw.source)
-
-    prepared = prepare_mesh(raw, config.mesh, object_rng(seed, raw.checksum, "prepare"))
+    with timed(clock, "prepare"):
+        raw = load_source(source, oid)
+        log.debug("%s: read %d faces from %s", oid, len(raw.faces), raw.source)
+        prepared = prepare_mesh(raw, config.mesh, object_rng(seed, raw.checksum, "prepare"))
     mesh = prepared.mesh
     log.debug("%s: prepared, scale %.4g, %d faces", oid, prepared.scale, len(mesh.faces))
 
-    T_world_object, probabilities = stable_poses(mesh, config.stable_poses, config.table.top_z, oid)
-    log.debug("%s: %d stable poses", oid, len(probabilities))
-
-    T_world_object, probabilities, settle = holding_poses(
-        mesh, T_world_object, probabilities, config, oid
-    )
-    log.debug("%s: %d of %d poses hold", oid, settle.kept.sum(), len(settle))
-
-    rng = object_rng(seed, raw.checksum, "collision")
-    bodies = collision_bodies(mesh, prepared.convex_pieces, config.collision, rng, oid)
+    with timed(clock, "stable_poses"):
+        top = config.table.top_z
+        T_world_object, probabilities = stable_poses(mesh, config.stable_poses, top, oid)
+        log.debug("%s: %d stable poses", oid, len(probabilities))
+        T_world_object, probabilities, settle = holding_poses(
+            mesh, T_world_object, probabilities, config, oid
+        )
+        log.debug("%s: %d of %d poses hold", oid, settle.kept.sum(), len(settle))
+        rng = object_rng(seed, raw.checksum, "collision")
+        bodies = collision_bodies(mesh, prepared.convex_pieces, config.collision, rng, oid)
     log.debug(
         "%s: %d %s pieces, %.2g m outside",
         oid,
@@ -73,23 +77,16 @@ def annotate_object(
         bodies.outward_error,
     )
 
-    grasps = sample_grasps(
-        mesh, config.sampling, config.force_closure, object_rng(seed, raw.checksum, "grasps")
-    )
+    with timed(clock, "sampling_epsilon"):
+        rng = object_rng(seed, raw.checksum, "grasps")
+        grasps = sample_grasps(mesh, config.sampling, config.force_closure, rng)
     log.debug("%s: %d grasps", oid, len(grasps.epsilon))
 
-    free = hinge_free(mesh, grasps.contacts, T_world_object, config)
-    record = assemble_record(
-        oid,
-        raw,
-        prepared,
-        (T_world_object, probabilities, settle),
-        bodies,
-        grasps,
-        free,
-        config,
-        seed,
-    )
+    with timed(clock, "collision_hinge"):
+        free = hinge_free(mesh, grasps.contacts, T_world_object, config)
+    with timed(clock, "assemble"):
+        poses = (T_world_object, probabilities, settle)
+        record = assemble_record(oid, raw, prepared, poses, bodies, grasps, free, config, seed)
     log.debug(
         "%s: %d of %d pose-grasps positive",
         oid,
