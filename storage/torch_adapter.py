@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 
 from gpnet_datagen.storage.layout import DEPTH_UNIT
-from gpnet_datagen.storage.reader import Dataset, open_dataset
 from gpnet_datagen.storage.targets import label_maps, last_on_pixel
+from gpnet_datagen.storage.view_source import ViewSource
 
 TORCH_HINT = "needs PyTorch: pip install 'gpnet-datagen[torch]'"
 _ROWS = ("uv", "q", "quaternion", "width")  # the row columns the dense maps are made from
@@ -36,49 +36,6 @@ def torch_views(
     except ImportError as err:
         raise ImportError(f"torch_views {TORCH_HINT}") from err
     return TorchViews(url, indices, transform, storage_options)
-
-
-class ViewSource:
-    """The views ``indices`` (default: all) of the store at ``url``, ``transform`` applied;
-    each process opens the store itself (a DataLoader worker included)."""
-
-    def __init__(
-        self,
-        url: str | Path,
-        indices: Any,
-        transform: Callable[[Any], Any] | None,
-        storage_options: dict[str, Any],
-    ) -> None:
-        self.url, self.indices, self.transform = url, indices, transform
-        self.storage_options = storage_options
-        self._dataset: Dataset | None = None
-        views = len(self._open())
-        if indices is not None and len(indices):
-            chosen = np.asarray(indices)
-            if chosen.min() < -views or chosen.max() >= views:  # said now, not in a worker
-                raise IndexError(
-                    f"indices in [{chosen.min()}, {chosen.max()}] for a store of {views} views"
-                )
-        self._length = len(indices) if indices is not None else views
-        self._dataset = None  # opened again in each worker process
-
-    def _open(self) -> Dataset:
-        if self._dataset is None:
-            self._dataset = open_dataset(self.url, **self.storage_options)
-        return self._dataset
-
-    def __len__(self) -> int:
-        return self._length
-
-    def _index(self, i: int) -> int:
-        return int(self.indices[i]) if self.indices is not None else i
-
-    def _sample(self, i: int) -> Any:
-        sample = self._open()[self._index(i)]
-        return sample if self.transform is None else self.transform(sample)
-
-    def __getstate__(self) -> dict[str, Any]:
-        return self.__dict__ | {"_dataset": None}
 
 
 def torch_loader(

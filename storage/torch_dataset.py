@@ -11,7 +11,7 @@ import torch
 from torch.utils.data import Dataset as TorchDataset
 
 from gpnet_datagen.storage.targets import dense_targets
-from gpnet_datagen.storage.torch_adapter import ViewSource
+from gpnet_datagen.storage.view_source import ViewSource
 
 
 class TorchViews(ViewSource, TorchDataset):
