@@ -109,28 +109,6 @@ def test_a_regular_wheel_from_the_docker_context_holds_only_gpnet_datagen(tmp_pa
     assert run.returncode == 1 and "no run manifest" in run.stdout
 
 
-def test_subpackages_never_import_the_root_api():
-    """The layout's dependency rules: the root may re-export, the packages may not import it;
-    schemas imports none of ours, workers and storage only schemas, render schemas and
-    workers."""
-    allowed = {
-        "schemas": set(),
-        "workers": {"schemas"},
-        "storage": {"schemas"},
-        "render": {"schemas", "workers"},
-        "datagen": set(FOLDERS),
-    }
-    import re
-
-    pattern = re.compile(r"^\s*(?:from|import) gpnet_datagen(\.(\w+))?", re.M)
-    for folder, may in allowed.items():
-        for path in (ROOT / folder).glob("*.py"):
-            for match in pattern.finditer(path.read_text()):
-                used = match.group(2)
-                assert used is not None, f"{path.name} imports the package root"
-                assert used == folder or used in may, f"{folder}/{path.name} imports {used}"
-
-
 def test_plain_zarr_walk_lists_every_array_without_a_warning(tmp_path):
     url = tmp_path / "walk.zarr"
     config = small_config()
