@@ -73,6 +73,7 @@ def test_a_records_cross_field_rules_run_once_when_it_is_built():
     as it is (its arrays read-only, the record frozen)."""
     import importlib
     import inspect
+    import pkgutil
 
     from pydantic import BaseModel, ConfigDict
 
@@ -106,8 +107,11 @@ def test_a_records_cross_field_rules_run_once_when_it_is_built():
         Inner(low=3, high=2)
 
     # every record and configuration model of the package declares its rules this way
-    for name in ("config", "manifest", "records", "scenes", "views", "audit", "sources"):
-        module = importlib.import_module(f"gpnet_datagen.schemas.{name}")
+    schemas = importlib.import_module("gpnet_datagen.schemas")
+    names = [m.name for m in pkgutil.walk_packages(schemas.__path__, "gpnet_datagen.schemas.")]
+    assert {"gpnet_datagen.schemas.config.annotation", "gpnet_datagen.schemas.views"} <= set(names)
+    for name in names:
+        module = importlib.import_module(name)
         for _, model in inspect.getmembers(module, inspect.isclass):
             if issubclass(model, BaseModel) and model.__module__ == module.__name__:
                 modes = [
