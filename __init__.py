@@ -1,10 +1,11 @@
 """gpnet-datagen: training data for GP-net, grasp proposals from one depth image.
 
 The package is one import namespace, ``gpnet_datagen``, built from the repository's top-level
-folders (``pyproject.toml`` maps them): ``schemas`` (pure data), ``workers`` (per-object
-geometry), ``render`` (views and label rows), ``storage`` (the store, reader and loader) and
-``datagen`` (the command line and the Ray driver). The names below are the public API; the
-subpackages never import this module, so it may import any of them.
+folders (``pyproject.toml`` maps them): ``schemas`` (pure data), ``workers`` (objects' and
+scenes' geometry and physics), ``render`` (views and label rows), ``storage`` (the store, its
+reader and loaders) and ``datagen`` (the command line, the Ray driver and its tasks). The names
+below are the public API; the subpackages never import this module, so it may import any of
+them.
 
 ``import gpnet_datagen`` does not import Ray: the driver lives in
 ``gpnet_datagen.datagen.driver`` and is what ``datagen run`` calls.

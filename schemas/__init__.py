@@ -1,4 +1,6 @@
-"""Pure data: configuration models, records and errors. Imports nothing of ours."""
+"""Pure data: the run configuration, the records of objects, views and scenes, the store's
+manifest and commits, the audit's settings and results, and the project's errors. Imports
+nothing of ours."""
 
 from gpnet_datagen.schemas.config import (
     AnnotationConfig,

@@ -1,4 +1,5 @@
-"""Dense training targets and the network's input transforms (SPEC §8)."""
+"""Dense training targets of a view from its sparse label rows (SPEC §8), for numpy and torch
+alike; the input transforms are in ``storage/transforms.py``."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Per-object geometry: mesh preparation, stable poses, grasps, force closure, hinge checks."""
+"""Geometry and physics: an object's annotation (mesh preparation, stable poses and their
+settle, collision bodies, grasps, force closure, hinge checks), composed and settled scenes,
+furniture units and lift tests. Imports only ``schemas``."""
 
 from gpnet_datagen.workers.annotate import annotate_object
 
