@@ -73,9 +73,7 @@ def pipeline(
     encoding and ``write_object``), timed by their clock hooks; returns (seconds per phase,
     views). With ``floor``, every view's floors are measured too, apart from the clocks."""
     clock: dict[str, float] = {}
-    record = annotate_object(
-        path, config.annotation, seed, object_id=path.parent.name, clock=clock
-    )
+    record = annotate_object(path, config.annotation, seed, object_id=path.parent.name, clock=clock)
     observe = None if floor is None else partial(floor.measure, renderer)
     rendered = iter_views(
         record,

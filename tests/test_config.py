@@ -132,7 +132,7 @@ def test_a_view_record_refuses_depth_that_is_not_finite_negative_or_missing_on_a
 
     def view(depth, instance):
         return ViewRecord(
-            object_id="x",
+            group_id="x",
             pose_index=0,
             view_index=0,
             depth=np.asarray(depth, np.float32),

@@ -133,7 +133,7 @@ def test_plain_zarr_walk_lists_every_array_without_a_warning(tmp_path):
         write_object(
             store,
             half,
-            [v.model_copy(update={"object_id": "half"}) for v in views],
+            [v.model_copy(update={"group_id": "half"}) for v in views],
             on_array=die_after_some,
         )
 

@@ -59,7 +59,8 @@ def test_a_scene_run_validates_and_counts_its_scenes(reference, capsys):
     ds = open_dataset(reference)
     assert len(ds) == ds.object_view_count + info["scene_views"]
     sample = ds[len(ds) - 1]
-    assert sample.scene_id == sample.object_id and sample.scene_id.startswith("scene-")
+    # a clutter view names its scene, and no object (it shows several)
+    assert sample.object_id is None and sample.scene_id.startswith("scene-")
     k = sample.labels["object_index"]
     u, v = sample.labels["uv"][:, 0], sample.labels["uv"][:, 1]
     assert len(k) and np.array_equal(sample.instance[v, u], k)
@@ -67,7 +68,8 @@ def test_a_scene_run_validates_and_counts_its_scenes(reference, capsys):
     assert np.array_equal(sample.mask, sample.instance > 0)
     # a lone object's view is the smallest scene: the same fields, one object
     first = ds[0]
-    assert first.scene_id is None and first.object_ids == (first.object_id,)
+    assert first.object_ids == (first.object_id,) and first.object_id is not None
+    assert first.scene_id == f"{first.object_id}.pose-{first.pose_index}"
     assert set(np.unique(first.labels["object_index"])) <= {1}
 
 
