@@ -1,7 +1,10 @@
-"""The one pybullet world (workers/physics.py): closed-form motion and the settings a world is
-built with."""
+"""The one pybullet world (workers/physics.py): closed-form motion, the settings a world is
+built with, and that no other module builds one."""
 
 from __future__ import annotations
+
+import ast
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +12,7 @@ import trimesh
 
 from gpnet_datagen.workers.physics import StaticBox, World, WorldSettings
 
+PACKAGE = Path(__file__).resolve().parents[1]
 STEP = 1.0 / 240.0
 CUBE = np.asarray(trimesh.creation.box(extents=(0.05, 0.05, 0.05)).vertices, dtype=np.float64)
 
@@ -79,3 +83,39 @@ def test_supports_stand_where_their_boxes_say_in_order_and_the_client_is_closed(
         client = world.client
     assert not p.getConnectionInfo(physicsClientId=client)["isConnected"]
     assert world.client == -1
+
+
+# What builds a world: only workers/physics.py calls these. render/tinyrenderer.py connects its
+# own client to rasterise visual shapes (no physics: no gravity, no steps); it is the renderer's.
+_WORLD_CALLS = {"connect", "setGravity", "setTimeStep", "setPhysicsEngineParameter"}
+_RENDERER = {"connect", "resetSimulation"}
+_ALLOWED = {Path("workers/physics.py"): _WORLD_CALLS | {"resetSimulation"}}
+_ALLOWED[Path("render/tinyrenderer.py")] = _RENDERER
+
+
+def test_no_module_but_physics_builds_a_pybullet_world():
+    offenders = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        relative = path.relative_to(PACKAGE)
+        if relative.parts[0] in ("tests", "benchmarks", "build", "examples") or any(
+            part.startswith(".") for part in relative.parts
+        ):
+            continue
+        allowed = _ALLOWED.get(relative, set())
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+                name = node.func.attr
+                if name in (_WORLD_CALLS | {"resetSimulation"}) - allowed:
+                    offenders.append(f"{relative}:{node.lineno} {name}")
+                if name == "createMultiBody" and _static(node) and relative not in _ALLOWED:
+                    offenders.append(f"{relative}:{node.lineno} a static body (a support)")
+    assert not offenders, "build pybullet worlds with workers.physics.World: " + ", ".join(
+        offenders
+    )
+
+
+def _static(call: ast.Call) -> bool:
+    """Whether a ``createMultiBody`` call makes a massless (static) body: a support or a wall."""
+    mass = call.args[0] if call.args else None
+    mass = next((k.value for k in call.keywords if k.arg == "baseMass"), mass)
+    return mass is None or (isinstance(mass, ast.Constant) and mass.value == 0)

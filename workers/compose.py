@@ -3,7 +3,8 @@
 World frame as SPEC §0: the table top at ``z = table_z``, gravity along -z; the region is the
 rectangle ``config.region_center ± config.region_size / 2`` of that top. Objects are their
 exact convex pieces (:mod:`workers.collision`): python-fcl convexes for distances and
-penetration, pybullet compounds for the settle, one fresh pybullet client per world.
+penetration, pybullet compounds for the settle, one fresh world (:mod:`workers.physics`)
+per draw.
 """
 
 from __future__ import annotations
@@ -20,8 +21,7 @@ import trimesh
 
 from gpnet_datagen.schemas.config import SceneConfig
 from gpnet_datagen.schemas.errors import SceneError
-from gpnet_datagen.workers.frames import xyzw_from_matrix
-from gpnet_datagen.workers.settle import convex_body, piece_hulls
+from gpnet_datagen.workers.physics import StaticBox, World, WorldSettings, piece_hulls
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +43,7 @@ class SceneObject:
 
     @cached_property
     def hulls(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Each piece's convex hull (:func:`workers.settle.piece_hulls`), made once."""
+        """Each piece's convex hull (:func:`workers.physics.piece_hulls`), made once."""
         return piece_hulls(self.pieces)
 
 
@@ -267,16 +267,10 @@ def settle_scene(
 def _settle_site(
     objects: list[SceneObject], T_world_object: np.ndarray, config: SceneConfig, site: _Site
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
-    import pybullet as p
-
-    client = _world(p, config, site)
-    try:
-        bodies = [
-            _body(p, client, o, T, config) for o, T in zip(objects, T_world_object, strict=True)
-        ]
-        return _settle_and_remove(p, client, bodies, objects, config, site, 0)
-    finally:
-        p.disconnect(client)
+    """:func:`settle_scene` on ``site``."""
+    with World(_settings(config, site)) as world:
+        bodies = [_body(world, o, T, config) for o, T in zip(objects, T_world_object, strict=True)]
+        return _settle_and_remove(world, bodies, objects, config, site, 0)
 
 
 def penetration_depths(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:
@@ -337,29 +331,23 @@ def _pile(
     """Drop each object in a uniform rotation into walls around the region, settling after
     each; remove the walls and settle; as :func:`settle_scene`. Under a board the drop starts
     as high as the object's bounding sphere leaves room for."""
-    import pybullet as p
-
-    client = _world(p, config, site)
-    try:
-        walls, bodies, steps = _walls(p, client, config, site), [], 0
+    with World(_settings(config, site)) as world:
+        walls, bodies, steps = [world.add_box(w) for w in _walls(config, site)], [], 0
         for obj in objects:
             quaternion = rng.normal(size=4)  # a normal 4-vector's direction: uniform rotation
             T = np.eye(4)
             T[:3, :3] = trimesh.transformations.quaternion_matrix(quaternion)[:3, :3]
             height = min(config.drop_height, site.space - _radius(obj))
             T[:3, 3] = (*site.centre, site.top + height)
-            bodies.append(_body(p, client, obj, T, config))
-            steps += _settle(p, client, bodies, config)
+            bodies.append(_body(world, obj, T, config))
+            steps += _settle(world, bodies, config)
         for wall in walls:
-            p.removeBody(wall, physicsClientId=client)
-        return _settle_and_remove(p, client, bodies, objects, config, site, steps)
-    finally:
-        p.disconnect(client)
+            world.remove(wall)
+        return _settle_and_remove(world, bodies, objects, config, site, steps)
 
 
 def _settle_and_remove(
-    p,
-    client: int,
+    world: World,
     bodies: list[int],
     objects: list[SceneObject],
     config: SceneConfig,
@@ -372,10 +360,11 @@ def _settle_and_remove(
     ("no_headroom"), and again until none is removed; ``steps`` taken before are added to the
     count. As :func:`settle_scene`."""
     low, high = site.footprint
-    kept, removed = list(range(len(bodies))), []
+    kept: list[int] = list(range(len(bodies)))
+    removed: list[tuple[str, str]] = []
     while True:
-        steps += _settle(p, client, [bodies[i] for i in kept], config)
-        T = np.asarray([_pose(p, client, bodies[i]) for i in kept]).reshape(-1, 4, 4)
+        steps += _settle(world, [bodies[i] for i in kept], config)
+        T = np.asarray([world.pose(bodies[i]) for i in kept]).reshape(-1, 4, 4)
         outside = np.any((T[:, :2, 3] < low) | (T[:, :2, 3] > high), axis=1)
         below = T[:, 2, 3] < site.top
         tall = np.array(
@@ -388,17 +377,16 @@ def _settle_and_remove(
             if out or sunk or over:
                 reason = "left_support" if out else ("below_support" if sunk else "no_headroom")
                 removed.append((objects[i].object_id, reason))
-                p.removeBody(bodies[i], physicsClientId=client)
+                world.remove(bodies[i])
                 kept.remove(i)
 
 
-def _settle(p, client: int, bodies: list[int], config: SceneConfig) -> int:
+def _settle(world: World, bodies: list[int], config: SceneConfig) -> int:
     """Step until every body is at rest or ``config.max_settle_seconds`` pass; the steps."""
     limit = int(np.ceil(config.max_settle_seconds / config.time_step))
     for step in range(1, limit + 1):
-        p.stepSimulation(physicsClientId=client)
-        speeds = np.array([p.getBaseVelocity(b, physicsClientId=client) for b in bodies])
-        speeds = np.linalg.norm(speeds.reshape(-1, 2, 3), axis=2)
+        world.step()
+        speeds = np.linalg.norm(world.velocities(bodies), axis=2)
         if np.all(speeds[:, 0] < config.rest_linear_speed) and np.all(
             speeds[:, 1] < config.rest_angular_speed
         ):
@@ -406,22 +394,15 @@ def _settle(p, client: int, bodies: list[int], config: SceneConfig) -> int:
     return limit
 
 
-def _world(p, config: SceneConfig, site: _Site) -> int:
-    """A fresh DIRECT client with gravity and the support, its boxes static."""
-    client = p.connect(p.DIRECT)
-    p.setGravity(0, 0, -9.81, physicsClientId=client)
-    p.setPhysicsEngineParameter(
-        fixedTimeStep=config.time_step,
-        numSolverIterations=config.solver_iterations,
-        physicsClientId=client,
+def _settings(config: SceneConfig, site: _Site) -> WorldSettings:
+    """The scene config's step and solver; the site's boxes static, of ``support_friction``."""
+    supports = tuple(
+        StaticBox.between(low, high, config.support_friction) for low, high in site.boxes
     )
-    for low, high in site.boxes:
-        half, centre = (high - low) / 2.0, (high + low) / 2.0
-        _box(p, client, tuple(half), tuple(centre), config.support_friction)
-    return client
+    return WorldSettings(config.time_step, config.solver_iterations, supports=supports)
 
 
-def _walls(p, client: int, config: SceneConfig, site: _Site) -> list[int]:
+def _walls(config: SceneConfig, site: _Site) -> list[StaticBox]:
     """Four static boxes ``config.wall_height`` tall (at most the free space above) whose
     inner faces bound the region."""
     (cx, cy), (hx, hy) = site.centre, site.size / 2.0
@@ -434,33 +415,15 @@ def _walls(p, client: int, config: SceneConfig, site: _Site) -> list[int]:
         ((hx + wall, t, hz), (cx, cy - hy - t, z)),
         ((hx + wall, t, hz), (cx, cy + hy + t, z)),
     ]
-    return [_box(p, client, h, c, config.support_friction) for h, c in specs]
+    return [StaticBox(centre, half, config.support_friction) for half, centre in specs]
 
 
-def _box(p, client: int, half_extents, centre, friction: float) -> int:
-    shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_extents, physicsClientId=client)
-    box = p.createMultiBody(0.0, shape, basePosition=centre, physicsClientId=client)
-    p.changeDynamics(box, -1, lateralFriction=friction, physicsClientId=client)
-    return int(box)
-
-
-def _body(p, client: int, obj: SceneObject, T: np.ndarray, config: SceneConfig) -> int:
+def _body(world: World, obj: SceneObject, T: np.ndarray, config: SceneConfig) -> int:
     mass = config.density * obj.volume
-    body = convex_body(p, client, obj.pieces, mass, config.object_friction, obj.hulls)
-    p.changeDynamics(body, -1, collisionMargin=config.collision_margin, physicsClientId=client)
-    p.resetBasePositionAndOrientation(
-        body, T[:3, 3].tolist(), xyzw_from_matrix(T[:3, :3]), physicsClientId=client
-    )
+    body = world.add_convex(obj.pieces, mass, config.object_friction, hulls=obj.hulls)
+    world.set_dynamics(body, collisionMargin=config.collision_margin)
+    world.place(body, T)
     return body
-
-
-def _pose(p, client: int, body: int) -> np.ndarray:
-    """T_world_object (4, 4) of a body: its base frame is the object frame."""
-    position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
-    T = np.eye(4)
-    T[:3, :3] = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
-    T[:3, 3] = position
-    return T
 
 
 def _top(obj: SceneObject, T: np.ndarray) -> float:

@@ -20,7 +20,13 @@ from gpnet_datagen.schemas.audit import AuditConfig, Outcome
 from gpnet_datagen.schemas.config import GripperConfig, TableConfig
 from gpnet_datagen.workers.frames import xyzw_from_matrix
 from gpnet_datagen.workers.gripper import gripper_boxes
-from gpnet_datagen.workers.settle import convex_body, piece_hulls, write_pieces_obj
+from gpnet_datagen.workers.physics import (
+    StaticBox,
+    World,
+    WorldSettings,
+    piece_hulls,
+    write_pieces_obj,
+)
 
 
 @dataclass(frozen=True)
@@ -44,12 +50,16 @@ class LiftResult:
 
 
 _TOUCH = 1e-3  # m: a finger within this of the object (Bullet's contact margin) touches it
+# The table and a unit's boxes: friction 1, so the object's own is the contact's (see _object).
+_SUPPORT_FRICTION = 1.0
+_TABLE_THICKNESS = 0.1  # m, below table.top_z
 
 
 class LiftSimulator:
-    """A pybullet client that runs lift tests of one gripper on one object.
+    """A world (:class:`workers.physics.World`) that runs lift tests of one gripper on one
+    object.
 
-    Each test resets the whole simulation, so tests do not depend on one another.
+    Each test resets the whole world, so tests do not depend on one another.
     """
 
     def __init__(
@@ -60,9 +70,6 @@ class LiftSimulator:
         config: AuditConfig,
         table_size: tuple[float, float] = (2.0, 2.0),
     ) -> None:
-        import pybullet
-
-        self._p = pybullet
         self.pieces = pieces
         self.gripper = gripper
         self.table = table
@@ -72,12 +79,12 @@ class LiftSimulator:
         self._pieces_file = Path(self._folder.name, "object.obj")
         if len(pieces) > 1:
             write_pieces_obj(piece_hulls(pieces), self._pieces_file)
-        self.client = pybullet.connect(pybullet.DIRECT)
+        self.world = World(WorldSettings(config.time_step, config.solver_iterations))
+        self._p, self.client = self.world.p, self.world.client
 
     def close(self) -> None:
-        if self.client >= 0:
-            self._p.disconnect(self.client)
-            self.client = -1
+        self.world.close()
+        self.client = -1
         self._folder.cleanup()
 
     def __enter__(self) -> LiftSimulator:
@@ -111,16 +118,8 @@ class LiftSimulator:
         margins, a table below z = 0) is grasped where the label meant.
         """
         p, c, cfg = self._p, self.client, self.config
-        p.resetSimulation(physicsClientId=c)
-        p.setGravity(0, 0, -9.81, physicsClientId=c)
-        p.setPhysicsEngineParameter(
-            fixedTimeStep=cfg.time_step,
-            numSolverIterations=cfg.solver_iterations,
-            physicsClientId=c,
-        )
-        table = self._table()
-        boxes = support_boxes if support_boxes is not None else np.zeros((0, 2, 3))
-        unit = [self._static_box(low, high) for low, high in boxes]
+        self.world.reset(self._settings(support_boxes))
+        table, *unit = self.world.supports
         if friction is None:
             if not isinstance(cfg.friction, float | int):
                 raise ValueError("friction 'sampled' needs each trial's friction drawn first")
@@ -193,73 +192,37 @@ class LiftSimulator:
         outcome: Outcome = "dropped" if fingers else "not_lifted"
         return LiftResult(outcome, rise, approach_contact, turn)
 
-    def _table(self) -> int:
-        p, c = self._p, self.client
-        half = (*(0.5 * s for s in self.table_size), 0.05)
-        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-        body = p.createMultiBody(
-            0.0,
-            shape,
-            basePosition=(0.0, 0.0, self.table.top_z - half[2]),
-            physicsClientId=c,
+    def _settings(self, support_boxes: np.ndarray | None) -> WorldSettings:
+        """The audit's step and solver; the table first, then a unit's boxes (U, 2, 3)."""
+        table = StaticBox.table(
+            self.table.top_z, self.table_size, _TABLE_THICKNESS, _SUPPORT_FRICTION
         )
-        p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)  # see _object
-        return int(body)
+        boxes = support_boxes if support_boxes is not None else np.zeros((0, 2, 3))
+        unit = [StaticBox.between(low, high, _SUPPORT_FRICTION) for low, high in boxes]
+        return WorldSettings(
+            self.config.time_step, self.config.solver_iterations, supports=(table, *unit)
+        )
 
     def _object(self, T_world_object: np.ndarray, friction: float) -> int:
-        p, c = self._p, self.client
-        if len(self.pieces) == 1:
-            shape = p.createCollisionShape(
-                p.GEOM_MESH, vertices=self.pieces[0].tolist(), physicsClientId=c
-            )
-        else:
-            shape = p.createCollisionShape(
-                p.GEOM_MESH, fileName=str(self._pieces_file), physicsClientId=c
-            )
-        body = p.createMultiBody(
-            self.config.object_mass,
-            shape,
-            basePosition=T_world_object[:3, 3].tolist(),
-            baseOrientation=xyzw_from_matrix(T_world_object[:3, :3]),
-            physicsClientId=c,
-        )
         # Bullet multiplies the lateral friction of two bodies and combines spinning friction as
         # spin_a * mu_b + spin_b * mu_a: with fingers and table at lateral 1 and spin 0, the
         # object's own values are the effective coefficients of every contact it makes.
-        p.changeDynamics(
-            body,
-            -1,
-            lateralFriction=friction,
+        return self.world.add_convex(
+            self.pieces,
+            self.config.object_mass,
+            friction,
+            pieces_obj=self._pieces_file,
+            T_world_object=T_world_object,
             spinningFriction=self.config.torsional_friction,
-            physicsClientId=c,
         )
-        return int(body)
-
-    def _static_box(self, low: np.ndarray, high: np.ndarray) -> int:
-        """A static box of a furniture unit, friction as the table's."""
-        p, c = self._p, self.client
-        half = ((np.asarray(high) - np.asarray(low)) / 2.0).tolist()
-        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-        centre = ((np.asarray(high) + np.asarray(low)) / 2.0).tolist()
-        body = p.createMultiBody(0.0, shape, basePosition=centre, physicsClientId=c)
-        p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)
-        return int(body)
 
     def _neighbour(
         self, pieces: list[np.ndarray], T_world_object: np.ndarray, friction: float
     ) -> int:
         """Another object of the scene, free, in place."""
-        p, c = self._p, self.client
-        body = convex_body(p, c, pieces, self.config.object_mass, friction)
-        p.resetBasePositionAndOrientation(
-            body,
-            T_world_object[:3, 3].tolist(),
-            xyzw_from_matrix(T_world_object[:3, :3]),
-            physicsClientId=c,
-        )
-        p.changeDynamics(
-            body, -1, spinningFriction=self.config.torsional_friction, physicsClientId=c
-        )
+        body = self.world.add_convex(pieces, self.config.object_mass, friction)
+        self.world.place(body, T_world_object)
+        self.world.set_dynamics(body, spinningFriction=self.config.torsional_friction)
         return body
 
     def _gripper(self, T_world_grasp: np.ndarray) -> tuple[int, int]:
@@ -332,8 +295,7 @@ class LiftSimulator:
         )
 
     def _settle(self, seconds: float) -> None:
-        for _ in range(int(np.ceil(seconds / self.config.time_step))):
-            self._p.stepSimulation(physicsClientId=self.client)
+        self.world.step(int(np.ceil(seconds / self.config.time_step)))
 
     def _touching(self, a: int, b: int) -> bool:
         points = self._p.getClosestPoints(a, b, 0.0, physicsClientId=self.client)
@@ -341,13 +303,7 @@ class LiftSimulator:
 
     def _pose(self, body: int) -> np.ndarray:
         """(4, 4) world pose of a body's base (for the object: its centre of mass)."""
-        position, orientation = self._p.getBasePositionAndOrientation(
-            body, physicsClientId=self.client
-        )
-        T = np.eye(4)
-        T[:3, :3] = np.reshape(self._p.getMatrixFromQuaternion(orientation), (3, 3))
-        T[:3, 3] = position
-        return T
+        return self.world.pose(body)
 
 
 def _path(start: np.ndarray, end: np.ndarray, length: float, config: AuditConfig):
