@@ -11,15 +11,11 @@ from conftest import catalogue_urdf
 from gpnet_datagen.schemas.config import AnnotationConfig, SceneConfig
 from gpnet_datagen.schemas.errors import SceneError
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.compose import (
-    SceneObject,
-    compose_scene,
-    draw_count,
-    draw_mode,
-    penetration_depths,
-    place_arranged,
-    settle_scene,
-)
+from gpnet_datagen.workers.compose import compose_scene
+from gpnet_datagen.workers.contacts import penetration_depths
+from gpnet_datagen.workers.placement import draw_count, draw_mode, place_arranged
+from gpnet_datagen.workers.scene_objects import SceneObject
+from gpnet_datagen.workers.scene_settle import settle_scene
 
 TABLE_Z = -0.005
 

@@ -191,7 +191,7 @@ def test_no_object_is_left_inside_the_units_boxes(cube):
     boxes included. A block standing on half the board takes placements the arranged draw
     does not test against the unit; physics cannot push a cube out of it, and such draws
     (seeds 3 and 4 left a cube 114 and 92 mm deep) are redrawn."""
-    from gpnet_datagen.workers.compose import support_penetration
+    from gpnet_datagen.workers.contacts import support_penetration
 
     objects = {cube.object_id: scene_object(cube)}
     block = [[-0.15, -0.15, BOARD], [0.0, 0.15, BOARD + 0.3]]
@@ -206,7 +206,7 @@ def test_no_object_is_left_inside_the_units_boxes(cube):
 
 
 def test_support_penetration_is_the_depth_inside_a_box(cube):
-    from gpnet_datagen.workers.compose import support_penetration
+    from gpnet_datagen.workers.contacts import support_penetration
 
     obj = scene_object(cube)
     unit = shelf(above=None, back=False)

@@ -18,7 +18,7 @@ from gpnet_datagen.schemas.config import CameraConfig, FurnitureConfig
 from gpnet_datagen.schemas.errors import SceneError
 
 UNIT_KINDS = ("desk", "sideboard", "shelf", "cabinet")
-# The open table's box, as workers/compose.py builds it in physics: 0.1 m below its top.
+# The open table's box, as workers/site.py builds it for the settle: 0.1 m below its top.
 _TABLE_THICKNESS = 0.1
 # The line of sight ends this far above the surface, so the surface's own box does not block it.
 _SIGHT_EPSILON = 1e-3

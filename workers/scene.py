@@ -13,9 +13,10 @@ from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SceneError
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import RemovedObject, SceneRecord
-from gpnet_datagen.workers.compose import SceneObject, compose_scene
+from gpnet_datagen.workers.compose import compose_scene
 from gpnet_datagen.workers.furniture import Unit, draw_kind, draw_unit
 from gpnet_datagen.workers.scene_grasps import scene_free
+from gpnet_datagen.workers.scene_objects import SceneObject
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
 from gpnet_datagen.workers.timing import timed
 
