@@ -34,7 +34,7 @@ from gpnet_datagen.schemas.audit import (
 from gpnet_datagen.schemas.config import ForceClosureConfig
 from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS
 from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
-from gpnet_datagen.storage.records import object_record, scene_record
+from gpnet_datagen.storage.records import object_record, scene_records
 from gpnet_datagen.storage.store import read
 from gpnet_datagen.workers.frames import matrix_from_wxyz
 from gpnet_datagen.workers.lift import LiftSimulator
@@ -69,10 +69,9 @@ class _Rows:
 
 
 def _groups(dataset: Dataset) -> list[tuple[str, Any]]:
-    """(id, zarr group) of every object, then every scene, in the dataset's order."""
-    return [(c.object_id, dataset.object_group(c.object_id)) for c in dataset.objects] + [
-        (c.scene_id, dataset.scene_group(c.scene_id)) for c in dataset.scenes
-    ]
+    """(id, scene group) of every object's scenes, then every clutter scene, in the
+    dataset's order."""
+    return [(c.id, dataset.scene_group(c.id)) for c in dataset.objects + dataset.scenes]
 
 
 def _all_rows(dataset: Dataset) -> _Rows:
@@ -191,27 +190,26 @@ def trial_friction(
 def _audit_group(
     url: str,
     group_id: str,
-    is_scene: bool,
     picks: list[tuple[int, int, int]],
     config: AuditConfig,
     seed: int = 0,
     storage_options: dict[str, Any] | None = None,
 ) -> tuple[dict[str, str], list[Trial]]:
-    """Lift-test rows ``picks`` (view, row, stratum) of one object's or (``is_scene``) one
-    scene's views; (collision model per object, trials). Said which, not found by the id: an
-    object may be named like a scene."""
+    """Lift-test rows ``picks`` (view, row, stratum) of one scene group's views (an object's
+    scenes, or a clutter scene); (collision model per object, trials). Each row's object is
+    placed as its view's scene places it, beside the scene's other objects and on its
+    support."""
     dataset = open_dataset(url, **(storage_options or {}))
     run_config = dataset.manifest.config
-    scene = None
-    if not is_scene:
-        group = dataset.object_group(group_id)
-        records = [object_record(group)]
-    else:
-        group = dataset.scene_group(group_id)
-        scene = scene_record(group)
-        records = [object_record(dataset.object_group(oid)) for oid in scene.object_ids]
+    group = dataset.scene_group(group_id)
+    scenes = scene_records(group)
+    records = {
+        oid: object_record(dataset.object_group(oid))
+        for oid in sorted({oid for scene in scenes for oid in scene.object_ids})
+    }
     offsets = read(group, "labels/offsets")
     poses = read(group, "views/pose_index")
+    scene_index = read(group, "views/scene_index")
     cameras = read(group, "views/T_world_camera")
     simulators: dict[int, LiftSimulator] = {}
     trials = []
@@ -224,19 +222,17 @@ def _audit_group(
             )
             grasp_id, pose = int(labels["grasp_id"][0]), int(poses[view])
             k = int(labels["object_index"][0])
-            record = records[k - 1]
-            if scene is None:
-                T_world_object = record.stable_poses.transforms[pose]
-                neighbours = []
-            else:
-                T_world_object = scene.T_world_object[k - 1]
-                neighbours = [
-                    (other.collision.pieces(), scene.T_world_object[j])
-                    for j, other in enumerate(records)
-                    if j != k - 1
-                ]
-            if k not in simulators:
-                simulators[k] = LiftSimulator(
+            scene = scenes[int(scene_index[view])]
+            record = records[scene.object_ids[k - 1]]
+            T_world_object = scene.T_world_object[k - 1]
+            neighbours = [
+                (records[other].collision.pieces(), scene.T_world_object[j])
+                for j, other in enumerate(scene.object_ids)
+                if j != k - 1
+            ]
+            key = k  # one simulator per instance, as its pybullet world keeps state
+            if key not in simulators:
+                simulators[key] = LiftSimulator(
                     record.collision.pieces(),
                     run_config.annotation.gripper,
                     run_config.annotation.table,
@@ -253,13 +249,13 @@ def _audit_group(
                 config, run_config.annotation.force_closure, seed, group_id, view, row
             )
             boxes, retreat = None, 0.0
-            if scene is not None and scene.support != "table":
+            if scene.support != "table":
                 boxes = scene.support_boxes
                 if scene.support_headroom is not None:
                     retreat = retreat_distance(
                         T_world_grasp, T_world_object, record.vertices, boxes, config
                     )
-            result = simulators[k].run(
+            result = simulators[key].run(
                 T_world_object, T_world_grasp, friction, neighbours, boxes, retreat
             )
             trials.append(
@@ -269,7 +265,7 @@ def _audit_group(
                     row=row,
                     grasp_id=grasp_id,
                     pose_index=pose,
-                    scene_id=None if scene is None else group_id,
+                    scene_id=None if scene.mode == "single" else group_id,
                     object_index=k,
                     stratum=STRATA[stratum],
                     epsilon=float(labels["epsilon"][0]),
@@ -284,7 +280,7 @@ def _audit_group(
     finally:
         for simulator in simulators.values():
             simulator.close()
-    return {r.object_id: r.collision.method for r in records}, trials
+    return {r.object_id: r.collision.method for r in records.values()}, trials
 
 
 def run_audit(
@@ -310,16 +306,14 @@ def run_audit(
     if not chosen:
         raise ValueError(f"{url} has no label rows to audit")
     ids = [gid for gid, _ in _groups(dataset)]
-    # by group number: an object and a scene may share an id
     by_object: dict[int, list[tuple[int, int, int]]] = {}
     for obj, view, row, stratum in chosen:
         by_object.setdefault(obj, []).append((view, row, stratum))
-    scenes_from = len(dataset.objects)
     bar = _progress(len(chosen), progress)
     results: dict[int, tuple[dict[str, str], list[Trial]]] = {}
 
     def arguments(k: int) -> tuple:
-        return (str(url), ids[k], k >= scenes_from, by_object[k], config, seed, options)
+        return (str(url), ids[k], by_object[k], config, seed, options)
 
     if workers <= 1:
         for k, picks in by_object.items():

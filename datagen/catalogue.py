@@ -17,6 +17,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo
+from gpnet_datagen.storage.layout import is_scene_id
 from gpnet_datagen.workers.mesh_io import SUFFIXES
 
 DEFAULT_NAME = "pybullet_data/random_urdfs"  # how the embedded catalogue's sources are named
@@ -155,11 +156,14 @@ def _objects(
 
 def object_ids(entries: list[CatalogueEntry] | list[str] | list[Path]) -> list[str]:
     """A unique, store-safe id per source: its file stem, prefixed by as many parent folder
-    names as it takes to tell apart sources that share a stem."""
+    names as it takes to tell apart sources that share a stem. A stem of the form of a
+    clutter scene's id (``scene-000000``), whose tasks share the commits' names with the
+    objects', gets ``-object`` added."""
 
     def safe(parts: tuple[str, ...]) -> str:
         text = "-".join(parts)
-        return re.sub(r"[^A-Za-z0-9._-]", "_", text).lstrip("._-")[:128] or "object"
+        name = re.sub(r"[^A-Za-z0-9._-]", "_", text).lstrip("._-")[:128] or "object"
+        return f"{name[:121]}-object" if is_scene_id(name) else name
 
     names = [e.source if isinstance(e, CatalogueEntry) else str(e) for e in entries]
     paths = [PurePosixPath(n.split("://", 1)[1] if is_url(n) else n) for n in names]

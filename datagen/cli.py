@@ -142,7 +142,9 @@ def _annotate(args: argparse.Namespace) -> int:
             if store is not None:
                 from gpnet_datagen.storage.writer import write_failure
 
-                write_failure(store, oid, entry.source, str(err.reason), err.message)
+                write_failure(
+                    store, oid, "object", str(err.reason), err.message, source=entry.source
+                )
             continue
         except SourceUnavailable as err:
             failures += 1
@@ -218,22 +220,22 @@ def _run(args: argparse.Namespace) -> int:
     except (StoreError, LeaseHeld, ValueError, OSError) as err:
         print(f"datagen: {err}", file=sys.stderr)
         return 2
-    views = summary.views + summary.scene_views
+    views = summary.objects.views + summary.scenes.views
     rate = views / summary.seconds if summary.seconds else 0.0
     print(f"\n{'objects':<22}{len(entries):>10}")
     for label, value in (
-        ("already committed", summary.skipped),
-        ("annotated", summary.ok),
-        ("rejected meshes", summary.failed),
-        ("task errors", len(summary.errors)),
-        ("views", summary.views),
-        ("label rows", summary.label_rows),
-        ("positive rows", summary.positive_rows),
+        ("already committed", summary.objects.skipped),
+        ("annotated", summary.objects.ok),
+        ("rejected meshes", summary.objects.failed),
+        ("task errors", len(summary.objects.errors)),
+        ("views", summary.objects.views),
+        ("label rows", summary.objects.label_rows),
+        ("positive rows", summary.objects.positive_rows),
     ):
         print(f"{label:<22}{value:>10,}")
     print(f"{'seconds':<22}{summary.seconds:>10.1f}")
     # every view the run made, objects' and scenes', over the whole run's time
-    label = "views per second" + (" (objects and scenes)" if summary.scene_views else "")
+    label = "views per second" + (" (objects and scenes)" if summary.scenes.views else "")
     print(f"{label:<22}{rate:>10.1f}")
     print(
         f"sources: {summary.transports['bytes']} sent as bytes by the driver, "
@@ -242,29 +244,29 @@ def _run(args: argparse.Namespace) -> int:
     if catalogue.skipped:
         shown = ", ".join(catalogue.skipped[:5]) + (", ..." if len(catalogue.skipped) > 5 else "")
         print(f"skipped {len(catalogue.skipped)} files that are neither meshes nor URDFs: {shown}")
-    for oid, reason in summary.failures:
+    for oid, reason in summary.objects.failures:
         print(f"  rejected {oid}: {reason}")
-    for oid, reason in summary.errors:
+    for oid, reason in summary.objects.errors:
         print(f"  error {oid}: {reason} (not committed: --resume retries it)")
     if config.scenes.count:
         print(f"{'scenes':<22}{config.scenes.count:>10}")
         for label, value in (
-            ("already committed", summary.scenes_skipped),
-            ("composed", summary.scenes_ok),
-            ("not composed", summary.scenes_failed),
-            ("task errors", len(summary.scene_errors)),
-            ("scene views", summary.scene_views),
-            ("scene label rows", summary.scene_label_rows),
+            ("already committed", summary.scenes.skipped),
+            ("composed", summary.scenes.ok),
+            ("not composed", summary.scenes.failed),
+            ("task errors", len(summary.scenes.errors)),
+            ("scene views", summary.scenes.views),
+            ("scene label rows", summary.scenes.label_rows),
         ):
             print(f"{label:<22}{value:>10,}")
         if summary.scenes_waiting:
             print(f"  scenes: {summary.scenes_waiting}")
-        for sid, reason in summary.scene_failures:
+        for sid, reason in summary.scenes.failures:
             print(f"  not composed {sid}: {reason}")
-        for sid, reason in summary.scene_errors:
+        for sid, reason in summary.scenes.errors:
             print(f"  error {sid}: {reason} (not committed: --resume retries it)")
     print(f"store: {summary.url}")
-    return 1 if summary.errors or summary.scene_errors or summary.scenes_waiting else 0
+    return 1 if summary.errors or summary.scenes_waiting else 0
 
 
 def with_run_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:

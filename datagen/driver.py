@@ -13,10 +13,10 @@ from typing import Any
 
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SourceUnavailable
-from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest, SceneCommit
+from gpnet_datagen.schemas.manifest import Commit, RunManifest
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
 from gpnet_datagen.storage.layout import scene_id
-from gpnet_datagen.storage.reader import read_commits, read_scene_commits
+from gpnet_datagen.storage.reader import check_schema, read_commits
 from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.storage.writer import (
     StoreError,
@@ -31,30 +31,48 @@ log = logging.getLogger(__name__)
 
 
 @dataclass
-class RunSummary:
-    """What a run did; ``errors`` lists objects whose task failed for another reason than
-    their mesh (they are not committed, so ``--resume`` tries them again). ``transports``
-    counts the sources submitted as bytes and as URLs the workers read."""
+class Tally:
+    """What one phase of a run did: the objects' tasks, or the clutter scenes'. ``errors``
+    lists tasks that failed for another reason than their input (they are not committed, so
+    ``--resume`` tries them again); ``failures`` the rejected meshes or scenes not composed,
+    committed with their reason."""
 
-    url: str
     skipped: int = 0
     ok: int = 0
     failed: int = 0
     views: int = 0
     label_rows: int = 0
     positive_rows: int = 0
-    seconds: float = 0.0
     failures: list[tuple[str, str]] = field(default_factory=list)
     errors: list[tuple[str, str]] = field(default_factory=list)
+
+    def count(self, commit: Commit) -> None:
+        if commit.status == "ok":
+            self.ok += 1
+            self.views += commit.views
+            self.label_rows += commit.label_rows
+            self.positive_rows += commit.positive_rows
+        else:
+            self.failed += 1
+            self.failures.append((commit.id, commit.reason))
+
+
+@dataclass
+class RunSummary:
+    """What a run did, phase by phase; ``transports`` counts the sources submitted as bytes
+    and as URLs the workers read; ``scenes_waiting`` says why no scene was started."""
+
+    url: str
+    objects: Tally = field(default_factory=Tally)
+    scenes: Tally = field(default_factory=Tally)
+    seconds: float = 0.0
     transports: dict[str, int] = field(default_factory=lambda: {"bytes": 0, "url": 0})
-    scenes_skipped: int = 0
-    scenes_ok: int = 0
-    scenes_failed: int = 0
-    scene_views: int = 0
-    scene_label_rows: int = 0
-    scene_failures: list[tuple[str, str]] = field(default_factory=list)
-    scene_errors: list[tuple[str, str]] = field(default_factory=list)
     scenes_waiting: str = ""
+
+    @property
+    def errors(self) -> list[tuple[str, str]]:
+        """Every task error of the run, objects' then scenes'."""
+        return self.objects.errors + self.scenes.errors
 
 
 def is_local(url: str) -> bool:
@@ -82,6 +100,7 @@ def check_output(
     if existing is None:
         refuse_foreign(store, url)  # before the lease is written into someone's folder
         return
+    check_schema(url, existing)
     if not resume:
         raise StoreError(_held_run(store, url, existing))
     check_catalogue(url, existing, catalogue)
@@ -90,7 +109,9 @@ def check_output(
 def _held_run(store: Any, url: str, manifest: RunManifest) -> str:
     """Why a run without --resume refuses ``url``: a complete run (--resume would compute
     nothing) or an unfinished one, with how far it got."""
-    objects, scenes = len(read_commits(store)), len(read_scene_commits(store))
+    commits = read_commits(store)
+    objects = sum(c.kind == "object" for c in commits)
+    scenes = len(commits) - objects
     wanted = manifest.catalogue.entries if manifest.catalogue is not None else None
     done = f"{objects} objects" + (f" of {wanted}" if wanted is not None else "")
     if manifest.config.scenes.count:
@@ -158,9 +179,9 @@ def run(
         lease.acquire(keep_alive=True)  # before anything is written to the store
         try:
             store = create_store(url, config, seed, catalogue, **options)
-            done = {c.object_id for c in read_commits(store)}
+            done = {c.id for c in read_commits(store) if c.kind == "object"}
             pending = [(e, i) for e, i in zip(entries, ids, strict=True) if i not in done]
-            summary.skipped = len(entries) - len(pending)
+            summary.objects.skipped = len(entries) - len(pending)
             if pending:
                 # a fresh worker process every ``max_calls`` objects bounds what pybullet,
                 # trimesh and embree may keep between objects
@@ -248,110 +269,108 @@ class _Submitter:
 
 
 def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check, cancel=True) -> None:
-    """Run every pending object's task, ``cap`` at a time; ``check()`` (the lease's) before
-    each wait stops the run, its tasks cancelled (``cancel``), once another run may write the
-    store."""
+    """Run every pending object's task, ``cap`` at a time (see :func:`_run_tasks`); a source
+    that a worker cannot read, but the driver can, is sent again as bytes."""
+    tally = summary.objects
+
+    def start(job: tuple[CatalogueEntry, str, bool]) -> Any:
+        entry, oid, as_bytes = job
+        return submit(entry, oid, as_bytes)
+
+    def retry(job: tuple[CatalogueEntry, str, bool], err: Exception) -> Any:
+        entry, oid, as_bytes = job
+        if not isinstance(err, SourceUnavailable):
+            return None
+        if not as_bytes and _driver_sees_content_verdict(submit, entry):
+            return (entry, oid, True)  # the worker commits what its content says
+        log.warning("%s: a worker cannot read %s: %s", oid, entry.source, err)
+        return f"a worker cannot read the source: {_first(err)}"
+
+    jobs = [(entry, oid, False) for entry, oid in pending]
+    _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, "obj")
+
+
+def _run_scenes(
+    ray, task, store, config, seed, url, options, cap, summary, lease, progress=True, cancel=True
+) -> None:
+    """Submit every clutter scene not yet committed, over the ids of the annotated objects,
+    once every object is committed (so that the draws never depend on which tasks failed)."""
+    commits = read_commits(store)
+    if summary.objects.errors:
+        summary.scenes_waiting = (
+            f"{len(summary.objects.errors)} objects are not committed: scenes wait for --resume"
+        )
+        return
+    object_ids = sorted(c.id for c in commits if c.kind == "object" and c.status == "ok")
+    if not object_ids:
+        summary.scenes_waiting = "no object was annotated: no scene can be composed"
+        return
+    done = {c.id for c in commits if c.kind == "scene"}
+    wanted = [scene_id(i) for i in range(config.scenes.count)]
+    pending = [sid for sid in wanted if sid not in done]
+    summary.scenes.skipped = len(wanted) - len(pending)
+
+    def start(sid: str) -> Any:
+        return task.remote(sid, object_ids, config, seed, url, options, lease.owner)
+
+    _run_tasks(
+        ray, pending, start, None, cap, summary.scenes, lease.check, cancel, progress, "scene"
+    )
+
+
+def _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, unit) -> None:
+    """Run every job's task, ``cap`` at a time, counting each commit in ``tally``, with a
+    progress bar of ``unit``s. ``check()`` (the lease's) before each wait stops the run, its
+    tasks cancelled (``cancel``), once another run may write the store. ``retry(job, err)``
+    (optional) turns a task's error into a job to run instead, a sentence for the error, or
+    None (the error as it is). A job is a task's id or a tuple whose second item is."""
     from tqdm import tqdm
 
-    bar = tqdm(total=len(pending), unit="obj", disable=not progress, dynamic_ncols=True)
-    queue = list(pending)
-    running: dict[Any, tuple[CatalogueEntry, str, bool]] = {}
+    bar = tqdm(total=len(jobs), unit=unit, disable=not progress, dynamic_ncols=True)
+    queue = list(jobs)
+    running: dict[Any, Any] = {}
 
-    def start(entry: CatalogueEntry, oid: str, as_bytes: bool = False) -> None:
+    def name(job: Any) -> str:
+        return job[1] if isinstance(job, tuple) else job
+
+    def launch(job: Any) -> None:
         try:
-            running[submit(entry, oid, as_bytes)] = (entry, oid, as_bytes)
+            running[start(job)] = job
         except SourceUnavailable as err:
-            summary.errors.append((oid, f"the driver cannot read the source: {err}"))
+            tally.errors.append((name(job), f"the driver cannot read the source: {err}"))
             bar.update(1)
 
     with _cancelled_on_interrupt(ray, running, cancel):
         while queue or running:
             check()
             while queue and len(running) < cap:
-                start(*queue.pop(0))
+                launch(queue.pop(0))
             if not running:
                 continue
             ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
             for ref in ready:
-                entry, oid, as_bytes = running.pop(ref)
+                job = running.pop(ref)
                 try:
-                    commit: ObjectCommit = ray.get(ref)
-                except SourceUnavailable as err:  # the worker could not read it, retries included
-                    if not as_bytes and _driver_sees_content_verdict(submit, entry):
-                        start(entry, oid, as_bytes=True)  # the worker commits what its content says
+                    commit: Commit = ray.get(ref)
+                except Exception as err:  # the task raised, or its worker died past its retries
+                    _raise_if_interrupted(err)
+                    instead = retry(job, err) if retry is not None else None
+                    if isinstance(instead, tuple):
+                        launch(instead)
                         continue
-                    summary.errors.append((oid, f"a worker cannot read the source: {_first(err)}"))
-                    log.warning("%s: a worker cannot read %s: %s", oid, entry.source, err)
-                except Exception as err:  # the task raised, or its worker died past its retries
-                    _raise_if_interrupted(err)
-                    summary.errors.append((oid, f"{type(err).__name__}: {_first(err)}"))
-                    log.warning("%s: task failed: %s", oid, err)
+                    tally.errors.append(
+                        (name(job), instead or f"{type(err).__name__}: {_first(err)}")
+                    )
+                    if instead is None:
+                        log.warning("%s: task failed: %s", name(job), err)
                 else:
-                    _count(summary, commit)
+                    tally.count(commit)
                 bar.update(1)
                 bar.set_postfix(
-                    ok=summary.ok,
-                    failed=summary.failed + len(summary.errors),
-                    views=summary.views,
-                    rows=summary.label_rows,
-                    refresh=False,
-                )
-    bar.close()
-
-
-def _run_scenes(
-    ray, task, store, config, seed, url, options, cap, summary, lease, progress=True, cancel=True
-) -> None:
-    """Submit every scene not yet committed, over the ids of the annotated objects; the
-    run's ``lease`` checked as in :func:`_drive`, its owner fencing each task's writes; a
-    progress bar of its own counts the scenes."""
-    from tqdm import tqdm
-
-    commits = read_commits(store)
-    if summary.errors:
-        summary.scenes_waiting = (
-            f"{len(summary.errors)} objects are not committed: scenes wait for --resume"
-        )
-        return
-    object_ids = sorted(c.object_id for c in commits if c.status == "ok")
-    if not object_ids:
-        summary.scenes_waiting = "no object was annotated: no scene can be composed"
-        return
-    done = {c.scene_id for c in read_scene_commits(store)}
-    wanted = [scene_id(i) for i in range(config.scenes.count)]
-    pending = [sid for sid in wanted if sid not in done]
-    summary.scenes_skipped = len(wanted) - len(pending)
-    running: dict[Any, str] = {}
-    bar = tqdm(total=len(pending), unit="scene", disable=not progress, dynamic_ncols=True)
-    with _cancelled_on_interrupt(ray, running, cancel):
-        while pending or running:
-            lease.check()
-            while pending and len(running) < cap:
-                sid = pending.pop(0)
-                ref = task.remote(sid, object_ids, config, seed, url, options, lease.owner)
-                running[ref] = sid
-            ready, _ = ray.wait(list(running), num_returns=1, timeout=5.0)
-            for ref in ready:
-                sid = running.pop(ref)
-                bar.update(1)
-                try:
-                    commit: SceneCommit = ray.get(ref)
-                except Exception as err:  # the task raised, or its worker died past its retries
-                    _raise_if_interrupted(err)
-                    summary.scene_errors.append((sid, f"{type(err).__name__}: {_first(err)}"))
-                    log.warning("%s: task failed: %s", sid, err)
-                    continue
-                if commit.status == "ok":
-                    summary.scenes_ok += 1
-                    summary.scene_views += commit.views
-                    summary.scene_label_rows += commit.label_rows
-                else:
-                    summary.scenes_failed += 1
-                    summary.scene_failures.append((sid, commit.reason))
-                bar.set_postfix(
-                    composed=summary.scenes_ok,
-                    failed=summary.scenes_failed + len(summary.scene_errors),
-                    views=summary.scene_views,
+                    ok=tally.ok,
+                    failed=tally.failed + len(tally.errors),
+                    views=tally.views,
+                    rows=tally.label_rows,
                     refresh=False,
                 )
     bar.close()
@@ -404,14 +423,3 @@ def _driver_sees_content_verdict(submit: _Submitter, entry: CatalogueEntry) -> b
 def _first(err: Exception) -> str:
     text = str(getattr(err, "cause", None) or err)
     return text.strip().splitlines()[-1] if text.strip() else type(err).__name__
-
-
-def _count(summary: RunSummary, commit: ObjectCommit) -> None:
-    if commit.status == "ok":
-        summary.ok += 1
-        summary.views += commit.views
-        summary.label_rows += commit.label_rows
-        summary.positive_rows += commit.positive_rows
-    else:
-        summary.failed += 1
-        summary.failures.append((commit.object_id, commit.reason))

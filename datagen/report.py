@@ -54,17 +54,17 @@ class _Counts:
 def _gather(dataset: Dataset) -> _Counts:
     epsilon, free, rows = [], [], []
     for commit in dataset.objects:
-        group = dataset.object_group(commit.object_id)
+        group = dataset.object_group(commit.id)
         eps = read(group, "grasps/epsilon")
         collision_free = read(group, "hinge/collision_free")  # (P, G)
         epsilon.append(np.broadcast_to(eps, collision_free.shape).ravel())
         free.append(collision_free.ravel())
-        rows.append(np.diff(read(group, "labels/offsets")))
+        rows.append(np.diff(read(dataset.scene_group(commit.id), "labels/offsets")))
     return _Counts(
         epsilon=np.concatenate(epsilon) if epsilon else np.zeros(0),
         free=np.concatenate(free) if free else np.zeros(0, bool),
         rows_per_view=np.concatenate(rows) if rows else np.zeros(0, np.int64),
-        object_ids=[c.object_id for c in dataset.objects],
+        object_ids=[c.id for c in dataset.objects],
         object_rows=np.array([c.label_rows for c in dataset.objects], np.int64),
         object_positive_rows=np.array([c.positive_rows for c in dataset.objects], np.int64),
     )
@@ -162,14 +162,14 @@ def _dropped_poses(dataset: Dataset) -> list[tuple[str, float, float, float]]:
     """(object id, probability, metres moved, degrees turned) of every dropped pose."""
     out = []
     for commit in dataset.objects:
-        group = dataset.object_group(commit.object_id)
+        group = dataset.object_group(commit.id)
         if not commit.dropped_poses or "settle" not in group:
             continue
         kept = read(group, "settle/kept")
         columns = [read(group, f"settle/{name}")[~kept] for name in ("probabilities", "moved")]
         turned = read(group, "settle/turned")[~kept]
         out += [
-            (commit.object_id, float(p), float(m), float(t))
+            (commit.id, float(p), float(m), float(t))
             for p, m, t in zip(*columns, turned, strict=True)
         ]
     return out
@@ -177,7 +177,7 @@ def _dropped_poses(dataset: Dataset) -> list[tuple[str, float, float, float]]:
 
 def _view_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
     """``count`` views, one per object as far as they go, drawn and cropped to the object."""
-    groups = [dataset.object_views(c.object_id) for c in dataset.objects]
+    groups = [dataset.object_views(c.id) for c in dataset.objects]
 
     def text(sample: ViewSample) -> str:
         return f"{sample.object_id} pose {sample.pose_index} view {sample.view_index}: "
@@ -188,11 +188,11 @@ def _view_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
 def _scene_grid(dataset: Dataset, count: int, seed: int) -> np.ndarray:
     """``count`` scene views, one per scene as far as they go, drawn and cropped to the
     objects, each instance outlined."""
-    groups = [dataset.scene_views(c.scene_id) for c in dataset.scenes]
-    supports = {c.scene_id: c.support for c in dataset.scenes}
+    groups = [dataset.scene_views(c.id) for c in dataset.scenes]
+    supports = {c.id: c.support for c in dataset.scenes}
 
     def text(sample: ViewSample) -> str:
-        scene = sample.scene_id or ""
+        scene = sample.scene_id
         return (
             f"{scene} ({supports[scene]}) view {sample.view_index}: "
             f"{len(sample.object_ids)} objects, "

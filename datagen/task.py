@@ -15,7 +15,7 @@ from gpnet_datagen.render import iter_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SceneError, SourceUnavailable
-from gpnet_datagen.schemas.manifest import ObjectCommit, SceneCommit
+from gpnet_datagen.schemas.manifest import Commit
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
 from gpnet_datagen.storage.encoded_views import EncodedViews
@@ -39,7 +39,7 @@ def process_object(
     storage_options: dict[str, Any] | None = None,
     source_options: dict[str, Any] | None = None,
     lease_owner: str | None = None,
-) -> ObjectCommit:
+) -> Commit:
     """Everything for one object, ending in its commit; a mesh error is committed as a
     failure with its reason, any other error propagates (so that the task is retried).
 
@@ -58,7 +58,10 @@ def process_object(
         return _pipeline(store, bundle, object_id, config, seed, fault, fence)
     except MeshError as err:
         log.info("%s: rejected: %s", object_id, err)
-        return write_failure(store, object_id, bundle.source, str(err.reason), err.message, fence)
+        reason = str(err.reason)
+        return write_failure(
+            store, object_id, "object", reason, err.message, source=bundle.source, fence=fence
+        )
 
 
 def ignore_interrupts() -> None:
@@ -84,7 +87,7 @@ def fetch_source(
     return bundle
 
 
-def _pipeline(store, source, object_id, config, seed, fault, fence=None) -> ObjectCommit:
+def _pipeline(store, source, object_id, config, seed, fault, fence=None) -> Commit:
     record = annotate_object(source, config.annotation, seed, object_id=object_id)
     log.info("%s: %d poses, %d grasps", object_id, len(record.stable_poses), len(record.grasps))
     fault.at("annotated")
@@ -177,13 +180,13 @@ def process_scene(
     url: str,
     storage_options: dict[str, Any] | None = None,
     lease_owner: str | None = None,
-) -> SceneCommit:
+) -> Commit:
     """Everything for one scene, ending in its commit: its objects' annotations are read from
     the store (never through the driver), composed, settled, rendered, written. A scene that
     cannot be composed is committed as a failure with its reason; any other error propagates
     (so that the task is retried)."""
     from gpnet_datagen.render.views import render_scene_views
-    from gpnet_datagen.storage.writer import write_scene, write_scene_failure
+    from gpnet_datagen.storage.writer import write_scene
     from gpnet_datagen.workers.scene import build_scene, support_kind
 
     ignore_interrupts()
@@ -209,7 +212,9 @@ def process_scene(
     except SceneError as err:  # no draw stood, or no head camera sees the region
         log.info("%s: not composed: %s", scene_id, err)
         support = support_kind(scene_id, config, seed)
-        return write_scene_failure(store, scene_id, err.reason, err.message, support, fence)
+        return write_failure(
+            store, scene_id, "scene", err.reason, err.message, support=support, fence=fence
+        )
     fault.at("rendered")
     commit = write_scene(store, scene, views, on_array, fence)
     log.info("%s: committed %d views, %d rows", scene_id, commit.views, commit.label_rows)

@@ -26,10 +26,9 @@ from gpnet_datagen.render.tinyrenderer import TinyRenderer
 from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas.config import CameraConfig, FurnitureConfig, RenderConfig, SceneConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
-from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.schemas.scenes import SceneRecord, pose_scene
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
 from gpnet_datagen.workers.furniture import Unit
-from gpnet_datagen.workers.pose_scene import pose_scene
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
 from gpnet_datagen.workers.timing import timed
 
@@ -75,8 +74,9 @@ def scene_views(
             labels, dropped = scene_labels(objects, camera, depth, instance, config)
         with timed(clock, "validate"):
             view = rendered_view(
-                group_id, pose_index, view_index, camera, depth, instance, labels, dropped
-            )
+                group_id, pose_index, view_index, camera, depth, instance, labels, dropped,
+                scene_index=pose_index,
+            )  # fmt: skip
         yield view
 
 
@@ -141,12 +141,14 @@ def rendered_view(
     instance: np.ndarray,
     labels: LabelRows,
     dropped: int,
+    scene_index: int = 0,
 ) -> ViewRecord:
     """The validated record of a view just rendered: its images (depth (H, W) float32,
     instance (H, W) uint16, fresh arrays of the caller's) are frozen and held, not copied."""
     depth.flags.writeable = instance.flags.writeable = False
     return ViewRecord(
         group_id=group_id,
+        scene_index=scene_index,
         pose_index=pose_index,
         view_index=view_index,
         depth=depth,

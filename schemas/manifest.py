@@ -14,7 +14,7 @@ from gpnet_datagen.schemas.sources import CatalogueInfo
 
 # 2: commits and the lease are zarr groups (a plain zarr walk sees no stray key)
 # 3: views store an instance map (uint16) instead of a mask, rows their object's index; scenes
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 
 class SoftwareVersions(BaseModel):
@@ -102,62 +102,48 @@ class ArrayDigest(BaseModel):
         return {k: v for k, v in handler(self).items() if v is not None}
 
 
-class ObjectCommit(BaseModel):
-    """Written last, as one small file: an object's output is visible iff this exists.
+class Commit(BaseModel):
+    """Written last, as one small file: a task's output is visible iff this exists.
 
-    ``status`` "ok": the object's arrays are complete; "failed": the mesh was rejected and
-    ``reason``/``message`` say why (no arrays).
+    ``kind`` "object": an object's task, its annotation (``objects/<id>``) and its scenes,
+    one per stable pose on the open table (``scenes/<id>``); "scene": a clutter scene's task,
+    its one scene (``scenes/<id>``). ``status`` "ok": every array is complete; "failed": the
+    mesh was rejected or the scene could not be composed, and ``reason``/``message`` say why
+    (no arrays).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    object_id: str
+    id: str = Field(description="The object's id, or the clutter scene's.")
+    kind: Literal["object", "scene"]
     status: Literal["ok", "failed"]
-    source: str
-    checksum: str = ""
     reason: str = ""
     message: str = ""
+    source: str = Field("", description="An object's source.")
+    checksum: str = ""
     stable_poses: int = Field(0, ge=0)
     dropped_poses: int = Field(0, ge=0, description="Quasi-static poses that did not hold.")
-    extent: float = Field(0.0, ge=0, description="Largest extent, m (0: before 0.2).")
+    extent: float = Field(0.0, ge=0, description="An object's largest extent, m.")
     size_cap: float = Field(
         1.0, gt=0, le=1, description="Factor by which mesh.max_extent scaled it down."
     )
     grasps: int = Field(0, ge=0)
+    scenes: int = Field(0, ge=0, description="Scenes in its scene group.")
+    mode: str = Field("", description="single (an object's scenes), arranged or piled.")
+    support: str = Field("table", description="The table, or the furniture unit's kind.")
+    object_ids: tuple[str, ...] = Field((), description="The objects its scenes place.")
+    requested: int = Field(0, ge=0)
+    removed: int = Field(0, ge=0)
     views: int = Field(0, ge=0)
     label_rows: int = Field(0, ge=0)
     positive_rows: int = Field(0, ge=0)
     depth_rule_dropped: int = Field(
         0, ge=0, description="Contacts dropped because their pixel shows a surface behind them."
     )
-    arrays: dict[str, ArrayDigest] = {}
-    record_sha256: str = Field("", description="SHA-256 of the record's scalar attributes.")
-    software_sha256: str = Field(
-        "", description="SoftwareVersions.digest() of the process that wrote it ('': not kept)."
+    arrays: dict[str, ArrayDigest] = Field(
+        {}, description="Every array's digest, by its path in the store."
     )
-
-
-class SceneCommit(BaseModel):
-    """Written last, as one small file: a scene's output is visible iff this exists.
-
-    ``status`` "ok": its arrays are complete; "failed": it could not be composed and
-    ``reason``/``message`` say why (no arrays)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    scene_id: str
-    status: Literal["ok", "failed"]
-    mode: str = ""
-    support: str = Field("table", description="The table, or the furniture unit's kind.")
-    reason: str = ""
-    message: str = ""
-    object_ids: tuple[str, ...] = ()
-    requested: int = Field(0, ge=0)
-    removed: int = Field(0, ge=0)
-    views: int = Field(0, ge=0)
-    label_rows: int = Field(0, ge=0)
-    positive_rows: int = Field(0, ge=0)
-    depth_rule_dropped: int = Field(0, ge=0)
-    arrays: dict[str, ArrayDigest] = {}
-    record_sha256: str = Field("", description="SHA-256 of the scene's scalar attributes.")
+    record_sha256: str = Field("", description="SHA-256 of the annotation's scalar attributes.")
+    scenes_sha256: str = Field("", description="SHA-256 of the scene group's attributes.")
     software_sha256: str = Field(
-        "", description="SoftwareVersions.digest() of the process that wrote it ('': not kept)."
+        "", description="SoftwareVersions.digest() of the process that wrote it."
     )

@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
 from gpnet_datagen.schemas.cross_checks import cross_check
+from gpnet_datagen.schemas.records import ObjectAnnotation
 
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 # "left_region": what stores of earlier versions wrote for an object that left the region
@@ -146,3 +147,34 @@ def pack_free(free: np.ndarray) -> np.ndarray:
 def unpack_free(packed: np.ndarray, steps: int) -> np.ndarray:
     """Inverse of :func:`pack_free`: (n, ⌈H/8⌉) uint8 to (n, H) bool."""
     return np.unpackbits(packed, axis=-1, count=steps, bitorder="little").astype(bool)
+
+
+def pose_scene(record: ObjectAnnotation, pose_index: int, table_z: float) -> SceneRecord:
+    """The scene of ``record`` alone in stable pose ``pose_index`` on the open table at
+    ``table_z``: its grasps' flags are the hinge's in that pose (SPEC §5: free of the object
+    and the table), its region the object's origin."""
+    T_world_object = record.stable_poses.transforms[pose_index]
+    hinge = record.hinge
+    return SceneRecord(
+        scene_id=pose_scene_id(record.object_id, pose_index),
+        seed=record.seed,
+        mode="single",
+        requested=1,
+        redraws=0,
+        removed=(),
+        support="table",
+        support_z=table_z,
+        region_center=(float(T_world_object[0, 3]), float(T_world_object[1, 3])),
+        region_size=(0.0, 0.0),
+        step_deg=hinge.step_deg,
+        object_ids=(record.object_id,),
+        T_world_object=T_world_object[None],
+        grasp_offsets=np.array([0, len(record.grasps)], dtype=np.int64),
+        free=hinge.free[pose_index],
+        positive=hinge.positive[pose_index],
+    )
+
+
+def pose_scenes(record: ObjectAnnotation, table_z: float) -> list[SceneRecord]:
+    """The object's scenes, one per stable pose, in pose order."""
+    return [pose_scene(record, p, table_z) for p in range(len(record.stable_poses))]

@@ -108,12 +108,14 @@ class ViewRecord(BaseModel):
         nothing), k where the scene's k-th object is; a single object's pixels are 1
     intrinsics : (3, 3) float64 pinhole matrix; T_world_camera : (4, 4) float64
 
-    ``group_id`` names the store group the view is written to: the object's, for its views in
-    its stable poses (``pose_index``), or the clutter scene's (``pose_index`` 0).
+    ``group_id`` names the scene group the view is written to: the object's, for its views in
+    its stable poses (``pose_index``, also its scene there: ``scene_index``), or the clutter
+    scene's (``scene_index`` and ``pose_index`` 0).
     """
 
     model_config = _RECORD
     group_id: str
+    scene_index: int = Field(0, ge=0, description="The view's scene in its group.")
     pose_index: int = Field(ge=0)
     view_index: int = Field(ge=0)
     depth: Any

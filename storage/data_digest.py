@@ -11,7 +11,6 @@ from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     LEASE,
     ROOT_KEY,
-    SCENE_COMMITS,
     is_commit_key,
 )
 from gpnet_datagen.storage.store import get_bytes, list_prefix, open_store
@@ -32,7 +31,7 @@ def data_digest(url: str | Path, **storage_options: Any) -> str:
         data = get_bytes(store, key) or b""
         if key == "zarr.json":
             data = _without(data, ROOT_KEY, "software")
-        elif is_commit_key(key) or is_commit_key(key, SCENE_COMMITS):
+        elif is_commit_key(key):
             data = _without(data, COMMIT_ATTRIBUTE, "software_sha256")
         digest.update(key.encode() + b"\0" + hashlib.sha256(data).digest())
     return digest.hexdigest()

@@ -30,7 +30,7 @@ def encode_depth(depth: np.ndarray) -> np.ndarray:
 
 
 class EncodedViews:
-    """The views of one object or scene, in order, each encoded when :meth:`add` takes it.
+    """The views of one scene group, in order, each encoded when :meth:`add` takes it.
 
     Holds per view: the stored bytes of its depth (uint16 0.1 mm steps) and instance chunks,
     a running CRC32C of each image array's decoded bytes (the commit's digest of the images),
@@ -46,7 +46,7 @@ class EncodedViews:
         self._floats: list[np.ndarray] = []
         self._intrinsics: list[np.ndarray] = []
         self._poses: list[np.ndarray] = []
-        self._index: list[tuple[int, int, int]] = []
+        self._index: list[tuple[int, int, int, int]] = []
 
     @classmethod
     def of(cls, group_id: str, views: Iterable[ViewRecord]) -> EncodedViews:
@@ -73,10 +73,27 @@ class EncodedViews:
         self._floats.append(floats)
         self._intrinsics.append(view.intrinsics)
         self._poses.append(view.T_world_camera)
-        self._index.append((view.pose_index, view.view_index, view.depth_rule_dropped))
+        self._index.append(
+            (view.scene_index, view.pose_index, view.view_index, view.depth_rule_dropped)
+        )
 
     def __len__(self) -> int:
         return len(self._index)
+
+    def scene_indices(self) -> np.ndarray:
+        """(N,) int the scene of each view in its group."""
+        return np.array([i[0] for i in self._index], dtype=np.int64)
+
+    def counts(self) -> dict[str, int]:
+        """What a commit counts of these views: views, label rows, positive rows (q = 1) and
+        contacts the depth rule dropped."""
+        q = FLOAT_COLUMNS.index("q")
+        return {
+            "views": len(self),
+            "label_rows": int(sum(len(i) for i in self._ints)),
+            "positive_rows": int(sum(np.count_nonzero(f[:, q] > 0.5) for f in self._floats)),
+            "depth_rule_dropped": int(sum(i[3] for i in self._index)),
+        }
 
     def image_shape(self) -> tuple[int, int, int]:
         h, w = self.shape or (0, 0)
@@ -90,13 +107,14 @@ class EncodedViews:
         """Every per-view and per-row array but the images."""
         n = len(self)
         counts = np.array([len(i) for i in self._ints], dtype=np.int64)
-        index = np.array(self._index, dtype=np.int32).reshape(n, 3)
+        index = np.array(self._index, dtype=np.int32).reshape(n, 4)
         return {
             "views/intrinsics": _stack(self._intrinsics, (0, 3, 3)),
             "views/T_world_camera": _stack(self._poses, (0, 4, 4)),
-            "views/pose_index": index[:, 0].copy(),
-            "views/view_index": index[:, 1].copy(),
-            "views/depth_rule_dropped": index[:, 2].copy(),
+            "views/scene_index": index[:, 0].copy(),
+            "views/pose_index": index[:, 1].copy(),
+            "views/view_index": index[:, 2].copy(),
+            "views/depth_rule_dropped": index[:, 3].copy(),
             "labels/offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
             "labels/ints": _concatenate(self._ints, len(INT_COLUMNS), np.int32),
             "labels/floats": _concatenate(self._floats, len(FLOAT_COLUMNS), np.float32),

@@ -7,7 +7,7 @@ from typing import Any
 
 from gpnet_datagen.schemas.manifest import RunManifest
 from gpnet_datagen.storage.data_digest import data_digest
-from gpnet_datagen.storage.reader import read_commits, read_scene_commits
+from gpnet_datagen.storage.reader import read_commits
 from gpnet_datagen.storage.store import open_store, size_of
 from gpnet_datagen.storage.writer import read_manifest
 
@@ -21,10 +21,11 @@ def store_info(
     reads every byte)."""
     store = open_store(url, read_only=True, **storage_options)
     manifest = read_manifest(store)
-    commits = read_commits(store)
+    everything = read_commits(store)
+    commits = [c for c in everything if c.kind == "object"]
     ok = [c for c in commits if c.status == "ok"]
     failed = [c for c in commits if c.status == "failed"]
-    scenes = read_scene_commits(store)
+    scenes = [c for c in everything if c.kind == "scene"]
     composed = [c for c in scenes if c.status == "ok"]
     views = sum(c.views for c in ok)
     scene_views = sum(c.views for c in composed)
@@ -32,7 +33,7 @@ def store_info(
     return {
         "objects_ok": len(ok),
         "objects_failed": len(failed),
-        "failures": [{"object": c.object_id, "reason": c.reason} for c in failed],
+        "failures": [{"object": c.id, "reason": c.reason} for c in failed],
         "stable_poses": sum(c.stable_poses for c in ok),
         "dropped_poses": sum(c.dropped_poses for c in ok),
         "capped_objects": sum(c.size_cap < 1.0 for c in ok),
@@ -45,7 +46,7 @@ def store_info(
         "scenes": len(composed),
         "scenes_failed": len(scenes) - len(composed),
         "scene_failures": [
-            {"scene": c.scene_id, "reason": c.reason} for c in scenes if c.status == "failed"
+            {"scene": c.id, "reason": c.reason} for c in scenes if c.status == "failed"
         ],
         "scene_supports": {
             kind: sum(c.support == kind for c in composed)

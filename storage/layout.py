@@ -1,10 +1,16 @@
 """Where each thing lives in a store, and how it is encoded.
 
+A store holds object annotations and scenes. Every view belongs to exactly one scene: a lone
+object in one of its stable poses on the open table is the smallest scene (the paper's
+views), a clutter scene places several objects on the table or a furniture unit (SPEC §9,
+§10). Each task writes one scene group: an object's task its annotation and a scene per
+stable pose, a clutter scene's task its one scene; and commits them together, last.
+
 zarr.json                          root group; attributes["gpnet_datagen"] = RunManifest
-commits/zarr.json                  group
-commits/<object>/zarr.json         group whose attributes["commit"] is the ObjectCommit, written
-                                   last in one operation: the object is visible iff present
-objects/<object>/                  group; attributes["record"] = the record's scalar fields
+commits/<id>/zarr.json             group whose attributes["commit"] is the task's Commit
+                                   (id: the object's or the clutter scene's), written last in
+                                   one operation: the task's output is visible iff present
+objects/<object>/                  an object's annotation; attributes["record"] = its scalars
     mesh/vertices (V, 3) f8, mesh/faces (F, 3) i8     prepared mesh, object frame
     stable_poses/transforms (P, 4, 4) f8, stable_poses/probabilities (P,) f8
     collision/vertices (K, 3) f8, collision/offsets (C + 1,) i8   exact convex pieces (CSR)
@@ -13,24 +19,26 @@ objects/<object>/                  group; attributes["record"] = the record's sc
     grasps/contacts, normals (G, 2, 3) f8, axes (G, 3) f8, widths, epsilon (G,) f8
     hinge/free (P, G, H) bool, region_medians_deg (P, G, H/2) f8, region_counts (P, G) i2,
           full_circle, collision_free, positive (P, G) bool
+scenes/<id>/                       a task's scene group: S scenes (an object's: S = P, scene s
+                                   its stable pose s; a clutter scene's: S = 1) and their views;
+                                   attributes["scenes"] = each scene's scalar fields, in order
+    scene/objects (S + 1,) i8           scene s places rows objects[s]:objects[s + 1] below
+    scene/T_world_object (ΣK, 4, 4) f8  each placed object's pose (settled, or the stable pose)
+    grasps/offsets (ΣK + 1,) i8         placed object r's grasps: rows offsets[r]:offsets[r + 1]
+    grasps/free (ΣG, ⌈H/8⌉) u1          free orientations, bit h = orientation h (little-endian)
+    grasps/positive (ΣG,) bool          q of each (placed object, grasp) in its scene
+    support/offsets (S + 1,) i8, support/boxes (ΣU, 2, 3) f8   a furniture unit's boxes,
+                                        world min/max (0 rows: the open table)
     views/depth (N, H, W) u2   metres / 1e-4 (0.1 mm steps; 0 = no return), chunk = 1 view,
-                               one shard per object
-    views/instance (N, H, W) u2   0 = no object, k = the k-th object (1 for the lone object),
-                               chunk = 1 view, one shard per object
-    views/intrinsics (N, 3, 3) f8, views/T_world_camera (N, 4, 4) f8,
-    views/pose_index, views/view_index (N,) i4
+                               one shard per group
+    views/instance (N, H, W) u2   0 = no object, k = the scene's k-th object, chunk = 1 view
+    views/intrinsics (N, 3, 3) f8, views/T_world_camera (N, 4, 4) f8
+    views/scene_index (N,) i4       the view's scene in the group
+    views/pose_index, views/view_index (N,) i4   stable pose (0 in a clutter scene), view
     views/depth_rule_dropped (N,) i4   contacts dropped because the pixel shows a surface behind
     labels/offsets (N + 1,) i8  rows of view n are offsets[n]:offsets[n + 1] (CSR)
-    labels/ints (R, 4) i4       columns INT_COLUMNS
+    labels/ints (R, 4) i4       columns INT_COLUMNS (object_index k: the scene's k-th object)
     labels/floats (R, 12) f4    columns FLOAT_COLUMNS
-scene_commits/<scene>/zarr.json    a scene's commit (SceneCommit), written last, as for objects
-scenes/<scene>/                    group; attributes["scene"] = the scene record's scalar fields
-    scene/T_world_object (K, 4, 4) f8   settled poses of its objects, in scene order
-    grasps/offsets (K + 1,) i8          object k's grasps: rows offsets[k-1]:offsets[k] (CSR)
-    grasps/free (ΣG, ⌈H/8⌉) u1          free orientations, bit h = orientation h (little-endian)
-    grasps/positive (ΣG,) bool          q of each (object, grasp) in the scene
-    support/boxes (U, 2, 3) f8          a furniture unit's boxes, world min/max (0 rows: table)
-    views/..., labels/...               as an object's, pose_index 0; instance k = k-th object
 """
 
 from __future__ import annotations
@@ -47,7 +55,6 @@ LEASE = "lease"  # the driver's lease: a group whose attributes["lease"] names i
 LEASE_KEY = f"{LEASE}/zarr.json"  # its one key: a group, so that a plain zarr walk knows it
 OBJECTS = "objects"
 SCENES = "scenes"
-SCENE_COMMITS = "scene_commits"
 ROOT_KEY = "gpnet_datagen"
 DEPTH_UNIT = 1e-4  # metres per stored depth step
 DEPTH_MAX = 65535 * DEPTH_UNIT
@@ -67,6 +74,7 @@ FLOAT_COLUMNS = (
     "tcp_v",
     "tcp_depth",
 )
+_SCENE_ID = re.compile(r"^scene-[0-9]{6,}$")
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
 
@@ -90,40 +98,37 @@ def check_object_id(object_id: str) -> str:
     return object_id
 
 
-def commit_prefix(object_id: str) -> str:
-    """The folder of an object's commit (a zarr group of its own, so that a plain zarr walk of
+def commit_prefix(task_id: str) -> str:
+    """The folder of a task's commit (a zarr group of its own, so that a plain zarr walk of
     the store recognises every key)."""
-    return f"{COMMITS}/{check_object_id(object_id)}"
+    return f"{COMMITS}/{check_object_id(task_id)}"
 
 
-def commit_key(object_id: str) -> str:
-    """The one key whose presence makes an object visible."""
-    return f"{commit_prefix(object_id)}/zarr.json"
+def commit_key(task_id: str) -> str:
+    """The one key whose presence makes a task's output visible."""
+    return f"{commit_prefix(task_id)}/zarr.json"
 
 
-def is_commit_key(key: str, folder: str = COMMITS) -> bool:
-    """Whether ``key`` (from a listing of the store) names a commit in ``folder`` (an
-    object's, or a scene's in ``SCENE_COMMITS``)."""
+def is_commit_key(key: str) -> bool:
+    """Whether ``key`` (from a listing of the store) names a commit."""
     parts = key.split("/")
-    return len(parts) == 3 and parts[0] == folder and parts[2] == "zarr.json"
+    return len(parts) == 3 and parts[0] == COMMITS and parts[2] == "zarr.json"
 
 
-def scene_commit_prefix(scene_id: str) -> str:
-    return f"{SCENE_COMMITS}/{check_object_id(scene_id)}"
-
-
-def scene_commit_key(scene_id: str) -> str:
-    """The one key whose presence makes a scene visible."""
-    return f"{scene_commit_prefix(scene_id)}/zarr.json"
-
-
-def scene_path(scene_id: str) -> str:
-    return f"{SCENES}/{check_object_id(scene_id)}"
+def scene_path(group_id: str) -> str:
+    """The scene group of a task: an object's scenes, or a clutter scene."""
+    return f"{SCENES}/{check_object_id(group_id)}"
 
 
 def scene_id(index: int) -> str:
-    """The id of the run's scene number ``index``."""
+    """The id of the run's clutter scene number ``index``."""
     return f"scene-{index:06d}"
+
+
+def is_scene_id(name: str) -> bool:
+    """Whether ``name`` has the form of a clutter scene's id, which no object may take: an
+    object's and a scene's task share the commits' names."""
+    return _SCENE_ID.match(name) is not None
 
 
 def group_metadata(attributes: dict[str, Any]) -> bytes:

@@ -14,8 +14,7 @@ import zarr
 from zarr.abc.store import Store
 from zarr.core.sync import sync
 
-from gpnet_datagen.schemas.manifest import ObjectCommit, RunManifest, SceneCommit
-from gpnet_datagen.schemas.scenes import pose_scene_id
+from gpnet_datagen.schemas.manifest import SCHEMA_VERSION, Commit, RunManifest
 from gpnet_datagen.storage.allocator import keep_freed_memory
 from gpnet_datagen.storage.chunks import ChunkReader, rows, rows_now
 from gpnet_datagen.storage.layout import (
@@ -25,14 +24,13 @@ from gpnet_datagen.storage.layout import (
     FLOAT_COLUMNS,
     INT_COLUMNS,
     ROW_CHUNK,
-    SCENE_COMMITS,
     group_attributes,
     is_commit_key,
     object_path,
     scene_path,
 )
 from gpnet_datagen.storage.store import array, get_bytes, list_prefix, open_store, read
-from gpnet_datagen.storage.writer import read_manifest
+from gpnet_datagen.storage.writer import StoreError, read_manifest
 
 
 @dataclass(frozen=True)
@@ -66,34 +64,22 @@ class ViewSample:
     scene_id: str
 
 
-def read_commits(store: Store) -> list[ObjectCommit]:
-    """Every readable commit, sorted by object id; a half-written one counts as none."""
+def read_commits(store: Store) -> list[Commit]:
+    """Every readable commit, objects' (by id) before clutter scenes' (by id); a
+    half-written one counts as none."""
     commits = []
     for key in list_prefix(store, f"{COMMITS}/"):
         if is_commit_key(key):
             commit = parse_commit(get_bytes(store, key))
             if commit is not None:
                 commits.append(commit)
-    return sorted(commits, key=lambda c: c.object_id)
+    return sorted(commits, key=lambda c: (c.kind != "object", c.id))
 
 
-def read_scene_commits(store: Store) -> list[SceneCommit]:
-    """Every readable scene commit, sorted by scene id; a half-written one counts as none."""
-    commits = []
-    for key in list_prefix(store, f"{SCENE_COMMITS}/"):
-        if is_commit_key(key, SCENE_COMMITS):
-            try:
-                attributes = group_attributes(get_bytes(store, key) or b"")
-                commits.append(SceneCommit.model_validate(attributes[COMMIT_ATTRIBUTE]))
-            except (ValueError, KeyError):
-                continue
-    return sorted(commits, key=lambda c: c.scene_id)
-
-
-def parse_commit(raw: bytes | None) -> ObjectCommit | None:
+def parse_commit(raw: bytes | None) -> Commit | None:
     """The commit held by a commit group's ``zarr.json``, or ``None`` where it holds none."""
     try:
-        return ObjectCommit.model_validate(group_attributes(raw or b"")[COMMIT_ATTRIBUTE])
+        return Commit.model_validate(group_attributes(raw or b"")[COMMIT_ATTRIBUTE])
     except (ValueError, KeyError):  # pydantic's ValidationError and JSON errors included
         return None
 
@@ -118,12 +104,17 @@ def unpack_rows(ints: np.ndarray, floats: np.ndarray) -> dict[str, np.ndarray]:
 
 
 class _Views:
-    """Open arrays and the small per-view tables of one object's or one scene's group: both
-    hold the same view arrays."""
+    """Open arrays and the small per-view tables of one scene group, with the ids of its
+    scenes and of the objects each places."""
 
     def __init__(self, store: Store, path: str) -> None:
         group = zarr.open_group(store, path=path, mode="r")
         self.group = group
+        scenes: list[dict[str, Any]] = list(group.attrs["scenes"])  # type: ignore[arg-type]
+        self.scene_ids = [str(s["scene_id"]) for s in scenes]
+        self.object_ids = [tuple(s["object_ids"]) for s in scenes]
+        self.single = [s["mode"] == "single" for s in scenes]
+        self.scene_index = read(group, "views/scene_index")
         self._depth = ChunkReader(store, array(group, "views/depth"))
         self._instance = ChunkReader(store, array(group, "views/instance"))
         self._ints = ChunkReader(store, array(group, "labels/ints"))
@@ -155,9 +146,9 @@ class _Views:
 
 
 class Dataset:
-    """The committed views of a store, in a fixed order: every object's (object id, then
-    view), then every scene's (scene id, then view). A lone object is the smallest scene:
-    its views carry the same fields, with one object.
+    """The committed views of a store, in a fixed order: every object's scenes (object id,
+    then stable pose, then view), then every clutter scene's (scene id, then view). Every
+    view belongs to one scene, a lone object's the smallest, and carries the same fields.
 
     ``len(ds)`` views; ``ds[i]`` a :class:`ViewSample`; ``ds.dense_targets(i)`` the training
     maps of SPEC §8; ``ds.split(seed)`` view indices split by object.
@@ -167,21 +158,18 @@ class Dataset:
         self,
         store: Store,
         manifest: RunManifest,
-        commits: list[ObjectCommit],
-        scene_commits: list[SceneCommit] | None = None,
+        commits: list[Commit],
         cached_groups: int = 1024,
     ):
         self.store = store
         self.manifest = manifest
-        self.commits = commits
-        self.objects = [c for c in commits if c.status == "ok"]
-        self.failures = [c for c in commits if c.status == "failed"]
-        self.scene_commits = scene_commits or []
+        self.commits = [c for c in commits if c.kind == "object"]
+        self.objects = [c for c in self.commits if c.status == "ok"]
+        self.failures = [c for c in self.commits if c.status == "failed"]
+        self.scene_commits = [c for c in commits if c.kind == "scene"]
         self.scenes = [c for c in self.scene_commits if c.status == "ok"]
-        # every view group in order: (path, id, object ids of its instances, scene id)
-        self._groups: list[tuple[str, str, tuple[str, ...], str | None]] = [
-            (object_path(c.object_id), c.object_id, (c.object_id,), None) for c in self.objects
-        ] + [(scene_path(c.scene_id), c.scene_id, c.object_ids, c.scene_id) for c in self.scenes]
+        # every scene group in order: (path, task id)
+        self._groups = [(scene_path(c.id), c.id) for c in self.objects + self.scenes]
         counts = [c.views for c in self.objects] + [c.views for c in self.scenes]
         self._starts = np.concatenate([[0], np.cumsum(np.array(counts, dtype=np.int64))])
         self.cached_groups = cached_groups
@@ -219,13 +207,13 @@ class Dataset:
 
     def __getitem__(self, index: int) -> ViewSample:
         k, j = self._group_of(index)
-        path, _, object_ids, scene = self._groups[k]
-        handle = self._handle(path)
+        handle = self._handle(self._groups[k][0])
         steps, instance, intrinsics, T_world_camera, labels = self._stored(handle, j)
-        pose_index = int(handle.pose_index[j])
+        s = int(handle.scene_index[j])
+        object_ids = handle.object_ids[s]
         return ViewSample(
-            object_id=None if scene else object_ids[0],
-            pose_index=pose_index,
+            object_id=object_ids[0] if handle.single[s] else None,
+            pose_index=int(handle.pose_index[j]),
             view_index=int(handle.view_index[j]),
             depth=np.multiply(steps, np.float32(DEPTH_UNIT), dtype=np.float32),
             mask=instance > 0,
@@ -234,7 +222,7 @@ class Dataset:
             labels=labels,
             instance=instance,
             object_ids=object_ids,
-            scene_id=scene or pose_scene_id(object_ids[0], pose_index),
+            scene_id=handle.scene_ids[s],
         )
 
     def stored_view(
@@ -264,22 +252,23 @@ class Dataset:
         return dense_targets(self[index])
 
     def object_views(self, object_id: str) -> range:
-        """Global indices of the views of ``object_id``."""
-        k = [c.object_id for c in self.objects].index(object_id)
+        """Global indices of the views of ``object_id`` alone (its scenes, pose by pose)."""
+        k = [c.id for c in self.objects].index(object_id)
         return range(int(self._starts[k]), int(self._starts[k + 1]))
 
     def scene_views(self, scene_id: str) -> range:
-        """Global indices of the views of scene ``scene_id``."""
-        k = len(self.objects) + [c.scene_id for c in self.scenes].index(scene_id)
+        """Global indices of the views of clutter scene ``scene_id``."""
+        k = len(self.objects) + [c.id for c in self.scenes].index(scene_id)
         return range(int(self._starts[k]), int(self._starts[k + 1]))
 
     def object_group(self, object_id: str) -> zarr.Group:
-        """The zarr group of a committed object (its record arrays and mesh)."""
-        return self._handle(object_path(object_id)).group
+        """The zarr group of a committed object's annotation (its record arrays and mesh)."""
+        return zarr.open_group(self.store, path=object_path(object_id), mode="r")
 
-    def scene_group(self, scene_id: str) -> zarr.Group:
-        """The zarr group of a committed scene (its poses, grasp flags and views)."""
-        return self._handle(scene_path(scene_id)).group
+    def scene_group(self, group_id: str) -> zarr.Group:
+        """The scene group of a committed task (an object's scenes, or a clutter scene's):
+        its scenes' poses, grasp flags and views."""
+        return self._handle(scene_path(group_id)).group
 
     def split(
         self, seed: int, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
@@ -292,7 +281,7 @@ class Dataset:
             raise ValueError(
                 f"fractions must be three non-negative numbers summing to 1, got {fractions}"
             )
-        ids = sorted(c.object_id for c in self.objects)
+        ids = sorted(c.id for c in self.objects)
         order = np.random.default_rng(seed).permutation(len(ids))
         bounds = np.round(np.cumsum(fractions) * len(ids)).astype(int)
         parts = np.split(order, bounds[:-1])
@@ -306,7 +295,7 @@ class Dataset:
         rank = {ids[k]: r for r, part in enumerate(parts) for k in part}
         for scene in self.scenes:
             r = max(rank.get(oid, 0) for oid in scene.object_ids)
-            found = self.scene_views(scene.scene_id)
+            found = self.scene_views(scene.id)
             out[("train", "val", "test")[r]].append(np.arange(found.start, found.stop))
         return {
             name: np.concatenate(v) if v else np.zeros(0, dtype=np.int64) for name, v in out.items()
@@ -337,9 +326,21 @@ def open_dataset(
         raise FileNotFoundError(f"{url} is not a gpnet-datagen store: it does not exist") from err
     if manifest is None:
         raise FileNotFoundError(f"{url} is not a gpnet-datagen store (no run manifest)")
+    check_schema(url, manifest)
     if cached_groups < 1:
         raise ValueError(f"cached_groups must be >= 1, got {cached_groups}")
-    return Dataset(store, manifest, read_commits(store), read_scene_commits(store), cached_groups)
+    return Dataset(store, manifest, read_commits(store), cached_groups)
+
+
+def check_schema(url: str | Path, manifest: RunManifest) -> None:
+    """``StoreError`` for a store of another layout than this version reads, naming both."""
+    if manifest.schema_version != SCHEMA_VERSION:
+        raise StoreError(
+            f"{url} holds store schema {manifest.schema_version}; this version of "
+            f"gpnet-datagen reads schema {SCHEMA_VERSION} (every view in a scene group, "
+            "since 0.3): regenerate the store with this version, or read it with the version "
+            "that made it"
+        )
 
 
 def manifest_json(dataset: Dataset) -> str:

@@ -86,15 +86,30 @@ def view_record(
     )
 
 
-def scene_record(group: zarr.Group) -> SceneRecord:
-    """The :class:`SceneRecord` stored in a scene's group (validated again)."""
-    attrs: dict[str, Any] = dict(group.attrs["scene"])  # type: ignore[arg-type]
-    steps = round(360.0 / float(attrs["step_deg"]))
-    return SceneRecord(
-        **attrs,
-        T_world_object=read_array(group, "scene/T_world_object"),
-        grasp_offsets=read_array(group, "grasps/offsets"),
-        free=unpack_free(read_array(group, "grasps/free"), steps),
-        positive=read_array(group, "grasps/positive"),
-        support_boxes=read_array(group, "support/boxes"),
-    )
+def scene_records(group: zarr.Group) -> list[SceneRecord]:
+    """The :class:`SceneRecord` s stored in a scene group, in order (validated again)."""
+    scalars: list[dict[str, Any]] = list(group.attrs["scenes"])  # type: ignore[arg-type]
+    objects = read_array(group, "scene/objects")
+    poses = read_array(group, "scene/T_world_object")
+    grasps = read_array(group, "grasps/offsets")
+    positive = read_array(group, "grasps/positive")
+    packed = read_array(group, "grasps/free")
+    boxes, box_offsets = read_array(group, "support/boxes"), read_array(group, "support/offsets")
+    if len(objects) != len(scalars) + 1 or len(box_offsets) != len(scalars) + 1:
+        raise ValueError("scene group: its tables do not hold one row per scene")
+    out = []
+    for s, attrs in enumerate(scalars):
+        first, last = int(objects[s]), int(objects[s + 1])
+        rows = slice(int(grasps[first]), int(grasps[last]))
+        steps = round(360.0 / float(attrs["step_deg"]))
+        out.append(
+            SceneRecord(
+                **attrs,
+                T_world_object=poses[first:last],
+                grasp_offsets=(grasps[first : last + 1] - grasps[first]).astype(np.int64),
+                free=unpack_free(packed[rows], steps),
+                positive=positive[rows],
+                support_boxes=boxes[int(box_offsets[s]) : int(box_offsets[s + 1])],
+            )
+        )
+    return out

@@ -1,4 +1,5 @@
-"""Checking a store: every committed object and view against the schemas and the commits."""
+"""Checking a store: every committed task's annotation, scenes and views against the schemas
+and the commits."""
 
 from __future__ import annotations
 
@@ -12,35 +13,34 @@ import numpy as np
 import zarr
 from pydantic import ValidationError
 
-from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest, SceneCommit
+from gpnet_datagen.schemas.manifest import SCHEMA_VERSION, ArrayDigest, Commit, RunManifest
 from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS
 from gpnet_datagen.storage.layout import (
     COMMITS,
     DEPTH_UNIT,
-    SCENE_COMMITS,
     commit_key,
     is_commit_key,
     object_path,
-    scene_commit_key,
     scene_path,
 )
-from gpnet_datagen.storage.reader import read_commits, read_scene_commits, unpack_rows
-from gpnet_datagen.storage.records import object_record, scene_record, view_record
+from gpnet_datagen.storage.reader import read_commits, unpack_rows
+from gpnet_datagen.storage.records import object_record, scene_records, view_record
 from gpnet_datagen.storage.store import list_prefix, open_store, read
 from gpnet_datagen.storage.writer import read_manifest, scalars_digest, scene_scalars
 
 
 @dataclass(frozen=True)
 class Problem:
-    """One bad record: the object, the view (``None`` for the object itself) and what."""
+    """One bad record: the task (an object's id or a clutter scene's), the view of its scene
+    group (``None`` for the task's records) and what."""
 
-    object_id: str
+    group_id: str
     view: int | None
     message: str
 
     def __str__(self) -> str:
-        where = self.object_id if self.view is None else f"{self.object_id} view {self.view}"
+        where = self.group_id if self.view is None else f"{self.group_id} view {self.view}"
         return f"{where}: {self.message}"
 
 
@@ -55,34 +55,30 @@ def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
         return [Problem("<store>", None, f"run manifest does not validate: {err}")]
     if manifest is None:
         return [Problem("<store>", None, "no run manifest: not a gpnet-datagen store")]
+    if manifest.schema_version != SCHEMA_VERSION:
+        message = (
+            f"store schema {manifest.schema_version}, not the {SCHEMA_VERSION} this version "
+            "reads: regenerate it, or validate it with the version that made it"
+        )
+        return [Problem("<store>", None, message)]
     problems: list[Problem] = []
     commits = read_commits(store)
-    readable = {commit_key(c.object_id) for c in commits}
+    readable = {commit_key(c.id) for c in commits}
     for key in list_prefix(store, f"{COMMITS}/"):
         if is_commit_key(key) and key not in readable:
             # commits are written in one operation: this one is damaged
-            oid = key.split("/")[1]
-            problems.append(Problem(oid, None, f"{key} does not parse as a commit record"))
+            problems.append(Problem(key.split("/")[1], None, f"{key} does not parse as a commit"))
     # SPEC §7a with the stored depth's rounding (half a step) and float32 depths
     tolerance = manifest.config.render.visibility_tolerance + DEPTH_UNIT / 2 + 1e-5
+    root = zarr.open_group(store, mode="r")
+    grasps = _GraspTables(root, {c.id for c in commits if c.kind == "object" and c.status == "ok"})
     for commit in commits:
         if commit.status == "ok":
-            problems += _check_object(store, commit, tolerance)
-    scenes = read_scene_commits(store)
-    readable = {scene_commit_key(c.scene_id) for c in scenes}
-    for key in list_prefix(store, f"{SCENE_COMMITS}/"):
-        if is_commit_key(key, SCENE_COMMITS) and key not in readable:
-            problems.append(Problem(key.split("/")[1], None, f"{key} does not parse as a commit"))
-    grasps = {c.object_id: c.grasps for c in commits if c.status == "ok"}
-    for scene in scenes:
-        if scene.status == "ok":
-            problems += _check_scene(store, scene, grasps, tolerance)
-    return problems + _software_problems(manifest, [*commits, *scenes])
+            problems += _check_task(root, commit, grasps, tolerance)
+    return problems + _software_problems(manifest, commits)
 
 
-def _software_problems(
-    manifest: RunManifest, commits: list[ObjectCommit | SceneCommit]
-) -> list[Problem]:
+def _software_problems(manifest: RunManifest, commits: list[Commit]) -> list[Problem]:
     """One problem per group of commits written under other software than the manifest
     records (a resume forced past its check, a cluster node with other versions installed)."""
     if manifest.software is None:
@@ -91,8 +87,7 @@ def _software_problems(
     others: dict[str, list[str]] = {}
     for commit in commits:
         if commit.software_sha256 != expected:
-            name = commit.object_id if isinstance(commit, ObjectCommit) else commit.scene_id
-            others.setdefault(commit.software_sha256, []).append(name)
+            others.setdefault(commit.software_sha256, []).append(commit.id)
     return [
         Problem(
             "<store>",
@@ -110,95 +105,162 @@ def _software_problems(
     ]
 
 
-def _check_scene(
-    store: Any, commit: SceneCommit, grasps: dict[str, int], tolerance: float
+class _GraspTables:
+    """The ε and widths (G,) of each committed object's grasps, read once, for the rows of
+    every scene that places it."""
+
+    def __init__(self, root: zarr.Group, committed: set[str]) -> None:
+        self.root, self.committed = root, committed
+        self._kept: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
+
+    def of(self, oid: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """(epsilon, widths) of object ``oid``; None where it is not committed or unreadable
+        (its own check reports why)."""
+        if oid not in self._kept:
+            try:
+                path = object_path(oid)
+                self._kept[oid] = (
+                    read(self.root, f"{path}/grasps/epsilon"),
+                    read(self.root, f"{path}/grasps/widths"),
+                )
+            except Exception:  # zarr raises codec-specific errors for corrupt chunks
+                self._kept[oid] = None
+        return self._kept[oid] if oid in self.committed else None
+
+
+def _check_task(
+    root: zarr.Group, commit: Commit, grasps: _GraspTables, tolerance: float
 ) -> list[Problem]:
-    """A scene's record against its commit and its objects, and its views (instances, and
-    rows against instances, depth and the scene's grasp flags)."""
-    sid = commit.scene_id
+    """A task's arrays against its commit; an object's annotation; its scenes against their
+    objects (an object's scenes against its stable poses and hinge); then its views."""
+    gid = commit.id
+    problems = _check_arrays(gid, root, commit)
+    annotation = None
+    if commit.kind == "object":
+        found, annotation = _check_annotation(root, commit)
+        problems += found
     try:
-        group = zarr.open_group(store, path=scene_path(sid), mode="r")
-        scene = scene_record(group)
+        group = zarr.open_group(root.store, path=scene_path(gid), mode="r")
+        scenes = scene_records(group)
     except (FileNotFoundError, KeyError, ValueError) as err:  # ValidationError included
-        return [Problem(sid, None, f"scene record: {_brief(err)}")]
+        return problems + [Problem(gid, None, f"scene group: {_brief(err)}")]
+    scalars = [scene_scalars(s) for s in scenes]
+    if scalars_digest(scalars) != commit.scenes_sha256 or len(scenes) != commit.scenes:
+        problems.append(Problem(gid, None, "scene attributes differ from their commit"))
+    placed = [p for scene in scenes for p in _check_placed(gid, scene, grasps)]
+    if annotation is not None:
+        placed += _check_pose_scenes(gid, scenes, annotation)
+    if placed:  # rows cannot be read against scenes that do not hold
+        return problems + placed
+    check_rows = _scene_rows(gid, group, scenes, grasps)
+    return _check_views(gid, group, commit, tolerance, check_rows) + problems
+
+
+def _check_annotation(root: zarr.Group, commit: Commit) -> tuple[list[Problem], Any]:
+    """An object's annotation against its commit; the record, where it reads."""
+    oid = commit.id
+    try:
+        group = zarr.open_group(root.store, path=object_path(oid), mode="r")
+    except (FileNotFoundError, KeyError, ValueError) as err:
+        return [Problem(oid, None, f"committed but its group cannot be opened: {err}")], None
+    stored: Any = group.attrs.get("record", {})
+    if scalars_digest(dict(stored)) != commit.record_sha256:
+        return [Problem(oid, None, "record attributes differ from their commit")], None
+    try:
+        record = object_record(group)
+    except Exception as err:  # ValidationError, and zarr's codec errors for corrupt chunks
+        return [Problem(oid, None, f"object record: {_brief(err)}")], None
     problems = []
-    if scalars_digest(scene_scalars(scene)) != commit.record_sha256:
-        problems.append(Problem(sid, None, "scene attributes differ from their commit"))
-    if scene.object_ids != commit.object_ids:
-        problems.append(Problem(sid, None, "scene objects differ from its commit"))
+    if len(record.grasps) != commit.grasps or len(record.stable_poses) != commit.stable_poses:
+        problems.append(Problem(oid, None, "grasp or pose counts differ from the commit"))
+    if record.settle is not None and (
+        record.dropped_poses != commit.dropped_poses
+        or record.extent != commit.extent
+        or record.size_cap != commit.size_cap
+    ):
+        problems.append(Problem(oid, None, "dropped poses or size differ from the commit"))
+    return problems, record
+
+
+def _check_placed(gid: str, scene: SceneRecord, grasps: _GraspTables) -> list[Problem]:
+    """Every object a scene places is committed, with as many grasps as the scene flags."""
+    problems = []
     for k, oid in enumerate(scene.object_ids, start=1):
         rows = scene.object_rows(k)
-        if oid not in grasps:
-            problems.append(Problem(sid, None, f"object {oid} is not a committed object"))
-        elif rows.stop - rows.start != grasps[oid]:
-            problems.append(Problem(sid, None, f"object {oid}: grasp flags for another count"))
-    problems += _check_arrays(sid, group, commit)
-    if problems:
-        return problems
-    return _check_views(sid, group, commit, tolerance, _scene_rows(sid, scene))
+        table = grasps.of(oid)
+        if table is None:
+            problems.append(Problem(gid, None, f"object {oid} is not a committed object"))
+        elif rows.stop - rows.start != len(table[0]):
+            problems.append(Problem(gid, None, f"object {oid}: grasp flags for another count"))
+    return problems
 
 
-def _scene_rows(sid: str, scene: SceneRecord):
-    """The per-view check of a scene's instance map and rows against its grasp flags."""
-    count = len(scene.object_ids)
-    start = scene.grasp_offsets[:-1]
-    sizes = np.diff(scene.grasp_offsets)
-
-    def check(j: int, instance: np.ndarray, rows: dict[str, np.ndarray]) -> list[Problem]:
-        if instance.max(initial=0) > count:
-            return [Problem(sid, j, f"instance map names an object past the scene's {count}")]
-        k, g = rows["object_index"].astype(np.int64), rows["grasp_id"].astype(np.int64)
-        if np.any((k < 1) | (k > count) | (g < 0)) or np.any(g >= sizes[np.clip(k, 1, count) - 1]):
-            return [Problem(sid, j, "a row names an object or grasp the scene does not hold")]
-        flat = start[k - 1] + g
-        if not np.array_equal(rows["q"].astype(bool), scene.positive[flat]):
-            return [Problem(sid, j, "row q disagrees with the scene's grasp flags")]
-        if not np.array_equal(rows["collision_free"], scene.free[flat].any(axis=1)):
-            return [Problem(sid, j, "row collision_free disagrees with the scene's flags")]
-        return []
-
-    return check
+def _check_pose_scenes(gid: str, scenes: list[SceneRecord], record: Any) -> list[Problem]:
+    """An object's scene s is it alone in stable pose s, its flags the hinge's there."""
+    hinge, poses = record.hinge, record.stable_poses.transforms
+    if len(scenes) != len(poses):
+        return [Problem(gid, None, "not one scene per stable pose")]
+    for s, scene in enumerate(scenes):
+        same = (
+            scene.mode == "single"
+            and scene.object_ids == (gid,)
+            and np.array_equal(scene.T_world_object[0], poses[s])
+            and np.array_equal(scene.free, hinge.free[s])
+            and np.array_equal(scene.positive, hinge.positive[s])
+        )
+        if not same:
+            return [Problem(gid, None, f"scene {s} is not the object in its stable pose {s}")]
+    return []
 
 
-def _object_rows(oid: str, group: Any) -> Any:
-    """The per-view check of an object's rows against its own tables: each row names a grasp
-    of its table, with that grasp's ε and width, and the q and collision-free flags of the
-    view's stable pose; None where a table cannot be read (its own check reports it)."""
+def _scene_rows(gid: str, group: Any, scenes: list[SceneRecord], grasps: _GraspTables):
+    """The per-view check of a view's instance map and rows against its scene: each row
+    names a grasp its scene holds, with the scene's q and collision-free flags and that
+    grasp's ε and width; None where a table cannot be read (its own check reports it)."""
     try:
-        pose_index = read(group, "views/pose_index")
-        positive, free = read(group, "hinge/positive"), read(group, "hinge/collision_free")
-        epsilon, widths = read(group, "grasps/epsilon"), read(group, "grasps/widths")
+        scene_index = read(group, "views/scene_index")
     except Exception:  # zarr raises codec-specific errors for corrupt chunks
         return None
+    tables = [[grasps.of(oid) for oid in scene.object_ids] for scene in scenes]
 
     def check(j: int, instance: np.ndarray, rows: dict[str, np.ndarray]) -> list[Problem]:
-        g, p = rows["grasp_id"].astype(np.int64), int(pose_index[j])
-        if not 0 <= p < len(positive):
-            return [Problem(oid, j, f"view of stable pose {p}, which the object does not hold")]
-        if np.any((g < 0) | (g >= len(epsilon))):
-            return [Problem(oid, j, "a row names a grasp the object does not hold")]
-        if not np.array_equal(rows["q"].astype(bool), positive[p, g]):
-            return [Problem(oid, j, "row q disagrees with the object's hinge flags")]
-        if not np.array_equal(rows["collision_free"], free[p, g]):
-            return [Problem(oid, j, "row collision_free disagrees with the object's hinge")]
-        same = (rows["epsilon"] == epsilon[g].astype(np.float32)) & (
-            rows["width"] == widths[g].astype(np.float32)
-        )
-        if not same.all():
-            return [Problem(oid, j, "row epsilon or width differs from its grasp's")]
+        s = int(scene_index[j])
+        if not 0 <= s < len(scenes):
+            return [Problem(gid, j, f"view of scene {s}, which the group does not hold")]
+        scene, count = scenes[s], len(scenes[s].object_ids)
+        if instance.max(initial=0) > count:
+            return [Problem(gid, j, f"instance map names an object past the scene's {count}")]
+        k, g = rows["object_index"].astype(np.int64), rows["grasp_id"].astype(np.int64)
+        sizes = np.diff(scene.grasp_offsets)
+        if np.any((k < 1) | (k > count) | (g < 0)) or np.any(g >= sizes[np.clip(k, 1, count) - 1]):
+            return [Problem(gid, j, "a row names an object or grasp the scene does not hold")]
+        flat = scene.grasp_offsets[:-1][k - 1] + g
+        if not np.array_equal(rows["q"].astype(bool), scene.positive[flat]):
+            return [Problem(gid, j, "row q disagrees with the scene's grasp flags")]
+        if not np.array_equal(rows["collision_free"], scene.free[flat].any(axis=1)):
+            return [Problem(gid, j, "row collision_free disagrees with the scene's flags")]
+        for index, table in enumerate(tables[s], start=1):
+            mine = k == index
+            if table is not None and mine.any():
+                epsilon, widths = table
+                same = (rows["epsilon"][mine] == epsilon[g[mine]].astype(np.float32)) & (
+                    rows["width"][mine] == widths[g[mine]].astype(np.float32)
+                )
+                if not same.all():
+                    return [Problem(gid, j, "row epsilon or width differs from its grasp's")]
         return []
 
     return check
 
 
-def _check_arrays(gid: str, group: Any, commit: ObjectCommit | SceneCommit) -> list[Problem]:
-    """Every array of a group but the images (read view by view) against its commit."""
+def _check_arrays(gid: str, root: zarr.Group, commit: Commit) -> list[Problem]:
+    """Every array of a task but the images (read view by view) against its commit."""
     problems = []
     for name, expected in commit.arrays.items():
-        if name in IMAGE_ARRAYS:
+        if any(name.endswith(f"/{image}") for image in IMAGE_ARRAYS):
             continue
         try:
-            data = read(group, name)
+            data = read(root, name)
         except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
             problems.append(Problem(gid, None, f"{name}: cannot be read ({_brief(err)})"))
             continue
@@ -206,46 +268,15 @@ def _check_arrays(gid: str, group: Any, commit: ObjectCommit | SceneCommit) -> l
     return problems
 
 
-def _check_object(store: Any, commit: ObjectCommit, tolerance: float) -> list[Problem]:
-    oid = commit.object_id
-    try:
-        group = zarr.open_group(store, path=object_path(oid), mode="r")
-    except (FileNotFoundError, KeyError, ValueError) as err:
-        return [Problem(oid, None, f"committed but its group cannot be opened: {err}")]
-    problems = _check_views(oid, group, commit, tolerance, _object_rows(oid, group))
-    problems += _check_arrays(oid, group, commit)
-    stored: Any = group.attrs.get("record", {})
-    if scalars_digest(dict(stored)) != commit.record_sha256:
-        problems.append(Problem(oid, None, "record attributes differ from their commit"))
-    if not any(p.view is None for p in problems):
-        try:
-            record = object_record(group)
-        except (ValidationError, KeyError, ValueError) as err:
-            problems.append(Problem(oid, None, f"object record: {_brief(err)}"))
-        else:
-            if (
-                len(record.grasps) != commit.grasps
-                or len(record.stable_poses) != commit.stable_poses
-            ):
-                problems.append(Problem(oid, None, "grasp or pose counts differ from the commit"))
-            if record.settle is not None and (
-                record.dropped_poses != commit.dropped_poses
-                or record.extent != commit.extent
-                or record.size_cap != commit.size_cap
-            ):
-                problems.append(Problem(oid, None, "dropped poses or size differ from the commit"))
-    return problems
-
-
 def _check_views(
-    oid: str,
+    gid: str,
     group: zarr.Group,
-    commit: ObjectCommit | SceneCommit,
+    commit: Commit,
     tolerance: float,
     check_rows: Any = None,
 ) -> list[Problem]:
-    """Every view of an object's or a scene's group: schema, §7a depths, the image digests;
-    ``check_rows(j, instance, rows)`` adds a scene's own checks."""
+    """Every view of a scene group: schema, §7a depths, the image digests;
+    ``check_rows(j, instance, rows)`` adds the checks against the view's scene."""
     problems: list[Problem] = []
     try:
         offsets = read(group, "labels/offsets")
@@ -254,23 +285,26 @@ def _check_views(
         poses = read(group, "views/T_world_camera")
         pose_index, view_index = read(group, "views/pose_index"), read(group, "views/view_index")
     except Exception as err:
-        return [Problem(oid, None, f"view tables cannot be read ({_brief(err)})")]
+        return [Problem(gid, None, f"view tables cannot be read ({_brief(err)})")]
     if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
-        problems.append(Problem(oid, None, "label offsets disagree with the commit"))
+        problems.append(Problem(gid, None, "label offsets disagree with the commit"))
         return problems
-    depth_hash, instance_hash = (_ImageDigest(commit.arrays.get(n)) for n in IMAGE_ARRAYS)
+    path = scene_path(gid)
+    depth_hash, instance_hash = (
+        _ImageDigest(commit.arrays.get(f"{path}/{n}")) for n in IMAGE_ARRAYS
+    )
     for j in range(commit.views):
         try:
             steps, instance = read(group, "views/depth", j), read(group, "views/instance", j)
         except Exception as err:
-            problems.append(Problem(oid, j, f"image chunk cannot be read ({_brief(err)})"))
+            problems.append(Problem(gid, j, f"image chunk cannot be read ({_brief(err)})"))
             continue
         depth_hash.update(steps)
         instance_hash.update(instance)
         rows = unpack_rows(ints[offsets[j] : offsets[j + 1]], floats[offsets[j] : offsets[j + 1]])
         try:
             view_record(
-                oid,
+                gid,
                 int(pose_index[j]),
                 int(view_index[j]),
                 steps,
@@ -280,15 +314,15 @@ def _check_views(
                 rows,
             )
         except ValidationError as err:
-            problems.append(Problem(oid, j, _brief(err)))
+            problems.append(Problem(gid, j, _brief(err)))
             continue
-        problems += _check_row_depths(oid, j, steps, rows, tolerance)
+        problems += _check_row_depths(gid, j, steps, rows, tolerance)
         if check_rows is not None:
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
         for name, h in (("views/depth", depth_hash), ("views/instance", instance_hash)):
             if not h.matches():
-                problems.append(Problem(oid, None, f"{name}: content differs from its commit"))
+                problems.append(Problem(gid, None, f"{name}: content differs from its commit"))
     return problems
 
 

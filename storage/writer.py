@@ -1,9 +1,11 @@
-"""Writing a run's store: the root manifest once, then one object at a time, committed last.
+"""Writing a run's store: the root manifest once, then one task's output at a time,
+committed last.
 
-Each object is written by exactly one task into its own group (its own chunks and shards, so
-no two tasks ever share a file), and becomes visible only when its commit file is written,
-in a single atomic operation, after every array. A re-run first removes the commit, then
-the group, then writes the same bytes again.
+Each task (an object's: its annotation and a scene per stable pose; a clutter scene's: its
+scene) is written by exactly one worker into its own groups (its own chunks and shards, so no
+two tasks ever share a file), and becomes visible only when its commit file is written, in a
+single atomic operation, after every array. A re-run first removes the commit, then the
+groups, then writes the same bytes again.
 """
 
 from __future__ import annotations
@@ -12,21 +14,21 @@ import hashlib
 import json
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import zarr
 from zarr.abc.store import Store
 
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.manifest import ArrayDigest, ObjectCommit, RunManifest, SceneCommit
+from gpnet_datagen.schemas.manifest import ArrayDigest, Commit, RunManifest
 from gpnet_datagen.schemas.records import (
     GRASP_ARRAYS,
     HINGE_ARRAYS,
     SETTLE_ARRAYS,
     ObjectAnnotation,
 )
-from gpnet_datagen.schemas.scenes import SceneRecord, pack_free
+from gpnet_datagen.schemas.scenes import SceneRecord, pack_free, pose_scenes
 from gpnet_datagen.schemas.sources import CatalogueInfo
 from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.storage.chunks import array_blobs, array_metadata, group_metadata_document
@@ -34,19 +36,15 @@ from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, EncodedViews
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     COMMITS,
-    FLOAT_COLUMNS,
     LEASE_KEY,
     OBJECTS,
     ROOT_KEY,
     ROW_CHUNK,
-    SCENE_COMMITS,
     SCENES,
     commit_key,
     commit_prefix,
     group_metadata,
     object_path,
-    scene_commit_key,
-    scene_commit_prefix,
     scene_path,
 )
 from gpnet_datagen.storage.software import package_version, software_versions
@@ -113,7 +111,7 @@ def create_store(
     refuse_foreign(store, url)
     root = zarr.open_group(store, mode="a")  # never "w": that would clear the location
     root.attrs[ROOT_KEY] = manifest.model_dump(mode="json")
-    for name in (OBJECTS, COMMITS, SCENES, SCENE_COMMITS):
+    for name in (OBJECTS, COMMITS, SCENES):
         root.create_group(name)
     return store
 
@@ -178,8 +176,10 @@ def write_object(
     views: Iterable[ViewRecord] | EncodedViews,
     on_array: Callable[[str], None] | None = None,
     fence: Callable[[], None] | None = None,
-) -> ObjectCommit:
-    """Replace the object's output with ``record`` and its ``views``, then commit.
+) -> Commit:
+    """Replace the object's output with its annotation ``record``, its scenes (it alone in
+    each stable pose on the run's table: :func:`schemas.scenes.pose_scenes`) and their
+    ``views``, then commit.
 
     ``views`` may be a generator: each view is encoded as it comes (see
     :class:`EncodedViews`), and nothing of the object's old output is removed before the
@@ -188,15 +188,21 @@ def write_object(
     commit, and raises where this writer may no longer write (the run lost its lease).
     """
     oid = record.object_id
+    manifest = read_manifest(store)
+    if manifest is None:
+        raise StoreError("write_object: the store has no run manifest (create_store first)")
+    scenes = pose_scenes(record, manifest.config.annotation.table.top_z)
     views = _encoded(oid, views)
     _fenced(fence)
     _uncommit(store, oid)
     scalars = _scalars(record)
-    counts = _write_group(
-        store, object_path(oid), ("record", scalars), _object_arrays(record), views, on_array
+    annotation = _write_group(
+        store, object_path(oid), ("record", scalars), _object_arrays(record), None, on_array
     )
-    commit = ObjectCommit(
-        object_id=oid,
+    group, counts = _write_scenes(store, oid, scenes, views, on_array)
+    commit = Commit(
+        id=oid,
+        kind="object",
         status="ok",
         source=record.source,
         checksum=record.checksum,
@@ -205,13 +211,96 @@ def write_object(
         extent=record.extent,
         size_cap=record.size_cap,
         grasps=len(record.grasps),
+        mode="single",
+        object_ids=(oid,),
+        requested=1,
         **counts,
+        arrays=annotation | group,
         record_sha256=scalars_digest(scalars),
         software_sha256=software_versions().digest(),
     )
     _fenced(fence)
     _write_commit(store, commit)
     return commit
+
+
+def write_scene(
+    store: Store,
+    record: SceneRecord,
+    views: Iterable[ViewRecord] | EncodedViews,
+    on_array: Callable[[str], None] | None = None,
+    fence: Callable[[], None] | None = None,
+) -> Commit:
+    """Replace a clutter scene's output with ``record`` and its ``views``, then commit (the
+    protocol of :func:`write_object`, ``fence`` included)."""
+    sid = record.scene_id
+    views = _encoded(sid, views)
+    _fenced(fence)
+    _uncommit(store, sid)
+    group, counts = _write_scenes(store, sid, [record], views, on_array)
+    commit = Commit(
+        id=sid,
+        kind="scene",
+        status="ok",
+        mode=record.mode,
+        support=record.support,
+        object_ids=record.object_ids,
+        requested=record.requested,
+        removed=len(record.removed),
+        **counts,
+        arrays=group,
+        software_sha256=software_versions().digest(),
+    )
+    _fenced(fence)
+    _write_commit(store, commit)
+    return commit
+
+
+def write_failure(
+    store: Store,
+    task_id: str,
+    kind: Literal["object", "scene"],
+    reason: str,
+    message: str,
+    source: str = "",
+    support: str = "table",
+    fence: Callable[[], None] | None = None,
+) -> Commit:
+    """Record a rejected object or a scene that could not be composed: a commit with its
+    reason and no arrays."""
+    _fenced(fence)
+    _uncommit(store, task_id)
+    commit = Commit(
+        id=task_id,
+        kind=kind,
+        status="failed",
+        source=source,
+        support=support,
+        reason=reason,
+        message=message,
+        software_sha256=software_versions().digest(),
+    )
+    _write_commit(store, commit)
+    return commit
+
+
+def _write_scenes(
+    store: Store,
+    gid: str,
+    scenes: list[SceneRecord],
+    views: EncodedViews,
+    on_array: Callable[[str], None] | None,
+) -> tuple[dict[str, ArrayDigest], dict[str, Any]]:
+    """Write the scene group ``gid``: its scenes and their views; the digests of its arrays
+    and the counts its commit records."""
+    if any(not 0 <= i < len(scenes) for i in views.scene_indices()):
+        raise ValueError(f"{gid}: a view of a scene the group does not hold")
+    scalars = [scene_scalars(s) for s in scenes]
+    digests = _write_group(
+        store, scene_path(gid), ("scenes", scalars), _scene_arrays(scenes), views, on_array
+    )
+    counts = views.counts() | {"scenes": len(scenes), "scenes_sha256": scalars_digest(scalars)}
+    return digests, counts
 
 
 def _encoded(gid: str, views: Iterable[ViewRecord] | EncodedViews) -> EncodedViews:
@@ -226,60 +315,63 @@ def _encoded(gid: str, views: Iterable[ViewRecord] | EncodedViews) -> EncodedVie
 def _write_group(
     store: Store,
     path: str,
-    attribute: tuple[str, dict[str, Any]],
+    attribute: tuple[str, Any],
     arrays: dict[str, tuple],
-    views: EncodedViews,
+    views: EncodedViews | None,
     on_array: Callable[[str], None] | None,
-) -> dict[str, Any]:
-    """Write an object's or a scene's group at ``path``: its scalars as one attribute, its
-    own ``arrays`` and its views' arrays; the counts and digests its commit records.
+) -> dict[str, ArrayDigest]:
+    """Write the group at ``path``: its scalars as one attribute, its own ``arrays`` and
+    its views' arrays, if any; the digest of each array, by its path in the store.
 
     Every file is the one zarr would write (its metadata is made by zarr, its chunks by
     :mod:`storage.chunks`), written directly, array by array."""
-    n, h, w = views.image_shape()
-    image = ((1, max(h, 1), max(w, 1)), (max(n, 1), max(h, 1), max(w, 1)))
-    tables = arrays | _view_tables(views)
+    tables = dict(arrays)
     specs = {
         name: (a.shape, a.dtype, chunks, shards) for name, (a, chunks, shards) in tables.items()
     }
-    for name in IMAGE_ARRAYS:
-        specs[name] = ((n, h, w), np.dtype(np.uint16), *image)
-    order = list(arrays) + list(IMAGE_ARRAYS) + [k for k in tables if k not in arrays]
+    images: tuple[str, ...] = ()
+    if views is not None:
+        n, h, w = views.image_shape()
+        image = ((1, max(h, 1), max(w, 1)), (max(n, 1), max(h, 1), max(w, 1)))
+        tables |= _view_tables(views)
+        specs |= {
+            name: (a.shape, a.dtype, chunks, shards)
+            for name, (a, chunks, shards) in tables.items()
+            if name not in arrays
+        }
+        images = IMAGE_ARRAYS
+        for name in IMAGE_ARRAYS:
+            specs[name] = ((n, h, w), np.dtype(np.uint16), *image)
+    order = list(arrays) + list(images) + [k for k in tables if k not in arrays]
     metadata = _metadata(attribute, {name: specs[name] for name in order})
     set_many(store, {f"{path}/{key}": data for key, data in metadata.items() if "/" not in key})
-    shards = views.image_shards() if n else {}
+    shards = views.image_shards() if views is not None and len(views) else {}
     digests = {}
     for name in order:
         files = {f"{name}/zarr.json": metadata[f"{name}/zarr.json"]}
-        if name in IMAGE_ARRAYS:
-            if n:
+        if name in images:
+            assert views is not None
+            if name in shards:
                 files[f"{name}/c/0/0/0"] = shards[name]
-            digests[name] = ArrayDigest(
-                shape=(n, h, w), dtype="uint16", crc32c=f"{views.crc32c[name]:08x}"
+            digests[f"{path}/{name}"] = ArrayDigest(
+                shape=specs[name][0], dtype="uint16", crc32c=f"{views.crc32c[name]:08x}"
             )
         else:
             array, chunks, shard_shape = tables[name]
             files |= {
                 f"{name}/{key}": blob for key, blob in array_blobs(array, chunks, shard_shape)
             }
-            digests[name] = digest(array)
+            digests[f"{path}/{name}"] = digest(array)
         parent = name.rsplit("/", 1)[0] + "/zarr.json"
         if parent in metadata:
             files[parent] = metadata.pop(parent)
         set_many(store, {f"{path}/{key}": data for key, data in files.items()})
         if on_array is not None:
             on_array(name)
-    table = tables["labels/floats"][0]
-    return {
-        "views": n,
-        "label_rows": int(tables["labels/offsets"][0][-1]),
-        "positive_rows": int(np.count_nonzero(table[:, FLOAT_COLUMNS.index("q")] > 0.5)),
-        "depth_rule_dropped": int(tables["views/depth_rule_dropped"][0].sum()),
-        "arrays": digests,
-    }
+    return digests
 
 
-def _metadata(attribute: tuple[str, dict[str, Any]], specs: dict[str, tuple]) -> dict[str, bytes]:
+def _metadata(attribute: tuple[str, Any], specs: dict[str, tuple]) -> dict[str, bytes]:
     """Every ``zarr.json`` (keys relative to the group) of a group with ``attribute`` and
     arrays of ``specs`` (shape, dtype, chunks, shards), exactly the files zarr would write:
     by :func:`storage.chunks.group_metadata_document` for the groups and
@@ -292,74 +384,6 @@ def _metadata(attribute: tuple[str, dict[str, Any]], specs: dict[str, tuple]) ->
     return out
 
 
-def write_scene(
-    store: Store,
-    record: SceneRecord,
-    views: Iterable[ViewRecord] | EncodedViews,
-    on_array: Callable[[str], None] | None = None,
-    fence: Callable[[], None] | None = None,
-) -> SceneCommit:
-    """Replace the scene's output with ``record`` and its ``views``, then commit (the same
-    protocol as :func:`write_object`, ``fence`` included)."""
-    sid = record.scene_id
-    views = _encoded(sid, views)
-    _fenced(fence)
-    _uncommit_scene(store, sid)
-    scalars = scene_scalars(record)
-    counts = _write_group(
-        store, scene_path(sid), ("scene", scalars), _scene_arrays(record), views, on_array
-    )
-    commit = SceneCommit(
-        scene_id=sid,
-        status="ok",
-        mode=record.mode,
-        support=record.support,
-        object_ids=record.object_ids,
-        requested=record.requested,
-        removed=len(record.removed),
-        **counts,
-        record_sha256=scalars_digest(scalars),
-        software_sha256=software_versions().digest(),
-    )
-    _fenced(fence)
-    _write_scene_commit(store, commit)
-    return commit
-
-
-def write_scene_failure(
-    store: Store,
-    scene_id: str,
-    reason: str,
-    message: str,
-    support: str = "table",
-    fence: Callable[[], None] | None = None,
-) -> SceneCommit:
-    """Record a scene that could not be composed: a commit with its reason and no arrays."""
-    _fenced(fence)
-    _uncommit_scene(store, scene_id)
-    commit = SceneCommit(
-        scene_id=scene_id,
-        status="failed",
-        reason=reason,
-        message=message,
-        support=support,
-        software_sha256=software_versions().digest(),
-    )
-    _write_scene_commit(store, commit)
-    return commit
-
-
-def _write_scene_commit(store: Store, commit: SceneCommit) -> None:
-    attributes = {COMMIT_ATTRIBUTE: commit.model_dump(mode="json")}
-    set_bytes(store, scene_commit_key(commit.scene_id), group_metadata(attributes))
-
-
-def _uncommit_scene(store: Store, sid: str) -> None:
-    delete_key(store, scene_commit_key(sid))
-    delete_prefix(store, scene_commit_prefix(sid))
-    delete_prefix(store, scene_path(sid))
-
-
 def scene_scalars(record: SceneRecord) -> dict[str, Any]:
     """The scene record's scalar fields as stored in its group's attributes."""
     return record.model_dump(
@@ -368,37 +392,24 @@ def scene_scalars(record: SceneRecord) -> dict[str, Any]:
     )
 
 
-def _scene_arrays(record: SceneRecord) -> dict[str, tuple]:
+def _scene_arrays(scenes: list[SceneRecord]) -> dict[str, tuple]:
+    """A group's scenes as CSR tables: scene s places rows objects[s]:objects[s + 1]."""
+    placed = np.array([len(s.object_ids) for s in scenes], dtype=np.int64)
+    sizes = np.concatenate([np.diff(s.grasp_offsets) for s in scenes]).astype(np.int64)
+    boxes = [s.support_boxes for s in scenes]
     return {
-        "scene/T_world_object": _whole(record.T_world_object),
-        "grasps/offsets": _whole(record.grasp_offsets),
-        "grasps/free": _whole(pack_free(record.free)),
-        "grasps/positive": _whole(record.positive),
-        "support/boxes": _whole(record.support_boxes),
+        "scene/objects": _whole(_offsets(placed)),
+        "scene/T_world_object": _whole(np.concatenate([s.T_world_object for s in scenes])),
+        "grasps/offsets": _whole(_offsets(sizes)),
+        "grasps/free": _whole(pack_free(np.concatenate([s.free for s in scenes]))),
+        "grasps/positive": _whole(np.concatenate([s.positive for s in scenes])),
+        "support/offsets": _whole(_offsets(np.array([len(b) for b in boxes], dtype=np.int64))),
+        "support/boxes": _whole(np.concatenate(boxes).reshape(-1, 2, 3)),
     }
 
 
-def write_failure(
-    store: Store,
-    object_id: str,
-    source: str,
-    reason: str,
-    message: str,
-    fence: Callable[[], None] | None = None,
-) -> ObjectCommit:
-    """Record a rejected object: a commit with its reason and no arrays."""
-    _fenced(fence)
-    _uncommit(store, object_id)
-    commit = ObjectCommit(
-        object_id=object_id,
-        status="failed",
-        source=source,
-        reason=reason,
-        message=message,
-        software_sha256=software_versions().digest(),
-    )
-    _write_commit(store, commit)
-    return commit
+def _offsets(counts: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
 
 def _fenced(fence: Callable[[], None] | None) -> None:
@@ -406,13 +417,13 @@ def _fenced(fence: Callable[[], None] | None) -> None:
         fence()
 
 
-def _write_commit(store: Store, commit: ObjectCommit) -> None:
-    """Make the object visible: its commit group's metadata in a single write."""
+def _write_commit(store: Store, commit: Commit) -> None:
+    """Make the task's output visible: its commit group's metadata in a single write."""
     attributes = {COMMIT_ATTRIBUTE: commit.model_dump(mode="json")}
-    set_bytes(store, commit_key(commit.object_id), group_metadata(attributes))
+    set_bytes(store, commit_key(commit.id), group_metadata(attributes))
 
 
-def scalars_digest(scalars: dict[str, Any]) -> str:
+def scalars_digest(scalars: Any) -> str:
     """SHA-256 of a record's scalar attributes in canonical JSON."""
     text = json.dumps(scalars, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
@@ -424,11 +435,12 @@ def digest(array: np.ndarray) -> ArrayDigest:
     return ArrayDigest(shape=data.shape, dtype=str(data.dtype), sha256=sha)
 
 
-def _uncommit(store: Store, oid: str) -> None:
-    """Hide the object first, then remove what a previous attempt left."""
-    delete_key(store, commit_key(oid))
-    delete_prefix(store, commit_prefix(oid))
-    delete_prefix(store, object_path(oid))
+def _uncommit(store: Store, task_id: str) -> None:
+    """Hide the task's output first, then remove what a previous attempt left."""
+    delete_key(store, commit_key(task_id))
+    delete_prefix(store, commit_prefix(task_id))
+    delete_prefix(store, object_path(task_id))
+    delete_prefix(store, scene_path(task_id))
 
 
 def _scalars(record: ObjectAnnotation) -> dict[str, Any]:

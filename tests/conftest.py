@@ -128,18 +128,22 @@ def driver_command(catalogue: Path, url: str) -> list[str]:
     ]
 
 
-def kill_driver_after(command: list[str], commits: Path, count: int, seconds: float) -> int:
+def kill_driver_after(
+    command: list[str], commits: Path, count: int, seconds: float, tasks: str = "*"
+) -> int:
     """Start the driver ``command``, SIGKILL it (and then its Ray processes, by id) once
-    ``count`` commits lie in ``commits`` or ``seconds`` pass; the commits there then."""
+    ``count`` commits of ``tasks`` (a glob of their ids) lie in ``commits`` or ``seconds``
+    pass; the commits there then."""
     driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline and len(list(commits.glob("*/zarr.json"))) < count:
+    pattern = f"{tasks}/zarr.json"
+    while time.monotonic() < deadline and len(list(commits.glob(pattern))) < count:
         time.sleep(0.05)
     tree = descendants(driver.pid)
     os.kill(driver.pid, signal.SIGKILL)
     driver.wait(timeout=30)
     kill_all(tree)  # whatever of its Ray processes outlived it
-    return len(list(commits.glob("*/zarr.json")))
+    return len(list(commits.glob(pattern)))
 
 
 def descendants(pid: int) -> list[int]:

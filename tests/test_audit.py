@@ -46,7 +46,7 @@ def test_rows_are_sampled_per_stratum(store):
     counts = np.bincount([s for *_, s in chosen], minlength=3)
     assert counts.tolist() == [4, 4, 4]
     for obj, view, row, stratum in chosen:
-        labels = ds[ds.object_views(ds.objects[obj].object_id)[view]].labels
+        labels = ds[ds.object_views(ds.objects[obj].id)[view]].labels
         expected = 0 if labels["q"][row] else (1 if labels["collision_free"][row] else 2)
         assert stratum == expected
     assert sample_rows(ds, 12, seed=3) == chosen
@@ -61,9 +61,9 @@ def test_row_grasp_is_the_labelled_grasp(store):
     ds = open_dataset(store)
     checked = {True: 0, False: 0}
     for commit in ds.objects:
-        record = object_record(ds.object_group(commit.object_id))
+        record = object_record(ds.object_group(commit.id))
         steps = record.hinge.free.shape[-1]
-        for index in ds.object_views(commit.object_id):
+        for index in ds.object_views(commit.id):
             sample = ds[index]
             pose = sample.pose_index
             T_object = record.stable_poses.transforms[pose]
@@ -127,7 +127,7 @@ def test_rows_of_one_grasp_in_one_pose_are_drawn_once(store):
     chosen = sample_rows(ds, 3000, seed=0)  # more than the store has: every pair, once
     pairs = set()
     for obj, view, row, _ in chosen:
-        sample = ds[ds.object_views(ds.objects[obj].object_id)[view]]
+        sample = ds[ds.object_views(ds.objects[obj].id)[view]]
         pairs.add((obj, sample.pose_index, int(sample.labels["grasp_id"][row])))
     assert len(pairs) == len(chosen)
 
@@ -165,7 +165,9 @@ def test_audit_refuses_bad_input(store, tmp_path, capsys):
 def test_audit_of_a_store_without_rows_says_so(tmp_path, capsys):
     url = str(tmp_path / "empty.zarr")
     handle = create_store(url, CONFIG, 0)
-    write_failure(handle, "broken", "broken.obj", "no_faces", "the mesh has no faces")
+    write_failure(
+        handle, "broken", "object", "no_faces", "the mesh has no faces", source="broken.obj"
+    )
     assert main(["audit", url, "--sample", "3", "-q"]) == 1
     assert "no label rows" in capsys.readouterr().err
 
@@ -211,8 +213,8 @@ def test_sampled_friction_draws_per_trial_and_reports_calibration(store, tmp_pat
 
 
 def test_an_object_named_like_a_scene_is_audited_apart_from_the_scene(tmp_path):
-    """Picks are grouped by group, not by id: an object whose file is named like a scene
-    (``scene-000000.obj``) and that scene each replay their own rows, on their own data."""
+    """An object whose file is named like a scene (``scene-000000.obj``) takes another id,
+    and it and that scene each replay their own rows, on their own data."""
     import shutil
 
     from conftest import CATALOGUE
@@ -225,8 +227,9 @@ def test_an_object_named_like_a_scene_is_audited_apart_from_the_scene(tmp_path):
     argv = ["run", "--catalogue", str(folder), "--output", url, "--preset", "mini"]
     assert main([*argv, "--scenes", "1", "--num-cpus", "2", "-q"]) == 0
     dataset = open_dataset(url)
-    assert {c.object_id for c in dataset.objects} >= {"scene-000000"}
-    assert [c.scene_id for c in dataset.scenes] == ["scene-000000"]
+    # the object's id steps aside from the scene's: the two tasks share the commits' names
+    assert {c.id for c in dataset.objects} >= {"scene-000000-object"}
+    assert [c.id for c in dataset.scenes] == ["scene-000000"]
     report = run_audit(url, 40, seed=0)
     scene_objects = set(dataset.scenes[0].object_ids)
     in_scene = [t for t in report.trials if t.scene_id is not None]

@@ -377,7 +377,7 @@ def unreachable_runs(s3, config_file, tmp_path_factory):
 def same_arrays(a: str, b: str, options_a: dict, options_b: dict) -> None:
     """Two stores hold the same objects with the same array contents (their commits' hashes)."""
     left, right = open_dataset(a, **options_a), open_dataset(b, **options_b)
-    assert [c.object_id for c in left.objects] == [c.object_id for c in right.objects]
+    assert [c.id for c in left.objects] == [c.id for c in right.objects]
     for x, y in zip(left.objects, right.objects, strict=True):
         assert x.arrays == y.arrays, x.object_id
         assert x.checksum == y.checksum
@@ -429,7 +429,7 @@ def test_a_memory_catalogue_travels_to_workers_as_bytes(config_file, tmp_path):
     summary = run(
         catalogue.entries, object_ids(catalogue.entries), config, 0, url, num_cpus=1, progress=False
     )
-    assert summary.errors == [] and summary.ok == 1
+    assert summary.errors == [] and summary.objects.ok == 1
     assert summary.transports == {"bytes": 1, "url": 0}
     ds = open_dataset(url)
     assert ds.objects[0].source == f"memory://{root}/001/001.urdf"

@@ -23,7 +23,7 @@ def test_reading_a_store_with_zarr_alone_prints_what_the_design_says(tmp_path, m
     printed = re.search(r"it prints:\n\n```\n(.*?)```", section, flags=re.S).group(1)
     assert "gpnet_datagen" not in script.replace('attrs["gpnet_datagen"]', "")
     store = write_small_store(str(tmp_path / "datagen-out.zarr"), (1, 3))
-    write_failure(store, "168", "168.urdf", "non_finite_vertices", "NaN vertices")
+    write_failure(store, "168", "object", "non_finite_vertices", "NaN vertices", source="168.urdf")
     monkeypatch.chdir(tmp_path)
     out = io.StringIO()
     with contextlib.redirect_stdout(out):

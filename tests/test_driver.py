@@ -243,7 +243,15 @@ def test_a_task_of_a_run_that_lost_its_lease_writes_nothing(tmp_path):
         with pytest.raises(LeaseHeld, match="no longer holds"):
             process_object(bundle, "001", config, 0, str(folder), lease_owner=lost)
         with pytest.raises(LeaseHeld, match="no longer holds"):
-            write_failure(store, "001", "x", "unreadable", "m", holder_fence(store, lost))
+            write_failure(
+                store,
+                "001",
+                "object",
+                "unreadable",
+                "m",
+                source="x",
+                fence=holder_fence(store, lost),
+            )
         assert {k: v for k, v in files().items() if not k.startswith("lease")} == before
         # the lease taken between the task's first fence and its commit
         other = Lease(open_store(str(folder)), owner="another run")

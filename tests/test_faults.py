@@ -24,8 +24,8 @@ def run_cli(*args: str) -> int:
 def same_store(a: str, b: str) -> None:
     """The two stores hold the same objects and, array by array, the same views."""
     x, y = open_dataset(a), open_dataset(b)
-    assert [(c.object_id, c.status, c.views) for c in x.commits] == [
-        (c.object_id, c.status, c.views) for c in y.commits
+    assert [(c.id, c.status, c.views) for c in x.commits] == [
+        (c.id, c.status, c.views) for c in y.commits
     ]
     assert [c.arrays for c in x.objects] == [c.arrays for c in y.objects]  # SHA-256 per array
     for i in range(len(x)):
@@ -83,8 +83,8 @@ def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, tmp
         num_cpus=2,
         progress=False,
     )
-    assert summary.skipped == committed  # committed objects were not computed again
-    assert summary.ok + summary.failed == 4 - committed
+    assert summary.objects.skipped == committed  # committed objects were not computed again
+    assert summary.objects.ok + summary.objects.failed == 4 - committed
     assert validate_store(url) == []
     same_store(url, undisturbed)
 
@@ -93,9 +93,10 @@ def test_same_seed_same_store_other_seed_other_store(catalogue, undisturbed, tmp
     other = str(tmp_path / "seed1.zarr")
     assert run_cli("--catalogue", str(catalogue / "001"), "--output", other, "--seed", "1") == 0
     a, b = open_dataset(undisturbed), open_dataset(other)
-    k = [c.object_id for c in a.objects].index("001")
+    k = [c.id for c in a.objects].index("001")
     assert a.objects[k].checksum == b.objects[0].checksum
-    assert a.objects[k].arrays["grasps/contacts"] != b.objects[0].arrays["grasps/contacts"]
+    contacts = "objects/001/grasps/contacts"
+    assert a.objects[k].arrays[contacts] != b.objects[0].arrays[contacts]
 
 
 def bad_catalogue(folder: Path) -> dict[str, str]:
@@ -167,7 +168,7 @@ def test_bad_inputs_are_recorded_with_their_reason_and_the_rest_succeeds(tmp_pat
     info = store_info(url)
     reasons = {f["object"]: f["reason"] for f in info["failures"]}
     assert reasons == expected
-    ok = {c.object_id for c in open_dataset(url).objects}
+    ok = {c.id for c in open_dataset(url).objects}
     assert ok == {"000", "huge"}  # the 10 m box is rescaled like any other
     assert validate_store(url) == []
     ds = open_dataset(url)

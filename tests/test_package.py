@@ -119,7 +119,9 @@ def test_plain_zarr_walk_lists_every_array_without_a_warning(tmp_path):
     record = annotate_object(catalogue_urdf(1), config.annotation, 0)
     views = render_views(record, config.cameras, config.render, 0, 0.0)
     write_object(store, record, views)
-    write_failure(store, "broken", "broken.obj", "no_faces", "the mesh has no faces")
+    write_failure(
+        store, "broken", "object", "no_faces", "the mesh has no faces", source="broken.obj"
+    )
     half = record.model_copy(update={"object_id": "half"})
 
     class Died(Exception):
@@ -142,12 +144,12 @@ def test_plain_zarr_walk_lists_every_array_without_a_warning(tmp_path):
         root = zarr.open_group(str(url), mode="r")
         members = dict(root.members(max_depth=None))
     arrays = {name for name, node in members.items() if isinstance(node, zarr.Array)}
-    assert "objects/001/views/depth" in arrays and "objects/001/labels/floats" in arrays
+    assert "scenes/001/views/depth" in arrays and "scenes/001/labels/floats" in arrays
     assert members["commits/001"].attrs["commit"]["status"] == "ok"
     assert members["commits/broken"].attrs["commit"]["reason"] == "no_faces"
     assert "commits/half" not in members  # the half-written object has no commit
     from gpnet_datagen import open_dataset, store_info, validate_store
 
-    assert [c.object_id for c in open_dataset(url).objects] == ["001"]
+    assert [c.id for c in open_dataset(url).objects] == ["001"]
     assert store_info(url)["objects_failed"] == 1
     assert validate_store(url) == []

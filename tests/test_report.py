@@ -31,7 +31,9 @@ WINDOW = (1500, 1700)
 def store(tmp_path_factory) -> str:
     url = str(tmp_path_factory.mktemp("report") / "run.zarr")
     handle = write_small_store(url, (3, 8))
-    write_failure(handle, "broken", "broken.obj", "non_finite_vertices", "9 vertices are NaN")
+    write_failure(
+        handle, "broken", "object", "non_finite_vertices", "9 vertices are NaN", source="broken.obj"
+    )
     return url
 
 
@@ -100,8 +102,8 @@ def test_gripper_outline_straddles_the_contacts(store):
     gripper = CONFIG.annotation.gripper
     checked = 0
     for commit in ds.objects:
-        record = object_record(ds.object_group(commit.object_id))
-        for index in list(ds.object_views(commit.object_id))[:6]:
+        record = object_record(ds.object_group(commit.id))
+        for index in list(ds.object_views(commit.id))[:6]:
             sample = ds[index]
             T_camera_object = (
                 np.linalg.inv(sample.T_world_camera)

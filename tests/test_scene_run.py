@@ -89,7 +89,7 @@ def test_two_workers_and_a_killed_scene_worker_give_the_same_bytes(
 def test_a_killed_driver_resumes_the_scenes_it_had_not_committed(catalogue, reference, tmp_path):
     url = str(tmp_path / "killed.zarr")
     command = [*driver_command(catalogue, url), "--scenes", str(SCENES)]
-    committed = kill_driver_after(command, Path(url) / "scene_commits", 1, 180)
+    committed = kill_driver_after(command, Path(url) / "commits", 1, 180, "scene-*")
     assert 1 <= committed < SCENES
     from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
     from gpnet_datagen.datagen.driver import run
@@ -103,8 +103,8 @@ def test_a_killed_driver_resumes_the_scenes_it_had_not_committed(catalogue, refe
     summary = run(
         sources, object_ids(sources), config, 0, url, resume=True, num_cpus=2, progress=False
     )
-    assert summary.skipped == 3 and summary.scenes_skipped == committed
-    assert summary.scenes_ok + summary.scenes_failed == SCENES - committed
+    assert summary.objects.skipped == 3 and summary.scenes.skipped == committed
+    assert summary.scenes.ok + summary.scenes.failed == SCENES - committed
     a, b = store_files(url), store_files(reference)
     assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
 
@@ -197,7 +197,7 @@ def test_audit_lifts_scene_rows_with_their_neighbours(reference):
     assert any(g >= len(ds.objects) for g, *_ in chosen) and all(g < groups for g, *_ in chosen)
     report = run_audit(reference, 12, seed=2)
     assert len(report.trials) == 12 and any(t.scene_id for t in report.trials)
-    scenes = {c.scene_id: c for c in ds.scenes}
+    scenes = {c.id: c for c in ds.scenes}
     for trial in report.trials:
         if trial.scene_id is not None:
             objects = scenes[trial.scene_id].object_ids
@@ -205,7 +205,7 @@ def test_audit_lifts_scene_rows_with_their_neighbours(reference):
             sample = ds[ds.scene_views(trial.scene_id)[trial.view]]
             assert sample.labels["grasp_id"][trial.row] == trial.grasp_id
             assert sample.labels["object_index"][trial.row] == trial.object_index
-    assert set(report.collision_models) <= {c.object_id for c in ds.objects}
+    assert set(report.collision_models) <= {c.id for c in ds.objects}
 
 
 def test_report_shows_scene_tiles_with_instance_outlines(reference, tmp_path):
@@ -260,10 +260,10 @@ def test_scenes_on_furniture_units_end_to_end(catalogue, tmp_path):
     assert info["scenes"] >= 1 and "table" not in info["scene_supports"]
     ds = open_dataset(urls[0])
     for commit in ds.scenes:
-        group = ds.scene_group(commit.scene_id)
+        group = ds.scene_group(commit.id)
         boxes = np.asarray(group["support/boxes"][...])
         assert len(boxes) >= 1
-        sample = ds[ds.scene_views(commit.scene_id).start]
+        sample = ds[ds.scene_views(commit.id).start]
         # the unit shows in the depth but is no object: instance 0, no rows
         camera = sample.T_world_camera[:3, 3]
         assert 1.0 <= camera[2] <= 1.5 and not np.any(
@@ -282,20 +282,19 @@ def test_a_worker_keeps_the_objects_it_read_for_its_next_scenes(reference, tmp_p
     (each read once): the scenes' bytes are the reference's all the same. A store made anew
     at the same place for another run is never served the kept objects."""
     from gpnet_datagen.datagen import task
-    from gpnet_datagen.storage.reader import read_commits, read_scene_commits
+    from gpnet_datagen.storage.reader import read_commits
     from gpnet_datagen.storage.store import open_store
     from gpnet_datagen.storage.writer import create_store, read_manifest
 
     copy = tmp_path / "copy.zarr"
     shutil.copytree(reference, copy)
-    for folder in ("scenes", "scene_commits"):  # the scenes go; their parent groups stay
-        for child in (copy / folder).iterdir():
-            if child.is_dir():
-                shutil.rmtree(child)
+    done = sorted(c.id for c in read_commits(open_store(reference)) if c.kind == "scene")
+    for sid in done:  # the clutter scenes go; the objects' tasks stay
+        for folder in ("scenes", "commits"):
+            shutil.rmtree(copy / folder / sid)
     store = open_store(str(copy))
     manifest = read_manifest(store)
-    ids = sorted(c.object_id for c in read_commits(store) if c.status == "ok")
-    done = sorted(c.scene_id for c in read_scene_commits(open_store(reference)))
+    ids = sorted(c.id for c in read_commits(store) if c.status == "ok")
     for sid in reversed(done):
         task.process_scene(sid, ids, manifest.config, manifest.seed, str(copy))
     kept = task._annotated_objects(store, str(copy))
@@ -315,7 +314,7 @@ def test_the_scene_phase_has_its_progress_bar_and_the_rate_counts_its_views(
     url = tmp_path / "resumed.zarr"
     shutil.copytree(reference, url)
     for sid in ("scene-000002", "scene-000003"):
-        shutil.rmtree(url / "scene_commits" / sid)
+        shutil.rmtree(url / "commits" / sid)
     capsys.readouterr()
     args = ["run", "--num-cpus", "1", "--scenes", str(SCENES), "--catalogue", str(catalogue)]
     assert main([*args, "--output", str(url), "--resume"]) == 0

@@ -34,7 +34,7 @@ def small_store(tmp_path_factory) -> Path:
 
     folder = tmp_path_factory.mktemp("software") / "run.zarr"
     store = write_small_store(str(folder), (1, 3))
-    write_failure(store, "168", "168.urdf", "non_finite_vertices", "NaN vertices")
+    write_failure(store, "168", "object", "non_finite_vertices", "NaN vertices", source="168.urdf")
     return folder
 
 

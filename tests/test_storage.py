@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import pickle
+import re
 import uuid
 from pathlib import Path
 
@@ -63,7 +64,7 @@ def test_round_trip_of_views_labels_and_records(url, objects):
     store, commits = write_all(url, objects)
     ds = open_dataset(url)
     assert len(ds) == sum(len(views) for _, views in objects)
-    assert [c.object_id for c in ds.objects] == ["001", "003"]
+    assert [c.id for c in ds.objects] == ["001", "003"]
     i = 0
     for record, views in objects:
         for view in views:
@@ -116,7 +117,7 @@ def test_only_committed_objects_are_seen(url, objects):
 
     delete_key(store, commit_key("003"))  # as if the task died before its commit
     ds = open_dataset(url)
-    assert [c.object_id for c in ds.objects] == ["001"]
+    assert [c.id for c in ds.objects] == ["001"]
     assert store_info(url)["objects_ok"] == 1
     assert validate_store(url) == []
 
@@ -162,7 +163,14 @@ def test_failures_are_recorded_with_their_reason(url, objects):
     with pytest.raises(MeshError) as info:
         annotate_object(catalogue_urdf(168), CONFIG.annotation, 0)
     err = info.value
-    write_failure(store, err.object_id, str(catalogue_urdf(168)), str(err.reason), err.message)
+    write_failure(
+        store,
+        err.object_id,
+        "object",
+        str(err.reason),
+        err.message,
+        source=str(catalogue_urdf(168)),
+    )
     summary = store_info(url)
     assert summary["objects_failed"] == 1
     assert summary["failures"] == [{"object": "168", "reason": "non_finite_vertices"}]
@@ -206,26 +214,26 @@ def test_info_keys_counts_and_size(tmp_path, objects):
     assert info["positive_rows"] == sum(int(v.labels.q.sum()) for v in views)
     assert info["grasps"] == sum(len(r.grasps) for r, _ in objects)
     assert info["bytes_per_view"] <= 250_000
-    files = [p for p in (url / "objects" / "001").rglob("*") if p.is_file()]
-    assert len(files) <= 75  # shards: files per object do not grow with its views
+    files = [p for f in ("objects", "scenes") for p in (url / f / "001").rglob("*") if p.is_file()]
+    assert len(files) <= 100  # shards: files per object do not grow with its views or poses
 
 
 def test_validate_names_the_view_of_a_flipped_byte_and_a_truncated_shard(tmp_path, objects):
     url = tmp_path / "v.zarr"
     write_all(url, objects)
     assert validate_store(url) == []
-    shard = url / "objects" / "003" / "views" / "depth" / "c" / "0" / "0" / "0"
+    shard = url / "scenes" / "003" / "views" / "depth" / "c" / "0" / "0" / "0"
     data = bytearray(shard.read_bytes())
     data[len(data) // 2] ^= 0x40
     shard.write_bytes(bytes(data))
     problems = validate_store(url)
-    assert problems and all(p.object_id == "003" for p in problems)
+    assert problems and all(p.group_id == "003" for p in problems)
     assert any(p.view is not None for p in problems)
-    mask = url / "objects" / "001" / "views" / "instance" / "c" / "0" / "0" / "0"
+    mask = url / "scenes" / "001" / "views" / "instance" / "c" / "0" / "0" / "0"
     mask.write_bytes(mask.read_bytes()[: mask.stat().st_size // 3])
     problems = validate_store(url)
-    assert {p.object_id for p in problems} == {"001", "003"}
-    assert any(p.object_id == "001" and p.view is not None for p in problems)
+    assert {p.group_id for p in problems} == {"001", "003"}
+    assert any(p.group_id == "001" and p.view is not None for p in problems)
 
 
 def test_validate_finds_a_record_that_breaks_the_schema(tmp_path, objects):
@@ -233,7 +241,7 @@ def test_validate_finds_a_record_that_breaks_the_schema(tmp_path, objects):
     store, _ = write_all(url, objects[:1])
     import zarr
 
-    floats = zarr.open_array(store, path="objects/001/labels/floats", mode="r+")
+    floats = zarr.open_array(store, path="scenes/001/labels/floats", mode="r+")
     column = floats[...]
     column[0, 1] = 1.5  # epsilon out of [0, 1]
     floats[...] = column
@@ -355,7 +363,7 @@ def test_chunk_reader_falls_back_to_zarr_for_other_codecs(tmp_path):
 def test_a_corrupt_chunk_fails_loudly_in_the_loader(tmp_path, objects):
     url = tmp_path / "c.zarr"
     write_all(url, objects[:1])
-    shard = url / "objects" / "001" / "views" / "depth" / "c" / "0" / "0" / "0"
+    shard = url / "scenes" / "001" / "views" / "depth" / "c" / "0" / "0" / "0"
     data = bytearray(shard.read_bytes())
     data[100] ^= 0x01
     shard.write_bytes(bytes(data))
@@ -396,7 +404,7 @@ def test_label_rows_under_an_edited_shape_are_refused_not_misread(tmp_path, obje
 
     url = tmp_path / "e.zarr"
     write_all(url, objects[:1])
-    meta = url / "objects" / "001" / "labels" / "floats" / "zarr.json"
+    meta = url / "scenes" / "001" / "labels" / "floats" / "zarr.json"
     document = json.loads(meta.read_bytes())
     for shape in (
         document["shape"],
@@ -434,7 +442,7 @@ def test_a_damaged_commit_file_is_reported_not_skipped(tmp_path, objects):
     commit = url / "commits" / "001" / "zarr.json"
     commit.write_bytes(commit.read_bytes()[:-7])
     problems = validate_store(url)
-    assert [p.object_id for p in problems] == ["001"] and "commit" in problems[0].message
+    assert [p.group_id for p in problems] == ["001"] and "commit" in problems[0].message
 
 
 def test_a_folder_that_is_not_a_store_is_never_cleared(tmp_path):
@@ -472,7 +480,7 @@ def test_a_changed_record_attribute_is_found(tmp_path, objects):
     data["attributes"]["record"]["scale"] *= 1.001  # still a valid record, but not the same
     meta.write_text(json.dumps(data))
     problems = validate_store(url)
-    assert any(p.object_id == "001" and "record attributes" in p.message for p in problems)
+    assert any(p.group_id == "001" and "record attributes" in p.message for p in problems)
 
 
 def test_validate_rejects_a_row_whose_pixel_shows_another_depth(tmp_path, objects):
@@ -495,8 +503,8 @@ def test_validate_rejects_a_row_whose_pixel_shows_another_depth(tmp_path, object
 @pytest.mark.parametrize(
     "column, change, message",
     [
-        ("q", lambda c: 1 - c, "row q disagrees with the object's hinge flags"),
-        ("grasp_id", lambda c: c + 10_000, "a row names a grasp the object does not hold"),
+        ("q", lambda c: 1 - c, "row q disagrees with the scene's grasp flags"),
+        ("grasp_id", lambda c: c + 10_000, "a row names an object or grasp the scene does not"),
         ("epsilon", lambda c: c * np.float32(0.5), "row epsilon or width differs"),
     ],
 )
@@ -504,7 +512,8 @@ def test_validate_checks_an_objects_rows_against_its_grasps_and_hinge(
     tmp_path, objects, column, change, message
 ):
     """A row written with another grasp's flags, a grasp the object does not hold, or
-    another ε is reported for its view (the schema holds: only the object's tables tell)."""
+    another ε is reported for its view (the schema holds: only its scene and the object's
+    grasp table tell)."""
     record, views = objects[0]
     view = next(v for v in views if len(v.labels) and v.labels.q.any())
     rows = view.labels
@@ -538,6 +547,27 @@ def test_a_store_of_another_schema_is_refused(tmp_path):
     meta.write_text(json.dumps(document))
     with pytest.raises(StoreError, match="schema 1"):
         create_store(url, CONFIG, 0)
+
+
+def test_a_store_of_schema_3_is_refused_by_every_reader_naming_both_versions(tmp_path, objects):
+    """A 0.2 store (views in the object's group, scenes' commits apart) is not read as if it
+    were this layout: the loader, validate and a resumed run each name both schemas."""
+    from gpnet_datagen.datagen.driver import check_output
+    from gpnet_datagen.schemas.manifest import SCHEMA_VERSION
+
+    url = tmp_path / "v3.zarr"
+    write_all(url, objects[:1])
+    meta = url / "zarr.json"
+    document = json.loads(meta.read_text())
+    document["attributes"]["gpnet_datagen"]["schema_version"] = 3
+    meta.write_text(json.dumps(document))
+    both = f"schema 3.*{SCHEMA_VERSION}"
+    with pytest.raises(StoreError, match=both):
+        open_dataset(url)
+    with pytest.raises(StoreError, match=both):
+        check_output(str(url), resume=True)
+    (problem,) = validate_store(url)
+    assert re.search(both, problem.message) and "regenerate" in problem.message
 
 
 @pytest.mark.parametrize(
