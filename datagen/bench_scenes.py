@@ -2,7 +2,7 @@
 every stage, timed by phase, beside the same run's single-object figures.
 
 Each scene goes through what a run's task calls (``datagen.task.process_scene``):
-``workers.scene.build_scene``, ``render.views.render_scene_views`` and
+``workers.clutter_scene.build_scene``, ``render.views.render_scene_views`` and
 ``storage.writer.write_scene``, whose phase clocks time their stages apart. The objects a scene
 draws are annotated when it first draws them, once each, and that annotation counts towards
 the scenes' core-seconds.
@@ -24,7 +24,7 @@ from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.layout import scene_id
 from gpnet_datagen.storage.writer import create_store, write_scene
 from gpnet_datagen.workers.annotate import annotate_object
-from gpnet_datagen.workers.scene import AnnotatedObjects, build_scene
+from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
 from gpnet_datagen.workers.timing import timed
 
 SCENE_PHASES = (
@@ -35,7 +35,7 @@ SCENE_PHASES = (
     "labels",
     "validate_write",
 )
-# the single-object phases (datagen.bench.PHASES) that do the same work for one object
+# the single-object phases (datagen.bench_pipeline.PHASES) that do the same work for one object
 OBJECT_PHASES = {
     "annotate": ("prepare", "stable_poses", "sampling_epsilon", "collision_hinge"),
     "render": ("render",),
@@ -53,7 +53,7 @@ def arranged(config: RunConfig) -> RunConfig:
 class Annotations:
     """The objects at ``paths`` annotated on first use, each once, as ``load`` for a scene;
     ``seconds`` (wall) and ``cpu`` (process) spent annotating. ``annotated`` serves them to
-    scenes as a worker does (:class:`workers.scene.AnnotatedObjects`)."""
+    scenes as a worker does (:class:`workers.clutter_scene.AnnotatedObjects`)."""
 
     def __init__(self, paths: list[Path], config: RunConfig, seed: int) -> None:
         self.paths = {p.parent.name: p for p in paths}

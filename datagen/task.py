@@ -25,7 +25,7 @@ from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.mesh_io import read_bundle
 
 if TYPE_CHECKING:
-    from gpnet_datagen.workers.scene import AnnotatedObjects
+    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
 
 log = logging.getLogger(__name__)
 
@@ -125,7 +125,7 @@ def _annotated_objects(store: Any, url: str) -> AnnotatedObjects:
 
     from gpnet_datagen.storage.layout import object_path
     from gpnet_datagen.storage.records import object_record
-    from gpnet_datagen.workers.scene import AnnotatedObjects
+    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
 
     def load(oid: str) -> ObjectAnnotation:  # through this task's store, never an older one
         return object_record(zarr.open_group(store, path=object_path(oid), mode="r"))
@@ -187,7 +187,7 @@ def process_scene(
     (so that the task is retried)."""
     from gpnet_datagen.render.views import render_scene_views
     from gpnet_datagen.storage.writer import write_scene
-    from gpnet_datagen.workers.scene import build_scene, support_kind
+    from gpnet_datagen.workers.clutter_scene import build_scene, support_kind
 
     ignore_interrupts()
     store = open_store(url, **(storage_options or {}))

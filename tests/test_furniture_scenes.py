@@ -18,11 +18,11 @@ from gpnet_datagen.schemas.config import (
     TableConfig,
 )
 from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.clutter_scene import scene_object
 from gpnet_datagen.workers.compose import compose_scene
 from gpnet_datagen.workers.furniture import Unit
 from gpnet_datagen.workers.hinge import hinge_frames
 from gpnet_datagen.workers.lift import LiftSimulator
-from gpnet_datagen.workers.scene import scene_object
 from gpnet_datagen.workers.scene_grasps import scene_free
 
 GRIPPER = GripperConfig()
