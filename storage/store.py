@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import shutil
 import uuid
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -60,8 +61,7 @@ def set_many(store: Store, items: dict[str, bytes]) -> None:
 
 
 def _write_files(store: zarr.storage.LocalStore, items: dict[str, bytes]) -> None:
-    if store.read_only:
-        raise ValueError("store was opened read-only")
+    _writable(store)
     root = str(store.root)
     for key, data in items.items():
         path = os.path.join(root, key)
@@ -81,13 +81,29 @@ def _write_files(store: zarr.storage.LocalStore, items: dict[str, bytes]) -> Non
 
 
 def delete_key(store: Store, key: str) -> None:
-    """Remove ``key`` if present."""
+    """Remove ``key`` if present (on a local store in this thread: an event-loop round trip
+    costs more than the unlink)."""
+    if isinstance(store, zarr.storage.LocalStore):
+        _writable(store)
+        Path(store.root, key).unlink(missing_ok=True)
+        return
     sync(store.delete(key))
 
 
 def delete_prefix(store: Store, prefix: str) -> None:
-    """Remove every key under ``prefix`` (a folder)."""
+    """Remove every key under ``prefix`` (a folder), in this thread on a local store."""
+    if isinstance(store, zarr.storage.LocalStore):
+        _writable(store)
+        folder = Path(store.root, prefix.rstrip("/"))
+        if folder.is_dir():
+            shutil.rmtree(folder)
+        return
     sync(store.delete_dir(prefix.rstrip("/")))
+
+
+def _writable(store: zarr.storage.LocalStore) -> None:
+    if store.read_only:
+        raise ValueError("store was opened read-only")
 
 
 def list_prefix(store: Store, prefix: str) -> list[str]:
