@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,8 +19,8 @@ from gpnet_datagen.workers.furniture import (
     draw_kind,
     draw_unit,
     inside_boxes,
+    open_table,
     segment_hits_boxes,
-    table_unit,
     visible_boards,
 )
 
@@ -102,12 +103,21 @@ def test_draw_kind_passes_support_through_and_mixes_the_four_units():
     assert counts.sum() == 2000 and (np.abs(counts - 500) < 90).all()
 
 
-def test_table_unit_is_the_open_table():
-    unit = table_unit(0.25, (2.0, 1.0), (0.3, 0.3))
-    np.testing.assert_allclose(unit.boxes, [[[-1.0, -0.5, 0.15], [1.0, 0.5, 0.25]]])
-    assert unit.surface_z == 0.25 and unit.headroom == math.inf and unit.front_x == 1.0
-    assert unit.region_size == (0.3, 0.3)
-    assert table_unit(0.0, (0.2, 2.0), (0.3, 0.3)).region_size == (0.2, 0.3)
+def test_the_open_table_is_a_support_without_boxes_and_physics_gives_it_its_slab():
+    """The open table is a support like the units: no boxes (a plane in closed form), open
+    above, its region where the scenes put it; composing on it is composing on the table."""
+    from gpnet_datagen.schemas.config import SceneConfig
+    from gpnet_datagen.workers.site import site_of
+
+    unit = open_table(0.25, (0.1, -0.05), (0.3, 0.3))
+    assert unit.kind == "table" and unit.boxes.shape == (0, 2, 3) and unit.params == {}
+    assert unit.surface_z == 0.25 and unit.headroom == math.inf
+    assert unit.region_center == (0.1, -0.05) and unit.region_size == (0.3, 0.3)
+    config = SceneConfig(region_center=(0.1, -0.05), region_size=(0.3, 0.3))
+    on_unit, on_table = (site_of(config, 0.25, s, table_size=(2.0, 1.0)) for s in (unit, None))
+    np.testing.assert_array_equal(on_unit.boxes, [[[-1.0, -0.5, 0.15], [1.0, 0.5, 0.25]]])
+    for a, b in zip(dataclasses.astuple(on_unit), dataclasses.astuple(on_table), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("kind", UNIT_KINDS)

@@ -14,7 +14,7 @@ from gpnet_datagen.schemas.errors import SceneError
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import RemovedObject, SceneRecord
 from gpnet_datagen.workers.compose import compose_scene
-from gpnet_datagen.workers.furniture import Unit, draw_kind, draw_unit
+from gpnet_datagen.workers.furniture import Unit, draw_kind, draw_unit, open_table
 from gpnet_datagen.workers.scene_grasps import scene_free
 from gpnet_datagen.workers.scene_objects import SceneObject
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
@@ -62,15 +62,15 @@ class AnnotatedObjects:
         return self._kept[oid]
 
 
-def draw_support(scene_id: str, config: RunConfig, seed: int) -> Unit | None:
-    """The scene's furniture unit (SPEC §10), or None for the open table; drawn from its own
+def draw_support(scene_id: str, config: RunConfig, seed: int) -> Unit:
+    """The scene's support: the open table, or a furniture unit (SPEC §10) drawn from its own
     generator, so that table scenes do not depend on the furniture config. A unit left with no
     region or no visible board is drawn again."""
-    furniture = config.furniture
+    furniture, scenes = config.furniture, config.scenes
     rng = object_rng(seed, scene_checksum(scene_id), "support")
     kind = draw_kind(furniture, rng)  # the first draw: support_kind repeats it
     if kind == "table":
-        return None
+        return open_table(config.annotation.table.top_z, scenes.region_center, scenes.region_size)
     error: SceneError | None = None
     for _ in range(furniture.unit_draws):
         try:
@@ -123,14 +123,13 @@ def build_scene(
             table_size=config.render.table_size,
         )
     records = [objects.record(oid) for oid in composition.object_ids]
-    support_z = table_z if unit is None else unit.surface_z
     with timed(clock, "scene_grasps"):
         free = scene_free(
             records,
             composition.T_world_object,
             config.annotation.gripper,
-            support_z,
-            None if unit is None else unit.boxes,
+            unit.surface_z,
+            unit.boxes if len(unit.boxes) else None,
             config.furniture.wrist_size,
         )
     positive = [
@@ -138,7 +137,6 @@ def build_scene(
         for f, r in zip(free, records, strict=True)
     ]
     sizes = [len(f) for f in free]
-    scenes = config.scenes
     scene = SceneRecord(
         scene_id=scene_id,
         seed=seed,
@@ -146,13 +144,13 @@ def build_scene(
         requested=composition.requested,
         redraws=composition.redraws,
         removed=tuple(RemovedObject(object_id=o, reason=r) for o, r in composition.removed),
-        support="table" if unit is None else unit.kind,
-        support_z=support_z,
-        support_headroom=None if unit is None or math.isinf(unit.headroom) else unit.headroom,
-        support_params={} if unit is None else unit.params,
-        support_boxes=None if unit is None else unit.boxes,
-        region_center=scenes.region_center if unit is None else (0.0, 0.0),
-        region_size=scenes.region_size if unit is None else unit.region_size,
+        support=unit.kind,
+        support_z=unit.surface_z,
+        support_headroom=None if math.isinf(unit.headroom) else unit.headroom,
+        support_params=unit.params,
+        support_boxes=unit.boxes,
+        region_center=unit.region_center,
+        region_size=unit.region_size,
         step_deg=config.annotation.gripper.hinge_step_deg,
         object_ids=composition.object_ids,
         T_world_object=composition.T_world_object,

@@ -37,6 +37,8 @@ class Unit:
         when the surface is open above, m.
     front_x : world x of the unit's front plane; the open side faces +x, m.
     params : every drawn number (dimensions in m; counts and the board index as floats).
+    region_center : (x, y) of the region, m: the origin for a unit, the scenes' region centre
+        for the open table.
     """
 
     kind: str
@@ -46,6 +48,7 @@ class Unit:
     headroom: float
     front_x: float
     params: dict[str, float]
+    region_center: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -59,17 +62,14 @@ class HeadView:
     azimuth: float
 
 
-def table_unit(
-    top_z: float, table_size: tuple[float, float], region_size: tuple[float, float]
+def open_table(
+    top_z: float, region_center: tuple[float, float], region_size: tuple[float, float]
 ) -> Unit:
-    """The open table of SPEC §5 as a unit: one box topped at ``top_z`` spanning ``table_size``
-    centred on the origin. Its floor is not z = 0: ``top_z`` stays the table's top."""
-    half = np.asarray(table_size, dtype=np.float64) / 2.0
-    box = np.array([[[-half[0], -half[1], top_z - _TABLE_THICKNESS], [half[0], half[1], top_z]]])
-    region = (min(table_size[0], region_size[0]), min(table_size[1], region_size[1]))
-    params = {"top_z": float(top_z), "depth": float(table_size[0]), "width": float(table_size[1])}
-    params["thickness"] = _TABLE_THICKNESS
-    return Unit("table", box, float(top_z), region, math.inf, float(half[0]), params)
+    """The open table of SPEC §5 as a support: no boxes (its top is a plane drawn in closed
+    form, for the renderer and the hinge alike; physics gives it a slab of its own), open
+    above, its region at ``region_center`` (x, y)."""
+    return Unit("table", np.zeros((0, 2, 3)), float(top_z), region_size, math.inf, math.inf, {},
+                region_center)  # fmt: skip
 
 
 def draw_kind(config: FurnitureConfig, rng: np.random.Generator) -> str:

@@ -44,12 +44,12 @@ def site_of(
     margin: float = 0.0,
     table_size: tuple[float, float] = (2.0, 2.0),
 ) -> Site:
-    """The open table of ``table_size`` (x, y) at ``table_z`` (``support`` None), 0.1 m thick,
-    its region centred on
+    """The open table (``support`` None, or the open table's unit, which has no boxes) as a
+    slab of ``table_size`` (x, y) at ``table_z``, 0.1 m thick, its region centred on
     ``config.region_center``; or a furniture unit (:class:`workers.furniture.Unit`: its boxes,
     surface and region, centred on world x = y = 0), objects keeping ``margin`` below the
     board above."""
-    if support is None:
+    if support is None or not len(support.boxes):
         centre = np.asarray(config.region_center, dtype=np.float64)
         hx, hy = table_size[0] / 2.0, table_size[1] / 2.0
         table = np.array([[[-hx, -hy, table_z - 0.1], [hx, hy, table_z]]])
