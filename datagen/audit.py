@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from gpnet_datagen.datagen.collision_pieces import exact_collision
 from gpnet_datagen.schemas.audit import (
     STRATA,
     AuditConfig,
@@ -35,7 +36,7 @@ from gpnet_datagen.schemas.config import ForceClosureConfig
 from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS
 from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
 from gpnet_datagen.storage.records import object_record, scene_records
-from gpnet_datagen.storage.store import read
+from gpnet_datagen.storage.store import open_store, read
 from gpnet_datagen.workers.frames import matrix_from_wxyz
 from gpnet_datagen.workers.lift import LiftSimulator
 
@@ -194,11 +195,13 @@ def _audit_group(
     config: AuditConfig,
     seed: int = 0,
     storage_options: dict[str, Any] | None = None,
+    collision_cache: str | None = None,
 ) -> tuple[dict[str, str], list[Trial]]:
     """Lift-test rows ``picks`` (view, row, stratum) of one scene group's views (an object's
     scenes, or a clutter scene); (collision model per object, trials). Each row's object is
     placed as its view's scene places it, beside the scene's other objects and on its
-    support."""
+    support. Pieces a run deferred are made here once, through the store's own collision
+    cache and ``collision_cache`` (a shared one), and kept there."""
     dataset = open_dataset(url, **(storage_options or {}))
     run_config = dataset.manifest.config
     group = dataset.scene_group(group_id)
@@ -206,6 +209,15 @@ def _audit_group(
     records = {
         oid: object_record(dataset.object_group(oid))
         for oid in sorted({oid for scene in scenes for oid in scene.object_ids})
+    }
+    caches = [open_store(url, **(storage_options or {}))]
+    if collision_cache is not None:
+        caches.append(
+            open_store(collision_cache, **run_config.storage.options_for(collision_cache))
+        )
+    bodies = {
+        oid: exact_collision(record, run_config.annotation.collision, caches)
+        for oid, record in records.items()
     }
     offsets = read(group, "labels/offsets")
     poses = read(group, "views/pose_index")
@@ -226,14 +238,14 @@ def _audit_group(
             record = records[scene.object_ids[k - 1]]
             T_world_object = scene.T_world_object[k - 1]
             neighbours = [
-                (records[other].collision.pieces(), scene.T_world_object[j])
+                (bodies[other].pieces(), scene.T_world_object[j])
                 for j, other in enumerate(scene.object_ids)
                 if j != k - 1
             ]
             key = k  # one simulator per instance, as its pybullet world keeps state
             if key not in simulators:
                 simulators[key] = LiftSimulator(
-                    record.collision.pieces(),
+                    bodies[record.object_id].pieces(),
                     run_config.annotation.gripper,
                     run_config.annotation.table,
                     config,
@@ -280,7 +292,7 @@ def _audit_group(
     finally:
         for simulator in simulators.values():
             simulator.close()
-    return {r.object_id: r.collision.method for r in records.values()}, trials
+    return {oid: table.method for oid, table in bodies.items()}, trials
 
 
 def run_audit(
@@ -291,6 +303,7 @@ def run_audit(
     workers: int = 1,
     progress: bool = False,
     storage_options: dict[str, Any] | None = None,
+    collision_cache: str | None = None,
 ) -> AuditReport:
     """Lift-test ``sample`` stratified rows of the store at ``url`` (opened with
     ``storage_options``, in every worker too).
@@ -313,7 +326,7 @@ def run_audit(
     results: dict[int, tuple[dict[str, str], list[Trial]]] = {}
 
     def arguments(k: int) -> tuple:
-        return (str(url), ids[k], by_object[k], config, seed, options)
+        return (str(url), ids[k], by_object[k], config, seed, options, collision_cache)
 
     if workers <= 1:
         for k, picks in by_object.items():

@@ -3,7 +3,7 @@
     datagen [-v] run [--catalogue PATH|GLOB|URL] [--output URL] [--config FILE]
                 [--preset mini|paper] [--max-objects N] [--seed S] [--num-cpus N]
                 [--address ADDR] [--resume] [--endpoint-url URL] [--shared-filesystem]
-                [--scenes N] [--scene-mode arranged|piled|mixed]
+                [--collision-cache URL] [--scenes N] [--scene-mode arranged|piled|mixed]
                 [--support table|desk|sideboard|shelf|cabinet|mixed] [-q]
 
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
@@ -11,7 +11,7 @@
     datagen validate URL
     datagen info URL [--json] [--digest]
     datagen audit URL [--sample N] [--seed S] [--config FILE] [--workers N] [--json]
-                  [--out FILE]
+                  [--out FILE] [--collision-cache URL]
     datagen report URL --out DIR [--audit FILE] [--views N] [--seed S]
 
 ``annotate`` runs the per-object pipeline (SPEC §1-§7) in this process and prints a summary
@@ -283,6 +283,9 @@ def with_run_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:
     if args.endpoint_url:
         storage = config.storage.model_copy(update={"endpoint_url": args.endpoint_url})
         config = config.model_copy(update={"storage": storage})
+    if args.collision_cache:
+        storage = config.storage.model_copy(update={"collision_cache": args.collision_cache})
+        config = config.model_copy(update={"storage": storage})
     return config
 
 
@@ -398,6 +401,7 @@ def _audit(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=not args.quiet,
             storage_options=options,
+            collision_cache=args.collision_cache,
         )
     except ValueError as err:
         print(f"datagen: {err}", file=sys.stderr)
@@ -473,6 +477,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--endpoint-url", help="S3-compatible endpoint (MinIO, Ceph, R2) for s3:// URLs"
     )
     run.add_argument(
+        "--collision-cache",
+        help="a store (path or fsspec URL) of collision bodies shared between runs",
+    )
+    run.add_argument(
         "--shared-filesystem",
         action="store_true",
         help="a local --output that every node of the cluster mounts (NFS and the like)",
@@ -527,6 +535,9 @@ def build_parser() -> argparse.ArgumentParser:
     audit.add_argument("--workers", type=int, default=1, help="processes sharing the objects")
     audit.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     audit.add_argument("--endpoint-url", help="S3-compatible endpoint for an s3:// URL")
+    audit.add_argument(
+        "--collision-cache", help="a store of collision bodies shared between runs and audits"
+    )
     audit.set_defaults(run=_audit)
     report = commands.add_parser("report", help="an offline HTML page with figures of a store")
     report.add_argument("url")

@@ -10,6 +10,7 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gpnet_datagen.datagen.collision_pieces import cached_decomposer
 from gpnet_datagen.datagen.lease import holder_fence
 from gpnet_datagen.render import iter_views
 from gpnet_datagen.schemas import MeshError
@@ -64,6 +65,12 @@ def process_object(
         )
 
 
+def shared_caches(config: RunConfig) -> list[Any]:
+    """The shared collision cache of ``config.storage``, opened, if one is set."""
+    url = config.storage.collision_cache
+    return [] if url is None else [open_store(url, **config.storage.options_for(url))]
+
+
 def ignore_interrupts() -> None:
     """A worker ignores SIGINT from here on: a Ctrl-C in the terminal reaches every process
     of its group, Ray's workers included, and is the driver's to handle (it cancels the tasks
@@ -88,7 +95,14 @@ def fetch_source(
 
 
 def _pipeline(store, source, object_id, config, seed, fault, fence=None) -> Commit:
-    record = annotate_object(source, config.annotation, seed, object_id=object_id)
+    record = annotate_object(
+        source,
+        config.annotation,
+        seed,
+        object_id=object_id,
+        exact_pieces=config.scenes.count > 0,  # only scenes need the exact pieces in a run
+        decomposer=cached_decomposer(shared_caches(config)),
+    )
     log.info("%s: %d poses, %d grasps", object_id, len(record.stable_poses), len(record.grasps))
     fault.at("annotated")
     table_z = config.annotation.table.top_z

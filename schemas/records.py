@@ -272,7 +272,10 @@ class CollisionTable(BaseModel):
     model_config = _RECORD
     vertices: Any
     offsets: Any
-    method: Literal["source_pieces", "hull", "coacd"]
+    method: Literal["source_pieces", "hull", "coacd", "deferred"] = Field(
+        description="deferred: no pieces yet (a run without scenes, whose mesh neither its "
+        "source's pieces nor its hull stand in for); made from the mesh where needed."
+    )
     outward_error: float = Field(ge=0, description="Largest distance outside the surface, m.")
     volume_ratio: float = Field(
         0.0, ge=0, description="The pieces' volume over the mesh's (0: a store made before 0.2)."
@@ -291,12 +294,21 @@ class CollisionTable(BaseModel):
     @cross_check
     def _pieces(self) -> CollisionTable:
         o = self.offsets
+        if self.method == "deferred":
+            if len(o) != 1 or o[0] != 0 or len(self.vertices):
+                raise ValueError("collision: deferred pieces hold no vertices")
+            return self
         if len(o) < 2 or o[0] != 0 or o[-1] != len(self.vertices) or np.any(np.diff(o) < 4):
             raise ValueError("collision.offsets: pieces of at least 4 vertices covering all")
         return self
 
     def pieces(self) -> list[np.ndarray]:
-        """(n_c, 3) vertices of each piece."""
+        """(n_c, 3) vertices of each piece; ``ValueError`` where they are deferred."""
+        if self.method == "deferred":
+            raise ValueError(
+                "the collision pieces were deferred (a run without scenes): make them from the "
+                "mesh (datagen.collision_pieces.exact_collision)"
+            )
         return np.split(self.vertices, self.offsets[1:-1])
 
     @classmethod
@@ -309,7 +321,7 @@ class CollisionTable(BaseModel):
     ) -> CollisionTable:
         sizes = [len(p) for p in pieces]
         return cls(
-            vertices=np.concatenate(pieces).astype(np.float64),
+            vertices=np.concatenate(pieces).astype(np.float64) if pieces else np.zeros((0, 3)),
             offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
             method=method,
             outward_error=outward_error,

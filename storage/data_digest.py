@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from gpnet_datagen.storage.collision_cache import CACHE
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     LEASE,
@@ -18,15 +19,16 @@ from gpnet_datagen.storage.store import get_bytes, list_prefix, open_store
 
 def data_digest(url: str | Path, **storage_options: Any) -> str:
     """SHA-256 over every key of the store at ``url`` and its bytes, but the record of the
-    software that made it (the manifest's ``software``, each commit's ``software_sha256``)
-    and the lease of a run in progress.
+    software that made it (the manifest's ``software``, each commit's ``software_sha256``),
+    the lease of a run in progress and the collision cache (bodies made from the stored
+    meshes, keyed by their content: an audit may add some).
 
     Two runs of one catalogue, config and seed give the same digest wherever their software
     makes the same bytes, whatever else differs in the versions they record."""
     store = open_store(url, read_only=True, **storage_options)
     digest = hashlib.sha256()
     for key in list_prefix(store, ""):
-        if key.split("/", 1)[0] == LEASE:
+        if key.split("/", 1)[0] in (LEASE, CACHE):  # a run's lease; derived, content-keyed
             continue
         data = get_bytes(store, key) or b""
         if key == "zarr.json":

@@ -74,7 +74,9 @@ def validate_store(url: str | Path, **storage_options: Any) -> list[Problem]:
     grasps = _GraspTables(root, {c.id for c in commits if c.kind == "object" and c.status == "ok"})
     for commit in commits:
         if commit.status == "ok":
-            problems += _check_task(root, commit, grasps, tolerance)
+            problems += _check_task(
+                root, commit, grasps, tolerance, manifest.config.render.table_size
+            )
     return problems + _software_problems(manifest, commits)
 
 
@@ -106,22 +108,32 @@ def _software_problems(manifest: RunManifest, commits: list[Commit]) -> list[Pro
 
 
 class _GraspTables:
-    """The ε and widths (G,) of each committed object's grasps, read once, for the rows of
-    every scene that places it."""
+    """The ε and widths (G,) of each committed object's grasps and its mesh's vertices
+    (V, 3), read once, for every scene that places it."""
 
     def __init__(self, root: zarr.Group, committed: set[str]) -> None:
         self.root, self.committed = root, committed
-        self._kept: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
+        self._kept: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
 
     def of(self, oid: str) -> tuple[np.ndarray, np.ndarray] | None:
         """(epsilon, widths) of object ``oid``; None where it is not committed or unreadable
         (its own check reports why)."""
+        tables = self._tables(oid)
+        return None if tables is None else tables[:2]
+
+    def vertices(self, oid: str) -> np.ndarray | None:
+        """(V, 3) object frame vertices of ``oid``'s mesh; None as for :meth:`of`."""
+        tables = self._tables(oid)
+        return None if tables is None else tables[2]
+
+    def _tables(self, oid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         if oid not in self._kept:
             try:
                 path = object_path(oid)
                 self._kept[oid] = (
                     read(self.root, f"{path}/grasps/epsilon"),
                     read(self.root, f"{path}/grasps/widths"),
+                    read(self.root, f"{path}/mesh/vertices"),
                 )
             except Exception:  # zarr raises codec-specific errors for corrupt chunks
                 self._kept[oid] = None
@@ -129,7 +141,11 @@ class _GraspTables:
 
 
 def _check_task(
-    root: zarr.Group, commit: Commit, grasps: _GraspTables, tolerance: float
+    root: zarr.Group,
+    commit: Commit,
+    grasps: _GraspTables,
+    tolerance: float,
+    table_size: tuple[float, float],
 ) -> list[Problem]:
     """A task's arrays against its commit; an object's annotation; its scenes against their
     objects (an object's scenes against its stable poses and hinge); then its views."""
@@ -147,7 +163,7 @@ def _check_task(
     scalars = [scene_scalars(s) for s in scenes]
     if scalars_digest(scalars) != commit.scenes_sha256 or len(scenes) != commit.scenes:
         problems.append(Problem(gid, None, "scene attributes differ from their commit"))
-    placed = [p for scene in scenes for p in _check_placed(gid, scene, grasps)]
+    placed = [p for scene in scenes for p in _check_placed(gid, scene, grasps, table_size)]
     if annotation is not None:
         placed += _check_pose_scenes(gid, scenes, annotation)
     if placed:  # rows cannot be read against scenes that do not hold
@@ -182,17 +198,55 @@ def _check_annotation(root: zarr.Group, commit: Commit) -> tuple[list[Problem], 
     return problems, record
 
 
-def _check_placed(gid: str, scene: SceneRecord, grasps: _GraspTables) -> list[Problem]:
-    """Every object a scene places is committed, with as many grasps as the scene flags."""
+SUNK_TOLERANCE = 1e-3  # m a placed mesh may reach into its support (contact slop)
+
+
+def _check_placed(
+    gid: str, scene: SceneRecord, grasps: _GraspTables, table_size: tuple[float, float]
+) -> list[Problem]:
+    """Every object a scene places is committed, with as many grasps as the scene flags,
+    and no placed mesh reaches more than ``SUNK_TOLERANCE`` into the support: its boxes, or
+    the open table's slab of ``table_size`` (a body smaller than its object lets it sink:
+    SPEC §11). A lone object in its stable pose is placed by construction."""
     problems = []
+    boxes = _support_boxes(scene, table_size)
     for k, oid in enumerate(scene.object_ids, start=1):
         rows = scene.object_rows(k)
         table = grasps.of(oid)
         if table is None:
             problems.append(Problem(gid, None, f"object {oid} is not a committed object"))
-        elif rows.stop - rows.start != len(table[0]):
+            continue
+        if rows.stop - rows.start != len(table[0]):
             problems.append(Problem(gid, None, f"object {oid}: grasp flags for another count"))
+        vertices = grasps.vertices(oid)
+        if scene.mode == "single" or vertices is None or not len(vertices):
+            continue
+        T = scene.T_world_object[k - 1]
+        depth = _depth_into(vertices @ T[:3, :3].T + T[:3, 3], boxes)
+        if depth > SUNK_TOLERANCE:
+            problems.append(
+                Problem(
+                    gid,
+                    None,
+                    f"object {oid} reaches {depth * 1000:.1f} mm into the support (more than "
+                    f"{SUNK_TOLERANCE * 1000:g} mm)",
+                )
+            )
     return problems
+
+
+def _support_boxes(scene: SceneRecord, table_size: tuple[float, float]) -> np.ndarray:
+    """(U, 2, 3) world min/max corners of what a scene's objects stand on."""
+    if len(scene.support_boxes):
+        return scene.support_boxes
+    hx, hy, top = table_size[0] / 2, table_size[1] / 2, scene.support_z
+    return np.array([[[-hx, -hy, top - 0.1], [hx, hy, top]]])
+
+
+def _depth_into(points: np.ndarray, boxes: np.ndarray) -> float:
+    """The deepest of ``points`` (N, 3) inside any of ``boxes`` (U, 2, 3), m (0: none)."""
+    inside = np.minimum(points[:, None] - boxes[None, :, 0], boxes[None, :, 1] - points[:, None])
+    return float(max(inside.min(axis=-1).max(initial=0.0), 0.0))
 
 
 def _check_pose_scenes(gid: str, scenes: list[SceneRecord], record: Any) -> list[Problem]:

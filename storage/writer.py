@@ -312,6 +312,15 @@ def _encoded(gid: str, views: Iterable[ViewRecord] | EncodedViews) -> EncodedVie
     return EncodedViews.of(gid, views)
 
 
+def write_arrays(
+    store: Store, path: str, attribute: tuple[str, Any], arrays: dict[str, np.ndarray]
+) -> None:
+    """Write the group at ``path`` with ``attribute`` and ``arrays``, each one whole chunk
+    (a cache entry: written over where it was, never committed)."""
+    delete_prefix(store, path)
+    _write_group(store, path, attribute, {k: _whole(a) for k, a in arrays.items()}, None, None)
+
+
 def _write_group(
     store: Store,
     path: str,

@@ -40,7 +40,7 @@ def test_a_catalogue_decomposition_uses_its_own_pieces():
 
 def test_an_ell_decomposes_within_the_bound_and_keeps_its_volume():
     mesh = ell()
-    bodies = collision_bodies(mesh, None, CollisionConfig(), np.random.default_rng(0))
+    bodies = collision_bodies(mesh, None, CollisionConfig())
     assert bodies.method == "coacd" and len(bodies.pieces) >= 2
     assert bodies.outward_error <= CollisionConfig().max_outward_error
     # never shrunk (SPEC §11): the pieces hold the whole L, overlaps aside
@@ -52,7 +52,7 @@ def test_an_ell_decomposes_within_the_bound_and_keeps_its_volume():
 
 def test_a_cup_decomposes_within_the_bound_keeps_its_volume_and_stays_open():
     mesh = cup()
-    bodies = collision_bodies(mesh, None, CollisionConfig(), np.random.default_rng(0))
+    bodies = collision_bodies(mesh, None, CollisionConfig())
     assert bodies.method == "coacd"
     assert bodies.outward_error <= CollisionConfig().max_outward_error
     assert bodies.volume_ratio >= 0.95  # SPEC §11: no piece pulled in or dropped
@@ -70,7 +70,7 @@ def test_a_decomposition_past_the_bound_fails_naming_its_error():
     pulled in or dropped to meet it."""
     strict = CollisionConfig(max_outward_error=1e-7, coacd_thresholds=(0.3, 0.2))
     with pytest.raises(MeshError) as refused:
-        collision_bodies(ell(), None, strict, np.random.default_rng(0), "ell")
+        collision_bodies(ell(), None, strict, "ell")
     assert refused.value.reason == "collision_body_inexact"
     assert "mm outside the surface" in refused.value.message
     assert "after 2 pass(es)" in refused.value.message

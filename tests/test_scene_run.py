@@ -331,3 +331,22 @@ def test_the_scene_phase_has_its_progress_bar_and_the_rate_counts_its_views(
     # both printed to 0.1: the rate lies within what the rounded seconds and its own rounding allow
     rate = float(line.split()[-1])
     assert views > 0 and views / (seconds + 0.05) - 0.05 <= rate <= views / (seconds - 0.05) + 0.05
+
+
+def test_validate_finds_a_scene_object_sunk_into_its_support(reference, tmp_path):
+    """SPEC §11: a body smaller than its object lets the mesh sink into the table; validate
+    checks every clutter scene's meshes against the support (1 mm of contact slop)."""
+    import zarr
+
+    from gpnet_datagen.storage.reader import open_dataset
+
+    url = tmp_path / "sunk.zarr"
+    shutil.copytree(reference, url)
+    sid = open_dataset(url).scenes[0].id
+    poses = zarr.open_array(str(url), path=f"scenes/{sid}/scene/T_world_object", mode="r+")
+    moved = poses[...]
+    moved[0, 2, 3] -= 0.005  # 5 mm down, into the table
+    poses[...] = moved
+    sunk = [p for p in validate_store(url) if "into the support" in p.message]
+    assert len(sunk) == 1 and sunk[0].group_id == sid
+    assert "mm into the support (more than 1 mm)" in sunk[0].message

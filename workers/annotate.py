@@ -20,7 +20,7 @@ from gpnet_datagen.schemas.records import (
 )
 from gpnet_datagen.schemas.sources import SourceBundle
 from gpnet_datagen.workers.antipodal import SampledGrasps, sample_grasps
-from gpnet_datagen.workers.collision import CollisionBodies, collision_bodies
+from gpnet_datagen.workers.collision import CollisionBodies, Decompose, collision_bodies
 from gpnet_datagen.workers.hinge import (
     free_regions,
     hinge_frames,
@@ -43,6 +43,8 @@ def annotate_object(
     seed: int,
     object_id: str | None = None,
     clock: dict[str, float] | None = None,
+    exact_pieces: bool = True,
+    decomposer: Decompose | None = None,
 ) -> ObjectAnnotation:
     """Annotate one object; raise :class:`schemas.MeshError` if its mesh cannot be used.
 
@@ -50,6 +52,9 @@ def annotate_object(
     generators seeded by (seed, source checksum, stage). ``clock`` (optional) gathers the
     seconds of "prepare" (reading included), "stable_poses" (the settle and the collision
     bodies included), "sampling_epsilon", "collision_hinge" and "assemble" (validation).
+    Without ``exact_pieces`` (a run without scenes), a mesh whose source pieces and hull do
+    not stand in for it keeps no pieces ("deferred"); ``decomposer`` makes the decomposition
+    where one is needed (a cache in front of :func:`workers.collision.decompose`).
     """
     oid = object_id if object_id is not None else default_object_id(source)
     with timed(clock, "prepare"):
@@ -67,8 +72,9 @@ def annotate_object(
             mesh, T_world_object, probabilities, config, oid
         )
         log.debug("%s: %d of %d poses hold", oid, settle.kept.sum(), len(settle))
-        rng = object_rng(seed, raw.checksum, "collision")
-        bodies = collision_bodies(mesh, prepared.convex_pieces, config.collision, rng, oid)
+        bodies = collision_bodies(
+            mesh, prepared.convex_pieces, config.collision, oid, exact_pieces, decomposer
+        )
     log.debug(
         "%s: %d %s pieces, %.2g m outside",
         oid,

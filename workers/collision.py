@@ -13,12 +13,21 @@ annotation, the audit's lift tests and scenes. In order of preference:
 Each result records its outward error (the largest distance of the pieces outside the
 surface, measured at their vertices and at points sampled on and in them) and the pieces'
 volume relative to the mesh's.
+
+A decomposition depends on the mesh and the settings alone: its random draws come from a
+generator seeded by their content (:func:`body_rng`), never by the run, so that it can be
+made once, kept in a content-addressed cache (``storage/collision_cache.py``) and reused by
+every later run. Where neither the source's pieces nor the hull stand in for the mesh and no
+stage of the run needs exact pieces (no scenes), it is not made at all ("deferred"); the
+audit makes it later from the stored mesh, the same bytes (SPEC §11).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -30,7 +39,8 @@ from gpnet_datagen.schemas.errors import MeshError
 
 log = logging.getLogger(__name__)
 
-Method = Literal["source_pieces", "hull", "coacd"]
+Method = Literal["source_pieces", "hull", "coacd", "deferred"]
+Decompose = Callable[[trimesh.Trimesh, CollisionConfig, str], "CollisionBodies"]
 
 
 @dataclass(frozen=True)
@@ -51,13 +61,17 @@ def collision_bodies(
     mesh: trimesh.Trimesh,
     source_pieces: list[np.ndarray] | None,
     config: CollisionConfig,
-    rng: np.random.Generator,
     object_id: str = "",
+    exact: bool = True,
+    decomposer: Decompose | None = None,
 ) -> CollisionBodies:
     """The convex pieces of ``mesh`` (object frame); ``source_pieces`` are the vertices of
-    the source's convex pieces in the object frame, where it is a decomposition. Raises
-    :class:`MeshError` (``collision_body_inexact``) where no decomposition stays within
-    ``config.max_outward_error``."""
+    the source's convex pieces in the object frame, where it is a decomposition. Where
+    neither they nor the hull hold: with ``exact``, the decomposition of ``decomposer``
+    (default :func:`decompose`; a cache's lookup in front of it); without, no pieces
+    (method "deferred"). Raises :class:`MeshError` (``collision_body_inexact``) where no
+    decomposition stays within ``config.max_outward_error``."""
+    rng = body_rng(mesh, config, "candidates")
     candidates: list[tuple[Method, list[np.ndarray]]] = []
     if source_pieces is not None and len(source_pieces) > 1:
         candidates.append(("source_pieces", [_hull_vertices(p) for p in source_pieces]))
@@ -69,6 +83,19 @@ def collision_bodies(
         error = float(_errors(mesh, hulls, config.error_samples, rng).max())
         if error <= config.max_outward_error:
             return _bodies(mesh, candidate, method, error, hulls)
+    if not exact:
+        return CollisionBodies([], "deferred", 0.0, [], 0.0)
+    return (decomposer or decompose)(mesh, config, object_id)
+
+
+def decompose(
+    mesh: trimesh.Trimesh, config: CollisionConfig, object_id: str = ""
+) -> CollisionBodies:
+    """CoACD's pieces of ``mesh`` at the first of ``config.coacd_thresholds`` whose outward
+    error holds, the finer passes tried while ``config.coacd_seconds`` allow; a function of
+    the mesh and the settings alone. Raises :class:`MeshError` (``collision_body_inexact``)
+    where none holds."""
+    rng = body_rng(mesh, config, "coacd")
     started, errors = time.perf_counter(), np.zeros(0)
     for index, threshold in enumerate(config.coacd_thresholds):
         if index and time.perf_counter() - started > config.coacd_seconds:
@@ -86,6 +113,23 @@ def collision_bodies(
         object_id,
         "collision_body_inexact",
     )
+
+
+def body_rng(mesh: trimesh.Trimesh, config: CollisionConfig, stage: str) -> np.random.Generator:
+    """The generator of a collision body's draws at ``stage``: seeded by the mesh's vertices
+    and faces and the settings, so that the same mesh gives the same body in any run."""
+    digest = hashlib.sha256()
+    digest.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    digest.update(config.model_dump_json().encode() + stage.encode())
+    return np.random.default_rng(int.from_bytes(digest.digest()[:16], "little"))
+
+
+def bodies_of(
+    mesh: trimesh.Trimesh, pieces: list[np.ndarray], method: Method, error: float
+) -> CollisionBodies:
+    """The :class:`CollisionBodies` of ``pieces`` measured before (a cache's entry)."""
+    return _bodies(mesh, pieces, method, error, _hulls(pieces))
 
 
 def _bodies(

@@ -1,0 +1,67 @@
+"""Exact collision pieces where a stage needs them (SPEC §11): the annotation's own, else an
+entry of a content-addressed cache (the run's store, then a shared one), else made from the
+mesh once and kept in every cache given."""
+
+from __future__ import annotations
+
+import logging
+
+import trimesh
+from zarr.abc.store import Store
+
+from gpnet_datagen.schemas.config import CollisionConfig
+from gpnet_datagen.schemas.records import CollisionTable, ObjectAnnotation
+from gpnet_datagen.storage.collision_cache import (
+    CACHE_DEPENDENCIES,
+    cache_key,
+    read_entry,
+    write_entry,
+)
+from gpnet_datagen.storage.software import software_versions
+from gpnet_datagen.workers.collision import CollisionBodies, Decompose, bodies_of, decompose
+
+log = logging.getLogger(__name__)
+
+
+def cached_decomposer(caches: list[Store]) -> Decompose:
+    """:func:`workers.collision.decompose` behind ``caches``, looked up in order: a hit is
+    taken as it is, a miss made and written to every cache."""
+
+    def decomposer(
+        mesh: trimesh.Trimesh, config: CollisionConfig, object_id: str
+    ) -> CollisionBodies:
+        versions = software_versions().dependencies
+        key = cache_key(
+            mesh.vertices, mesh.faces, config, {n: versions.get(n, "") for n in CACHE_DEPENDENCIES}
+        )
+        for store in caches:
+            entry = read_entry(store, key)
+            if entry is not None:
+                log.info("%s: collision pieces from the cache (%s)", object_id, key[:12])
+                return bodies_of(mesh, entry.pieces(), entry.method, entry.outward_error)
+        bodies = decompose(mesh, config, object_id)
+        table = CollisionTable.from_pieces(
+            bodies.pieces, bodies.method, bodies.outward_error, bodies.volume_ratio
+        )
+        for store in caches:
+            try:
+                write_entry(store, key, table)
+            except (OSError, ValueError) as err:  # a read-only cache still serves its hits
+                log.warning("%s: collision cache not written: %s", object_id, err)
+        return bodies
+
+    return decomposer
+
+
+def exact_collision(
+    record: ObjectAnnotation, config: CollisionConfig, caches: list[Store]
+) -> CollisionTable:
+    """``record``'s exact pieces: its own, or, where they were deferred, the cached or newly
+    made decomposition of its mesh (the bytes a run with scenes would have stored)."""
+    if record.collision.method != "deferred":
+        return record.collision
+    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
+    bodies = cached_decomposer(caches)(mesh, config, record.object_id)
+    return CollisionTable.from_pieces(
+        bodies.pieces, bodies.method, bodies.outward_error, bodies.volume_ratio
+    )

@@ -1,0 +1,81 @@
+"""A content-addressed cache of collision bodies (SPEC §11): a decomposition depends only on
+the mesh, the collision settings and the versions of what computes it, so one made once
+serves every later run over the same meshes.
+
+An entry is the zarr group ``collision_cache/<key>/`` of a store (the run's own, or a shared
+one at any fsspec URL: ``--collision-cache``), with the pieces as ``vertices`` (K, 3)
+float64 and ``offsets`` (C + 1,) int64 and its attributes ``collision``: method, outward
+error, volume ratio and the SHA-256 of both arrays. An entry whose arrays do not match their
+digest, or that does not parse, is a miss: it is made again and written over, never trusted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+import numpy as np
+import zarr
+from zarr.abc.store import Store
+
+from gpnet_datagen.schemas.config import CollisionConfig
+from gpnet_datagen.schemas.records import CollisionTable
+from gpnet_datagen.storage.layout import group_attributes
+from gpnet_datagen.storage.store import get_bytes, read
+from gpnet_datagen.storage.writer import write_arrays
+
+CACHE = "collision_cache"
+# what changes a decomposition's bytes: the decomposer, the geometry under it, the arrays
+CACHE_DEPENDENCIES = ("coacd", "trimesh", "manifold3d", "numpy", "scipy", "embreex")
+
+
+def cache_key(
+    vertices: np.ndarray, faces: np.ndarray, config: CollisionConfig, versions: dict[str, str]
+) -> str:
+    """SHA-256 (hex) of the mesh's vertices (V, 3) float64 and faces (F, 3) int64, the
+    collision settings and ``versions`` (name to version of :data:`CACHE_DEPENDENCIES`)."""
+    digest = hashlib.sha256()
+    digest.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+    digest.update(config.model_dump_json().encode())
+    digest.update(json.dumps(versions, sort_keys=True).encode())
+    return digest.hexdigest()
+
+
+def read_entry(store: Store, key: str) -> CollisionTable | None:
+    """The cached body of ``key``; None where there is none, or it is damaged or foreign."""
+    try:
+        attributes = group_attributes(get_bytes(store, f"{CACHE}/{key}/zarr.json") or b"")
+        meta: dict[str, Any] = attributes["collision"]
+        group = zarr.open_group(store, path=f"{CACHE}/{key}", mode="r")
+        vertices, offsets = read(group, "vertices"), read(group, "offsets")
+        if _sha(vertices, offsets) != meta["sha256"]:
+            return None
+        return CollisionTable(
+            vertices=vertices,
+            offsets=offsets,
+            method=meta["method"],
+            outward_error=meta["outward_error"],
+            volume_ratio=meta["volume_ratio"],
+        )
+    except Exception:  # missing, truncated, a codec's or pydantic's error: a miss
+        return None
+
+
+def write_entry(store: Store, key: str, table: CollisionTable) -> None:
+    """Write (or write over) the entry ``key`` with ``table``'s pieces."""
+    meta = {
+        "method": table.method,
+        "outward_error": table.outward_error,
+        "volume_ratio": table.volume_ratio,
+        "sha256": _sha(table.vertices, table.offsets),
+    }
+    arrays = {"vertices": table.vertices, "offsets": table.offsets}
+    write_arrays(store, f"{CACHE}/{key}", ("collision", meta), arrays)
+
+
+def _sha(vertices: np.ndarray, offsets: np.ndarray) -> str:
+    digest = hashlib.sha256(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(offsets, dtype=np.int64).tobytes())
+    return digest.hexdigest()

@@ -1,0 +1,170 @@
+"""Collision bodies only where a stage needs them, made once (SPEC §11): a run without scenes
+makes no decomposition, the audit makes a deferred one from the stored mesh with the bytes a
+run with scenes stores, and a content-addressed cache serves every later run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from gpnet_datagen.datagen import collision_pieces
+from gpnet_datagen.datagen.collision_pieces import cached_decomposer, exact_collision
+from gpnet_datagen.schemas import AnnotationConfig
+from gpnet_datagen.storage.collision_cache import CACHE, read_entry
+from gpnet_datagen.storage.store import open_store
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.collision import decompose
+
+FEW = AnnotationConfig(sampling={"target_grasps": 10})
+
+
+def ell() -> trimesh.Trimesh:
+    """An L of two boxes: neither its hull nor any source pieces stand in for it."""
+    long = trimesh.creation.box((0.08, 0.02, 0.02))
+    foot = trimesh.creation.box((0.02, 0.02, 0.06))
+    foot.apply_translation([-0.03, 0.0, 0.04])
+    return long.union(foot)
+
+
+@pytest.fixture
+def made(monkeypatch) -> list[str]:
+    """The ids of the objects whose decomposition was made (by the cache's decomposer)."""
+    calls: list[str] = []
+
+    def counted(mesh, config, object_id=""):
+        calls.append(object_id)
+        return decompose(mesh, config, object_id)
+
+    monkeypatch.setattr(collision_pieces, "decompose", counted)
+    return calls
+
+
+def test_without_exact_pieces_a_concave_mesh_keeps_none_and_makes_no_decomposition(made):
+    decomposer = cached_decomposer([])
+    record = annotate_object(ell(), FEW, 0, "ell", exact_pieces=False, decomposer=decomposer)
+    assert made == [] and record.collision.method == "deferred"
+    assert record.collision.vertices.shape == (0, 3) and list(record.collision.offsets) == [0]
+    with pytest.raises(ValueError, match="deferred"):
+        record.collision.pieces()
+    exact = annotate_object(ell(), FEW, 0, "ell", exact_pieces=True, decomposer=decomposer)
+    assert made == ["ell"] and exact.collision.method == "coacd"
+    # everything but the pieces is the same annotation
+    np.testing.assert_array_equal(record.hinge.free, exact.hinge.free)
+    np.testing.assert_array_equal(record.grasps.contacts, exact.grasps.contacts)
+
+
+def test_a_deferred_body_made_later_is_the_one_a_run_with_scenes_stores(made, tmp_path):
+    """The decomposition is a function of the mesh and the settings alone: made from the
+    stored mesh (the audit's way) it has the bytes the object's task would have made."""
+    deferred = annotate_object(ell(), FEW, 3, "ell", exact_pieces=False)
+    exact = annotate_object(ell(), FEW, 3, "ell", exact_pieces=True)
+    later = exact_collision(deferred, FEW.collision, [])
+    np.testing.assert_array_equal(later.vertices, exact.collision.vertices)
+    np.testing.assert_array_equal(later.offsets, exact.collision.offsets)
+    assert (later.method, later.outward_error) == ("coacd", exact.collision.outward_error)
+    # another run of the same mesh (another seed draws another size: another mesh, key and
+    # body) with other grasp settings: the same body
+    other = annotate_object(ell(), AnnotationConfig(sampling={"target_grasps": 12}), 3, "x")
+    np.testing.assert_array_equal(other.collision.vertices, exact.collision.vertices)
+    # an object that needs no decomposition keeps its own pieces, deferred or not
+    assert exact_collision(exact, FEW.collision, []) is exact.collision
+
+
+def test_the_cache_serves_a_second_run_and_rebuilds_a_damaged_entry(made, tmp_path):
+    cache = open_store(str(tmp_path / "cache.zarr"))
+    record = annotate_object(ell(), FEW, 0, "ell", exact_pieces=False)
+    first = exact_collision(record, FEW.collision, [cache])
+    assert made == ["ell"]
+    again = exact_collision(record, FEW.collision, [cache])  # a later run, the same mesh
+    assert made == ["ell"]  # none made: the cache's entry
+    np.testing.assert_array_equal(again.vertices, first.vertices)
+    (entry,) = [p for p in (tmp_path / "cache.zarr" / CACHE).iterdir() if p.is_dir()]
+    chunk = next(p for p in (entry / "vertices" / "c").rglob("*") if p.is_file())
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+    assert read_entry(cache, entry.name) is None  # a damaged entry is never trusted
+    rebuilt = exact_collision(record, FEW.collision, [cache])
+    assert made == ["ell", "ell"]
+    np.testing.assert_array_equal(rebuilt.vertices, first.vertices)
+    assert read_entry(cache, entry.name) is not None  # written over
+    # other settings are another key: never served this entry
+    finer = FEW.collision.model_copy(update={"coacd_thresholds": (0.02,)})
+    exact_collision(record, finer, [cache])
+    assert made == ["ell", "ell", "ell"]
+
+
+def test_a_foreign_entry_under_the_key_is_rebuilt(made, tmp_path):
+    """An entry whose arrays and digest agree but whose attributes were edited is refused
+    by its digest, as a damaged one."""
+    import json
+
+    cache = open_store(str(tmp_path / "cache.zarr"))
+    record = annotate_object(ell(), FEW, 0, "ell", exact_pieces=False)
+    exact_collision(record, FEW.collision, [cache])
+    (entry,) = [p for p in (tmp_path / "cache.zarr" / CACHE).iterdir() if p.is_dir()]
+    meta = entry / "zarr.json"
+    document = json.loads(meta.read_text())
+    document["attributes"]["collision"]["sha256"] = "0" * 64
+    meta.write_text(json.dumps(document))
+    exact_collision(record, FEW.collision, [cache])
+    assert made == ["ell", "ell"]
+
+
+@pytest.fixture(scope="module")
+def concave_catalogue(tmp_path_factory):
+    """A catalogue of an L (it needs a decomposition) and a cube (its hull stands in)."""
+    folder = tmp_path_factory.mktemp("concave")
+    ell().export(folder / "ell.obj")
+    trimesh.creation.box((0.05, 0.05, 0.05)).export(folder / "cube.obj")
+    return folder
+
+
+def _methods(url: str) -> dict[str, str]:
+    from gpnet_datagen.storage.reader import open_dataset
+    from gpnet_datagen.storage.records import object_record
+
+    ds = open_dataset(url)
+    return {c.id: object_record(ds.object_group(c.id)).collision.method for c in ds.objects}
+
+
+def test_a_run_without_scenes_defers_the_l_and_the_audit_makes_it_once(concave_catalogue, tmp_path):
+    from gpnet_datagen.datagen.cli import main
+    from gpnet_datagen.storage.data_digest import data_digest
+    from gpnet_datagen.storage.validate import validate_store
+
+    url = str(tmp_path / "run.zarr")
+    args = ["run", "--catalogue", str(concave_catalogue), "--num-cpus", "2", "-q"]
+    assert main([*args, "--output", url]) == 0
+    assert _methods(url) == {"cube": "hull", "ell": "deferred"}
+    assert validate_store(url) == []
+    before = data_digest(url)
+    report = tmp_path / "audit.json"
+    assert main(["audit", url, "--sample", "12", "--out", str(report), "-q"]) == 0
+    assert json.loads(report.read_text())["collision_models"]["ell"] == "coacd"
+    entries = list((tmp_path / "run.zarr" / CACHE).iterdir())
+    assert len([e for e in entries if e.is_dir()]) == 1  # the L's, made once, kept
+    assert data_digest(url) == before and validate_store(url) == []  # the data is as it was
+
+
+def test_a_run_with_scenes_builds_each_body_once_and_a_shared_cache_serves_the_next(
+    concave_catalogue, tmp_path
+):
+    from gpnet_datagen.datagen.cli import main
+
+    cache = tmp_path / "bodies.zarr"
+    args = ["run", "--catalogue", str(concave_catalogue), "--num-cpus", "2", "-q"]
+    args += ["--scenes", "1", "--collision-cache", str(cache)]
+    assert main([*args, "--output", str(tmp_path / "a.zarr")]) == 0
+    assert _methods(str(tmp_path / "a.zarr")) == {"cube": "hull", "ell": "coacd"}
+    files = {p: p.stat().st_mtime_ns for p in (cache / CACHE).rglob("*") if p.is_file()}
+    assert files  # the L's body, made in its object's task
+    assert main([*args, "--output", str(tmp_path / "b.zarr")]) == 0
+    # the second run made no decomposition: the entry was read, never written again
+    assert {p: p.stat().st_mtime_ns for p in (cache / CACHE).rglob("*") if p.is_file()} == files
+    from gpnet_datagen.storage.data_digest import data_digest
+
+    assert data_digest(str(tmp_path / "a.zarr")) == data_digest(str(tmp_path / "b.zarr"))
