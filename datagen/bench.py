@@ -141,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in phases.items()
         },
         "floors_ms_per_view": floor,
+        "phase_targets": phase_targets(phases, views, floor),
         "scenes": scenes,
         "scenes_on_units": units,
         "objects": len(paths),
@@ -154,6 +155,32 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1))
     return 0
+
+
+# SPEC §11: each phase against its floor in the same run (label projection against render)
+PHASE_TARGETS = {"render": 1.5, "label_projection": 0.3, "validate_write": 1.5}
+
+
+def phase_targets(phases: dict[str, float], views: int, floor: dict[str, float]) -> dict:
+    """Per phase of :data:`PHASE_TARGETS`: its floor (ms per view: embree alone on the same
+    rays for render, the render itself for label projection, compression alone plus the write
+    of its bytes for validate + write), its ratio to it, the target and whether it is met."""
+    render = 1e3 * phases["render"] / views
+    floors = {
+        "render": floor["render"],
+        "label_projection": render,
+        "validate_write": floor["compress"] + floor["write"],
+    }
+    out = {}
+    for name, target in PHASE_TARGETS.items():
+        ratio = 1e3 * phases[name] / views / max(floors[name], 1e-9)
+        out[name] = {
+            "floor_ms": floors[name],
+            "ratio": ratio,
+            "target": target,
+            "met": ratio <= target,
+        }
+    return out
 
 
 def _print(f: dict, batched: float, looped: float, one: float, two: float, n: int, nt: int) -> None:
@@ -199,12 +226,6 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
     )
     for name, value, target in rows:
         print(f"{name:<36}{value:>20}   {target}")
-    floor = f["floors_ms_per_view"]
-    floors = {
-        "render": floor["render"],  # the raw embree cast of the same rays
-        "validate_write": floor["compress"] + floor["write"],  # the codec and the disk alone
-    }
-    targets = {"render": 4.0, "label_projection": 0.7, "validate_write": 1.5}  # ms per view
     print(
         f"\n{'phase':<20}{'share':>8}{'ms/view':>10}{'s/object':>10}{'floor ms':>10}"
         f"{'x floor':>9}{'target':>9}"
@@ -213,13 +234,12 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         line = (
             f"{name:<20}{p['share']:>8.1%}{p['ms_per_view']:>10.2f}{p['seconds_per_object']:>10.3f}"
         )
-        if name in floors:
-            line += f"{floors[name]:>10.2f}{p['ms_per_view'] / max(floors[name], 1e-9):>8.1f}x"
-        elif name in targets:
-            line += f"{'':>19}"
-        if name in targets:
-            line += f"{'<= ' + format(targets[name], '.1f'):>9}"
+        target = f["phase_targets"].get(name)
+        if target is not None:
+            line += f"{target['floor_ms']:>10.2f}{target['ratio']:>8.2f}x"
+            line += f"{'<= ' + format(target['target'], 'g') + 'x':>9}"
         print(line)
+    floor = f["floors_ms_per_view"]
     print(
         "floors, same run: render = embree alone on the renderer's rays; validate_write = "
         f"blosc alone ({floor['compress']:.2f} ms) + writing its bytes ({floor['write']:.2f} ms)"

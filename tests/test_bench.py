@@ -54,6 +54,22 @@ def test_bench_quick_writes_every_figure(quick):
     floors = figures["floors_ms_per_view"]
     assert set(floors) == {"render", "compress", "write"} and all(v > 0 for v in floors.values())
     assert "speed-up vs TinyRenderer" in out and "x floor" in out
+    # SPEC 11: each phase judged against its floor of the same run, the ratio printed and kept
+    targets = figures["phase_targets"]
+    assert {k: t["target"] for k, t in targets.items()} == {
+        "render": 1.5,
+        "label_projection": 0.3,
+        "validate_write": 1.5,
+    }
+    render_ms = figures["phases"]["render"]["ms_per_view"]
+    assert targets["label_projection"]["floor_ms"] == pytest.approx(render_ms)
+    assert targets["render"]["floor_ms"] == floors["render"]
+    for name, t in targets.items():
+        ms = figures["phases"][name]["ms_per_view"]
+        assert t["ratio"] == pytest.approx(ms / t["floor_ms"]) and t["met"] == (
+            t["ratio"] <= t["target"]
+        )
+        assert f"{t['ratio']:.2f}x" in out and f"<= {t['target']:g}x" in out
     torch_rates = figures["torch_views_per_second_by_workers"]
     if importlib.util.find_spec("torch") is not None:  # the torch extra: 1, 2 and 4 workers
         assert set(torch_rates) == {"dataloader", "torch_loader"}
