@@ -28,6 +28,7 @@ from gpnet_datagen.datagen.bench_pipeline import (
     epsilon_speedup,
 )
 from gpnet_datagen.datagen.bench_scaling import scaling
+from gpnet_datagen.datagen.bench_scans import scan_meshes
 from gpnet_datagen.datagen.bench_scenes import (
     Annotations,
     arranged,
@@ -114,6 +115,16 @@ def main(argv: list[str] | None = None) -> int:
             )
             for kind in ("desk", "shelf")
         }
+        # the scan-like stratum: dense concave meshes through the same stages (SPEC §11)
+        scan_paths = scan_meshes(folder, 3 if args.quick else 6)
+        scan_views, scan_cpu, scan_phases, _ = end_to_end(
+            scan_paths, paper, RayCastRenderer(), folder, "scans"
+        )
+        scan_scenes = None
+        if not args.quick:  # their decompositions cost seconds each: the full bench only
+            scan_scenes = scene_bench(
+                scan_paths, paper, folder, 4, objects=Annotations(scan_paths, arranged(paper), 0)
+            )
         elapsed = time.perf_counter() - t0
     rate, tiny_rate = views / cpu, tiny_views / tiny_cpu
     total = sum(phases.values())
@@ -142,6 +153,14 @@ def main(argv: list[str] | None = None) -> int:
         },
         "floors_ms_per_view": floor,
         "phase_targets": phase_targets(phases, views, floor),
+        "scans": {
+            "meshes": [p.stem for p in scan_paths],
+            "views": scan_views,
+            "views_per_core_second": scan_views / scan_cpu,
+            "x_default": (scan_views / scan_cpu) / rate,
+            "fixed_seconds_per_object": {k: scan_phases[k] / len(scan_paths) for k in FIXED_PHASES},
+            "scenes": scan_scenes,
+        },
         "scenes": scenes,
         "scenes_on_units": units,
         "objects": len(paths),
@@ -150,11 +169,34 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": elapsed,
     }
     _print(figures, batched, looped, one, two, len(paths), len(tiny_paths))
+    _print_scans(figures["scans"])
     print_scenes(scenes, figures)
     print_units(units, scenes)
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1))
     return 0
+
+
+# the per-object phases (the rest are per view): the fixed cost of an object
+FIXED_PHASES = ("prepare", "stable_poses", "sampling_epsilon", "collision_hinge")
+
+
+def _print_scans(scans: dict) -> None:
+    """The scan-like stratum beside the default catalogue's figures."""
+    fixed = scans["fixed_seconds_per_object"]
+    split = ", ".join(f"{k} {v:.2f}" for k, v in fixed.items())
+    print(
+        f"\nscan-like meshes ({', '.join(scans['meshes'])}), {scans['views']} views\n"
+        f"{'labelled views per core-second':<36}{scans['views_per_core_second']:>20.1f}   "
+        f">= 60 ({scans['x_default']:.2f}x the default catalogue's)\n"
+        f"{'fixed cost per object':<36}{sum(fixed.values()):>18.2f} s   <= 2 s ({split})"
+    )
+    if scans["scenes"] is not None:
+        s = scans["scenes"]
+        print(
+            f"{'scene views per core-second':<36}{s['views_per_core_second']:>20.1f}   >= 25 "
+            f"({s['scenes']} arranged scenes, their objects' annotation counted)"
+        )
 
 
 # SPEC §11: each phase against its floor in the same run (label projection against render)

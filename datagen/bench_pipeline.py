@@ -36,6 +36,12 @@ PHASES = (
 )
 
 
+def bench_id(path: Path) -> str:
+    """A bench object's id: its folder's for a catalogue URDF (``000/000.urdf``), else its
+    file's stem (the scan-like meshes share a folder)."""
+    return path.parent.name if path.suffix == ".urdf" else path.stem
+
+
 def pipeline(
     path: Path,
     config: RunConfig,
@@ -48,7 +54,14 @@ def pipeline(
     encoding and ``write_object``), timed by their clock hooks; returns (seconds per phase,
     views). With ``floor``, every view's floors are measured too, apart from the clocks."""
     clock: dict[str, float] = {}
-    record = annotate_object(path, config.annotation, seed, object_id=path.parent.name, clock=clock)
+    record = annotate_object(
+        path,
+        config.annotation,
+        seed,
+        object_id=bench_id(path),
+        clock=clock,
+        exact_pieces=config.scenes.count > 0,  # as the task: only scenes need the pieces
+    )
     observe = None if floor is None else partial(floor.measure, renderer)
     rendered = iter_views(
         record,

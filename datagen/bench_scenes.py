@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gpnet_datagen.datagen.bench_pipeline import bench_id
 from gpnet_datagen.render.views import render_scene_views
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SceneError
@@ -56,7 +57,7 @@ class Annotations:
     scenes as a worker does (:class:`workers.clutter_scene.AnnotatedObjects`)."""
 
     def __init__(self, paths: list[Path], config: RunConfig, seed: int) -> None:
-        self.paths = {p.parent.name: p for p in paths}
+        self.paths = {bench_id(p): p for p in paths}
         self.config, self.seed = config, seed
         self.records: dict[str, ObjectAnnotation] = {}
         self.seconds = self.cpu = 0.0

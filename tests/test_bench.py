@@ -70,6 +70,16 @@ def test_bench_quick_writes_every_figure(quick):
             t["ratio"] <= t["target"]
         )
         assert f"{t['ratio']:.2f}x" in out and f"<= {t['target']:g}x" in out
+    scans = figures["scans"]  # the scan-like stratum, quick: three meshes, no scenes
+    assert scans["meshes"] == ["scan-bunny", "scan-cup", "scan-duck"] and scans["views"] > 0
+    assert scans["views_per_core_second"] > 0 and scans["scenes"] is None
+    assert set(scans["fixed_seconds_per_object"]) == {
+        "prepare",
+        "stable_poses",
+        "sampling_epsilon",
+        "collision_hinge",
+    }
+    assert "scan-like meshes (scan-bunny, scan-cup, scan-duck)" in out
     torch_rates = figures["torch_views_per_second_by_workers"]
     if importlib.util.find_spec("torch") is not None:  # the torch extra: 1, 2 and 4 workers
         assert set(torch_rates) == {"dataloader", "torch_loader"}

@@ -236,3 +236,14 @@ def test_an_open_piece_that_is_not_convex_is_refused_not_filled_in():
     lid = trimesh.Trimesh(lid.vertices + [0, 0, 0.6], lid.faces[2:])
     assert not lid.is_watertight
     check_body(prepare(trimesh.util.concatenate([cup, lid])))
+
+
+def test_a_scan_like_teddy_whose_union_leaves_an_empty_body_does_not_crash_the_worker(tmp_path):
+    """A dense, dimpled copy of the teddy's convex hulls fused into a body of no triangles
+    besides the teddy: python-fcl's distance to that empty model crashed the process
+    (segmentation fault). The empty body is dropped and the teddy prepares."""
+    from gpnet_datagen.datagen.bench_scans import scan_meshes
+
+    teddy = next(p for p in scan_meshes(tmp_path, 6) if p.stem == "scan-teddy")
+    prepared = prepare(teddy)
+    assert prepared.mesh.is_watertight and prepared.mesh.volume > 0

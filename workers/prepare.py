@@ -147,6 +147,13 @@ def _single_body(
         bodies = fuse_pieces(
             solid, config.fuse_dilation * float(mesh.extents.min()), config.convex_piece_tolerance
         )
+        # a union may leave a body of no triangles: nothing to weigh, and python-fcl's
+        # distance to an empty model crashes the process
+        bodies = [b for b in bodies if len(b.faces)]
+        if not bodies:
+            raise MeshError(
+                f"{len(solid)} pieces fuse into no body of any volume", oid, "non_positive_volume"
+            )
         if len(bodies) > 1 and shells_connected(bodies, config.shell_gap * _smallest(mesh)):
             # shells a hair apart (a handle modelled on its own, a lid) move as one body
             bodies = [trimesh.util.concatenate(bodies)]
