@@ -120,11 +120,6 @@ def main(argv: list[str] | None = None) -> int:
         scan_views, scan_cpu, scan_phases, _ = end_to_end(
             scan_paths, paper, RayCastRenderer(), folder, "scans"
         )
-        scan_scenes = None
-        if not args.quick:  # their decompositions cost seconds each: the full bench only
-            scan_scenes = scene_bench(
-                scan_paths, paper, folder, 4, objects=Annotations(scan_paths, arranged(paper), 0)
-            )
         elapsed = time.perf_counter() - t0
     rate, tiny_rate = views / cpu, tiny_views / tiny_cpu
     total = sum(phases.values())
@@ -159,7 +154,6 @@ def main(argv: list[str] | None = None) -> int:
             "views_per_core_second": scan_views / scan_cpu,
             "x_default": (scan_views / scan_cpu) / rate,
             "fixed_seconds_per_object": {k: scan_phases[k] / len(scan_paths) for k in FIXED_PHASES},
-            "scenes": scan_scenes,
         },
         "scenes": scenes,
         "scenes_on_units": units,
@@ -191,12 +185,6 @@ def _print_scans(scans: dict) -> None:
         f">= 60 ({scans['x_default']:.2f}x the default catalogue's)\n"
         f"{'fixed cost per object':<36}{sum(fixed.values()):>18.2f} s   <= 2 s ({split})"
     )
-    if scans["scenes"] is not None:
-        s = scans["scenes"]
-        print(
-            f"{'scene views per core-second':<36}{s['views_per_core_second']:>20.1f}   >= 25 "
-            f"({s['scenes']} arranged scenes, their objects' annotation counted)"
-        )
 
 
 # SPEC §11: each phase against its floor in the same run (label projection against render)

@@ -70,9 +70,9 @@ def test_bench_quick_writes_every_figure(quick):
             t["ratio"] <= t["target"]
         )
         assert f"{t['ratio']:.2f}x" in out and f"<= {t['target']:g}x" in out
-    scans = figures["scans"]  # the scan-like stratum, quick: three meshes, no scenes
+    scans = figures["scans"]  # the scan-like stratum, quick: three meshes
     assert scans["meshes"] == ["scan-bunny", "scan-cup", "scan-duck"] and scans["views"] > 0
-    assert scans["views_per_core_second"] > 0 and scans["scenes"] is None
+    assert scans["views_per_core_second"] > 0
     assert set(scans["fixed_seconds_per_object"]) == {
         "prepare",
         "stable_poses",

@@ -116,3 +116,14 @@ def test_shells_half_a_percent_apart_are_one_object_twenty_percent_apart_are_not
     with pytest.raises(MeshError) as refused:
         annotate_object(two_cubes(0.2), FEW, 0)
     assert refused.value.reason == "multiple_bodies"
+
+
+def test_a_flat_piece_is_no_piece():
+    """CoACD returned a flat piece for a scan-like mesh: its hull had no volume, and sampling
+    inside it (the outward error) failed on NaN weights. Pieces must span a volume."""
+    from gpnet_datagen.workers.collision import spans_volume
+
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64) * 0.01
+    assert not spans_volume(square) and not spans_volume(square[:3])
+    assert not spans_volume(np.vstack([square, square.mean(axis=0) + [0, 0, 1e-14]]))
+    assert spans_volume(np.vstack([square, [[0.005, 0.005, 0.002]]]))

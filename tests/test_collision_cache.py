@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 import trimesh
+from test_collision import ell  # an L: neither its hull nor source pieces stand in for it
 
 from gpnet_datagen.datagen import collision_pieces
 from gpnet_datagen.datagen.collision_pieces import cached_decomposer, exact_collision
@@ -19,14 +20,6 @@ from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.collision import decompose
 
 FEW = AnnotationConfig(sampling={"target_grasps": 10})
-
-
-def ell() -> trimesh.Trimesh:
-    """An L of two boxes: neither its hull nor any source pieces stand in for it."""
-    long = trimesh.creation.box((0.08, 0.02, 0.02))
-    foot = trimesh.creation.box((0.02, 0.02, 0.06))
-    foot.apply_translation([-0.03, 0.0, 0.04])
-    return long.union(foot)
 
 
 @pytest.fixture

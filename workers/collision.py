@@ -226,4 +226,16 @@ def _coacd(mesh: trimesh.Trimesh, threshold: float, seed: int) -> list[np.ndarra
         resolution=1000,
         seed=seed,
     )
-    return [_hull_vertices(np.asarray(vertices)) for vertices, _ in parts]
+    pieces = [np.asarray(vertices, dtype=np.float64) for vertices, _ in parts]
+    # CoACD can return a flat piece (no volume: nothing to lose, and no inside to sample)
+    return [_hull_vertices(p) for p in pieces if spans_volume(p)]
+
+
+def spans_volume(points: np.ndarray) -> bool:
+    """Whether ``points`` (n, 3) span a volume (four of them not in one plane, to 1e-9 of
+    their extent)."""
+    if len(points) < 4:
+        return False
+    centred = points - points.mean(axis=0)
+    scale = float(np.abs(centred).max()) or 1.0
+    return bool(np.linalg.matrix_rank(centred / scale, tol=1e-9) == 3)
