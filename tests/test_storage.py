@@ -17,6 +17,7 @@ from gpnet_datagen.render import iter_views, render_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.manifest import SCHEMA_VERSION
+from gpnet_datagen.storage.data_digest import data_digest
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.layout import DEPTH_UNIT
 from gpnet_datagen.storage.reader import open_dataset
@@ -948,3 +949,36 @@ def test_torch_paths_refuse_indices_past_the_store_when_made(tmp_path, objects):
         with pytest.raises(IndexError, match=f"store of {views} views"):
             make(url, [-views - 1])
         assert len(make(url, [0, -1, views - 1])) == 3
+
+
+def test_a_reader_during_a_write_sees_only_committed_tasks_and_new_ones_once_reopened(url, objects):
+    """A training job may read a store while a run still writes it: at every array of a
+    task's write, a reader opened then holds exactly the committed tasks, reads each of their
+    views, and never fails on the half-written one; re-opening it (not refreshing: a Dataset
+    is the store as it was when opened) shows the new commit."""
+    (first, first_views), (second, second_views) = objects
+    store = create_store(url, CONFIG, 0)
+    write_object(store, first, first_views)
+    before = open_dataset(url)
+    seen: list[tuple[int, list[str]]] = []
+
+    def read_now(name: str) -> None:
+        ds = open_dataset(url)  # opened while the second object is half-written
+        for i in range(len(ds)):
+            assert ds[i].object_id == first.object_id
+            ds.dense_targets(i)
+        seen.append((len(ds), [c.id for c in ds.objects]))
+        if len(seen) % 8 == 1:  # the half-written task is not a problem either
+            assert validate_store(url) == []
+
+    write_object(store, second, second_views, on_array=read_now)
+    assert len(seen) > 20  # every array of both groups
+    assert set(map(tuple, (ids for _, ids in seen))) == {(first.object_id,)}
+    assert {n for n, _ in seen} == {len(first_views)}
+    assert len(before) == len(first_views)  # a dataset opened earlier keeps what it saw
+    after = open_dataset(url)
+    assert [c.id for c in after.objects] == sorted([first.object_id, second.object_id])
+    assert len(after) == len(first_views) + len(second_views)
+    undisturbed = f"memory://undisturbed-{uuid.uuid4().hex}"
+    write_all(undisturbed, objects)
+    assert data_digest(url) == data_digest(undisturbed)  # the readers changed nothing
