@@ -33,6 +33,7 @@ from gpnet_datagen.schemas.audit import (
     Trial,
 )
 from gpnet_datagen.schemas.config import ForceClosureConfig
+from gpnet_datagen.schemas.errors import MeshError
 from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS
 from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
 from gpnet_datagen.storage.records import object_record, scene_records
@@ -215,10 +216,12 @@ def _audit_group(
         caches.append(
             open_store(collision_cache, **run_config.storage.options_for(collision_cache))
         )
-    bodies = {
-        oid: exact_collision(record, run_config.annotation.collision, caches)
-        for oid, record in records.items()
-    }
+    bodies, inexact = {}, {}
+    for oid, record in records.items():
+        try:
+            bodies[oid] = exact_collision(record, run_config.annotation.collision, caches)
+        except MeshError as err:  # a deferred body past the bound: its rows cannot be replayed
+            inexact[oid] = str(err.reason)
     offsets = read(group, "labels/offsets")
     poses = read(group, "views/pose_index")
     scene_index = read(group, "views/scene_index")
@@ -235,6 +238,8 @@ def _audit_group(
             grasp_id, pose = int(labels["grasp_id"][0]), int(poses[view])
             k = int(labels["object_index"][0])
             scene = scenes[int(scene_index[view])]
+            if any(oid in inexact for oid in scene.object_ids):
+                continue
             record = records[scene.object_ids[k - 1]]
             T_world_object = scene.T_world_object[k - 1]
             neighbours = [
@@ -292,7 +297,8 @@ def _audit_group(
     finally:
         for simulator in simulators.values():
             simulator.close()
-    return {oid: table.method for oid, table in bodies.items()}, trials
+    models = {oid: table.method for oid, table in bodies.items()}
+    return models | inexact, trials
 
 
 def run_audit(

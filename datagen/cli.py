@@ -330,7 +330,11 @@ def _info(args: argparse.Namespace) -> int:
     if problem := _not_a_store(args.url, options):
         print(f"datagen: {problem}", file=sys.stderr)
         return 1
-    info = store_info(args.url, with_digest=args.digest, **options)
+    try:
+        info = store_info(args.url, with_digest=args.digest, **options)
+    except ValueError as err:  # StoreError: a store of another schema
+        print(f"datagen: {err}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(info, indent=1))
         return 0

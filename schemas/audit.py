@@ -181,7 +181,8 @@ class AuditReport(_Frozen):
     trials: list[Trial]
     collision_models: dict[str, str] = Field(
         description="Per audited object, how its exact convex pieces were made "
-        "(workers.collision, stored with the object)."
+        "(workers.collision); collision_body_inexact where a run deferred them and no "
+        "decomposition holds the bound (that object's rows are not replayed)."
     )
     calibration_error: float | None = Field(
         None,

@@ -7,7 +7,7 @@ from typing import Any
 
 from gpnet_datagen.schemas.manifest import RunManifest
 from gpnet_datagen.storage.data_digest import data_digest
-from gpnet_datagen.storage.reader import read_commits
+from gpnet_datagen.storage.reader import check_schema, read_commits
 from gpnet_datagen.storage.store import open_store, size_of
 from gpnet_datagen.storage.writer import read_manifest
 
@@ -21,6 +21,8 @@ def store_info(
     reads every byte)."""
     store = open_store(url, read_only=True, **storage_options)
     manifest = read_manifest(store)
+    if manifest is not None:
+        check_schema(url, manifest)  # another layout's commits would read as none
     everything = read_commits(store)
     commits = [c for c in everything if c.kind == "object"]
     ok = [c for c in commits if c.status == "ok"]

@@ -158,11 +158,16 @@ def _check_task(
     try:
         group = zarr.open_group(root.store, path=scene_path(gid), mode="r")
         scenes = scene_records(group)
-    except (FileNotFoundError, KeyError, ValueError) as err:  # ValidationError included
+    except Exception as err:  # missing, a ValidationError, a codec's error on a damaged chunk
         return problems + [Problem(gid, None, f"scene group: {_brief(err)}")]
     scalars = [scene_scalars(s) for s in scenes]
     if scalars_digest(scalars) != commit.scenes_sha256 or len(scenes) != commit.scenes:
         problems.append(Problem(gid, None, "scene attributes differ from their commit"))
+    if commit.kind == "scene" and any(
+        (s.object_ids, s.mode, s.support) != (commit.object_ids, commit.mode, commit.support)
+        for s in scenes
+    ):  # the commit's ids decide the splits: they must be the scene's
+        problems.append(Problem(gid, None, "scene objects, mode or support differ from its commit"))
     placed = [p for scene in scenes for p in _check_placed(gid, scene, grasps, table_size)]
     if annotation is not None:
         placed += _check_pose_scenes(gid, scenes, annotation)
@@ -273,6 +278,7 @@ def _scene_rows(gid: str, group: Any, scenes: list[SceneRecord], grasps: _GraspT
     grasp's ε and width; None where a table cannot be read (its own check reports it)."""
     try:
         scene_index = read(group, "views/scene_index")
+        pose_index = read(group, "views/pose_index")
     except Exception:  # zarr raises codec-specific errors for corrupt chunks
         return None
     tables = [[grasps.of(oid) for oid in scene.object_ids] for scene in scenes]
@@ -281,6 +287,9 @@ def _scene_rows(gid: str, group: Any, scenes: list[SceneRecord], grasps: _GraspT
         s = int(scene_index[j])
         if not 0 <= s < len(scenes):
             return [Problem(gid, j, f"view of scene {s}, which the group does not hold")]
+        # an object's scene s is its stable pose s; a clutter scene's views have pose 0
+        if int(pose_index[j]) != (s if scenes[s].mode == "single" else 0):
+            return [Problem(gid, j, f"pose {int(pose_index[j])} is not that of its scene {s}")]
         scene, count = scenes[s], len(scenes[s].object_ids)
         if instance.max(initial=0) > count:
             return [Problem(gid, j, f"instance map names an object past the scene's {count}")]

@@ -161,3 +161,23 @@ def test_a_run_with_scenes_builds_each_body_once_and_a_shared_cache_serves_the_n
     from gpnet_datagen.storage.data_digest import data_digest
 
     assert data_digest(str(tmp_path / "a.zarr")) == data_digest(str(tmp_path / "b.zarr"))
+
+
+def test_the_audit_skips_an_object_whose_deferred_body_cannot_be_made(concave_catalogue, tmp_path):
+    """A run without scenes accepts the L without a body; past the bound its decomposition
+    fails when the audit needs it: the audit goes on, names it, and replays no row of it."""
+    from gpnet_datagen.datagen.cli import main
+
+    strict = tmp_path / "strict.yaml"
+    strict.write_text(
+        "annotation:\n  collision:\n    max_outward_error: 1.0e-7\n    coacd_thresholds: [0.3]\n"
+    )
+    url = str(tmp_path / "strict.zarr")
+    args = ["run", "--catalogue", str(concave_catalogue), "--num-cpus", "2", "-q"]
+    assert main([*args, "--output", url, "--config", str(strict)]) == 0
+    assert _methods(url)["ell"] == "deferred"
+    report = tmp_path / "audit.json"
+    assert main(["audit", url, "--sample", "12", "--out", str(report), "-q"]) == 0
+    audited = json.loads(report.read_text())
+    assert audited["collision_models"]["ell"] == "collision_body_inexact"
+    assert audited["trials"] and all(t["object_id"] != "ell" for t in audited["trials"])

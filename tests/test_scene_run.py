@@ -350,3 +350,34 @@ def test_validate_finds_a_scene_object_sunk_into_its_support(reference, tmp_path
     sunk = [p for p in validate_store(url) if "into the support" in p.message]
     assert len(sunk) == 1 and sunk[0].group_id == sid
     assert "mm into the support (more than 1 mm)" in sunk[0].message
+
+
+def test_validate_ties_a_clutter_commit_to_its_scene_and_each_view_to_its_scene_pose(
+    reference, tmp_path
+):
+    """The commit's object ids decide the splits, so they must be the scene's; a view's pose
+    is its scene's (an object's scene s is its pose s, a clutter scene's views pose 0)."""
+    import json
+
+    import zarr
+
+    from gpnet_datagen.storage.reader import open_dataset
+
+    url = tmp_path / "tied.zarr"
+    shutil.copytree(reference, url)
+    ds = open_dataset(url)
+    sid, oid = ds.scenes[0].id, ds.objects[0].id
+    meta = url / "commits" / sid / "zarr.json"
+    document = json.loads(meta.read_text())
+    document["attributes"]["commit"]["object_ids"] = [oid] * 7
+    meta.write_text(json.dumps(document))
+    poses = zarr.open_array(str(url), path=f"scenes/{oid}/views/pose_index", mode="r+")
+    shifted = poses[...]
+    shifted[0] += 1
+    poses[...] = shifted
+    problems = validate_store(url)
+    assert any(p.group_id == sid and "differ from its commit" in p.message for p in problems)
+    assert any(
+        p.group_id == oid and p.view == 0 and "is not that of its scene" in p.message
+        for p in problems
+    )

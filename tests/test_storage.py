@@ -569,6 +569,8 @@ def test_a_store_of_schema_3_is_refused_by_every_reader_naming_both_versions(tmp
         check_output(str(url), resume=True)
     (problem,) = validate_store(url)
     assert re.search(both, problem.message) and "regenerate" in problem.message
+    with pytest.raises(StoreError, match=both):  # info too: its commits would read as none
+        store_info(str(url))
 
 
 @pytest.mark.parametrize(
