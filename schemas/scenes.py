@@ -15,6 +15,9 @@ from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
 from gpnet_datagen.schemas.cross_checks import cross_check
 from gpnet_datagen.schemas.records import ObjectAnnotation
 
+# m: the open table as a body (physics, the validate check of sunk meshes): a slab this thick
+# under its top, its top drawn in closed form everywhere else
+OPEN_TABLE_THICKNESS = 0.1
 _RECORD = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 # "left_region": what stores of earlier versions wrote for an object that left the region
 SCENE_REMOVAL_REASONS = (

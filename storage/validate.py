@@ -14,7 +14,7 @@ import zarr
 from pydantic import ValidationError
 
 from gpnet_datagen.schemas.manifest import SCHEMA_VERSION, ArrayDigest, Commit, RunManifest
-from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.schemas.scenes import OPEN_TABLE_THICKNESS, SceneRecord
 from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS
 from gpnet_datagen.storage.layout import (
     COMMITS,
@@ -245,7 +245,7 @@ def _support_boxes(scene: SceneRecord, table_size: tuple[float, float]) -> np.nd
     if len(scene.support_boxes):
         return scene.support_boxes
     hx, hy, top = table_size[0] / 2, table_size[1] / 2, scene.support_z
-    return np.array([[[-hx, -hy, top - 0.1], [hx, hy, top]]])
+    return np.array([[[-hx, -hy, top - OPEN_TABLE_THICKNESS], [hx, hy, top]]])
 
 
 def _depth_into(points: np.ndarray, boxes: np.ndarray) -> float:

@@ -18,6 +18,7 @@ import numpy as np
 
 from gpnet_datagen.schemas.audit import AuditConfig, Outcome
 from gpnet_datagen.schemas.config import GripperConfig, TableConfig
+from gpnet_datagen.schemas.scenes import OPEN_TABLE_THICKNESS
 from gpnet_datagen.workers.frames import xyzw_from_matrix
 from gpnet_datagen.workers.gripper import gripper_boxes
 from gpnet_datagen.workers.physics import (
@@ -52,7 +53,7 @@ class LiftResult:
 _TOUCH = 1e-3  # m: a finger within this of the object (Bullet's contact margin) touches it
 # The table and a unit's boxes: friction 1, so the object's own is the contact's (see _object).
 _SUPPORT_FRICTION = 1.0
-_TABLE_THICKNESS = 0.1  # m, below table.top_z
+_TABLE_THICKNESS = OPEN_TABLE_THICKNESS  # m, below table.top_z
 
 
 class LiftSimulator:

@@ -15,12 +15,13 @@ import numpy as np
 import trimesh
 
 from gpnet_datagen.schemas.config import StablePoseConfig
+from gpnet_datagen.schemas.scenes import OPEN_TABLE_THICKNESS
 from gpnet_datagen.workers.physics import StaticBox, World, WorldSettings
 
 _MASS = 0.1  # kg: the motion of a rigid body resting under gravity does not depend on it
 # The table the poses rest on: 2 x 2 m, 0.1 m thick; the object's friction is the contact's
 # (Bullet multiplies the two bodies' coefficients).
-_TABLE_SIZE, _TABLE_THICKNESS, _TABLE_FRICTION = (2.0, 2.0), 0.1, 1.0
+_TABLE_SIZE, _TABLE_THICKNESS, _TABLE_FRICTION = (2.0, 2.0), OPEN_TABLE_THICKNESS, 1.0
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from gpnet_datagen.schemas.config import SceneConfig
+from gpnet_datagen.schemas.scenes import OPEN_TABLE_THICKNESS
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ def site_of(
     if support is None or not len(support.boxes):
         centre = np.asarray(config.region_center, dtype=np.float64)
         hx, hy = table_size[0] / 2.0, table_size[1] / 2.0
-        table = np.array([[[-hx, -hy, table_z - 0.1], [hx, hy, table_z]]])
+        table = np.array([[[-hx, -hy, table_z - OPEN_TABLE_THICKNESS], [hx, hy, table_z]]])
         size = np.asarray(config.region_size)
         return Site(table, table_z, centre, size, np.inf, table_z, table[0, :, :2])
     boxes = np.asarray(support.boxes, dtype=np.float64)
