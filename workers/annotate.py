@@ -21,6 +21,9 @@ from gpnet_datagen.schemas.records import (
 from gpnet_datagen.schemas.sources import SourceBundle
 from gpnet_datagen.workers.antipodal import SampledGrasps, sample_grasps
 from gpnet_datagen.workers.collision import CollisionBodies, Decompose, collision_bodies
+from gpnet_datagen.workers.hand import HandModel
+from gpnet_datagen.workers.hand_collision import sweep_hand
+from gpnet_datagen.workers.hand_source import local_hand
 from gpnet_datagen.workers.hinge import (
     free_regions,
     hinge_frames,
@@ -45,6 +48,7 @@ def annotate_object(
     clock: dict[str, float] | None = None,
     exact_pieces: bool = True,
     decomposer: Decompose | None = None,
+    hand: HandModel | None = None,
 ) -> ObjectAnnotation:
     """Annotate one object; raise :class:`schemas.MeshError` if its mesh cannot be used.
 
@@ -55,8 +59,12 @@ def annotate_object(
     Without ``exact_pieces`` (a run without scenes), a mesh whose source pieces and hull do
     not stand in for it keeps no pieces ("deferred"); ``decomposer`` makes the decomposition
     where one is needed (a cache in front of :func:`workers.collision.decompose`).
+    With a robot description as the gripper, ``hand`` is its model (made from the files the
+    task carries); without one, it is read from ``config.gripper.hand``'s own location.
     """
     oid = object_id if object_id is not None else default_object_id(source)
+    if hand is None and config.gripper.hand is not None:
+        hand = local_hand(config.gripper.hand)
     with timed(clock, "prepare"):
         raw = load_source(source, oid)
         log.debug("%s: read %d faces from %s", oid, len(raw.faces), raw.source)
@@ -85,11 +93,12 @@ def annotate_object(
 
     with timed(clock, "sampling_epsilon"):
         rng = object_rng(seed, raw.checksum, "grasps")
-        grasps = sample_grasps(mesh, config.sampling, config.force_closure, rng)
+        widest = np.inf if hand is None else hand.opening_range[1] - 2 * config.gripper.clearance
+        grasps = sample_grasps(mesh, config.sampling, config.force_closure, rng, widest)
     log.debug("%s: %d grasps", oid, len(grasps.epsilon))
 
     with timed(clock, "collision_hinge"):
-        free = hinge_free(mesh, grasps.contacts, T_world_object, config)
+        free = hinge_free(mesh, grasps.contacts, T_world_object, config, hand)
     with timed(clock, "assemble"):
         poses = (T_world_object, probabilities, settle)
         record = assemble_record(oid, raw, prepared, poses, bodies, grasps, free, config, seed)
@@ -142,15 +151,19 @@ def hinge_free(
     contacts: np.ndarray,
     T_world_object: np.ndarray,
     config: AnnotationConfig,
+    hand: HandModel | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Collision-free hinge orientations: (P, G, H) bool of object and table in each pose, and
-    (G, H) bool of the object alone (tested once; the table per pose in closed form)."""
+    (G, H) bool of the object alone (tested once; the table per pose in closed form). The
+    gripper is the box model, or ``hand`` opened to each grasp's width (SPEC §12)."""
     span = contacts[:, 1] - contacts[:, 0]
-    axes = span / np.linalg.norm(span, axis=-1, keepdims=True)
+    width = np.linalg.norm(span, axis=-1)
+    axes = span / width[:, None]
     frames = hinge_frames(contacts.mean(axis=1), axes, config.gripper.num_hinge_steps)
-    self_blocked = object_collisions(mesh, frames, config.gripper)
+    swept = None if hand is None else sweep_hand(hand, width, config.gripper)
+    self_blocked = object_collisions(mesh, frames, config.gripper, swept=swept)
     blocked = self_blocked[None] | table_collisions(
-        frames, T_world_object, config.gripper, config.table.top_z
+        frames, T_world_object, config.gripper, config.table.top_z, swept
     )
     return ~blocked, ~self_blocked
 

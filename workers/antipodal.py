@@ -69,6 +69,7 @@ def evaluate_candidates(
     sampling: SamplingConfig,
     closure: ForceClosureConfig,
     rng: np.random.Generator,
+    max_width: float = np.inf,
 ) -> Candidates:
     """The grasps the jaws make for each point and candidate axis, and their ε.
 
@@ -86,7 +87,7 @@ def evaluate_candidates(
     jaws = close_jaws(mesh, centres, flat_axes, sampling.search_width)
     contacts = jaws.contacts
     apart = np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=-1)
-    valid = hit & jaws.valid & (apart >= sampling.min_contact_distance)
+    valid = hit & jaws.valid & (apart >= sampling.min_contact_distance) & (apart <= max_width)
     grasp_centres = contacts.mean(axis=1)
     grasp_axes, _ = normalize(contacts[:, 1] - contacts[:, 0])
     group = np.repeat(np.arange(n), k)
@@ -129,9 +130,11 @@ def sample_grasps(
     sampling: SamplingConfig,
     closure: ForceClosureConfig,
     rng: np.random.Generator,
+    max_width: float = np.inf,
 ) -> SampledGrasps:
     """Rounds of ``points_per_round`` surface points until ``target_grasps`` are found or
-    ``max_rounds`` have run; each point keeps its best-ε axis (SPEC §3)."""
+    ``max_rounds`` have run; each point keeps its best-ε axis (SPEC §3). A candidate wider
+    than ``max_width`` (the hand's opening, SPEC §12) is not one."""
     found: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     total = 0
     for _ in range(sampling.max_rounds):
@@ -139,7 +142,7 @@ def sample_grasps(
         axes = cone_axes(
             -mesh.face_normals[face], sampling.axes_per_contact, sampling.sampling_friction, rng
         )
-        candidates = evaluate_candidates(mesh, points, axes, sampling, closure, rng)
+        candidates = evaluate_candidates(mesh, points, axes, sampling, closure, rng, max_width)
         best, ok = candidates.best()
         rows = np.flatnonzero(ok)
         pick = best[rows]

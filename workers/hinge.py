@@ -15,6 +15,7 @@ import trimesh
 from gpnet_datagen.schemas.config import GripperConfig
 from gpnet_datagen.workers.frames import normalize
 from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
+from gpnet_datagen.workers.hand_collision import SweptHand, mesh_collisions, plane_collisions
 
 
 def reference_approach(axes: np.ndarray) -> np.ndarray:
@@ -60,14 +61,19 @@ def object_collisions(
     frames: np.ndarray,
     gripper: GripperConfig,
     where: np.ndarray | None = None,
+    swept: SweptHand | None = None,
 ) -> np.ndarray:
     """Whether the gripper, swept along its approach, meets the object: (G, H) bool; with
     ``where`` (G, H) bool, only those orientations are tested (the others come back False).
+    With ``swept`` (a robot description's hand at these G grasps, SPEC §12) that hand is
+    tested (:func:`workers.hand_collision.mesh_collisions`), else the box model:
 
     Each swept box is tested against the mesh with python-fcl, box against triangles (the box
     is solid, so an object wholly inside it collides); a box wholly inside the object meets
     no triangle, so box centres are also tested for containment in the mesh.
     """
+    if swept is not None:
+        return mesh_collisions(mesh.vertices, mesh.faces, frames, swept, where, mesh.contains)
     # (B, 2, 3) grasp frame, grown by the clearance the labels ask for
     boxes = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
     extents = boxes[:, 1] - boxes[:, 0]
@@ -105,13 +111,19 @@ def object_collisions(
 
 
 def table_collisions(
-    frames: np.ndarray, T_world_object: np.ndarray, gripper: GripperConfig, table_z: float
+    frames: np.ndarray,
+    T_world_object: np.ndarray,
+    gripper: GripperConfig,
+    table_z: float,
+    swept: SweptHand | None = None,
 ) -> np.ndarray:
     """Whether the swept gripper reaches below the table top: (P, G, H) bool.
 
     frames : (G, H, 4, 4) T_object_grasp; T_world_object : (P, 4, 4). Closed form: the lowest
-    corner of the swept boxes against ``z = table_z``.
+    corner of the swept boxes (or of ``swept``'s hulls) against ``z = table_z``.
     """
+    if swept is not None:
+        return plane_collisions(frames, T_world_object, swept, table_z)
     swept = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
     corners = box_corners(swept).reshape(-1, 3)
     # world z of a grasp-frame point p: row 2 of T_world_object @ T_object_grasp

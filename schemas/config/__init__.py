@@ -9,7 +9,6 @@ from gpnet_datagen.schemas.config.annotation import (
     AnnotationConfig,
     CollisionConfig,
     ForceClosureConfig,
-    GripperConfig,
     MeshConfig,
     SamplingConfig,
     StablePoseConfig,
@@ -17,6 +16,7 @@ from gpnet_datagen.schemas.config.annotation import (
 )
 from gpnet_datagen.schemas.config.cameras import CameraConfig
 from gpnet_datagen.schemas.config.furniture import FurnitureConfig
+from gpnet_datagen.schemas.config.gripper import GripperConfig, HandConfig, ToolFrameConfig
 from gpnet_datagen.schemas.config.render import RenderConfig
 from gpnet_datagen.schemas.config.run import RunConfig
 from gpnet_datagen.schemas.config.scenes import SceneConfig
@@ -29,6 +29,7 @@ __all__ = [
     "ForceClosureConfig",
     "FurnitureConfig",
     "GripperConfig",
+    "HandConfig",
     "MeshConfig",
     "RenderConfig",
     "RunConfig",
@@ -37,4 +38,5 @@ __all__ = [
     "StablePoseConfig",
     "StorageConfig",
     "TableConfig",
+    "ToolFrameConfig",
 ]

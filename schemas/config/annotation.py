@@ -10,6 +10,7 @@ from typing import Literal
 from pydantic import Field
 
 from gpnet_datagen.schemas.config.base import FrozenModel, canonical_digest
+from gpnet_datagen.schemas.config.gripper import GripperConfig
 from gpnet_datagen.schemas.cross_checks import cross_check
 
 
@@ -205,52 +206,6 @@ class ForceClosureConfig(FrozenModel):
     def friction_sigma(self) -> float:
         """Standard deviation of the friction draw."""
         return math.sqrt(self.friction_variance)
-
-
-class GripperConfig(FrozenModel):
-    """Parallel gripper as boxes in the grasp frame (SPEC §5); defaults are PAL TIAGo's.
-
-    Grasp frame: origin at the grasp centre, +x the closing axis, +z the approach direction.
-    """
-
-    name: str = Field("pal-tiago", description="Label of the gripper model.")
-    opening: float = Field(0.08, gt=0, description="Distance between the open fingers, m.")
-    finger_size: tuple[float, float, float] = Field(
-        (0.010, 0.020, 0.050), description="Finger box extents along grasp x, y, z, m."
-    )
-    fingertip_depth: float = Field(
-        0.010, description="How far the fingertips reach past the grasp centre along +z, m."
-    )
-    palm_size: tuple[float, float, float] = Field(
-        (0.100, 0.040, 0.030), description="Palm box extents along grasp x, y, z, m."
-    )
-    approach_distance: float = Field(
-        0.10, ge=0, description="Length of the approach checked for collisions, along -z, m."
-    )
-    hinge_step_deg: float = Field(
-        15.0, gt=0, le=180, description="Hinge rotation step about the grasp x-axis, degrees."
-    )
-    clearance: float = Field(
-        0.0,
-        ge=0,
-        description=(
-            "An orientation is free only if the swept gripper stays this far (m) from object "
-            "and table (every box grown by it on all sides). 0 keeps the paper's labels."
-        ),
-    )
-
-    @cross_check
-    def _positive(self) -> GripperConfig:
-        if min(self.finger_size) <= 0 or min(self.palm_size) <= 0:
-            raise ValueError("gripper.finger_size and gripper.palm_size must be positive")
-        if abs(360.0 / self.hinge_step_deg - round(360.0 / self.hinge_step_deg)) > 1e-9:
-            raise ValueError("gripper.hinge_step_deg must divide 360")
-        return self
-
-    @property
-    def num_hinge_steps(self) -> int:
-        """Orientations tested about the grasp axis (24 for 15°)."""
-        return round(360.0 / self.hinge_step_deg)
 
 
 class TableConfig(FrozenModel):
