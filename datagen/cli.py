@@ -359,8 +359,8 @@ def _info(args: argparse.Namespace) -> int:
             inner = max([width - 2, *(len(name) + 2 for name in value)])
             for name, version in value.items():
                 print(f"  {name:<{inner}}{version}")
-        elif key == "data_sha256":
-            print(f"{key:<{width}}{value}")
+        elif key in ("data_sha256", "gripper"):
+            print(f"{key:<{width}}{value or '-'}")
         else:
             print(f"{key:<{width}}{value:,}")
     return 0

@@ -25,7 +25,9 @@ from gpnet_datagen.storage.writer import (
     read_manifest,
     refuse_foreign,
 )
+from gpnet_datagen.workers.hand_source import HandFiles, resolve_gripper, urdf_location
 from gpnet_datagen.workers.mesh_io import read_bundle
+from gpnet_datagen.workers.urdf import DescriptionError
 
 log = logging.getLogger(__name__)
 
@@ -166,6 +168,9 @@ def run(
     from gpnet_datagen.datagen.task import process_object, process_scene
 
     start = time.perf_counter()
+    # the gripper's robot description, read and checked before anything starts (SPEC §12):
+    # its identity goes into the manifest, its files travel with every task
+    config, hand_files = resolve_run_gripper(config)
     options = config.storage.options_for(url)
     check_output(url, resume, catalogue, **options)
     summary = RunSummary(url=url)
@@ -191,7 +196,10 @@ def run(
                     max_calls=max_calls,
                 )(process_object)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                submit = _Submitter(ray, task, config, seed, url, options, summary, lease.owner)
+                hand_ref = None if hand_files is None else ray.put(hand_files)
+                submit = _Submitter(
+                    ray, task, config, seed, url, options, summary, lease.owner, hand_ref
+                )
                 _drive(ray, submit, pending, cap, summary, progress, lease.check, cancel)
             if config.scenes.count:
                 scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
@@ -209,6 +217,7 @@ def run(
                     lease,
                     progress,
                     cancel,
+                    None if hand_files is None else ray.put(hand_files),
                 )
         finally:
             lease.release()
@@ -217,6 +226,28 @@ def run(
             ray.shutdown()
         summary.seconds = time.perf_counter() - start
     return summary
+
+
+def resolve_run_gripper(config: RunConfig) -> tuple[RunConfig, HandFiles | None]:
+    """``config`` with its hand's identity filled in, and the hand's files (None for the box
+    model); :class:`DescriptionError` (a ``ValueError``) says what is wrong with the hand,
+    including an opening narrower than the narrowest object width the config draws."""
+    gripper = config.annotation.gripper
+    if gripper.hand is None:
+        return config, None
+    location = urdf_location(gripper.hand)
+    gripper, files = resolve_gripper(gripper, **config.storage.options_for(location))
+    assert gripper.hand is not None and gripper.hand.opening_range is not None
+    widest = gripper.hand.opening_range[1] - 2 * gripper.clearance
+    mesh = config.annotation.mesh
+    if mesh.rescale == "smallest_extent" and widest < mesh.width_min:
+        raise DescriptionError(
+            f"gripper {gripper.hand.label} opens at most {widest:.4f} m (with "
+            f"gripper.clearance), narrower than mesh.width_min {mesh.width_min} m: no object "
+            "could be grasped across its width"
+        )
+    annotation = config.annotation.model_copy(update={"gripper": gripper})
+    return config.model_copy(update={"annotation": annotation}), files
 
 
 def _start_ray(ray: Any, num_cpus: int | None, address: str | None, verbose: bool) -> None:
@@ -244,6 +275,7 @@ class _Submitter:
     options: dict[str, Any]
     summary: RunSummary
     lease_owner: str
+    hand_files: Any = None  # the gripper's HandFiles in Ray's object store, or None
 
     def __call__(self, entry: CatalogueEntry, oid: str, as_bytes: bool = False) -> Any:
         source: Any = entry
@@ -259,6 +291,7 @@ class _Submitter:
             self.options,
             self.config.storage.options_for(entry.location),
             self.lease_owner,
+            self.hand_files,
         )
 
     def read(self, entry: CatalogueEntry) -> SourceBundle:
@@ -291,7 +324,19 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check, canc
 
 
 def _run_scenes(
-    ray, task, store, config, seed, url, options, cap, summary, lease, progress=True, cancel=True
+    ray,
+    task,
+    store,
+    config,
+    seed,
+    url,
+    options,
+    cap,
+    summary,
+    lease,
+    progress=True,
+    cancel=True,
+    hand_files=None,
 ) -> None:
     """Submit every clutter scene not yet committed, over the ids of the annotated objects,
     once every object is committed (so that the draws never depend on which tasks failed)."""
@@ -311,7 +356,7 @@ def _run_scenes(
     summary.scenes.skipped = len(wanted) - len(pending)
 
     def start(sid: str) -> Any:
-        return task.remote(sid, object_ids, config, seed, url, options, lease.owner)
+        return task.remote(sid, object_ids, config, seed, url, options, lease.owner, hand_files)
 
     _run_tasks(
         ray, pending, start, None, cap, summary.scenes, lease.check, cancel, progress, "scene"

@@ -15,6 +15,8 @@ from gpnet_datagen.storage.reader import ViewSample
 from gpnet_datagen.storage.transforms import jet
 from gpnet_datagen.workers.frames import matrix_from_wxyz
 from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
+from gpnet_datagen.workers.hand_collision import sweep_hand
+from gpnet_datagen.workers.hand_source import local_hand
 
 POSITIVE = (0, 200, 0)
 NEGATIVE = (0, 0, 230)
@@ -44,8 +46,27 @@ def draw_view(
     return image
 
 
+def outline_boxes(gripper: GripperConfig, width: float) -> np.ndarray:
+    """Boxes (B, 2, 3) min/max corners, grasp frame, that outline the gripper at a grasp of
+    ``width``: the box model's three, or a robot description's hulls' bounding boxes with
+    the hand opened as it approaches (SPEC §12)."""
+    if gripper.hand is None:
+        return gripper_boxes(gripper)
+    hand = local_hand(gripper.hand)
+    still = gripper.model_copy(update={"approach_distance": 0.0})
+    swept = sweep_hand(hand, np.array([width]), still)
+    return np.array(
+        [
+            [v.min(axis=0) + swept.offsets[e, 0], v.max(axis=0) + swept.offsets[e, 0]]
+            for e, bodies in enumerate(swept.shapes)
+            for v, _ in [bodies[swept.shape_index[e, 0]]]
+        ]
+    )
+
+
 def gripper_outline(sample: ViewSample, gripper: GripperConfig, row: int) -> np.ndarray:
-    """Pixel segments (36, 2, 2) float64 of the open gripper's 3 boxes at label row ``row``.
+    """Pixel segments (B * 12, 2, 2) float64 of the open gripper's boxes (:func:`outline_boxes`)
+    at label row ``row``.
 
     The grasp frame is the row's: its centre back-projected from (tcp_uv, tcp_depth), its
     orientation the stored quaternion (camera frame, w x y z).
@@ -55,9 +76,10 @@ def gripper_outline(sample: ViewSample, gripper: GripperConfig, row: int) -> np.
     (u, v), depth = labels["tcp_uv"][row].astype(np.float64), float(labels["tcp_depth"][row])
     centre = np.array([(u - k[0, 2]) / k[0, 0] * depth, (v - k[1, 2]) / k[1, 1] * depth, depth])
     R_camera_grasp = matrix_from_wxyz(labels["quaternion"][row])
-    corners = box_corners(gripper_boxes(gripper)) @ R_camera_grasp.T + centre  # (3, 8, 3)
+    boxes = outline_boxes(gripper, float(labels["width"][row]))
+    corners = box_corners(boxes) @ R_camera_grasp.T + centre  # (B, 8, 3)
     corners[..., 2] = np.maximum(corners[..., 2], 1e-3)
-    pixels = project(corners.reshape(-1, 3), k).reshape(3, 8, 2)
+    pixels = project(corners.reshape(-1, 3), k).reshape(len(boxes), 8, 2)
     edges = np.array(_EDGES)
     return pixels[:, edges].reshape(-1, 2, 2)
 

@@ -23,6 +23,8 @@ from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.store import get_bytes, open_store
 from gpnet_datagen.storage.writer import check_writer_software, write_failure, write_object
 from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.hand import HandModel
+from gpnet_datagen.workers.hand_source import HandFiles, hand_from_files
 from gpnet_datagen.workers.mesh_io import read_bundle
 
 if TYPE_CHECKING:
@@ -40,6 +42,7 @@ def process_object(
     storage_options: dict[str, Any] | None = None,
     source_options: dict[str, Any] | None = None,
     lease_owner: str | None = None,
+    hand_files: HandFiles | None = None,
 ) -> Commit:
     """Everything for one object, ending in its commit; a mesh error is committed as a
     failure with its reason, any other error propagates (so that the task is retried).
@@ -48,7 +51,8 @@ def process_object(
     reaches, its catalogue entry, read here with ``source_options``. This worker never opens a
     path of the driver's disk, and a source it cannot read completely is a task error
     (:class:`SourceUnavailable`), never a verdict on the mesh. With ``lease_owner`` (the
-    driver's), nothing is removed or committed once that run no longer holds the lease."""
+    driver's), nothing is removed or committed once that run no longer holds the lease.
+    ``hand_files`` are the gripper's robot description as the driver read it (SPEC §12)."""
     ignore_interrupts()
     store = open_store(url, **(storage_options or {}))
     check_writer_software(store, url)
@@ -56,7 +60,8 @@ def process_object(
     fault = Fault.from_environment(object_id)
     bundle = fetch_source(source, source_options or {}, fault)
     try:
-        return _pipeline(store, bundle, object_id, config, seed, fault, fence)
+        hand = task_hand(config, hand_files)
+        return _pipeline(store, bundle, object_id, config, seed, fault, fence, hand)
     except MeshError as err:
         log.info("%s: rejected: %s", object_id, err)
         reason = str(err.reason)
@@ -94,7 +99,17 @@ def fetch_source(
     return bundle
 
 
-def _pipeline(store, source, object_id, config, seed, fault, fence=None) -> Commit:
+def task_hand(config: RunConfig, files: HandFiles | None) -> HandModel | None:
+    """The gripper's hand from the files a task carries (None for the box model)."""
+    hand = config.annotation.gripper.hand
+    if hand is None:
+        return None
+    if files is None:
+        raise ValueError("the gripper is a robot description but the task carries no hand files")
+    return hand_from_files(hand, files)
+
+
+def _pipeline(store, source, object_id, config, seed, fault, fence=None, hand=None) -> Commit:
     record = annotate_object(
         source,
         config.annotation,
@@ -102,6 +117,7 @@ def _pipeline(store, source, object_id, config, seed, fault, fence=None) -> Comm
         object_id=object_id,
         exact_pieces=config.scenes.count > 0,  # only scenes need the exact pieces in a run
         decomposer=cached_decomposer(shared_caches(config)),
+        hand=hand,
     )
     log.info("%s: %d poses, %d grasps", object_id, len(record.stable_poses), len(record.grasps))
     fault.at("annotated")
@@ -194,6 +210,7 @@ def process_scene(
     url: str,
     storage_options: dict[str, Any] | None = None,
     lease_owner: str | None = None,
+    hand_files: HandFiles | None = None,
 ) -> Commit:
     """Everything for one scene, ending in its commit: its objects' annotations are read from
     the store (never through the driver), composed, settled, rendered, written. A scene that
@@ -218,7 +235,8 @@ def process_scene(
             fault.at("writing")
 
     try:
-        scene, records = build_scene(scene_id, object_ids, objects, config, seed)
+        hand = task_hand(config, hand_files)
+        scene, records = build_scene(scene_id, object_ids, objects, config, seed, hand=hand)
         fault.at("annotated")
         views = render_scene_views(
             scene, records, config.cameras, config.scenes, config.render, seed, config.furniture

@@ -60,6 +60,7 @@ def store_info(
         "scene_positive_rows": sum(c.positive_rows for c in composed),
         "bytes": total,
         "bytes_per_view": total / (views + scene_views) if views + scene_views else 0.0,
+        "gripper": _gripper(manifest),
         "software": _software(manifest),
     } | ({"data_sha256": data_digest(url, **storage_options)} if with_digest else {})
 
@@ -72,6 +73,22 @@ def _spread(values: list[float]) -> dict[str, float]:
     middle = len(ordered) // 2
     median = ordered[middle] if len(ordered) % 2 else (ordered[middle - 1] + ordered[middle]) / 2
     return {"min": ordered[0], "median": median, "max": ordered[-1]}
+
+
+def _gripper(manifest: RunManifest | None) -> str:
+    """The gripper the labels were made for, in words: the box model and its opening, or a
+    robot description's preset or URDF with its digest, palm link and opening range."""
+    if manifest is None:
+        return ""
+    gripper = manifest.config.annotation.gripper
+    hand = gripper.hand
+    if hand is None:
+        return f"{gripper.name} (box model, opening {gripper.opening:g} m)"
+    low, high = hand.opening_range or (float("nan"), float("nan"))
+    return (
+        f"{gripper.name} ({hand.label}, urdf sha256 {(hand.urdf_sha256 or '')[:12]}, palm "
+        f"{hand.palm}, opening {low:g}-{high:g} m)"
+    )
 
 
 def _software(manifest: RunManifest | None) -> dict[str, str]:

@@ -15,6 +15,8 @@ from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import RemovedObject, SceneRecord
 from gpnet_datagen.workers.compose import compose_scene
 from gpnet_datagen.workers.furniture import Unit, draw_kind, draw_unit, open_table
+from gpnet_datagen.workers.hand import HandModel
+from gpnet_datagen.workers.hand_source import local_hand
 from gpnet_datagen.workers.scene_grasps import scene_free
 from gpnet_datagen.workers.scene_objects import SceneObject
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
@@ -100,6 +102,7 @@ def build_scene(
     config: RunConfig,
     seed: int,
     clock: dict[str, float] | None = None,
+    hand: HandModel | None = None,
 ) -> tuple[SceneRecord, list[ObjectAnnotation]]:
     """The scene ``scene_id`` drawn from ``object_ids`` (annotated objects, read through
     ``objects``) and the annotations of its objects in scene order; raises
@@ -107,7 +110,10 @@ def build_scene(
 
     The same seed, id, objects and config give the same record, whatever ran before.
     ``clock`` (optional) gathers the seconds of "compose_settle" (support, placement and
-    physics, with any reading of ``objects``) and "scene_grasps"."""
+    physics, with any reading of ``objects``) and "scene_grasps". ``hand`` is the gripper's
+    robot description where the config names one (read from its location if not given)."""
+    if hand is None and config.annotation.gripper.hand is not None:
+        hand = local_hand(config.annotation.gripper.hand)
     table_z = config.annotation.table.top_z
     with timed(clock, "compose_settle"):
         unit = draw_support(scene_id, config, seed)
@@ -131,6 +137,7 @@ def build_scene(
             unit.surface_z,
             unit.boxes if len(unit.boxes) else None,
             config.furniture.wrist_size,
+            hand,
         )
     positive = [
         f.any(axis=-1) & (r.grasps.epsilon >= r.quality_threshold)

@@ -129,9 +129,10 @@ class HandModel:
 
     @property
     def opening_range(self) -> tuple[float, float]:
-        """Narrowest and widest pad distance the joint limits allow, m."""
+        """Narrowest and widest pad distance the joint limits allow, m (the narrowest no
+        less than 0: closed pads touch)."""
         w = self.width(np.array([0.0, 1.0]))
-        return float(w[0]), float(w[1])
+        return max(float(w[0]), 0.0), float(w[1])
 
     def state_for_width(self, widths: np.ndarray) -> np.ndarray:
         """Opening states (N,) whose pads are ``widths`` (N,) apart, by bisection on the

@@ -45,6 +45,10 @@ class SweptHand:
     def num_grasps(self) -> int:
         return self.shape_index.shape[1]
 
+    def subset(self, grasps: np.ndarray) -> SweptHand:
+        """The same hand at the grasps ``grasps`` (indices or mask) only."""
+        return SweptHand(self.shapes, self.shape_index[:, grasps], self.offsets[:, grasps])
+
     def spheres(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounding spheres per element and grasp: centres (E, G, 3) grasp frame, radii (E, G)."""
         centres = np.zeros(self.offsets.shape)

@@ -14,6 +14,8 @@ from gpnet_datagen.schemas.config import GripperConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.workers.box_overlap import boxes_overlap
 from gpnet_datagen.workers.gripper import box_corners, gripper_boxes, wrist_box
+from gpnet_datagen.workers.hand import HandModel
+from gpnet_datagen.workers.hand_collision import box_collisions, sweep_hand
 from gpnet_datagen.workers.hinge import hinge_frames, object_collisions, table_collisions
 
 
@@ -24,6 +26,7 @@ def scene_free(
     support_z: float,
     support_boxes: np.ndarray | None = None,
     wrist_size: tuple[float, float, float] | None = None,
+    hand: HandModel | None = None,
 ) -> list[np.ndarray]:
     """Per object k its collision-free orientations (G_k, H) bool in the scene: free of
     itself (its annotation's ``object_free``), of every other object (python-fcl, box against
@@ -33,6 +36,8 @@ def scene_free(
     for the swept gripper and the swept wrist proxy of ``wrist_size`` (closed form).
 
     records : the K objects' annotations, in scene order; T_world_object : (K, 4, 4) settled.
+    With ``hand`` (a robot description's, SPEC §12) its swept hulls at each grasp's opening
+    are tested instead of the boxes, the same way.
     """
     meshes = [trimesh.Trimesh(r.vertices, r.faces, process=False) for r in records]
     swept = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
@@ -41,9 +46,16 @@ def scene_free(
     for k, record in enumerate(records):
         grasps = record.grasps
         frames = hinge_frames(grasps.centres, grasps.axes, gripper.num_hinge_steps)
+        hulls = None
+        if hand is not None:
+            wrist = wrist_size if support_boxes is not None else None
+            hulls = sweep_hand(hand, grasps.widths, gripper, wrist)
+            reach = hulls.reach()
         free = record.hinge.object_free.copy()
-        free &= ~table_collisions(frames, T_world_object[k][None], gripper, support_z)[0]
-        if support_boxes is not None and len(grasps):
+        free &= ~table_collisions(frames, T_world_object[k][None], gripper, support_z, hulls)[0]
+        if support_boxes is not None and len(grasps) and hulls is not None:
+            free &= ~box_collisions(T_world_object[k] @ frames, hulls, support_boxes)
+        elif support_boxes is not None and len(grasps):
             free &= ~unit_collisions(T_world_object[k] @ frames, gripper, support_boxes, wrist_size)
         T_object_world = np.linalg.inv(T_world_object[k])
         others = [
@@ -64,9 +76,13 @@ def scene_free(
             # and its centre lies in none of them)
             bounds = np.array([o.bounds for o in others])  # (K - 1, 2, 3)
             reached = free[near]
-            reached[reached] = _meets_bounds(frames[near][reached], swept, bounds)
+            if hulls is None:
+                reached[reached] = _meets_bounds(frames[near][reached], swept, bounds)
+            near_hulls = None if hulls is None else hulls.subset(near)
             if reached.any():
-                blocked = object_collisions(other, frames[near], gripper, where=reached)
+                blocked = object_collisions(
+                    other, frames[near], gripper, where=reached, swept=near_hulls
+                )
                 free[near] &= ~blocked
         out.append(free)
     return out

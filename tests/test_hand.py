@@ -1,0 +1,251 @@
+"""Grippers from robot descriptions (SPEC §12): the hands that ship with pybullet, their
+kinematics against the URDFs' own numbers, their collisions against the box model's, a run
+with one, and the refusals of descriptions that cannot be used."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pybullet_data
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from conftest import CATALOGUE
+from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, MeshConfig
+from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.store import open_store
+from gpnet_datagen.storage.validate import validate_store
+from gpnet_datagen.storage.writer import read_manifest
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.hand_collision import sweep_hand
+from gpnet_datagen.workers.hand_source import local_hand
+from gpnet_datagen.workers.hinge import hinge_frames, table_collisions
+
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+DATA = Path(pybullet_data.getDataPath())
+
+
+def preset(name: str) -> GripperConfig:
+    return GripperConfig.model_validate(name)
+
+
+def test_the_panda_hands_pads_are_the_width_apart_that_its_joints_give():
+    """panda.urdf: the fingers' prismatic joints start 0.0584 m out of the hand along its z
+    and move along ±y; each finger's collision mesh reaches 0.0538 m further. A width of
+    0.05 m is each joint at 0.025 m (within the 0.3 mm by which the mesh's inner face sits
+    inside the finger's frame), the pads 0.05 m apart across the hand's y, the TCP on the
+    hand's axis 0.0584 + 0.0538 - pad_length / 2 out."""
+    hand = local_hand(preset("panda").hand)
+    s = hand.state_for_width(np.array([0.05]))
+    q = hand.joint_values(s)
+    assert q["panda_finger_joint1"][0] == pytest.approx(0.025, abs=3e-4)
+    assert q["panda_finger_joint2"][0] == q["panda_finger_joint1"][0]  # the mimic
+    assert hand.width(s)[0] == pytest.approx(0.05, abs=1e-9)
+    pads = hand.pads(s)[0]  # tool axes
+    assert np.linalg.norm(pads[1] - pads[0]) == pytest.approx(0.05, abs=2e-3)
+    # the closing axis is the hand's y (either way), the approach its z
+    R = hand.T_palm_tool[:3, :3]
+    assert abs(R[:, 0] @ [0.0, 1.0, 0.0]) == pytest.approx(1.0, abs=1e-9)
+    assert R[:, 2] @ [0.0, 0.0, 1.0] == pytest.approx(1.0, abs=1e-9)
+    tcp = hand.tcp(s)[0]
+    np.testing.assert_allclose(tcp, [0.0, 0.0, 0.0584 + 0.0538 - 0.01], atol=2e-4)
+    lo, hi = hand.opening_range
+    assert lo == pytest.approx(0.0, abs=1e-6) and hi == pytest.approx(0.08, abs=5e-4)
+
+
+def _pr2_tips(angle: float) -> tuple[np.ndarray, np.ndarray]:
+    """The PR2 fingertip boxes' corners in the gripper_pole frame at finger angle ``angle``,
+    from pr2_gripper.urdf's numbers by hand: the left tip's box (0.03, 0.01, 0.02) at (0.105,
+    -0.005, 0) in the left finger, turning about +z at (0.2, 0.01, 0); the right tip's boxes
+    (0.03, 0.01, 0.02) at (0.105, 0.015, 0) and (0.01, 0.02, 0.02) at (0.095, 0.005, 0)
+    turned (-pi, 0, -0.5), in the right finger turning about -z at (0.2, -0.01, 0)."""
+    unit = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) / 2
+
+    def box(size, xyz, rpy=(0.0, 0.0, 0.0)):
+        return (unit * size) @ Rotation.from_euler("xyz", rpy).as_matrix().T + xyz
+
+    left = box((0.03, 0.01, 0.02), (0.105, -0.005, 0.0))
+    right = np.concatenate(
+        [
+            box((0.03, 0.01, 0.02), (0.105, 0.015, 0.0), (-np.pi, 0.0, 0.0)),
+            box((0.01, 0.02, 0.02), (0.095, 0.005, 0.0), (-np.pi, 0.0, -0.5)),
+        ]
+    )
+    turn_left = Rotation.from_euler("z", angle).as_matrix()
+    turn_right = Rotation.from_euler("z", -angle).as_matrix()
+    return left @ turn_left.T + [0.2, 0.01, 0.0], right @ turn_right.T + [0.2, -0.01, 0.0]
+
+
+def test_the_pr2_grippers_width_at_its_joint_limits_matches_its_tips():
+    """The PR2's revolute fingers: at the upper limit (0.548 rad) the gap across the closing
+    axis between the tips' pads (their corners within pad_length of the fingertip along the
+    approach) is the hand's widest opening; closed, the tips touch (no gap)."""
+    hand = local_hand(preset("pr2").hand)
+    lo, hi = hand.opening_range
+    R = hand.T_palm_tool[:3, :3]  # tool axes in the pole's frame
+    left, right = (corners @ R for corners in _pr2_tips(0.548))  # tool axes
+    # finger 0 is the one on the closing axis' negative side
+    sides = sorted([left, right], key=lambda c: float(c[:, 0].mean()))
+    tip = max(float(c[:, 2].max()) for c in sides)
+    pads = [c[c[:, 2] >= c[:, 2].max() - hand.pad_length] for c in sides]
+    gap = float(pads[1][:, 0].min() - pads[0][:, 0].max())
+    assert tip > 0.3 and hi == pytest.approx(gap, abs=1e-3)
+    assert lo == pytest.approx(0.0, abs=1e-6)
+    # a width between is found by the one-dimensional search, and it is met exactly
+    s = hand.state_for_width(np.array([0.03, 0.07]))
+    np.testing.assert_allclose(hand.width(s), [0.03, 0.07], atol=1e-9)
+    assert np.all(np.diff(hand.width(np.linspace(0, 1, 50))) > 0)
+
+
+def test_a_cube_on_the_table_the_pandas_palm_is_blocked_where_the_boxes_are_free():
+    """A 5 cm cube on the table, grasped across two side faces at mid-height with a level
+    approach: the box model's palm is 4 cm thick across the approach (2 cm below the grasp
+    centre, which is 2.5 cm up), so it clears the table; the Panda's hand is 6.3 cm thick
+    there (hand.obj spans ±0.0316 m along the hand's x, the tool frame's y), so it reaches
+    0.0066 m below the table top and the orientation is blocked."""
+    box, panda = preset("box"), preset("panda")
+    hand = local_hand(panda.hand)
+    centres = np.array([[0.0, 0.0, 0.0]])  # object frame: the cube's centre
+    axes = np.array([[1.0, 0.0, 0.0]])
+    frames = hinge_frames(centres, axes, box.num_hinge_steps)  # (1, 24, 4, 4)
+    T_world_object = np.eye(4)[None]
+    T_world_object[0, 2, 3] = 0.025  # resting on the table top z = 0
+    level = np.flatnonzero(np.abs(frames[0, :, 2, 2]) < 1e-9)  # approach in the table plane
+    assert len(level) == 2
+    swept = sweep_hand(hand, np.array([0.05]), panda)
+    box_blocked = table_collisions(frames, T_world_object, box, 0.0)[0, 0]
+    hand_blocked = table_collisions(frames, T_world_object, panda, 0.0, swept)[0, 0]
+    assert not box_blocked[level].any() and hand_blocked[level].all()
+    # by hand: the lowest point of the hand's body at a level approach (the wrist behind it,
+    # panda_link7, reaches lower still: 0.044 m from the axis)
+    T = T_world_object[0] @ frames[0, level[0]]
+    lowest = {
+        hand.links[link]: float(trimesh.transform_points(swept.shapes[e][0][0], T)[:, 2].min())
+        for e, link in enumerate(hand.hull_links)
+    }
+    assert lowest["panda_hand"] == pytest.approx(0.025 - 0.0316, abs=1e-3)
+    assert lowest["panda_link7"] == pytest.approx(0.025 - 0.044, abs=1e-3)
+    # from straight above, both are free of the table
+    top = int(np.argmin(frames[0, :, 2, 2]))  # approach pointing down
+    assert not box_blocked[top] and not hand_blocked[top]
+
+
+def test_grasps_wider_than_the_hand_opens_are_not_candidates():
+    """A 9 cm cube: the Panda opens 8 cm, so no grasp across its faces is sampled, only
+    narrower ones near its edges (the box model, which does not bound the width, samples
+    9 cm ones); a 5 cm cube gives free positives."""
+    wide = trimesh.creation.box(extents=(0.09, 0.09, 0.09))
+    small = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    mesh = MeshConfig(rescale="none")
+    panda = AnnotationConfig(mesh=mesh, gripper=preset("panda"))
+    boxes = AnnotationConfig(mesh=mesh)
+    widest = local_hand(panda.gripper.hand).opening_range[1]
+    assert annotate_object(wide, boxes, 0, object_id="wide").grasps.widths.max() > 0.089
+    assert annotate_object(wide, panda, 0, object_id="wide").grasps.widths.max() <= widest
+    record = annotate_object(small, panda, 0, object_id="small")
+    assert record.grasps.widths.max() <= local_hand(panda.gripper.hand).opening_range[1]
+    assert record.hinge.positive.any()
+
+
+@pytest.fixture(scope="module")
+def panda_runs(tmp_path_factory):
+    """Two objects of the default catalogue with ``gripper: panda``, on 1 and on 2 workers."""
+    folder = tmp_path_factory.mktemp("panda")
+    catalogue = folder / "catalogue"
+    for name in ("000", "001"):
+        shutil.copytree(CATALOGUE / name, catalogue / name)
+    config = folder / "panda.yaml"
+    config.write_text("annotation:\n  gripper: panda\ncameras:\n  views_per_pose: 2\n")
+    urls = {}
+    for workers in (1, 2):
+        url = str(folder / f"w{workers}.zarr")
+        args = ["run", "--num-cpus", str(workers), "--quiet", "--config", str(config)]
+        assert main([*args, "--catalogue", str(catalogue), "--output", url]) == 0
+        urls[workers] = url
+    return urls
+
+
+def test_a_run_with_the_panda_validates_and_is_the_same_with_one_and_two_workers(panda_runs):
+    url = panda_runs[2]
+    assert validate_store(url) == []
+    assert data_digest(panda_runs[1]) == data_digest(url)
+    manifest = read_manifest(open_store(url, read_only=True))
+    hand = manifest.config.annotation.gripper.hand
+    assert hand is not None and hand.preset == "panda"
+    assert hand.urdf_sha256 is not None and hand.opening_range is not None
+    info = store_info(url)
+    assert info["gripper"].startswith("panda (panda, urdf sha256 ")
+    assert info["views"] > 0 and info["positive_rows"] > 0
+    # the box model's store of the same catalogue has another config digest
+    assert (
+        manifest.config.digest()
+        != manifest.config.model_copy(update={"annotation": AnnotationConfig()}).digest()
+    )
+
+
+PANDA = DATA / "franka_panda" / "panda.urdf"
+
+
+def _urdf_variant(tmp_path: Path, text: str, name: str = "hand.urdf") -> Path:
+    folder = tmp_path / "hand"
+    if not folder.exists():
+        shutil.copytree(PANDA.parent / "meshes", folder / "meshes")
+    path = folder / name
+    path.write_text(text)
+    return path
+
+
+def _config(tmp_path: Path, body: str) -> Path:
+    path = tmp_path / "config.yaml"
+    path.write_text(body)
+    return path
+
+
+def _urdf_config(urdf: Path, palm: str = "panda_hand", joints: str = "panda_finger_joint1") -> str:
+    return (
+        "annotation:\n  gripper:\n    hand:\n"
+        f"      urdf: {urdf}\n      palm_link: {palm}\n      finger_joints: [{joints}]\n"
+    )
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("not_xml", "does not parse as XML"),
+        ("no_palm", "palm link 'panda_palm' is not in it"),
+        ("no_joint", "finger joint 'panda_finger_joint9' is not in it"),
+        ("no_mesh", "finger.obj"),
+        ("narrow", "narrower than mesh.width_min"),
+        ("preset", "is not a preset"),
+    ],
+)
+def test_a_description_that_cannot_be_used_is_refused_before_anything_starts(
+    tmp_path, capsys, case, message
+):
+    text = PANDA.read_text()
+    output = tmp_path / "out.zarr"
+    if case == "not_xml":
+        body = _urdf_config(_urdf_variant(tmp_path, text[: len(text) // 2]))
+    elif case == "no_palm":
+        body = _urdf_config(_urdf_variant(tmp_path, text), palm="panda_palm")
+    elif case == "no_joint":
+        body = _urdf_config(_urdf_variant(tmp_path, text), joints="panda_finger_joint9")
+    elif case == "no_mesh":
+        urdf = _urdf_variant(tmp_path, text)
+        (urdf.parent / "meshes" / "collision" / "finger.obj").unlink()
+        body = _urdf_config(urdf)
+    elif case == "narrow":
+        body = "annotation:\n  gripper: panda\n  mesh:\n    width_min: 0.09\n    width_max: 0.1\n"
+    else:
+        body = "annotation:\n  gripper: robotiq\n"
+    config = _config(tmp_path, body)
+    status = main(["run", "--quiet", "--config", str(config), "--output", str(output)])
+    assert status == 2
+    assert message in capsys.readouterr().err
+    assert not output.exists()
