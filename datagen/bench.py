@@ -120,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         scan_views, scan_cpu, scan_phases, _ = end_to_end(
             scan_paths, paper, RayCastRenderer(), folder, "scans"
         )
+        # the Panda's hand from its URDF (SPEC §12) against the box model, same objects
+        grippers = gripper_bench(paths[: max(1, n // 3)], paper, folder)
         elapsed = time.perf_counter() - t0
     rate, tiny_rate = views / cpu, tiny_views / tiny_cpu
     total = sum(phases.values())
@@ -155,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             "x_default": (scan_views / scan_cpu) / rate,
             "fixed_seconds_per_object": {k: scan_phases[k] / len(scan_paths) for k in FIXED_PHASES},
         },
+        "grippers": grippers,
         "scenes": scenes,
         "scenes_on_units": units,
         "objects": len(paths),
@@ -164,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     _print(figures, batched, looped, one, two, len(paths), len(tiny_paths))
     _print_scans(figures["scans"])
+    _print_grippers(grippers)
     print_scenes(scenes, figures)
     print_units(units, scenes)
     if args.json:
@@ -173,6 +177,38 @@ def main(argv: list[str] | None = None) -> int:
 
 # the per-object phases (the rest are per view): the fixed cost of an object
 FIXED_PHASES = ("prepare", "stable_poses", "sampling_epsilon", "collision_hinge")
+
+
+def gripper_bench(paths: list[Path], config: RunConfig, folder: Path) -> dict:
+    """Labelled views per core-second and the hinge's seconds per object with the box model
+    and with the Panda's hand (SPEC §12), the same objects and config otherwise."""
+    from gpnet_datagen.datagen.driver import resolve_run_gripper
+
+    data = config.model_dump()
+    data["annotation"]["gripper"] = "panda"
+    panda, _ = resolve_run_gripper(RunConfig.model_validate({**data, "storage": config.storage}))
+    out = {}
+    for name, run_config in (("box", config), ("panda", panda)):
+        views, cpu, phases, _ = end_to_end(paths, run_config, RayCastRenderer(), folder, name)
+        out[name] = {
+            "views": views,
+            "views_per_core_second": views / cpu,
+            "collision_hinge_seconds_per_object": phases["collision_hinge"] / len(paths),
+        }
+    out["panda_x_box"] = out["panda"]["views_per_core_second"] / out["box"]["views_per_core_second"]
+    return out
+
+
+def _print_grippers(grippers: dict) -> None:
+    """The hand from a robot description beside the box model."""
+    box, panda = grippers["box"], grippers["panda"]
+    print(
+        f"\ngrippers, the same objects ({box['views']} views with the boxes)\n"
+        f"{'labelled views per core-second':<36}{box['views_per_core_second']:>10.1f} box"
+        f"{panda['views_per_core_second']:>10.1f} panda ({grippers['panda_x_box']:.2f}x)\n"
+        f"{'hinge collisions per object':<36}{box['collision_hinge_seconds_per_object']:>8.2f} s"
+        f" box{panda['collision_hinge_seconds_per_object']:>8.2f} s panda"
+    )
 
 
 def _print_scans(scans: dict) -> None:

@@ -13,6 +13,7 @@ body's mesh; a concave finger is modelled by listing several collision elements.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 from collections.abc import Callable
@@ -98,22 +99,11 @@ class HandModel:
         T = np.linalg.inv(self.T_palm_tool) if T_tool_palm is None else T_tool_palm
         poses = T @ self.link_poses(s)  # (N, L, 4, 4) tool axes
         out = np.zeros((poses.shape[0], 2, 3))
-        for f, (finger, sign) in enumerate(zip(self.fingers, (1.0, -1.0), strict=True)):
-            points = np.concatenate(
-                [
-                    poses[:, link, None, :3, :3] @ hull[..., None]
-                    for link, hull in zip(self.hull_links, self.hulls, strict=True)
-                    if link in finger
-                ],
-                axis=1,
-            )[..., 0] + np.concatenate(
-                [
-                    np.broadcast_to(poses[:, link, None, :3, 3], (len(poses), len(hull), 3))
-                    for link, hull in zip(self.hull_links, self.hulls, strict=True)
-                    if link in finger
-                ],
-                axis=1,
-            )  # (N, V, 3)
+        for f, (links, vertices) in enumerate(self._finger_points):
+            sign = 1.0 if f == 0 else -1.0
+            at = poses[:, links]  # (N, V, 4, 4): each vertex's link pose
+            R, t = at[..., :3, :3], at[..., :3, 3]
+            points = np.einsum("nvij,vj->nvi", R, vertices) + t  # (N, V, 3)
             tip = points[..., 2].max(axis=-1, keepdims=True)
             pad = points[..., 2] >= tip - self.pad_length
             x = np.where(pad, sign * points[..., 0], -np.inf).max(axis=-1) * sign
@@ -121,6 +111,27 @@ class HandModel:
             y_hi = np.where(pad, points[..., 1], -np.inf).max(axis=-1)
             out[:, f] = np.stack([x, (y_lo + y_hi) / 2.0, tip[:, 0] - self.pad_length / 2], -1)
         return out
+
+    @functools.cached_property
+    def _finger_points(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """Per finger its hulls' vertices stacked (V, 3), link frames, and each one's link."""
+        out = []
+        for finger in self.fingers:
+            pairs = [
+                (np.full(len(hull), link), hull)
+                for link, hull in zip(self.hull_links, self.hulls, strict=True)
+                if link in finger
+            ]
+            out.append(
+                (np.concatenate([a for a, _ in pairs]), np.concatenate([b for _, b in pairs]))
+            )
+        return tuple(out)
+
+    @functools.cached_property
+    def _width_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Opening states (S,) and their widths (S,), finely tabulated once."""
+        grid = np.linspace(0.0, 1.0, 4097)
+        return grid, self.width(grid)
 
     def width(self, s: np.ndarray) -> np.ndarray:
         """Distance between the pads' inner faces along the closing axis (N,) at ``s``."""
@@ -135,20 +146,22 @@ class HandModel:
         return max(float(w[0]), 0.0), float(w[1])
 
     def state_for_width(self, widths: np.ndarray) -> np.ndarray:
-        """Opening states (N,) whose pads are ``widths`` (N,) apart, by bisection on the
-        pads' forward kinematics (exact for prismatic fingers); widths outside the opening
-        range are clipped to it."""
-        lo_w, hi_w = self.opening_range
-        target = np.clip(np.asarray(widths, dtype=np.float64), lo_w, hi_w)
-        grid = np.linspace(0.0, 1.0, _SAMPLES)
-        table = self.width(grid)
-        k = np.clip(np.searchsorted(table, target), 1, _SAMPLES - 1)
+        """Opening states (N,) whose pads are ``widths`` (N,) apart: a one-dimensional search
+        on the pads' forward kinematics (a bracket from a fine table, then regula falsi; exact
+        for prismatic fingers); widths outside the opening range are clipped to it."""
+        grid, table = self._width_table
+        target = np.clip(np.asarray(widths, dtype=np.float64), table[0], table[-1])
+        k = np.clip(np.searchsorted(table, target), 1, len(grid) - 1)
         low, high = grid[k - 1], grid[k]
-        for _ in range(40):  # 2^-40 of a grid step
-            mid = 0.5 * (low + high)
-            wider = self.width(mid) >= target
-            high, low = np.where(wider, mid, high), np.where(wider, low, mid)
-        return 0.5 * (low + high)
+        w_low, w_high = table[k - 1], table[k]
+        for _ in range(3):  # regula falsi inside the bracket: exact for prismatic fingers
+            span = np.where(w_high > w_low, w_high - w_low, 1.0)
+            mid = np.clip(low + (target - w_low) / span * (high - low), low, high)
+            w_mid = self.width(mid)
+            wider = w_mid >= target
+            high, w_high = np.where(wider, mid, high), np.where(wider, w_mid, w_high)
+            low, w_low = np.where(wider, low, mid), np.where(wider, w_low, w_mid)
+        return np.where(np.abs(w_high - target) <= np.abs(w_low - target), high, low)
 
     def tcp(self, s: np.ndarray) -> np.ndarray:
         """The TCP (N, 3) in the palm frame at opening states ``s``: the given one, or the
