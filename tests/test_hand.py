@@ -249,3 +249,39 @@ def test_a_description_that_cannot_be_used_is_refused_before_anything_starts(
     assert status == 2
     assert message in capsys.readouterr().err
     assert not output.exists()
+
+
+def test_in_a_scene_the_hand_is_blocked_by_the_neighbour_and_the_board_above():
+    """Two 5 cm cubes 1 cm apart on the table, a board 3 cm above them: the Panda's free
+    orientations in the scene are a subset of each cube's own, fewer with the neighbour,
+    fewer again under the board, and no approach from straight above stays free under it."""
+    from gpnet_datagen.workers.scene_grasps import scene_free
+
+    panda = preset("panda")
+    config = AnnotationConfig(mesh=MeshConfig(rescale="none"), gripper=panda)
+    hand = local_hand(panda.hand)
+    cube = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    records = [annotate_object(cube, config, seed, object_id=f"c{seed}") for seed in (0, 1)]
+    T = np.tile(np.eye(4), (2, 1, 1))
+    T[:, 2, 3] = 0.025
+    T[1, 0, 3] = 0.06
+    alone = [
+        r.hinge.object_free
+        & ~table_collisions(
+            hinge_frames(r.grasps.centres, r.grasps.axes, panda.num_hinge_steps),
+            T[k][None],
+            panda,
+            0.0,
+            sweep_hand(hand, r.grasps.widths, panda),
+        )[0]
+        for k, r in enumerate(records)
+    ]
+    beside = scene_free(records, T, panda, 0.0, hand=hand)
+    board = np.array([[[-0.5, -0.5, 0.08], [0.5, 0.5, 0.1]]])
+    under = scene_free(records, T, panda, 0.0, board, (0.08, 0.08, 0.1), hand=hand)
+    for k in range(2):
+        assert not (beside[k] & ~alone[k]).any() and not (under[k] & ~beside[k]).any()
+        assert beside[k].sum() < alone[k].sum() and under[k].sum() < beside[k].sum()
+        frames = hinge_frames(records[k].grasps.centres, records[k].grasps.axes, 24)
+        down = frames[..., 2, 2] < -0.99  # approach straight down
+        assert down.any() and not under[k][down].any()
