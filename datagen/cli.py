@@ -460,6 +460,76 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from gpnet_datagen.datagen.driver import resolve_run_gripper
+    from gpnet_datagen.datagen.evaluate import evaluate, format_report, write_page
+    from gpnet_datagen.datagen.files import check_writable_folder, write_text_atomic
+    from gpnet_datagen.schemas.evaluate import TrialConfig
+
+    config = _read_config(args)
+    if isinstance(config, int):
+        return config
+    for name in ("trials", "workers"):
+        if getattr(args, name) < 1:
+            print(f"datagen: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
+            return 2
+    if args.seed < 0:
+        print("datagen: --seed must be >= 0", file=sys.stderr)
+        return 2
+    checkpoint, load_model = None, None
+    if args.policy == "model":
+        if not args.checkpoint:
+            print("datagen: --policy model needs --checkpoint FILE", file=sys.stderr)
+            return 2
+        from gpnet_datagen.datagen.checkpoint import (
+            CheckpointError,
+            checkpoint_model,
+            read_checkpoint,
+        )
+
+        try:
+            checkpoint = Path(args.checkpoint).read_bytes()
+            read_checkpoint(checkpoint, args.checkpoint)  # refused here, not in every task
+        except (OSError, CheckpointError) as err:
+            print(f"datagen: cannot use checkpoint {args.checkpoint}: {err}", file=sys.stderr)
+            return 2
+        load_model = checkpoint_model
+    elif args.checkpoint:
+        print("datagen: --checkpoint is for --policy model", file=sys.stderr)
+        return 2
+    for out in (args.json, args.out):
+        if out and (problem := check_writable_folder(Path(out).resolve().parent)):
+            print(f"datagen: cannot write {out}: {problem}", file=sys.stderr)
+            return 2
+    try:
+        config, hand_files = resolve_run_gripper(config)
+    except ValueError as err:
+        print(f"datagen: {err}", file=sys.stderr)
+        return 2
+    catalogue = _list_catalogue(args.catalogue, config)
+    if catalogue is None:
+        return 2
+    entries, ids = catalogue.entries, object_ids(catalogue.entries)
+    if args.max_objects is not None:
+        entries, ids = entries[: args.max_objects], ids[: args.max_objects]
+    trials = TrialConfig(trials=args.trials)
+    try:
+        report, pictures = evaluate(
+            entries, ids, config, args.policy, trials, args.seed, args.workers,
+            checkpoint, load_model, hand_files, progress=not args.quiet,
+        )  # fmt: skip
+    except ValueError as err:
+        print(f"datagen: {err}", file=sys.stderr)
+        return 2
+    print(format_report(report))
+    if args.json:
+        write_text_atomic(args.json, report.model_dump_json(indent=1))
+        print(f"json: {args.json}")
+    if args.out:
+        print(f"page: {write_page(report, pictures, Path(args.out))}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``datagen`` argument parser."""
     parser = argparse.ArgumentParser(prog="datagen", description="GP-net training data.")
@@ -551,6 +621,27 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--seed", type=int, default=0, help="which sample views")
     report.add_argument("--endpoint-url", help="S3-compatible endpoint for an s3:// URL")
     report.set_defaults(run=_report)
+    evaluate = commands.add_parser(
+        "evaluate", help="the paper's simulated grasp trials (success rate per policy)"
+    )
+    evaluate.add_argument(
+        "--policy", choices=("random", "oracle", "labels", "model"), default="oracle",
+        help="oracle: the generator's own positive of highest ε; labels: rows spread over ε; "
+        "random: the floor; model: a trained network's checkpoint",
+    )  # fmt: skip
+    evaluate.add_argument("--checkpoint", help="the network's checkpoint (--policy model)")
+    evaluate.add_argument(
+        "--catalogue", help="mesh file, folder or glob, or any fsspec URL (default: embedded)"
+    )
+    evaluate.add_argument("--config", type=Path, help="the dataset's run config (YAML or JSON)")
+    evaluate.add_argument("--max-objects", type=int, help="the first N objects only")
+    evaluate.add_argument("--trials", type=int, default=100, help="trials per object")
+    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--workers", type=int, default=1, help="Ray workers (1: here)")
+    evaluate.add_argument("--json", help="write the full report as JSON here")
+    evaluate.add_argument("--out", help="folder for an HTML page with one trial per outcome")
+    evaluate.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    evaluate.set_defaults(run=_evaluate, preset="paper")
     bench = commands.add_parser(
         "bench", help="measure the service (see datagen/bench.py)", add_help=False
     )

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from gpnet_datagen import ViewSample, jet, open_dataset, torch_views
+from gpnet_datagen.datagen import checkpoint, network
 
 TORCH_HINT = "examples/train.py needs PyTorch: pip install 'gpnet-datagen[torch]'"
 ROTATION_WEIGHT = 0.1
@@ -57,7 +58,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--val-views", type=int, default=256, help="most views validated")
     parser.add_argument("--channels", type=int, default=16, help="network base width")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1")
-    parser.add_argument("--save", default=None, help="write the final state_dict here")
+    parser.add_argument(
+        "--save", default=None, help="write a checkpoint here (datagen evaluate --policy model)"
+    )
     args = parser.parse_args(argv)
     if not 0 < args.scale <= 1:
         parser.error(f"--scale must be in (0, 1], got {args.scale}")
@@ -142,43 +145,9 @@ def to_device(batch: dict[str, Any], device: Any) -> dict[str, Any]:
     return {key: value.to(device, non_blocking=True) for key, value in batch.items()}
 
 
-# ---- model ----------------------------------------------------------------------------------
+# ---- model: the package's reference network (datagen evaluate loads its checkpoints) ----
 
-
-def build_model(channels: int = 16):
-    """A small fully-convolutional encoder-decoder: (B, 3, h, w) -> (B, 6, ~h, ~w) raw maps
-    (q logit, 4 quaternion, width); two stride-2 convolutions down, two upsamplings back."""
-    from torch import nn
-
-    c = channels
-
-    def conv(cin: int, cout: int, stride: int = 1) -> list:
-        return [nn.Conv2d(cin, cout, 3, stride=stride, padding=1), nn.ReLU(inplace=True)]
-
-    up = functools.partial(nn.Upsample, scale_factor=2, mode="bilinear", align_corners=False)
-    return nn.Sequential(
-        *conv(3, c),
-        *conv(c, 2 * c, stride=2),
-        *conv(2 * c, 2 * c, stride=2),
-        *conv(2 * c, 2 * c),
-        up(),
-        *conv(2 * c, c),
-        up(),
-        *conv(c, c),
-        nn.Conv2d(c, 6, 1),
-    )
-
-
-def predict(model, image) -> dict[str, Any]:
-    """Per-pixel outputs for ``image`` (B, 3, h, w): ``q_logit`` (B, h, w), ``quaternion``
-    (B, h, w, 4) unit length, ``width`` (B, h, w) metres."""
-    import torch.nn.functional as F
-
-    out = model(image)
-    if out.shape[-2:] != image.shape[-2:]:  # sizes not divisible by 4
-        out = F.interpolate(out, size=image.shape[-2:], mode="bilinear", align_corners=False)
-    quaternion = F.normalize(out[:, 1:5], dim=1, eps=1e-6).permute(0, 2, 3, 1)
-    return {"q_logit": out[:, 0], "quaternion": quaternion, "width": out[:, 5]}
+build_model, predict = network.build_model, network.predict
 
 
 # ---- loss -----------------------------------------------------------------------------------
@@ -317,7 +286,10 @@ def train(args: argparse.Namespace) -> list[float]:
     if val_loader is None:
         print("val: no validation objects (raise --val-fraction)", flush=True)
     if args.save:
-        torch.save(model.state_dict(), args.save)
+        store = open_dataset(args.store)
+        checkpoint.save_checkpoint(
+            args.save, model, args.channels, args.scale, store.manifest.config_digest, args.steps
+        )
     return history
 
 

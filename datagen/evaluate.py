@@ -1,0 +1,288 @@
+"""``datagen evaluate``: the paper's simulated grasp trials (SPEC §13) over a catalogue, one
+Ray task per object's trials, with success rates and their 95 % Wilson intervals.
+
+Every object is prepared and annotated as for the dataset (the same run config); each trial is
+seeded by (seed, object, trial) alone, so the same arguments give the same trials and results
+with any number of workers.
+"""
+
+from __future__ import annotations
+
+import html
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpnet_datagen.datagen.audit import wilson_interval
+from gpnet_datagen.datagen.trial import DECILES, Choice, TrialView, run_trials
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.errors import MeshError, SceneError
+from gpnet_datagen.schemas.evaluate import (
+    TRIAL_OUTCOMES,
+    EvaluationReport,
+    Policy,
+    RateInterval,
+    TrialConfig,
+    TrialResult,
+)
+from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.hand_source import HandFiles, hand_from_files
+from gpnet_datagen.workers.mesh_io import read_bundle
+
+# checkpoint bytes -> the model of workers.proposals.Model (issue: a trained network)
+ModelLoader = Callable[[bytes], Any]
+
+
+def rate(successes: int, trials: int) -> RateInterval:
+    """A success rate with its Wilson 95 % interval (None where there were no trials)."""
+    if trials == 0:
+        return RateInterval(successes=0, trials=0, rate=None, low=None, high=None)
+    low, high = wilson_interval(successes, trials)
+    return RateInterval(
+        successes=successes, trials=trials, rate=successes / trials, low=low, high=high
+    )
+
+
+def object_trials(
+    source: SourceBundle | CatalogueEntry,
+    object_id: str,
+    config: RunConfig,
+    policy: Policy,
+    trials: TrialConfig,
+    seed: int,
+    hand_files: HandFiles | None = None,
+    checkpoint: bytes | None = None,
+    load_model: ModelLoader | None = None,
+) -> tuple[str, list[TrialResult] | str, dict[str, bytes]]:
+    """One object's trials: (object id, its results or why it could not be annotated, a
+    PNG of its first trial of each outcome). Runs in a Ray task or in this process."""
+    if isinstance(source, CatalogueEntry):
+        source = read_bundle(
+            source.location, source.source, **config.storage.options_for(source.location)
+        )
+    hand = None
+    if config.annotation.gripper.hand is not None:
+        if hand_files is None:
+            raise ValueError("the gripper is a robot description but no hand files came along")
+        hand = hand_from_files(config.annotation.gripper.hand, hand_files)
+    try:
+        record = annotate_object(source, config.annotation, seed, object_id=object_id, hand=hand)
+    except MeshError as err:
+        return object_id, f"{err.reason}: {err.message}", {}
+    model = None
+    if policy == "model":
+        if checkpoint is None or load_model is None:
+            raise ValueError("policy model needs a checkpoint")
+        model = load_model(checkpoint)
+    pictures: dict[str, bytes] = {}
+
+    def keep(seen: TrialView, choice: Choice, result: TrialResult) -> None:
+        if result.outcome not in pictures:
+            pictures[result.outcome] = trial_picture(seen, choice, result)
+
+    try:
+        results = run_trials(record, policy, config, trials, seed, hand, model, keep)
+    except SceneError as err:
+        return object_id, f"{err.reason}: {err.message}", {}
+    return object_id, results, pictures
+
+
+def trial_picture(seen: TrialView, choice: Choice, result: TrialResult) -> bytes:
+    """PNG of a trial: the noisy depth in jet, the object's outline, the executed proposal's
+    contact (a dot) and closing axis (a line to the other contact), and its outcome."""
+    import cv2
+
+    from gpnet_datagen.render.cameras import project
+    from gpnet_datagen.storage.transforms import jet
+    from gpnet_datagen.workers.proposals import camera_grasps
+
+    image = np.ascontiguousarray(jet(seen.depth)[..., ::-1])  # BGR for OpenCV
+    outline, _ = cv2.findContours(
+        (seen.view.instance > 0).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+    )
+    cv2.drawContours(image, outline, -1, (255, 255, 255), 1)
+    if len(choice.proposals):
+        best = choice.proposals.first()
+        T = camera_grasps(best, seen.depth, seen.camera.intrinsics)[0]
+        if np.isfinite(T).all():
+            far = T[:3, 3] + 0.5 * best.width[0] * T[:3, 0]
+            near = T[:3, 3] - 0.5 * best.width[0] * T[:3, 0]
+            (a, b) = project(np.stack([near, far]), seen.camera.intrinsics)
+            colour = (0, 200, 0) if result.outcome == "success" else (0, 0, 230)
+            cv2.line(image, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), colour, 2)
+            cv2.circle(image, (int(a[0]), int(a[1])), 4, colour, -1)
+    cv2.putText(
+        image, f"{result.object_id} trial {result.trial}: {result.outcome}", (8, 24),
+        cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2,
+    )  # fmt: skip
+    ok, png = cv2.imencode(".png", image)
+    assert ok
+    return png.tobytes()
+
+
+def evaluate(
+    entries: list[CatalogueEntry],
+    ids: list[str],
+    config: RunConfig,
+    policy: Policy,
+    trials: TrialConfig,
+    seed: int = 0,
+    workers: int = 1,
+    checkpoint: bytes | None = None,
+    load_model: ModelLoader | None = None,
+    hand_files: HandFiles | None = None,
+    progress: bool = False,
+) -> tuple[EvaluationReport, dict[str, bytes]]:
+    """The trials of every entry: the report and one picture of each outcome (the first
+    object's, in catalogue order, that had it). ``workers`` > 1 runs one Ray task per object
+    on a local cluster of that many CPUs (or the one RAY_ADDRESS names); 1 runs them here."""
+    from tqdm import tqdm
+
+    started = time.perf_counter()
+    bar = tqdm(total=len(entries), unit="object", disable=not progress, dynamic_ncols=True)
+    outputs: dict[str, tuple[str, list[TrialResult] | str, dict[str, bytes]]] = {}
+    arguments = (config, policy, trials, seed, hand_files, checkpoint, load_model)
+    cpu_seconds = 0.0
+    if workers <= 1:
+        cpu = time.process_time()
+        for entry, oid in zip(entries, ids, strict=True):
+            outputs[oid] = object_trials(_bundle(entry, config), oid, *arguments)
+            bar.update(1)
+        cpu_seconds = time.process_time() - cpu
+    else:
+        import os
+
+        import ray
+
+        own = not os.environ.get("RAY_ADDRESS")
+        if own:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        try:
+            task = ray.remote(max_retries=2)(object_trials)
+            refs = {
+                task.remote(
+                    ray.put(_bundle(e, config)) if e.transport == "bytes" else e, oid, *arguments
+                ): oid
+                for e, oid in zip(entries, ids, strict=True)
+            }
+            pending = list(refs)
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                oid, out, pictures = ray.get(done[0])
+                outputs[oid] = (oid, out, pictures)
+                bar.update(1)
+        finally:
+            if own:
+                ray.shutdown()
+    bar.close()
+    results = [r for oid in ids if isinstance(outputs[oid][1], list) for r in outputs[oid][1]]
+    failures = {oid: out for oid in ids if isinstance(out := outputs[oid][1], str)}
+    if not results:
+        shown = "; ".join(f"{k}: {v}" for k, v in list(failures.items())[:5])
+        raise ValueError(f"no object of the catalogue could be used for trials ({shown})")
+    pictures: dict[str, bytes] = {}
+    for oid in ids:
+        for outcome, png in outputs[oid][2].items():
+            pictures.setdefault(outcome, png)
+    seconds = time.perf_counter() - started
+    trial_seconds = sum(r.seconds for r in results)
+    per_object = {
+        oid: rate(sum(r.outcome == "success" for r in rs), len(rs))
+        for oid in ids
+        if isinstance(rs := outputs[oid][1], list)
+    }
+    deciles = []
+    if policy == "labels":
+        for d in range(DECILES):
+            executed = [r for r in results if r.epsilon is not None and r.trial % DECILES == d]
+            deciles.append(rate(sum(r.outcome == "success" for r in executed), len(executed)))
+    cores = cpu_seconds if workers <= 1 else seconds * workers
+    report = EvaluationReport(
+        policy=policy,
+        seed=seed,
+        trials_per_object=trials.trials,
+        config=trials,
+        overall=rate(sum(r.outcome == "success" for r in results), len(results)),
+        per_object=per_object,
+        outcomes={k: sum(r.outcome == k for r in results) for k in TRIAL_OUTCOMES},
+        per_decile=deciles,
+        failures=failures,
+        seconds_per_trial=trial_seconds / len(results),
+        trials_per_core_second=len(results) / cores if cores > 0 else 0.0,
+        results=results,
+    )
+    return report, pictures
+
+
+def _bundle(entry: CatalogueEntry, config: RunConfig) -> SourceBundle | CatalogueEntry:
+    if entry.transport != "bytes":
+        return entry
+    return read_bundle(entry.location, entry.source, **config.storage.options_for(entry.location))
+
+
+def _percent(interval: RateInterval) -> str:
+    if interval.rate is None:
+        return "-"
+    return f"{100 * interval.rate:5.1f} % [{100 * interval.low:.1f}, {100 * interval.high:.1f}]"  # type: ignore[operator]
+
+
+def format_report(report: EvaluationReport) -> str:
+    """The report as a table: overall, outcomes, per object, per ε decile (labels)."""
+    n = report.overall.trials
+    lines = [
+        f"policy {report.policy}, {report.trials_per_object} trials per object, seed {report.seed}",
+        f"{'success':<24}{report.overall.successes:>6} of {n:<6}{_percent(report.overall)}",
+    ]
+    for outcome, count in report.outcomes.items():
+        lines.append(f"  {outcome:<22}{count:>6}   {TRIAL_OUTCOMES[outcome]}")
+    lines.append(f"{'seconds per trial':<24}{report.seconds_per_trial:>10.2f}")
+    lines.append(f"{'trials per core-second':<24}{report.trials_per_core_second:>10.2f}")
+    lines.append("per object:")
+    for oid, interval in report.per_object.items():
+        lines.append(
+            f"  {oid:<22}{interval.successes:>6} of {interval.trials:<6}{_percent(interval)}"
+        )
+    for oid, reason in report.failures.items():
+        lines.append(f"  {oid:<22}not used: {reason}")
+    if report.per_decile:
+        lines.append("success by the executed row's ε decile:")
+        for d, interval in enumerate(report.per_decile):
+            span = f"{d / DECILES:.1f}-{(d + 1) / DECILES:.1f}"
+            lines.append(
+                f"  ε {span:<18}{interval.successes:>6} of {interval.trials:<6}{_percent(interval)}"
+            )
+    return "\n".join(lines)
+
+
+def write_page(report: EvaluationReport, pictures: dict[str, bytes], folder: Path) -> Path:
+    """An HTML page of the report in ``folder``, with a picture of one trial of each
+    outcome; returns the page's path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    figures = []
+    for outcome in TRIAL_OUTCOMES:
+        if outcome in pictures:
+            (folder / f"{outcome}.png").write_bytes(pictures[outcome])
+            figures.append(
+                f'<figure><img src="{outcome}.png" width="480" alt="{outcome}">'
+                f"<figcaption>{html.escape(outcome)}: {html.escape(TRIAL_OUTCOMES[outcome])}"
+                "</figcaption></figure>"
+            )
+    page = (
+        "<!doctype html><html><head><meta charset='utf-8'><title>datagen evaluate</title>"
+        "<style>body{font-family:sans-serif;margin:2em}figure{display:inline-block;margin:.5em}"
+        "</style></head><body><h1>Simulated grasp trials</h1>"
+        f"<pre>{html.escape(format_report(report))}</pre>{''.join(figures)}</body></html>"
+    )
+    path = folder / "index.html"
+    path.write_text(page)
+    return path
+
+
+def outcome_counts(results: list[TrialResult]) -> dict[str, int]:
+    """How many trials ended in each outcome."""
+    return dict(Counter(r.outcome for r in results))
