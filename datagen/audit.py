@@ -9,10 +9,15 @@ Each row becomes a grasp in the world: the object in the row's stable pose, the 
 from the grasp table, and the orientation the row stores (camera frame) turned into the world
 by the view's camera pose. A scene's row lifts its object where the scene settled it, with the
 scene's other objects in place as free bodies (SPEC §9); its pairs are (scene, object, grasp).
+
+A store whose gripper is a robot description's hand (SPEC §12) is audited with that hand: its
+URDF and meshes are read here, from where the store's config names them, and must be the
+description the store was made with (its sha256); they travel to the workers as bytes.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import multiprocessing
 import time
@@ -32,14 +37,16 @@ from gpnet_datagen.schemas.audit import (
     StratumResult,
     Trial,
 )
-from gpnet_datagen.schemas.config import ForceClosureConfig
+from gpnet_datagen.schemas.config import ForceClosureConfig, GripperConfig
 from gpnet_datagen.schemas.errors import MeshError
 from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS
 from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
 from gpnet_datagen.storage.records import object_record, scene_records
 from gpnet_datagen.storage.store import open_store, read
 from gpnet_datagen.workers.frames import matrix_from_wxyz
+from gpnet_datagen.workers.hand_source import HandFiles, hand_from_files, read_hand_files
 from gpnet_datagen.workers.lift import LiftSimulator
+from gpnet_datagen.workers.urdf import DescriptionError
 
 Z95 = 1.959963984540054
 
@@ -189,6 +196,26 @@ def trial_friction(
     return max(0.0, float(rng.normal(labels.friction_mean, labels.friction_sigma)))
 
 
+def hand_files_for(gripper: GripperConfig, url: str) -> HandFiles | None:
+    """The files of a store's hand (None for the box model), read where ``gripper.hand``
+    names them; ValueError when they cannot be read or are not the description the store was
+    made with (its recorded ``urdf_sha256``; a store that records none is taken as it is)."""
+    if gripper.hand is None:
+        return None
+    try:
+        files = read_hand_files(gripper.hand)
+    except DescriptionError as err:
+        raise ValueError(f"{url}: its gripper's hand cannot be read: {err}") from None
+    recorded = gripper.hand.urdf_sha256
+    found = hashlib.sha256(files.urdf).hexdigest()
+    if recorded is not None and found != recorded:
+        raise ValueError(
+            f"{url} was labelled with gripper URDF sha256 {recorded[:12]}, but {files.location} "
+            f"is {found[:12]} (another description): audit with the URDF the store was made with"
+        )
+    return files
+
+
 def _audit_group(
     url: str,
     group_id: str,
@@ -197,14 +224,22 @@ def _audit_group(
     seed: int = 0,
     storage_options: dict[str, Any] | None = None,
     collision_cache: str | None = None,
+    hand_files: HandFiles | None = None,
 ) -> tuple[dict[str, str], list[Trial]]:
     """Lift-test rows ``picks`` (view, row, stratum) of one scene group's views (an object's
     scenes, or a clutter scene); (collision model per object, trials). Each row's object is
     placed as its view's scene places it, beside the scene's other objects and on its
     support. Pieces a run deferred are made here once, through the store's own collision
-    cache and ``collision_cache`` (a shared one), and kept there."""
+    cache and ``collision_cache`` (a shared one), and kept there. A hand gripper is built
+    from ``hand_files`` (:func:`hand_files_for`)."""
     dataset = open_dataset(url, **(storage_options or {}))
     run_config = dataset.manifest.config
+    gripper = run_config.annotation.gripper
+    hand = None
+    if gripper.hand is not None:
+        if hand_files is None:
+            raise ValueError(f"{url}: its gripper is a hand, and its files were not given")
+        hand = hand_from_files(gripper.hand, hand_files)
     group = dataset.scene_group(group_id)
     scenes = scene_records(group)
     records = {
@@ -251,10 +286,12 @@ def _audit_group(
             if key not in simulators:
                 simulators[key] = LiftSimulator(
                     bodies[record.object_id].pieces(),
-                    run_config.annotation.gripper,
+                    gripper,
                     run_config.annotation.table,
                     config,
                     run_config.render.table_size,
+                    hand,
+                    hand_files,
                 )
             T_world_grasp = row_grasp(
                 record.grasps.contacts[grasp_id],
@@ -272,8 +309,9 @@ def _audit_group(
                     retreat = retreat_distance(
                         T_world_grasp, T_world_object, record.vertices, boxes, config
                     )
+            width = float(record.grasps.widths[grasp_id])
             result = simulators[key].run(
-                T_world_object, T_world_grasp, friction, neighbours, boxes, retreat
+                T_world_object, T_world_grasp, friction, neighbours, boxes, retreat, width
             )
             trials.append(
                 Trial(
@@ -315,7 +353,8 @@ def run_audit(
     ``storage_options``, in every worker too).
 
     ``workers`` processes share the objects; the report does not depend on how many.
-    Raises ValueError when the store has no label rows.
+    Raises ValueError when the store has no label rows, or when its gripper is a hand whose
+    description cannot be read here or is not the one it was made with.
     """
     config = config or AuditConfig()
     options = storage_options or {}
@@ -324,6 +363,7 @@ def run_audit(
     chosen = sample_rows(dataset, sample, seed)
     if not chosen:
         raise ValueError(f"{url} has no label rows to audit")
+    hand_files = hand_files_for(dataset.manifest.config.annotation.gripper, str(url))
     ids = [gid for gid, _ in _groups(dataset)]
     by_object: dict[int, list[tuple[int, int, int]]] = {}
     for obj, view, row, stratum in chosen:
@@ -332,7 +372,7 @@ def run_audit(
     results: dict[int, tuple[dict[str, str], list[Trial]]] = {}
 
     def arguments(k: int) -> tuple:
-        return (str(url), ids[k], by_object[k], config, seed, options, collision_cache)
+        return (str(url), ids[k], by_object[k], config, seed, options, collision_cache, hand_files)
 
     if workers <= 1:
         for k, picks in by_object.items():

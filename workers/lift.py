@@ -4,7 +4,10 @@ World frame as SPEC §0: the table top at ``z = table.top_z``, gravity along -z.
 SPEC §5: origin at the grasp centre, +x the closing axis, +z the approach direction. The gripper
 is the box model of :func:`workers.gripper.gripper_boxes`: the palm is the base of a multibody
 held by a fixed constraint (the arm, with a bounded force), the fingers ride on prismatic
-joints along x and close under a bounded force.
+joints along x and close under a bounded force. With a robot description's hand (SPEC §12)
+the gripper is that hand's URDF (:mod:`workers.hand_pybullet`): its palm the base, held by the
+same constraint at the tool frame, every finger joint driven by its own motor under the same
+force bound.
 """
 
 from __future__ import annotations
@@ -21,6 +24,15 @@ from gpnet_datagen.schemas.config import GripperConfig, TableConfig
 from gpnet_datagen.schemas.scenes import OPEN_TABLE_THICKNESS
 from gpnet_datagen.workers.frames import xyzw_from_matrix
 from gpnet_datagen.workers.gripper import gripper_boxes
+from gpnet_datagen.workers.hand import HandModel
+from gpnet_datagen.workers.hand_pybullet import (
+    HandBody,
+    drive_fingers,
+    load_hand,
+    set_opening,
+    write_hand_urdf,
+)
+from gpnet_datagen.workers.hand_source import HandFiles
 from gpnet_datagen.workers.physics import (
     StaticBox,
     World,
@@ -60,7 +72,9 @@ class LiftSimulator:
     """A world (:class:`workers.physics.World`) that runs lift tests of one gripper on one
     object.
 
-    Each test resets the whole world, so tests do not depend on one another.
+    Each test resets the whole world, so tests do not depend on one another. With ``hand``
+    (the model of ``gripper.hand``) and its ``hand_files``, the gripper is that hand, loaded
+    from a URDF written once into this simulator's folder; without, the box model.
     """
 
     def __init__(
@@ -70,8 +84,13 @@ class LiftSimulator:
         table: TableConfig,
         config: AuditConfig,
         table_size: tuple[float, float] = (2.0, 2.0),
+        hand: HandModel | None = None,
+        hand_files: HandFiles | None = None,
     ) -> None:
+        if hand is not None and (hand_files is None or gripper.hand is None):
+            raise ValueError("a hand's lift tests need its files and gripper.hand")
         self.pieces = pieces
+        self.hand = hand
         self.gripper = gripper
         self.table = table
         self.table_size = table_size
@@ -80,6 +99,10 @@ class LiftSimulator:
         self._pieces_file = Path(self._folder.name, "object.obj")
         if len(pieces) > 1:
             write_pieces_obj(piece_hulls(pieces), self._pieces_file)
+        self._hand_urdf = None
+        if hand is not None and hand_files is not None:
+            folder = Path(self._folder.name, "hand")
+            self._hand_urdf = write_hand_urdf(hand, hand_files, folder, config)
         self.world = World(WorldSettings(config.time_step, config.solver_iterations))
         self._p, self.client = self.world.p, self.world.client
 
@@ -102,6 +125,7 @@ class LiftSimulator:
         neighbours: Sequence[tuple[list[np.ndarray], np.ndarray]] = (),
         support_boxes: np.ndarray | None = None,
         retreat: float = 0.0,
+        width: float | None = None,
     ) -> LiftResult:
         """Settle, pre-grasp, approach, close, lift and hold.
 
@@ -112,13 +136,17 @@ class LiftSimulator:
         ``support_boxes`` (U, 2, 3) world min/max corners are a furniture unit's static boxes
         (SPEC §10), which the gripper must not touch before it grasps either; under a board
         the held object first retreats ``retreat`` metres along the approach's reverse, then
-        lifts.
+        lifts. ``width`` is the grasp's width (m, the distance between its contacts): a hand
+        approaches opened to it plus twice ``gripper.clearance`` plus its ``pregrasp_gap`` (at
+        most its widest), as its collisions were checked; the box model ignores it.
 
         T_world_object, T_world_grasp : (4, 4) float64. The object first settles alone on the
         table; the grasp then moves with it, so a pose that sinks or shifts a little (contact
         margins, a table below z = 0) is grasped where the label meant.
         """
         p, c, cfg = self._p, self.client, self.config
+        if self.hand is not None and width is None:
+            raise ValueError("a hand's lift test needs the grasp's width")
         self.world.reset(self._settings(support_boxes))
         table, *unit = self.world.supports
         if friction is None:
@@ -139,7 +167,14 @@ class LiftSimulator:
         start = T_settled[:3, 3]
 
         T_pre = T_world_grasp @ _translation(0.0, 0.0, -cfg.pregrasp_distance)
-        gripper, arm = self._gripper(T_pre)
+        if self.hand is None:
+            gripper, arm = self._gripper(T_pre)
+            fingers: tuple[tuple[int, ...], ...] = ((0,), (1,))
+        else:
+            assert width is not None
+            s_open = self._pregrasp_state(width)
+            hand, arm = self._hand_gripper(T_pre, s_open)
+            gripper, fingers = hand.body, hand.fingers
         p.performCollisionDetection(physicsClientId=c)
         if any(self._touching(gripper, b) for b in (body, table, *others, *unit)):
             return LiftResult("pregrasp_contact", 0.0, False, 0.0)
@@ -154,18 +189,22 @@ class LiftSimulator:
         if approach_contact and cfg.fail_on_approach_contact:
             return LiftResult("approach_contact", 0.0, True, 0.0)
 
-        closed = 0.5 * self.gripper.opening
-        for joint in (0, 1):
-            p.setJointMotorControl2(
-                gripper,
-                joint,
-                p.POSITION_CONTROL,
-                targetPosition=closed,
-                force=cfg.grip_force,
-                maxVelocity=cfg.speed,
-                physicsClientId=c,
-            )
-        self._settle(closed / cfg.speed + cfg.squeeze_time)
+        if self.hand is None:
+            closed = 0.5 * self.gripper.opening
+            for joint in (0, 1):
+                p.setJointMotorControl2(
+                    gripper,
+                    joint,
+                    p.POSITION_CONTROL,
+                    targetPosition=closed,
+                    force=cfg.grip_force,
+                    maxVelocity=cfg.speed,
+                    physicsClientId=c,
+                )
+            closing = closed / cfg.speed
+        else:
+            closing = drive_fingers(p, c, self.hand, hand, 0.0, cfg.grip_force, s_open, cfg.speed)
+        self._settle(closing + cfg.squeeze_time)
         T_held = np.linalg.inv(self._pose(gripper)) @ self._pose(body)
 
         T_from = T_world_grasp
@@ -183,14 +222,15 @@ class LiftSimulator:
         T_end = np.linalg.inv(self._pose(gripper)) @ self._pose(body)
         turn = _angle_deg(T_end[:3, :3] @ T_held[:3, :3].T)
         rise = float(self._pose(body)[2, 3] - start[2])
-        fingers = {
-            contact[3]  # link of the gripper: 0 and 1 are the fingers
+        touched = {
+            contact[3]  # link of the gripper: ``fingers`` holds each finger's links
             for contact in p.getContactPoints(gripper, body, physicsClientId=c)
             if contact[8] < _TOUCH
         }
-        if rise >= cfg.success_rise * cfg.lift_height and {0, 1} <= fingers:
+        held = all(touched.intersection(finger) for finger in fingers)
+        if rise >= cfg.success_rise * cfg.lift_height and held:
             return LiftResult("lifted", rise, approach_contact, turn)
-        outcome: Outcome = "dropped" if fingers else "not_lifted"
+        outcome: Outcome = "dropped" if touched else "not_lifted"
         return LiftResult(outcome, rise, approach_contact, turn)
 
     def _settings(self, support_boxes: np.ndarray | None) -> WorldSettings:
@@ -285,6 +325,48 @@ class LiftSimulator:
         )
         p.changeConstraint(arm, maxForce=cfg.arm_force, physicsClientId=c)
         return int(body), int(arm)
+
+    def _pregrasp_state(self, width: float) -> float:
+        """The hand's opening state at the pre-grasp: the grasp's ``width`` plus twice the
+        clearance plus the hand's pregrasp_gap, at most its widest (as
+        :func:`workers.hand_collision.sweep_hand` checked it)."""
+        assert self.hand is not None and self.gripper.hand is not None
+        widest = self.hand.opening_range[1]
+        gap = 2.0 * self.gripper.clearance + self.gripper.hand.pregrasp_gap
+        return float(self.hand.state_for_width(np.array([min(width + gap, widest)]))[0])
+
+    def _hand_gripper(self, T_world_grasp: np.ndarray, s: float) -> tuple[HandBody, int]:
+        """The hand opened to state ``s`` with its tool frame at T_world_grasp (4, 4); returns
+        (the loaded hand, arm constraint). The constraint holds the tool frame, so the arm
+        moves the hand exactly as the box gripper (whose base frame is the grasp frame)."""
+        p, c, cfg = self._p, self.client, self.config
+        assert self.hand is not None and self._hand_urdf is not None
+        T_tool_palm = self.hand.T_tool_links(np.array([s]))[0, 0]
+        T_palm_tool = np.linalg.inv(T_tool_palm)
+        hand = load_hand(p, c, self._hand_urdf, T_world_grasp @ T_tool_palm)
+        set_opening(p, c, self.hand, hand, s)
+        drive_fingers(p, c, self.hand, hand, s, cfg.grip_force)  # held open
+        for link in range(-1, p.getNumJoints(hand.body, physicsClientId=c)):  # see _object
+            p.changeDynamics(
+                hand.body, link, lateralFriction=1.0, spinningFriction=0.0, physicsClientId=c
+            )
+        # the base's inertial frame is the palm link's (workers.hand_pybullet), so the
+        # constraint's parent frame is the tool frame in the palm's
+        arm = p.createConstraint(
+            hand.body,
+            -1,
+            -1,
+            -1,
+            p.JOINT_FIXED,
+            (0, 0, 0),
+            T_palm_tool[:3, 3].tolist(),
+            T_world_grasp[:3, 3].tolist(),
+            parentFrameOrientation=xyzw_from_matrix(T_palm_tool[:3, :3]),
+            childFrameOrientation=xyzw_from_matrix(T_world_grasp[:3, :3]),
+            physicsClientId=c,
+        )
+        p.changeConstraint(arm, maxForce=cfg.arm_force, physicsClientId=c)
+        return hand, int(arm)
 
     def _move(self, arm: int, pose: np.ndarray) -> None:
         self._p.changeConstraint(
