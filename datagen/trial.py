@@ -212,7 +212,7 @@ def audit_config(trials: TrialConfig) -> AuditConfig:
         grip_force=trials.grip_force,
         pregrasp_distance=trials.pregrasp_distance,
         lift_height=trials.lift_height,
-        success_rise=trials.success_height / trials.lift_height,
+        success_rise=trials.success_rise,
         fail_on_approach_contact=True,
         # the object was settled by the same physics: small drift between the two worlds is
         # not the policy's doing, so the grasp follows it (SPEC §13 executes on the image)

@@ -263,7 +263,6 @@ def train(args: argparse.Namespace) -> list[float]:
     """Train on the store ``args.store`` for ``args.steps`` steps, logging to stdout; returns
     the training loss of every step. Raises FloatingPointError on a non-finite loss.
     views/s counts loading and training, not validation."""
-    import torch
 
     model, optimiser, train_loader, val_loader, device = prepare(args)
     history: list[float] = []

@@ -113,6 +113,17 @@ class AuditConfig(_Frozen):
     )
     time_step: float = Field(1.0 / 240.0, gt=0, le=0.01, description="Simulation step, s.")
     solver_iterations: int = Field(100, gt=0, description="Constraint solver iterations.")
+    collision_margin: float = Field(
+        0.0003,
+        ge=0,
+        description=(
+            "Bullet's collision margin of the object's and a hand's mesh hulls, m. Bullet pads a "
+            "hull made from a mesh by 1 mm unless told otherwise, so a finger that clears the "
+            "surface by less (as the labels allow with gripper.clearance 0) would touch it; "
+            "0.3 mm keeps contacts steady (an object dropped 5 mm settles) and the hulls within "
+            "0.3 mm of those the labels were checked against."
+        ),
+    )
 
 
 class Trial(_Frozen):

@@ -15,7 +15,7 @@ Policy = Literal["random", "oracle", "labels", "model"]
 TrialOutcome = Literal["success", "collision", "missed", "slipped", "no_proposal"]
 
 TRIAL_OUTCOMES: dict[str, str] = {
-    "success": "lifted 0.1 m above the plane and still held by both fingers",
+    "success": "lifted 0.1 m with the hand and still held by both fingers",
     "collision": "the hand met the object or the plane before it closed",
     "missed": "the fingers closed on nothing",
     "slipped": "the fingers held the object, which fell out during the lift",
@@ -38,9 +38,15 @@ class TrialConfig(_Frozen):
         0.15, gt=0, description="The hand starts this far back along the grasp's z, m."
     )
     grip_force: float = Field(5.0, gt=0, description="Largest closing force per finger, N.")
-    lift_height: float = Field(0.12, gt=0, description="How far the hand lifts, m.")
-    success_height: float = Field(
-        0.10, gt=0, description="Success: the object rose this far, still held, m."
+    lift_height: float = Field(0.10, gt=0, description="How far the hand lifts, m.")
+    success_rise: float = Field(
+        0.5,
+        gt=0,
+        le=1,
+        description=(
+            "Success: still held by both fingers after the lift, its centre of mass risen by "
+            "at least this fraction of the lift (it came up with the hand)."
+        ),
     )
     friction: float = Field(
         0.4, ge=0, description="The object's friction (SPEC §4's mean, as the labels assume)."

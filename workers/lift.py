@@ -255,6 +255,7 @@ class LiftSimulator:
             pieces_obj=self._pieces_file,
             T_world_object=T_world_object,
             spinningFriction=self.config.torsional_friction,
+            collisionMargin=self.config.collision_margin,
         )
 
     def _neighbour(
@@ -263,7 +264,11 @@ class LiftSimulator:
         """Another object of the scene, free, in place."""
         body = self.world.add_convex(pieces, self.config.object_mass, friction)
         self.world.place(body, T_world_object)
-        self.world.set_dynamics(body, spinningFriction=self.config.torsional_friction)
+        self.world.set_dynamics(
+            body,
+            spinningFriction=self.config.torsional_friction,
+            collisionMargin=self.config.collision_margin,
+        )
         return body
 
     def _gripper(self, T_world_grasp: np.ndarray) -> tuple[int, int]:
@@ -348,8 +353,9 @@ class LiftSimulator:
         drive_fingers(p, c, self.hand, hand, s, cfg.grip_force)  # held open
         for link in range(-1, p.getNumJoints(hand.body, physicsClientId=c)):  # see _object
             p.changeDynamics(
-                hand.body, link, lateralFriction=1.0, spinningFriction=0.0, physicsClientId=c
-            )
+                hand.body, link, lateralFriction=1.0, spinningFriction=0.0,
+                collisionMargin=cfg.collision_margin, physicsClientId=c,
+            )  # fmt: skip
         # the base's inertial frame is the palm link's (workers.hand_pybullet), so the
         # constraint's parent frame is the tool frame in the palm's
         arm = p.createConstraint(

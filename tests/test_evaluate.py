@@ -1,0 +1,162 @@
+"""`datagen evaluate`: the paper's simulated grasp trials (SPEC §13), from analytic cubes to
+the post-processing of a model's maps, determinism across workers and the refusals."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import CATALOGUE
+from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.datagen.evaluate import evaluate
+from gpnet_datagen.datagen.trial import (
+    audit_config,
+    execute,
+    model_policy,
+    oracle_policy,
+    run_trials,
+    trial_config,
+    trial_view,
+)
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.evaluate import TrialConfig
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.lift import LiftSimulator
+from gpnet_datagen.workers.proposals import camera_grasps, rows_to_maps, select_proposals
+
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+AS_IS = RunConfig.model_validate({"annotation": {"mesh": {"rescale": "none"}}})
+
+
+@pytest.fixture(scope="module")
+def cube():
+    """A 5 cm cube, annotated at its own size."""
+    mesh = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    return annotate_object(mesh, AS_IS.annotation, 0, object_id="cube")
+
+
+def test_the_oracle_lifts_a_5cm_cube_in_every_trial(cube):
+    results = run_trials(cube, "oracle", AS_IS, TrialConfig(trials=5), 0)
+    assert [r.outcome for r in results] == ["success"] * 5
+    assert all(r.epsilon is not None and r.epsilon >= 0.5 for r in results)
+    assert all(r.rise > 0.05 for r in results)
+
+
+def test_a_cube_wider_than_the_opening_is_never_lifted():
+    """A 12 cm cube and the 8 cm opening: no positive row, so no proposal; the random
+    policy's grasps do not lift it either."""
+    mesh = trimesh.creation.box(extents=(0.12, 0.12, 0.12))
+    wide = annotate_object(mesh, AS_IS.annotation, 0, object_id="wide")
+    trials = TrialConfig(trials=3)
+    oracle = run_trials(wide, "oracle", AS_IS, trials, 0)
+    assert {r.outcome for r in oracle} <= {"missed", "no_proposal"}
+    floor = run_trials(wide, "random", AS_IS, trials, 0)
+    assert not any(r.outcome == "success" for r in floor)
+
+
+def test_post_processing_keeps_peaks_apart_and_reprojects_the_rows_tcp(cube):
+    """The oracle's rows of a trial view as a model's maps (q = ε at each row): the proposals
+    are local maxima above 0.4, at least 5 pixels apart (more than the peak distance of 4),
+    at most 10, best first; each one's TCP re-projected from the clean depth is the row's own
+    (tcp_uv at tcp_depth) to within the depth's agreement with the contact (SPEC §7a)."""
+    config, trials = trial_config(AS_IS, TrialConfig(noise=False)), TrialConfig(noise=False)
+    seen = trial_view(cube, 0, config, trials, 0)
+    labels = seen.view.labels
+    q, quaternion, width = rows_to_maps(
+        seen.depth.shape, labels.uv, labels.epsilon, labels.quaternion, labels.width
+    )
+    proposals = select_proposals(q, quaternion, width, 4, 0.4, 10)
+    assert 1 <= len(proposals) <= 10 and np.all(proposals.q > 0.4)
+    assert np.all(np.diff(proposals.q) <= 0)
+    gaps = np.abs(proposals.uv[:, None] - proposals.uv[None]).max(axis=-1)
+    assert np.all(gaps[~np.eye(len(proposals), dtype=bool)] > 4)
+    for u, v in proposals.uv:  # a peak: nothing larger within 4 pixels
+        assert q[v, u] == q[max(0, v - 4) : v + 5, max(0, u - 4) : u + 5].max()
+    # fewer allowed: the best ones
+    assert np.array_equal(select_proposals(q, quaternion, width, 4, 0.4, 2).uv, proposals.uv[:2])
+    T = camera_grasps(proposals, seen.depth, seen.camera.intrinsics)
+    row = [int(np.flatnonzero((labels.uv == uv).all(axis=1))[0]) for uv in proposals.uv]
+    k = seen.camera.intrinsics
+    tcp_u, tcp_v = labels.tcp_uv[row, 0], labels.tcp_uv[row, 1]
+    z = labels.tcp_depth[row]
+    expected = np.stack([(tcp_u - k[0, 2]) / k[0, 0] * z, (tcp_v - k[1, 2]) / k[1, 1] * z, z], -1)
+    np.testing.assert_allclose(T[:, :3, 3], expected, atol=2e-3)
+
+
+def test_the_model_interface_executes_its_best_proposal(cube):
+    """A stand-in model that turns the trial's oracle rows into maps (q = 1 at positives)
+    proposes and lifts the cube through the post-processing, like the oracle does."""
+    trials = TrialConfig()
+    config = trial_config(AS_IS, trials)
+    with LiftSimulator(
+        cube.collision.pieces(), config.annotation.gripper, config.annotation.table,
+        audit_config(trials),
+    ) as simulator:  # fmt: skip
+        seen = trial_view(cube, 1, config, trials, 0)
+        labels = seen.view.labels
+        score = labels.q * labels.epsilon
+
+        def stand_in(depth, intrinsics):
+            assert depth is seen.depth and intrinsics is seen.camera.intrinsics
+            return rows_to_maps(depth.shape, labels.uv, score, labels.quaternion, labels.width)
+
+        choice = model_policy(seen, stand_in, trials)
+        assert len(choice.proposals) and choice.proposals.q[0] == score.max()
+        assert execute(seen, choice, simulator, trials)[0] == "success"
+        assert execute(seen, oracle_policy(seen), simulator, trials)[0] == "success"
+
+
+def test_the_same_seed_gives_the_same_trials_with_one_and_two_workers():
+    catalogue = resolve_catalogue(str(CATALOGUE / "000"))
+    entries = catalogue.entries + resolve_catalogue(str(CATALOGUE / "001")).entries
+    ids = object_ids(entries)
+    trials = TrialConfig(trials=2)
+    one, _ = evaluate(entries, ids, RunConfig(), "oracle", trials, 3, workers=1)
+    two, pictures = evaluate(entries, ids, RunConfig(), "oracle", trials, 3, workers=2)
+
+    def outcomes(report):
+        return [r.model_dump(exclude={"seconds"}) for r in report.results]
+
+    assert outcomes(one) == outcomes(two) and len(one.results) == 4
+    assert one.overall == two.overall and one.outcomes == two.outcomes
+    assert set(pictures) <= set(one.outcomes) and all(
+        p[:4] == b"\x89PNG" for p in pictures.values()
+    )
+
+
+def test_the_command_writes_its_report_and_page(tmp_path, capsys):
+    folder = tmp_path / "catalogue"
+    shutil.copytree(CATALOGUE / "000", folder / "000")
+    report, page = tmp_path / "trials.json", tmp_path / "page"
+    args = ["evaluate", "--catalogue", str(folder), "--trials", "2", "--policy", "random", "-q"]
+    assert main([*args, "--json", str(report), "--out", str(page)]) == 0
+    out = capsys.readouterr().out
+    assert "policy random, 2 trials per object" in out and "success" in out
+    written = json.loads(report.read_text())
+    assert written["policy"] == "random" and written["overall"]["trials"] == 2
+    assert (page / "index.html").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--trials", "0"], "--trials must be >= 1"),
+        (["--policy", "model"], "--policy model needs --checkpoint"),
+        (["--checkpoint", "x.pt"], "--checkpoint is for --policy model"),
+        (["--catalogue", "BROKEN"], "no object of the catalogue could be used"),
+    ],
+)
+def test_bad_input_is_refused_with_exit_2(tmp_path, capsys, args, message):
+    if "BROKEN" in args:
+        broken = tmp_path / "broken"
+        broken.mkdir()
+        (broken / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+        args = [str(broken) if a == "BROKEN" else a for a in args]
+    assert main(["evaluate", "--trials", "1", "-q", *args]) == 2
+    assert message in capsys.readouterr().err
