@@ -462,13 +462,21 @@ def _report(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from gpnet_datagen.datagen.driver import resolve_run_gripper
-    from gpnet_datagen.datagen.evaluate import evaluate, format_report, write_page
+    from gpnet_datagen.datagen.evaluate import (
+        evaluate,
+        evaluate_clutter,
+        format_report,
+        write_page,
+    )
     from gpnet_datagen.datagen.files import check_writable_folder, write_text_atomic
     from gpnet_datagen.schemas.evaluate import TrialConfig
 
     config = _read_config(args)
     if isinstance(config, int):
         return config
+    if args.scenes is not None and args.scenes < 1:
+        print(f"datagen: --scenes must be >= 1, got {args.scenes}", file=sys.stderr)
+        return 2
     for name in ("trials", "workers"):
         if getattr(args, name) < 1:
             print(f"datagen: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
@@ -513,11 +521,27 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.max_objects is not None:
         entries, ids = entries[: args.max_objects], ids[: args.max_objects]
     trials = TrialConfig(trials=args.trials)
+    pictures: dict[str, bytes] = {}
     try:
-        report, pictures = evaluate(
-            entries, ids, config, args.policy, trials, args.seed, args.workers,
-            checkpoint, load_model, hand_files, progress=not args.quiet,
-        )  # fmt: skip
+        if args.scenes:
+            data = config.model_dump()
+            data["scenes"]["count"] = args.scenes
+            if args.scene_mode:
+                data["scenes"]["mode"] = args.scene_mode
+            if args.support:
+                data["furniture"]["support"] = args.support
+            scene_config = RunConfig.model_validate({**data, "storage": config.storage})
+            report = evaluate_clutter(
+                entries, ids, scene_config, args.policy, trials, args.scenes, args.seed,
+                args.workers, checkpoint, load_model, hand_files,
+            )  # fmt: skip
+        else:
+            report, pictures = evaluate(
+                entries, ids, config, args.policy, trials, args.seed, args.workers,
+                checkpoint, load_model, hand_files, progress=not args.quiet,
+            )  # fmt: skip
+    except ValidationError as err:
+        return _invalid_config(None, err)
     except ValueError as err:
         print(f"datagen: {err}", file=sys.stderr)
         return 2
@@ -638,6 +662,17 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--trials", type=int, default=100, help="trials per object")
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--workers", type=int, default=1, help="Ray workers (1: here)")
+    evaluate.add_argument(
+        "--scenes", type=int, help="clutter removal on N scenes of the catalogue's objects"
+    )
+    evaluate.add_argument(
+        "--scene-mode", choices=("arranged", "piled", "mixed"), help="how scenes are composed"
+    )
+    evaluate.add_argument(
+        "--support",
+        choices=("table", "desk", "sideboard", "shelf", "cabinet", "mixed"),
+        help="what the scenes stand on (default: the open table)",
+    )
     evaluate.add_argument("--json", help="write the full report as JSON here")
     evaluate.add_argument("--out", help="folder for an HTML page with one trial per outcome")
     evaluate.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

@@ -65,11 +65,7 @@ def object_trials(
         source = read_bundle(
             source.location, source.source, **config.storage.options_for(source.location)
         )
-    hand = None
-    if config.annotation.gripper.hand is not None:
-        if hand_files is None:
-            raise ValueError("the gripper is a robot description but no hand files came along")
-        hand = hand_from_files(config.annotation.gripper.hand, hand_files)
+    hand = _hand(config, hand_files)
     try:
         record = annotate_object(source, config.annotation, seed, object_id=object_id, hand=hand)
     except MeshError as err:
@@ -86,7 +82,7 @@ def object_trials(
             pictures[result.outcome] = trial_picture(seen, choice, result)
 
     try:
-        results = run_trials(record, policy, config, trials, seed, hand, model, keep)
+        results = run_trials(record, policy, config, trials, seed, hand, model, keep, hand_files)
     except SceneError as err:
         return object_id, f"{err.reason}: {err.message}", {}
     return object_id, results, pictures
@@ -234,21 +230,36 @@ def _percent(interval: RateInterval) -> str:
 def format_report(report: EvaluationReport) -> str:
     """The report as a table: overall, outcomes, per object, per ε decile (labels)."""
     n = report.overall.trials
+    what = (
+        "clutter removal"
+        if report.clutter is not None
+        else f"{report.trials_per_object} trials per object"
+    )
     lines = [
-        f"policy {report.policy}, {report.trials_per_object} trials per object, seed {report.seed}",
+        f"policy {report.policy}, {what}, seed {report.seed}",
         f"{'success':<24}{report.overall.successes:>6} of {n:<6}{_percent(report.overall)}",
     ]
     for outcome, count in report.outcomes.items():
         lines.append(f"  {outcome:<22}{count:>6}   {TRIAL_OUTCOMES[outcome]}")
     lines.append(f"{'seconds per trial':<24}{report.seconds_per_trial:>10.2f}")
     lines.append(f"{'trials per core-second':<24}{report.trials_per_core_second:>10.2f}")
-    lines.append("per object:")
+    lines.append("per object:" if report.per_object else "failures:" if report.failures else "")
     for oid, interval in report.per_object.items():
         lines.append(
             f"  {oid:<22}{interval.successes:>6} of {interval.trials:<6}{_percent(interval)}"
         )
     for oid, reason in report.failures.items():
         lines.append(f"  {oid:<22}not used: {reason}")
+    if report.clutter is not None:
+        c = report.clutter
+        lines.append(
+            f"clutter removal: {c.scenes} scenes, {c.cleared:.1f} % of their objects cleared"
+        )
+        for scene in c.per_scene:
+            lines.append(
+                f"  {scene.scene_id:<22}{scene.removed} of {scene.objects} removed in "
+                f"{scene.attempts} attempts ({', '.join(scene.outcomes)})"
+            )
     if report.per_decile:
         lines.append("success by the executed row's ε decile:")
         for d, interval in enumerate(report.per_decile):
@@ -283,6 +294,143 @@ def write_page(report: EvaluationReport, pictures: dict[str, bytes], folder: Pat
     return path
 
 
-def outcome_counts(results: list[TrialResult]) -> dict[str, int]:
-    """How many trials ended in each outcome."""
-    return dict(Counter(r.outcome for r in results))
+def annotate_task(
+    source: SourceBundle | CatalogueEntry,
+    object_id: str,
+    config: RunConfig,
+    seed: int,
+    hand_files: HandFiles | None = None,
+) -> tuple[str, Any]:
+    """(object id, its annotation or why it has none), for the clutter scenes' objects."""
+    if isinstance(source, CatalogueEntry):
+        source = _bundle(source, config)
+    hand = _hand(config, hand_files)
+    try:
+        return object_id, annotate_object(
+            source, config.annotation, seed, object_id=object_id, hand=hand
+        )
+    except MeshError as err:
+        return object_id, f"{err.reason}: {err.message}"
+
+
+def scene_task(
+    scene_id: str,
+    records: dict[str, Any],
+    config: RunConfig,
+    policy: Policy,
+    trials: TrialConfig,
+    seed: int,
+    hand_files: HandFiles | None = None,
+    checkpoint: bytes | None = None,
+    load_model: ModelLoader | None = None,
+) -> dict:
+    """One clutter scene's removal (:func:`datagen.clutter_trials.clear_scene`)."""
+    from gpnet_datagen.datagen.clutter_trials import clear_scene
+    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
+
+    hand = _hand(config, hand_files)
+    model = load_model(checkpoint) if policy == "model" and load_model and checkpoint else None
+    objects = AnnotatedObjects(records.__getitem__)
+    try:
+        return clear_scene(
+            scene_id, sorted(records), objects, policy, config, trials, seed, hand, model,
+            hand_files=hand_files,
+        )  # fmt: skip
+    except SceneError as err:
+        return {"scene_id": scene_id, "failed": f"{err.reason}: {err.message}"}
+
+
+def _hand(config: RunConfig, hand_files: HandFiles | None) -> Any:
+    if config.annotation.gripper.hand is None:
+        return None
+    if hand_files is None:
+        raise ValueError("the gripper is a robot description but no hand files came along")
+    return hand_from_files(config.annotation.gripper.hand, hand_files)
+
+
+def evaluate_clutter(
+    entries: list[CatalogueEntry],
+    ids: list[str],
+    config: RunConfig,
+    policy: Policy,
+    trials: TrialConfig,
+    scenes: int,
+    seed: int = 0,
+    workers: int = 1,
+    checkpoint: bytes | None = None,
+    load_model: ModelLoader | None = None,
+    hand_files: HandFiles | None = None,
+) -> EvaluationReport:
+    """Clutter removal on ``scenes`` scenes composed (``config.scenes``, ``config.furniture``)
+    from the annotated entries: annotations first, then one task per scene."""
+    from gpnet_datagen.schemas.evaluate import ClutterSummary, SceneClearance
+    from gpnet_datagen.storage.layout import scene_id as scene_name
+
+    started = time.perf_counter()
+    scene_ids = [f"trial-{scene_name(i)}" for i in range(scenes)]
+    if workers <= 1:
+        annotated = dict(annotate_task(_bundle(e, config), i, config, seed, hand_files)
+                         for e, i in zip(entries, ids, strict=True))  # fmt: skip
+        records = {k: v for k, v in annotated.items() if not isinstance(v, str)}
+        if not records:
+            raise ValueError("no object of the catalogue could be used for scenes")
+        outs = [
+            scene_task(s, records, config, policy, trials, seed, hand_files, checkpoint, load_model)
+            for s in scene_ids
+        ]
+    else:
+        import os
+
+        import ray
+
+        own = not os.environ.get("RAY_ADDRESS")
+        if own:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        try:
+            annotate = ray.remote(max_retries=2)(annotate_task)
+            annotated = dict(
+                ray.get(
+                    [annotate.remote(_bundle(e, config), i, config, seed, hand_files)
+                     for e, i in zip(entries, ids, strict=True)]
+                )
+            )  # fmt: skip
+            records = {k: v for k, v in annotated.items() if not isinstance(v, str)}
+            if not records:
+                raise ValueError("no object of the catalogue could be used for scenes")
+            shared = ray.put(records)
+            task = ray.remote(max_retries=2)(scene_task)
+            outs = ray.get(
+                [task.remote(s, shared, config, policy, trials, seed, hand_files, checkpoint,
+                             load_model) for s in scene_ids]
+            )  # fmt: skip
+        finally:
+            if own:
+                ray.shutdown()
+    failures = {k: v for k, v in annotated.items() if isinstance(v, str)}
+    failures |= {o["scene_id"]: o["failed"] for o in outs if "failed" in o}
+    cleared = [SceneClearance(**o) for o in outs if "failed" not in o]
+    if not cleared:
+        raise ValueError(f"no scene could be composed ({'; '.join(failures.values())})")
+    attempts = sum(c.attempts for c in cleared)
+    successes = sum(c.successes for c in cleared)
+    outcomes = Counter(o for c in cleared for o in c.outcomes)
+    seconds = time.perf_counter() - started
+    return EvaluationReport(
+        policy=policy,
+        seed=seed,
+        trials_per_object=0,
+        config=trials,
+        overall=rate(successes, attempts),
+        per_object={},
+        outcomes={k: outcomes.get(k, 0) for k in TRIAL_OUTCOMES},
+        failures=failures,
+        seconds_per_trial=sum(c.seconds for c in cleared) / max(attempts, 1),
+        trials_per_core_second=attempts / (seconds * max(workers, 1)),
+        results=[],
+        clutter=ClutterSummary(
+            scenes=len(cleared),
+            success=rate(successes, attempts),
+            cleared=100.0 * sum(c.removed for c in cleared) / sum(c.objects for c in cleared),
+            per_scene=cleared,
+        ),
+    )

@@ -35,6 +35,7 @@ from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
 from gpnet_datagen.workers.frames import xyzw_from_matrix
 from gpnet_datagen.workers.hand import HandModel
 from gpnet_datagen.workers.hand_collision import sweep_hand
+from gpnet_datagen.workers.hand_source import HandFiles
 from gpnet_datagen.workers.hinge import hinge_frames, object_collisions, table_collisions
 from gpnet_datagen.workers.lift import LiftResult, LiftSimulator
 from gpnet_datagen.workers.proposals import (
@@ -59,10 +60,15 @@ class TrialView:
     """
 
     scene: SceneRecord
-    record: ObjectAnnotation
+    records: list[ObjectAnnotation]
     view: ViewRecord
     depth: np.ndarray
     camera: Camera
+
+    @property
+    def record(self) -> ObjectAnnotation:
+        """The first (a single-object trial's only) object."""
+        return self.records[0]
 
 
 def trial_config(config: RunConfig, trials: TrialConfig) -> RunConfig:
@@ -98,7 +104,7 @@ def trial_view(
         scene_views(scene, records, lambda _: camera, 1, config.render, RayCastRenderer(), scene_id)
     )
     depth = kinect_noise(view.depth, rng) if trials.noise else view.depth.copy()
-    return TrialView(scene, records[0], view, depth, camera)
+    return TrialView(scene, records, view, depth, camera)
 
 
 @dataclass(frozen=True)
@@ -166,6 +172,8 @@ def random_policy(
         )
     k = int(rng.integers(len(v)))
     uv = np.array([[u[k], v[k]]])
+    index = int(seen.view.instance[v[k], u[k]]) - 1  # the object under the pixel
+    record, T_world_object = seen.records[index], seen.scene.T_world_object[index]
     gripper = config.annotation.gripper
     if hand is None:
         width = gripper.opening - 2 * gripper.clearance
@@ -177,16 +185,16 @@ def random_policy(
         axis = -axis
     T_wc = seen.camera.T_world_camera
     contact = back_project(uv, seen.depth, seen.camera.intrinsics)[0]
-    T_object_camera = np.linalg.inv(seen.scene.T_world_object[0]) @ T_wc
+    T_object_camera = np.linalg.inv(T_world_object) @ T_wc
     centre = (T_object_camera @ np.append(contact + 0.5 * width * axis, 1.0))[:3]
     axis_object = T_object_camera[:3, :3] @ axis
     frames = hinge_frames(centre[None], axis_object[None], gripper.num_hinge_steps)
-    mesh = trimesh.Trimesh(seen.record.vertices, seen.record.faces, process=False)
+    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
     swept = None if hand is None else sweep_hand(hand, np.array([width]), gripper)
     blocked = object_collisions(mesh, frames, gripper, swept=swept)[0]
-    blocked |= table_collisions(
-        frames, seen.scene.T_world_object[:1], gripper, seen.scene.support_z, swept
-    )[0, 0]
+    blocked |= table_collisions(frames, T_world_object[None], gripper, seen.scene.support_z, swept)[
+        0, 0
+    ]
     free = np.flatnonzero(~blocked)
     h = int(rng.choice(free)) if len(free) else int(rng.integers(len(blocked)))
     R_camera_grasp = np.linalg.inv(T_object_camera)[:3, :3] @ frames[0, h, :3, :3]
@@ -194,7 +202,8 @@ def random_policy(
     return Choice(Proposals(uv, np.ones(1), np.array([[w, x, y, z]]), np.array([width])))
 
 
-_OUTCOMES: dict[str, TrialOutcome] = {
+# the lift simulator's outcomes as the trials name them
+OUTCOMES: dict[str, TrialOutcome] = {
     "lifted": "success",
     "approach_contact": "collision",
     "pregrasp_contact": "collision",
@@ -236,8 +245,11 @@ def execute(
     if not np.isfinite(T_camera_grasp).all():
         return "no_proposal", None, None
     T_world_grasp = seen.camera.T_world_camera @ T_camera_grasp
-    result = simulator.run(seen.scene.T_world_object[0], T_world_grasp, friction=trials.friction)
-    return _OUTCOMES[result.outcome], result, T_world_grasp
+    result = simulator.run(
+        seen.scene.T_world_object[0], T_world_grasp, friction=trials.friction,
+        width=float(best.width[0]),
+    )  # fmt: skip
+    return OUTCOMES[result.outcome], result, T_world_grasp
 
 
 def run_trials(
@@ -249,17 +261,20 @@ def run_trials(
     hand: HandModel | None = None,
     model: Model | None = None,
     on_trial: Callable[[TrialView, Choice, TrialResult], None] | None = None,
+    hand_files: HandFiles | None = None,
 ) -> list[TrialResult]:
     """``trials.trials`` trials of ``record`` with ``policy``, each seeded by (seed, object,
     trial) alone (any worker, any order: the same results). ``on_trial`` (optional) sees each
-    trial's view, choice and result (the report's pictures)."""
+    trial's view, choice and result (the report's pictures). With a robot description as the
+    gripper, ``hand`` and ``hand_files`` are its model and files: the labels and the lift
+    both use that hand."""
     from gpnet_datagen.schemas.errors import SceneError
 
     config = trial_config(config, trials)
     results = []
     with LiftSimulator(
         record.collision.pieces(), config.annotation.gripper, config.annotation.table,
-        audit_config(trials),
+        audit_config(trials), hand=hand, hand_files=hand_files,
     ) as simulator:  # fmt: skip
         for t in range(trials.trials):
             start = time.perf_counter()

@@ -84,6 +84,27 @@ class RateInterval(_Frozen):
     high: float | None
 
 
+class SceneClearance(_Frozen):
+    """One scene's clutter removal."""
+
+    scene_id: str
+    objects: int = Field(ge=0, description="Objects the scene was composed with.")
+    removed: int = Field(ge=0, description="Objects lifted and removed.")
+    attempts: int = Field(ge=0)
+    successes: int = Field(ge=0)
+    outcomes: list[TrialOutcome]
+    seconds: float = Field(ge=0)
+
+
+class ClutterSummary(_Frozen):
+    """Clutter removal over every scene: VGN's success rate and percentage cleared."""
+
+    scenes: int
+    success: RateInterval = Field(description="Successful grasps of all attempts.")
+    cleared: float = Field(description="Objects removed of all objects, %.")
+    per_scene: list[SceneClearance]
+
+
 class EvaluationReport(_Frozen):
     """Everything ``datagen evaluate --json`` writes."""
 
@@ -103,3 +124,6 @@ class EvaluationReport(_Frozen):
     seconds_per_trial: float
     trials_per_core_second: float
     results: list[TrialResult]
+    clutter: ClutterSummary | None = Field(
+        None, description="With --scenes: clutter removal (then results are empty)."
+    )

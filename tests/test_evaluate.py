@@ -160,3 +160,37 @@ def test_bad_input_is_refused_with_exit_2(tmp_path, capsys, args, message):
         args = [str(broken) if a == "BROKEN" else a for a in args]
     assert main(["evaluate", "--trials", "1", "-q", *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_clutter_removal_removes_what_it_lifts_and_stops_after_two_failures(cube):
+    """Two 5 cm cubes arranged on the table: every success removes one object (the next
+    round's scene holds one fewer), and the loop ends with the region empty or after two
+    failures in a row; two 12 cm cubes are never lifted: two failed attempts, nothing removed."""
+    from gpnet_datagen.datagen.clutter_trials import clear_scene
+    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
+
+    config = RunConfig.model_validate(
+        {"annotation": {"mesh": {"rescale": "none"}}, "scenes": {"arranged_objects": [2, 2]}}
+    )
+    wide = annotate_object(
+        trimesh.creation.box(extents=(0.12, 0.12, 0.12)), config.annotation, 0, object_id="w"
+    )
+    for records, lifted in (({"a": cube, "b": cube}, True), ({"v": wide, "w": wide}, False)):
+        records = {k: r.model_copy(update={"object_id": k}) for k, r in records.items()}
+        out = clear_scene(
+            "scene-000000", sorted(records), AnnotatedObjects(records.__getitem__), "oracle",
+            config, TrialConfig(), 0,
+        )  # fmt: skip
+        outcomes = out["outcomes"]
+        assert out["objects"] == 2 and out["removed"] == out["successes"]
+        assert (
+            out["removed"] == 2
+            or outcomes[-2:] != ["success"]
+            and all(o != "success" for o in outcomes[-2:])
+        )
+        for a, b in zip(outcomes, outcomes[1:-1], strict=False):  # two failures end it
+            assert a == "success" or b == "success"
+        if lifted:
+            assert out["removed"] >= 1
+        else:
+            assert out["removed"] == 0 and out["attempts"] == 2
