@@ -162,11 +162,15 @@ def masked_mean(values, where):
 
 def quality_loss(q_logit, q, has_label):
     """Binary cross-entropy of ``q_logit`` (B, h, w) against ``q`` (B, h, w) at ``has_label``
-    pixels (labels, and off-object pixels whose q is 0)."""
+    pixels (labels, and off-object pixels whose q is 0), class-balanced: the mean over the
+    positives and the mean over the negatives, averaged. A view has tens of positive pixels
+    and tens of thousands of negative ones (every off-object pixel); unbalanced, the loss is
+    lowest for a network that says 0 everywhere."""
     import torch.nn.functional as F
 
     bce = F.binary_cross_entropy_with_logits(q_logit, q, reduction="none")
-    return masked_mean(bce, has_label)
+    positive = has_label & (q > 0.5)
+    return 0.5 * (masked_mean(bce, positive) + masked_mean(bce, has_label & ~positive))
 
 
 def rotation_loss(quaternion, target, positive):

@@ -118,3 +118,60 @@ def test_help_and_the_hint_work_without_torch(tmp_path):
     refused = run_script(str(tmp_path / "none.zarr"), prefix=("-c", WITHOUT_TORCH))
     assert refused.returncode == 2
     assert "pip install 'gpnet-datagen[torch]'" in refused.stderr
+
+
+def test_a_saved_checkpoint_proposes_grasps_on_the_object(store, example, tmp_path):
+    """A checkpoint of examples/train.py holds the network, its input and the store's config
+    digest, and loads in datagen evaluate's model policy, which maps a full-size depth image
+    to full-size maps that are the network's own outputs at the training scale (each 4 x 4
+    block one of them): a network fitted to one view scores that view's object above the rest
+    through the checkpoint too, and its maps go through the post-processing. The script's
+    --save writes one; a bare state_dict and a damaged file are refused with their reason."""
+    from gpnet_datagen.datagen.checkpoint import (
+        CheckpointError,
+        checkpoint_model,
+        read_checkpoint,
+        save_checkpoint,
+    )
+    from gpnet_datagen.workers.proposals import select_proposals
+
+    args = example.parse_args([store, "--scale", "0.25", "--batch-size", "1", "--workers", "0"])
+    torch.manual_seed(0)
+    view = int(example.split_views(store, 0, 0.0, 0.0)["train"][0])
+    batch = next(iter(example.make_loader(store, np.array([view]), args, shuffle=False)))
+    network = example.build_model(8)
+    optimiser = torch.optim.Adam(network.parameters(), lr=3e-3)
+    for _ in range(60):
+        example.train_step(network, optimiser, batch)
+    path = tmp_path / "net.pt"
+    digest = open_dataset(store).manifest.config_digest
+    save_checkpoint(path, network, 8, 0.25, digest, 60)
+    data = path.read_bytes()
+    content = read_checkpoint(data)
+    assert content["config_digest"] == digest and content["scale"] == 0.25
+    model = checkpoint_model(data)
+    sample = open_dataset(store)[view]
+    q, quaternion, width = model(sample.depth, sample.intrinsics)
+    assert q.shape == sample.depth.shape and quaternion.shape == (*q.shape, 4)
+    assert 0 <= q.min() and q.max() <= 1
+    np.testing.assert_allclose(np.linalg.norm(quaternion, axis=-1), 1.0, atol=1e-4)
+    network.eval()
+    with torch.no_grad():
+        direct = example.predict(network, batch["image"])
+    np.testing.assert_allclose(q[::4, ::4], torch.sigmoid(direct["q_logit"][0]).numpy(), atol=1e-6)
+    np.testing.assert_allclose(quaternion[::4, ::4], direct["quaternion"][0].numpy(), atol=1e-6)
+    assert q[sample.mask].mean() > q[~sample.mask].mean() + 0.2
+    best = select_proposals(q, quaternion, width, 4, 0.4, 10)
+    assert 1 <= len(best) <= 10 and np.all(best.q > 0.4)
+    # the script's own --save
+    saved = tmp_path / "script.pt"
+    flags = ["--steps", "2", "--batch-size", "2", "--workers", "0", "--val-fraction", "0"]
+    done = run_script(store, *flags, "--test-fraction", "0", "--save", str(saved))
+    assert done.returncode == 0, done.stderr
+    assert read_checkpoint(saved.read_bytes())["steps"] == 2
+    bare = tmp_path / "bare.pt"
+    torch.save(network.state_dict(), bare)
+    with pytest.raises(CheckpointError, match="not a gpnet-datagen checkpoint"):
+        read_checkpoint(bare.read_bytes())
+    with pytest.raises(CheckpointError, match="does not load"):
+        read_checkpoint(data[: len(data) // 2])
