@@ -1,0 +1,187 @@
+"""From data to measured grasp success: split a catalogue by object, make a training store of
+the training objects with the real pipeline, train the reference network on growing numbers
+of its views (the same budget per view), and run the paper's trials (SPEC §13) on the held-out
+objects with the random floor, the trained network and the oracle side by side.
+
+    python benchmarks/downstream.py [--quick | --smoke] [--catalogue PATH] [--views 2000 8000
+        32000] [--epochs 2] [--held-out 10] [--trials 20] [--workers 2] [--device cpu]
+        [--json FILE]
+
+The full form is sized for a 2-core machine in about two hours; ``--quick`` takes minutes,
+``--smoke`` (CI) well under one. Every step is seeded. Success rates come with their 95 %
+Wilson intervals; no figure here is a test's pass condition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+from gpnet_datagen.datagen.checkpoint import checkpoint_model, save_checkpoint
+from gpnet_datagen.datagen.driver import run
+from gpnet_datagen.datagen.evaluate import evaluate
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.evaluate import TrialConfig
+from gpnet_datagen.storage.reader import open_dataset
+
+TRAIN_SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "train.py"
+SIZES = {"full": (2000, 8000, 32000), "quick": (100, 400), "smoke": (20,)}
+
+
+def train_example() -> Any:
+    """examples/train.py as a module (its data, loss and step)."""
+    spec = importlib.util.spec_from_file_location("train_example", TRAIN_SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def split_catalogue(ids: list[str], held_out: int, seed: int) -> tuple[list[int], list[int]]:
+    """Indices of the training objects and of the ``held_out`` test objects, whole objects,
+    seeded."""
+    order = np.random.default_rng(seed).permutation(len(ids))
+    return sorted(order[held_out:].tolist()), sorted(order[:held_out].tolist())
+
+
+def train_on(
+    example: Any, url: str, views: np.ndarray, steps: int, args: argparse.Namespace, out: Path
+) -> dict:
+    """Train the reference network on ``views`` of the store for ``steps`` steps; write its
+    checkpoint to ``out``; the seconds and the last losses."""
+    import torch
+
+    train_args = example.parse_args(
+        [url, "--scale", str(args.scale), "--batch-size", str(args.batch_size),
+         "--workers", str(args.loader_workers), "--seed", str(args.seed), "--device", args.device]
+    )  # fmt: skip
+    torch.manual_seed(args.seed)
+    loader = example.make_loader(url, views, train_args, shuffle=True)
+    model = example.build_model(args.channels).to(torch.device(args.device))
+    optimiser = torch.optim.Adam(model.parameters(), lr=args.lr)
+    started, last = time.perf_counter(), {}
+    batches = example.forever(loader)
+    for _ in range(steps):
+        last = example.train_step(model, optimiser, example.to_device(next(batches), args.device))
+        if not math.isfinite(last["loss"]):
+            raise FloatingPointError(f"non-finite loss: {last}")
+    seconds = time.perf_counter() - started
+    digest = open_dataset(url).manifest.config_digest
+    save_checkpoint(out, model.cpu(), args.channels, args.scale, digest, steps)
+    return {"views": int(len(views)), "steps": steps, "seconds": seconds, "last_loss": last}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--catalogue", help="default: the embedded default catalogue")
+    form = parser.add_mutually_exclusive_group()
+    form.add_argument("--quick", action="store_true", help="minutes: 2 sizes, 3 objects held out")
+    form.add_argument("--smoke", action="store_true", help="CI: one tiny size, 1 object, 2 trials")
+    parser.add_argument("--views", type=int, nargs="+", help="training views per point")
+    parser.add_argument("--epochs", type=float, default=2.0, help="passes over each point's views")
+    parser.add_argument("--held-out", type=int, help="test objects (default 10; quick 3)")
+    parser.add_argument("--trials", type=int, help="trials per test object (default 20)")
+    parser.add_argument("--workers", type=int, default=2, help="Ray workers (data, trials)")
+    parser.add_argument("--loader-workers", type=int, default=2, help="DataLoader workers")
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--scale", type=float, default=0.25)
+    parser.add_argument("--channels", type=int, default=16)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, help="write the figures here")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    form_name = "smoke" if args.smoke else "quick" if args.quick else "full"
+    sizes = tuple(args.views or SIZES[form_name])
+    held = args.held_out or {"full": 10, "quick": 3, "smoke": 1}[form_name]
+    trials = TrialConfig(trials=args.trials or {"full": 20, "quick": 5, "smoke": 2}[form_name])
+    if args.smoke:
+        args.loader_workers, args.epochs = 0, 1.0
+    started = time.perf_counter()
+    catalogue = resolve_catalogue(args.catalogue)
+    ids = object_ids(catalogue.entries)
+    train_idx, test_idx = split_catalogue(ids, held, args.seed)
+    config = RunConfig()
+    # views per object of the paper's config: about 20 per stable pose, 4-5 poses
+    per_object = 20 * 4
+    needed = min(len(train_idx), max(2, math.ceil(max(sizes) / per_object * 1.2)))
+    figures: dict[str, Any] = {"form": form_name, "sizes": sizes, "epochs": args.epochs}
+    with tempfile.TemporaryDirectory() as tmp:
+        url = str(Path(tmp) / "train.zarr")
+        entries = [catalogue.entries[i] for i in train_idx[:needed]]
+        summary = run(
+            entries, [ids[i] for i in train_idx[:needed]], config, args.seed, url,
+            num_cpus=args.workers, progress=False,
+        )  # fmt: skip
+        dataset = open_dataset(url)
+        figures["store"] = {
+            "objects": summary.objects.ok,
+            "views": len(dataset),
+            "seconds": summary.seconds,
+        }
+        order = np.arange(len(dataset))  # views object by object: a prefix is whole objects
+        test_entries = [catalogue.entries[i] for i in test_idx]
+        test_ids = [ids[i] for i in test_idx]
+
+        def trials_of(policy: str, checkpoint: bytes | None = None) -> dict:
+            report, _ = evaluate(
+                test_entries, test_ids, config, policy, trials, args.seed, args.workers,
+                checkpoint, checkpoint_model if checkpoint else None,
+            )  # fmt: skip
+            return {
+                "overall": report.overall.model_dump(),
+                "outcomes": report.outcomes,
+                "per_object": {k: v.model_dump() for k, v in report.per_object.items()},
+                "failures": report.failures,
+                "seconds_per_trial": report.seconds_per_trial,
+            }
+
+        example = train_example()
+        curve = []
+        for size in sizes:
+            views = order[: min(size, len(order))]
+            steps = max(1, math.ceil(args.epochs * len(views) / args.batch_size))
+            path = Path(tmp) / f"net-{size}.pt"
+            trained = train_on(example, url, views, steps, args, path)
+            measured = trials_of("model", path.read_bytes())
+            curve.append({"requested_views": size, **trained, "trials": measured})
+            print(
+                f"model after {trained['views']:>6} views ({steps} steps, "
+                f"{trained['seconds']:.0f} s): {_rate(measured)}",
+                flush=True,
+            )
+        figures["curve"] = curve
+        figures["random"] = trials_of("random")
+        figures["oracle"] = trials_of("oracle")
+    figures["held_out"] = test_ids
+    figures["seconds"] = time.perf_counter() - started
+    print(f"random {_rate(figures['random'])}\noracle {_rate(figures['oracle'])}")
+    print(f"held-out objects {', '.join(test_ids)}; {figures['seconds']:.0f} s in all")
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=1))
+    return 0
+
+
+def _rate(trials: dict) -> str:
+    o = trials["overall"]
+    if o["rate"] is None:
+        return "no trials"
+    return (
+        f"{100 * o['rate']:.1f} % [{100 * o['low']:.1f}, {100 * o['high']:.1f}] of "
+        f"{o['trials']} trials; outcomes {trials['outcomes']}"
+    )
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
