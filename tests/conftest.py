@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -109,6 +110,36 @@ def wedge(alpha: float, half_width: float = 0.03, height: float = 0.04, depth: f
 @pytest.fixture(scope="session")
 def catalogue() -> Path:
     return CATALOGUE
+
+
+FOUR_OBJECTS = ("000", "001", "003", "168")
+
+
+@pytest.fixture(scope="session")
+def four_objects(tmp_path_factory) -> Path:
+    """Four default-catalogue objects, one of them the NaN-vertex mesh (the driver's and the
+    faults' tests share it, and the mini run of it)."""
+    folder = tmp_path_factory.mktemp("four-objects")
+    for name in FOUR_OBJECTS:
+        shutil.copytree(CATALOGUE / name, folder / name)
+    return folder
+
+
+@pytest.fixture(scope="session")
+def mini_of_four(four_objects, tmp_path_factory) -> tuple[str, str]:
+    """An undisturbed mini run of :func:`four_objects` on two workers, made once for every
+    test that compares with it or reads it: (store URL, what the run printed)."""
+    import contextlib
+    import io
+
+    from gpnet_datagen.datagen.cli import main
+
+    url = str(tmp_path_factory.mktemp("mini") / "mini.zarr")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        argv = ["run", "--num-cpus", "2", "--quiet", "--catalogue", str(four_objects)]
+        assert main([*argv, "--output", url]) == 0
+    return url, printed.getvalue()
 
 
 def driver_command(catalogue: Path, url: str) -> list[str]:

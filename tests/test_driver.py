@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import CATALOGUE, descendants, driver_command, kill_all
+from conftest import descendants, driver_command, kill_all
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.datagen.lease import Lease
 from gpnet_datagen.schemas import MeshError
@@ -27,12 +27,9 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
 
 @pytest.fixture(scope="module")
-def catalogue(tmp_path_factory) -> Path:
+def catalogue(four_objects) -> Path:
     """Four default-catalogue objects, one of them the NaN-vertex mesh."""
-    folder = tmp_path_factory.mktemp("catalogue")
-    for name in ("000", "001", "003", "168"):
-        shutil.copytree(CATALOGUE / name, folder / name)
-    return folder
+    return four_objects
 
 
 def run_cli(*args: str) -> int:
@@ -50,16 +47,10 @@ def arrays(url) -> dict[str, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def mini(catalogue, tmp_path_factory):
-    """A mini run of the four objects on two workers: (store URL, what the run printed)."""
-    import contextlib
-    import io
-
-    url = str(tmp_path_factory.mktemp("mini") / "mini.zarr")
-    printed = io.StringIO()
-    with contextlib.redirect_stdout(printed):
-        assert run_cli("--catalogue", str(catalogue), "--output", url) == 0
-    return url, printed.getvalue()
+def mini(mini_of_four):
+    """A mini run of the four objects on two workers: (store URL, what the run printed); the
+    faults' tests compare with the same run (made once, conftest)."""
+    return mini_of_four
 
 
 def copy_of(url: str, folder: Path) -> str:

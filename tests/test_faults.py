@@ -36,18 +36,15 @@ def same_store(a: str, b: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def catalogue(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("catalogue")
-    for name in ("000", "001", "003", "168"):
-        shutil.copytree(CATALOGUE / name, folder / name)
-    return folder
+def catalogue(four_objects) -> Path:
+    return four_objects
 
 
 @pytest.fixture(scope="module")
-def undisturbed(catalogue, tmp_path_factory) -> str:
-    url = str(tmp_path_factory.mktemp("reference") / "reference.zarr")
-    assert run_cli("--catalogue", str(catalogue), "--output", url) == 0
-    return url
+def undisturbed(mini_of_four) -> str:
+    """The undisturbed run of the catalogue on two workers (the driver's tests read it too:
+    made once, conftest); no test here changes it."""
+    return mini_of_four[0]
 
 
 @pytest.mark.parametrize("phase", ["annotated", "writing"])
@@ -114,7 +111,7 @@ def bad_catalogue(folder: Path) -> dict[str, str]:
     bowl.export(folder / "bowl.stl")
     trimesh.creation.box((1e-5, 1.2e-5, 1.4e-5)).export(folder / "micro.stl")
     trimesh.creation.box((10.0, 12.0, 14.0)).export(folder / "huge.stl")
-    _write_big_stl(folder / "big.stl", 2_000_000)
+    _write_big_stl(folder / "big.stl", 1_100_000)  # past max_faces, 1 M
     (folder / "points.xyz").write_text("0 0 0\n")
     (folder / "gone.obj").symlink_to(folder / "nowhere.obj")
     (folder / "folder.obj").mkdir()  # unreadable as a file
@@ -138,7 +135,8 @@ def bad_catalogue(folder: Path) -> dict[str, str]:
 
 
 def _write_big_stl(path: Path, faces: int) -> None:
-    """A binary STL of ``faces`` small triangles (a 2 M-face mesh without 2 M Python calls)."""
+    """A binary STL of ``faces`` small triangles (a mesh past the 1 M-face bound without a
+    Python call per face)."""
     rng = np.random.default_rng(1)
     record = np.zeros(faces, dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
     record["v"] = rng.uniform(0, 1, (faces, 3, 3)).astype(np.float32)
