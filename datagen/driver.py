@@ -21,6 +21,7 @@ from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.storage.writer import (
     StoreError,
     check_catalogue,
+    check_same_run,
     create_store,
     read_manifest,
     refuse_foreign,
@@ -83,11 +84,19 @@ def is_local(url: str) -> bool:
 
 
 def check_output(
-    url: str, resume: bool, catalogue: CatalogueInfo | None = None, **storage_options: Any
+    url: str,
+    resume: bool,
+    catalogue: CatalogueInfo | None = None,
+    config: RunConfig | None = None,
+    seed: int | None = None,
+    **storage_options: Any,
 ) -> None:
-    """Refuse an output that is a file, that lives in this process's memory (workers are other
-    processes), that holds a run while ``resume`` is not set, or one made from another
-    catalogue (reads only, before Ray starts: nothing is written before the lease is held)."""
+    """Refuse, before Ray starts, an output that is a file or cannot be made (a path under a
+    file, a folder that takes no files), that lives in this process's memory (workers are
+    other processes), that holds a run while ``resume`` is not set, one made from another
+    catalogue, config, seed or software, or one another run is writing. Reads only, but for a
+    folder made and removed at once to see that the parent takes one: nothing of the store is
+    written before the lease is held."""
     if url.startswith("memory://"):
         raise StoreError(
             f"{url}: a memory:// store lives in one process; Ray workers cannot write it"
@@ -96,6 +105,7 @@ def check_output(
     if path is not None and path.exists() and not path.is_dir():
         raise StoreError(f"{url} exists and is a file, not a store")
     if path is not None and not path.exists():
+        _check_creatable(url, path)
         return
     store = open_store(url, **storage_options)
     existing = read_manifest(store)
@@ -105,7 +115,29 @@ def check_output(
     check_schema(url, existing)
     if not resume:
         raise StoreError(_held_run(store, url, existing))
-    check_catalogue(url, existing, catalogue)
+    if config is not None and seed is not None:
+        check_same_run(url, existing, config, seed, catalogue)
+    else:
+        check_catalogue(url, existing, catalogue)
+    from gpnet_datagen.datagen.lease import Lease
+
+    Lease(store).refuse_if_held()
+
+
+def _check_creatable(url: str, path: Path) -> None:
+    """Refuse a local output that cannot be made: under a file, or in a folder that takes no
+    new folder (read-only, /proc)."""
+    import tempfile
+
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise StoreError(f"cannot make {url}: {parent} is a file, not a folder")
+    try:
+        Path(tempfile.mkdtemp(prefix=".datagen-check-", dir=parent)).rmdir()
+    except OSError as err:
+        raise StoreError(f"cannot make {url}: {parent} takes no new folder ({err})") from None
 
 
 def _held_run(store: Any, url: str, manifest: RunManifest) -> str:
@@ -172,7 +204,7 @@ def run(
     # its identity goes into the manifest, its files travel with every task
     config, hand_files = resolve_run_gripper(config)
     options = config.storage.options_for(url)
-    check_output(url, resume, catalogue, **options)
+    check_output(url, resume, catalogue, config, seed, **options)
     summary = RunSummary(url=url)
     own_ray = address is None and not os.environ.get("RAY_ADDRESS")  # shut down at the end
     cancel = not own_ray

@@ -69,9 +69,9 @@ class Lease:
     _thread: threading.Thread | None = None
     _lost: str = ""
 
-    def acquire(self, keep_alive: bool = False) -> None:
-        """Take the lease (or refuse, saying whose it is); with ``keep_alive`` a background
-        thread renews it every ``timeout / 4`` s until :meth:`release`."""
+    def refuse_if_held(self) -> dict | None:
+        """``LeaseHeld`` (saying whose it is) while another run holds the lease; else the
+        lease's record as read (None where there is none). Reads only."""
         current = self._read()
         if current and current.get("owner") != self.owner and not self._stale(current):
             age = time.time() - float(current.get("renewed", 0))
@@ -80,6 +80,12 @@ class Lease:
                 f"store; it renewed its lease {age:.0f} s ago. If it died, wait "
                 f"{self.timeout:.0f} s or delete {LEASE}/ in the store"
             )
+        return current
+
+    def acquire(self, keep_alive: bool = False) -> None:
+        """Take the lease (or refuse, saying whose it is); with ``keep_alive`` a background
+        thread renews it every ``timeout / 4`` s until :meth:`release`."""
+        current = self.refuse_if_held()
         self.owner = self.owner or uuid.uuid4().hex
         if current is None:  # exclusive where the store can: two drivers never both win
             data = default_buffer_prototype().buffer.from_bytes(self._record())

@@ -21,7 +21,7 @@ import zarr
 from zarr.abc.store import Store
 
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.manifest import ArrayDigest, Commit, RunManifest
+from gpnet_datagen.schemas.manifest import SCHEMA_VERSION, ArrayDigest, Commit, RunManifest
 from gpnet_datagen.schemas.records import (
     GRASP_ARRAYS,
     HINGE_ARRAYS,
@@ -95,18 +95,7 @@ def create_store(
     )
     existing = read_manifest(store)
     if existing is not None:
-        if existing.schema_version != manifest.schema_version:
-            raise StoreError(
-                f"{url} was written with store schema {existing.schema_version}; this version "
-                f"of gpnet-datagen writes schema {manifest.schema_version}: choose a new location"
-            )
-        if existing.config_digest != manifest.config_digest or existing.seed != seed:
-            raise StoreError(
-                f"{url} holds a run with config {existing.config_digest[:12]} and seed "
-                f"{existing.seed}, not {manifest.config_digest[:12]} and {seed}"
-            )
-        check_catalogue(url, existing, catalogue)
-        check_software(url, existing)
+        check_same_run(url, existing, config, seed, catalogue)
         return store
     refuse_foreign(store, url)
     root = zarr.open_group(store, mode="a")  # never "w": that would clear the location
@@ -114,6 +103,30 @@ def create_store(
     for name in (OBJECTS, COMMITS, SCENES):
         root.create_group(name)
     return store
+
+
+def check_same_run(
+    url: str | Path,
+    existing: RunManifest,
+    config: RunConfig,
+    seed: int,
+    catalogue: CatalogueInfo | None = None,
+) -> None:
+    """Refuse, saying why, to go on with ``existing``'s store under another schema, config,
+    seed, catalogue or software (what a resume must keep)."""
+    if existing.schema_version != SCHEMA_VERSION:
+        raise StoreError(
+            f"{url} was written with store schema {existing.schema_version}; this version "
+            f"of gpnet-datagen writes schema {SCHEMA_VERSION}: choose a new location"
+        )
+    digest = config.digest()
+    if existing.config_digest != digest or existing.seed != seed:
+        raise StoreError(
+            f"{url} holds a run with config {existing.config_digest[:12]} and seed "
+            f"{existing.seed}, not {digest[:12]} and {seed}"
+        )
+    check_catalogue(url, existing, catalogue)
+    check_software(url, existing)
 
 
 def check_catalogue(
