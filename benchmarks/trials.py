@@ -32,7 +32,11 @@ from gpnet_datagen.schemas.evaluate import TrialConfig
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", type=int, default=8, help="default-catalogue objects")
-    parser.add_argument("--scans", type=int, default=6, help="scan-like meshes")
+    parser.add_argument(
+        "--scans",
+        default="cup,duck,sphere,plate",
+        help="scan-like meshes by name (bunny and teddy take minutes of CoACD each)",
+    )
     parser.add_argument("--trials", type=int, default=20, help="trials per object")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--gripper", default="box", help="box, panda or pr2")
@@ -42,14 +46,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if args.quick:
-        args.objects, args.scans, args.trials = 2, 2, 5
+        args.objects, args.scans, args.trials = 2, "cup,duck", 5
     config = RunConfig.model_validate({"annotation": {"gripper": args.gripper}})
     config, hand_files = resolve_run_gripper(config)
     figures: dict = {"gripper": args.gripper, "trials_per_object": args.trials, "strata": {}}
     with tempfile.TemporaryDirectory() as tmp:
         paths = {
             "default": usable(args.objects),
-            "scans": scan_meshes(Path(tmp), args.scans),
+            "scans": [
+                p
+                for p in scan_meshes(Path(tmp), 6)
+                if p.stem.removeprefix("scan-") in args.scans.split(",")
+            ],
         }
         for stratum, files in paths.items():
             entries = [e for p in files for e in resolve_catalogue(str(p)).entries]

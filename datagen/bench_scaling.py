@@ -47,7 +47,8 @@ class WorkerMemory:
 def scaling(
     paths: list[Path], config: RunConfig, folder: Path, heavy: list[Path], paper: RunConfig
 ) -> tuple[float, float, float]:
-    """Wall seconds of the same objects on 1 and 2 Ray workers (Ray start-up excluded), and the
+    """Wall seconds of the same objects on 1 and 2 Ray workers of one 2-CPU instance (Ray
+    start-up excluded; one worker: each task takes both CPUs, so they run one at a time), and the
     largest RSS (MB) of a worker: its own peak once it has run one of the ``heavy`` objects at
     the ``paper`` config (after the timed runs, on the 2-worker cluster), or any worker's peak
     in the timed runs if larger. On Linux each worker's peak is read from /proc before the
@@ -65,13 +66,15 @@ def scaling(
         sampler.start()
     seconds, peaks = [], [0.0]
     try:
-        for cpus in (1, 2):
-            url = str(folder / f"scale{cpus}.zarr")
-            create_store(url, config, 0)
-            ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False)
-            try:
-                task = ray.remote(process_object)
-                # start every worker before the clock: one warm-up object per CPU at once
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        try:
+            # one Ray instance for both: a task that takes both CPUs runs alone (one worker at
+            # a time), one that takes one CPU runs beside another (two workers)
+            for cpus in (1, 2):
+                url = str(folder / f"scale{cpus}.zarr")
+                create_store(url, config, 0)
+                task = ray.remote(num_cpus=2 // cpus)(process_object)
+                # start every worker before the clock: one warm-up object per worker at once
                 ray.get(
                     [task.remote(bundles[0], f"warmup{i}", config, 0, url) for i in range(cpus)]
                 )
@@ -83,19 +86,19 @@ def scaling(
                     ]
                 )
                 seconds.append(time.perf_counter() - start)
-                if cpus == 2:  # each worker's own peak, after a paper object
-                    url = str(folder / "memory.zarr")
-                    create_store(url, paper, 0)
-                    measured = ray.remote(_peak_rss_after)
-                    peaks += ray.get(
-                        [
-                            measured.remote(read_bundle(str(p), str(p)), p.parent.name, paper, url)
-                            for p in heavy
-                        ]
-                    )
-                peaks.append(worker_peaks_mb() or 0.0)
-            finally:
-                ray.shutdown()
+            # each worker's own peak, after a paper object
+            url = str(folder / "memory.zarr")
+            create_store(url, paper, 0)
+            measured = ray.remote(_peak_rss_after)
+            peaks += ray.get(
+                [
+                    measured.remote(read_bundle(str(p), str(p)), p.parent.name, paper, url)
+                    for p in heavy
+                ]
+            )
+            peaks.append(worker_peaks_mb() or 0.0)
+        finally:
+            ray.shutdown()
     finally:
         if not linux:
             sampler.stop()

@@ -33,7 +33,7 @@ def save_checkpoint(
     """Write ``model``'s checkpoint to ``path``."""
     import torch
 
-    from gpnet_datagen import __version__
+    from gpnet_datagen.storage.software import package_version
 
     torch.save(
         {
@@ -45,7 +45,7 @@ def save_checkpoint(
             "input": dict(INPUT),
             "config_digest": config_digest,
             "steps": int(steps),
-            "package_version": __version__,
+            "package_version": package_version(),
             "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         },
         path,

@@ -21,10 +21,7 @@ from gpnet_datagen.datagen.trial import (
     Choice,
     TrialView,
     audit_config,
-    labels_policy,
-    model_policy,
-    oracle_policy,
-    random_policy,
+    choose,
 )
 from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
@@ -140,7 +137,7 @@ def clear_scene(
             current, current_records = without(scene, records, left, config, hand)
             seen = clutter_round(current, current_records, config, trials, seed, r)
             rng = object_rng(seed, scene_checksum(scene_id), f"clutter/{r}/policy")
-            choice = _choose(policy, seen, config, trials, rng, hand, model, r)
+            choice = choose(policy, seen, config, trials, rng, r, hand, model)
             outcome: TrialOutcome = "no_proposal"
             target = target_object(seen, choice) if len(choice.proposals) else None
             if target is not None:
@@ -200,15 +197,3 @@ def clear_scene(
         "outcomes": outcomes,
         "seconds": time.perf_counter() - started,
     }
-
-
-def _choose(policy, seen, config, trials, rng, hand, model, round_index) -> Choice:
-    if policy == "oracle":
-        return oracle_policy(seen)
-    if policy == "labels":
-        return labels_policy(seen, round_index, rng)
-    if policy == "random":
-        return random_policy(seen, config, rng, hand)
-    if model is None:
-        raise ValueError("policy model needs a model")
-    return model_policy(seen, model, trials)

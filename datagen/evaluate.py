@@ -8,10 +8,12 @@ with any number of workers.
 
 from __future__ import annotations
 
+import contextlib
 import html
+import os
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +38,22 @@ from gpnet_datagen.workers.mesh_io import read_bundle
 
 # checkpoint bytes -> the model of workers.proposals.Model (issue: a trained network)
 ModelLoader = Callable[[bytes], Any]
+
+
+@contextlib.contextmanager
+def local_ray(workers: int) -> Iterator[None]:
+    """Ray for the trials' tasks: the cluster RAY_ADDRESS names, else a local instance of
+    ``workers`` CPUs, stopped at the end."""
+    import ray
+
+    own = not os.environ.get("RAY_ADDRESS")
+    if own:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        yield
+    finally:
+        if own:
+            ray.shutdown()
 
 
 def rate(successes: int, trials: int) -> RateInterval:
@@ -151,14 +169,9 @@ def evaluate(
             bar.update(1)
         cpu_seconds = time.process_time() - cpu
     else:
-        import os
-
         import ray
 
-        own = not os.environ.get("RAY_ADDRESS")
-        if own:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        try:
+        with local_ray(workers):
             task = ray.remote(max_retries=2)(object_trials)
             refs = {
                 task.remote(
@@ -172,9 +185,6 @@ def evaluate(
                 oid, out, pictures = ray.get(done[0])
                 outputs[oid] = (oid, out, pictures)
                 bar.update(1)
-        finally:
-            if own:
-                ray.shutdown()
     bar.close()
     results = [r for oid in ids if isinstance(outputs[oid][1], list) for r in outputs[oid][1]]
     failures = {oid: out for oid in ids if isinstance(out := outputs[oid][1], str)}
@@ -379,14 +389,9 @@ def evaluate_clutter(
             for s in scene_ids
         ]
     else:
-        import os
-
         import ray
 
-        own = not os.environ.get("RAY_ADDRESS")
-        if own:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        try:
+        with local_ray(workers):
             annotate = ray.remote(max_retries=2)(annotate_task)
             annotated = dict(
                 ray.get(
@@ -403,9 +408,6 @@ def evaluate_clutter(
                 [task.remote(s, shared, config, policy, trials, seed, hand_files, checkpoint,
                              load_model) for s in scene_ids]
             )  # fmt: skip
-        finally:
-            if own:
-                ray.shutdown()
     failures = {k: v for k, v in annotated.items() if isinstance(v, str)}
     failures |= {o["scene_id"]: o["failed"] for o in outs if "failed" in o}
     cleared = [SceneClearance(**o) for o in outs if "failed" not in o]

@@ -202,6 +202,28 @@ def random_policy(
     return Choice(Proposals(uv, np.ones(1), np.array([[w, x, y, z]]), np.array([width])))
 
 
+def choose(
+    policy: Policy,
+    seen: TrialView,
+    config: RunConfig,
+    trials: TrialConfig,
+    rng: np.random.Generator,
+    index: int,
+    hand: HandModel | None = None,
+    model: Model | None = None,
+) -> Choice:
+    """The pick of ``policy`` on trial (or clutter round) ``index``'s view."""
+    if policy == "oracle":
+        return oracle_policy(seen)
+    if policy == "labels":
+        return labels_policy(seen, index, rng)
+    if policy == "random":
+        return random_policy(seen, config, rng, hand)
+    if model is None:
+        raise ValueError("policy model needs a model")
+    return model_policy(seen, model, trials)
+
+
 # the lift simulator's outcomes as the trials name them
 OUTCOMES: dict[str, TrialOutcome] = {
     "lifted": "success",
@@ -290,16 +312,7 @@ def run_trials(
                     continue
             if seen is None:
                 raise SceneError(f"{record.object_id}: no drop of trial {t} stayed in 5 tries")
-            if policy == "oracle":
-                choice = oracle_policy(seen)
-            elif policy == "labels":
-                choice = labels_policy(seen, t, rng)
-            elif policy == "random":
-                choice = random_policy(seen, config, rng, hand)
-            else:
-                if model is None:
-                    raise ValueError("policy model needs a model")
-                choice = model_policy(seen, model, trials)
+            choice = choose(policy, seen, config, trials, rng, t, hand, model)
             outcome, lift, _ = execute(seen, choice, simulator, trials)
             executed = len(choice.proposals) > 0 and outcome != "no_proposal"
             result = TrialResult(

@@ -70,6 +70,12 @@ def test_bench_quick_writes_every_figure(quick):
             t["ratio"] <= t["target"]
         )
         assert f"{t['ratio']:.2f}x" in out and f"<= {t['target']:g}x" in out
+    grippers = figures["grippers"]  # SPEC 12: the Panda's hand beside the boxes, same objects
+    assert grippers["box"]["views"] == grippers["panda"]["views"] > 0
+    assert grippers["panda_x_box"] == pytest.approx(
+        grippers["panda"]["views_per_core_second"] / grippers["box"]["views_per_core_second"]
+    )
+    assert f"panda ({grippers['panda_x_box']:.2f}x)" in out
     scans = figures["scans"]  # the scan-like stratum, quick: three meshes
     assert scans["meshes"] == ["scan-bunny", "scan-cup", "scan-duck"] and scans["views"] > 0
     assert scans["views_per_core_second"] > 0

@@ -285,3 +285,25 @@ def test_in_a_scene_the_hand_is_blocked_by_the_neighbour_and_the_board_above():
         frames = hinge_frames(records[k].grasps.centres, records[k].grasps.axes, 24)
         down = frames[..., 2, 2] < -0.99  # approach straight down
         assert down.any() and not under[k][down].any()
+
+
+def test_two_grippers_differ_only_where_the_gripper_matters():
+    """One object annotated for the box model and for the Panda: the same prepared mesh, stable
+    poses and settle, and the same depth in every view; the grasps differ only by the Panda's
+    opening (no candidate wider than it), and the hinge and labels by its geometry."""
+    from gpnet_datagen.render import iter_views
+    from gpnet_datagen.schemas.config import CameraConfig, RenderConfig
+
+    source = CATALOGUE / "001" / "001.urdf"
+    box, panda = AnnotationConfig(), AnnotationConfig(gripper=preset("panda"))
+    a, b = (annotate_object(source, c, 0, object_id="001") for c in (box, panda))
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.stable_poses.transforms, b.stable_poses.transforms)
+    np.testing.assert_array_equal(a.settle.moved, b.settle.moved)
+    assert b.grasps.widths.max() <= local_hand(panda.gripper.hand).opening_range[1]
+    cameras = CameraConfig(views_per_pose=2)
+    views = [list(iter_views(r, cameras, RenderConfig(), 0, 0.0)) for r in (a, b)]
+    assert len(views[0]) == len(views[1])
+    for x, y in zip(*views, strict=True):
+        np.testing.assert_array_equal(x.depth, y.depth)
+        np.testing.assert_array_equal(x.T_world_camera, y.T_world_camera)

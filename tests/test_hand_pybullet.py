@@ -207,8 +207,8 @@ def _hand_store(url: str, gripper: GripperConfig) -> None:
 
 def test_audit_of_a_panda_store_uses_the_hand(tmp_path, capsys):
     """``datagen audit`` of a store labelled with ``gripper: panda`` (its URDF's sha256
-    recorded, as a run records it) replays its rows with the hand: positives lift, colliding
-    negatives meet the object or table at the pre-grasp. A store that names another URDF is
+    recorded, as a run records it) replays its rows with the hand: positives lift, a colliding
+    negative meets the object or table at the pre-grasp. A store that names another URDF is
     refused, saying so."""
     gripper, _ = resolve_gripper(GripperConfig.model_validate("panda"))
     url = str(tmp_path / "panda.zarr")
@@ -219,7 +219,9 @@ def test_audit_of_a_panda_store_uses_the_hand(tmp_path, capsys):
     report = AuditReport.model_validate(json.loads(out.read_text()))
     outcomes = {s.stratum: s.outcomes for s in report.strata}
     assert outcomes["positive"].get("lifted", 0) >= 2, outcomes
-    assert set(outcomes["colliding_negative"]) <= {"pregrasp_contact", "not_lifted", "dropped"}
+    # the hand's pre-grasp meets what the labels' swept hand met (one of the two here; a row
+    # blocked only along its approach can still lift, as with the boxes)
+    assert outcomes["colliding_negative"].get("pregrasp_contact", 0) >= 1, outcomes
 
     other = gripper.hand.model_copy(update={"urdf_sha256": "0" * 64})
     with pytest.raises(ValueError, match="another description"):

@@ -205,6 +205,7 @@ def test_info_keys_counts_and_size(tmp_path, objects):
         "scene_positive_rows",
         "bytes",
         "bytes_per_view",
+        "gripper",
         "software",
     ]
     assert list(store_info(url, with_digest=True))[-1] == "data_sha256"

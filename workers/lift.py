@@ -353,9 +353,8 @@ class LiftSimulator:
         drive_fingers(p, c, self.hand, hand, s, cfg.grip_force)  # held open
         for link in range(-1, p.getNumJoints(hand.body, physicsClientId=c)):  # see _object
             p.changeDynamics(
-                hand.body, link, lateralFriction=1.0, spinningFriction=0.0,
-                collisionMargin=cfg.collision_margin, physicsClientId=c,
-            )  # fmt: skip
+                hand.body, link, lateralFriction=1.0, spinningFriction=0.0, physicsClientId=c
+            )
         # the base's inertial frame is the palm link's (workers.hand_pybullet), so the
         # constraint's parent frame is the tool frame in the palm's
         arm = p.createConstraint(
