@@ -194,3 +194,22 @@ def test_clutter_removal_removes_what_it_lifts_and_stops_after_two_failures(cube
             assert out["removed"] >= 1
         else:
             assert out["removed"] == 0 and out["attempts"] == 2
+
+
+def test_the_trials_use_the_gripper_the_labels_were_made_for():
+    """With gripper: panda the labels, the random floor's free orientations and the lift are
+    the Panda's: its oracle lifts the 5 cm cube too, the hand loaded from its URDF."""
+    from gpnet_datagen.datagen.driver import resolve_run_gripper
+    from gpnet_datagen.workers.hand_source import hand_from_files
+
+    config = RunConfig.model_validate(
+        {"annotation": {"mesh": {"rescale": "none"}, "gripper": "panda"}}
+    )
+    config, files = resolve_run_gripper(config)
+    hand = hand_from_files(config.annotation.gripper.hand, files)
+    mesh = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    record = annotate_object(mesh, config.annotation, 0, object_id="cube", hand=hand)
+    trials = TrialConfig(trials=3)
+    results = run_trials(record, "oracle", config, trials, 0, hand, hand_files=files)
+    assert [r.outcome for r in results] == ["success"] * 3
+    assert all(r.width is not None and r.width <= hand.opening_range[1] for r in results)

@@ -61,11 +61,11 @@ class HandConfig(FrozenModel):
         0.02, gt=0, description="How far from each fingertip the finger's pad reaches, m."
     )
     pregrasp_gap: float = Field(
-        0.01,
+        0.02,
         ge=0,
         description=(
-            "The fingers approach opened this much wider than the grasp (half of it each side), "
-            "at most as wide as the hand opens, m."
+            "The fingers approach opened this much wider than the grasp (half of it each side: "
+            "room for the depth's noise), at most as wide as the hand opens, m."
         ),
     )
     urdf_sha256: str | None = Field(
