@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from gpnet_datagen.datagen.audit import wilson_interval
-from gpnet_datagen.datagen.trial import DECILES, Choice, TrialView, run_trials
+from gpnet_datagen.datagen.trial import DECILES, Choice, TrialView, epsilon_decile, run_trials
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import MeshError, SceneError
 from gpnet_datagen.schemas.evaluate import (
@@ -205,7 +205,9 @@ def evaluate(
     deciles = []
     if policy == "labels":
         for d in range(DECILES):
-            executed = [r for r in results if r.epsilon is not None and r.trial % DECILES == d]
+            executed = [
+                r for r in results if r.epsilon is not None and epsilon_decile(r.epsilon) == d
+            ]
             deciles.append(rate(sum(r.outcome == "success" for r in executed), len(executed)))
     cores = cpu_seconds if workers <= 1 else seconds * workers
     report = EvaluationReport(

@@ -125,11 +125,18 @@ def _rows(view: ViewRecord, index: np.ndarray) -> Proposals:
     )
 
 
+def measured(seen: TrialView) -> np.ndarray:
+    """Which of the view's label rows (R,) sit on a pixel the noisy depth measured: a row
+    whose contact cannot be re-projected from the input (SPEC §13) cannot be executed."""
+    u, v = seen.view.labels.uv[:, 0], seen.view.labels.uv[:, 1]
+    return seen.depth[v, u] > 0
+
+
 def oracle_policy(seen: TrialView) -> Choice:
     """The generator's own labels for this view: the positive row of the highest ε (the
-    first in (v, u) order among equals)."""
+    first in (v, u) order among equals) among those on a measured pixel."""
     labels = seen.view.labels
-    positive = np.flatnonzero(labels.q == 1)
+    positive = np.flatnonzero((labels.q == 1) & measured(seen))
     if not len(positive):
         return Choice(_rows(seen.view, positive))
     best = positive[np.argmax(labels.epsilon[positive])]
@@ -137,20 +144,31 @@ def oracle_policy(seen: TrialView) -> Choice:
 
 
 def labels_policy(seen: TrialView, trial: int, rng: np.random.Generator) -> Choice:
-    """A collision-free row of ε decile ``trial % 10`` (0-0.1, ..., 0.9-1), drawn at random:
-    across trials, rows spread evenly over ε (positives and negatives alike)."""
+    """A collision-free row (on a measured pixel) of ε decile ``trial % 10`` (0-0.1, ...,
+    0.9-1), drawn at random, or of the nearest decile the view has rows in (the lower of two
+    as near): across trials, rows spread evenly over ε (positives and negatives alike)."""
     labels = seen.view.labels
-    decile = np.minimum((labels.epsilon * DECILES).astype(np.int64), DECILES - 1)
-    pool = np.flatnonzero(labels.collision_free & (decile == trial % DECILES))
-    if not len(pool):
-        return Choice(_rows(seen.view, pool))
-    pick = int(rng.choice(pool))
+    free = np.flatnonzero(labels.collision_free & measured(seen))
+    if not len(free):
+        return Choice(_rows(seen.view, free))
+    decile = epsilon_decile(labels.epsilon[free])
+    present = np.unique(decile)
+    wanted = trial % DECILES
+    nearest = present[np.argmin(np.abs(present - wanted) * 2 + (present > wanted))]
+    pick = int(rng.choice(free[decile == nearest]))
     return Choice(_rows(seen.view, np.array([pick])), float(labels.epsilon[pick]))
 
 
+def epsilon_decile(epsilon: np.ndarray) -> np.ndarray:
+    """The ε decile (0-9) of each value, 1.0 in the last."""
+    return np.minimum((np.asarray(epsilon) * DECILES).astype(np.int64), DECILES - 1)
+
+
 def model_policy(seen: TrialView, model: Model, trials: TrialConfig) -> Choice:
-    """The model's maps on the noisy depth, through SPEC §13's post-processing."""
+    """The model's maps on the noisy depth, through SPEC §13's post-processing; a pixel the
+    depth did not measure is no proposal (its contact cannot be re-projected)."""
     q, quaternion, width = model(seen.depth, seen.camera.intrinsics)
+    q = np.where(seen.depth > 0, q, 0.0)
     return Choice(
         select_proposals(
             q, quaternion, width, trials.peak_distance, trials.threshold, trials.max_proposals
