@@ -106,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     sizes = tuple(args.views or SIZES[form_name])
     held = args.held_out or {"full": 10, "quick": 3, "smoke": 1}[form_name]
     trials = TrialConfig(trials=args.trials or {"full": 20, "quick": 5, "smoke": 2}[form_name])
-    if args.smoke:
-        args.loader_workers, args.epochs = 0, 1.0
+    if args.smoke:  # one Ray start (the store's); the trials run in this process
+        args.loader_workers, args.epochs, args.workers = 0, 1.0, 1
     started = time.perf_counter()
     catalogue = resolve_catalogue(args.catalogue)
     ids = object_ids(catalogue.entries)
@@ -125,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             num_cpus=args.workers, progress=False,
         )  # fmt: skip
         dataset = open_dataset(url)
+        figures["trained_on"] = [ids[i] for i in train_idx[:needed]]
         figures["store"] = {
             "objects": summary.objects.ok,
             "views": len(dataset),
