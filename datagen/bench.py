@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         floor = floor_run.ms_per_view()
         info = store_info(url)
         loader = loader_rates(url, 200 if args.quick else 500)
-        torch_figures = torch_rates(url, 200 if args.quick else 600)
+        torch_figures = torch_rates(url, *((200, (1, 2)) if args.quick else (600, (1, 2, 4))))
         pool = paths if n >= 3 else usable(3)  # the objects the scenes draw from
         count = args.scenes or (2 if args.quick else 10)
         annotations = Annotations(pool, arranged(paper), 0)
@@ -255,6 +255,7 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         name: " / ".join(f"{v:.0f}" for v in rates.values()) + " views/s"
         for name, rates in torch_rates.items()
     } or dict.fromkeys(("dataloader", "torch_loader"), "not installed")
+    counts = "/".join(str(k) for k in next(iter(torch_rates.values()), {1: 0, 2: 0, 4: 0}))
     rows = [
         ("labelled views per core-second", f"{f['views_per_core_second']:.1f}", ">= 100"),
         ("  same with TinyRenderer", f"{f['views_per_core_second_tinyrenderer']:.1f}", "baseline"),
@@ -279,11 +280,11 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         ),
         ("  same, in store order", f"{f['loader_views_per_second_in_order']:.0f} views/s", ""),
         (
-            "DataLoader(torch_views), 1/2/4 w.",
+            f"DataLoader(torch_views), {counts} w.",
             torch_lines["dataloader"],
             f"{os.cpu_count()} cores; workers send dense maps",
         ),
-        ("torch_loader, 1/2/4 workers", torch_lines["torch_loader"], "the same batches"),
+        (f"torch_loader, {counts} workers", torch_lines["torch_loader"], "the same batches"),
         ("paper scale (260,340 views)", f"{f['paper_scale_cpu_hours']:.2f} CPU-hours", "<= 0.75"),
     ]
     print(

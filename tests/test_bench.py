@@ -87,10 +87,10 @@ def test_bench_quick_writes_every_figure(quick):
     }
     assert "scan-like meshes (scan-bunny, scan-cup, scan-duck)" in out
     torch_rates = figures["torch_views_per_second_by_workers"]
-    if importlib.util.find_spec("torch") is not None:  # the torch extra: 1, 2 and 4 workers
+    if importlib.util.find_spec("torch") is not None:  # the torch extra: 1 and 2 workers (quick)
         assert set(torch_rates) == {"dataloader", "torch_loader"}
         for rates in torch_rates.values():
-            assert set(rates) == {"1", "2", "4"} and all(v > 0 for v in rates.values())
+            assert set(rates) == {"1", "2"} and all(v > 0 for v in rates.values())
     else:
         assert torch_rates == {} and "not installed" in out
 
