@@ -113,9 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     ids = object_ids(catalogue.entries)
     train_idx, test_idx = split_catalogue(ids, held, args.seed)
     config = RunConfig()
-    # views per object of the paper's config: 20 per stable pose; the default catalogue's
-    # objects keep about 1.9 poses on average (a run of 480 gave 17,860 views)
-    per_object = 37
+    # views per object of the paper's config: 20 per stable pose, and the default
+    # catalogue's objects keep about 9 poses (98 objects gave 17,860 views)
+    per_object = 180
     needed = min(len(train_idx), max(2, math.ceil(max(sizes) / per_object * 1.2)))
     figures: dict[str, Any] = {"form": form_name, "sizes": sizes, "epochs": args.epochs}
     with tempfile.TemporaryDirectory() as tmp:
