@@ -4,9 +4,10 @@ driver, a trained checkpoint, and the trials of random, model and oracle on a he
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -16,12 +17,17 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "downstream.py"
 
 
-def test_the_smoke_form_runs_end_to_end_and_writes_its_json(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("downstream", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+def test_the_smoke_form_runs_end_to_end_and_writes_its_json(tmp_path):
+    # in a process of its own: training in this one would leave torch's threads behind, and a
+    # later test's DataLoader forks this process (a fork after them corrupted a worker's heap)
     out = tmp_path / "downstream.json"
-    assert module.main(["--smoke", "--json", str(out)]) == 0
+    done = subprocess.run(
+        [sys.executable, str(SCRIPT), "--smoke", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
     figures = json.loads(out.read_text())
     assert figures["form"] == "smoke" and figures["store"]["views"] > 0
     (point,) = figures["curve"]
@@ -30,5 +36,5 @@ def test_the_smoke_form_runs_end_to_end_and_writes_its_json(tmp_path, capsys):
         assert trials["overall"]["trials"] == 2 and sum(trials["outcomes"].values()) == 2
     assert len(figures["held_out"]) == 1  # whole objects: none of them trained on
     assert set(figures["held_out"]).isdisjoint(figures["trained_on"])
-    printed = capsys.readouterr().out
+    printed = done.stdout
     assert "model after" in printed and "oracle" in printed and "random" in printed
