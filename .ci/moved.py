@@ -21,11 +21,11 @@ NOTHING_MOVES = 3
 
 def resolved_versions(report: Path) -> dict[str, str]:
     """Distribution name (lower case, ``-`` for ``_``) -> version, from a pip report."""
-    items = json.loads(report.read_text())["install"]
-    return {
-        item["metadata"]["name"].lower().replace("_", "-").replace(".", "-"): item["metadata"]["version"]
-        for item in items
-    }
+    resolved = {}
+    for item in json.loads(report.read_text())["install"]:
+        name = item["metadata"]["name"].lower().replace("_", "-").replace(".", "-")
+        resolved[name] = item["metadata"]["version"]
+    return resolved
 
 
 def main() -> int:
