@@ -60,6 +60,20 @@ def test_a_cube_wider_than_the_opening_is_never_lifted():
     assert not any(r.outcome == "success" for r in floor)
 
 
+def test_a_plateau_of_equal_peaks_is_thinned_in_pixel_order():
+    """A 200 × 200 plateau of equal q makes 40,000 peaks: they are taken in (v, u) order and
+    each suppresses the rest within the peak distance, so with a distance of 4 the kept
+    pixels are the first ten of the grid of every fifth pixel, row by row."""
+    q = np.zeros((240, 240))
+    q[20:220, 20:220] = 0.9
+    quaternion = np.broadcast_to([1.0, 0, 0, 0], (240, 240, 4))
+    width = np.full((240, 240), 0.05)
+    proposals = select_proposals(q, quaternion, width, 4, 0.4, 10)
+    expected = [(20 + 5 * i, 20) for i in range(10)]  # (u, v): the plateau's first row
+    assert proposals.uv.tolist() == [list(uv) for uv in expected]
+    assert len(select_proposals(q, quaternion, width, 4, 0.4, 2000)) == 40 * 40
+
+
 def test_post_processing_keeps_peaks_apart_and_reprojects_the_rows_tcp(cube):
     """The oracle's rows of a trial view as a model's maps (q = ε at each row): the proposals
     are local maxima above 0.4, at least 5 pixels apart (more than the peak distance of 4),

@@ -60,15 +60,14 @@ def select_proposals(
     v, u = np.nonzero(peak)  # (v, u) order
     order = np.argsort(-q[v, u], kind="stable")
     v, u = v[order], u[order]
+    # greedy suppression, one kept peak per step: at most max_proposals steps, each over
+    # every remaining peak at once (a plateau can make thousands of peaks)
+    free = np.ones(len(v), bool)
     kept: list[int] = []
-    for i in range(len(v)):  # peaks only (few), never every pixel
-        if len(kept) == max_proposals:
-            break
-        if kept:
-            near = np.maximum(np.abs(v[kept] - v[i]), np.abs(u[kept] - u[i])) <= peak_distance
-            if near.any():
-                continue
+    while len(kept) < max_proposals and free.any():
+        i = int(np.argmax(free))  # the best peak not yet suppressed
         kept.append(i)
+        free &= np.maximum(np.abs(v - v[i]), np.abs(u - u[i])) > peak_distance
     v, u = v[kept], u[kept]
     return Proposals(
         uv=np.stack([u, v], axis=-1).astype(np.int64).reshape(-1, 2),
