@@ -30,6 +30,7 @@ from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.datagen.checkpoint import checkpoint_model, save_checkpoint
 from gpnet_datagen.datagen.driver import run
 from gpnet_datagen.datagen.evaluate import evaluate
+from gpnet_datagen.datagen.trial import Protocol
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import TrialConfig
 from gpnet_datagen.storage.reader import open_dataset
@@ -137,10 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         test_ids = [ids[i] for i in test_idx]
 
         def trials_of(policy: str, checkpoint: bytes | None = None) -> dict:
-            report, _ = evaluate(
-                test_entries, test_ids, config, policy, trials, args.seed, args.workers,
-                checkpoint, checkpoint_model if checkpoint else None,
-            )  # fmt: skip
+            loader = checkpoint_model if checkpoint else None
+            protocol = Protocol(config, policy, trials, args.seed, None, checkpoint, loader)
+            report, _ = evaluate(test_entries, test_ids, protocol, args.workers)
             return {
                 "overall": report.overall.model_dump(),
                 "outcomes": report.outcomes,

@@ -25,6 +25,7 @@ from gpnet_datagen.datagen.bench_scans import scan_meshes
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.datagen.driver import resolve_run_gripper
 from gpnet_datagen.datagen.evaluate import evaluate, format_report
+from gpnet_datagen.datagen.trial import Protocol
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import TrialConfig
 
@@ -65,9 +66,8 @@ def main(argv: list[str] | None = None) -> int:
             for policy in args.policies.split(","):
                 trials = TrialConfig(trials=args.trials)
                 started = time.perf_counter()
-                report, _ = evaluate(
-                    entries, ids, config, policy, trials, 0, args.workers, hand_files=hand_files
-                )
+                protocol = Protocol(config, policy, trials, 0, hand_files)
+                report, _ = evaluate(entries, ids, protocol, args.workers)
                 wall = time.perf_counter() - started
                 print(f"\n== {stratum}: {len(ids)} objects ==\n{format_report(report)}")
                 print(f"wall seconds {wall:.0f} on {args.workers} workers (annotation included)")

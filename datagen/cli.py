@@ -469,6 +469,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         write_page,
     )
     from gpnet_datagen.datagen.files import check_writable_folder, write_text_atomic
+    from gpnet_datagen.datagen.trial import Protocol
     from gpnet_datagen.schemas.evaluate import TrialConfig
 
     config = _read_config(args)
@@ -531,15 +532,17 @@ def _evaluate(args: argparse.Namespace) -> int:
             if args.support:
                 data["furniture"]["support"] = args.support
             scene_config = RunConfig.model_validate({**data, "storage": config.storage})
-            report = evaluate_clutter(
-                entries, ids, scene_config, args.policy, trials, args.scenes, args.seed,
-                args.workers, checkpoint, load_model, hand_files,
-            )  # fmt: skip
+            protocol = Protocol(
+                scene_config, args.policy, trials, args.seed, hand_files, checkpoint, load_model
+            )
+            report = evaluate_clutter(entries, ids, protocol, args.scenes, args.workers)
         else:
+            protocol = Protocol(
+                config, args.policy, trials, args.seed, hand_files, checkpoint, load_model
+            )
             report, pictures = evaluate(
-                entries, ids, config, args.policy, trials, args.seed, args.workers,
-                checkpoint, load_model, hand_files, progress=not args.quiet,
-            )  # fmt: skip
+                entries, ids, protocol, args.workers, progress=not args.quiet
+            )
     except ValidationError as err:
         return _invalid_config(None, err)
     except ValueError as err:

@@ -5,8 +5,9 @@ round after round, one view is rendered (the training cameras about the region o
 table, a robot's head on a furniture unit) and its depth noised, the policy's best proposal is
 executed on the object under its pixel with the others and the support in the world, and an
 object that was lifted is removed. The loop stops when the region is empty or after two
-consecutive failures (a round without a proposal is one). Each round starts from the scene as
-composed less the objects removed so far: a failed grasp's disturbance is not carried over.
+consecutive failures (``TrialConfig.failures_to_stop``; a round without a proposal is one).
+Each round starts from the scene as composed less the objects removed so far: a failed grasp's
+disturbance is not carried over.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from gpnet_datagen.datagen.audit import retreat_distance
 from gpnet_datagen.datagen.trial import (
     OUTCOMES,
     Choice,
+    Protocol,
     TrialView,
     audit_config,
     choose,
@@ -27,19 +29,16 @@ from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
 from gpnet_datagen.render.views import head_cameras, scene_views
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.evaluate import Policy, TrialConfig, TrialOutcome
+from gpnet_datagen.schemas.evaluate import TrialConfig, TrialOutcome
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.transforms import kinect_noise
 from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
 from gpnet_datagen.workers.hand import HandModel
-from gpnet_datagen.workers.hand_source import HandFiles
 from gpnet_datagen.workers.lift import LiftSimulator
-from gpnet_datagen.workers.proposals import Model, camera_grasps
+from gpnet_datagen.workers.proposals import camera_grasps
 from gpnet_datagen.workers.scene_grasps import scene_free
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
-
-FAILURES_TO_STOP = 2
 
 
 def without(
@@ -111,21 +110,14 @@ def target_object(seen: TrialView, choice: Choice) -> int | None:
 
 
 def clear_scene(
-    scene_id: str,
-    object_ids: list[str],
-    objects: AnnotatedObjects,
-    policy: Policy,
-    config: RunConfig,
-    trials: TrialConfig,
-    seed: int,
-    hand: HandModel | None = None,
-    model: Model | None = None,
-    max_rounds: int = 30,
-    hand_files: HandFiles | None = None,
+    scene_id: str, object_ids: list[str], objects: AnnotatedObjects, protocol: Protocol
 ) -> dict:
     """One scene's clutter removal: its objects, the rounds' outcomes, successes, attempts and
-    the objects removed (a dict of plain values)."""
+    the objects removed (a dict of plain values). It stops when no object is left, after
+    ``trials.failures_to_stop`` failures in a row, or after ``trials.max_rounds`` rounds."""
     started = time.perf_counter()
+    config, trials, seed, policy = protocol.config, protocol.trials, protocol.seed, protocol.policy
+    hand, model = protocol.hand(), protocol.model()
     scene, records = build_scene(scene_id, object_ids, objects, config, seed, hand=hand)
     total = len(records)
     left = list(range(total))
@@ -133,7 +125,7 @@ def clear_scene(
     failures = 0
     simulators: dict[str, LiftSimulator] = {}
     try:
-        for r in range(max_rounds):
+        for r in range(trials.max_rounds):
             current, current_records = without(scene, records, left, config, hand)
             seen = clutter_round(current, current_records, config, trials, seed, r)
             rng = object_rng(seed, scene_checksum(scene_id), f"clutter/{r}/policy")
@@ -151,7 +143,7 @@ def clear_scene(
                             record.collision.pieces(), config.annotation.gripper,
                             config.annotation.table, audit_config(trials),
                             table_size=config.render.table_size, hand=hand,
-                            hand_files=hand_files,
+                            hand_files=protocol.hand_files,
                         )  # fmt: skip
                     others = [
                         (current_records[j].collision.pieces(), current.T_world_object[j])
@@ -182,7 +174,7 @@ def clear_scene(
                 failures = 0
             else:
                 failures += 1
-            if not left or failures >= FAILURES_TO_STOP:
+            if not left or failures >= trials.failures_to_stop:
                 break
     finally:
         for simulator in simulators.values():

@@ -13,31 +13,32 @@ import html
 import os
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from gpnet_datagen.datagen.audit import wilson_interval
-from gpnet_datagen.datagen.trial import DECILES, Choice, TrialView, epsilon_decile, run_trials
+from gpnet_datagen.datagen.trial import (
+    DECILES,
+    Choice,
+    Protocol,
+    TrialView,
+    epsilon_decile,
+    run_trials,
+)
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import MeshError, SceneError
 from gpnet_datagen.schemas.evaluate import (
     TRIAL_OUTCOMES,
     EvaluationReport,
-    Policy,
     RateInterval,
-    TrialConfig,
     TrialResult,
 )
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.hand_source import HandFiles, hand_from_files
 from gpnet_datagen.workers.mesh_io import read_bundle
-
-# checkpoint bytes -> the model of workers.proposals.Model (issue: a trained network)
-ModelLoader = Callable[[bytes], Any]
 
 
 @contextlib.contextmanager
@@ -67,32 +68,13 @@ def rate(successes: int, trials: int) -> RateInterval:
 
 
 def object_trials(
-    source: SourceBundle | CatalogueEntry,
-    object_id: str,
-    config: RunConfig,
-    policy: Policy,
-    trials: TrialConfig,
-    seed: int,
-    hand_files: HandFiles | None = None,
-    checkpoint: bytes | None = None,
-    load_model: ModelLoader | None = None,
+    source: SourceBundle | CatalogueEntry, object_id: str, protocol: Protocol
 ) -> tuple[str, list[TrialResult] | str, dict[str, bytes]]:
     """One object's trials: (object id, its results or why it could not be annotated, a
     PNG of its first trial of each outcome). Runs in a Ray task or in this process."""
-    if isinstance(source, CatalogueEntry):
-        source = read_bundle(
-            source.location, source.source, **config.storage.options_for(source.location)
-        )
-    hand = _hand(config, hand_files)
-    try:
-        record = annotate_object(source, config.annotation, seed, object_id=object_id, hand=hand)
-    except MeshError as err:
-        return object_id, f"{err.reason}: {err.message}", {}
-    model = None
-    if policy == "model":
-        if checkpoint is None or load_model is None:
-            raise ValueError("policy model needs a checkpoint")
-        model = load_model(checkpoint)
+    outcome = annotate_task(source, object_id, protocol)[1]
+    if isinstance(outcome, str):
+        return object_id, outcome, {}
     pictures: dict[str, bytes] = {}
 
     def keep(seen: TrialView, choice: Choice, result: TrialResult) -> None:
@@ -100,7 +82,7 @@ def object_trials(
             pictures[result.outcome] = trial_picture(seen, choice, result)
 
     try:
-        results = run_trials(record, policy, config, trials, seed, hand, model, keep, hand_files)
+        results = run_trials(outcome, protocol, keep)
     except SceneError as err:
         return object_id, f"{err.reason}: {err.message}", {}
     return object_id, results, pictures
@@ -142,14 +124,8 @@ def trial_picture(seen: TrialView, choice: Choice, result: TrialResult) -> bytes
 def evaluate(
     entries: list[CatalogueEntry],
     ids: list[str],
-    config: RunConfig,
-    policy: Policy,
-    trials: TrialConfig,
-    seed: int = 0,
+    protocol: Protocol,
     workers: int = 1,
-    checkpoint: bytes | None = None,
-    load_model: ModelLoader | None = None,
-    hand_files: HandFiles | None = None,
     progress: bool = False,
 ) -> tuple[EvaluationReport, dict[str, bytes]]:
     """The trials of every entry: the report and one picture of each outcome (the first
@@ -160,12 +136,12 @@ def evaluate(
     started = time.perf_counter()
     bar = tqdm(total=len(entries), unit="object", disable=not progress, dynamic_ncols=True)
     outputs: dict[str, tuple[str, list[TrialResult] | str, dict[str, bytes]]] = {}
-    arguments = (config, policy, trials, seed, hand_files, checkpoint, load_model)
+    config, policy, trials = protocol.config, protocol.policy, protocol.trials
     cpu_seconds = 0.0
     if workers <= 1:
         cpu = time.process_time()
         for entry, oid in zip(entries, ids, strict=True):
-            outputs[oid] = object_trials(_bundle(entry, config), oid, *arguments)
+            outputs[oid] = object_trials(_bundle(entry, config), oid, protocol)
             bar.update(1)
         cpu_seconds = time.process_time() - cpu
     else:
@@ -173,9 +149,10 @@ def evaluate(
 
         with local_ray(workers):
             task = ray.remote(max_retries=2)(object_trials)
+            shared = ray.put(protocol)
             refs = {
                 task.remote(
-                    ray.put(_bundle(e, config)) if e.transport == "bytes" else e, oid, *arguments
+                    ray.put(_bundle(e, config)) if e.transport == "bytes" else e, oid, shared
                 ): oid
                 for e, oid in zip(entries, ids, strict=True)
             }
@@ -212,7 +189,7 @@ def evaluate(
     cores = cpu_seconds if workers <= 1 else seconds * workers
     report = EvaluationReport(
         policy=policy,
-        seed=seed,
+        seed=protocol.seed,
         trials_per_object=trials.trials,
         config=trials,
         overall=rate(sum(r.outcome == "success" for r in results), len(results)),
@@ -307,71 +284,40 @@ def write_page(report: EvaluationReport, pictures: dict[str, bytes], folder: Pat
 
 
 def annotate_task(
-    source: SourceBundle | CatalogueEntry,
-    object_id: str,
-    config: RunConfig,
-    seed: int,
-    hand_files: HandFiles | None = None,
+    source: SourceBundle | CatalogueEntry, object_id: str, protocol: Protocol
 ) -> tuple[str, Any]:
-    """(object id, its annotation or why it has none), for the clutter scenes' objects."""
+    """(object id, its annotation or why it has none), as the dataset annotates it."""
+    config = protocol.config
     if isinstance(source, CatalogueEntry):
-        source = _bundle(source, config)
-    hand = _hand(config, hand_files)
+        source = read_bundle(
+            source.location, source.source, **config.storage.options_for(source.location)
+        )
     try:
         return object_id, annotate_object(
-            source, config.annotation, seed, object_id=object_id, hand=hand
+            source, config.annotation, protocol.seed, object_id=object_id, hand=protocol.hand()
         )
     except MeshError as err:
         return object_id, f"{err.reason}: {err.message}"
 
 
-def scene_task(
-    scene_id: str,
-    records: dict[str, Any],
-    config: RunConfig,
-    policy: Policy,
-    trials: TrialConfig,
-    seed: int,
-    hand_files: HandFiles | None = None,
-    checkpoint: bytes | None = None,
-    load_model: ModelLoader | None = None,
-) -> dict:
+def scene_task(scene_id: str, records: dict[str, Any], protocol: Protocol) -> dict:
     """One clutter scene's removal (:func:`datagen.clutter_trials.clear_scene`)."""
     from gpnet_datagen.datagen.clutter_trials import clear_scene
     from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
 
-    hand = _hand(config, hand_files)
-    model = load_model(checkpoint) if policy == "model" and load_model and checkpoint else None
     objects = AnnotatedObjects(records.__getitem__)
     try:
-        return clear_scene(
-            scene_id, sorted(records), objects, policy, config, trials, seed, hand, model,
-            hand_files=hand_files,
-        )  # fmt: skip
+        return clear_scene(scene_id, sorted(records), objects, protocol)
     except SceneError as err:
         return {"scene_id": scene_id, "failed": f"{err.reason}: {err.message}"}
-
-
-def _hand(config: RunConfig, hand_files: HandFiles | None) -> Any:
-    if config.annotation.gripper.hand is None:
-        return None
-    if hand_files is None:
-        raise ValueError("the gripper is a robot description but no hand files came along")
-    return hand_from_files(config.annotation.gripper.hand, hand_files)
 
 
 def evaluate_clutter(
     entries: list[CatalogueEntry],
     ids: list[str],
-    config: RunConfig,
-    policy: Policy,
-    trials: TrialConfig,
+    protocol: Protocol,
     scenes: int,
-    seed: int = 0,
     workers: int = 1,
-    checkpoint: bytes | None = None,
-    load_model: ModelLoader | None = None,
-    hand_files: HandFiles | None = None,
 ) -> EvaluationReport:
     """Clutter removal on ``scenes`` scenes composed (``config.scenes``, ``config.furniture``)
     from the annotated entries: annotations first, then one task per scene."""
@@ -379,25 +325,24 @@ def evaluate_clutter(
     from gpnet_datagen.storage.layout import scene_id as scene_name
 
     started = time.perf_counter()
+    config = protocol.config
     scene_ids = [f"trial-{scene_name(i)}" for i in range(scenes)]
     if workers <= 1:
-        annotated = dict(annotate_task(_bundle(e, config), i, config, seed, hand_files)
+        annotated = dict(annotate_task(_bundle(e, config), i, protocol)
                          for e, i in zip(entries, ids, strict=True))  # fmt: skip
         records = {k: v for k, v in annotated.items() if not isinstance(v, str)}
         if not records:
             raise ValueError("no object of the catalogue could be used for scenes")
-        outs = [
-            scene_task(s, records, config, policy, trials, seed, hand_files, checkpoint, load_model)
-            for s in scene_ids
-        ]
+        outs = [scene_task(s, records, protocol) for s in scene_ids]
     else:
         import ray
 
         with local_ray(workers):
             annotate = ray.remote(max_retries=2)(annotate_task)
+            shared_protocol = ray.put(protocol)
             annotated = dict(
                 ray.get(
-                    [annotate.remote(_bundle(e, config), i, config, seed, hand_files)
+                    [annotate.remote(_bundle(e, config), i, shared_protocol)
                      for e, i in zip(entries, ids, strict=True)]
                 )
             )  # fmt: skip
@@ -406,10 +351,7 @@ def evaluate_clutter(
                 raise ValueError("no object of the catalogue could be used for scenes")
             shared = ray.put(records)
             task = ray.remote(max_retries=2)(scene_task)
-            outs = ray.get(
-                [task.remote(s, shared, config, policy, trials, seed, hand_files, checkpoint,
-                             load_model) for s in scene_ids]
-            )  # fmt: skip
+            outs = ray.get([task.remote(s, shared, shared_protocol) for s in scene_ids])
     failures = {k: v for k, v in annotated.items() if isinstance(v, str)}
     failures |= {o["scene_id"]: o["failed"] for o in outs if "failed" in o}
     cleared = [SceneClearance(**o) for o in outs if "failed" not in o]
@@ -420,10 +362,10 @@ def evaluate_clutter(
     outcomes = Counter(o for c in cleared for o in c.outcomes)
     seconds = time.perf_counter() - started
     return EvaluationReport(
-        policy=policy,
-        seed=seed,
+        policy=protocol.policy,
+        seed=protocol.seed,
         trials_per_object=0,
-        config=trials,
+        config=protocol.trials,
         overall=rate(successes, attempts),
         per_object={},
         outcomes={k: outcomes.get(k, 0) for k in TRIAL_OUTCOMES},

@@ -47,7 +47,44 @@ from gpnet_datagen.workers.proposals import (
 )
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
 
-DECILES = 10
+DECILES = 10  # the labels policy's success by ε decile: tenths of [0, 1]
+
+# checkpoint bytes -> a model of workers.proposals.Model
+ModelLoader = Callable[[bytes], Model]
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """What every trial of one evaluation shares: the run config (the dataset's: annotation,
+    cameras, render), the policy, the trials' settings and the seed; with a robot description
+    as the gripper, its files; with policy ``model``, the checkpoint's bytes and what loads
+    them. Travels to Ray tasks as it is."""
+
+    config: RunConfig
+    policy: Policy
+    trials: TrialConfig
+    seed: int = 0
+    hand_files: HandFiles | None = None
+    checkpoint: bytes | None = None
+    load_model: ModelLoader | None = None
+
+    def hand(self) -> HandModel | None:
+        """The robot description's hand (built once per process), None for the box model."""
+        from gpnet_datagen.workers.hand_source import hand_from_files
+
+        if self.config.annotation.gripper.hand is None:
+            return None
+        if self.hand_files is None:
+            raise ValueError("the gripper is a robot description but no hand files came along")
+        return hand_from_files(self.config.annotation.gripper.hand, self.hand_files)
+
+    def model(self) -> Model | None:
+        """The checkpoint's model for policy ``model``; None for the other policies."""
+        if self.policy != "model":
+            return None
+        if self.checkpoint is None or self.load_model is None:
+            raise ValueError("policy model needs a checkpoint")
+        return self.load_model(self.checkpoint)
 
 
 @dataclass(frozen=True)
@@ -294,33 +331,28 @@ def execute(
 
 def run_trials(
     record: ObjectAnnotation,
-    policy: Policy,
-    config: RunConfig,
-    trials: TrialConfig,
-    seed: int,
-    hand: HandModel | None = None,
-    model: Model | None = None,
+    protocol: Protocol,
     on_trial: Callable[[TrialView, Choice, TrialResult], None] | None = None,
-    hand_files: HandFiles | None = None,
 ) -> list[TrialResult]:
-    """``trials.trials`` trials of ``record`` with ``policy``, each seeded by (seed, object,
-    trial) alone (any worker, any order: the same results). ``on_trial`` (optional) sees each
-    trial's view, choice and result (the report's pictures). With a robot description as the
-    gripper, ``hand`` and ``hand_files`` are its model and files: the labels and the lift
-    both use that hand."""
+    """``protocol.trials.trials`` trials of ``record`` with the protocol's policy, each seeded
+    by (seed, object, trial) alone (any worker, any order: the same results). ``on_trial``
+    (optional) sees each trial's view, choice and result (the report's pictures). With a robot
+    description as the gripper, the labels and the lift both use its hand."""
     from gpnet_datagen.schemas.errors import SceneError
 
-    config = trial_config(config, trials)
+    trials, seed, policy = protocol.trials, protocol.seed, protocol.policy
+    config = trial_config(protocol.config, trials)
+    hand, model = protocol.hand(), protocol.model()
     results = []
     with LiftSimulator(
         record.collision.pieces(), config.annotation.gripper, config.annotation.table,
-        audit_config(trials), hand=hand, hand_files=hand_files,
+        audit_config(trials), hand=hand, hand_files=protocol.hand_files,
     ) as simulator:  # fmt: skip
         for t in range(trials.trials):
             start = time.perf_counter()
             rng = object_rng(seed, record.checksum, f"trial/{t}/policy")
             seen = None
-            for attempt in range(5):  # an object that does not stay is dropped again
+            for attempt in range(trials.drops):  # an object that does not stay: dropped again
                 try:
                     seen = trial_view(
                         record, t + attempt * trials.trials, config, trials, seed, hand
@@ -329,7 +361,9 @@ def run_trials(
                 except SceneError:
                     continue
             if seen is None:
-                raise SceneError(f"{record.object_id}: no drop of trial {t} stayed in 5 tries")
+                raise SceneError(
+                    f"{record.object_id}: no drop of trial {t} stayed in {trials.drops} tries"
+                )
             choice = choose(policy, seen, config, trials, rng, t, hand, model)
             outcome, lift, _ = execute(seen, choice, simulator, trials)
             executed = len(choice.proposals) > 0 and outcome != "no_proposal"

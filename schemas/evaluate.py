@@ -58,6 +58,18 @@ class TrialConfig(_Frozen):
     threshold: float = Field(0.4, ge=0, le=1, description="Proposals need q above this.")
     max_proposals: int = Field(10, gt=0, description="At most this many proposals an image.")
     noise: bool = Field(True, description="The depth image goes through the Kinect model (§8).")
+    drops: int = Field(
+        5,
+        gt=0,
+        description=(
+            "Drops a trial may take: an object that does not stay where it settled is dropped "
+            "again, up to this many times, before its trials fail."
+        ),
+    )
+    failures_to_stop: int = Field(
+        2, gt=0, description="Clutter removal stops after this many failures in a row (VGN: 2)."
+    )
+    max_rounds: int = Field(30, gt=0, description="Clutter removal stops after this many rounds.")
 
 
 class TrialResult(_Frozen):

@@ -16,6 +16,7 @@ from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.datagen.evaluate import evaluate
 from gpnet_datagen.datagen.trial import (
+    Protocol,
     audit_config,
     execute,
     model_policy,
@@ -42,7 +43,7 @@ def cube():
 
 
 def test_the_oracle_lifts_a_5cm_cube_in_every_trial(cube):
-    results = run_trials(cube, "oracle", AS_IS, TrialConfig(trials=5), 0)
+    results = run_trials(cube, Protocol(AS_IS, "oracle", TrialConfig(trials=5)))
     assert [r.outcome for r in results] == ["success"] * 5
     assert all(r.epsilon is not None and r.epsilon >= 0.5 for r in results)
     assert all(r.rise > 0.05 for r in results)
@@ -54,9 +55,9 @@ def test_a_cube_wider_than_the_opening_is_never_lifted():
     mesh = trimesh.creation.box(extents=(0.12, 0.12, 0.12))
     wide = annotate_object(mesh, AS_IS.annotation, 0, object_id="wide")
     trials = TrialConfig(trials=3)
-    oracle = run_trials(wide, "oracle", AS_IS, trials, 0)
+    oracle = run_trials(wide, Protocol(AS_IS, "oracle", trials))
     assert {r.outcome for r in oracle} <= {"missed", "no_proposal"}
-    floor = run_trials(wide, "random", AS_IS, trials, 0)
+    floor = run_trials(wide, Protocol(AS_IS, "random", trials))
     assert not any(r.outcome == "success" for r in floor)
 
 
@@ -131,8 +132,8 @@ def test_the_same_seed_gives_the_same_trials_with_one_and_two_workers():
     entries = catalogue.entries + resolve_catalogue(str(CATALOGUE / "001")).entries
     ids = object_ids(entries)
     trials = TrialConfig(trials=2)
-    one, _ = evaluate(entries, ids, RunConfig(), "oracle", trials, 3, workers=1)
-    two, pictures = evaluate(entries, ids, RunConfig(), "oracle", trials, 3, workers=2)
+    one, _ = evaluate(entries, ids, Protocol(RunConfig(), "oracle", trials, 3), workers=1)
+    two, pictures = evaluate(entries, ids, Protocol(RunConfig(), "oracle", trials, 3), workers=2)
 
     def outcomes(report):
         return [r.model_dump(exclude={"seconds"}) for r in report.results]
@@ -192,8 +193,8 @@ def test_clutter_removal_removes_what_it_lifts_and_stops_after_two_failures(cube
     for records, lifted in (({"a": cube, "b": cube}, True), ({"v": wide, "w": wide}, False)):
         records = {k: r.model_copy(update={"object_id": k}) for k, r in records.items()}
         out = clear_scene(
-            "scene-000000", sorted(records), AnnotatedObjects(records.__getitem__), "oracle",
-            config, TrialConfig(), 0,
+            "scene-000000", sorted(records), AnnotatedObjects(records.__getitem__),
+            Protocol(config, "oracle", TrialConfig()),
         )  # fmt: skip
         outcomes = out["outcomes"]
         assert out["objects"] == 2 and out["removed"] == out["successes"]
@@ -224,6 +225,6 @@ def test_the_trials_use_the_gripper_the_labels_were_made_for():
     mesh = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
     record = annotate_object(mesh, config.annotation, 0, object_id="cube", hand=hand)
     trials = TrialConfig(trials=3)
-    results = run_trials(record, "oracle", config, trials, 0, hand, hand_files=files)
+    results = run_trials(record, Protocol(config, "oracle", trials, 0, files))
     assert [r.outcome for r in results] == ["success"] * 3
     assert all(r.width is not None and r.width <= hand.opening_range[1] for r in results)
