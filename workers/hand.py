@@ -30,7 +30,13 @@ from gpnet_datagen.workers.urdf import Description, DescriptionError, Geometry, 
 
 ReadFile = Callable[[str], bytes]  # a mesh's URDF file name -> its bytes
 
-_SAMPLES = 201  # opening states tabulated for the width's checks and its bracket
+# Numerical settings of the opening's one-dimensional search, not of the hand: the width is
+# checked for a steady opening at _SAMPLES states, and state_for_width brackets a width in a
+# table of _BRACKET_SAMPLES states before regula falsi makes it exact (1e-9 m)
+_SAMPLES = 201
+_BRACKET_SAMPLES = 4097
+# a given tool frame must agree with the one the fingers define: x within this many degrees
+_TOOL_X_TOLERANCE_DEG = 10.0
 _CONSTANT = 1e-9  # a link whose rotation in the tool frame moves less than this is rigid
 
 
@@ -130,7 +136,7 @@ class HandModel:
     @functools.cached_property
     def _width_table(self) -> tuple[np.ndarray, np.ndarray]:
         """Opening states (S,) and their widths (S,), finely tabulated once."""
-        grid = np.linspace(0.0, 1.0, 4097)
+        grid = np.linspace(0.0, 1.0, _BRACKET_SAMPLES)
         return grid, self.width(grid)
 
     def width(self, s: np.ndarray) -> np.ndarray:
@@ -416,7 +422,7 @@ def _with_tool_frame(hand: HandModel, config: HandConfig, where: str) -> HandMod
         T_given[:3, :3] = Rotation.from_euler("xyz", config.tool_frame.rpy).as_matrix()
         T_given[:3, 3] = config.tool_frame.xyz
         turn = np.degrees(np.arccos(np.clip(abs(np.dot(T_given[:3, 0], x)), -1.0, 1.0)))
-        if turn > 10.0:
+        if turn > _TOOL_X_TOLERANCE_DEG:
             raise DescriptionError(
                 f"{where}: the tool frame's x is {turn:.0f} degrees from the line between the "
                 "fingers; x must be the closing axis"

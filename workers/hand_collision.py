@@ -24,7 +24,6 @@ from scipy.spatial import ConvexHull
 from gpnet_datagen.schemas.config import GripperConfig
 from gpnet_datagen.workers.hand import HandModel
 
-_LEVEL = 0.001  # m: openings of turning fingers are swept in steps of this
 _CUBE = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], dtype=np.float64) * 2 - 1
 
 
@@ -104,7 +103,7 @@ def sweep_hand(
     clearance, sweep = gripper.clearance, gripper.approach_distance
     G = len(widths)
     assert gripper.hand is not None
-    widest = hand.opening_range[1]
+    widest, step = hand.opening_range[1], gripper.hand.opening_step
     opening = np.minimum(widths + 2.0 * clearance + gripper.hand.pregrasp_gap, widest)
     poses = (
         hand.T_tool_links(hand.state_for_width(opening))
@@ -121,9 +120,9 @@ def sweep_hand(
             index.append(np.zeros(G, dtype=np.int64))
             offsets.append(poses[:, link, :3, 3] - reference[link, :3, 3])
             continue
-        levels = np.ceil(np.round(opening / _LEVEL, 6)).astype(np.int64)
+        levels = np.ceil(np.round(opening / step, 6)).astype(np.int64)
         unique, which = np.unique(levels, return_inverse=True)
-        level_poses = hand.T_tool_links(hand.state_for_width(np.minimum(unique * _LEVEL, widest)))
+        level_poses = hand.T_tool_links(hand.state_for_width(np.minimum(unique * step, widest)))
         shapes.append(
             tuple(
                 _swept_body(trimesh.transform_points(hull, T[link]), sweep, clearance)

@@ -68,6 +68,16 @@ class HandConfig(FrozenModel):
             "room for the depth's noise), at most as wide as the hand opens, m."
         ),
     )
+    opening_step: float = Field(
+        0.001,
+        gt=0,
+        le=0.01,
+        description=(
+            "Fingers that turn as they open (revolute joints) are swept at openings rounded up "
+            "to a multiple of this, m: one swept body per step serves every grasp that needs "
+            "it, at most this much wider than the grasp asks."
+        ),
+    )
     urdf_sha256: str | None = Field(
         None, pattern=r"^[0-9a-f]{64}$", description="SHA-256 of the URDF (filled by the run)."
     )
