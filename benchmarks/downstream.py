@@ -5,11 +5,13 @@ objects with the random floor, the trained network and the oracle side by side.
 
     python benchmarks/downstream.py [--quick | --smoke] [--catalogue PATH] [--views 2000 8000
         32000] [--epochs 2] [--held-out 10] [--trials 20] [--workers 2] [--device cpu]
-        [--json FILE]
+        [--scenes N] [--json FILE]
 
 The full form is sized for a 2-core machine in about two hours; ``--quick`` takes minutes,
 ``--smoke`` (CI) well under one. Every step is seeded. Success rates come with their 95 %
-Wilson intervals; no figure here is a test's pass condition.
+Wilson intervals; no figure here is a test's pass condition. With ``--scenes N`` each policy
+and each trained network also clears N clutter scenes of the held-out objects (VGN's protocol,
+SPEC §13): its success rate and the percentage of objects removed.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import numpy as np
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.datagen.checkpoint import checkpoint_model, save_checkpoint
 from gpnet_datagen.datagen.driver import run
-from gpnet_datagen.datagen.evaluate import evaluate
+from gpnet_datagen.datagen.evaluate import evaluate, evaluate_clutter
 from gpnet_datagen.datagen.trial import Protocol
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import TrialConfig
@@ -100,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenes", type=int, default=0, help="clutter scenes per policy")
     parser.add_argument("--json", type=Path, help="write the figures here")
     args = parser.parse_args(argv)
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
@@ -114,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     ids = object_ids(catalogue.entries)
     train_idx, test_idx = split_catalogue(ids, held, args.seed)
     config = RunConfig()
+    scene_config = RunConfig.model_validate({"scenes": {"count": max(args.scenes, 1)}})
     # views per object of the paper's config: 20 per stable pose, and the default
     # catalogue's objects keep about 9 poses (98 objects gave 17,860 views)
     per_object = 180
@@ -141,13 +145,27 @@ def main(argv: list[str] | None = None) -> int:
             loader = checkpoint_model if checkpoint else None
             protocol = Protocol(config, policy, trials, args.seed, None, checkpoint, loader)
             report, _ = evaluate(test_entries, test_ids, protocol, args.workers)
-            return {
+            measured = {
                 "overall": report.overall.model_dump(),
                 "outcomes": report.outcomes,
                 "per_object": {k: v.model_dump() for k, v in report.per_object.items()},
                 "failures": report.failures,
                 "seconds_per_trial": report.seconds_per_trial,
             }
+            if args.scenes:
+                scenes = Protocol(scene_config, policy, trials, args.seed, None, checkpoint, loader)
+                clutter = evaluate_clutter(
+                    test_entries, test_ids, scenes, args.scenes, args.workers
+                )
+                assert clutter.clutter is not None
+                measured["clutter"] = {
+                    "scenes": clutter.clutter.scenes,
+                    "success": clutter.clutter.success.model_dump(),
+                    "cleared": clutter.clutter.cleared,
+                    "outcomes": clutter.outcomes,
+                    "failures": clutter.failures,
+                }
+            return measured
 
         example = train_example()
         curve = []
@@ -179,10 +197,17 @@ def _rate(trials: dict) -> str:
     o = trials["overall"]
     if o["rate"] is None:
         return "no trials"
-    return (
+    text = (
         f"{100 * o['rate']:.1f} % [{100 * o['low']:.1f}, {100 * o['high']:.1f}] of "
         f"{o['trials']} trials; outcomes {trials['outcomes']}"
     )
+    if "clutter" in trials and trials["clutter"]["success"]["rate"] is not None:
+        c = trials["clutter"]
+        text += (
+            f"; clutter {100 * c['success']['rate']:.1f} % of {c['success']['trials']} grasps, "
+            f"{c['cleared']:.0f} % cleared in {c['scenes']} scene{'s' * (c['scenes'] != 1)}"
+        )
+    return text
 
 
 if __name__ == "__main__":

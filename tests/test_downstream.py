@@ -22,7 +22,7 @@ def test_the_smoke_form_runs_end_to_end_and_writes_its_json(tmp_path):
     # later test's DataLoader forks this process (a fork after them corrupted a worker's heap)
     out = tmp_path / "downstream.json"
     done = subprocess.run(
-        [sys.executable, str(SCRIPT), "--smoke", "--json", str(out)],
+        [sys.executable, str(SCRIPT), "--smoke", "--scenes", "1", "--json", str(out)],
         capture_output=True,
         text=True,
         timeout=600,
@@ -34,7 +34,12 @@ def test_the_smoke_form_runs_end_to_end_and_writes_its_json(tmp_path):
     assert point["views"] > 0 and point["steps"] >= 1
     for trials in (point["trials"], figures["random"], figures["oracle"]):
         assert trials["overall"]["trials"] == 2 and sum(trials["outcomes"].values()) == 2
+        clutter = trials["clutter"]  # one scene of the held-out object's copies, cleared
+        assert clutter["scenes"] == 1 and clutter["success"]["trials"] >= 1
+        assert 0 <= clutter["cleared"] <= 100
+        assert sum(clutter["outcomes"].values()) == clutter["success"]["trials"]
     assert len(figures["held_out"]) == 1  # whole objects: none of them trained on
     assert set(figures["held_out"]).isdisjoint(figures["trained_on"])
     printed = done.stdout
     assert "model after" in printed and "oracle" in printed and "random" in printed
+    assert "cleared in 1 scene" in printed
