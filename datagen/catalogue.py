@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import os
 import posixpath
 import re
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo
-from gpnet_datagen.storage.layout import is_scene_id
+from gpnet_datagen.storage.layout import check_object_ids, is_scene_id
 from gpnet_datagen.workers.mesh_io import SUFFIXES
 
 DEFAULT_NAME = "pybullet_data/random_urdfs"  # how the embedded catalogue's sources are named
@@ -58,7 +60,25 @@ def is_url(spec: str) -> bool:
 def resolve_catalogue(spec: str | None, **storage_options: Any) -> Catalogue:
     """The sources named by ``spec``: a file, a folder (searched recursively: URDFs, and meshes
     that are not a URDF's own) or a glob, on the local disk or at an fsspec URL; ``None`` is
-    the embedded default. ``FileNotFoundError`` when it names nothing."""
+    the embedded default. ``FileNotFoundError`` when it names nothing, ``ValueError`` naming
+    a source whose name is not UTF-8 (no manifest or summary could hold it)."""
+    listed = _listed(spec, storage_options)
+    for name in (spec or "", *(e.source for e in listed.entries)):
+        if _escaped(name) != name:
+            raise ValueError(f"a source's name is not UTF-8: {_escaped(name)}; rename it")
+    return Catalogue(listed.spec, listed.entries, [_escaped(n) for n in listed.skipped])
+
+
+def _escaped(name: str) -> str:
+    """``name`` as printable text: the bytes of a name that is not UTF-8 escaped."""
+    try:
+        name.encode()
+        return name
+    except UnicodeEncodeError:
+        return os.fsencode(name).decode(errors="backslashreplace")
+
+
+def _listed(spec: str | None, storage_options: dict[str, Any]) -> Catalogue:
     if spec is None:
         root = default_catalogue()
         entries = [
@@ -155,10 +175,15 @@ def _objects(
 
 
 def object_ids(entries: list[CatalogueEntry] | list[str] | list[Path]) -> list[str]:
-    """A unique, store-safe id per source: its file stem, prefixed by as many parent folder
-    names as it takes to tell apart sources that share a stem. A stem of the form of a
-    clutter scene's id (``scene-000000``), whose tasks share the commits' names with the
-    objects', gets ``-object`` added."""
+    """A unique id per source, safe as a store key (:func:`check_object_ids`): its file stem,
+    prefixed by as many parent folder names as it takes to tell apart sources that share a
+    stem, ignoring case (one folder on a case-insensitive disk). Every character but letters,
+    digits, '.', '_' and '-' becomes '_', leading '.', '_' and '-' are dropped (so no id is
+    '..' or hidden), at most 128 characters; sources whose whole paths are alike that way
+    keep their stems with 8 hex digits of their names' SHA-256. The name itself is kept in
+    the store (each commit's ``source``). A stem of the form of a clutter scene's id
+    (``scene-000000``), whose tasks share the commits' names with the objects', gets
+    ``-object`` added."""
 
     def safe(parts: tuple[str, ...]) -> str:
         text = "-".join(parts)
@@ -169,27 +194,33 @@ def object_ids(entries: list[CatalogueEntry] | list[str] | list[Path]) -> list[s
     paths = [PurePosixPath(n.split("://", 1)[1] if is_url(n) else n) for n in names]
     if len(set(names)) < len(names):
         raise ValueError("the catalogue lists a source more than once")
+
+    def at(k: int, depth: int) -> str:
+        parents = paths[k].parent.parts
+        return safe((*parents[len(parents) - depth :], paths[k].stem))
+
+    def tagged(k: int) -> str:
+        return f"{at(k, 0)[:119]}-{hashlib.sha256(names[k].encode()).hexdigest()[:8]}"
+
+    # sources whose whole paths clean up alike (ignoring case): no parent folder tells them
+    # apart, so each keeps its stem with 8 hex digits of its name's SHA-256
+    whole = [at(k, len(p.parent.parts)).lower() for k, p in enumerate(paths)]
+    alike = Counter(whole)
+    hashed = {k for k in range(len(paths)) if alike[whole[k]] > 1}
     depth = dict.fromkeys(range(len(paths)), 0)
     while True:
-        ids = {
-            k: safe((*p.parent.parts[len(p.parent.parts) - depth[k] :], p.stem))
-            for k, p in enumerate(paths)
-        }
+        ids = {k: tagged(k) if k in hashed else at(k, depth[k]) for k in range(len(paths))}
         seen: dict[str, list[int]] = {}
         for k, i in ids.items():
-            seen.setdefault(i, []).append(k)
-        clashes = [group for group in seen.values() if len(group) > 1]
-        if not clashes:
-            return [ids[k] for k in range(len(paths))]
+            seen.setdefault(i.lower(), []).append(k)
         grown = False
-        for group in clashes:
+        for group in (g for g in seen.values() if len(g) > 1):
             for k in group:
-                if depth[k] < len(paths[k].parent.parts):
+                if k not in hashed and depth[k] < len(paths[k].parent.parts):
                     depth[k] += 1
                     grown = True
-        if not grown:  # names that clean up alike: add a hash of the name
-            for group in clashes:
-                for k in group:
-                    tag = hashlib.sha256(names[k].encode()).hexdigest()[:8]
-                    ids[k] = f"{ids[k][:119]}-{tag}"
-            return [ids[k] for k in range(len(paths))]
+        if not grown:
+            break
+    out = [ids[k] for k in range(len(paths))]
+    check_object_ids(out)  # a hashed id that meets another source's own: refused, named
+    return out

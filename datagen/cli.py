@@ -39,6 +39,8 @@ from gpnet_datagen.schemas.errors import SourceUnavailable
 from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.mesh_io import read_bundle
 
+STORE_FULL = 3  # exit status of a run stopped by a full store
+
 
 def _invalid_config(path: Path | None, err: ValidationError) -> int:
     """Report a config that does not validate, naming each bad field (and the file, where
@@ -177,7 +179,7 @@ def _run(args: argparse.Namespace) -> int:
     from gpnet_datagen.datagen.driver import run
     from gpnet_datagen.datagen.lease import LeaseHeld
     from gpnet_datagen.datagen.presets import PRESET_MAX_OBJECTS
-    from gpnet_datagen.storage.writer import StoreError
+    from gpnet_datagen.storage.writer import StoreError, StoreFull
 
     config = _read_config(args)
     if isinstance(config, int):
@@ -217,6 +219,9 @@ def _run(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             verbose=args.verbose,
         )
+    except StoreFull as err:  # what is committed is sound: --resume finishes it
+        print(f"datagen: {err}", file=sys.stderr)
+        return STORE_FULL
     except (StoreError, LeaseHeld, ValueError, OSError) as err:
         print(f"datagen: {err}", file=sys.stderr)
         return 2

@@ -15,9 +15,9 @@ from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SourceUnavailable
 from gpnet_datagen.schemas.manifest import Commit, RunManifest
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
-from gpnet_datagen.storage.layout import scene_id
+from gpnet_datagen.storage.layout import check_object_ids, scene_id
 from gpnet_datagen.storage.reader import check_schema, read_commits
-from gpnet_datagen.storage.store import open_store
+from gpnet_datagen.storage.store import disk_full, open_store
 from gpnet_datagen.storage.writer import (
     StoreError,
     check_catalogue,
@@ -25,6 +25,7 @@ from gpnet_datagen.storage.writer import (
     create_store,
     read_manifest,
     refuse_foreign,
+    store_full,
 )
 from gpnet_datagen.workers.hand_source import HandFiles, resolve_gripper, urdf_location
 from gpnet_datagen.workers.mesh_io import read_bundle
@@ -137,6 +138,8 @@ def _check_creatable(url: str, path: Path) -> None:
     try:
         Path(tempfile.mkdtemp(prefix=".datagen-check-", dir=parent)).rmdir()
     except OSError as err:
+        if disk_full(err) is not None:
+            raise  # said as a full store (:func:`stopped_when_full`)
         raise StoreError(f"cannot make {url}: {parent} takes no new folder ({err})") from None
 
 
@@ -193,71 +196,89 @@ def run(
     committed, so that the draws never depend on which tasks failed.
 
     A task whose worker dies, or cannot read its source, is retried ``max_retries`` times;
-    worker processes are replaced after ``max_calls`` objects."""
+    worker processes are replaced after ``max_calls`` objects. A run that finds no space
+    left in the store stops with :class:`StoreFull` (see :func:`stopped_when_full`)."""
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
     from gpnet_datagen.datagen.task import process_object, process_scene
 
     start = time.perf_counter()
+    check_object_ids(ids)  # before anything starts: each id is a folder of the store
     # the gripper's robot description, read and checked before anything starts (SPEC §12):
     # its identity goes into the manifest, its files travel with every task
     config, hand_files = resolve_run_gripper(config)
     options = config.storage.options_for(url)
-    check_output(url, resume, catalogue, config, seed, **options)
-    summary = RunSummary(url=url)
-    own_ray = address is None and not os.environ.get("RAY_ADDRESS")  # shut down at the end
-    cancel = not own_ray
-    _start_ray(ray, num_cpus, address, verbose)
-    try:
-        alive = sum(1 for node in ray.nodes() if node.get("Alive"))
-        check_cluster_output(url, alive, shared_filesystem)
-        lease = Lease(open_store(url, **options))
-        lease.acquire(keep_alive=True)  # before anything is written to the store
+    with stopped_when_full(url):
+        check_output(url, resume, catalogue, config, seed, **options)
+        summary = RunSummary(url=url)
+        own_ray = address is None and not os.environ.get("RAY_ADDRESS")  # shut down at the end
+        cancel = not own_ray
+        _start_ray(ray, num_cpus, address, verbose)
         try:
-            store = create_store(url, config, seed, catalogue, **options)
-            done = {c.id for c in read_commits(store) if c.kind == "object"}
-            pending = [(e, i) for e, i in zip(entries, ids, strict=True) if i not in done]
-            summary.objects.skipped = len(entries) - len(pending)
-            if pending:
-                # a fresh worker process every ``max_calls`` objects bounds what pybullet,
-                # trimesh and embree may keep between objects
-                task = ray.remote(
-                    max_retries=max_retries,
-                    retry_exceptions=[SourceUnavailable],
-                    max_calls=max_calls,
-                )(process_object)
-                cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                hand_ref = None if hand_files is None else ray.put(hand_files)
-                submit = _Submitter(
-                    ray, task, config, seed, url, options, summary, lease.owner, hand_ref
-                )
-                _drive(ray, submit, pending, cap, summary, progress, lease.check, cancel)
-            if config.scenes.count:
-                scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
-                cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                _run_scenes(
-                    ray,
-                    scene_task,
-                    store,
-                    config,
-                    seed,
-                    url,
-                    options,
-                    cap,
-                    summary,
-                    lease,
-                    progress,
-                    cancel,
-                    None if hand_files is None else ray.put(hand_files),
-                )
+            alive = sum(1 for node in ray.nodes() if node.get("Alive"))
+            check_cluster_output(url, alive, shared_filesystem)
+            lease = Lease(open_store(url, **options))
+            lease.acquire(keep_alive=True)  # before anything is written to the store
+            try:
+                store = create_store(url, config, seed, catalogue, **options)
+                done = {c.id for c in read_commits(store) if c.kind == "object"}
+                pending = [(e, i) for e, i in zip(entries, ids, strict=True) if i not in done]
+                summary.objects.skipped = len(entries) - len(pending)
+                if pending:
+                    # a fresh worker process every ``max_calls`` objects bounds what pybullet,
+                    # trimesh and embree may keep between objects
+                    task = ray.remote(
+                        max_retries=max_retries,
+                        retry_exceptions=[SourceUnavailable],
+                        max_calls=max_calls,
+                    )(process_object)
+                    cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
+                    hand_ref = None if hand_files is None else ray.put(hand_files)
+                    submit = _Submitter(
+                        ray, task, config, seed, url, options, summary, lease.owner, hand_ref
+                    )
+                    _drive(ray, submit, pending, cap, summary, progress, lease.check, cancel)
+                if config.scenes.count:
+                    scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(
+                        process_scene
+                    )
+                    cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
+                    _run_scenes(
+                        ray,
+                        scene_task,
+                        store,
+                        config,
+                        seed,
+                        url,
+                        options,
+                        cap,
+                        summary,
+                        lease,
+                        progress,
+                        cancel,
+                        None if hand_files is None else ray.put(hand_files),
+                    )
+            finally:
+                lease.release()
         finally:
-            lease.release()
-    finally:
-        if own_ray:
-            ray.shutdown()
-        summary.seconds = time.perf_counter() - start
-    return summary
+            if own_ray:
+                ray.shutdown()
+            summary.seconds = time.perf_counter() - start
+        return summary
+
+
+@contextlib.contextmanager
+def stopped_when_full(url: str) -> Iterator[None]:
+    """A run that finds no space left (for a task's output, the manifest, the lease) stops
+    with :class:`StoreFull`, naming the store and the space its filesystem has free."""
+    try:
+        yield
+    except OSError as err:
+        full = disk_full(err)
+        if full is None:
+            raise
+        raise store_full(url, full) from err
 
 
 def resolve_run_gripper(config: RunConfig) -> tuple[RunConfig, HandFiles | None]:
@@ -431,6 +452,8 @@ def _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, uni
                     commit: Commit = ray.get(ref)
                 except Exception as err:  # the task raised, or its worker died past its retries
                     _raise_if_interrupted(err)
+                    if (full := disk_full(err)) is not None:
+                        raise full from err  # no later task could write either: the run stops
                     instead = retry(job, err) if retry is not None else None
                     if isinstance(instead, tuple):
                         launch(instead)
@@ -469,7 +492,8 @@ def _raise_if_interrupted(err: Exception) -> None:
 def _cancelled_on_interrupt(
     ray: Any, running: dict[Any, Any], cancel: bool = True
 ) -> Iterator[None]:
-    """On Ctrl-C, or once the run has lost its lease, the tasks still running are stopped
+    """On Ctrl-C, once the run has lost its lease, or once the store is full (an
+    ``OSError``), the tasks still running are stopped
     before the run stops: a stopped run stops now, not once the work handed out is done. What
     they had written is not committed, and ``--resume`` redoes it.
 
@@ -481,7 +505,7 @@ def _cancelled_on_interrupt(
 
     try:
         yield
-    except (KeyboardInterrupt, LeaseHeld):
+    except (KeyboardInterrupt, LeaseHeld, OSError):
         for ref in list(running) if cancel else []:
             with contextlib.suppress(Exception):
                 ray.cancel(ref, force=True)

@@ -18,6 +18,7 @@ from gpnet_datagen.storage.layout import LEASE, LEASE_KEY, group_attributes, gro
 from gpnet_datagen.storage.store import (
     delete_key,
     delete_prefix,
+    disk_full,
     get_bytes,
     list_prefix,
     set_bytes,
@@ -68,6 +69,7 @@ class Lease:
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
     _lost: str = ""
+    _full: OSError | None = None  # why the keep-alive could not renew: no space left
 
     def refuse_if_held(self) -> dict | None:
         """``LeaseHeld`` (saying whose it is) while another run holds the lease; else the
@@ -108,9 +110,12 @@ class Lease:
         set_bytes(self.store, LEASE_KEY, self._record())
 
     def check(self) -> None:
-        """``LeaseHeld`` once the keep-alive has lost the lease (see the class)."""
+        """``LeaseHeld`` once the keep-alive has lost the lease (see the class); the
+        ``OSError`` once it found no space left to renew it (nothing more could be written)."""
         if self._lost:
             raise LeaseHeld(self._lost)
+        if self._full is not None:
+            raise self._full
 
     def _keep_alive(self) -> None:
         renewed = time.monotonic()
@@ -121,6 +126,9 @@ class Lease:
                 self._lost = f"{err}: this run stops writing"
                 return
             except Exception as err:  # a store that does not answer: retried next time
+                if (full := disk_full(err)) is not None:
+                    self._full = full
+                    return
                 if time.monotonic() - renewed >= self.timeout:
                     self._lost = (
                         f"this run could not renew its lease for {self.timeout:.0f} s "

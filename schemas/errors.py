@@ -37,6 +37,7 @@ class MeshErrorReason(StrEnum):
     NO_STABLE_POSE = "no_stable_pose"
     NO_POSE_HOLDS = "no_pose_holds"
     COLLISION_BODY_INEXACT = "collision_body_inexact"
+    UNSAFE_PATH = "unsafe_path"  # a URDF's mesh outside the URDF's folder: never read
 
 
 class MeshError(DatagenError, ValueError):

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable
 from typing import Any, Literal
 
 from zarr.codecs import BloscCodec, Crc32cCodec
@@ -89,13 +90,35 @@ def compressors() -> list:
 
 
 def check_object_id(object_id: str) -> str:
-    """``object_id`` if it is safe as a single path segment, else ``ValueError``."""
+    """``object_id`` if it is safe as a single path segment and zarr node name, else
+    ``ValueError``: letters, digits, '.', '_' and '-', at most 128, the first a letter or
+    digit (so never '.', '..', a hidden file or zarr's reserved '__' prefix)."""
     if not _SAFE.match(object_id):
         raise ValueError(
             f"object id {object_id!r} is not a safe store name "
             "(letters, digits, '.', '_', '-'; at most 128)"
         )
     return object_id
+
+
+def check_object_ids(ids: Iterable[str]) -> None:
+    """``ValueError`` naming the first of a run's object ids that is not a safe store name
+    (:func:`check_object_id`), has a clutter scene's form (the two kinds of task share the
+    commits' names), or is another's but for case (one folder on a case-insensitive disk)."""
+    seen: dict[str, str] = {}
+    for object_id in ids:
+        check_object_id(object_id)
+        if is_scene_id(object_id):
+            raise ValueError(f"object id {object_id!r} has the form of a clutter scene's id")
+        key = object_id.lower()
+        if key in seen:
+            if seen[key] == object_id:
+                raise ValueError(f"object id {object_id!r} is given twice")
+            raise ValueError(
+                f"object ids {seen[key]!r} and {object_id!r} differ only in case: one folder "
+                "on a case-insensitive disk"
+            )
+        seen[key] = object_id
 
 
 def commit_prefix(task_id: str) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import errno
 import os
 import shutil
 import uuid
@@ -16,6 +17,42 @@ import zarr.storage
 from zarr.abc.store import Store
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
+
+FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)  # no space left; a quota used up: the same remedy
+
+
+def disk_full(err: BaseException) -> OSError | None:
+    """The "no space left on device" (or "quota exceeded") error behind ``err``: itself, the
+    cause a Ray task error carries, or one it was raised from; None where there is none."""
+    seen: set[int] = set()
+    stack = [err]
+    while stack:
+        current = stack.pop()
+        if id(current) in seen:
+            continue
+        seen.add(id(current))
+        if isinstance(current, OSError) and current.errno in FULL_ERRNOS:
+            return current
+        cause = getattr(current, "cause", None)  # a Ray task error's own exception
+        for behind in (cause, current.__cause__, current.__context__):
+            if isinstance(behind, BaseException):
+                stack.append(behind)
+    return None
+
+
+def free_bytes(url: str | Path) -> int | None:
+    """Bytes free to this user on the filesystem of the local store at ``url`` (of its
+    nearest folder that exists); None for a store at another URL."""
+    text = str(url)
+    if "://" in text and not text.startswith("file://"):
+        return None
+    path = Path(text.removeprefix("file://")).absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    try:
+        return shutil.disk_usage(path).free
+    except OSError:
+        return None
 
 
 def open_store(url: str | Path, read_only: bool = False, **storage_options: Any) -> Store:
@@ -75,8 +112,10 @@ def _write_files(store: zarr.storage.LocalStore, items: dict[str, bytes]) -> Non
             with file:
                 file.write(data)
             os.replace(partial, path)
-        except BaseException:
+        except BaseException as err:
             Path(partial).unlink(missing_ok=True)
+            if isinstance(err, OSError) and err.filename is None:
+                err.filename = path  # a failed write names no file: say which key it was
             raise
 
 

@@ -10,9 +10,11 @@ groups, then writes the same bytes again.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
-from collections.abc import Callable, Iterable
+import os
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -51,6 +53,8 @@ from gpnet_datagen.storage.software import package_version, software_versions
 from gpnet_datagen.storage.store import (
     delete_key,
     delete_prefix,
+    disk_full,
+    free_bytes,
     get_bytes,
     list_prefix,
     open_store,
@@ -61,6 +65,45 @@ from gpnet_datagen.storage.store import (
 
 class StoreError(ValueError):
     """The store cannot be used as asked (another run's config, not a store, unwritable)."""
+
+
+class StoreFull(StoreError):
+    """The filesystem of a store (or of a file a run writes) has no space left; ``free`` is
+    what it has free, in bytes (None where it cannot be told). What the run committed is
+    sound, and ``--resume`` finishes it once space is freed."""
+
+    def __init__(self, message: str, free: int | None = None) -> None:
+        super().__init__(message)
+        self.free = free
+
+
+def store_full(url: str | Path, err: OSError) -> StoreFull:
+    """The :class:`StoreFull` of a run on ``url`` that met ``err`` (no space left): one line
+    naming the store and the space its filesystem has free, and the file that could not be
+    written where it lies elsewhere (a worker's temporary folder, a collision cache)."""
+    free = free_bytes(url)
+    told = f"{_size(free)} free" if free is not None else "no space left"
+    root = os.path.abspath(str(url).removeprefix("file://"))
+    filename = os.path.abspath(str(err.filename)) if err.filename else root
+    if "://" in str(url).removeprefix("file://") or os.path.commonpath([filename, root]) == root:
+        return StoreFull(
+            f"the store {url} is full ({told} on its filesystem): free space and run again "
+            "with --resume",
+            free,
+        )
+    return StoreFull(
+        f"no space left to write {err.filename} (the store {url} has {told}): free space and "
+        "run again with --resume",
+        free,
+    )
+
+
+def _size(n: int) -> str:
+    """Bytes in words: 0 B, 12 kB, 3.4 MB, 1.2 GB (powers of 1000)."""
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}" if n < 10 * scale else f"{n / scale:.0f} {unit}"
+    return f"{n} B"
 
 
 def refuse_foreign(store: Store, url: str | Path) -> None:
@@ -207,12 +250,26 @@ def write_object(
     scenes = pose_scenes(record, manifest.config.annotation.table.top_z)
     views = _encoded(oid, views)
     _fenced(fence)
-    _uncommit(store, oid)
-    scalars = _scalars(record)
-    annotation = _write_group(
-        store, object_path(oid), ("record", scalars), _object_arrays(record), None, on_array
-    )
-    group, counts = _write_scenes(store, oid, scenes, views, on_array)
+    with _given_back_when_full(store, oid, fence):
+        _uncommit(store, oid)
+        scalars = _scalars(record)
+        annotation = _write_group(
+            store, object_path(oid), ("record", scalars), _object_arrays(record), None, on_array
+        )
+        group, counts = _write_scenes(store, oid, scenes, views, on_array)
+        return _commit_object(store, record, annotation | group, counts, scalars, fence)
+
+
+def _commit_object(
+    store: Store,
+    record: ObjectAnnotation,
+    arrays: dict[str, ArrayDigest],
+    counts: dict[str, Any],
+    scalars: dict[str, Any],
+    fence: Callable[[], None] | None,
+) -> Commit:
+    """Write the object's commit, the last of its files, once ``fence`` lets it."""
+    oid = record.object_id
     commit = Commit(
         id=oid,
         kind="object",
@@ -228,7 +285,7 @@ def write_object(
         object_ids=(oid,),
         requested=1,
         **counts,
-        arrays=annotation | group,
+        arrays=arrays,
         record_sha256=scalars_digest(scalars),
         software_sha256=software_versions().digest(),
     )
@@ -249,23 +306,24 @@ def write_scene(
     sid = record.scene_id
     views = _encoded(sid, views)
     _fenced(fence)
-    _uncommit(store, sid)
-    group, counts = _write_scenes(store, sid, [record], views, on_array)
-    commit = Commit(
-        id=sid,
-        kind="scene",
-        status="ok",
-        mode=record.mode,
-        support=record.support,
-        object_ids=record.object_ids,
-        requested=record.requested,
-        removed=len(record.removed),
-        **counts,
-        arrays=group,
-        software_sha256=software_versions().digest(),
-    )
-    _fenced(fence)
-    _write_commit(store, commit)
+    with _given_back_when_full(store, sid, fence):
+        _uncommit(store, sid)
+        group, counts = _write_scenes(store, sid, [record], views, on_array)
+        commit = Commit(
+            id=sid,
+            kind="scene",
+            status="ok",
+            mode=record.mode,
+            support=record.support,
+            object_ids=record.object_ids,
+            requested=record.requested,
+            removed=len(record.removed),
+            **counts,
+            arrays=group,
+            software_sha256=software_versions().digest(),
+        )
+        _fenced(fence)
+        _write_commit(store, commit)
     return commit
 
 
@@ -295,6 +353,24 @@ def write_failure(
     )
     _write_commit(store, commit)
     return commit
+
+
+@contextlib.contextmanager
+def _given_back_when_full(
+    store: Store, task_id: str, fence: Callable[[], None] | None
+) -> Iterator[None]:
+    """Where the store fills up while a task writes, remove what it wrote (never committed)
+    before the error goes on: the space is the store's again, and the store holds no
+    half-written task. Not once the run has lost its lease (the run that took over may be
+    writing the same task)."""
+    try:
+        yield
+    except OSError as err:
+        if disk_full(err) is not None:
+            with contextlib.suppress(Exception):
+                _fenced(fence)
+                _uncommit(store, task_id)
+        raise
 
 
 def _write_scenes(

@@ -73,8 +73,9 @@ def load_source(
 
 def read_bundle(location: str, source: str, **storage_options: Any) -> SourceBundle:
     """The files of the source at ``location`` (a path or fsspec URL): the file itself and, for
-    a URDF, the mesh it names (relative to the URDF). A file that is not there, or is a folder,
-    is recorded as such; any other failure to read raises :class:`SourceUnavailable`."""
+    a URDF, the mesh it names (relative to the URDF, in its folder or below: one elsewhere is
+    never read, see :func:`outside_folder`). A file that is not there, or is a folder, is
+    recorded as such; any other failure to read raises :class:`SourceUnavailable`."""
     suffix = _suffix(location)
     if suffix not in SUFFIXES:  # parse_bundle refuses it by its name: no need to read it
         return SourceBundle(source=source, main=SourceFile(location=location))
@@ -86,8 +87,8 @@ def read_bundle(location: str, source: str, **storage_options: Any) -> SourceBun
         name, _ = urdf_mesh(main.data, "")
     except MeshError:  # parse_bundle reports it with the object's id
         return SourceBundle(source=source, main=main)
-    if _suffix(name) not in MESH_SUFFIXES:  # refused by its name: never read (/dev/zero...)
-        return SourceBundle(source=source, main=main, urdf_mesh_name=name)
+    if _suffix(name) not in MESH_SUFFIXES or outside_folder(name):  # refused by its name:
+        return SourceBundle(source=source, main=main, urdf_mesh_name=name)  # never read
     mesh_path = posixpath.normpath(posixpath.join(posixpath.dirname(path), name))
     mesh = _read_file(fs, mesh_path, _mesh_location(location, path, mesh_path))
     return SourceBundle(source=source, main=main, mesh=mesh, urdf_mesh_name=name)
@@ -115,6 +116,13 @@ def parse_bundle(bundle: SourceBundle, object_id: str) -> RawMesh:
                 object_id,
                 "unsupported_format",
             )
+        if why := outside_folder(name):
+            raise MeshError(
+                f"the URDF's mesh {name!r} {why}: only a mesh in the URDF's folder or below "
+                "it is read",
+                object_id,
+                "unsafe_path",
+            )
         if bundle.mesh is None:
             raise MeshError(f"the URDF's mesh {name} was not read", object_id, "unreadable")
         mesh_file = bundle.mesh
@@ -128,6 +136,20 @@ def parse_bundle(bundle: SourceBundle, object_id: str) -> RawMesh:
         data, mesh_suffix, posixpath.basename(mesh_file.location), object_id
     )
     return RawMesh(object_id, bundle.source, digest.hexdigest(), scale, vertices * scale, faces)
+
+
+def outside_folder(name: str) -> str:
+    """Why the mesh file ``name`` that a catalogue's URDF gives lies outside the URDF's own
+    folder and the folders below it ("is an absolute path", "is a URL", "leaves the URDF's
+    folder" by ``..``), or "" where it lies inside: a catalogue from elsewhere never makes a
+    worker or the driver read a file that it does not hold."""
+    if name.startswith("/"):
+        return "is an absolute path"
+    if "://" in name:
+        return "is a URL"
+    if posixpath.normpath(name).split("/", 1)[0] == "..":
+        return "leaves the URDF's folder"
+    return ""
 
 
 def _mesh_digest(mesh: trimesh.Trimesh) -> str:
