@@ -5,14 +5,19 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import json
 import os
+import re
 import shutil
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import pytest
 import trimesh
 
-from conftest import CATALOGUE
+from conftest import CATALOGUE, kill_all, processes_under
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.storage.layout import check_object_ids
@@ -181,3 +186,258 @@ def test_a_full_disk_is_found_behind_a_task_error_and_said_with_the_free_space(t
     assert "free on its filesystem): free space and run again with --resume" in said
     elsewhere = OSError(errno.ENOSPC, "No space left on device", "/elsewhere/tmp/p.urdf")
     assert "no space left to write /elsewhere/tmp/p.urdf" in str(store_full("s", elsewhere))
+
+
+# --- end to end: a catalogue of bad names into a local store and into S3 -----------------
+
+KEY, SECRET = "AKIADATAGENNAMES7Q3X", "dAtAgEn/sEcReT+must-never-leak-4e1f9a0c"  # moto takes any
+CONFIG = """\
+annotation: {sampling: {target_grasps: 20}, stable_poses: {max_poses: 2}}
+cameras: {views_per_pose: 2}
+"""
+TRIANGLE = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"  # rejected at once: no compute to speak of
+
+
+def snapshot(root: Path, leave_out: Path) -> dict[str, tuple[int, int]]:
+    """Every file and folder under ``root`` but ``leave_out``: a file's size and mtime (a
+    folder's name only: the store's parent gains the store)."""
+    out = {}
+    for path in root.rglob("*"):
+        if path == leave_out or leave_out in path.parents:
+            continue
+        info = path.lstat()
+        out[str(path.relative_to(root))] = (
+            (0, 0) if path.is_dir() else (info.st_size, info.st_mtime_ns)
+        )
+    return out
+
+
+@pytest.fixture(scope="module")
+def nasty(tmp_path_factory):
+    """A catalogue of names that are no store keys, and of URDFs whose mesh (a good one)
+    lies outside their folder; returns (the folder, the folder it lies in, the config)."""
+    root = tmp_path_factory.mktemp("names")
+    folder = root / "catalogue" / "nasty"
+    good = folder / "tasse à café (1)"
+    good.mkdir(parents=True)
+    shutil.copy(CATALOGUE / "001" / "001.obj", good / "tasse à café (1).obj")
+    urdf = (CATALOGUE / "001" / "001.urdf").read_text().replace("001.obj", "tasse à café (1).obj")
+    (good / "tasse à café (1).urdf").write_text(urdf)
+    for name in ("Mug.obj", "mug.obj", "scene-000001.obj", "..hidden.obj", "new\nline.obj"):
+        (folder / name).write_text(TRIANGLE)
+    (folder / ("z" * 200 + ".obj")).write_text(TRIANGLE)
+    secret = root / "outside" / "secret.obj"
+    secret.parent.mkdir()
+    trimesh.creation.box((0.05, 0.06, 0.07)).export(secret)
+    urdf_naming(folder / "escape" / "escape.urdf", "../../../outside/secret.obj")
+    urdf_naming(folder / "absolute" / "absolute.urdf", str(secret))
+    config = root / "small.yaml"
+    config.write_text(CONFIG)
+    (root / "out").mkdir()
+    return folder, root, config
+
+
+EXPECTED = {  # id: reason ("" for an annotated object)
+    "tasse___caf___1_": "",
+    "escape": "unsafe_path",
+    "absolute": "unsafe_path",
+    "scene-000001-object": "*",
+    "hidden": "*",
+    "new_line": "*",
+    "z" * 128: "*",
+}
+
+
+@pytest.fixture(scope="module")
+def s3_names():
+    """A moto S3 server on loopback with a bucket ``names``; yields its endpoint."""
+    from moto.server import ThreadedMotoServer
+
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    try:
+        endpoint = f"http://127.0.0.1:{server._server.server_port}"
+        bucket(endpoint).mkdir("names")
+        yield endpoint
+    finally:
+        server.stop()
+
+
+def bucket(endpoint: str):
+    import s3fs
+
+    return s3fs.S3FileSystem(key=KEY, secret=SECRET, client_kwargs={"endpoint_url": endpoint})
+
+
+@pytest.fixture(scope="module")
+def nasty_runs(nasty, s3_names):
+    """The nasty catalogue into a local store and, beside it, into S3 with credentials of
+    its own in the driver's environment; yields (local: its result, store, the folder's
+    listing before; S3: its result, store URL, the Ray temp folder of its run)."""
+    from test_cluster import Driver
+
+    folder, root, config = nasty
+    store = root / "out" / "nasty.zarr"
+    before = snapshot(root, store)
+    common = ["run", "--catalogue", str(folder), "--config", str(config), "-q"]
+    common += ["--num-cpus", "1", "--max-objects", "9"]
+    logs = root.parent / f"{root.name}-logs"
+    logs.mkdir()
+    url = "s3://names/nasty.zarr"
+    aws = {"AWS_ACCESS_KEY_ID": KEY, "AWS_SECRET_ACCESS_KEY": SECRET}
+    local = Driver(logs, "local", *common, "--output", str(store))
+    remote = Driver(logs, "s3", *common, "--output", url, "--endpoint-url", s3_names, extra=aws)
+    try:
+        yield (local.result(), store, before), (remote.result(), url, Path(remote.ray_temp))
+    finally:
+        for driver in (local, remote):
+            driver.stop()
+
+
+def commits_of(url: str, **options) -> dict[str, tuple[str, str, str]]:
+    from gpnet_datagen.storage.reader import open_dataset
+
+    return {c.id: (c.status, c.reason, c.source) for c in open_dataset(url, **options).commits}
+
+
+def test_a_catalogue_of_bad_names_writes_only_inside_its_store(nasty, nasty_runs):
+    """Names that are no store keys get safe ids (the name kept as the source), the URDFs
+    whose mesh lies outside their folder fail as unsafe_path, and nothing outside the store
+    changes: the folder holding the catalogue, the outside mesh and the store is as it was."""
+    from gpnet_datagen.storage.validate import validate_store
+
+    folder, root, _ = nasty
+    (result, store, before), _ = nasty_runs
+    assert result.returncode == 0, result.stderr
+    assert snapshot(root, store) == before
+    commits = commits_of(str(store))
+    assert len(commits) == 9 and validate_store(store) == []
+    own = folder / "tasse à café (1)" / "tasse à café (1).obj"  # the URDF's mesh, beside it
+    sources = {str(p) for p in folder.rglob("*") if p.suffix in (".obj", ".urdf") and p != own}
+    assert {source for _, _, source in commits.values()} == sources  # each name kept
+    for oid, reason in EXPECTED.items():
+        status, got, _ = commits[oid]
+        assert (status, got if reason != "*" else "*") == ("ok" if not reason else "failed", reason)
+    assert sorted(i.lower()[:4] for i in commits if i.lower().startswith("mug-")) == ["mug-"] * 2
+    for path in store.rglob("*"):  # every file of the store a zarr key of safe names
+        assert set(str(path.relative_to(store))) <= set(SAFE + "/"), path
+
+
+def test_no_credential_reaches_the_store_the_summary_or_the_logs(nasty_runs, s3_names):
+    """The run into S3 had its credentials in its environment: none of the bucket's keys and
+    bytes (the store, its manifest, its commits), the summary it printed, ``datagen info
+    --json``, nor its Ray session's logs hold them."""
+    _, (result, url, ray_temp) = nasty_runs
+    assert result.returncode == 0, result.stderr
+    fs = bucket(s3_names)
+    keys = fs.find("names")
+    assert keys and all(k.startswith("names/nasty.zarr/") for k in keys)  # only the store
+    assert "names/nasty.zarr/zarr.json" in keys  # the manifest
+    env = os.environ | {"AWS_ACCESS_KEY_ID": KEY, "AWS_SECRET_ACCESS_KEY": SECRET}
+    info = subprocess.run(
+        [sys.executable, "-m", "gpnet_datagen.datagen.cli", "info", url, "--json"]
+        + ["--endpoint-url", s3_names],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert info.returncode == 0 and json.loads(info.stdout)["objects_ok"] == 1, info.stderr
+    logs = [p for p in ray_temp.rglob("*") if p.is_file() and not p.is_symlink()]
+    assert any("session_" in str(p) for p in logs)  # the session's logs were searched
+    searched = {f"s3://{k}": fs.cat_file(k) for k in keys}
+    searched |= {"stdout": result.stdout.encode(), "stderr": result.stderr.encode()}
+    searched |= {"info": info.stdout.encode() + info.stderr.encode()}
+    searched |= {str(p): p.read_bytes() for p in logs if p.stat().st_size < 200_000_000}
+    for secret in (KEY, SECRET):
+        leaked = [name for name, data in searched.items() if secret.encode() in data]
+        assert not leaked, f"{secret[:4]}... found in {leaked}"
+
+
+# --- a full disk: a local store on a small tmpfs that fills mid-run --------------------------
+
+FULL_DISK = """\
+set -u
+mount -t tmpfs -o size={size}k tmpfs {disk} || exit 90
+head -c {filler}k /dev/zero > {disk}/filler || exit 91
+{cli} run {args} > {logs}/full.out 2> {logs}/full.err; echo $? > {logs}/full.rc
+cp -a {store} {logs}/stopped.zarr
+rm {disk}/filler
+{cli} run {args} --resume > {logs}/resume.out 2> {logs}/resume.err; echo $? > {logs}/resume.rc
+cp -a {store} {logs}/resumed.zarr
+"""  # the stores are copied out to be read here: the tmpfs is seen in its namespace only
+
+
+def tmpfs_bytes(folder: Path) -> int:
+    """What the files under ``folder`` take on a tmpfs: whole 4 KiB pages (its folders take
+    none)."""
+    return sum(-(-p.stat().st_size // 4096) * 4096 for p in folder.rglob("*") if p.is_file())
+
+
+def test_a_full_disk_stops_the_run_with_one_line_and_resume_finishes_the_same_store(
+    four_objects, mini_of_four, tmp_path
+):
+    """A store on a tmpfs sized (from the undisturbed run's files) to hold any two of the
+    three annotated objects but never the three: the run stops with exit status 3 and one
+    line naming the store and its free space; what it committed validates; once a filler
+    file is removed, ``--resume`` gives the undisturbed run's data digest (``datagen info
+    --digest``). In a mount
+    namespace of its own (``unshare -m``): the tmpfs goes with it."""
+    from gpnet_datagen.storage.data_digest import data_digest
+    from gpnet_datagen.storage.reader import open_dataset
+    from gpnet_datagen.storage.validate import validate_store
+
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs in a mount namespace of its own needs root (CI is)")
+    reference = Path(mini_of_four[0])
+    sizes = sorted(
+        sum(tmpfs_bytes(reference / g / c.id) for g in ("objects", "scenes", "commits"))
+        for c in open_dataset(reference).objects
+    )
+    assert len(sizes) == 3
+    room = tmpfs_bytes(reference) + 4096 - sizes[0] // 2  # 4096: the run's lease
+    disk, logs = tmp_path / "disk", tmp_path / "logs"
+    disk.mkdir()
+    logs.mkdir()
+    store = disk / "x.zarr"
+    cli = f"{sys.executable} -m gpnet_datagen.datagen.cli"
+    args = f"--num-cpus 2 --quiet --catalogue {four_objects} --output {store}"
+    filler = 1024  # kB
+    script = FULL_DISK.format(
+        size=-(-room // 1024) + filler,
+        disk=disk,
+        filler=filler,
+        cli=cli,
+        args=args,
+        store=store,
+        logs=logs,
+    )
+    ray_temp = tempfile.mkdtemp(prefix="rayn-", dir="/tmp")  # names its Ray's processes
+    env = os.environ | {"RAY_TMPDIR": ray_temp, "RAY_USAGE_STATS_ENABLED": "0"}
+    try:
+        shell = subprocess.run(
+            ["unshare", "-m", "--propagation", "private", "sh", "-c", script],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+    finally:
+        kill_all(processes_under(ray_temp))  # any its runs left behind, by their ids
+        shutil.rmtree(ray_temp, ignore_errors=True)
+    assert shell.returncode == 0, shell.stdout + shell.stderr
+    said = (logs / "full.err").read_text()
+    assert (logs / "full.rc").read_text().strip() == "3", said
+    lines = [line for line in said.splitlines() if line.startswith("datagen:")]
+    assert len(lines) == 1 and "Traceback" not in said, said
+    pattern = rf"datagen: the store {re.escape(str(store))} is full \((\d+(\.\d)? [kMG]?B) "
+    assert re.fullmatch(
+        pattern + r"free on its filesystem\): free space and run again "
+        r"with --resume",
+        lines[0],
+    ), lines[0]
+    assert validate_store(logs / "stopped.zarr") == []
+    committed = {c.id for c in open_dataset(logs / "stopped.zarr").objects}
+    assert 1 <= len(committed) <= 2, committed  # it did stop mid-run
+    assert (logs / "resume.rc").read_text().strip() == "0", (logs / "resume.err").read_text()
+    assert data_digest(logs / "resumed.zarr") == data_digest(reference)
