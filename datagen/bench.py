@@ -120,6 +120,21 @@ def main(argv: list[str] | None = None) -> int:
         scan_views, scan_cpu, scan_phases, _ = end_to_end(
             scan_paths, paper, RayCastRenderer(), folder, "scans"
         )
+        # and their scenes, which need their exact pieces (CoACD, 5-20 s an object on these
+        # cores): the full bench only, so that the quick one keeps to CI's time
+        scan_scenes = None
+        if not args.quick:
+            scan_objects = Annotations(scan_paths, arranged(paper), 0)
+            refused = scan_objects.keep_usable()  # annotated here: their CPU counted below
+            scan_scenes = scene_bench(
+                scan_paths, paper, folder, max(1, count // 2), objects=scan_objects, name="scans"
+            )
+            with_annotation = scan_scenes["views"] / (scan_scenes["cpu_seconds"] + scan_objects.cpu)
+            scan_scenes |= {
+                "views_per_core_second": with_annotation,
+                "annotate_seconds_per_object": scan_objects.cpu / len(scan_paths),
+                "refused": refused,
+            }
         # the Panda's hand from its URDF (SPEC §12) against the box model, same objects
         grippers = gripper_bench(paths[: max(1, n // 3)], paper, folder)
         elapsed = time.perf_counter() - t0
@@ -156,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             "views_per_core_second": scan_views / scan_cpu,
             "x_default": (scan_views / scan_cpu) / rate,
             "fixed_seconds_per_object": {k: scan_phases[k] / len(scan_paths) for k in FIXED_PHASES},
+            "scenes": scan_scenes,
         },
         "grippers": grippers,
         "scenes": scenes,
@@ -221,6 +237,19 @@ def _print_scans(scans: dict) -> None:
         f">= 60 ({scans['x_default']:.2f}x the default catalogue's)\n"
         f"{'fixed cost per object':<36}{sum(fixed.values()):>18.2f} s   <= 2 s ({split})"
     )
+    scenes = scans["scenes"]
+    if scenes is None:
+        print(f"{'scene views per core-second':<36}{'full bench only':>20}   >= 25")
+        return
+    annotate = scenes["annotate_seconds_per_object"]
+    print(
+        f"{'scene views per core-second':<36}{scenes['views_per_core_second']:>20.1f}   >= 25 "
+        f"({scenes['scenes']} scenes, {scenes['views']} views; annotation with exact pieces "
+        f"counted, {annotate:.1f} CPU-s an object)\n"
+        f"{'  without annotation':<36}{scenes['views_per_core_second_without_annotation']:>20.1f}"
+    )
+    for oid, reason in scenes["refused"].items():
+        print(f"  not in scenes: {oid} ({reason})")
 
 
 # SPEC §11: each phase against its floor in the same run (label projection against render)

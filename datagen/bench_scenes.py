@@ -19,7 +19,7 @@ import numpy as np
 from gpnet_datagen.datagen.bench_pipeline import bench_id
 from gpnet_datagen.render.views import render_scene_views
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.errors import SceneError
+from gpnet_datagen.schemas.errors import MeshError, SceneError
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.layout import scene_id
@@ -67,10 +67,24 @@ class Annotations:
         if oid not in self.records:
             clock, cpu = time.perf_counter(), time.process_time()
             path, a = self.paths[oid], self.config.annotation
-            self.records[oid] = annotate_object(path, a, self.seed, object_id=oid)
-            self.seconds += time.perf_counter() - clock
-            self.cpu += time.process_time() - cpu
+            try:
+                self.records[oid] = annotate_object(path, a, self.seed, object_id=oid)
+            finally:  # a refused object's seconds count too: a run pays them as well
+                self.seconds += time.perf_counter() - clock
+                self.cpu += time.process_time() - cpu
         return self.records[oid]
+
+    def keep_usable(self) -> dict[str, str]:
+        """Annotate every object now and keep only those that can be (a run commits the
+        others as failed and composes no scene with them): their reasons, by object id."""
+        refused = {}
+        for oid in list(self.paths):
+            try:
+                self.load(oid)
+            except MeshError as err:
+                refused[oid] = f"{err.reason}: {err.message}"
+                del self.paths[oid]
+        return refused
 
 
 def scene_bench(
@@ -81,18 +95,20 @@ def scene_bench(
     seed: int = 0,
     support: str = "table",
     objects: Annotations | None = None,
+    name: str | None = None,
 ):
     """``count`` arranged scenes (ids as a run's) on ``support`` drawn from the objects at
     ``paths``, through ``build_scene``, ``render_scene_views`` and ``write_scene`` with their
     phase clocks; returns the figures: scene views per core-second with annotation counted,
     the settle (wall seconds of support, placement and physics) per scene, seconds per
     phase. ``objects`` shares the annotations of an earlier call (only the objects it has not
-    annotated yet count here)."""
+    annotated yet count here). The store is ``scenes-<name>.zarr`` in ``folder`` (``name``
+    defaults to the support)."""
     config = arranged(config)
     config = config.model_copy(
         update={"furniture": config.furniture.model_copy(update={"support": support})}
     )
-    store = create_store(folder / f"scenes-{support}.zarr", config, seed)
+    store = create_store(folder / f"scenes-{name or support}.zarr", config, seed)
     objects = objects or Annotations(paths, config, seed)
     annotated, annotating, annotating_cpu = len(objects.records), objects.seconds, objects.cpu
     t = dict.fromkeys(SCENE_PHASES, 0.0)

@@ -86,6 +86,8 @@ def test_bench_quick_writes_every_figure(quick):
         "collision_hinge",
     }
     assert "scan-like meshes (scan-bunny, scan-cup, scan-duck)" in out
+    # their scenes need CoACD's pieces: the full bench's alone
+    assert scans["scenes"] is None and "full bench only" in out
     torch_rates = figures["torch_views_per_second_by_workers"]
     if importlib.util.find_spec("torch") is not None:  # the torch extra: 1 and 2 workers (quick)
         assert set(torch_rates) == {"dataloader", "torch_loader"}
