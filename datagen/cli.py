@@ -241,6 +241,7 @@ def _run(args: argparse.Namespace) -> int:
         f"sources: {summary.transports['bytes']} sent as bytes by the driver, "
         f"{summary.transports['url']} read by workers from their URL"
     )
+    print(_retried_line(summary.objects.retried))
     if catalogue.skipped:
         shown = ", ".join(catalogue.skipped[:5]) + (", ..." if len(catalogue.skipped) > 5 else "")
         print(f"skipped {len(catalogue.skipped)} files that are neither meshes nor URDFs: {shown}")
@@ -259,6 +260,7 @@ def _run(args: argparse.Namespace) -> int:
             ("scene label rows", summary.scenes.label_rows),
         ):
             print(f"{label:<22}{value:>10,}")
+        print("  scenes " + _retried_line(summary.scenes.retried))
         if summary.scenes_waiting:
             print(f"  scenes: {summary.scenes_waiting}")
         for sid, reason in summary.scenes.failures:
@@ -267,6 +269,17 @@ def _run(args: argparse.Namespace) -> int:
             print(f"  error {sid}: {reason} (not committed: --resume retries it)")
     print(f"store: {summary.url}")
     return 1 if summary.errors or summary.scenes_waiting else 0
+
+
+def _retried_line(retried: dict[str, list[str]]) -> str:
+    """How many tasks were run again, for each cause ("retried because a node died: 1, a
+    worker died: 0, ..."), and the ids of the first five."""
+    from gpnet_datagen.datagen.retry_causes import CAUSES
+
+    counts = ", ".join(f"{cause}: {len(retried.get(cause, []))}" for cause in CAUSES)
+    ids = sorted({oid for tasks in retried.values() for oid in tasks})
+    shown = f" ({', '.join(ids[:5])}{', ...' if len(ids) > 5 else ''})" if ids else ""
+    return f"retried because {counts}{shown}"
 
 
 def with_run_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:

@@ -38,7 +38,8 @@ class Tally:
     """What one phase of a run did: the objects' tasks, or the clutter scenes'. ``errors``
     lists tasks that failed for another reason than their input (they are not committed, so
     ``--resume`` tries them again); ``failures`` the rejected meshes or scenes not composed,
-    committed with their reason."""
+    committed with their reason. ``retried`` names, by cause (``retry_causes.CAUSES``), the
+    tasks run again after an attempt that ended without a result (each task once a cause)."""
 
     skipped: int = 0
     ok: int = 0
@@ -48,6 +49,7 @@ class Tally:
     positive_rows: int = 0
     failures: list[tuple[str, str]] = field(default_factory=list)
     errors: list[tuple[str, str]] = field(default_factory=list)
+    retried: dict[str, list[str]] = field(default_factory=dict)
 
     def count(self, commit: Commit) -> None:
         if commit.status == "ok":
@@ -192,8 +194,9 @@ def run(
     committed, drawn from the objects annotated (SPEC §9): only once every object is
     committed, so that the draws never depend on which tasks failed.
 
-    A task whose worker dies, or cannot read its source, is retried ``max_retries`` times;
-    worker processes are replaced after ``max_calls`` objects."""
+    A task whose node or worker dies, or whose worker cannot read its source, is retried
+    ``max_retries`` times (by this driver, which counts them in the summary); worker processes
+    are replaced after ``max_calls`` objects."""
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
@@ -222,19 +225,17 @@ def run(
             if pending:
                 # a fresh worker process every ``max_calls`` objects bounds what pybullet,
                 # trimesh and embree may keep between objects
-                task = ray.remote(
-                    max_retries=max_retries,
-                    retry_exceptions=[SourceUnavailable],
-                    max_calls=max_calls,
-                )(process_object)
+                task = ray.remote(max_retries=0, max_calls=max_calls)(process_object)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                 hand_ref = None if hand_files is None else ray.put(hand_files)
                 submit = _Submitter(
                     ray, task, config, seed, url, options, summary, lease.owner, hand_ref
                 )
-                _drive(ray, submit, pending, cap, summary, progress, lease.check, cancel)
+                _drive(
+                    ray, submit, pending, cap, summary, progress, lease.check, cancel, max_retries
+                )
             if config.scenes.count:
-                scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
+                scene_task = ray.remote(max_retries=0, max_calls=max_calls)(process_scene)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                 _run_scenes(
                     ray,
@@ -250,6 +251,7 @@ def run(
                     progress,
                     cancel,
                     None if hand_files is None else ray.put(hand_files),
+                    max_retries,
                 )
         finally:
             lease.release()
@@ -308,12 +310,16 @@ class _Submitter:
     summary: RunSummary
     lease_owner: str
     hand_files: Any = None  # the gripper's HandFiles in Ray's object store, or None
+    _counted: set[tuple[str, str]] = field(default_factory=set)  # a retry is not counted again
 
     def __call__(self, entry: CatalogueEntry, oid: str, as_bytes: bool = False) -> Any:
         source: Any = entry
         if as_bytes or entry.transport == "bytes":
             source = self.ray.put(self.read(entry))
-        self.summary.transports["bytes" if source is not entry else "url"] += 1
+        transport = "bytes" if source is not entry else "url"
+        if (oid, transport) not in self._counted:
+            self._counted.add((oid, transport))
+            self.summary.transports[transport] += 1
         return self.task.remote(
             source,
             oid,
@@ -333,9 +339,11 @@ class _Submitter:
         )
 
 
-def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check, cancel=True) -> None:
+def _drive(
+    ray, submit: _Submitter, pending, cap, summary, progress, check, cancel=True, max_retries=3
+) -> None:
     """Run every pending object's task, ``cap`` at a time (see :func:`_run_tasks`); a source
-    that a worker cannot read, but the driver can, is sent again as bytes."""
+    that a worker cannot read past its retries, but the driver can, is sent again as bytes."""
     tally = summary.objects
 
     def start(job: tuple[CatalogueEntry, str, bool]) -> Any:
@@ -352,7 +360,7 @@ def _drive(ray, submit: _Submitter, pending, cap, summary, progress, check, canc
         return f"a worker cannot read the source: {_first(err)}"
 
     jobs = [(entry, oid, False) for entry, oid in pending]
-    _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, "obj")
+    _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, "obj", max_retries)
 
 
 def _run_scenes(
@@ -369,6 +377,7 @@ def _run_scenes(
     progress=True,
     cancel=True,
     hand_files=None,
+    max_retries=3,
 ) -> None:
     """Submit every clutter scene not yet committed, over the ids of the annotated objects,
     once every object is committed (so that the draws never depend on which tasks failed)."""
@@ -391,21 +400,38 @@ def _run_scenes(
         return task.remote(sid, object_ids, config, seed, url, options, lease.owner, hand_files)
 
     _run_tasks(
-        ray, pending, start, None, cap, summary.scenes, lease.check, cancel, progress, "scene"
+        ray,
+        pending,
+        start,
+        None,
+        cap,
+        summary.scenes,
+        lease.check,
+        cancel,
+        progress,
+        "scene",
+        max_retries,
     )
 
 
-def _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, unit) -> None:
+def _run_tasks(
+    ray, jobs, start, retry, cap, tally, check, cancel, progress, unit, max_retries=3
+) -> None:
     """Run every job's task, ``cap`` at a time, counting each commit in ``tally``, with a
     progress bar of ``unit``s. ``check()`` (the lease's) before each wait stops the run, its
-    tasks cancelled (``cancel``), once another run may write the store. ``retry(job, err)``
-    (optional) turns a task's error into a job to run instead, a sentence for the error, or
-    None (the error as it is). A job is a task's id or a tuple whose second item is."""
+    tasks cancelled (``cancel``), once another run may write the store. A task whose attempt
+    ended for a cause of :func:`retry_cause` is run again, up to ``max_retries`` times, and
+    counted in ``tally.retried``; past them, ``retry(job, err)`` (optional) turns its error
+    into a job to run instead, a sentence for the error, or None (the error as it is). A job
+    is a task's id or a tuple whose second item is."""
     from tqdm import tqdm
+
+    from gpnet_datagen.datagen.retry_causes import retry_cause
 
     bar = tqdm(total=len(jobs), unit=unit, disable=not progress, dynamic_ncols=True)
     queue = list(jobs)
     running: dict[Any, Any] = {}
+    retries: dict[Any, int] = {}  # by job: a source sent again as bytes has retries anew
 
     def name(job: Any) -> str:
         return job[1] if isinstance(job, tuple) else job
@@ -429,8 +455,17 @@ def _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, uni
                 job = running.pop(ref)
                 try:
                     commit: Commit = ray.get(ref)
-                except Exception as err:  # the task raised, or its worker died past its retries
+                except Exception as err:  # the task raised, or its node or worker died
                     _raise_if_interrupted(err)
+                    cause, key = retry_cause(err), job[1:] if isinstance(job, tuple) else job
+                    if cause is not None and retries.get(key, 0) < max_retries:
+                        retries[key] = retries.get(key, 0) + 1
+                        ids = tally.retried.setdefault(cause, [])
+                        if name(job) not in ids:
+                            ids.append(name(job))
+                        log.warning("%s: retried, %s: %s", name(job), cause, _first(err))
+                        launch(job)
+                        continue
                     instead = retry(job, err) if retry is not None else None
                     if isinstance(instead, tuple):
                         launch(instead)

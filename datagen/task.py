@@ -7,6 +7,7 @@ import logging
 import os
 import signal
 import threading
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -172,9 +173,13 @@ class Fault:
     """Opt-in fault injection for reliability tests: ``DATAGEN_FAULT=object:phase:marker``
     makes the worker running ``object`` kill itself (SIGKILL) at ``phase`` ("annotated",
     "rendered" or "writing"), once: it first creates the file ``marker``, and a retry that
-    finds it carries on. Phase "reading" (a source at a URL) instead fails to read on every
-    attempt, as a node that cannot reach the source would, adding a line to ``marker`` each
-    time."""
+    finds it carries on. A phase written ``<phase>+hold`` holds the worker there instead, once:
+    it writes its process id and a newline into ``marker``, waits :attr:`HOLD` seconds (for a
+    test to kill it, or its node), then carries on. Phase "reading" (a source at a URL)
+    instead fails to read on every attempt, as a node that cannot reach the source would,
+    adding a line to ``marker`` each time."""
+
+    HOLD = 120.0
 
     def __init__(self, phase: str | None, marker: Path | None) -> None:
         self.phase, self.marker = phase, marker
@@ -188,7 +193,8 @@ class Fault:
         return cls(None, None)
 
     def at(self, phase: str) -> None:
-        if phase != self.phase or self.marker is None:
+        wanted, _, mode = (self.phase or "").partition("+")
+        if phase != wanted or self.marker is None:
             return
         if phase == "reading":
             with self.marker.open("a") as attempts:
@@ -197,6 +203,11 @@ class Fault:
         try:
             self.marker.touch(exist_ok=False)
         except FileExistsError:
+            return
+        if mode == "hold":
+            log.warning("fault injection: holding this worker at %s", phase)
+            self.marker.write_text(f"{os.getpid()}\n")
+            time.sleep(self.HOLD)
             return
         log.warning("fault injection: killing this worker at %s", phase)
         os.kill(os.getpid(), signal.SIGKILL)

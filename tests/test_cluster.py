@@ -5,8 +5,8 @@ writing to an S3 store on a moto server on loopback. Nothing may be lost on such
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -86,6 +86,70 @@ def config_file(tmp_path_factory) -> Path:
     return path
 
 
+HEAD = "127.0.0.2"
+
+
+class Nodes:
+    """The nodes of one Ray cluster, started with ``ray start`` on loopback addresses, its
+    head on 127.0.0.2. Each node has a temp folder of its own (short: it holds unix sockets),
+    which names every process of that node; :meth:`stop` stops every process of every node
+    by its id."""
+
+    def __init__(self) -> None:
+        self.env = environment(cluster=True)
+        subprocess.run(
+            ["ray", "get-auth-token", "--generate"], env=self.env, check=True, capture_output=True
+        )
+        self.port = free_port()
+        self.address = f"{HEAD}:{self.port}"
+        self.temps: dict[str, str] = {}  # node address -> its temp folder
+
+    def command(self, ip: str, cpus: int) -> list[str]:
+        """``ray start`` of the node at ``ip`` with ``cpus`` CPUs: the head at :data:`HEAD`,
+        else a worker node of this cluster."""
+        self.temps[ip] = tempfile.mkdtemp(prefix="rayn-", dir="/tmp")
+        common = [f"--node-ip-address={ip}", f"--num-cpus={cpus}", f"--temp-dir={self.temps[ip]}"]
+        common += ["--disable-usage-stats"]
+        if ip != HEAD:
+            return ["ray", "start", f"--address={self.address}", *common]
+        return ["ray", "start", "--head", f"--port={self.port}", *common] + [
+            "--include-dashboard=false",
+            f"--ray-client-server-port={free_port()}",
+            f"--dashboard-port={free_port()}",
+        ]
+
+    def start(self, *commands: list[str], extra: dict[str, str] | None = None) -> None:
+        """Run ``commands`` (node starts) side by side, with ``extra`` in their environment
+        (what the nodes' workers inherit); each must succeed."""
+        started = [
+            subprocess.Popen(
+                command,
+                env=self.env | (extra or {}),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+            for command in commands
+        ]
+        for process in started:
+            out, _ = process.communicate(timeout=180)
+            assert process.returncode == 0, out
+
+    def processes(self, ip: str | None = None) -> list[int]:
+        """The processes of the node at ``ip``, or of every node (and any that names the
+        cluster's address)."""
+        markers = [self.temps[ip]] if ip else [*self.temps.values(), f":{self.port} "]
+        return sorted({pid for marker in markers for pid in processes_under(marker)})
+
+    def stop(self) -> None:
+        kill_all(self.processes())
+        time.sleep(0.5)
+        left = self.processes()
+        for temp in self.temps.values():
+            shutil.rmtree(temp, ignore_errors=True)
+        assert not left, f"Ray processes left behind: {left}"
+
+
 @pytest.fixture(scope="module")
 def two_nodes(catalogue):
     """A head on 127.0.0.2 with no CPUs and a worker node on 127.0.0.3 with 2 CPUs that sees
@@ -93,49 +157,16 @@ def two_nodes(catalogue):
     both nodes is stopped by its id at the end."""
     if os.geteuid() != 0:
         pytest.fail("the cluster test mounts a tmpfs in its own namespace: run it as root")
-    env = environment(cluster=True)
-    subprocess.run(
-        ["ray", "get-auth-token", "--generate"], env=env, check=True, capture_output=True
-    )
-    head_temp = tempfile.mkdtemp(prefix="rayh-", dir="/tmp")  # short: it holds unix sockets
-    worker_temp = tempfile.mkdtemp(prefix="rayw-", dir="/tmp")
-    port = free_port()
-    markers = (head_temp, worker_temp, f":{port} ")
-    common = ["--disable-usage-stats", "--include-dashboard=false"]
+    nodes = Nodes()
     try:
-        head = subprocess.run(
-            ["ray", "start", "--head", "--node-ip-address=127.0.0.2", f"--port={port}"]
-            + ["--num-cpus=0", f"--temp-dir={head_temp}", *common]
-            + [f"--ray-client-server-port={free_port()}", f"--dashboard-port={free_port()}"],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=180,
+        nodes.start(nodes.command(HEAD, 0))
+        hidden = f'mount -t tmpfs tmpfs {catalogue} && test -z "$(ls -A {catalogue})" && exec '
+        nodes.start(
+            ["unshare", "-m", "sh", "-c", hidden + shlex.join(nodes.command("127.0.0.3", 2))]
         )
-        assert head.returncode == 0, head.stdout + head.stderr
-        hidden = (
-            f'mount -t tmpfs tmpfs {catalogue} && test -z "$(ls -A {catalogue})" && '
-            f"exec ray start --address=127.0.0.2:{port} --node-ip-address=127.0.0.3 "
-            f"--num-cpus=2 --temp-dir={worker_temp} --disable-usage-stats"
-        )
-        worker = subprocess.run(
-            ["unshare", "-m", "sh", "-c", hidden],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=180,
-        )
-        assert worker.returncode == 0, worker.stdout + worker.stderr
-        yield f"127.0.0.2:{port}"
+        yield nodes.address
     finally:
-        for pid in sorted({pid for marker in markers for pid in processes_under(marker)}):
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-        time.sleep(0.5)
-        left = {pid for marker in markers for pid in processes_under(marker)}
-        assert not left, f"Ray processes left behind: {sorted(left)}"
+        nodes.stop()
 
 
 def datagen(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
@@ -217,7 +248,14 @@ def stop_all(drivers) -> None:
 # go side by side, and beside the tests that need none: the longest local chain (a failing run
 # and its resume) while the cluster starts, then the cluster's runs (the longest path), then
 # the single-node references.
-BACKGROUND = ("unreachable_runs", "s3_cluster_run", "runs", "single_node_run", "s3_folder_run")
+BACKGROUND = (
+    "unreachable_runs",
+    "s3_cluster_run",
+    "runs",
+    "node_lost_run",
+    "single_node_run",
+    "s3_folder_run",
+)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -374,6 +412,98 @@ def unreachable_runs(s3, config_file, tmp_path_factory):
     runs.stop()
 
 
+class NodeLoss:
+    """A run on a head with no CPUs and two worker nodes of 1 CPU each (127.0.0.3, .4), into
+    a local store that every node sees (``--shared-filesystem``: they share this machine's
+    disk). The worker writing object 001 holds half-way through its arrays (``DATAGEN_FAULT``
+    ``writing+hold``); in a thread, once it does, its node is killed (SIGKILL): its raylet
+    first (the held worker's parent), then every other process of that node, its workers and
+    agents. Records which node that was and what a reader of the store saw meanwhile."""
+
+    def __init__(self, catalogue: Path, config_file: Path, folder: Path) -> None:
+        self.marker, self.url = folder / "held", folder / "lost.zarr"
+        self.nodes = Nodes()
+        self.driver: Driver | None = None
+        self.killed: str | None = None  # the address of the node killed
+        self.node_processes: list[int] = []
+        self.left: list[int] = []  # the killed node's processes found after the kill
+        self.half_written = False  # whether arrays of 001 lay in the store while it held
+        self.seen_while_held: list[str] | None = None  # the tasks a reader saw committed
+        self.error: BaseException | None = None
+        args = ["run", "--catalogue", str(catalogue), "--config", str(config_file), "-q"]
+        self.args = [*args, "--output", str(self.url), "--shared-filesystem"]
+        self.thread = threading.Thread(target=self._go, daemon=True)
+        self.thread.start()
+
+    def _go(self) -> None:
+        try:
+            self.nodes.start(self.nodes.command(HEAD, 0))
+            workers = [self.nodes.command(ip, 1) for ip in ("127.0.0.3", "127.0.0.4")]
+            hold = {"DATAGEN_FAULT": f"001:writing+hold:{self.marker}"}
+            self.nodes.start(*workers, extra=hold)  # the fault: in the workers' environment
+            self.driver = Driver(
+                self.marker.parent,
+                "lost",
+                *self.args,
+                "--address",
+                self.nodes.address,
+                cluster=True,
+            )
+            held = self._held_worker()
+            self.half_written = (self.url / "objects" / "001").is_dir()
+            self.seen_while_held = [c.id for c in open_dataset(self.url).commits]
+            self.killed = next(ip for ip in self.nodes.temps if held in self.nodes.processes(ip))
+            self.node_processes = self.nodes.processes(self.killed)
+            raylet = parent(held)
+            assert raylet in self.node_processes
+            kill_all([raylet])
+            kill_all(self.node_processes)
+            deadline = time.monotonic() + 10
+            while (left := self.nodes.processes(self.killed)) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            self.left = left
+        except BaseException as err:  # raised again in the test that reads this
+            self.error = err
+
+    def _held_worker(self) -> int:
+        """The process id the held worker wrote into the marker (waited for: 180 s at most,
+        or until the driver stops)."""
+        assert self.driver is not None
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and self.driver.process.poll() is None:
+            if self.marker.exists() and (text := self.marker.read_text()).endswith("\n"):
+                return int(text)
+            time.sleep(0.1)
+        raise AssertionError("no worker held object 001: " + self.driver.stderr.read_text())
+
+    def wait(self) -> NodeLoss:
+        self.thread.join(240)
+        assert not self.thread.is_alive(), "the node was not killed"
+        if self.error is not None:
+            raise self.error
+        return self
+
+    def stop(self) -> None:
+        self.thread.join(240)
+        try:
+            if self.driver is not None:
+                self.driver.stop()
+        finally:
+            self.nodes.stop()
+
+
+def parent(pid: int) -> int:
+    """The id of the process that ``pid``'s parent is (from /proc)."""
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
+@pytest.fixture(scope="module")
+def node_lost_run(catalogue, config_file, tmp_path_factory):
+    run = NodeLoss(catalogue, config_file, tmp_path_factory.mktemp("node-lost"))
+    yield run
+    run.stop()
+
+
 def same_arrays(a: str, b: str, options_a: dict, options_b: dict) -> None:
     """Two stores hold the same objects with the same array contents (their commits' hashes)."""
     left, right = open_dataset(a, **options_a), open_dataset(b, **options_b)
@@ -522,3 +652,18 @@ def test_resume_with_another_catalogue_is_refused(single_node_run, catalogue, co
     assert other.returncode == 2
     assert "another catalogue" in other.stderr
     assert "Ray" not in other.stderr  # refused from the manifest, before Ray starts
+
+
+def test_a_node_lost_mid_run_costs_only_its_tasks_retried(node_lost_run, single_node_run):
+    run = node_lost_run.wait()
+    assert run.half_written and run.seen_while_held is not None
+    assert "001" not in run.seen_while_held  # its arrays lay there, uncommitted: not seen
+    done = run.driver.result()
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "retried because a node died: 1, a worker died: 0" in done.stdout
+    assert run.left == [] and len(run.node_processes) >= 3  # its raylet, agents and workers
+    assert validate_store(str(run.url)) == []
+    single_node, reference = single_node_run
+    assert single_node.result().returncode == 0
+    digest = store_info(run.url, with_digest=True)["data_sha256"]
+    assert digest == store_info(reference, with_digest=True)["data_sha256"]

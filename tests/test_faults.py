@@ -49,13 +49,14 @@ def undisturbed(mini_of_four) -> str:
 
 @pytest.mark.parametrize("phase", ["annotated", "writing"])
 def test_a_worker_killed_mid_task_is_retried_and_loses_nothing(
-    catalogue, undisturbed, tmp_path, monkeypatch, phase
+    catalogue, undisturbed, tmp_path, monkeypatch, capsys, phase
 ):
     marker = tmp_path / "died"
     monkeypatch.setenv("DATAGEN_FAULT", f"001:{phase}:{marker}")
     url = str(tmp_path / "faulty.zarr")
     assert run_cli("--catalogue", str(catalogue), "--output", url) == 0
     assert marker.exists()  # the worker did die once
+    assert "retried because a node died: 0, a worker died: 1," in capsys.readouterr().out
     assert validate_store(url) == []
     same_store(url, undisturbed)
 
