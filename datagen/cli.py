@@ -4,7 +4,7 @@
                 [--preset mini|paper] [--max-objects N] [--seed S] [--num-cpus N]
                 [--address ADDR] [--resume] [--endpoint-url URL] [--shared-filesystem]
                 [--collision-cache URL] [--scenes N] [--scene-mode arranged|piled|mixed]
-                [--support table|desk|sideboard|shelf|cabinet|mixed] [-q]
+                [--support table|desk|sideboard|shelf|cabinet|mixed] [--lease-timeout S] [-q]
 
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
                      [--output URL]
@@ -192,6 +192,9 @@ def _run(args: argparse.Namespace) -> int:
     catalogue = _list_catalogue(args.catalogue, config)
     if catalogue is None:
         return 2
+    if not args.lease_timeout > 0:
+        print(f"datagen: --lease-timeout must be > 0 s, got {args.lease_timeout}", file=sys.stderr)
+        return 2
     for name in ("max_objects", "num_cpus"):
         value = getattr(args, name)
         if value is not None and value < 1:
@@ -216,6 +219,7 @@ def _run(args: argparse.Namespace) -> int:
             shared_filesystem=args.shared_filesystem,
             progress=not args.quiet,
             verbose=args.verbose,
+            lease_timeout=args.lease_timeout,
         )
     except (StoreError, LeaseHeld, ValueError, OSError) as err:
         print(f"datagen: {err}", file=sys.stderr)
@@ -609,6 +613,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("table", "desk", "sideboard", "shelf", "cabinet", "mixed"),
         help="what scenes stand on (default: the config's, the open table); a single object "
         "on a unit is a scene of one: scenes.arranged_objects [1, 1]",
+    )
+    run.add_argument(
+        "--lease-timeout",
+        type=float,
+        default=60.0,
+        help="seconds after which this run's lease on the store expires if it stops renewing "
+        "it (its driver died on another host): another run may then take it (default 60)",
     )
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     run.set_defaults(run=_run)

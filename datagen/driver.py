@@ -187,6 +187,7 @@ def run(
     max_retries: int = 3,
     max_calls: int = 25,
     verbose: bool = False,
+    lease_timeout: float = 60.0,
 ) -> RunSummary:
     """Annotate, render and write every catalogue entry not yet committed in the store at
     ``url``; ``catalogue`` is recorded in the manifest, and a resume with another refused.
@@ -196,7 +197,9 @@ def run(
 
     A task whose node or worker dies, or whose worker cannot read its source, is retried
     ``max_retries`` times (by this driver, which counts them in the summary); worker processes
-    are replaced after ``max_calls`` objects."""
+    are replaced after ``max_calls`` objects. The run's lease on the store expires
+    ``lease_timeout`` s after its last renewal (every ``lease_timeout / 4`` s): how long a run
+    waits for a driver that vanished from another host (:class:`Lease`)."""
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
@@ -215,7 +218,7 @@ def run(
     try:
         alive = sum(1 for node in ray.nodes() if node.get("Alive"))
         check_cluster_output(url, alive, shared_filesystem)
-        lease = Lease(open_store(url, **options))
+        lease = Lease(open_store(url, **options), timeout=lease_timeout)
         lease.acquire(keep_alive=True)  # before anything is written to the store
         try:
             store = create_store(url, config, seed, catalogue, **options)

@@ -29,8 +29,8 @@ class LeaseHeld(RuntimeError):
 
 
 def lease_record(store: Store) -> dict | None:
-    """The lease's record (``owner``, ``host``, ``pid``, ``renewed``), None where there is
-    none or it is unreadable."""
+    """The lease's record (``owner``, ``host``, ``pid``, ``renewed``, ``timeout``), None where
+    there is none or it is unreadable."""
     raw = get_bytes(store, LEASE_KEY)
     try:
         record = group_attributes(raw)["lease"] if raw else None
@@ -58,9 +58,13 @@ def holder_fence(store: Store, owner: str) -> Callable[[], None]:
 @dataclass
 class Lease:
     """The driver's claim on a store; stale after ``timeout`` seconds without renewal, or at
-    once when its process is gone from this host. A run that holds it calls :meth:`check`
-    as it goes: once its keep-alive finds the lease taken by another run, or cannot renew it
-    for ``timeout`` seconds (when another run may take it), ``check`` raises ``LeaseHeld``."""
+    once when its process is gone from this host. The record carries its holder's timeout,
+    which is the one that other runs wait for (a lease renewed every ``timeout / 4`` s is
+    never stale to a run with a shorter timeout); a record without one, the reader's. A lease
+    of another host (another hostname: a machine, a container) can only expire: its process
+    cannot be looked for here. A run that holds it calls :meth:`check` as it goes: once its
+    keep-alive finds the lease taken by another run, or cannot renew it for ``timeout``
+    seconds (when another run may take it), ``check`` raises ``LeaseHeld``."""
 
     store: Store
     timeout: float = 60.0
@@ -75,10 +79,11 @@ class Lease:
         current = self._read()
         if current and current.get("owner") != self.owner and not self._stale(current):
             age = time.time() - float(current.get("renewed", 0))
+            left = self._timeout_of(current) - age
             raise LeaseHeld(
                 f"another run (pid {current.get('pid')} on {current.get('host')}) is writing this "
-                f"store; it renewed its lease {age:.0f} s ago. If it died, wait "
-                f"{self.timeout:.0f} s or delete {LEASE}/ in the store"
+                f"store; it renewed its lease {age:.0f} s ago. If it died, its lease expires in "
+                f"{max(left, 0.0):.0f} s; or delete {LEASE}/ in the store"
             )
         return current
 
@@ -136,6 +141,7 @@ class Lease:
             "host": socket.gethostname(),
             "pid": os.getpid(),
             "renewed": time.time(),
+            "timeout": self.timeout,
         }
         return group_metadata({"lease": record})
 
@@ -152,8 +158,15 @@ class Lease:
     def _read(self) -> dict | None:
         return lease_record(self.store)
 
+    def _timeout_of(self, record: dict) -> float:
+        """The timeout after which ``record`` is stale: its holder's, else this run's."""
+        try:
+            return float(record.get("timeout", self.timeout))
+        except (TypeError, ValueError):
+            return self.timeout
+
     def _stale(self, record: dict) -> bool:
-        if time.time() - float(record.get("renewed", 0)) > self.timeout:
+        if time.time() - float(record.get("renewed", 0)) > self._timeout_of(record):
             return True
         if record.get("host") == socket.gethostname():
             try:

@@ -200,6 +200,25 @@ def test_a_lease_that_another_run_takes_is_lost_and_its_release_leaves_theirs(tm
     assert b"another run" in get_bytes(store, LEASE_KEY)
 
 
+def test_a_lease_is_stale_after_its_holders_timeout_not_the_readers(tmp_path):
+    """The record carries its holder's timeout: a lease renewed every 15 s (timeout 60) is
+    held for a run whose own timeout is 0.1 s, and one with a 0.2 s timeout is stale once
+    that passes, though its holder (this process) is alive, to a run whose timeout is 60 s."""
+    from gpnet_datagen.datagen.lease import LeaseHeld
+
+    store = open_store(str(tmp_path / "s.zarr"))
+    holder = Lease(store, timeout=60.0)
+    holder.acquire()
+    time.sleep(0.3)
+    with pytest.raises(LeaseHeld, match="expires in (59|60) s"):
+        Lease(store, timeout=0.1).refuse_if_held()
+    holder.release()
+    short = Lease(store, timeout=0.2)
+    short.acquire()
+    time.sleep(0.3)
+    assert Lease(store, timeout=60.0).refuse_if_held()["owner"] == short.owner  # stale: no error
+
+
 def test_a_task_of_a_run_that_lost_its_lease_writes_nothing(tmp_path):
     """A task carries its driver's lease owner: where another run holds the lease, it
     neither removes the object's committed output nor commits; and a lease taken while it

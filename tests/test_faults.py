@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import shlex
 import shutil
 import struct
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,7 @@ from conftest import CATALOGUE, driver_command, kill_driver_after
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.storage.validate import validate_store
 
 
@@ -85,6 +88,45 @@ def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, tmp
     assert summary.objects.ok + summary.objects.failed == 4 - committed
     assert validate_store(url) == []
     same_store(url, undisturbed)
+
+
+OTHER_HOST = "datagen-other-host"
+
+
+def on_another_host(command: list[str]) -> list[str]:
+    """``command`` as on another host: in namespaces of its own, a hostname (UTS), a process
+    tree (PID: its processes are unseen here, and its first one is pid 1), mounts (for its
+    /proc) and a network stack (its Ray's ports on a loopback of its own); the disk is
+    shared, as a store on NFS or S3 is."""
+    inside = f"ip link set lo up && hostname {OTHER_HOST} && exec {shlex.join(command)}"
+    return ["unshare", "-u", "-p", "-f", "-m", "-n", "--mount-proc", "sh", "-c", inside]
+
+
+def test_a_driver_lost_with_its_host_is_waited_for_then_resumed(
+    catalogue, undisturbed, tmp_path, capsys
+):
+    """A driver on another host, SIGKILLed mid-run with its whole process tree: a driver here
+    cannot see its process, so it is refused while the lease is fresh, and after the lease's
+    timeout (``--lease-timeout``, the holder's) ``--resume`` finishes the run."""
+    from gpnet_datagen.datagen.lease import lease_record
+
+    url = str(tmp_path / "host-lost.zarr")
+    command = on_another_host([*driver_command(catalogue, url), "--lease-timeout", "10"])
+    committed = kill_driver_after(command, Path(url) / "commits", 1, 120)
+    assert 1 <= committed < 4
+    record = lease_record(open_store(url))
+    assert record is not None and record["host"] == OTHER_HOST and record["timeout"] == 10
+    common = ["--catalogue", str(catalogue), "--output", url, "--resume"]
+    assert run_cli(*common) == 2  # its lease is fresh: at most 2.5 s old
+    err = capsys.readouterr().err
+    assert f"another run (pid {record['pid']} on {OTHER_HOST}) is writing this store" in err
+    time.sleep(max(0.0, float(record["renewed"]) + 10.5 - time.time()))  # bounded: 10.5 s
+    assert run_cli(*common) == 0
+    out = capsys.readouterr().out
+    assert f"{'already committed':<22}{committed:>10}" in out  # none computed again
+    assert validate_store(url) == []
+    digest = store_info(url, with_digest=True)["data_sha256"]
+    assert digest == store_info(undisturbed, with_digest=True)["data_sha256"]
 
 
 def test_same_seed_same_store_other_seed_other_store(catalogue, undisturbed, tmp_path):
