@@ -74,13 +74,16 @@ def test_a_scene_run_validates_and_counts_its_scenes(reference, capsys):
 
 
 def test_two_workers_and_a_killed_scene_worker_give_the_same_bytes(
-    catalogue, reference, tmp_path, monkeypatch
+    catalogue, reference, tmp_path, monkeypatch, capsys
 ):
     marker = tmp_path / "died"
     monkeypatch.setenv("DATAGEN_FAULT", f"scene-000001:writing:{marker}")
     url = str(tmp_path / "two.zarr")
     assert run_cli(2, "--catalogue", str(catalogue), "--output", url) == 0
     assert marker.exists()  # the scene's worker did die once, half-way through its arrays
+    out = capsys.readouterr().out
+    assert "scenes retried because a node died: 0, a worker died: 1," in out
+    assert "(scene-000001)" in out
     a, b = store_files(url), store_files(reference)
     assert a.keys() == b.keys()
     assert [k for k in a if a[k] != b[k]] == []
