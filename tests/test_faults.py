@@ -116,6 +116,7 @@ def test_a_driver_lost_with_its_host_is_waited_for_then_resumed(
     assert 1 <= committed < 4
     record = lease_record(open_store(url))
     assert record is not None and record["host"] == OTHER_HOST and record["timeout"] == 10
+    assert record["pid"] == 1  # the first process of a process tree of its own
     common = ["--catalogue", str(catalogue), "--output", url, "--resume"]
     assert run_cli(*common) == 2  # its lease is fresh: at most 2.5 s old
     err = capsys.readouterr().err
