@@ -5,7 +5,8 @@ what `collision.coacd_thresholds` and the fixed settings of `workers/collision.p
 
 Each setting changes one of CoACD's knobs from the pipeline's own (concavity threshold 0.03,
 resolution 1000, 20 MCTS iterations, no preprocessing). For each, on each scan-like mesh of
-``datagen bench`` (dense, closed, concave, dimpled; about 16,000 faces): the seconds CoACD
+``datagen bench`` (dense, closed, concave, dimpled; about 16,000 faces), prepared as the
+pipeline prepares an object (rescaled to the gripper's width range): the seconds CoACD
 took, the largest distance its pieces reach outside the surface (the pipeline's outward error,
 at 2,000 surface points and as many inside the pieces), the pieces' summed hull volume over
 the mesh's, and how many pieces. Seconds are of this process alone (CPU time), so a loaded
@@ -24,7 +25,11 @@ import numpy as np
 import trimesh
 
 from gpnet_datagen.datagen.bench_scans import scan_meshes
+from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.workers.collision import piece_errors, spans_volume
+from gpnet_datagen.workers.mesh_io import load_source
+from gpnet_datagen.workers.prepare import prepare_mesh
+from gpnet_datagen.workers.seeding import object_rng
 
 PIPELINE = {
     "threshold": 0.03,
@@ -73,6 +78,14 @@ def measure(mesh: trimesh.Trimesh, settings: dict, seed: int) -> dict:
     }
 
 
+def prepared(path: Path) -> trimesh.Trimesh:
+    """The body the pipeline decomposes: the mesh at ``path`` prepared as an object is
+    (repaired, fused, rescaled to the gripper's width range, canonical order)."""
+    config = RunConfig().annotation
+    raw = load_source(path, path.stem)
+    return prepare_mesh(raw, config.mesh, object_rng(0, raw.checksum, "prepare")).mesh
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--meshes", type=int, default=6, help="scan-like meshes (at most 6)")
@@ -81,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     figures: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
         paths = scan_meshes(Path(tmp), args.meshes)
-        meshes = {p.stem: trimesh.load(p, force="mesh") for p in paths}
+        meshes = {p.stem: prepared(p) for p in paths}
         for name, settings in SETTINGS.items():
             rows = {stem: measure(mesh, settings, 0) for stem, mesh in meshes.items()}
             figures[name] = rows

@@ -4,7 +4,7 @@
                 [--preset mini|paper] [--max-objects N] [--seed S] [--num-cpus N]
                 [--address ADDR] [--resume] [--endpoint-url URL] [--shared-filesystem]
                 [--collision-cache URL] [--scenes N] [--scene-mode arranged|piled|mixed]
-                [--support table|desk|sideboard|shelf|cabinet|mixed] [-q]
+                [--support table|desk|sideboard|shelf|cabinet|mixed] [--lease-timeout S] [-q]
 
     datagen annotate [--catalogue PATH|GLOB] [--max-objects N] [--seed S] [--config FILE]
                      [--output URL]
@@ -194,6 +194,9 @@ def _run(args: argparse.Namespace) -> int:
     catalogue = _list_catalogue(args.catalogue, config)
     if catalogue is None:
         return 2
+    if not args.lease_timeout > 0:
+        print(f"datagen: --lease-timeout must be > 0 s, got {args.lease_timeout}", file=sys.stderr)
+        return 2
     for name in ("max_objects", "num_cpus"):
         value = getattr(args, name)
         if value is not None and value < 1:
@@ -218,6 +221,7 @@ def _run(args: argparse.Namespace) -> int:
             shared_filesystem=args.shared_filesystem,
             progress=not args.quiet,
             verbose=args.verbose,
+            lease_timeout=args.lease_timeout,
         )
     except StoreFull as err:  # what is committed is sound: --resume finishes it
         print(f"datagen: {err}", file=sys.stderr)
@@ -246,6 +250,7 @@ def _run(args: argparse.Namespace) -> int:
         f"sources: {summary.transports['bytes']} sent as bytes by the driver, "
         f"{summary.transports['url']} read by workers from their URL"
     )
+    print(_retried_line(summary.objects.retried))
     if catalogue.skipped:
         shown = ", ".join(catalogue.skipped[:5]) + (", ..." if len(catalogue.skipped) > 5 else "")
         print(f"skipped {len(catalogue.skipped)} files that are neither meshes nor URDFs: {shown}")
@@ -264,6 +269,7 @@ def _run(args: argparse.Namespace) -> int:
             ("scene label rows", summary.scenes.label_rows),
         ):
             print(f"{label:<22}{value:>10,}")
+        print("  scenes " + _retried_line(summary.scenes.retried))
         if summary.scenes_waiting:
             print(f"  scenes: {summary.scenes_waiting}")
         for sid, reason in summary.scenes.failures:
@@ -272,6 +278,17 @@ def _run(args: argparse.Namespace) -> int:
             print(f"  error {sid}: {reason} (not committed: --resume retries it)")
     print(f"store: {summary.url}")
     return 1 if summary.errors or summary.scenes_waiting else 0
+
+
+def _retried_line(retried: dict[str, list[str]]) -> str:
+    """How many tasks were run again, for each cause ("retried because a node died: 1, a
+    worker died: 0, ..."), and the ids of the first five."""
+    from gpnet_datagen.datagen.retry_causes import CAUSES
+
+    counts = ", ".join(f"{cause}: {len(retried.get(cause, []))}" for cause in CAUSES)
+    ids = sorted({oid for tasks in retried.values() for oid in tasks})
+    shown = f" ({', '.join(ids[:5])}{', ...' if len(ids) > 5 else ''})" if ids else ""
+    return f"retried because {counts}{shown}"
 
 
 def with_run_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:
@@ -604,6 +621,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("table", "desk", "sideboard", "shelf", "cabinet", "mixed"),
         help="what scenes stand on (default: the config's, the open table); a single object "
         "on a unit is a scene of one: scenes.arranged_objects [1, 1]",
+    )
+    run.add_argument(
+        "--lease-timeout",
+        type=float,
+        default=60.0,
+        help="seconds after which this run's lease on the store expires if it stops renewing "
+        "it (its driver died on another host): another run may then take it (default 60)",
     )
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     run.set_defaults(run=_run)
