@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.errors import SourceUnavailable
+from gpnet_datagen.schemas.errors import SourceUnavailable, StoreUnreachable
 from gpnet_datagen.schemas.manifest import Commit, RunManifest
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
 from gpnet_datagen.storage.layout import scene_id
@@ -107,7 +107,8 @@ def check_output(
     if path is not None and not path.exists():
         _check_creatable(url, path)
         return
-    store = open_store(url, **storage_options)
+    retry = config.storage.retry if config is not None else None
+    store = open_store(url, retry=retry, **storage_options)
     existing = read_manifest(store)
     if existing is None:
         refuse_foreign(store, url)  # before the lease is written into someone's folder
@@ -192,8 +193,12 @@ def run(
     committed, drawn from the objects annotated (SPEC §9): only once every object is
     committed, so that the draws never depend on which tasks failed.
 
-    A task whose worker dies, or cannot read its source, is retried ``max_retries`` times;
-    worker processes are replaced after ``max_calls`` objects."""
+    In a process that already holds Ray (a notebook's, a test's ``ray.init``), the run uses
+    that Ray as it is (``num_cpus`` and ``address`` unused) and leaves it running.
+
+    A task whose worker dies, cannot read its source, or finds the store unreachable past
+    ``config.storage.retry``'s deadline, is retried ``max_retries`` times, then reported as a
+    task error (never committed); worker processes are replaced after ``max_calls`` objects."""
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
@@ -206,13 +211,15 @@ def run(
     options = config.storage.options_for(url)
     check_output(url, resume, catalogue, config, seed, **options)
     summary = RunSummary(url=url)
-    own_ray = address is None and not os.environ.get("RAY_ADDRESS")  # shut down at the end
+    joined = ray.is_initialized()  # a Ray this process already holds: used as it is
+    own_ray = not joined and address is None and not os.environ.get("RAY_ADDRESS")
     cancel = not own_ray
-    _start_ray(ray, num_cpus, address, verbose)
+    if not joined:
+        _start_ray(ray, num_cpus, address, verbose)
     try:
         alive = sum(1 for node in ray.nodes() if node.get("Alive"))
         check_cluster_output(url, alive, shared_filesystem)
-        lease = Lease(open_store(url, **options))
+        lease = Lease(open_store(url, retry=config.storage.retry, **options))
         lease.acquire(keep_alive=True)  # before anything is written to the store
         try:
             store = create_store(url, config, seed, catalogue, **options)
@@ -224,7 +231,7 @@ def run(
                 # trimesh and embree may keep between objects
                 task = ray.remote(
                     max_retries=max_retries,
-                    retry_exceptions=[SourceUnavailable],
+                    retry_exceptions=[SourceUnavailable, StoreUnreachable],
                     max_calls=max_calls,
                 )(process_object)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
@@ -234,7 +241,11 @@ def run(
                 )
                 _drive(ray, submit, pending, cap, summary, progress, lease.check, cancel)
             if config.scenes.count:
-                scene_task = ray.remote(max_retries=max_retries, max_calls=max_calls)(process_scene)
+                scene_task = ray.remote(
+                    max_retries=max_retries,
+                    retry_exceptions=[StoreUnreachable],
+                    max_calls=max_calls,
+                )(process_scene)
                 cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                 _run_scenes(
                     ray,

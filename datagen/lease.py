@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import socket
 import threading
@@ -14,6 +15,7 @@ from zarr.abc.store import Store
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
+from gpnet_datagen.schemas.errors import StoreUnreachable
 from gpnet_datagen.storage.layout import LEASE, LEASE_KEY, group_attributes, group_metadata
 from gpnet_datagen.storage.store import (
     delete_key,
@@ -22,6 +24,8 @@ from gpnet_datagen.storage.store import (
     list_prefix,
     set_bytes,
 )
+
+log = logging.getLogger(__name__)
 
 
 class LeaseHeld(RuntimeError):
@@ -140,14 +144,25 @@ class Lease:
         return group_metadata({"lease": record})
 
     def release(self) -> None:
+        """Stop renewing and remove the lease if it is still this run's; a store that does
+        not answer leaves it to go stale (a warning), so that the run still reports what it
+        did."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
-        current = self._read()
-        if current and current.get("owner") == self.owner:
-            delete_key(self.store, LEASE_KEY)
-            if not list_prefix(self.store, f"{LEASE}/"):  # only its empty folder: removed
-                delete_prefix(self.store, LEASE)
+        try:
+            current = self._read()
+            if current and current.get("owner") == self.owner:
+                delete_key(self.store, LEASE_KEY)
+                if not list_prefix(self.store, f"{LEASE}/"):  # only its empty folder: removed
+                    delete_prefix(self.store, LEASE)
+        except StoreUnreachable as err:
+            log.warning(
+                "the store's lease was not removed (%s): it goes stale in %.0f s, or at once "
+                "for a run on this host once this process has ended",
+                err,
+                self.timeout,
+            )
 
     def _read(self) -> dict | None:
         return lease_record(self.store)

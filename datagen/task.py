@@ -45,7 +45,8 @@ def process_object(
     hand_files: HandFiles | None = None,
 ) -> Commit:
     """Everything for one object, ending in its commit; a mesh error is committed as a
-    failure with its reason, any other error propagates (so that the task is retried).
+    failure with its reason, any other error propagates (so that the task is retried), a
+    store that does not answer within ``config.storage.retry``'s deadline included.
 
     ``source`` is the object's bytes (read by the driver) or, for a source at a URL every node
     reaches, its catalogue entry, read here with ``source_options``. This worker never opens a
@@ -54,7 +55,7 @@ def process_object(
     driver's), nothing is removed or committed once that run no longer holds the lease.
     ``hand_files`` are the gripper's robot description as the driver read it (SPEC §12)."""
     ignore_interrupts()
-    store = open_store(url, **(storage_options or {}))
+    store = open_store(url, retry=config.storage.retry, **(storage_options or {}))
     check_writer_software(store, url)
     fence = holder_fence(store, lease_owner) if lease_owner else None
     fault = Fault.from_environment(object_id)
@@ -73,7 +74,9 @@ def process_object(
 def shared_caches(config: RunConfig) -> list[Any]:
     """The shared collision cache of ``config.storage``, opened, if one is set."""
     url = config.storage.collision_cache
-    return [] if url is None else [open_store(url, **config.storage.options_for(url))]
+    if url is None:
+        return []
+    return [open_store(url, retry=config.storage.retry, **config.storage.options_for(url))]
 
 
 def ignore_interrupts() -> None:
@@ -221,7 +224,7 @@ def process_scene(
     from gpnet_datagen.workers.clutter_scene import build_scene, support_kind
 
     ignore_interrupts()
-    store = open_store(url, **(storage_options or {}))
+    store = open_store(url, retry=config.storage.retry, **(storage_options or {}))
     check_writer_software(store, url)
     fence = holder_fence(store, lease_owner) if lease_owner else None
     fault = Fault.from_environment(scene_id)

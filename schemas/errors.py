@@ -63,6 +63,12 @@ class SourceUnavailable(DatagenError, OSError):
     not see the file): a task error, retried and reported, never a verdict on the mesh."""
 
 
+class StoreUnreachable(DatagenError, ConnectionError):
+    """An object store that answered an operation only with transient errors (503, 5xx,
+    reset connections, timeouts) until its retry deadline passed: a task error, retried and
+    reported, never committed as the object's failure (``--resume`` does the task later)."""
+
+
 class SceneError(DatagenError, ValueError):
     """A scene that cannot be composed as its config asks (too few objects stay on the
     support after every redraw); ``reason`` is a stable string, stored with the scene."""

@@ -14,23 +14,23 @@ from gpnet_datagen.storage.layout import (
     ROOT_KEY,
     is_commit_key,
 )
-from gpnet_datagen.storage.store import get_bytes, list_prefix, open_store
+from gpnet_datagen.storage.store import get_many, list_prefix, open_store
 
 
 def data_digest(url: str | Path, **storage_options: Any) -> str:
     """SHA-256 over every key of the store at ``url`` and its bytes, but the record of the
     software that made it (the manifest's ``software``, each commit's ``software_sha256``),
     the lease of a run in progress and the collision cache (bodies made from the stored
-    meshes, keyed by their content: an audit may add some).
+    meshes, keyed by their content: an audit may add some). The keys are read concurrently
+    (on an object store) and hashed in their sorted order.
 
     Two runs of one catalogue, config and seed give the same digest wherever their software
     makes the same bytes, whatever else differs in the versions they record."""
     store = open_store(url, read_only=True, **storage_options)
     digest = hashlib.sha256()
-    for key in list_prefix(store, ""):
-        if key.split("/", 1)[0] in (LEASE, CACHE):  # a run's lease; derived, content-keyed
-            continue
-        data = get_bytes(store, key) or b""
+    keys = [k for k in list_prefix(store, "") if k.split("/", 1)[0] not in (LEASE, CACHE)]
+    for key, value in zip(keys, get_many(store, keys), strict=True):
+        data = value or b""
         if key == "zarr.json":
             data = _without(data, ROOT_KEY, "software")
         elif is_commit_key(key):

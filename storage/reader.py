@@ -29,7 +29,13 @@ from gpnet_datagen.storage.layout import (
     object_path,
     scene_path,
 )
-from gpnet_datagen.storage.store import array, get_bytes, list_prefix, open_store, read
+from gpnet_datagen.storage.store import (
+    array,
+    get_many,
+    list_prefix,
+    open_store,
+    read,
+)
 from gpnet_datagen.storage.writer import StoreError, read_manifest
 
 
@@ -67,12 +73,8 @@ class ViewSample:
 def read_commits(store: Store) -> list[Commit]:
     """Every readable commit, objects' (by id) before clutter scenes' (by id); a
     half-written one counts as none."""
-    commits = []
-    for key in list_prefix(store, f"{COMMITS}/"):
-        if is_commit_key(key):
-            commit = parse_commit(get_bytes(store, key))
-            if commit is not None:
-                commits.append(commit)
+    keys = [key for key in list_prefix(store, f"{COMMITS}/") if is_commit_key(key)]
+    commits = [c for c in map(parse_commit, get_many(store, keys)) if c is not None]
     return sorted(commits, key=lambda c: (c.kind != "object", c.id))
 
 

@@ -17,24 +17,63 @@ from zarr.abc.store import Store
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
+from gpnet_datagen.schemas.config import RetryConfig
+from gpnet_datagen.storage.retry import RetryingStore
 
-def open_store(url: str | Path, read_only: bool = False, **storage_options: Any) -> Store:
+
+def open_store(
+    url: str | Path,
+    read_only: bool = False,
+    retry: RetryConfig | None = None,
+    **storage_options: Any,
+) -> Store:
     """A zarr store for a local path or any fsspec URL (``s3://``, ``memory://``, ...).
 
+    A store at a URL retries each operation after a transient error as ``retry`` says
+    (:class:`storage.retry.RetryingStore`; the defaults of :class:`RetryConfig` without it);
+    on S3, s3fs and botocore try each request once, so that this deadline alone applies.
     ``memory://`` lives in this process only: worker processes cannot share it.
     """
     text = str(url)
     if "://" not in text or text.startswith("file://"):
         return zarr.storage.LocalStore(Path(text.removeprefix("file://")), read_only=read_only)
-    return zarr.storage.FsspecStore.from_url(
-        text, storage_options=storage_options or None, read_only=read_only
+    s3 = text.startswith(("s3://", "s3a://"))
+    options = _s3_options(storage_options) if s3 else storage_options
+    store = zarr.storage.FsspecStore.from_url(
+        text, storage_options=options or None, read_only=read_only
     )
+    if s3:
+        store.fs.retries = 1  # s3fs's own loop (a class setting, not an option): one try
+    return RetryingStore(store, retry)
+
+
+def _s3_options(options: dict[str, Any]) -> dict[str, Any]:
+    """S3 storage ``options`` with botocore's retries off (one attempt in all) and each key
+    read by one GET (s3fs asks for a key's size first, to read a large one in concurrent
+    ranges: a store's keys are small), where ``options`` do not set these themselves."""
+    config = dict(options.get("config_kwargs") or {})
+    config.setdefault("retries", {"total_max_attempts": 1})
+    return {"max_concurrency": 1, **options, "config_kwargs": config}
 
 
 def get_bytes(store: Store, key: str) -> bytes | None:
     """The value at ``key``, or ``None`` where there is none."""
     value = sync(store.get(key, prototype=default_buffer_prototype()))
     return None if value is None else value.to_bytes()
+
+
+def get_many(store: Store, keys: list[str], batch: int = 64) -> list[bytes | None]:
+    """The values at ``keys``, in their order (``None`` where there is none): on an object
+    store ``batch`` at a time concurrently (one round trip each, not one after another)."""
+    if isinstance(store, zarr.storage.LocalStore):
+        return [get_bytes(store, key) for key in keys]
+    prototype = default_buffer_prototype()
+
+    async def fetch(part: list[str]) -> list[bytes | None]:
+        values = await asyncio.gather(*(store.get(key, prototype=prototype) for key in part))
+        return [None if value is None else value.to_bytes() for value in values]
+
+    return [value for i in range(0, len(keys), batch) for value in sync(fetch(keys[i : i + batch]))]
 
 
 def set_bytes(store: Store, key: str, data: bytes) -> None:

@@ -84,7 +84,7 @@ def create_store(
 ) -> Store:
     """Create the store at ``url`` with its manifest, or reopen one made with the same config,
     seed and (where both name one) catalogue; refuse, saying why, a store of another run."""
-    store = open_store(url, **storage_options)
+    store = open_store(url, retry=config.storage.retry, **storage_options)
     manifest = RunManifest(
         package_version=package_version(),
         seed=seed,

@@ -20,7 +20,7 @@ from gpnet_datagen.schemas.config.gripper import GripperConfig, HandConfig, Tool
 from gpnet_datagen.schemas.config.render import RenderConfig
 from gpnet_datagen.schemas.config.run import RunConfig
 from gpnet_datagen.schemas.config.scenes import SceneConfig
-from gpnet_datagen.schemas.config.storage import StorageConfig
+from gpnet_datagen.schemas.config.storage import RetryConfig, StorageConfig
 
 __all__ = [
     "AnnotationConfig",
@@ -32,6 +32,7 @@ __all__ = [
     "HandConfig",
     "MeshConfig",
     "RenderConfig",
+    "RetryConfig",
     "RunConfig",
     "SamplingConfig",
     "SceneConfig",
