@@ -45,6 +45,8 @@ def transient(err: BaseException) -> bool:
     current: BaseException | None = err
     while current is not None and id(current) not in seen:
         seen.add(id(current))
+        if isinstance(current, StoreUnreachable):  # a deadline already spent: not again
+            return False
         response = getattr(current, "response", None)
         if isinstance(response, dict) and "Error" in response:  # an S3 client's error reply
             status = response.get("ResponseMetadata", {}).get("HTTPStatusCode") or 0
