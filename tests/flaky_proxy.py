@@ -194,7 +194,11 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             self._error(*ERRORS[what])
             return
         time.sleep(delay)
-        headers = [(k, v) for k, v in self.headers.items() if k.lower() not in HOP_BY_HOP]
+        headers = [
+            (k, v)
+            for k, v in self.headers.items()
+            if k.lower() not in HOP_BY_HOP and k.lower() != "content-length"  # set by forward
+        ]
         try:
             status, reason, answer, data = proxy.forward(self.command, self.path, headers, body)
         except OSError:  # the upstream is gone: as a reset to the client
