@@ -110,7 +110,8 @@ def check_output(
     if path is not None and not path.exists():
         _check_creatable(url, path)
         return
-    store = open_store(url, **storage_options)
+    retry = config.storage.retry if config is not None else None
+    store = open_store(url, retry=retry, **storage_options)
     existing = read_manifest(store)
     if existing is None:
         refuse_foreign(store, url)  # before the lease is written into someone's folder
@@ -198,12 +199,17 @@ def run(
     committed, drawn from the objects annotated (SPEC §9): only once every object is
     committed, so that the draws never depend on which tasks failed.
 
-    A task whose node or worker dies, or whose worker cannot read its source, is retried
-    ``max_retries`` times (by this driver, which counts them in the summary); worker processes
-    are replaced after ``max_calls`` objects. The run's lease on the store expires
-    ``lease_timeout`` s after its last renewal (every ``lease_timeout / 4`` s): how long a run
-    waits for a driver that vanished from another host (:class:`Lease`). A run that finds no
-    space left in the store stops with :class:`StoreFull` (see :func:`stopped_when_full`)."""
+    In a process that already holds Ray (a notebook's, a test's ``ray.init``), the run uses
+    that Ray as it is (``num_cpus`` and ``address`` unused) and leaves it running.
+
+    A task whose node or worker dies, whose worker cannot read its source, or that finds the
+    store unreachable past ``config.storage.retry``'s deadline, is retried ``max_retries``
+    times (by this driver, which counts them in the summary), then reported as a task error
+    (never committed); worker processes are replaced after ``max_calls`` objects. The run's
+    lease on the store expires ``lease_timeout`` s after its last renewal (every
+    ``lease_timeout / 4`` s): how long a run waits for a driver that vanished from another
+    host (:class:`Lease`). A run that finds no space left in the store stops with
+    :class:`StoreFull` (see :func:`stopped_when_full`)."""
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
@@ -218,13 +224,17 @@ def run(
     with stopped_when_full(url):
         check_output(url, resume, catalogue, config, seed, **options)
         summary = RunSummary(url=url)
-        own_ray = address is None and not os.environ.get("RAY_ADDRESS")  # shut down at the end
+        joined = ray.is_initialized()  # a Ray this process already holds: used as it is
+        own_ray = not joined and address is None and not os.environ.get("RAY_ADDRESS")
         cancel = not own_ray
-        _start_ray(ray, num_cpus, address, verbose)
+        if not joined:
+            _start_ray(ray, num_cpus, address, verbose)
         try:
             alive = sum(1 for node in ray.nodes() if node.get("Alive"))
             check_cluster_output(url, alive, shared_filesystem)
-            lease = Lease(open_store(url, **options), timeout=lease_timeout)
+            lease = Lease(
+                open_store(url, retry=config.storage.retry, **options), timeout=lease_timeout
+            )
             lease.acquire(keep_alive=True)  # before anything is written to the store
             try:
                 store = create_store(url, config, seed, catalogue, **options)

@@ -1,14 +1,16 @@
 """Why a task's attempt ended without a result that the driver runs again: its node died,
-its worker process died, or its worker could not read its source."""
+its worker process died, its worker could not read its source, or the store did not answer
+within its retry deadline."""
 
 from __future__ import annotations
 
-from gpnet_datagen.schemas.errors import SourceUnavailable
+from gpnet_datagen.schemas.errors import SourceUnavailable, StoreUnreachable
 
 NODE_DIED = "a node died"
 WORKER_DIED = "a worker died"
 SOURCE_UNREAD = "a worker could not read its source"
-CAUSES = (NODE_DIED, WORKER_DIED, SOURCE_UNREAD)
+STORE_UNREACHABLE = "the store did not answer"
+CAUSES = (NODE_DIED, WORKER_DIED, SOURCE_UNREAD, STORE_UNREACHABLE)
 
 
 def retry_cause(err: Exception) -> str | None:
@@ -28,4 +30,6 @@ def retry_cause(err: Exception) -> str | None:
         return WORKER_DIED
     if isinstance(err, SourceUnavailable):  # Ray's error of the task is also its cause's type
         return SOURCE_UNREAD
+    if isinstance(err, StoreUnreachable):  # past storage.retry's deadline, in the worker
+        return STORE_UNREACHABLE
     return None
