@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
@@ -10,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -226,3 +228,48 @@ def processes_under(marker: str) -> list[int]:
         matched |= extra
         grown = bool(extra)
     return sorted(matched)
+
+
+@contextlib.contextmanager
+def moto_s3(credentials: dict[str, str], bucket: str) -> Iterator[str]:
+    """moto's S3 server on loopback with ``bucket``, the AWS variables of ``credentials`` in
+    this process's environment while it runs (Ray's workers inherit them; restored after);
+    yields its endpoint URL. moto keeps buckets per process: each module names its own."""
+    import s3fs
+    from moto.server import ThreadedMotoServer
+
+    saved = {k: os.environ.get(k) for k in credentials}
+    os.environ.update(credentials)
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    try:
+        endpoint = f"http://127.0.0.1:{server._server.server_port}"
+        s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint}).mkdir(bucket)
+        yield endpoint
+    finally:
+        server.stop()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextlib.contextmanager
+def ray_in_process(num_cpus: int = 2) -> Iterator:
+    """Ray of ``num_cpus`` CPUs started by this process on loopback (a run uses the Ray its
+    process holds); its shutdown stops every process it started."""
+    import ray
+
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    ray.init(
+        num_cpus=num_cpus,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        log_to_driver=False,
+        configure_logging=False,
+    )
+    try:
+        yield ray
+    finally:
+        ray.shutdown()

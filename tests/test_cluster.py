@@ -16,7 +16,14 @@ from pathlib import Path
 
 import pytest
 
-from conftest import CATALOGUE, descendants, free_port, kill_all, processes_under
+from conftest import (
+    CATALOGUE,
+    descendants,
+    free_port,
+    kill_all,
+    moto_s3,
+    processes_under,
+)
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.validate import validate_store
@@ -44,23 +51,8 @@ def environment(cluster: bool = False) -> dict[str, str]:
 def s3():
     """A moto S3 server on loopback with a bucket ``cluster``; yields its endpoint. (moto
     keeps buckets per process, so the name differs from the other S3 tests'.)"""
-    from moto.server import ThreadedMotoServer
-
-    saved = {k: os.environ.get(k) for k in AWS}
-    os.environ.update(AWS)
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    try:
-        endpoint = f"http://127.0.0.1:{server._server.server_port}"
-        filesystem(endpoint).mkdir("cluster")
+    with moto_s3(AWS, "cluster") as endpoint:
         yield endpoint
-    finally:
-        server.stop()
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def filesystem(endpoint: str):

@@ -5,7 +5,6 @@ answering altogether; the store's operations, and whole runs on a local Ray, thr
 from __future__ import annotations
 
 import logging
-import os
 import re
 import shutil
 from pathlib import Path
@@ -13,7 +12,7 @@ from pathlib import Path
 import pytest
 from flaky_proxy import FlakyProxy
 
-from conftest import CATALOGUE
+from conftest import CATALOGUE, moto_s3, ray_in_process
 from gpnet_datagen.schemas.config import RetryConfig, RunConfig
 from gpnet_datagen.schemas.errors import StoreUnreachable
 from gpnet_datagen.storage.data_digest import data_digest
@@ -38,44 +37,16 @@ OBJECT_WRITE = re.compile(r"/objects/[^/]+/")  # a key in an object's own group
 def moto():
     """moto's S3 server on loopback with the bucket ``flaky``; yields its endpoint. The
     credentials are in this process's environment, which Ray's workers inherit."""
-    from moto.server import ThreadedMotoServer
-
-    saved = {k: os.environ.get(k) for k in AWS}
-    os.environ.update(AWS)
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    try:
-        endpoint = f"http://127.0.0.1:{server._server.server_port}"
-        import s3fs
-
-        s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint}).mkdir(BUCKET)
+    with moto_s3(AWS, BUCKET) as endpoint:
         yield endpoint
-    finally:
-        server.stop()
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 @pytest.fixture(scope="module")
 def local_ray(moto):
     """Ray of 2 CPUs in this process, on loopback, started once for every run here (a run
     uses the Ray its process holds), its workers kept between runs; its shutdown stops it."""
-    import ray
-
-    ray.init(
-        num_cpus=2,
-        include_dashboard=False,
-        _node_ip_address="127.0.0.1",
-        log_to_driver=False,
-        configure_logging=False,
-    )
-    try:
+    with ray_in_process(2) as ray:
         yield ray
-    finally:
-        ray.shutdown()
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import trimesh
 
-from conftest import CATALOGUE, kill_all, processes_under
+from conftest import CATALOGUE, kill_all, moto_s3, processes_under
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.storage.layout import check_object_ids
@@ -251,16 +251,8 @@ EXPECTED = {  # id: reason ("" for an annotated object)
 @pytest.fixture(scope="module")
 def s3_names():
     """A moto S3 server on loopback with a bucket ``names``; yields its endpoint."""
-    from moto.server import ThreadedMotoServer
-
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    try:
-        endpoint = f"http://127.0.0.1:{server._server.server_port}"
-        bucket(endpoint).mkdir("names")
+    with moto_s3({"AWS_ACCESS_KEY_ID": KEY, "AWS_SECRET_ACCESS_KEY": SECRET}, "names") as endpoint:
         yield endpoint
-    finally:
-        server.stop()
 
 
 def bucket(endpoint: str):

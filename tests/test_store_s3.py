@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from conftest import catalogue_urdf
+from conftest import catalogue_urdf, moto_s3, ray_in_process
 from gpnet_datagen.datagen.task import process_object
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.storage.info import store_info
@@ -30,48 +30,20 @@ def worker_pid() -> int:
 
 
 @pytest.fixture
-def s3(monkeypatch):
-    from moto.server import ThreadedMotoServer
-
-    for name, value in (
-        ("AWS_ACCESS_KEY_ID", "test"),
-        ("AWS_SECRET_ACCESS_KEY", "test"),
-        ("AWS_DEFAULT_REGION", "us-east-1"),
-    ):
-        monkeypatch.setenv(name, value)
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    try:
-        endpoint = f"http://127.0.0.1:{server._server.server_port}"
-        options = {
-            "key": "test",
-            "secret": "test",
-            "client_kwargs": {"endpoint_url": endpoint},
-        }
-        import s3fs
-
-        s3fs.S3FileSystem(**options).mkdir("datagen")
-        yield options
-    finally:
-        server.stop()
+def s3():
+    credentials = {
+        "AWS_ACCESS_KEY_ID": "test",
+        "AWS_SECRET_ACCESS_KEY": "test",
+        "AWS_DEFAULT_REGION": "us-east-1",
+    }
+    with moto_s3(credentials, "datagen") as endpoint:
+        yield {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": endpoint}}
 
 
 @pytest.fixture
 def ray_cluster():
-    import ray
-
-    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
-    ray.init(
-        num_cpus=2,
-        include_dashboard=False,
-        _node_ip_address="127.0.0.1",
-        log_to_driver=False,
-        configure_logging=False,
-    )
-    try:
+    with ray_in_process(2) as ray:
         yield ray
-    finally:
-        ray.shutdown()
 
 
 def test_ray_workers_write_one_s3_store(s3, ray_cluster, tmp_path):
