@@ -372,15 +372,14 @@ def test_a_full_disk_stops_the_run_with_one_line_and_resume_finishes_the_same_st
     """A store on a tmpfs sized (from the undisturbed run's files) to hold any two of the
     three annotated objects but never the three: the run stops with exit status 3 and one
     line naming the store and its free space; what it committed validates; once a filler
-    file is removed, ``--resume`` gives the undisturbed run's data digest (``datagen info
-    --digest``). In a mount
+    file is removed, ``--resume`` gives the undisturbed run's data digest. In a mount
     namespace of its own (``unshare -m``): the tmpfs goes with it."""
     from gpnet_datagen.storage.data_digest import data_digest
     from gpnet_datagen.storage.reader import open_dataset
     from gpnet_datagen.storage.validate import validate_store
 
     if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs in a mount namespace of its own needs root (CI is)")
+        pytest.fail("the full-disk test mounts a tmpfs in its own namespace: run it as root")
     reference = Path(mini_of_four[0])
     sizes = sorted(
         sum(tmpfs_bytes(reference / g / c.id) for g in ("objects", "scenes", "commits"))
