@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import deque
+from collections.abc import Iterator
 from enum import StrEnum
 
 
@@ -80,3 +82,19 @@ class SceneError(DatagenError, ValueError):
 
     def __reduce__(self):
         return (self.__class__, (self.message, self.object_id, self.reason))
+
+
+def behind(err: BaseException) -> Iterator[BaseException]:
+    """``err``, then every error behind it, nearest first, each once: the exception a Ray task
+    error carries (its ``cause``) and what each was raised from or during."""
+    seen: set[int] = set()
+    queue: deque[BaseException] = deque([err])
+    while queue:
+        current = queue.popleft()
+        if id(current) in seen:
+            continue
+        seen.add(id(current))
+        yield current
+        for nearer in (getattr(current, "cause", None), current.__cause__, current.__context__):
+            if isinstance(nearer, BaseException):
+                queue.append(nearer)

@@ -16,7 +16,7 @@ from zarr.core.buffer import BufferPrototype
 from zarr.storage import WrapperStore
 
 from gpnet_datagen.schemas.config import RetryConfig
-from gpnet_datagen.schemas.errors import StoreUnreachable
+from gpnet_datagen.schemas.errors import StoreUnreachable, behind
 
 T = TypeVar("T")
 
@@ -41,10 +41,7 @@ def transient(err: BaseException) -> bool:
     again: an HTTP status of 5xx or 429, or one of :data:`TRANSIENT_CODES`, a reset,
     refused or timed-out connection, a response cut short. A 403, 404 (a missing key is an
     answer: the store reads it as none), 400 or any other error is permanent."""
-    seen: set[int] = set()
-    current: BaseException | None = err
-    while current is not None and id(current) not in seen:
-        seen.add(id(current))
+    for current in behind(err):
         if isinstance(current, StoreUnreachable):  # a deadline already spent: not again
             return False
         response = getattr(current, "response", None)
@@ -54,7 +51,6 @@ def transient(err: BaseException) -> bool:
             return status >= 500 or status == 429 or code in TRANSIENT_CODES
         if isinstance(current, _transport_errors()):
             return True
-        current = current.__cause__ or current.__context__
     return False
 
 

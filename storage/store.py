@@ -19,6 +19,7 @@ from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
 from gpnet_datagen.schemas.config import RetryConfig
+from gpnet_datagen.schemas.errors import behind
 from gpnet_datagen.storage.retry import RetryingStore
 
 FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)  # no space left; a quota used up: the same remedy
@@ -27,19 +28,9 @@ FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)  # no space left; a quota used up: th
 def disk_full(err: BaseException) -> OSError | None:
     """The "no space left on device" (or "quota exceeded") error behind ``err``: itself, the
     cause a Ray task error carries, or one it was raised from; None where there is none."""
-    seen: set[int] = set()
-    stack = [err]
-    while stack:
-        current = stack.pop()
-        if id(current) in seen:
-            continue
-        seen.add(id(current))
+    for current in behind(err):
         if isinstance(current, OSError) and current.errno in FULL_ERRNOS:
             return current
-        cause = getattr(current, "cause", None)  # a Ray task error's own exception
-        for behind in (cause, current.__cause__, current.__context__):
-            if isinstance(behind, BaseException):
-                stack.append(behind)
     return None
 
 
