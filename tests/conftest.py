@@ -63,14 +63,14 @@ def small_config():
     )
 
 
-def write_small_store(url: str, indices: tuple[int, ...], seed: int = 0):
-    """A store of catalogue objects ``indices`` annotated and rendered with
-    :func:`small_config`; returns the open store."""
+def write_small_store(url: str, indices: tuple[int, ...], seed: int = 0, config=None):
+    """A store of catalogue objects ``indices`` annotated and rendered with ``config``
+    (default :func:`small_config`); returns the open store."""
     from gpnet_datagen.render import render_views
     from gpnet_datagen.storage.writer import create_store, write_object
     from gpnet_datagen.workers import annotate_object
 
-    config = small_config()
+    config = config or small_config()
     store = create_store(url, config, seed)
     for index in indices:
         record = annotate_object(catalogue_urdf(index), config.annotation, seed)

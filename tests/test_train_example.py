@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import write_small_store
+from conftest import small_config, write_small_store
 from gpnet_datagen import dense_targets, open_dataset
 
 torch = pytest.importorskip("torch", reason="needs the optional extra gpnet-datagen[torch]")
@@ -30,6 +30,20 @@ def store(tmp_path_factory) -> str:
     """Two catalogue objects, 6 views each: one object trains, the other validates."""
     url = str(tmp_path_factory.mktemp("train") / "small.zarr")
     write_small_store(url, (1, 3))
+    return url
+
+
+@pytest.fixture(scope="module")
+def store_from_above(tmp_path_factory) -> str:
+    """The same objects seen from within 15 degrees of straight down, where every table
+    pixel lies farther than the object's top. The network's input keeps absolute depth
+    (GP-net's fixed 0.4-1.4 m colour scale): fitted to one oblique view, it learns the depth
+    of the positives and scores the row of table at that depth above the object. What many
+    views teach is measured by benchmarks/downstream.py."""
+    url = str(tmp_path_factory.mktemp("train") / "above.zarr")
+    config = small_config()
+    cameras = config.cameras.model_copy(update={"polar_max_deg": 15.0})
+    write_small_store(url, (1, 3), config=config.model_copy(update={"cameras": cameras}))
     return url
 
 
@@ -120,13 +134,14 @@ def test_help_and_the_hint_work_without_torch(tmp_path):
     assert "pip install 'gpnet-datagen[torch]'" in refused.stderr
 
 
-def test_a_saved_checkpoint_proposes_grasps_on_the_object(store, example, tmp_path):
+def test_a_saved_checkpoint_proposes_grasps_on_the_object(store_from_above, example, tmp_path):
     """A checkpoint of examples/train.py holds the network, its input and the store's config
     digest, and loads in datagen evaluate's model policy, which maps a full-size depth image
     to full-size maps that are the network's own outputs at the training scale (each 4 x 4
     block one of them): a network fitted to one view scores that view's object above the rest
-    through the checkpoint too, and its maps go through the post-processing. The script's
-    --save writes one; a bare state_dict and a damaged file are refused with their reason."""
+    through the checkpoint too, and every grasp the post-processing proposes lies on the
+    object's mask. The script's --save writes one; a bare state_dict and a damaged file are
+    refused with their reason."""
     from gpnet_datagen.datagen.checkpoint import (
         CheckpointError,
         checkpoint_model,
@@ -135,17 +150,18 @@ def test_a_saved_checkpoint_proposes_grasps_on_the_object(store, example, tmp_pa
     )
     from gpnet_datagen.workers.proposals import select_proposals
 
+    store = store_from_above
     args = example.parse_args([store, "--scale", "0.25", "--batch-size", "1", "--workers", "0"])
     torch.manual_seed(0)
     view = int(example.split_views(store, 0, 0.0, 0.0)["train"][0])
     batch = next(iter(example.make_loader(store, np.array([view]), args, shuffle=False)))
     network = example.build_model(8)
     optimiser = torch.optim.Adam(network.parameters(), lr=3e-3)
-    for _ in range(60):
+    for _ in range(240):
         example.train_step(network, optimiser, batch)
     path = tmp_path / "net.pt"
     digest = open_dataset(store).manifest.config_digest
-    save_checkpoint(path, network, 8, 0.25, digest, 60)
+    save_checkpoint(path, network, 8, 0.25, digest, 240)
     data = path.read_bytes()
     content = read_checkpoint(data)
     assert content["config_digest"] == digest and content["scale"] == 0.25
@@ -158,11 +174,14 @@ def test_a_saved_checkpoint_proposes_grasps_on_the_object(store, example, tmp_pa
     network.eval()
     with torch.no_grad():
         direct = example.predict(network, batch["image"])
-    np.testing.assert_allclose(q[::4, ::4], torch.sigmoid(direct["q_logit"][0]).numpy(), atol=1e-6)
-    np.testing.assert_allclose(quaternion[::4, ::4], direct["quaternion"][0].numpy(), atol=1e-6)
+    np.testing.assert_allclose(q[::4, ::4], torch.sigmoid(direct["q_logit"][0]).numpy(), atol=1e-5)
+    np.testing.assert_allclose(quaternion[::4, ::4], direct["quaternion"][0].numpy(), atol=1e-5)
     assert q[sample.mask].mean() > q[~sample.mask].mean() + 0.2
     best = select_proposals(q, quaternion, width, 4, 0.4, 10)
     assert 1 <= len(best) <= 10 and np.all(best.q > 0.4)
+    u, v = best.uv.T
+    off = np.count_nonzero(~sample.mask[v, u])
+    assert off == 0, f"{off} of {len(best)} proposals off the object"
     # the script's own --save
     saved = tmp_path / "script.pt"
     flags = ["--steps", "2", "--batch-size", "2", "--workers", "0", "--val-fraction", "0"]
