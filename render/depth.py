@@ -140,7 +140,8 @@ def object_rays(
         return None
     v, u = _pixels(shapes, camera.height, camera.width)
     k = camera.intrinsics
-    R = np.linalg.inv(T_camera_object)[:3, :3].astype(np.float32)  # camera axes, mesh frame
+    T_object_camera = np.linalg.inv(T_camera_object)
+    R = T_object_camera[:3, :3].astype(np.float32)  # camera axes, mesh frame
     x = ((np.arange(camera.width) - k[0, 2]) / k[0, 0]).astype(np.float32)[u]
     y = ((np.arange(camera.height) - k[1, 2]) / k[1, 1]).astype(np.float32)[v]
     directions = np.empty((3, len(u)), np.float32)  # per axis, then seen as (n, 3)
@@ -148,7 +149,7 @@ def object_rays(
         np.multiply(x, R[j, 0], out=directions[j])
         directions[j] += y * R[j, 1]
         directions[j] += R[j, 2]
-    origin = np.linalg.inv(T_camera_object)[:3, 3].astype(np.float32)
+    origin = T_object_camera[:3, 3].astype(np.float32)
     return (v, u), np.broadcast_to(origin, (len(u), 3)), directions.T
 
 

@@ -74,9 +74,17 @@ def all_close(a: np.ndarray, b: np.ndarray | float | list, atol: float = 1e-8) -
     return bool(np.all(np.abs(a - b) <= atol + 1e-5 * np.abs(b)))
 
 
+def floats_close(a: Sequence[float], b: Sequence[float], atol: float = 1e-8) -> bool:
+    """:func:`all_close` of two short sequences of finite Python floats, without numpy."""
+    return all(abs(x - y) <= atol + 1e-5 * abs(y) for x, y in zip(a, b, strict=True))
+
+
 def check_rigid_transforms(value: np.ndarray, name: str, atol: float = 1e-6) -> None:
     """Raise ``ValueError`` unless every ``(..., 4, 4)`` matrix is a proper rigid transform
     (finite: :func:`check_array` with ``finite`` first)."""
+    if value.shape == (4, 4):  # one pose a view: in Python floats, a tenth of numpy's calls
+        _check_rigid_transform(value.tolist(), name, atol)
+        return
     rotation = value[..., :3, :3]
     eye = np.eye(3)
     if not all_close(np.swapaxes(rotation, -1, -2) @ rotation, eye, atol=atol):
@@ -84,4 +92,25 @@ def check_rigid_transforms(value: np.ndarray, name: str, atol: float = 1e-6) -> 
     if not all_close(np.linalg.det(rotation), 1.0, atol=atol):
         raise ValueError(f"{name}: rotation part is not right-handed")
     if not all_close(value[..., 3, :], [0.0, 0.0, 0.0, 1.0]):
+        raise ValueError(f"{name}: last row is not (0, 0, 0, 1)")
+
+
+def _check_rigid_transform(m: list[list[float]], name: str, atol: float) -> None:
+    """:func:`check_rigid_transforms` of one (4, 4) matrix given as nested lists, with the
+    same tolerances as :func:`all_close`."""
+    r = [row[:3] for row in m[:3]]
+    for i in range(3):
+        for j in range(3):
+            dot = r[0][i] * r[0][j] + r[1][i] * r[1][j] + r[2][i] * r[2][j]  # (R^T R)_ij
+            want = 1.0 if i == j else 0.0
+            if not abs(dot - want) <= atol + 1e-5 * want:
+                raise ValueError(f"{name}: rotation part is not orthonormal")
+    det = (
+        r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+        - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+        + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0])
+    )
+    if not abs(det - 1.0) <= atol + 1e-5:
+        raise ValueError(f"{name}: rotation part is not right-handed")
+    if not floats_close(m[3], (0.0, 0.0, 0.0, 1.0)):
         raise ValueError(f"{name}: last row is not (0, 0, 0, 1)")

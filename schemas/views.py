@@ -8,14 +8,15 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from gpnet_datagen.schemas.arrays import (
-    all_close,
     check_array,
     check_rigid_transforms,
     finite_bounds,
+    floats_close,
 )
 from gpnet_datagen.schemas.cross_checks import cross_check
 
@@ -75,24 +76,28 @@ class LabelRows(BaseModel):
         for name in _ROW_FIELDS:
             if len(getattr(self, name)) != n:
                 raise ValueError(f"labels.{name}: {len(getattr(self, name))} rows, not {n}")
-        if np.any(self.q > 1):
+        if not n:
+            return self
+        # array methods, a call each: these checks run on every view
+        if self.q.max() > 1:
             raise ValueError("labels.q: values must be 0 or 1")
-        if np.any((self.epsilon < 0) | (self.epsilon > 1)):
+        if self.epsilon.min() < 0 or self.epsilon.max() > 1:
             raise ValueError("labels.epsilon: values must lie in [0, 1]")
-        if np.any(self.q.astype(bool) & ~self.collision_free):
+        if (self.q > self.collision_free).any():
             raise ValueError("labels.q: a positive row must be collision-free")
-        if not all_close(np.linalg.norm(self.quaternion, axis=-1), 1.0, atol=1e-4):
+        norm = np.sqrt(np.einsum("ij,ij->i", self.quaternion, self.quaternion))
+        if not np.abs(norm - 1.0).max() <= 1e-4 + 1e-5:  # all_close(norm, 1, atol=1e-4)
             raise ValueError("labels.quaternion: not unit")
-        if np.any(self.quaternion[:, 0] < 0):
+        if self.quaternion[:, 0].min() < 0:
             raise ValueError("labels.quaternion: w must be >= 0")
-        if np.any(self.object_index < 1):
+        if self.object_index.min() < 1:
             raise ValueError("labels.object_index: instances start at 1")
-        if np.any(self.grasp_id < 0):
+        if self.grasp_id.min() < 0:
             raise ValueError("labels.grasp_id: rows of a grasp table start at 0")
-        if np.any(self.width <= 0) or np.any(self.contact_depth <= 0):
+        if self.width.min() <= 0 or self.contact_depth.min() <= 0:
             raise ValueError("labels.width and labels.contact_depth must be > 0")
         keys = self.uv[:, 1].astype(np.int64) * (1 << 20) + self.uv[:, 0]
-        if np.any(np.diff(keys) <= 0):
+        if n > 1 and (keys[1:] <= keys[:-1]).any():
             raise ValueError("labels.uv: rows must be sorted by (v, u), one per pixel")
         return self
 
@@ -142,7 +147,8 @@ class ViewRecord(BaseModel):
     @classmethod
     def _intrinsics(cls, v: Any) -> np.ndarray:
         k = check_array(v, "intrinsics", (3, 3), np.float64, finite=True)
-        if k[0, 0] <= 0 or k[1, 1] <= 0 or not all_close(k[2], [0, 0, 1]) or k[1, 0] != 0:
+        (fx, _, _), (zero, fy, _), last = k.tolist()  # Python floats: one view's few checks
+        if fx <= 0 or fy <= 0 or zero != 0 or not floats_close(last, (0.0, 0.0, 1.0)):
             raise ValueError("intrinsics: not a pinhole matrix")
         return k
 
@@ -160,9 +166,12 @@ class ViewRecord(BaseModel):
             raise ValueError("instance: shape differs from depth")
         least, _ = finite_bounds(self.depth, "depth", low=0)
         # an object pixel must have a depth: only a view with pixels of none (sky, or past
-        # the table) can break this, and few pixels have none: they are gathered
-        if least <= 0 and np.any(self.instance[self.depth <= 0]):
-            raise ValueError("depth: an object pixel has no depth")
+        # the table) can break this. The largest instance among those pixels: OpenCV's
+        # masked reduction reads the images once, where numpy's masked gather copies first
+        if least <= 0:
+            no_depth = (self.depth <= 0).view(np.uint8)
+            if cv2.minMaxLoc(self.instance, mask=no_depth)[1] > 0:
+                raise ValueError("depth: an object pixel has no depth")
         uv = self.labels.uv
         if len(uv):
             if uv.min() < 0 or np.any(uv[:, 0] >= w) or np.any(uv[:, 1] >= h):

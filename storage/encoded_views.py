@@ -66,8 +66,10 @@ class EncodedViews:
         for name, image in zip(
             IMAGE_ARRAYS, (encode_depth(view.depth), view.instance), strict=True
         ):
+            image = np.ascontiguousarray(image)
             self.chunks[name].append(encode_chunk(image))
-            self.crc32c[name] = google_crc32c.extend(self.crc32c[name], image.tobytes())
+            # the array's own buffer: tobytes() would copy each image once more to read it
+            self.crc32c[name] = google_crc32c.extend(self.crc32c[name], image.data)
         ints, floats = pack_rows(view)
         self._ints.append(ints)
         self._floats.append(floats)

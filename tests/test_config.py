@@ -67,6 +67,40 @@ def test_all_close_agrees_with_numpy_allclose_on_finite_arrays():
     assert not all_close(a, 1.0) and not np.allclose(a, 1.0)
 
 
+def test_one_transform_is_judged_as_a_batch_of_them_is():
+    """A single (4, 4) pose is checked in Python floats (a view's pose): it accepts and
+    refuses what the batched numpy check does, near each tolerance too."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from gpnet_datagen.schemas.arrays import check_rigid_transforms
+
+    def verdict(t):
+        try:
+            check_rigid_transforms(t, "t")
+        except ValueError as err:
+            return str(err)
+        return "ok"
+
+    rng = np.random.default_rng(5)
+    seen = set()
+    for k in range(400):
+        t = np.eye(4)
+        t[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+        t[:3, 3] = rng.normal(size=3)
+        kind, size = k % 4, 10.0 ** rng.uniform(-8, -4)
+        if kind == 1:
+            t[:3, :3] *= 1 + size  # scaled: orthonormal within 1e-6 or not
+        elif kind == 2:
+            t[:3, 0] *= -1  # a reflection
+        elif kind == 3:
+            t[3, rng.integers(4)] += size  # a last row off by up to 1e-4
+        one, batch = verdict(t), verdict(t[None].repeat(2, axis=0))
+        assert one == batch, (kind, size, one, batch)
+        seen.add(one)
+    assert len(seen) == 4, seen  # every verdict met: accepted and each of the three refusals
+
+
 def test_a_records_cross_field_rules_run_once_when_it_is_built():
     """pydantic reruns mode="after" model validators on a built instance handed to another
     model's field; our rules run when a record is built from data, and a built one is taken
