@@ -7,35 +7,75 @@ reader and loaders) and ``datagen`` (the command line, the Ray driver and its ta
 below are the public API; the subpackages never import this module, so it may import any of
 them.
 
-``import gpnet_datagen`` does not import Ray: the driver lives in
+``import gpnet_datagen`` imports neither Ray nor the geometry stack (trimesh, pybullet,
+embree): each public name is imported from its module on first use. The driver lives in
 ``gpnet_datagen.datagen.driver`` and is what ``datagen run`` calls.
 """
 
-from gpnet_datagen.render.views import render_views
-from gpnet_datagen.schemas.audit import AuditConfig
-from gpnet_datagen.schemas.config import (
-    AnnotationConfig,
-    CameraConfig,
-    ForceClosureConfig,
-    GripperConfig,
-    MeshConfig,
-    RenderConfig,
-    RunConfig,
-    SamplingConfig,
-    StablePoseConfig,
-    TableConfig,
-)
-from gpnet_datagen.schemas.errors import ConfigError, DatagenError, MeshError, MeshErrorReason
-from gpnet_datagen.schemas.records import ObjectAnnotation
-from gpnet_datagen.schemas.views import ViewRecord
-from gpnet_datagen.storage.info import store_info
-from gpnet_datagen.storage.reader import Dataset, ViewSample, open_dataset
+from typing import TYPE_CHECKING, Any
+
 from gpnet_datagen.storage.software import package_version
-from gpnet_datagen.storage.targets import dense_targets
-from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
-from gpnet_datagen.storage.transforms import jet, kinect_noise
-from gpnet_datagen.storage.validate import Problem, validate_store
-from gpnet_datagen.workers.annotate import annotate_object
+
+if TYPE_CHECKING:
+    from gpnet_datagen.render.views import render_views
+    from gpnet_datagen.schemas.audit import AuditConfig
+    from gpnet_datagen.schemas.config import (
+        AnnotationConfig,
+        CameraConfig,
+        ForceClosureConfig,
+        GripperConfig,
+        MeshConfig,
+        RenderConfig,
+        RunConfig,
+        SamplingConfig,
+        StablePoseConfig,
+        TableConfig,
+    )
+    from gpnet_datagen.schemas.errors import ConfigError, DatagenError, MeshError, MeshErrorReason
+    from gpnet_datagen.schemas.records import ObjectAnnotation
+    from gpnet_datagen.schemas.views import ViewRecord
+    from gpnet_datagen.storage.info import store_info
+    from gpnet_datagen.storage.reader import Dataset, ViewSample, open_dataset
+    from gpnet_datagen.storage.targets import dense_targets
+    from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
+    from gpnet_datagen.storage.transforms import jet, kinect_noise
+    from gpnet_datagen.storage.validate import Problem, validate_store
+    from gpnet_datagen.workers.annotate import annotate_object
+
+# the module of each public name: the `datagen` command imports this package, and answers
+# --help and argument errors before any name that needs the geometry stack is used
+_EXPORTS = {
+    "AnnotationConfig": "gpnet_datagen.schemas.config",
+    "AuditConfig": "gpnet_datagen.schemas.audit",
+    "CameraConfig": "gpnet_datagen.schemas.config",
+    "ConfigError": "gpnet_datagen.schemas.errors",
+    "DatagenError": "gpnet_datagen.schemas.errors",
+    "Dataset": "gpnet_datagen.storage.reader",
+    "ForceClosureConfig": "gpnet_datagen.schemas.config",
+    "GripperConfig": "gpnet_datagen.schemas.config",
+    "MeshConfig": "gpnet_datagen.schemas.config",
+    "MeshError": "gpnet_datagen.schemas.errors",
+    "MeshErrorReason": "gpnet_datagen.schemas.errors",
+    "ObjectAnnotation": "gpnet_datagen.schemas.records",
+    "Problem": "gpnet_datagen.storage.validate",
+    "RenderConfig": "gpnet_datagen.schemas.config",
+    "RunConfig": "gpnet_datagen.schemas.config",
+    "SamplingConfig": "gpnet_datagen.schemas.config",
+    "StablePoseConfig": "gpnet_datagen.schemas.config",
+    "TableConfig": "gpnet_datagen.schemas.config",
+    "ViewRecord": "gpnet_datagen.schemas.views",
+    "ViewSample": "gpnet_datagen.storage.reader",
+    "annotate_object": "gpnet_datagen.workers.annotate",
+    "dense_targets": "gpnet_datagen.storage.targets",
+    "jet": "gpnet_datagen.storage.transforms",
+    "kinect_noise": "gpnet_datagen.storage.transforms",
+    "open_dataset": "gpnet_datagen.storage.reader",
+    "render_views": "gpnet_datagen.render.views",
+    "store_info": "gpnet_datagen.storage.info",
+    "torch_loader": "gpnet_datagen.storage.torch_adapter",
+    "torch_views": "gpnet_datagen.storage.torch_adapter",
+    "validate_store": "gpnet_datagen.storage.validate",
+}
 
 __version__ = package_version()
 
@@ -72,3 +112,19 @@ __all__ = [
     "torch_views",
     "validate_store",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """A public name, imported from its module on first use (PEP 562)."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'gpnet_datagen' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})

@@ -28,16 +28,16 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
-from gpnet_datagen.datagen.catalogue import Catalogue, object_ids, resolve_catalogue
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SourceUnavailable
-from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.mesh_io import read_bundle
+
+if TYPE_CHECKING:
+    from gpnet_datagen.datagen.catalogue import Catalogue
 
 STORE_FULL = 3  # exit status of a run stopped by a full store
 
@@ -100,6 +100,8 @@ def _read_config(args: argparse.Namespace) -> RunConfig | int:
 
 def _list_catalogue(spec: str | None, config: RunConfig) -> Catalogue | None:
     """The catalogue ``spec`` names, or None after saying why it cannot be listed."""
+    from gpnet_datagen.datagen.catalogue import resolve_catalogue
+
     try:
         return resolve_catalogue(spec, **config.storage.options_for(spec or ""))
     except FileNotFoundError as err:
@@ -110,6 +112,10 @@ def _list_catalogue(spec: str | None, config: RunConfig) -> Catalogue | None:
 
 
 def _annotate(args: argparse.Namespace) -> int:
+    from gpnet_datagen.datagen.catalogue import object_ids
+    from gpnet_datagen.workers import annotate_object
+    from gpnet_datagen.workers.mesh_io import read_bundle
+
     config = _read_config(args)
     if isinstance(config, int):
         return config
@@ -176,10 +182,7 @@ def _annotate(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gpnet_datagen.datagen.driver import run
-    from gpnet_datagen.datagen.lease import LeaseHeld
     from gpnet_datagen.datagen.presets import PRESET_MAX_OBJECTS
-    from gpnet_datagen.storage.writer import StoreError, StoreFull
 
     config = _read_config(args)
     if isinstance(config, int):
@@ -202,6 +205,12 @@ def _run(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             print(f"datagen: --{name.replace('_', '-')} must be >= 1, got {value}", file=sys.stderr)
             return 2
+    # Ray and the geometry stack only now: a wrong argument is answered at once
+    from gpnet_datagen.datagen.catalogue import object_ids
+    from gpnet_datagen.datagen.driver import run
+    from gpnet_datagen.datagen.lease import LeaseHeld
+    from gpnet_datagen.storage.writer import StoreError, StoreFull
+
     limit = args.max_objects if args.max_objects is not None else PRESET_MAX_OBJECTS[args.preset]
     try:
         entries = catalogue.entries
@@ -540,6 +549,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     catalogue = _list_catalogue(args.catalogue, config)
     if catalogue is None:
         return 2
+    from gpnet_datagen.datagen.catalogue import object_ids
+
     entries, ids = catalogue.entries, object_ids(catalogue.entries)
     if args.max_objects is not None:
         entries, ids = entries[: args.max_objects], ids[: args.max_objects]

@@ -323,6 +323,40 @@ def test_bad_options_exit_naming_the_option_not_a_file(tmp_path, capsys, args, s
     assert not (tmp_path / "x.zarr").exists()
 
 
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--help"],
+        ["run", "--help"],
+        ["run", "--preset", "mnii"],
+        ["run", "--scenes", "-1", "--output", "x.zarr"],
+        ["run", "--config", "bad.yaml", "--output", "x.zarr"],
+        ["run", "--seed", "-1", "--output", "x.zarr"],
+    ],
+)
+def test_help_and_argument_errors_are_answered_before_ray_and_the_geometry_stack(tmp_path, args):
+    """The usage, and every error in the arguments or the config, comes before Ray, trimesh,
+    pybullet or embree is imported (they take seconds to import on a laptop)."""
+    (tmp_path / "bad.yaml").write_text("camras: {}\n")
+    code = (
+        "import sys\n"
+        "from gpnet_datagen.datagen.cli import main\n"
+        "try:\n"
+        f"    status = main({args!r})\n"
+        "except SystemExit as exit:\n"
+        "    status = exit.code\n"
+        "heavy = ('ray', 'trimesh', 'pybullet', 'embreex', 'coacd', 'fcl')\n"
+        "print('status', status, [m for m in heavy if m in sys.modules])\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    said = done.stdout.strip().splitlines()[-1]
+    assert said.endswith("[]"), said
+    assert said.startswith("status 0" if "--help" in args else "status 2"), said
+    assert not (tmp_path / "x.zarr").exists()
+
+
 def test_a_catalogue_folder_without_meshes_and_a_damaged_manifest_are_said(tmp_path, capsys):
     """An empty folder is refused as a glob that matches nothing is (not an empty store and
     exit 0); a store whose root zarr.json is not JSON is named as damaged."""

@@ -35,13 +35,19 @@ def test_installed_distribution_has_one_top_level_name(tmp_path):
         f"print([n for n in {FOLDERS!r} if u.find_spec(n) is not None])\n"
         "import gpnet_datagen, sys\n"
         "print(sorted(gpnet_datagen.__all__)[:3], 'ray' in sys.modules, 'torch' in sys.modules)\n"
+        "print('trimesh' in sys.modules, 'pybullet' in sys.modules)\n"
+        "names = gpnet_datagen.__all__\n"
+        "missing = [n for n in names if getattr(gpnet_datagen, n, None) is None]\n"
+        "print(missing, 'trimesh' in sys.modules, set(names) <= set(dir(gpnet_datagen)))\n"
     )
     out = outside_checkout(code, tmp_path)
     assert out.returncode == 0, out.stderr
-    top, importable, api = out.stdout.splitlines()
+    top, importable, api, geometry, names = out.stdout.splitlines()
     assert top == "['gpnet_datagen']"
     assert importable == "[]"
     assert api.endswith("False False"), "importing the package must import neither Ray nor torch"
+    assert geometry == "False False", "nor the geometry stack: its names load on first use"
+    assert names == "[] True True", names  # every public name resolves, and dir() lists it
 
 
 def docker_build_context(folder: Path) -> Path:
