@@ -207,3 +207,32 @@ def test_a_piled_scene_needs_two_objects_even_where_arranged_ones_hold_one():
     with pytest.raises(SceneError) as refused:
         compose_scene(["cube"], BOXES.__getitem__, piled, TABLE_Z, np.random.default_rng(0))
     assert refused.value.reason == "too_few_objects"
+
+
+def test_the_clearance_test_asks_only_near_pieces_and_agrees_with_every_pair(objects):
+    """``clear_of`` skips the pairs of pieces whose bounding spheres are at least the
+    clearance apart: its verdict is python-fcl's over every pair of pieces, near the
+    clearance too (a many-pieced object against another, moved about)."""
+    from gpnet_datagen.workers.contacts import clear_of, fcl_pieces, placed
+
+    mesh, brick = objects["mesh"], BOXES["brick"]
+    assert len(mesh.pieces) > 1
+    rng = np.random.default_rng(3)
+    request, verdicts = fcl.DistanceRequest(), []
+    fixed = placed(mesh, fcl_pieces(mesh), np.eye(4))
+    moving = fcl_pieces(brick)
+    for _ in range(150):
+        T = np.eye(4)
+        T[:3, :3] = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+        T[:3, 3] = rng.uniform(-0.25, 0.25, 3)
+        mover = placed(brick, moving, T)
+        every = min(
+            fcl.distance(a, b, request, fcl.DistanceResult())
+            for a in mover.shapes
+            for b in fixed.shapes
+        )
+        clearance = float(rng.choice([0.002, max(every, 0.0) + 1e-4, max(every - 1e-4, 0.0)]))
+        verdict = clear_of(mover, [fixed], clearance)
+        assert verdict == (every >= clearance), (every, clearance)
+        verdicts.append(verdict)
+    assert any(verdicts) and not all(verdicts)

@@ -254,3 +254,36 @@ def test_a_swept_box_that_misses_every_bounding_box_is_never_tested():
                 hit |= fcl.collide(probe, aabb, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
         assert met[n] or not hit, n
     assert 0.1 < met.mean() < 0.9
+
+
+def test_posed_obstacles_block_what_their_meshes_moved_into_the_frame_would(cube):
+    """The gripper against other objects posed by their own BVHs (each built once a scene)
+    blocks the very orientations that the objects' meshes moved into the grasps' frame and
+    joined into one mesh do (how every object was tested before)."""
+    from gpnet_datagen.workers.hinge import (
+        Obstacle,
+        mesh_bvh,
+        object_collisions,
+        obstacle_collisions,
+    )
+
+    frames = hinge_frames(cube.grasps.centres, cube.grasps.axes, GRIPPER.num_hinge_steps)
+    mesh = trimesh.Trimesh(cube.vertices, cube.faces, process=False)
+    bvh = mesh_bvh(mesh)
+    rng = np.random.default_rng(7)
+    s = side(cube)
+    blocked_any = 0
+    for _ in range(6):
+        poses = []
+        for _ in range(2):
+            T = np.eye(4)
+            T[:3, :3] = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+            direction = rng.normal(size=3)
+            T[:3, 3] = direction / np.linalg.norm(direction) * rng.uniform(0.9, 1.6) * s
+            poses.append(T)
+        joined = trimesh.util.concatenate([mesh.copy().apply_transform(T) for T in poses])
+        expected = object_collisions(joined, frames, GRIPPER)
+        posed = obstacle_collisions([Obstacle.of(mesh, bvh, T) for T in poses], frames, GRIPPER)
+        assert np.array_equal(posed, expected)
+        blocked_any += int(expected.any() and not expected.all())
+    assert blocked_any >= 3  # the poses block some orientations and leave others

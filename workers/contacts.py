@@ -7,6 +7,8 @@ pair whose bounding spheres (about the centres of mass) are apart is never teste
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import fcl
 import numpy as np
 
@@ -14,27 +16,43 @@ from gpnet_datagen.workers.scene_objects import SceneObject, radii, sphere_gaps
 
 
 def fcl_pieces(obj: SceneObject, T: np.ndarray | None = None) -> list[fcl.CollisionObject]:
-    """The object's convex pieces as python-fcl convexes, at T_world_object (4, 4) if given."""
-    shapes = []
-    for vertices, triangles in obj.hulls:
-        faces = np.column_stack([np.full(len(triangles), 3), triangles]).ravel()
-        convex = fcl.Convex(vertices, len(triangles), faces)
-        shapes.append(fcl.CollisionObject(convex, _transform(np.eye(4) if T is None else T)))
-    return shapes
+    """The object's convex pieces as python-fcl objects, at T_world_object (4, 4) if given."""
+    pose = _transform(np.eye(4) if T is None else T)
+    return [fcl.CollisionObject(convex, pose) for convex in obj.convexes]
 
 
-def min_distance(
-    pieces: list[fcl.CollisionObject], T: np.ndarray, others: list[list[fcl.CollisionObject]]
-) -> float:
-    """Smallest python-fcl distance, m, from ``pieces`` moved to T (4, 4) to every piece of
-    ``others`` (placed); inf when there are none, negative when they intersect."""
-    for piece in pieces:
-        piece.setTransform(_transform(T))
-    request, closest = fcl.DistanceRequest(), np.inf
-    for a in pieces:
-        for b in (b for other in others for b in other):
-            closest = min(closest, fcl.distance(a, b, request, fcl.DistanceResult()))
-    return closest
+@dataclass
+class Placed:
+    """An object placed in a scene: its pieces as python-fcl convexes at its pose, and their
+    bounding spheres there (centres (C, 3) world, radii (C,), m)."""
+
+    shapes: list[fcl.CollisionObject]
+    centres: np.ndarray
+    radii: np.ndarray
+
+
+def placed(obj: SceneObject, shapes: list[fcl.CollisionObject], T: np.ndarray) -> Placed:
+    """``obj``'s pieces ``shapes`` (:func:`fcl_pieces`) moved to T_world_object (4, 4)."""
+    for shape in shapes:
+        shape.setTransform(_transform(T))
+    centres, radii = obj.piece_spheres
+    return Placed(shapes, centres @ T[:3, :3].T + T[:3, 3], radii)
+
+
+def clear_of(mover: Placed, others: list[Placed], clearance: float) -> bool:
+    """Whether every piece of ``mover`` is at least ``clearance`` (m) from every piece of
+    ``others`` by python-fcl's distance. Only the pairs whose bounding spheres are nearer
+    than ``clearance`` are asked (a scan's tens of pieces make thousands of pairs, nearly
+    all of them far apart), and the first pair nearer than it answers."""
+    request = fcl.DistanceRequest()
+    for other in others:
+        gap = np.linalg.norm(mover.centres[:, None] - other.centres[None], axis=2)
+        gap -= mover.radii[:, None] + other.radii[None]
+        for a, b in zip(*np.nonzero(gap < clearance), strict=True):
+            distance = fcl.distance(mover.shapes[a], other.shapes[b], request, fcl.DistanceResult())
+            if distance < clearance:
+                return False
+    return True
 
 
 def penetration_depths(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:

@@ -8,6 +8,8 @@ closed form.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import fcl
 import numpy as np
 import trimesh
@@ -66,14 +68,63 @@ def object_collisions(
     """Whether the gripper, swept along its approach, meets the object: (G, H) bool; with
     ``where`` (G, H) bool, only those orientations are tested (the others come back False).
     With ``swept`` (a robot description's hand at these G grasps, SPEC §12) that hand is
-    tested (:func:`workers.hand_collision.mesh_collisions`), else the box model:
-
-    Each swept box is tested against the mesh with python-fcl, box against triangles (the box
-    is solid, so an object wholly inside it collides); a box wholly inside the object meets
-    no triangle, so box centres are also tested for containment in the mesh.
+    tested (:func:`workers.hand_collision.mesh_collisions`), else the box model
+    (:func:`obstacle_collisions` with the mesh where the grasps are).
     """
     if swept is not None:
         return mesh_collisions(mesh.vertices, mesh.faces, frames, swept, where, mesh.contains)
+    return obstacle_collisions([Obstacle.of(mesh, mesh_bvh(mesh))], frames, gripper, where)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A body the swept gripper is tested against: its mesh (its own frame), the python-fcl
+    BVH of its triangles (:func:`mesh_bvh`, made once however often it is posed) and
+    ``T_frame_mesh`` (4, 4), its pose in the frame of the grasps tested."""
+
+    mesh: trimesh.Trimesh
+    bvh: fcl.BVHModel
+    T_frame_mesh: np.ndarray
+
+    @classmethod
+    def of(cls, mesh: trimesh.Trimesh, bvh: fcl.BVHModel, T: np.ndarray | None = None) -> Obstacle:
+        return cls(mesh, bvh, np.eye(4) if T is None else T)
+
+    def target(self) -> fcl.CollisionObject:
+        T = self.T_frame_mesh
+        return fcl.CollisionObject(self.bvh, fcl.Transform(T[:3, :3], T[:3, 3]))
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool whether ``points`` (N, 3), frame of the grasps, lie inside the mesh."""
+        T = self.T_frame_mesh
+        if np.array_equal(T, np.eye(4)):
+            return self.mesh.contains(points)
+        return self.mesh.contains((points - T[:3, 3]) @ T[:3, :3])
+
+
+def mesh_bvh(mesh: trimesh.Trimesh) -> fcl.BVHModel:
+    """The python-fcl BVH of ``mesh``'s triangles, its own frame (plain arrays: python-fcl
+    reads them row by row, and trimesh's tracked arrays make each row a costly view)."""
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64))
+    bvh.endModel()
+    return bvh
+
+
+def obstacle_collisions(
+    obstacles: list[Obstacle],
+    frames: np.ndarray,
+    gripper: GripperConfig,
+    where: np.ndarray | None = None,
+) -> np.ndarray:
+    """Whether the box model's gripper, swept along its approach, meets any of ``obstacles``
+    at grasp ``frames`` (G, H, 4, 4): (G, H) bool, only where ``where`` (G, H) bool is set.
+
+    Each swept box is tested against the obstacles' triangles with python-fcl, box against
+    triangles (the box is solid, so an obstacle wholly inside it collides); a box wholly
+    inside an obstacle meets no triangle, so box centres are also tested for containment.
+    """
     # (B, 2, 3) grasp frame, grown by the clearance the labels ask for
     boxes = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
     extents = boxes[:, 1] - boxes[:, 0]
@@ -83,11 +134,7 @@ def object_collisions(
     blocked = np.zeros(centres.shape[:2], dtype=bool)
     if blocked.size == 0:
         return blocked
-    bvh = fcl.BVHModel()
-    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-    bvh.addSubModel(mesh.vertices, mesh.faces)
-    bvh.endModel()
-    target = fcl.CollisionObject(bvh, fcl.Transform())
+    targets = [o.target() for o in obstacles]
     request = fcl.CollisionRequest()
     probes = [fcl.CollisionObject(fcl.Box(*e), fcl.Transform()) for e in extents]
     # one box that meets the object settles the orientation: the palm's sweep (box 2)
@@ -99,13 +146,16 @@ def object_collisions(
     for g, h in zip(*np.nonzero(tested), strict=True):  # the narrow phase runs in C++
         for b in order:
             probes[b].setTransform(fcl.Transform(rotation[g, h], centres[g, h, b]))
-            if fcl.collide(probes[b], target, request, fcl.CollisionResult()) > 0:
+            if any(fcl.collide(probes[b], t, request, fcl.CollisionResult()) for t in targets):
                 blocked[g, h] = True
                 break
-    # a box wholly inside the object meets no triangle: its centre is then inside the mesh
+    # a box wholly inside an obstacle meets no triangle: its centre is then inside the mesh
     open_ = tested & ~blocked
     if open_.any():
-        inside = mesh.contains(centres[open_].reshape(-1, 3))
+        points = centres[open_].reshape(-1, 3)
+        inside = np.zeros(len(points), dtype=bool)
+        for o in obstacles:
+            inside |= o.contains(points)
         blocked[open_] = inside.reshape(-1, centres.shape[2]).any(axis=-1)
     return blocked
 

@@ -127,6 +127,7 @@ class World:
         *,
         hulls: list[tuple[np.ndarray, np.ndarray]] | None = None,
         pieces_obj: Path | None = None,
+        pieces_text: str | None = None,
         T_world_object: np.ndarray | None = None,
         **dynamics: Any,
     ) -> int:
@@ -134,8 +135,9 @@ class World:
         centre of mass) of ``mass`` kg; its body id. Its base frame is the object frame (the
         inertial frame at the base origin), made at ``T_world_object`` (4, 4) or the world
         origin. Several pieces are read from an OBJ of their hulls: ``pieces_obj`` where the
-        caller wrote it (:func:`write_pieces_obj`), else one written from ``hulls`` (the
-        pieces' :func:`piece_hulls`, where the caller keeps them). ``dynamics`` (pybullet's
+        caller wrote it (:func:`write_pieces_obj`), else one written from ``pieces_text``
+        (:func:`pieces_obj_text`, where the caller keeps it) or from ``hulls`` (the pieces'
+        :func:`piece_hulls`, where the caller keeps them). ``dynamics`` (pybullet's
         ``changeDynamics`` keywords) are set with the friction, in one call."""
         p, c = self.p, self.client
         if len(pieces) == 1:
@@ -147,7 +149,7 @@ class World:
         else:  # pybullet reads an OBJ's objects as the convex parts of one compound shape
             with tempfile.TemporaryDirectory(prefix="datagen-physics-") as folder:
                 path = Path(folder, "pieces.obj")
-                write_pieces_obj(hulls or piece_hulls(pieces), path)
+                path.write_text(pieces_text or pieces_obj_text(hulls or piece_hulls(pieces)))
                 shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(path), physicsClientId=c)
         placed = {}
         if T_world_object is not None:
@@ -212,10 +214,15 @@ def piece_hulls(pieces: Sequence[np.ndarray]) -> list[tuple[np.ndarray, np.ndarr
 def write_pieces_obj(hulls: list[tuple[np.ndarray, np.ndarray]], path: Path) -> None:
     """One OBJ with an ``o`` object per convex hull (:func:`piece_hulls`); pybullet loads it
     as a compound shape."""
+    path.write_text(pieces_obj_text(hulls))
+
+
+def pieces_obj_text(hulls: list[tuple[np.ndarray, np.ndarray]]) -> str:
+    """The text of :func:`write_pieces_obj`'s OBJ."""
     lines, offset = [], 1
     for k, (vertices, faces) in enumerate(hulls):
         lines.append(f"o piece{k}")
         lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
         lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in faces]
         offset += len(vertices)
-    path.write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"

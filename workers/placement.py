@@ -9,12 +9,11 @@ the order the scene's seeding fixes (docs/design.md 3.10).
 
 from __future__ import annotations
 
-import fcl
 import numpy as np
 import trimesh
 
 from gpnet_datagen.schemas.config import SceneConfig
-from gpnet_datagen.workers.contacts import fcl_pieces, min_distance
+from gpnet_datagen.workers.contacts import Placed, clear_of, fcl_pieces, placed
 from gpnet_datagen.workers.scene_objects import SceneObject, sphere_gaps, top_z
 from gpnet_datagen.workers.site import Site, site_of
 
@@ -53,8 +52,8 @@ def place_on_site(
     half = site.size / 2.0 - config.erosion
     low, high = site.centre - half, site.centre + half
     poses: list[np.ndarray] = []
-    placed: list[int] = []
-    shapes: list[list[fcl.CollisionObject]] = []
+    kept: list[int] = []
+    shapes: list[Placed] = []
     tries = 0
     for k, obj in enumerate(objects):
         probability = obj.probabilities / obj.probabilities.sum()
@@ -69,11 +68,12 @@ def place_on_site(
             T[2, 3] = site.lift(stable[2, 3]) + config.lift
             if top_z(obj, T) - config.lift - site.top > site.space:  # as it will rest
                 continue
-            near = sphere_gaps([obj, *(objects[i] for i in placed)], np.asarray([T, *poses]))
+            near = sphere_gaps([obj, *(objects[i] for i in kept)], np.asarray([T, *poses]))
             candidates = [shapes[j] for j in np.flatnonzero(near[0, 1:] < config.clearance)]
-            if min_distance(pieces, T, candidates) >= config.clearance:
+            mover = placed(obj, pieces, T)
+            if clear_of(mover, candidates, config.clearance):
                 poses.append(T)
-                placed.append(k)
-                shapes.append(pieces)
+                kept.append(k)
+                shapes.append(mover)
                 break
-    return np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4), placed
+    return np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4), kept

@@ -7,6 +7,7 @@ objects are brought into it with their settled poses ``T_world_object``.
 
 from __future__ import annotations
 
+import fcl
 import numpy as np
 import trimesh
 
@@ -16,7 +17,14 @@ from gpnet_datagen.workers.box_overlap import boxes_overlap
 from gpnet_datagen.workers.gripper import box_corners, gripper_boxes, wrist_box
 from gpnet_datagen.workers.hand import HandModel
 from gpnet_datagen.workers.hand_collision import box_collisions, sweep_hand
-from gpnet_datagen.workers.hinge import hinge_frames, object_collisions, table_collisions
+from gpnet_datagen.workers.hinge import (
+    Obstacle,
+    hinge_frames,
+    mesh_bvh,
+    object_collisions,
+    obstacle_collisions,
+    table_collisions,
+)
 
 
 def scene_free(
@@ -40,6 +48,14 @@ def scene_free(
     are tested instead of the boxes, the same way.
     """
     meshes = [trimesh.Trimesh(r.vertices, r.faces, process=False) for r in records]
+    vertices = [np.asarray(r.vertices, np.float64) for r in records]
+    bvhs: dict[int, fcl.BVHModel] = {}
+
+    def bvh(j: int) -> fcl.BVHModel:
+        if j not in bvhs:
+            bvhs[j] = mesh_bvh(meshes[j])
+        return bvhs[j]
+
     swept = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
     reach = float(np.linalg.norm(box_corners(swept).reshape(-1, 3), axis=-1).max())
     out = []
@@ -58,15 +74,12 @@ def scene_free(
         elif support_boxes is not None and len(grasps):
             free &= ~unit_collisions(T_world_object[k] @ frames, gripper, support_boxes, wrist_size)
         T_object_world = np.linalg.inv(T_world_object[k])
-        others = [
-            meshes[j].copy().apply_transform(T_object_world @ T_world_object[j])
-            for j in range(len(records))
-            if j != k
-        ]
+        # the others where this object's grasps are: their poses in its frame
+        others = {j: T_object_world @ T_world_object[j] for j in range(len(records)) if j != k}
         if others and len(grasps):
-            other = trimesh.util.concatenate(others)
+            bounds = np.array([_bounds(vertices[j], T) for j, T in others.items()])  # (K-1, 2, 3)
             # broad phase: a grasp whose whole swept gripper cannot reach the others' bounds
-            low, high = other.bounds
+            low, high = bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)
             gap = np.linalg.norm(
                 np.maximum(0.0, np.maximum(low - grasps.centres, grasps.centres - high)), axis=-1
             )
@@ -74,18 +87,30 @@ def scene_free(
             # only what is still free can be blocked by the others, and only where a swept
             # box meets one of their bounding boxes (else it meets none of their triangles
             # and its centre lies in none of them)
-            bounds = np.array([o.bounds for o in others])  # (K - 1, 2, 3)
             reached = free[near]
             if hulls is None:
                 reached[reached] = _meets_bounds(frames[near][reached], swept, bounds)
-            near_hulls = None if hulls is None else hulls.subset(near)
-            if reached.any():
+            if reached.any() and hulls is None:
+                # each other object's own BVH, made once a scene, posed in this frame
+                obstacles = [Obstacle.of(meshes[j], bvh(j), T) for j, T in others.items()]
+                blocked = obstacle_collisions(obstacles, frames[near], gripper, where=reached)
+                free[near] &= ~blocked
+            elif reached.any():
+                other = trimesh.util.concatenate(
+                    [meshes[j].copy().apply_transform(T) for j, T in others.items()]
+                )
                 blocked = object_collisions(
-                    other, frames[near], gripper, where=reached, swept=near_hulls
+                    other, frames[near], gripper, where=reached, swept=hulls.subset(near)
                 )
                 free[near] &= ~blocked
         out.append(free)
     return out
+
+
+def _bounds(vertices: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(2, 3) min and max corners of ``vertices`` (n, 3) moved by T (4, 4)."""
+    moved = vertices @ T[:3, :3].T + T[:3, 3]
+    return np.stack([moved.min(axis=0), moved.max(axis=0)])
 
 
 def _meets_bounds(frames: np.ndarray, boxes: np.ndarray, bounds: np.ndarray) -> np.ndarray:

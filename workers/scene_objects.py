@@ -9,9 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
+import fcl
 import numpy as np
 
-from gpnet_datagen.workers.physics import piece_hulls
+from gpnet_datagen.workers.physics import piece_hulls, pieces_obj_text
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,38 @@ class SceneObject:
         """Each piece's convex hull (:func:`workers.physics.piece_hulls`), made once."""
         return piece_hulls(self.pieces)
 
+    @cached_property
+    def radius(self) -> float:
+        """Radius of the bounding sphere about the centre of mass, m (every placement try
+        asks it of every object placed)."""
+        return max(float(np.linalg.norm(piece, axis=1).max()) for piece in self.pieces)
+
+    @cached_property
+    def pieces_text(self) -> str:
+        """The OBJ text of the hulls that pybullet reads as the object's compound shape
+        (:func:`workers.physics.pieces_obj_text`), made once for every scene it settles in."""
+        return pieces_obj_text(self.hulls)
+
+    @cached_property
+    def convexes(self) -> list[fcl.Convex]:
+        """Each piece's hull as a python-fcl convex, made once (every composing stage poses
+        its own collision objects of these shapes)."""
+        shapes = []
+        for vertices, triangles in self.hulls:
+            faces = np.column_stack([np.full(len(triangles), 3), triangles]).ravel()
+            shapes.append(fcl.Convex(vertices, len(triangles), faces))
+        return shapes
+
+    @cached_property
+    def piece_spheres(self) -> tuple[np.ndarray, np.ndarray]:
+        """A bounding sphere of each piece: centres (C, 3) object frame (the mean of its
+        vertices) and radii (C,), m."""
+        centres = np.array([piece.mean(axis=0) for piece in self.pieces]).reshape(-1, 3)
+        radii = np.array(
+            [np.linalg.norm(p - c, axis=1).max() for p, c in zip(self.pieces, centres, strict=True)]
+        )
+        return centres, radii
+
 
 def top_z(obj: SceneObject, T: np.ndarray) -> float:
     """World z of the object's highest point at T_world_object (4, 4)."""
@@ -42,12 +75,12 @@ def top_z(obj: SceneObject, T: np.ndarray) -> float:
 
 def radius(obj: SceneObject) -> float:
     """Radius of the object's bounding sphere about its centre of mass, m."""
-    return max(float(np.linalg.norm(piece, axis=1).max()) for piece in obj.pieces)
+    return obj.radius
 
 
 def radii(objects: list[SceneObject]) -> np.ndarray:
     """(K,) radius, m, of each object's bounding sphere about its centre of mass."""
-    return np.array([max(np.linalg.norm(c, axis=1).max() for c in o.pieces) for o in objects])
+    return np.array([o.radius for o in objects])
 
 
 def sphere_gaps(objects: list[SceneObject], T_world_object: np.ndarray) -> np.ndarray:

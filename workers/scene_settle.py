@@ -131,7 +131,7 @@ def _walls(config: SceneConfig, site: Site) -> list[StaticBox]:
 
 def _body(world: World, obj: SceneObject, T: np.ndarray, config: SceneConfig) -> int:
     mass = config.density * obj.volume
-    body = world.add_convex(obj.pieces, mass, config.object_friction, hulls=obj.hulls)
+    body = world.add_convex(obj.pieces, mass, config.object_friction, pieces_text=obj.pieces_text)
     world.set_dynamics(body, collisionMargin=config.collision_margin)
     world.place(body, T)
     return body
