@@ -114,13 +114,19 @@ __all__ = [
 ]
 
 
+# the subpackages, each an attribute once imported (as ``import gpnet_datagen`` made them)
+_SUBPACKAGES = ("datagen", "render", "schemas", "storage", "workers")
+
+
 def __getattr__(name: str) -> Any:
-    """A public name, imported from its module on first use (PEP 562)."""
+    """A public name or a subpackage, imported on first use (PEP 562)."""
+    import importlib
+
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f"gpnet_datagen.{name}")
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'gpnet_datagen' has no attribute {name!r}")
-    import importlib
-
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value
     return value

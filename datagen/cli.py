@@ -112,13 +112,14 @@ def _list_catalogue(spec: str | None, config: RunConfig) -> Catalogue | None:
 
 
 def _annotate(args: argparse.Namespace) -> int:
+    config = _read_config(args)
+    if isinstance(config, int):
+        return config
+    # the geometry stack only now: a wrong argument is answered at once
     from gpnet_datagen.datagen.catalogue import object_ids
     from gpnet_datagen.workers import annotate_object
     from gpnet_datagen.workers.mesh_io import read_bundle
 
-    config = _read_config(args)
-    if isinstance(config, int):
-        return config
     entries = _list_catalogue(args.catalogue, config)
     if entries is None:
         return 2
@@ -194,9 +195,6 @@ def _run(args: argparse.Namespace) -> int:
         config = with_run_options(config, args)
     except ValidationError as err:
         return _invalid_config(None, err)
-    catalogue = _list_catalogue(args.catalogue, config)
-    if catalogue is None:
-        return 2
     if not args.lease_timeout > 0:
         print(f"datagen: --lease-timeout must be > 0 s, got {args.lease_timeout}", file=sys.stderr)
         return 2
@@ -205,7 +203,10 @@ def _run(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             print(f"datagen: --{name.replace('_', '-')} must be >= 1, got {value}", file=sys.stderr)
             return 2
-    # Ray and the geometry stack only now: a wrong argument is answered at once
+    # the catalogue, Ray and the geometry stack only now: a wrong argument is answered at once
+    catalogue = _list_catalogue(args.catalogue, config)
+    if catalogue is None:
+        return 2
     from gpnet_datagen.datagen.catalogue import object_ids
     from gpnet_datagen.datagen.driver import run
     from gpnet_datagen.datagen.lease import LeaseHeld
@@ -492,15 +493,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from gpnet_datagen.datagen.driver import resolve_run_gripper
-    from gpnet_datagen.datagen.evaluate import (
-        evaluate,
-        evaluate_clutter,
-        format_report,
-        write_page,
-    )
     from gpnet_datagen.datagen.files import check_writable_folder, write_text_atomic
-    from gpnet_datagen.datagen.trial import Protocol
     from gpnet_datagen.schemas.evaluate import TrialConfig
 
     config = _read_config(args)
@@ -541,6 +534,17 @@ def _evaluate(args: argparse.Namespace) -> int:
         if out and (problem := check_writable_folder(Path(out).resolve().parent)):
             print(f"datagen: cannot write {out}: {problem}", file=sys.stderr)
             return 2
+    # the trials' stack (Ray, pybullet, the geometry) only now: a wrong argument is answered
+    # at once
+    from gpnet_datagen.datagen.driver import resolve_run_gripper
+    from gpnet_datagen.datagen.evaluate import (
+        evaluate,
+        evaluate_clutter,
+        format_report,
+        write_page,
+    )
+    from gpnet_datagen.datagen.trial import Protocol
+
     try:
         config, hand_files = resolve_run_gripper(config)
     except ValueError as err:

@@ -209,7 +209,7 @@ def test_a_piled_scene_needs_two_objects_even_where_arranged_ones_hold_one():
     assert refused.value.reason == "too_few_objects"
 
 
-def test_the_clearance_test_asks_only_near_pieces_and_agrees_with_every_pair(objects):
+def test_the_clearance_test_asks_only_near_pieces_and_agrees_with_every_pair(objects, monkeypatch):
     """``clear_of`` skips the pairs of pieces whose bounding spheres are at least the
     clearance apart: its verdict is python-fcl's over every pair of pieces, near the
     clearance too (a many-pieced object against another, moved about)."""
@@ -218,7 +218,7 @@ def test_the_clearance_test_asks_only_near_pieces_and_agrees_with_every_pair(obj
     mesh, brick = objects["mesh"], BOXES["brick"]
     assert len(mesh.pieces) > 1
     rng = np.random.default_rng(3)
-    request, verdicts = fcl.DistanceRequest(), []
+    request, verdicts, asked, distance = fcl.DistanceRequest(), [], [], fcl.distance
     fixed = placed(mesh, fcl_pieces(mesh), np.eye(4))
     moving = fcl_pieces(brick)
     for _ in range(150):
@@ -232,7 +232,11 @@ def test_the_clearance_test_asks_only_near_pieces_and_agrees_with_every_pair(obj
             for b in fixed.shapes
         )
         clearance = float(rng.choice([0.002, max(every, 0.0) + 1e-4, max(every - 1e-4, 0.0)]))
-        verdict = clear_of(mover, [fixed], clearance)
+        with monkeypatch.context() as patch:  # python-fcl's own distance, counted
+            patch.setattr(fcl, "distance", lambda *a: asked.append(1) or distance(*a))
+            verdict = clear_of(mover, [fixed], clearance)
         assert verdict == (every >= clearance), (every, clearance)
         verdicts.append(verdict)
     assert any(verdicts) and not all(verdicts)
+    pairs = 150 * len(brick.pieces) * len(mesh.pieces)
+    assert len(asked) < pairs / 2, (len(asked), pairs)  # the far pairs are never asked

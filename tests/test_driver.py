@@ -332,6 +332,11 @@ def test_bad_options_exit_naming_the_option_not_a_file(tmp_path, capsys, args, s
         ["run", "--scenes", "-1", "--output", "x.zarr"],
         ["run", "--config", "bad.yaml", "--output", "x.zarr"],
         ["run", "--seed", "-1", "--output", "x.zarr"],
+        ["run", "--max-objects", "0", "--output", "x.zarr"],
+        ["run", "--lease-timeout", "0", "--output", "x.zarr"],
+        ["annotate", "--config", "bad.yaml"],
+        ["evaluate", "--trials", "0"],
+        ["evaluate", "--policy", "model"],
     ],
 )
 def test_help_and_argument_errors_are_answered_before_ray_and_the_geometry_stack(tmp_path, args):

@@ -36,18 +36,20 @@ def test_installed_distribution_has_one_top_level_name(tmp_path):
         "import gpnet_datagen, sys\n"
         "print(sorted(gpnet_datagen.__all__)[:3], 'ray' in sys.modules, 'torch' in sys.modules)\n"
         "print('trimesh' in sys.modules, 'pybullet' in sys.modules)\n"
-        "names = gpnet_datagen.__all__\n"
+        "names, listed = gpnet_datagen.__all__, set(dir(gpnet_datagen))\n"
         "missing = [n for n in names if getattr(gpnet_datagen, n, None) is None]\n"
-        "print(missing, 'trimesh' in sys.modules, set(names) <= set(dir(gpnet_datagen)))\n"
+        "print(missing, 'trimesh' in sys.modules, set(names) <= listed)\n"
+        "print(gpnet_datagen.workers.annotate.__name__)\n"
     )
     out = outside_checkout(code, tmp_path)
     assert out.returncode == 0, out.stderr
-    top, importable, api, geometry, names = out.stdout.splitlines()
+    top, importable, api, geometry, names, subpackage = out.stdout.splitlines()
     assert top == "['gpnet_datagen']"
     assert importable == "[]"
     assert api.endswith("False False"), "importing the package must import neither Ray nor torch"
     assert geometry == "False False", "nor the geometry stack: its names load on first use"
     assert names == "[] True True", names  # every public name resolves, and dir() lists it
+    assert subpackage == "gpnet_datagen.workers.annotate"  # a subpackage, as an attribute
 
 
 def docker_build_context(folder: Path) -> Path:
