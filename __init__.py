@@ -79,6 +79,8 @@ _EXPORTS = {
 
 __version__ = package_version()
 
+# the public names, as ruff and type checkers read them: tests/test_package.py holds this list,
+# the TYPE_CHECKING imports and _EXPORTS to the same names and modules
 __all__ = [
     "AnnotationConfig",
     "AuditConfig",

@@ -161,3 +161,26 @@ def test_plain_zarr_walk_lists_every_array_without_a_warning(tmp_path):
     assert [c.id for c in open_dataset(url).objects] == ["001"]
     assert store_info(url)["objects_failed"] == 1
     assert validate_store(url) == []
+
+
+def test_the_type_checkers_imports_are_the_lazy_public_names():
+    """``__init__.py`` lists each public name three times: its TYPE_CHECKING imports (for
+    type checkers), ``_EXPORTS`` (what loads on first use) and ``__all__``. They agree."""
+    import ast
+
+    import gpnet_datagen
+
+    tree = ast.parse((ROOT / "__init__.py").read_text())
+    (block,) = [
+        node
+        for node in tree.body
+        if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING"
+    ]
+    imported = {
+        alias.name: node.module
+        for node in block.body
+        if isinstance(node, ast.ImportFrom)
+        for alias in node.names
+    }
+    assert imported == gpnet_datagen._EXPORTS
+    assert set(gpnet_datagen.__all__) == {*imported, "__version__"}
