@@ -1,4 +1,4 @@
-"""The package's import graph has no cycle and keeps the layers of docs/design.md section 1.
+"""The package's import graph has no cycle and keeps the layers of docs/overview.md, "Layers".
 
 Every ``import`` and ``from ... import`` of ``gpnet_datagen.*``, absolute or relative, is an
 edge, wherever it stands: a deferred import (inside a function) runs later, but it still ties
