@@ -145,3 +145,29 @@ def test_the_link_check_finds_a_broken_link(tmp_path):
     assert links(page) == ["#its-part", "#nothing", "gone.md"]
     heading = "3.2 Stable poses (`workers/stable_poses.py`)"
     assert slug(heading) == "32-stable-poses-workersstable_posespy"
+
+
+def test_the_command_line_page_is_made_from_the_parser_datagen_runs():
+    import argparse
+    import importlib.util
+
+    from gpnet_datagen.datagen.cli import build_parser
+
+    spec = importlib.util.spec_from_file_location("hook", DOCS / "hooks" / "generated.py")
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
+    page = hook.on_page_markdown((DOCS / "cli.md").read_text(), page=None)
+    assert hook.CLI_MARKER not in page
+    (commands,) = (a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name, sub in commands.choices.items():
+        assert f"### datagen {name}\n" in page, name
+        section = page.split(f"### datagen {name}\n")[1].split("### datagen ")[0]
+        for action in sub._actions:
+            for option in action.option_strings:
+                if option not in ("-h", "--help"):
+                    assert f"`{option}`" in section, (name, option)
+    api = hook.on_page_markdown((DOCS / "api.md").read_text(), page=None)
+    import gpnet_datagen
+
+    names = [n for n in gpnet_datagen.__all__ if not n.startswith("__")]
+    assert [line.rsplit(".", 1)[1] for line in api.splitlines() if line.startswith(":::")] == names

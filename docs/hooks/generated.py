@@ -22,7 +22,7 @@ def _cell(text: str) -> str:
     return " ".join(str(text).split()).replace("|", "\\|")
 
 
-def _option_row(action: argparse.Action) -> str:
+def _option_row(action: argparse.Action, prog: str) -> str:
     if action.option_strings:
         names = ", ".join(f"`{name}`" for name in action.option_strings)
     else:
@@ -38,7 +38,11 @@ def _option_row(action: argparse.Action) -> str:
         default_text = ""
     else:
         default_text = f"`{default}`"
-    help_text = "" if action.help in (None, argparse.SUPPRESS) else action.help % vars(action)
+    # the help's %-fields filled as argparse fills them for --help
+    params = dict(vars(action), prog=prog)
+    if action.choices is not None:
+        params["choices"] = ", ".join(str(choice) for choice in action.choices)
+    help_text = "" if action.help in (None, argparse.SUPPRESS) else action.help % params
     return f"| {names} | {value} | {default_text} | {_cell(help_text)} |"
 
 
@@ -57,7 +61,7 @@ def cli_reference() -> str:
         rows = [a for a in sub._actions if not isinstance(a, argparse._HelpAction)]
         if rows:
             out += ["| option | value | default | what it does |", "|---|---|---|---|"]
-            out += [_option_row(action) for action in rows]
+            out += [_option_row(action, sub.prog) for action in rows]
             out.append("")
     return "\n".join(out)
 
