@@ -10,7 +10,6 @@ The figures come from :mod:`datagen.bench_pipeline` (one object's stages and the
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gpnet_datagen.datagen.arguments import bench_arguments
 from gpnet_datagen.datagen.bench_loader import loader_rates, torch_rates
 from gpnet_datagen.datagen.bench_pipeline import (
     PAPER_VIEWS,
@@ -63,14 +63,7 @@ def usable(count: int, skip: int = 0) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="datagen bench", description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--quick", action="store_true", help="a smaller run (under a minute on 2 cores)"
-    )
-    parser.add_argument("--objects", type=int, help="objects end to end (default 10; quick 3)")
-    parser.add_argument("--scenes", type=int, help="arranged scenes (default 10; quick 2)")
-    parser.add_argument("--json", type=Path, help="write the figures to this file")
-    args = parser.parse_args(argv)
+    args = bench_arguments(argv)  # a bad one exits 2 before anything is measured
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     n = args.objects or (3 if args.quick else 10)
     paper = RunConfig()

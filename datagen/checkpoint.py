@@ -64,7 +64,8 @@ def read_checkpoint(data: bytes, name: str = "the checkpoint") -> dict[str, Any]
     try:
         content = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - pickle, zip and torch errors alike
-        raise CheckpointError(f"{name} does not load as a checkpoint: {err}") from None
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"{name} does not load as a checkpoint: {first}") from None
     if not isinstance(content, dict) or content.get("format") != FORMAT:
         raise CheckpointError(
             f"{name} is not a gpnet-datagen checkpoint (a bare state_dict or another tool's: "

@@ -84,6 +84,17 @@ def _section_keys(model: str, path: list[str]) -> list[str]:
     return list(node.model_fields) if node is not None else []
 
 
+def _refused(command: str, args: argparse.Namespace, **values: Any) -> bool:
+    """Whether ``command``'s arguments break a rule of :mod:`datagen.arguments` (said in one
+    line); ``values`` stand in for the namespace's (what the config decided)."""
+    from gpnet_datagen.datagen.arguments import check_arguments
+
+    problem = check_arguments(command, args, **values)
+    if problem:
+        print(f"datagen: {problem}", file=sys.stderr)
+    return problem is not None
+
+
 def _read_config(args: argparse.Namespace) -> RunConfig | int:
     """The run config of ``--preset`` (where the command has one) and ``--config``, or the
     exit status 2 after saying what is wrong with them."""
@@ -115,6 +126,8 @@ def _annotate(args: argparse.Namespace) -> int:
     config = _read_config(args)
     if isinstance(config, int):
         return config
+    if _refused("annotate", args):
+        return 2
     # the geometry stack only now: a wrong argument is answered at once
     from gpnet_datagen.datagen.catalogue import object_ids
     from gpnet_datagen.workers import annotate_object
@@ -188,21 +201,15 @@ def _run(args: argparse.Namespace) -> int:
     config = _read_config(args)
     if isinstance(config, int):
         return config
-    if args.seed < 0:
-        print("datagen: --seed must be >= 0", file=sys.stderr)
-        return 2
     try:
         config = with_run_options(config, args)
     except ValidationError as err:
         return _invalid_config(None, err)
-    if not args.lease_timeout > 0:
-        print(f"datagen: --lease-timeout must be > 0 s, got {args.lease_timeout}", file=sys.stderr)
+    # scenes and the collision cache as the config decided, the options laid over it
+    if _refused(
+        "run", args, scenes=config.scenes.count, collision_cache=config.storage.collision_cache
+    ):
         return 2
-    for name in ("max_objects", "num_cpus"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            print(f"datagen: --{name.replace('_', '-')} must be >= 1, got {value}", file=sys.stderr)
-            return 2
     # the catalogue, Ray and the geometry stack only now: a wrong argument is answered at once
     catalogue = _list_catalogue(args.catalogue, config)
     if catalogue is None:
@@ -399,8 +406,6 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _audit(args: argparse.Namespace) -> int:
-    from gpnet_datagen.datagen.audit import format_table, run_audit
-    from gpnet_datagen.datagen.files import check_writable_folder, write_text_atomic
     from gpnet_datagen.datagen.presets import read_config_file
     from gpnet_datagen.schemas.audit import AuditConfig
 
@@ -411,19 +416,11 @@ def _audit(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as err:
         print(f"datagen: cannot read config {args.config}: {err}", file=sys.stderr)
         return 2
-    for name in ("sample", "workers"):
-        if getattr(args, name) < 1:
-            print(f"datagen: --{name} must be >= 1", file=sys.stderr)
-            return 2
-    if args.seed < 0:
-        print("datagen: --seed must be >= 0", file=sys.stderr)
+    if _refused("audit", args):  # refused now, not after the lift tests
         return 2
-    if args.out and Path(args.out).is_dir():  # refused now, not after the lift tests
-        print(f"datagen: cannot write --out {args.out}: it is a folder", file=sys.stderr)
-        return 2
-    if args.out and (problem := check_writable_folder(Path(args.out).resolve().parent)):
-        print(f"datagen: cannot write --out {args.out}: {problem}", file=sys.stderr)
-        return 2
+    from gpnet_datagen.datagen.audit import format_table, run_audit
+    from gpnet_datagen.datagen.files import write_text_atomic
+
     options = _store_options(args)
     if problem := _not_a_store(args.url, options):
         print(f"datagen: {problem}", file=sys.stderr)
@@ -456,13 +453,12 @@ def _audit(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    if _refused("report", args):
+        return 2
     from gpnet_datagen.datagen.report import write_report
     from gpnet_datagen.schemas.audit import AuditReport
     from gpnet_datagen.storage.reader import open_dataset
 
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        print(f"datagen: --out {args.out} is a file, not a folder", file=sys.stderr)
-        return 2
     options = _store_options(args)
     if problem := _not_a_store(args.url, options):
         print(f"datagen: {problem}", file=sys.stderr)
@@ -482,9 +478,6 @@ def _report(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
-    if args.views < 1:
-        print("datagen: --views must be >= 1", file=sys.stderr)
-        return 2
     page = write_report(
         args.url, args.out, audit, views=args.views, seed=args.seed, storage_options=options
     )
@@ -493,21 +486,13 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from gpnet_datagen.datagen.files import check_writable_folder, write_text_atomic
+    from gpnet_datagen.datagen.files import write_text_atomic
     from gpnet_datagen.schemas.evaluate import TrialConfig
 
     config = _read_config(args)
     if isinstance(config, int):
         return config
-    if args.scenes is not None and args.scenes < 1:
-        print(f"datagen: --scenes must be >= 1, got {args.scenes}", file=sys.stderr)
-        return 2
-    for name in ("trials", "workers"):
-        if getattr(args, name) < 1:
-            print(f"datagen: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
-            return 2
-    if args.seed < 0:
-        print("datagen: --seed must be >= 0", file=sys.stderr)
+    if _refused("evaluate", args):  # before any trial: its outputs' places included
         return 2
     checkpoint, load_model = None, None
     if args.policy == "model":
@@ -530,10 +515,6 @@ def _evaluate(args: argparse.Namespace) -> int:
     elif args.checkpoint:
         print("datagen: --checkpoint is for --policy model", file=sys.stderr)
         return 2
-    for out in (args.json, args.out):
-        if out and (problem := check_writable_folder(Path(out).resolve().parent)):
-            print(f"datagen: cannot write {out}: {problem}", file=sys.stderr)
-            return 2
     # the trials' stack (Ray, pybullet, the geometry) only now: a wrong argument is answered
     # at once
     from gpnet_datagen.datagen.driver import resolve_run_gripper
@@ -734,6 +715,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["bench"]:
+        from gpnet_datagen.datagen.arguments import bench_arguments
+
+        bench_arguments(argv[1:])  # a bad argument exits 2 before the bench's stack loads
         from gpnet_datagen.datagen.bench import main as bench
 
         return bench(argv[1:])

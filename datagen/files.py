@@ -28,13 +28,3 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
-
-
-def check_writable_folder(folder: str | Path) -> str | None:
-    """Why files cannot be written into ``folder`` (None when they can)."""
-    path = Path(folder)
-    if not path.is_dir():
-        return f"{path} is not a folder"
-    if not os.access(path, os.W_OK | os.X_OK):
-        return f"{path} is not writable"
-    return None

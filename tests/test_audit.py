@@ -159,7 +159,7 @@ def test_audit_refuses_bad_input(store, tmp_path, capsys):
     assert main(["audit", store, "--sample", "0", "-q"]) == 2
     assert main(["audit", store, "--workers", "0", "-q"]) == 2
     assert main(["audit", store, "--out", str(tmp_path / "no" / "a.json"), "-q"]) == 2
-    assert "cannot write --out" in capsys.readouterr().err
+    assert "a.json: its folder" in capsys.readouterr().err
 
 
 def test_audit_of_a_store_without_rows_says_so(tmp_path, capsys):
@@ -246,7 +246,7 @@ def test_audit_and_report_refuse_a_bad_out_before_any_work(store, tmp_path, caps
     folder = tmp_path / "out"
     folder.mkdir()
     assert main(["audit", store, "--sample", "3", "-q", "--out", str(folder)]) == 2
-    assert "it is a folder" in capsys.readouterr().err
+    assert "is a folder, not a file" in capsys.readouterr().err
     afile = tmp_path / "afile"
     afile.write_text("")
     assert main(["report", store, "--out", str(afile)]) == 2

@@ -337,12 +337,53 @@ def test_bad_options_exit_naming_the_option_not_a_file(tmp_path, capsys, args, s
         ["annotate", "--config", "bad.yaml"],
         ["evaluate", "--trials", "0"],
         ["evaluate", "--policy", "model"],
+        ["evaluate", "--out", "afile"],
+        ["evaluate", "--json", "afolder"],
+        ["evaluate", "--json", "afile/r.json"],
+        ["evaluate", "--json", "missing/r.json"],
+        ["evaluate", "--max-objects", "0"],
+        ["evaluate", "--max-objects", "-1"],
+        ["evaluate", "--support", "shelf"],
+        ["evaluate", "--scene-mode", "piled"],
+        ["evaluate", "--scenes", "0"],
+        ["evaluate", "--workers", "0"],
+        ["evaluate", "--seed", "-1"],
+        ["evaluate", "--policy", "model", "--checkpoint", "bad.pt"],
+        ["run", "--support", "shelf", "--output", "x.zarr"],
+        ["run", "--scene-mode", "piled", "--scenes", "0", "--output", "x.zarr"],
+        ["run", "--collision-cache", "afile", "--output", "x.zarr"],
+        ["run", "--collision-cache", "afile/cache.zarr", "--output", "x.zarr"],
+        ["run", "--config", "cache-under-a-file.yaml", "--output", "x.zarr"],
+        ["run", "--output", "afile"],
+        ["run", "--output", "afile/x.zarr"],
+        ["run", "--num-cpus", "0", "--output", "x.zarr"],
+        ["annotate", "--output", "afile"],
+        ["annotate", "--max-objects", "0"],
+        ["audit", "x.zarr", "--out", "afolder"],
+        ["audit", "x.zarr", "--collision-cache", "afile/cache.zarr"],
+        ["audit", "x.zarr", "--sample", "0"],
+        ["report", "x.zarr", "--out", "afile"],
+        ["report", "x.zarr", "--out", "afile/page", "--views", "3"],
+        ["report", "x.zarr", "--out", "page", "--views", "0"],
+        ["bench", "--json", "afolder"],
+        ["bench", "--json", "missing/bench.json"],
+        ["bench", "--objects", "0"],
+        ["bench", "--scenes", "-1"],
     ],
 )
 def test_help_and_argument_errors_are_answered_before_ray_and_the_geometry_stack(tmp_path, args):
     """The usage, and every error in the arguments or the config, comes before Ray, trimesh,
-    pybullet or embree is imported (they take seconds to import on a laptop)."""
+    pybullet or embree is imported (they take seconds to import on a laptop), in one line:
+    an output's place (a file where a folder or a store is meant, a folder where a file is,
+    a folder that does not exist), a count below 1, a scene option without scenes, a
+    collision cache under a file, a checkpoint that is not one."""
     (tmp_path / "bad.yaml").write_text("camras: {}\n")
+    (tmp_path / "afile").write_text("a file\n")
+    (tmp_path / "afolder").mkdir()
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    (tmp_path / "cache-under-a-file.yaml").write_text(
+        "storage: {collision_cache: afile/cache.zarr}\n"
+    )
     code = (
         "import sys\n"
         "from gpnet_datagen.datagen.cli import main\n"
@@ -360,6 +401,9 @@ def test_help_and_argument_errors_are_answered_before_ray_and_the_geometry_stack
     assert said.endswith("[]"), said
     assert said.startswith("status 0" if "--help" in args else "status 2"), said
     assert not (tmp_path / "x.zarr").exists()
+    if "--help" not in args and "--preset" not in args:  # argparse's own: usage, then error
+        assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+        assert "Traceback" not in done.stderr
 
 
 def test_a_catalogue_folder_without_meshes_and_a_damaged_manifest_are_said(tmp_path, capsys):
