@@ -77,12 +77,49 @@ def read_checkpoint(data: bytes, name: str = "the checkpoint") -> dict[str, Any]
         raise CheckpointError(f"{name}: network {content.get('network')!r}, not {NETWORK!r}")
     if content.get("input") != INPUT:
         raise CheckpointError(f"{name}: input {content.get('input')}, not {INPUT}")
+    check_fields(content, name)
     model = build_model(int(content["channels"]))
     try:
         model.load_state_dict(content["state_dict"])
     except (RuntimeError, KeyError) as err:
         raise CheckpointError(f"{name}: its weights do not fit the network: {err}") from None
     return content
+
+
+# the fields inference reads, each with what it must be
+FIELDS = {
+    "channels": "a whole number >= 1",
+    "scale": "a number in (0, 1]",
+    "steps": "a whole number >= 0",
+    "config_digest": "a string",
+    "state_dict": "a dict of tensors",
+}
+
+
+def check_fields(content: dict[str, Any], name: str = "the checkpoint") -> None:
+    """:class:`CheckpointError` naming the first field of :data:`FIELDS` that ``content``
+    lacks or holds a value of another kind in (a hand-edited or another tool's dict)."""
+    for field, wanted in FIELDS.items():
+        if field not in content:
+            raise CheckpointError(f"{name}: no `{field}` ({wanted}): not a checkpoint it can use")
+        value = content[field]
+        if not _field_fits(field, value):
+            shown = repr(value) if field != "state_dict" else type(value).__name__
+            raise CheckpointError(f"{name}: `{field}` is {shown[:60]}, not {wanted}")
+
+
+def _field_fits(field: str, value: Any) -> bool:
+    whole = isinstance(value, int) and not isinstance(value, bool)
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if field == "channels":
+        return whole and value >= 1
+    if field == "steps":
+        return whole and value >= 0
+    if field == "scale":
+        return number and 0 < value <= 1
+    if field == "config_digest":
+        return isinstance(value, str)
+    return isinstance(value, dict) and all(hasattr(v, "shape") for v in value.values())
 
 
 def checkpoint_model(data: bytes) -> Any:

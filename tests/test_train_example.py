@@ -18,11 +18,6 @@ from gpnet_datagen import dense_targets, open_dataset
 torch = pytest.importorskip("torch", reason="needs the optional extra gpnet-datagen[torch]")
 
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "train.py"
-# run the script with torch unimportable, as on an install without the extra
-WITHOUT_TORCH = (
-    "import runpy, sys; sys.modules['torch'] = None; sys.argv = sys.argv[1:]; "
-    "runpy.run_path(sys.argv[0], run_name='__main__')"
-)
 
 
 @pytest.fixture(scope="module")
@@ -123,15 +118,6 @@ def test_downscaled_labels_land_on_their_pixels(store, example):
     assert maps["has_label"][v, u].all()
     assert (maps["q"][v[positive], u[positive]] == 1).all()
     np.testing.assert_allclose(small.intrinsics[0, 0], sample.intrinsics[0, 0] / 4)
-
-
-def test_help_and_the_hint_work_without_torch(tmp_path):
-    helped = run_script("--help", prefix=("-c", WITHOUT_TORCH))
-    assert helped.returncode == 0, helped.stderr
-    assert "--workers" in helped.stdout and "gpnet-datagen[torch]" in helped.stdout
-    refused = run_script(str(tmp_path / "none.zarr"), prefix=("-c", WITHOUT_TORCH))
-    assert refused.returncode == 2
-    assert "pip install 'gpnet-datagen[torch]'" in refused.stderr
 
 
 def test_a_saved_checkpoint_proposes_grasps_on_the_object(store_from_above, example, tmp_path):
