@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import sysconfig
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -200,6 +201,16 @@ def kill_all(pids: list[int]) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+
+
+def installed_script(name: str) -> str:
+    """The console script ``name`` (``ray``, ``datagen``) of this interpreter's environment,
+    from its own scripts folder: a virtual environment run as ``venv/bin/python -m pytest``
+    without being activated has none of them on PATH."""
+    path = Path(sysconfig.get_path("scripts")) / name
+    if not path.exists():
+        pytest.fail(f"{name} is not installed beside {sys.executable} ({path})")
+    return str(path)
 
 
 def free_port() -> int:

@@ -20,6 +20,7 @@ from conftest import (
     CATALOGUE,
     descendants,
     free_port,
+    installed_script,
     kill_all,
     moto_s3,
     processes_under,
@@ -90,7 +91,10 @@ class Nodes:
     def __init__(self) -> None:
         self.env = environment(cluster=True)
         subprocess.run(
-            ["ray", "get-auth-token", "--generate"], env=self.env, check=True, capture_output=True
+            [installed_script("ray"), "get-auth-token", "--generate"],
+            env=self.env,
+            check=True,
+            capture_output=True,
         )
         self.port = free_port()
         self.address = f"{HEAD}:{self.port}"
@@ -103,8 +107,8 @@ class Nodes:
         common = [f"--node-ip-address={ip}", f"--num-cpus={cpus}", f"--temp-dir={self.temps[ip]}"]
         common += ["--disable-usage-stats"]
         if ip != HEAD:
-            return ["ray", "start", f"--address={self.address}", *common]
-        return ["ray", "start", "--head", f"--port={self.port}", *common] + [
+            return [installed_script("ray"), "start", f"--address={self.address}", *common]
+        return [installed_script("ray"), "start", "--head", f"--port={self.port}", *common] + [
             "--include-dashboard=false",
             f"--ray-client-server-port={free_port()}",
             f"--dashboard-port={free_port()}",

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import free_port, processes_under
+from conftest import free_port, installed_script, processes_under
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.validate import validate_store
 
@@ -23,13 +23,16 @@ REPO = Path(__file__).resolve().parents[1]
 def ray_head():
     env = os.environ | {"RAY_USAGE_STATS_ENABLED": "0"}
     subprocess.run(
-        ["ray", "get-auth-token", "--generate"], env=env, check=True, capture_output=True
+        [installed_script("ray"), "get-auth-token", "--generate"],
+        env=env,
+        check=True,
+        capture_output=True,
     )
     temp = tempfile.mkdtemp(prefix="rayt-", dir="/tmp")  # short: it holds unix sockets
     gcs, dashboard = free_port(), free_port()
     subprocess.run(
         [
-            "ray",
+            installed_script("ray"),
             "start",
             "--head",
             "--node-ip-address=127.0.0.1",
@@ -37,6 +40,8 @@ def ray_head():
             "--include-dashboard=true",
             "--dashboard-host=127.0.0.1",
             f"--dashboard-port={dashboard}",
+            # not the default 52365: another head on this machine may hold it
+            f"--dashboard-agent-listen-port={free_port()}",
             "--num-cpus=2",
             "--disable-usage-stats",
             f"--temp-dir={temp}",
@@ -89,9 +94,11 @@ def test_job_submission_writes_a_valid_store(ray_head, tmp_path):
 
     client = JobSubmissionClient(head_url)
     url = tmp_path / "job.zarr"
+    # the job's shell has the head's PATH: the console script by its path, not by PATH
+    datagen = installed_script("datagen")
     job = submit_when_ready(
         client,
-        entrypoint=f"datagen run --preset mini --max-objects 2 --output {url} --address auto -q",
+        entrypoint=f"{datagen} run --preset mini --max-objects 2 --output {url} --address auto -q",
         runtime_env={"working_dir": str(REPO), "excludes": [".venv", ".git", "*.zarr"]},
     )
     deadline = time.monotonic() + 300
