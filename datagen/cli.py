@@ -268,6 +268,8 @@ def _run(args: argparse.Namespace) -> int:
         f"{summary.transports['url']} read by workers from their URL"
     )
     print(_retried_line(summary.objects.retried))
+    if config.storage.collision_cache:
+        print(f"collision cache: {summary.objects.collision_cache.line()}")
     if catalogue.skipped:
         shown = ", ".join(catalogue.skipped[:5]) + (", ..." if len(catalogue.skipped) > 5 else "")
         print(f"skipped {len(catalogue.skipped)} files that are neither meshes nor URDFs: {shown}")

@@ -13,6 +13,7 @@ from gpnet_datagen.schemas.config import CollisionConfig
 from gpnet_datagen.schemas.records import CollisionTable, ObjectAnnotation
 from gpnet_datagen.storage.collision_cache import (
     CACHE_DEPENDENCIES,
+    CacheUse,
     cache_key,
     read_entry,
     write_entry,
@@ -23,9 +24,11 @@ from gpnet_datagen.workers.collision import CollisionBodies, Decompose, bodies_o
 log = logging.getLogger(__name__)
 
 
-def cached_decomposer(caches: list[Store]) -> Decompose:
+def cached_decomposer(caches: list[Store], use: CacheUse | None = None) -> Decompose:
     """:func:`workers.collision.decompose` behind ``caches``, looked up in order: a hit is
-    taken as it is, a miss made and written to every cache."""
+    taken as it is, a miss made and written to every cache. With ``caches``, each hit, miss
+    and write that failed is counted in ``use``."""
+    use = use if use is not None else CacheUse()
 
     def decomposer(
         mesh: trimesh.Trimesh, config: CollisionConfig, object_id: str
@@ -38,7 +41,9 @@ def cached_decomposer(caches: list[Store]) -> Decompose:
             entry = read_entry(store, key)
             if entry is not None:
                 log.info("%s: collision pieces from the cache (%s)", object_id, key[:12])
+                use.hits += 1
                 return bodies_of(mesh, entry.pieces(), entry.method, entry.outward_error)
+        use.misses += 1 if caches else 0
         bodies = decompose(mesh, config, object_id)
         table = CollisionTable.from_pieces(
             bodies.pieces, bodies.method, bodies.outward_error, bodies.volume_ratio
@@ -48,6 +53,8 @@ def cached_decomposer(caches: list[Store]) -> Decompose:
                 write_entry(store, key, table)
             except (OSError, ValueError) as err:  # a read-only cache still serves its hits
                 log.warning("%s: collision cache not written: %s", object_id, err)
+                use.failed_writes += 1
+                use.first_failure = use.first_failure or f"{object_id}: {err}"
         return bodies
 
     return decomposer

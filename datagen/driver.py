@@ -15,6 +15,7 @@ from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SourceUnavailable
 from gpnet_datagen.schemas.manifest import Commit, RunManifest
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
+from gpnet_datagen.storage.collision_cache import CacheUse
 from gpnet_datagen.storage.layout import check_object_ids, scene_id
 from gpnet_datagen.storage.reader import check_schema, read_commits
 from gpnet_datagen.storage.store import disk_full, open_store
@@ -40,7 +41,8 @@ class Tally:
     lists tasks that failed for another reason than their input (they are not committed, so
     ``--resume`` tries them again); ``failures`` the rejected meshes or scenes not composed,
     committed with their reason. ``retried`` names, by cause (``retry_causes.CAUSES``), the
-    tasks run again after an attempt that ended without a result (each task once a cause)."""
+    tasks run again after an attempt that ended without a result (each task once a cause);
+    ``collision_cache`` what the tasks that ended asked of the shared collision cache."""
 
     skipped: int = 0
     ok: int = 0
@@ -51,6 +53,7 @@ class Tally:
     failures: list[tuple[str, str]] = field(default_factory=list)
     errors: list[tuple[str, str]] = field(default_factory=list)
     retried: dict[str, list[str]] = field(default_factory=dict)
+    collision_cache: CacheUse = field(default_factory=CacheUse)
 
     def count(self, commit: Commit) -> None:
         if commit.status == "ok":
@@ -213,7 +216,7 @@ def run(
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
-    from gpnet_datagen.datagen.task import process_object, process_scene
+    from gpnet_datagen.datagen.task import object_task, process_scene
 
     start = time.perf_counter()
     check_object_ids(ids)  # before anything starts: each id is a folder of the store
@@ -244,7 +247,7 @@ def run(
                 if pending:
                     # a fresh worker process every ``max_calls`` objects bounds what pybullet,
                     # trimesh and embree may keep between objects
-                    task = ray.remote(max_retries=0, max_calls=max_calls)(process_object)
+                    task = ray.remote(max_retries=0, max_calls=max_calls)(object_task)
                     cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                     hand_ref = None if hand_files is None else ray.put(hand_files)
                     submit = _Submitter(
@@ -487,7 +490,7 @@ def _run_tasks(
             for ref in ready:
                 job = running.pop(ref)
                 try:
-                    commit: Commit = ray.get(ref)
+                    result = ray.get(ref)  # a Commit, or an object task's TaskResult
                 except Exception as err:  # the task raised, or its node or worker died
                     _raise_if_interrupted(err)
                     if (full := disk_full(err)) is not None:
@@ -511,7 +514,7 @@ def _run_tasks(
                     if instead is None:
                         log.warning("%s: task failed: %s", name(job), err)
                 else:
-                    tally.count(commit)
+                    tally.count(_counted_cache(result, tally))
                 bar.update(1)
                 bar.set_postfix(
                     ok=tally.ok,
@@ -521,6 +524,17 @@ def _run_tasks(
                     refresh=False,
                 )
     bar.close()
+
+
+def _counted_cache(result: Any, tally: Tally) -> Commit:
+    """The commit of a task's ``result``, its use of the collision cache (an object task's
+    :class:`TaskResult`) counted in ``tally``."""
+    from gpnet_datagen.datagen.task import TaskResult
+
+    if isinstance(result, TaskResult):
+        tally.collision_cache.add(result.cache)
+        return result.commit
+    return result
 
 
 def _raise_if_interrupted(err: Exception) -> None:

@@ -8,6 +8,7 @@ import os
 import signal
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +21,7 @@ from gpnet_datagen.schemas.errors import SceneError, SourceUnavailable
 from gpnet_datagen.schemas.manifest import Commit
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
+from gpnet_datagen.storage.collision_cache import CacheUse
 from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.store import get_bytes, open_store
 from gpnet_datagen.storage.writer import check_writer_software, write_failure, write_object
@@ -44,6 +46,7 @@ def process_object(
     source_options: dict[str, Any] | None = None,
     lease_owner: str | None = None,
     hand_files: HandFiles | None = None,
+    cache_use: CacheUse | None = None,
 ) -> Commit:
     """Everything for one object, ending in its commit; a mesh error is committed as a
     failure with its reason, any other error propagates (so that the task is retried), a
@@ -54,7 +57,8 @@ def process_object(
     path of the driver's disk, and a source it cannot read completely is a task error
     (:class:`SourceUnavailable`), never a verdict on the mesh. With ``lease_owner`` (the
     driver's), nothing is removed or committed once that run no longer holds the lease.
-    ``hand_files`` are the gripper's robot description as the driver read it (SPEC §12)."""
+    ``hand_files`` are the gripper's robot description as the driver read it (SPEC §12).
+    ``cache_use`` counts what the task asked of the shared collision cache."""
     ignore_interrupts()
     store = open_store(url, retry=config.storage.retry, **(storage_options or {}))
     check_writer_software(store, url)
@@ -63,13 +67,29 @@ def process_object(
     bundle = fetch_source(source, source_options or {}, fault)
     try:
         hand = task_hand(config, hand_files)
-        return _pipeline(store, bundle, object_id, config, seed, fault, fence, hand)
+        return _pipeline(store, bundle, object_id, config, seed, fault, fence, hand, cache_use)
     except MeshError as err:
         log.info("%s: rejected: %s", object_id, err)
         reason = str(err.reason)
         return write_failure(
             store, object_id, "object", reason, err.message, source=bundle.source, fence=fence
         )
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """What a run's object task hands back: its commit, and what it asked of the shared
+    collision cache (counted in the run's summary)."""
+
+    commit: Commit
+    cache: CacheUse
+
+
+def object_task(*args: Any, **kwargs: Any) -> TaskResult:
+    """:func:`process_object` (the same arguments) as a run's task: its commit and its use
+    of the collision cache."""
+    use = CacheUse()
+    return TaskResult(process_object(*args, cache_use=use, **kwargs), use)
 
 
 def shared_caches(config: RunConfig) -> list[Any]:
@@ -113,14 +133,16 @@ def task_hand(config: RunConfig, files: HandFiles | None) -> HandModel | None:
     return hand_from_files(hand, files)
 
 
-def _pipeline(store, source, object_id, config, seed, fault, fence=None, hand=None) -> Commit:
+def _pipeline(
+    store, source, object_id, config, seed, fault, fence=None, hand=None, cache_use=None
+) -> Commit:
     record = annotate_object(
         source,
         config.annotation,
         seed,
         object_id=object_id,
         exact_pieces=config.scenes.count > 0,  # only scenes need the exact pieces in a run
-        decomposer=cached_decomposer(shared_caches(config)),
+        decomposer=cached_decomposer(shared_caches(config), cache_use),
         hand=hand,
     )
     log.info("%s: %d poses, %d grasps", object_id, len(record.stable_poses), len(record.grasps))

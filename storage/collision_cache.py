@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,30 @@ from gpnet_datagen.storage.writer import write_arrays
 CACHE = "collision_cache"
 # what changes a decomposition's bytes: the decomposer, the geometry under it, the arrays
 CACHE_DEPENDENCIES = ("coacd", "trimesh", "manifold3d", "numpy", "scipy", "embreex")
+
+
+@dataclass
+class CacheUse:
+    """What a task asked of the collision caches: ``hits`` (bodies read from one),
+    ``misses`` (bodies made, found in none) and ``failed_writes`` (entries that could not be
+    kept, the first one's reason in ``first_failure``). Summed over a run's tasks."""
+
+    hits: int = 0
+    misses: int = 0
+    failed_writes: int = 0
+    first_failure: str = ""
+
+    def add(self, other: CacheUse) -> None:
+        """Count ``other``'s uses in these."""
+        self.hits += other.hits
+        self.misses += other.misses
+        self.failed_writes += other.failed_writes
+        self.first_failure = self.first_failure or other.first_failure
+
+    def line(self) -> str:
+        """The counts as a summary says them."""
+        said = f"{self.hits} hits, {self.misses} misses, {self.failed_writes} failed writes"
+        return said + (f" (first: {self.first_failure})" if self.first_failure else "")
 
 
 def cache_key(

@@ -90,6 +90,30 @@ def test_the_cache_serves_a_second_run_and_rebuilds_a_damaged_entry(made, tmp_pa
     assert made == ["ell", "ell", "ell"]
 
 
+def test_the_cache_counts_its_hits_misses_and_failed_writes(made, tmp_path):
+    """A miss makes the body and keeps it in every cache, a cache that takes no write (a
+    read-only one) counted as a failed write with its reason; a hit in any cache is one hit."""
+    from gpnet_datagen.storage.collision_cache import CacheUse
+
+    url = str(tmp_path / "cache.zarr")
+    cache = open_store(url)
+    read_only = open_store(url, read_only=True)
+    mesh = trimesh.Trimesh(ell().vertices, ell().faces, process=False)
+    first = CacheUse()
+    cached_decomposer([read_only, cache], first)(mesh, FEW.collision, "ell")
+    assert (first.hits, first.misses, first.failed_writes) == (0, 1, 1)
+    assert first.first_failure.startswith("ell: ")
+    second = CacheUse()
+    cached_decomposer([read_only, cache], second)(mesh, FEW.collision, "ell")
+    assert (second.hits, second.misses, second.failed_writes) == (1, 0, 0)
+    assert made == ["ell"]
+    second.add(first)
+    assert second.line() == f"1 hits, 1 misses, 1 failed writes (first: {first.first_failure})"
+    none = CacheUse()  # without a cache there is nothing to count
+    cached_decomposer([], none)(mesh, FEW.collision, "ell")
+    assert none == CacheUse() and made == ["ell", "ell"]
+
+
 def test_a_foreign_entry_under_the_key_is_rebuilt(made, tmp_path):
     """An entry whose arrays and digest agree but whose attributes were edited is refused
     by its digest, as a damaged one."""
@@ -144,18 +168,23 @@ def test_a_run_without_scenes_defers_the_l_and_the_audit_makes_it_once(concave_c
 
 
 def test_a_run_with_scenes_builds_each_body_once_and_a_shared_cache_serves_the_next(
-    concave_catalogue, tmp_path
+    concave_catalogue, tmp_path, capsys
 ):
+    """The run's summary counts the cache's use in its tasks: the first run's miss (the L's
+    body made and kept), the second run's hit."""
     from gpnet_datagen.datagen.cli import main
 
     cache = tmp_path / "bodies.zarr"
     args = ["run", "--catalogue", str(concave_catalogue), "--num-cpus", "2", "-q"]
     args += ["--scenes", "1", "--collision-cache", str(cache)]
+    capsys.readouterr()
     assert main([*args, "--output", str(tmp_path / "a.zarr")]) == 0
+    assert "collision cache: 0 hits, 1 misses, 0 failed writes\n" in capsys.readouterr().out
     assert _methods(str(tmp_path / "a.zarr")) == {"cube": "hull", "ell": "coacd"}
     files = {p: p.stat().st_mtime_ns for p in (cache / CACHE).rglob("*") if p.is_file()}
     assert files  # the L's body, made in its object's task
     assert main([*args, "--output", str(tmp_path / "b.zarr")]) == 0
+    assert "collision cache: 1 hits, 0 misses, 0 failed writes\n" in capsys.readouterr().out
     # the second run made no decomposition: the entry was read, never written again
     assert {p: p.stat().st_mtime_ns for p in (cache / CACHE).rglob("*") if p.is_file()} == files
     from gpnet_datagen.storage.data_digest import data_digest

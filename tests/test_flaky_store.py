@@ -13,6 +13,8 @@ import pytest
 from flaky_proxy import FlakyProxy
 
 from conftest import CATALOGUE, moto_s3, ray_in_process
+from gpnet_datagen.datagen.cli import _retried_line
+from gpnet_datagen.datagen.retry_causes import CAUSES, STORE_UNREACHABLE
 from gpnet_datagen.schemas.config import RetryConfig, RunConfig
 from gpnet_datagen.schemas.errors import StoreUnreachable
 from gpnet_datagen.storage.data_digest import data_digest
@@ -131,6 +133,8 @@ def test_a_flaky_store_costs_only_time(moto, local_ray, catalogue, undisturbed):
     # each kind of fault happened, and the run went past them all to the same bytes
     assert all(proxy.counts[kind] > 0 for kind in ("slowdown", "internal", "reset", "forwarded"))
     assert summary.objects.ok == len(OBJECTS) and not summary.errors, summary.errors
+    # every fault was met by the store's own retries, within the deadline: no task run again
+    assert "the store did not answer: 0" in _retried_line(summary.objects.retried)
     assert data_digest(url, **direct(moto)) == undisturbed
 
 
@@ -173,6 +177,11 @@ def test_a_store_down_past_the_deadline_fails_the_tasks_and_resume_finishes(
     assert sorted(oid for oid, _ in failed.objects.errors) == list(OBJECTS)
     assert all("StoreUnreachable" in reason for _, reason in failed.objects.errors)
     assert failed.objects.ok == failed.objects.failed == 0
+    # each task was run again once (max_retries=1) for the store's silence, and said so
+    assert sorted(failed.objects.retried[STORE_UNREACHABLE]) == list(OBJECTS)
+    said = _retried_line(failed.objects.retried)
+    assert f"the store did not answer: {len(OBJECTS)} (001, 005)" in said, said
+    assert said.count(": 0") == len(CAUSES) - 1, said  # no other cause
     assert left["objects_ok"] == left["objects_failed"] == 0
     assert resumed.objects.ok == len(OBJECTS) and not resumed.errors, resumed.errors
     assert data_digest(url, **direct(moto)) == undisturbed
