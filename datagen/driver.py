@@ -259,23 +259,23 @@ def run(
                     )  # fmt: skip
                 if config.scenes.count:
                     scene_task = ray.remote(max_retries=0, max_calls=max_calls)(process_scene)
-                    cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                    _run_scenes(
-                        ray,
-                        scene_task,
-                        store,
-                        config,
-                        seed,
-                        url,
-                        options,
-                        cap,
-                        summary,
-                        lease,
-                        progress,
-                        cancel,
-                        None if hand_files is None else ray.put(hand_files),
-                        max_retries,
+                    phase = _ScenePhase(
+                        ray=ray,
+                        task=scene_task,
+                        store=store,
+                        config=config,
+                        seed=seed,
+                        url=url,
+                        options=options,
+                        cap=max(2, 2 * int(ray.cluster_resources().get("CPU", 1))),
+                        summary=summary,
+                        lease=lease,
+                        progress=progress,
+                        cancel=cancel,
+                        hand_files=None if hand_files is None else ray.put(hand_files),
+                        max_retries=max_retries,
                     )
+                    _run_scenes(phase)
             finally:
                 lease.release()
         finally:
@@ -399,25 +399,35 @@ def _drive(
     _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, "obj", max_retries)
 
 
-def _run_scenes(
-    ray,
-    task,
-    store,
-    config,
-    seed,
-    url,
-    options,
-    cap,
-    summary,
-    lease,
-    progress=True,
-    cancel=True,
-    hand_files=None,
-    max_retries=3,
-) -> None:
+@dataclass(frozen=True)
+class _ScenePhase:
+    """What the scene phase of a run works with: Ray and the scene task made remote, the
+    store (opened, and at ``url`` with ``options`` for the tasks), the run's config and seed,
+    ``cap`` tasks at a time, the summary it counts into, the lease it checks, the gripper's
+    files in Ray's object store (or None), and how the tasks are run (progress bar,
+    cancelled on a stop, retries)."""
+
+    ray: Any
+    task: Any
+    store: Any
+    config: RunConfig
+    seed: int
+    url: str
+    options: dict[str, Any]
+    cap: int
+    summary: RunSummary
+    lease: Any
+    progress: bool = True
+    cancel: bool = True
+    hand_files: Any = None
+    max_retries: int = 3
+
+
+def _run_scenes(phase: _ScenePhase) -> None:
     """Submit every clutter scene not yet committed, over the ids of the annotated objects,
     once every object is committed (so that the draws never depend on which tasks failed)."""
-    commits = read_commits(store)
+    summary, config = phase.summary, phase.config
+    commits = read_commits(phase.store)
     if summary.objects.errors:
         summary.scenes_waiting = (
             f"{len(summary.objects.errors)} objects are not committed: scenes wait for --resume"
@@ -433,20 +443,29 @@ def _run_scenes(
     summary.scenes.skipped = len(wanted) - len(pending)
 
     def start(sid: str) -> Any:
-        return task.remote(sid, object_ids, config, seed, url, options, lease.owner, hand_files)
+        return phase.task.remote(
+            sid,
+            object_ids,
+            config,
+            phase.seed,
+            phase.url,
+            phase.options,
+            phase.lease.owner,
+            phase.hand_files,
+        )
 
     _run_tasks(
-        ray,
+        phase.ray,
         pending,
         start,
         None,
-        cap,
+        phase.cap,
         summary.scenes,
-        lease.check,
-        cancel,
-        progress,
+        phase.lease.check,
+        phase.cancel,
+        phase.progress,
         "scene",
-        max_retries,
+        phase.max_retries,
     )
 
 
