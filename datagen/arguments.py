@@ -166,10 +166,11 @@ def bench_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def bench_arguments(argv: list[str] | None) -> argparse.Namespace:
-    """``datagen bench``'s arguments, checked: a bad one exits 2 with one line."""
+def bench_arguments(argv: list[str] | None) -> argparse.Namespace | int:
+    """``datagen bench``'s arguments, or the exit status 2 after saying in one line what is
+    wrong with them (argparse's own errors exit 2 with its usage)."""
     args = bench_parser().parse_args(argv)
     if problem := check_arguments("bench", args):
         print(f"datagen bench: {problem}", file=sys.stderr)
-        raise SystemExit(2)
+        return 2
     return args

@@ -63,7 +63,9 @@ def usable(count: int, skip: int = 0) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = bench_arguments(argv)  # a bad one exits 2 before anything is measured
+    args = bench_arguments(argv)  # a bad one is refused before anything is measured
+    if isinstance(args, int):
+        return args
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     n = args.objects or (3 if args.quick else 10)
     paper = RunConfig()

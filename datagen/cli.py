@@ -719,7 +719,8 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["bench"]:
         from gpnet_datagen.datagen.arguments import bench_arguments
 
-        bench_arguments(argv[1:])  # a bad argument exits 2 before the bench's stack loads
+        if isinstance(checked := bench_arguments(argv[1:]), int):
+            return checked  # refused before the bench's stack loads
         from gpnet_datagen.datagen.bench import main as bench
 
         return bench(argv[1:])
