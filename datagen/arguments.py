@@ -23,6 +23,7 @@ from typing import Any
 class Rules:
     """What a command's options must be; each item names an option by its ``dest``."""
 
+    not_negative: tuple[str, ...] = ("seed",)  # seeds and amounts: None (unset) or >= 0
     at_least_one: tuple[str, ...] = ()  # counts: None (unset) or >= 1
     positive: tuple[str, ...] = ()  # durations: > 0
     files: tuple[str, ...] = ()  # a file it writes (through a temporary file and a rename)
@@ -47,16 +48,15 @@ RULES: dict[str, Rules] = {
         folders=("out",),
         scene_options=("scene_mode", "support"),
     ),
-    "bench": Rules(at_least_one=("objects", "scenes"), files=("json",)),
+    "bench": Rules(not_negative=(), at_least_one=("objects", "scenes"), files=("json",)),
 }
 
 
 def check_arguments(command: str, args: argparse.Namespace, **values: Any) -> str | None:
-    """The first problem with ``command``'s arguments ``args`` (None when there is none):
-    its :data:`RULES` and, for every command, a ``--seed`` below 0. A keyword of ``values``
-    stands in for the namespace's attribute of that name (``scenes=config.scenes.count``: the
-    scenes a config file asks for). Reads only, but for a temporary file or folder made and
-    removed at once to see that a folder takes one."""
+    """The first problem with ``command``'s arguments ``args`` (None when there is none)
+    by its :data:`RULES`. A keyword of ``values`` stands in for the namespace's attribute of
+    that name (``scenes=config.scenes.count``: the scenes a config file asks for). Reads
+    only, but for a temporary file made and removed at once to see that a folder takes one."""
     rules = RULES[command]
 
     def value(name: str) -> Any:
@@ -65,9 +65,9 @@ def check_arguments(command: str, args: argparse.Namespace, **values: Any) -> st
     def option(name: str) -> str:
         return "--" + name.replace("_", "-")
 
-    seed = value("seed")
-    if seed is not None and seed < 0:
-        return f"--seed must be >= 0, got {seed}"
+    for name in rules.not_negative:
+        if (amount := value(name)) is not None and amount < 0:
+            return f"{option(name)} must be >= 0, got {amount}"
     for name in rules.at_least_one:
         if (count := value(name)) is not None and count < 1:
             return f"{option(name)} must be >= 1, got {count}"
