@@ -15,6 +15,7 @@ from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import SourceUnavailable
 from gpnet_datagen.schemas.manifest import Commit, RunManifest
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo, SourceBundle
+from gpnet_datagen.storage.collision_cache import CacheUse
 from gpnet_datagen.storage.layout import check_object_ids, scene_id
 from gpnet_datagen.storage.reader import check_schema, read_commits
 from gpnet_datagen.storage.store import disk_full, open_store
@@ -40,7 +41,8 @@ class Tally:
     lists tasks that failed for another reason than their input (they are not committed, so
     ``--resume`` tries them again); ``failures`` the rejected meshes or scenes not composed,
     committed with their reason. ``retried`` names, by cause (``retry_causes.CAUSES``), the
-    tasks run again after an attempt that ended without a result (each task once a cause)."""
+    tasks run again after an attempt that ended without a result (each task once a cause);
+    ``collision_cache`` what the tasks that ended asked of the shared collision cache."""
 
     skipped: int = 0
     ok: int = 0
@@ -51,6 +53,7 @@ class Tally:
     failures: list[tuple[str, str]] = field(default_factory=list)
     errors: list[tuple[str, str]] = field(default_factory=list)
     retried: dict[str, list[str]] = field(default_factory=dict)
+    collision_cache: CacheUse = field(default_factory=CacheUse)
 
     def count(self, commit: Commit) -> None:
         if commit.status == "ok":
@@ -213,7 +216,7 @@ def run(
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
-    from gpnet_datagen.datagen.task import process_object, process_scene
+    from gpnet_datagen.datagen.task import object_task, process_scene
 
     start = time.perf_counter()
     check_object_ids(ids)  # before anything starts: each id is a folder of the store
@@ -244,7 +247,7 @@ def run(
                 if pending:
                     # a fresh worker process every ``max_calls`` objects bounds what pybullet,
                     # trimesh and embree may keep between objects
-                    task = ray.remote(max_retries=0, max_calls=max_calls)(process_object)
+                    task = ray.remote(max_retries=0, max_calls=max_calls)(object_task)
                     cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
                     hand_ref = None if hand_files is None else ray.put(hand_files)
                     submit = _Submitter(
@@ -256,23 +259,23 @@ def run(
                     )  # fmt: skip
                 if config.scenes.count:
                     scene_task = ray.remote(max_retries=0, max_calls=max_calls)(process_scene)
-                    cap = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-                    _run_scenes(
-                        ray,
-                        scene_task,
-                        store,
-                        config,
-                        seed,
-                        url,
-                        options,
-                        cap,
-                        summary,
-                        lease,
-                        progress,
-                        cancel,
-                        None if hand_files is None else ray.put(hand_files),
-                        max_retries,
+                    phase = _ScenePhase(
+                        ray=ray,
+                        task=scene_task,
+                        store=store,
+                        config=config,
+                        seed=seed,
+                        url=url,
+                        options=options,
+                        cap=max(2, 2 * int(ray.cluster_resources().get("CPU", 1))),
+                        summary=summary,
+                        lease=lease,
+                        progress=progress,
+                        cancel=cancel,
+                        hand_files=None if hand_files is None else ray.put(hand_files),
+                        max_retries=max_retries,
                     )
+                    _run_scenes(phase)
             finally:
                 lease.release()
         finally:
@@ -396,25 +399,35 @@ def _drive(
     _run_tasks(ray, jobs, start, retry, cap, tally, check, cancel, progress, "obj", max_retries)
 
 
-def _run_scenes(
-    ray,
-    task,
-    store,
-    config,
-    seed,
-    url,
-    options,
-    cap,
-    summary,
-    lease,
-    progress=True,
-    cancel=True,
-    hand_files=None,
-    max_retries=3,
-) -> None:
+@dataclass(frozen=True)
+class _ScenePhase:
+    """What the scene phase of a run works with: Ray and the scene task made remote, the
+    store (opened, and at ``url`` with ``options`` for the tasks), the run's config and seed,
+    ``cap`` tasks at a time, the summary it counts into, the lease it checks, the gripper's
+    files in Ray's object store (or None), and how the tasks are run (progress bar,
+    cancelled on a stop, retries)."""
+
+    ray: Any
+    task: Any
+    store: Any
+    config: RunConfig
+    seed: int
+    url: str
+    options: dict[str, Any]
+    cap: int
+    summary: RunSummary
+    lease: Any
+    progress: bool = True
+    cancel: bool = True
+    hand_files: Any = None
+    max_retries: int = 3
+
+
+def _run_scenes(phase: _ScenePhase) -> None:
     """Submit every clutter scene not yet committed, over the ids of the annotated objects,
     once every object is committed (so that the draws never depend on which tasks failed)."""
-    commits = read_commits(store)
+    summary, config = phase.summary, phase.config
+    commits = read_commits(phase.store)
     if summary.objects.errors:
         summary.scenes_waiting = (
             f"{len(summary.objects.errors)} objects are not committed: scenes wait for --resume"
@@ -430,20 +443,29 @@ def _run_scenes(
     summary.scenes.skipped = len(wanted) - len(pending)
 
     def start(sid: str) -> Any:
-        return task.remote(sid, object_ids, config, seed, url, options, lease.owner, hand_files)
+        return phase.task.remote(
+            sid,
+            object_ids,
+            config,
+            phase.seed,
+            phase.url,
+            phase.options,
+            phase.lease.owner,
+            phase.hand_files,
+        )
 
     _run_tasks(
-        ray,
+        phase.ray,
         pending,
         start,
         None,
-        cap,
+        phase.cap,
         summary.scenes,
-        lease.check,
-        cancel,
-        progress,
+        phase.lease.check,
+        phase.cancel,
+        phase.progress,
         "scene",
-        max_retries,
+        phase.max_retries,
     )
 
 
@@ -487,7 +509,7 @@ def _run_tasks(
             for ref in ready:
                 job = running.pop(ref)
                 try:
-                    commit: Commit = ray.get(ref)
+                    result = ray.get(ref)  # a Commit, or an object task's TaskResult
                 except Exception as err:  # the task raised, or its node or worker died
                     _raise_if_interrupted(err)
                     if (full := disk_full(err)) is not None:
@@ -511,7 +533,7 @@ def _run_tasks(
                     if instead is None:
                         log.warning("%s: task failed: %s", name(job), err)
                 else:
-                    tally.count(commit)
+                    tally.count(_counted_cache(result, tally))
                 bar.update(1)
                 bar.set_postfix(
                     ok=tally.ok,
@@ -521,6 +543,17 @@ def _run_tasks(
                     refresh=False,
                 )
     bar.close()
+
+
+def _counted_cache(result: Any, tally: Tally) -> Commit:
+    """The commit of a task's ``result``, its use of the collision cache (an object task's
+    :class:`TaskResult`) counted in ``tally``."""
+    from gpnet_datagen.datagen.task import TaskResult
+
+    if isinstance(result, TaskResult):
+        tally.collision_cache.add(result.cache)
+        return result.commit
+    return result
 
 
 def _raise_if_interrupted(err: Exception) -> None:
