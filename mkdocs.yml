@@ -75,8 +75,9 @@ nav:
       # - Trial protocols: protocols.md
       - Checking the labels: audit.md
   - Running on a cluster: cluster.md
-  - Reliability: reliability.md
-  # - Reliability arguments: reliability-arguments.md
+  - Reliability:
+      - reliability.md
+      - Arguments checked first: reliability-arguments.md
   - Benchmarks: benchmarks.md
   - Reproducing a dataset: reproducing.md
   - Known limits: limits.md
