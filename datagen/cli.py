@@ -594,6 +594,52 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- export (the authors' training layout, docs/export.md) ----------------------------------
+
+
+def _export_argument_error(args: argparse.Namespace) -> str | None:
+    """What is wrong with ``datagen export``'s arguments, said before anything is read."""
+    if not 0.0 <= args.val_fraction < 1.0:
+        return f"--val-fraction must be in [0, 1), got {args.val_fraction}"
+    if args.seed < 0:
+        return f"--seed must be >= 0, got {args.seed}"
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        return f"{out} exists and is not a folder"
+    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+        return f"{out} exists and is not empty (--overwrite replaces it)"
+    if Path(args.url).resolve() == out.resolve():
+        return "OUT must not be the store itself"
+    return None
+
+
+def _export(args: argparse.Namespace) -> int:
+    if problem := _export_argument_error(args):
+        print(f"datagen export: {problem}", file=sys.stderr)
+        return 2
+    options = _store_options(args)
+    if problem := _not_a_store(args.url, options):
+        print(f"datagen export: {problem}", file=sys.stderr)
+        return 2
+    from gpnet_datagen.datagen.export import ExportOptions, export_gpnet
+
+    chosen = ExportOptions(
+        format=args.format, depth=args.depth, val_fraction=args.val_fraction, seed=args.seed
+    )
+    try:
+        meta = export_gpnet(
+            args.url, args.out, chosen, args.overwrite, args.quiet, storage_options=options
+        )
+    except (FileNotFoundError, FileExistsError, ValueError) as err:  # StoreError included
+        print(f"datagen export: {err}", file=sys.stderr)
+        return 2
+    print(
+        f"exported {meta['views']} views ({meta['contact_rows']} contact rows, "
+        f"{meta['train_views']} train / {meta['val_views']} val) to {args.out}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``datagen`` argument parser."""
     parser = argparse.ArgumentParser(prog="datagen", description="GP-net training data.")
@@ -724,6 +770,24 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", help="folder for an HTML page with one trial per outcome")
     evaluate.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     evaluate.set_defaults(run=_evaluate, preset="paper")
+    export = commands.add_parser(
+        "export", help="a store in another tool's training layout (GP-net's: docs/export.md)"
+    )
+    export.add_argument("url", help="store path or URL")
+    export.add_argument("out", help="folder to write (refused if not empty, but --overwrite)")
+    export.add_argument("--format", choices=("gpnet",), default="gpnet", help="the layout")
+    export.add_argument(
+        "--depth", choices=("clean", "noisy"), default="clean",
+        help="the rendered depth, or it through the Kinect noise model (seeded by --seed)",
+    )  # fmt: skip
+    export.add_argument(
+        "--val-fraction", type=float, default=0.1, help="objects for val_indices.txt"
+    )
+    export.add_argument("--seed", type=int, default=0, help="the split's and the noise's seed")
+    export.add_argument("--overwrite", action="store_true", help="replace a non-empty OUT")
+    export.add_argument("--endpoint-url", help="S3-compatible endpoint for an s3:// URL")
+    export.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    export.set_defaults(run=_export)
     bench = commands.add_parser(
         "bench", help="measure the service (see datagen/bench.py)", add_help=False
     )
