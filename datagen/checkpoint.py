@@ -15,12 +15,16 @@ from typing import Any
 
 import numpy as np
 
-from gpnet_datagen.datagen.network import NETWORK, build_model, predict
+from gpnet_datagen.datagen.network import FCN_RESNET50, NETWORK, build_network, predict
 
 FORMAT = "gpnet-datagen-checkpoint"
 VERSION = 1
 # the network's input (SPEC §8): depth clipped to [near, far], jet-coloured, BGR, / 255
 INPUT = {"transform": "jet", "near": 0.4, "far": 1.4, "channels": "bgr", "divide": 255.0}
+# SPEC §14: the authors' input, matplotlib's jet as float RGB in [0, 1] (the default since 0.4)
+GPNET_INPUT = {"transform": "jet", "near": 0.4, "far": 1.4, "channels": "rgb", "encoding": "gpnet"}
+INPUTS = {"opencv": INPUT, "gpnet": GPNET_INPUT}  # by depth encoding
+NETWORKS = (NETWORK, FCN_RESNET50)
 
 
 class CheckpointError(ValueError):
@@ -28,9 +32,18 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(
-    path: str | Path, model: Any, channels: int, scale: float, config_digest: str, steps: int
+    path: str | Path,
+    model: Any,
+    channels: int,
+    scale: float,
+    config_digest: str,
+    steps: int,
+    *,
+    network: str = NETWORK,
+    depth_encoding: str = "gpnet",
 ) -> None:
-    """Write ``model``'s checkpoint to ``path``."""
+    """Write ``model``'s checkpoint to ``path``: ``network`` one of :data:`NETWORKS`, its
+    input the depth encoding it was trained on (``storage.transforms.encode_depth``)."""
     import torch
 
     from gpnet_datagen.storage.software import package_version
@@ -39,10 +52,10 @@ def save_checkpoint(
         {
             "format": FORMAT,
             "version": VERSION,
-            "network": NETWORK,
+            "network": network,
             "channels": int(channels),
             "scale": float(scale),
-            "input": dict(INPUT),
+            "input": dict(INPUTS[depth_encoding]),
             "config_digest": config_digest,
             "steps": int(steps),
             "package_version": package_version(),
@@ -72,11 +85,13 @@ def read_checkpoint(data: bytes, name: str = "the checkpoint") -> dict[str, Any]
         )
     if content.get("version") != VERSION:
         raise CheckpointError(f"{name}: checkpoint version {content.get('version')}, not {VERSION}")
-    if content.get("network") != NETWORK:
-        raise CheckpointError(f"{name}: network {content.get('network')!r}, not {NETWORK!r}")
-    if content.get("input") != INPUT:
-        raise CheckpointError(f"{name}: input {content.get('input')}, not {INPUT}")
-    model = build_model(int(content["channels"]))
+    if content.get("network") not in NETWORKS:
+        raise CheckpointError(f"{name}: network {content.get('network')!r}, not one of {NETWORKS}")
+    if content.get("input") not in INPUTS.values():
+        raise CheckpointError(
+            f"{name}: input {content.get('input')}, not one of {list(INPUTS.values())}"
+        )
+    model = build_network(content["network"], int(content["channels"]))
     try:
         model.load_state_dict(content["state_dict"])
     except (RuntimeError, KeyError) as err:
@@ -92,11 +107,12 @@ def checkpoint_model(data: bytes) -> Any:
     import cv2
     import torch
 
-    from gpnet_datagen.storage.transforms import jet
+    from gpnet_datagen.storage.transforms import encode_depth, jet
 
     content = read_checkpoint(data)
-    network = build_model(int(content["channels"]))
+    network = build_network(content["network"], int(content["channels"]))
     network.load_state_dict(content["state_dict"])
+    authors_input = content["input"] == GPNET_INPUT
     network.eval()
     scale = float(content["scale"])
 
@@ -104,9 +120,13 @@ def checkpoint_model(data: bytes) -> Any:
         height, width = depth.shape
         h, w = max(1, round(height * scale)), max(1, round(width * scale))
         small = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
-        image = torch.from_numpy(jet(small, INPUT["near"], INPUT["far"])).permute(2, 0, 1)
+        if authors_input:
+            image = torch.from_numpy(encode_depth(small, "gpnet", INPUT["near"], INPUT["far"]))
+        else:
+            image = torch.from_numpy(jet(small, INPUT["near"], INPUT["far"])).permute(2, 0, 1)
+            image = image.float().div_(INPUT["divide"])
         with torch.no_grad():
-            out = predict(network, image[None].float().div_(INPUT["divide"]))
+            out = predict(network, image[None])
         q = torch.sigmoid(out["q_logit"][0]).numpy()
         quaternion = out["quaternion"][0].numpy()
         widths = out["width"][0].numpy()

@@ -2,14 +2,21 @@
 
     python examples/train.py STORE_URL [--scale 0.25] [--steps 1000] [--batch-size 8]
         [--workers 4] [--lr 1e-3] [--seed 0] [--val-every 100] [--device cpu]
+        [--net reference|fcn-resnet50] [--loss balanced|gpnet] [--depth-encoding gpnet|opencv]
 
 Views come through ``gpnet_datagen.torch_views`` and a multi-worker ``DataLoader``; train and
 validation views are split by object (``Dataset.split``), so no object is in both. The input is
-the jet-coloured depth (``gpnet_datagen.jet``, 3 channels); input and targets are downscaled by
-``--scale`` together (nearest neighbour, label pixels moved to their downscaled pixel). A small
-encoder-decoder predicts, per pixel, a grasp-quality logit, a unit quaternion and a width.
-The loss is GP-net's: binary cross-entropy on q at label pixels and off-object pixels (as
-negatives), and, at positive pixels only, 0.1 x (1 - |r . r_hat|) + 0.1 x |w - w_hat|.
+the jet-coloured depth (``storage.transforms.encode_depth``, 3 channels): by default the
+authors' encoding, matplotlib's jet over 0.4-1.4 m as RGB (``--depth-encoding opencv``: the
+OpenCV map of earlier versions); input and targets are downscaled by ``--scale`` together
+(nearest neighbour, label pixels moved to their downscaled pixel). The network predicts, per
+pixel, a grasp-quality logit, a unit quaternion and a width: a small encoder-decoder
+(``--net reference``) or the authors' FCN-ResNet50 with their heads (``--net fcn-resnet50``,
+untrained: no pretrained weights are fetched). The loss: binary cross-entropy on q at label
+pixels and off-object pixels (as negatives), and, at positive pixels only,
+0.1 x (1 - |r . r_hat|) + 0.1 x |w - w_hat|. ``--loss balanced`` (the reference network's
+default) averages the positives' and the negatives' cross-entropy; ``--loss gpnet`` (the
+FCN's default) takes the plain mean over every pixel with a label, as the authors' train.py.
 
 Needs PyTorch, the optional extra: pip install 'gpnet-datagen[torch]'. ``--help`` works
 without it.
@@ -29,8 +36,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from gpnet_datagen import ViewSample, jet, open_dataset, torch_views
+from gpnet_datagen import ViewSample, open_dataset, torch_views
 from gpnet_datagen.datagen import checkpoint, network
+from gpnet_datagen.storage.transforms import DEPTH_ENCODINGS, encode_depth, jet
 
 TORCH_HINT = "examples/train.py needs PyTorch: pip install 'gpnet-datagen[torch]'"
 ROTATION_WEIGHT = 0.1
@@ -59,6 +67,19 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--channels", type=int, default=16, help="network base width")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1")
     parser.add_argument(
+        "--net", choices=tuple(network.NETS), default="reference",
+        help="reference: the small encoder-decoder; fcn-resnet50: the authors' network",
+    )  # fmt: skip
+    parser.add_argument(
+        "--loss", choices=("balanced", "gpnet"),
+        help="q's cross-entropy: class-balanced, or the authors' plain mean (default: balanced "
+        "for the reference network, gpnet for fcn-resnet50)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--depth-encoding", choices=DEPTH_ENCODINGS, default="gpnet",
+        help="the network's input: the authors' matplotlib jet (RGB) or OpenCV's (BGR)",
+    )  # fmt: skip
+    parser.add_argument(
         "--save", default=None, help="write a checkpoint here (datagen evaluate --policy model)"
     )
     args = parser.parse_args(argv)
@@ -66,6 +87,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         parser.error(f"--scale must be in (0, 1], got {args.scale}")
     if min(args.steps, args.batch_size, args.val_every, args.log_every) < 1:
         parser.error("--steps, --batch-size, --val-every and --log-every must be >= 1")
+    if args.loss is None:
+        args.loss = "gpnet" if args.net == network.FCN_RESNET50 else "balanced"
     return args
 
 
@@ -98,14 +121,21 @@ def downscale(sample: ViewSample, scale: float) -> ViewSample:
     )
 
 
-def collate(items: list[dict[str, Any]]) -> dict[str, Any]:
+def collate(items: list[dict[str, Any]], depth_encoding: str = "gpnet") -> dict[str, Any]:
     """Batch of torch_views items -> ``image`` (B, 3, h, w) float32 jet colours in [0, 1]
-    (OpenCV's BGR order), ``mask``/``has_label`` (B, h, w) bool, ``q``/``width`` (B, h, w)
-    float32, ``quaternion`` (B, h, w, 4) float32. Runs in the DataLoader workers."""
+    (``encode_depth``: RGB for ``gpnet``, OpenCV's BGR for ``opencv``), ``mask``/``has_label``
+    (B, h, w) bool, ``q``/``width`` (B, h, w) float32, ``quaternion`` (B, h, w, 4) float32.
+    Runs in the DataLoader workers."""
     import torch
 
-    colours = np.stack([jet(item["depth"].numpy()) for item in items])
-    batch = {"image": torch.from_numpy(colours).permute(0, 3, 1, 2).float().div_(255.0)}
+    if depth_encoding == "opencv":  # as before 0.4, to the tensor's strides
+        colours = np.stack([jet(item["depth"].numpy()) for item in items])
+        image = torch.from_numpy(colours).permute(0, 3, 1, 2).float().div_(255.0)
+    else:
+        image = torch.from_numpy(
+            np.stack([encode_depth(item["depth"].numpy(), depth_encoding) for item in items])
+        )
+    batch = {"image": image}
     batch.update({key: torch.stack([item[key] for item in items]) for key in TARGET_KEYS})
     return batch
 
@@ -127,7 +157,7 @@ def make_loader(url: str, indices: np.ndarray, args: argparse.Namespace, shuffle
         batch_size=args.batch_size,
         shuffle=shuffle,
         num_workers=args.workers,
-        collate_fn=collate,
+        collate_fn=functools.partial(collate, depth_encoding=args.depth_encoding),
         persistent_workers=args.workers > 0,
         pin_memory=str(args.device).startswith("cuda"),
         generator=torch.Generator().manual_seed(args.seed),
@@ -147,7 +177,7 @@ def to_device(batch: dict[str, Any], device: Any) -> dict[str, Any]:
 
 # ---- model: the package's reference network (datagen evaluate loads its checkpoints) ----
 
-build_model, predict = network.build_model, network.predict
+build_model, build_network, predict = network.build_model, network.build_network, network.predict
 
 
 # ---- loss -----------------------------------------------------------------------------------
@@ -160,15 +190,18 @@ def masked_mean(values, where):
     return (values * where).sum() / where.sum().clamp(min=1.0)
 
 
-def quality_loss(q_logit, q, has_label):
+def quality_loss(q_logit, q, has_label, balanced: bool = True):
     """Binary cross-entropy of ``q_logit`` (B, h, w) against ``q`` (B, h, w) at ``has_label``
     pixels (labels, and off-object pixels whose q is 0), class-balanced: the mean over the
     positives and the mean over the negatives, averaged. A view has tens of positive pixels
     and tens of thousands of negative ones (every off-object pixel); unbalanced, the loss is
-    lowest for a network that says 0 everywhere."""
+    lowest for a network that says 0 everywhere. ``balanced=False``: the plain mean over the
+    ``has_label`` pixels of the batch, as the authors' train.py (``_qual_loss_fn``)."""
     import torch.nn.functional as F
 
     bce = F.binary_cross_entropy_with_logits(q_logit, q, reduction="none")
+    if not balanced:
+        return masked_mean(bce, has_label)
     positive = has_label & (q > 0.5)
     return 0.5 * (masked_mean(bce, positive) + masked_mean(bce, has_label & ~positive))
 
@@ -184,12 +217,18 @@ def width_loss(width, target, positive):
     return masked_mean((width - target).abs(), positive)
 
 
-def gpnet_loss(pred: dict[str, Any], batch: dict[str, Any]) -> dict[str, Any]:
+def gpnet_loss(
+    pred: dict[str, Any], batch: dict[str, Any], loss: str = "balanced"
+) -> dict[str, Any]:
     """GP-net's loss of :func:`predict` outputs on a batch: scalar tensors ``loss`` (the total),
-    ``q``, ``rotation`` and ``width``; positives are label pixels with q = 1."""
+    ``q``, ``rotation`` and ``width``; positives are label pixels with q = 1. ``loss``:
+    ``balanced`` (:func:`quality_loss` class-balanced) or ``gpnet`` (the authors' plain mean;
+    without a positive in the batch their total is the cross-entropy alone, as here, where the
+    other parts are then 0)."""
     positive = batch["has_label"] & (batch["q"] == 1)
+    balanced = {"balanced": True, "gpnet": False}[loss]
     parts = {
-        "q": quality_loss(pred["q_logit"], batch["q"], batch["has_label"]),
+        "q": quality_loss(pred["q_logit"], batch["q"], batch["has_label"], balanced),
         "rotation": rotation_loss(pred["quaternion"], batch["quaternion"], positive),
         "width": width_loss(pred["width"], batch["width"], positive),
     }
@@ -200,17 +239,17 @@ def gpnet_loss(pred: dict[str, Any], batch: dict[str, Any]) -> dict[str, Any]:
 # ---- loop -----------------------------------------------------------------------------------
 
 
-def train_step(model, optimiser, batch: dict[str, Any]) -> dict[str, float]:
+def train_step(model, optimiser, batch: dict[str, Any], loss: str = "balanced") -> dict[str, float]:
     """One optimiser step on a batch already on the model's device; the loss parts as floats."""
     model.train()
     optimiser.zero_grad(set_to_none=True)
-    losses = gpnet_loss(predict(model, batch["image"]), batch)
+    losses = gpnet_loss(predict(model, batch["image"]), batch, loss)
     losses["loss"].backward()
     optimiser.step()
     return {name: float(value.detach()) for name, value in losses.items()}
 
 
-def evaluate(model, loader, device: Any) -> dict[str, float]:
+def evaluate(model, loader, device: Any, loss: str = "balanced") -> dict[str, float]:
     """Loss parts averaged over the loader's batches (weighted by views)."""
     import torch
 
@@ -221,7 +260,7 @@ def evaluate(model, loader, device: Any) -> dict[str, float]:
         for batch in loader:
             batch = to_device(batch, device)
             n = len(batch["image"])
-            for name, value in gpnet_loss(predict(model, batch["image"]), batch).items():
+            for name, value in gpnet_loss(predict(model, batch["image"]), batch, loss).items():
                 sums[name] = sums.get(name, 0.0) + float(value) * n
             views += n
     return {name: total / max(views, 1) for name, total in sums.items()}
@@ -258,7 +297,7 @@ def prepare(args: argparse.Namespace):
     )
     train_loader = make_loader(args.store, splits["train"], args, shuffle=True)
     val_loader = make_loader(args.store, val_views, args, shuffle=False) if len(val_views) else None
-    model = build_model(args.channels).to(device)
+    model = build_network(args.net, args.channels).to(device)
     optimiser = torch.optim.Adam(model.parameters(), lr=args.lr)
     return model, optimiser, train_loader, val_loader, device
 
@@ -273,7 +312,7 @@ def train(args: argparse.Namespace) -> list[float]:
     batches, tick, seen = forever(train_loader), time.perf_counter(), 0
     for step in range(1, args.steps + 1):
         batch = to_device(next(batches), device)
-        losses = train_step(model, optimiser, batch)
+        losses = train_step(model, optimiser, batch, args.loss)
         if not math.isfinite(losses["loss"]):
             raise FloatingPointError(format_losses("non-finite loss at", step, losses))
         history.append(losses["loss"])
@@ -284,14 +323,22 @@ def train(args: argparse.Namespace) -> list[float]:
             tick, seen = time.perf_counter(), 0
         if val_loader is not None and (step % args.val_every == 0 or step == args.steps):
             started = time.perf_counter()
-            print(format_losses("val", step, evaluate(model, val_loader, device)), flush=True)
+            losses = evaluate(model, val_loader, device, args.loss)
+            print(format_losses("val", step, losses), flush=True)
             tick += time.perf_counter() - started
     if val_loader is None:
         print("val: no validation objects (raise --val-fraction)", flush=True)
     if args.save:
         store = open_dataset(args.store)
         checkpoint.save_checkpoint(
-            args.save, model, args.channels, args.scale, store.manifest.config_digest, args.steps
+            args.save,
+            model,
+            args.channels,
+            args.scale,
+            store.manifest.config_digest,
+            args.steps,
+            network=network.NETS[args.net],
+            depth_encoding=args.depth_encoding,
         )
     return history
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from gpnet_datagen.storage.layout import DEPTH_UNIT
 from gpnet_datagen.storage.targets import label_maps, last_on_pixel
+from gpnet_datagen.storage.transforms import check_encoding, jet_table
 from gpnet_datagen.storage.view_source import ViewSource
 
 TORCH_HINT = "needs PyTorch: pip install 'gpnet-datagen[torch]'"
@@ -23,6 +24,7 @@ def torch_views(
     url: str | Path,
     indices: Any = None,
     transform: Callable[[Any], Any] | None = None,
+    depth_encoding: str | None = None,
     **storage_options: Any,
 ):
     """A map-style torch dataset of views, objects' and scenes' alike: each item is a dict of
@@ -30,12 +32,18 @@ def torch_views(
     dense targets ``has_label``, ``q``, ``quaternion``, ``width``). ``indices`` picks views
     (a split); ``transform`` maps the :class:`storage.reader.ViewSample` first (e.g. Kinect
     noise). Every DataLoader worker opens the store itself, so it works with
-    ``num_workers > 0``, forked or spawned."""
+    ``num_workers > 0``, forked or spawned. With ``depth_encoding`` (``"gpnet"``, the authors'
+    input, or ``"opencv"``; :func:`storage.transforms.encode_depth`) each item also holds the
+    network's input ``image`` (3, H, W) float32, made from the (transformed) depth."""
+    if depth_encoding is not None:
+        check_encoding(depth_encoding)
     try:
         from gpnet_datagen.storage.torch_dataset import TorchViews
     except ImportError as err:
         raise ImportError(f"torch_views {TORCH_HINT}") from err
-    return TorchViews(url, indices, transform, storage_options)
+    views = TorchViews(url, indices, transform, storage_options)
+    views.depth_encoding = depth_encoding
+    return views
 
 
 def torch_loader(
@@ -45,6 +53,7 @@ def torch_loader(
     *,
     device: Any = None,
     storage_options: dict[str, Any] | None = None,
+    depth_encoding: str | None = None,
     **loader_options: Any,
 ) -> TorchLoader:
     """Batches of views as ``DataLoader(torch_views(url, indices, transform), **loader_options)``
@@ -63,8 +72,12 @@ def torch_loader(
     ``shuffle``, ``num_workers``, ``generator``, ``sampler``, ...), but for ``collate_fn``,
     which is this loader's. ``pin_memory`` pins what the workers send, which speeds its move
     to ``device``; maps made on the CPU are not pinned. ``storage_options`` go to
-    :func:`open_dataset` (``torch_views`` takes them as keywords).
+    :func:`open_dataset` (``torch_views`` takes them as keywords). ``depth_encoding`` adds
+    the network's input ``image`` (B, 3, H, W) float32 as ``torch_views`` does, made in the
+    training process (on ``device``) from the batch's depth.
     """
+    if depth_encoding is not None:
+        check_encoding(depth_encoding)
     try:
         import torch  # noqa: F401
     except ImportError as err:
@@ -73,7 +86,9 @@ def torch_loader(
         raise TypeError("torch_loader makes its own collate_fn; leave it out")
     if loader_options.get("batch_size", 1) is None:
         raise TypeError("torch_loader batches views: batch_size must be a positive integer")
-    return TorchLoader(url, indices, transform, device, storage_options or {}, loader_options)
+    loader = TorchLoader(url, indices, transform, device, storage_options or {}, loader_options)
+    loader.depth_encoding = depth_encoding
+    return loader
 
 
 class TorchLoader:
@@ -98,6 +113,7 @@ class TorchLoader:
 
         # a map-style dataset by its methods (torch.utils.data.Dataset is imported lazily)
         views: Any = CompactViews(url, indices, transform, storage_options)
+        self.depth_encoding: str | None = None
         self.device = torch.device(device) if device is not None else None
         self.dataloader: Any = DataLoader(views, collate_fn=pack_views, **loader_options)
 
@@ -106,7 +122,10 @@ class TorchLoader:
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         for packed in self.dataloader:
-            yield expand_views(packed, self.device)
+            batch = expand_views(packed, self.device)
+            if self.depth_encoding is not None:
+                batch["image"] = encoded_image(batch["depth"], self.depth_encoding)
+            yield batch
 
 
 class CompactViews(ViewSource):
@@ -179,3 +198,17 @@ def expand_views(packed: dict[str, Any], device: Any) -> dict[str, Any]:
     )
     cameras = {"intrinsics": p["intrinsics"], "T_world_camera": p["T_world_camera"]}
     return {"depth": depth, "mask": mask, "instance": instance} | cameras | maps
+
+
+def encoded_image(depth: Any, encoding: str, near: float = 0.4, far: float = 1.4) -> Any:
+    """:func:`storage.transforms.encode_depth` in torch, on the depth's device: depth (…, H, W)
+    float32 metres -> (…, 3, H, W) float32, the same values as the numpy encoding gives."""
+    import torch
+
+    table = torch.from_numpy(jet_table(encoding)).to(depth.device)
+    if encoding == "opencv":
+        index = torch.round((depth.clamp(near, far) - near) * (255.0 / (far - near))).long()
+    else:  # as transforms.jet_index: float64, floor, clipped to the table
+        norm = (depth.to(torch.float64) - near) / (far - near)
+        index = torch.floor(norm * len(table)).clamp_(0, len(table) - 1).long()
+    return table[index].movedim(-1, -3).contiguous()

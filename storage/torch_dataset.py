@@ -11,13 +11,17 @@ import torch
 from torch.utils.data import Dataset as TorchDataset
 
 from gpnet_datagen.storage.targets import dense_targets
+from gpnet_datagen.storage.transforms import encode_depth
 from gpnet_datagen.storage.view_source import ViewSource
 
 
 class TorchViews(ViewSource, TorchDataset):
     """Each item a dict of tensors: ``depth`` (H, W) float32 metres, ``mask`` (H, W) bool,
     ``instance`` (H, W) int32, ``intrinsics`` (3, 3) and ``T_world_camera`` (4, 4) float64,
-    and :func:`storage.targets.dense_targets`' maps."""
+    and :func:`storage.targets.dense_targets`' maps; with a ``depth_encoding``, ``image``
+    (3, H, W) float32 (:func:`storage.transforms.encode_depth`)."""
+
+    depth_encoding: str | None = None
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         sample = self._sample(i)
@@ -31,4 +35,6 @@ class TorchViews(ViewSource, TorchDataset):
             "T_world_camera": torch.from_numpy(np.ascontiguousarray(sample.T_world_camera)),
         }
         item.update({k: torch.from_numpy(v) for k, v in dense_targets(sample).items()})
+        if self.depth_encoding is not None:
+            item["image"] = torch.from_numpy(encode_depth(sample.depth, self.depth_encoding))
         return item

@@ -1,4 +1,5 @@
-"""The network's input transforms (SPEC §8): the jet colour map and the Kinect noise model."""
+"""The network's input transforms (SPEC §8, §14): the jet colour maps and the Kinect noise
+model."""
 
 from __future__ import annotations
 
@@ -18,6 +19,64 @@ def jet(depth: np.ndarray, near: float = 0.4, far: float = 1.4) -> np.ndarray:
 
     scaled = (np.clip(depth, near, far) - near) * (255.0 / (far - near))
     return cv2.applyColorMap(np.round(scaled).astype(np.uint8), cv2.COLORMAP_JET)
+
+
+# matplotlib's jet (lib/matplotlib/_cm.py, ``_jet_data``): per channel the knots (x, y) of a
+# piecewise-linear map of [0, 1]; matplotlib samples it at 256 points (i / 255) into its table
+JET_KNOTS = {
+    "red": ((0.0, 0.0), (0.35, 0.0), (0.66, 1.0), (0.89, 1.0), (1.0, 0.5)),
+    "green": ((0.0, 0.0), (0.125, 0.0), (0.375, 1.0), (0.64, 1.0), (0.91, 0.0), (1.0, 0.0)),
+    "blue": ((0.0, 0.5), (0.11, 1.0), (0.34, 1.0), (0.65, 0.0), (1.0, 0.0)),
+}
+DEPTH_ENCODINGS = ("gpnet", "opencv")
+LUT_SIZE = 256
+
+
+def jet_table(encoding: str = "gpnet") -> np.ndarray:
+    """(256, 3) float32 colours of a depth encoding's table, channels in its order: ``gpnet``
+    matplotlib's jet in RGB (the authors' ``depth_encoding``); ``opencv`` OpenCV's
+    COLORMAP_JET in BGR, / 255."""
+    check_encoding(encoding)
+    if encoding == "opencv":
+        import cv2
+
+        levels = np.arange(LUT_SIZE, dtype=np.uint8)[:, None]
+        return (cv2.applyColorMap(levels, cv2.COLORMAP_JET)[:, 0] / 255.0).astype(np.float32)
+    x = np.linspace(0.0, 1.0, LUT_SIZE)
+    channels = [np.interp(x, *np.array(JET_KNOTS[c]).T) for c in ("red", "green", "blue")]
+    return np.stack(channels, axis=1).astype(np.float32)
+
+
+def jet_index(depth: np.ndarray, encoding: str, near: float, far: float) -> np.ndarray:
+    """(…) int64 table entries of depths (…) metres: ``gpnet`` as matplotlib indexes its
+    table, ``floor(256 (d - near) / (far - near))`` clipped to [0, 255] (below ``near``,
+    0 m included: the first colour; beyond ``far``: the last); ``opencv`` as :func:`jet`,
+    the depth clipped to [near, far] and scaled to 0..255, rounded."""
+    check_encoding(encoding)
+    if encoding == "opencv":
+        scaled = (np.clip(depth, near, far) - near) * (255.0 / (far - near))
+        return np.round(scaled).astype(np.int64)
+    norm = (np.asarray(depth, np.float64) - near) / (far - near)
+    return np.clip(np.floor(norm * LUT_SIZE), 0, LUT_SIZE - 1).astype(np.int64)
+
+
+def encode_depth(
+    depth: np.ndarray, encoding: str = "gpnet", near: float = 0.4, far: float = 1.4
+) -> np.ndarray:
+    """The network's input (3, H, W) float32 in [0, 1] of a depth image (H, W) metres.
+
+    ``gpnet`` (the default, SPEC §14): the authors' ``depth_encoding`` (AuCoRoboticsMU/GP-net
+    src/utils.py), matplotlib's jet over [near, far] as RGB, without matplotlib;
+    ``opencv``: :func:`jet`'s OpenCV map, BGR, / 255 (this package's input before 0.4). The
+    two differ by up to 0.13 a channel, so a network is fed the encoding it was trained on."""
+    return np.take(jet_table(encoding).T, jet_index(depth, encoding, near, far), axis=1)
+
+
+def check_encoding(encoding: str) -> str:
+    """``encoding`` if it is one of :data:`DEPTH_ENCODINGS`, else ``ValueError`` naming them."""
+    if encoding not in DEPTH_ENCODINGS:
+        raise ValueError(f"depth_encoding must be one of {DEPTH_ENCODINGS}, got {encoding!r}")
+    return encoding
 
 
 def dot_grid(height: int, width: int, spacing: int = 3) -> np.ndarray:

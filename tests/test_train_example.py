@@ -151,7 +151,10 @@ def test_a_saved_checkpoint_proposes_grasps_on_the_object(store_from_above, exam
     from gpnet_datagen.workers.proposals import select_proposals
 
     store = store_from_above
-    args = example.parse_args([store, "--scale", "0.25", "--batch-size", "1", "--workers", "0"])
+    # the OpenCV input this fit was tuned on (the authors' input, the default, is checked
+    # through a checkpoint by test_the_authors_network_trains_saves_and_is_evaluated)
+    flags = ["--scale", "0.25", "--batch-size", "1", "--workers", "0"]
+    args = example.parse_args([store, *flags, "--depth-encoding", "opencv"])
     torch.manual_seed(0)
     view = int(example.split_views(store, 0, 0.0, 0.0)["train"][0])
     batch = next(iter(example.make_loader(store, np.array([view]), args, shuffle=False)))
@@ -161,7 +164,7 @@ def test_a_saved_checkpoint_proposes_grasps_on_the_object(store_from_above, exam
         example.train_step(network, optimiser, batch)
     path = tmp_path / "net.pt"
     digest = open_dataset(store).manifest.config_digest
-    save_checkpoint(path, network, 8, 0.25, digest, 240)
+    save_checkpoint(path, network, 8, 0.25, digest, 240, depth_encoding="opencv")
     data = path.read_bytes()
     content = read_checkpoint(data)
     assert content["config_digest"] == digest and content["scale"] == 0.25
@@ -194,3 +197,62 @@ def test_a_saved_checkpoint_proposes_grasps_on_the_object(store_from_above, exam
         read_checkpoint(bare.read_bytes())
     with pytest.raises(CheckpointError, match="does not load"):
         read_checkpoint(data[: len(data) // 2])
+
+
+def test_the_authors_network_trains_saves_and_is_evaluated(store, example, tmp_path):
+    """--net fcn-resnet50: torchvision's fcn_resnet50 layout with the authors' six outputs
+    (ResNet-50 without its classifier 23,508,032 parameters, the FCN head 9,441,286: 2048 x
+    512 x 9, 1,024 of batch norm, 512 x 6 + 6), with their loss by default; a few steps on
+    the CPU, saved in our checkpoint format, and one trial of datagen evaluate --policy model."""
+    from gpnet_datagen.datagen.checkpoint import read_checkpoint
+    from gpnet_datagen.datagen.cli import main
+
+    net = example.build_network("fcn-resnet50")
+    assert sum(p.numel() for p in net.parameters()) == 23_508_032 + 9_441_286
+    keys = net.state_dict()
+    assert keys["backbone.layer4.2.conv3.weight"].shape == (2048, 512, 1, 1)
+    assert keys["classifier.4.weight"].shape == (6, 512, 1, 1)
+    args = example.parse_args([store, "--net", "fcn-resnet50"])
+    assert args.loss == "gpnet" and args.depth_encoding == "gpnet"
+    saved = tmp_path / "fcn.pt"
+    flags = ["--steps", "2", "--batch-size", "1", "--workers", "0", "--scale", "0.125"]
+    flags += ["--val-fraction", "0", "--test-fraction", "0", "--net", "fcn-resnet50"]
+    done = run_script(store, *flags, "--save", str(saved))
+    assert done.returncode == 0, done.stderr
+    losses = [float(x) for x in re.findall(r"^train step=\d+ loss=(\S+)", done.stdout, re.M)]
+    assert losses and all(math.isfinite(x) and x > 0 for x in losses)
+    content = read_checkpoint(saved.read_bytes())
+    assert content["network"] == "fcn-resnet50" and content["input"]["encoding"] == "gpnet"
+    # the checkpoint's model is the saved network fed the authors' input: its maps at the
+    # training scale are the network's own on the encoded, downscaled depth
+    from gpnet_datagen.datagen.checkpoint import checkpoint_model
+    from gpnet_datagen.storage.transforms import encode_depth
+
+    sample = open_dataset(store)[0]
+    q, _, _ = checkpoint_model(saved.read_bytes())(sample.depth, sample.intrinsics)
+    small = example.downscale(sample, 0.125).depth
+    net.load_state_dict(content["state_dict"])
+    with torch.no_grad():
+        direct = example.predict(net.eval(), torch.from_numpy(encode_depth(small))[None])
+    np.testing.assert_allclose(q[::8, ::8], torch.sigmoid(direct["q_logit"][0]).numpy(), atol=1e-5)
+    report = tmp_path / "trials.json"
+    code = main(
+        ["evaluate", "--policy", "model", "--checkpoint", str(saved), "--max-objects", "1",
+         "--trials", "1", "--quiet", "--json", str(report)]
+    )  # fmt: skip
+    assert code == 0 and report.exists()
+
+
+def test_the_authors_plain_loss_is_the_mean_over_labelled_pixels(example):
+    """--loss gpnet: the cross-entropy's plain mean over every pixel with a label (the
+    authors' _qual_loss_fn), not the class-balanced mean: one positive among three negatives,
+    all predicted at logit 0, costs log 2 either way; predicted right with logit 4 on the
+    negatives only, the plain mean weighs the wrong positive 1 / 4, the balanced 1 / 2."""
+    has_label = torch.ones(1, 1, 4, dtype=torch.bool)
+    q = torch.tensor([[[1.0, 0.0, 0.0, 0.0]]])
+    logit = torch.tensor([[[0.0, -4.0, -4.0, -4.0]]])
+    plain = example.quality_loss(logit, q, has_label, balanced=False)
+    balanced = example.quality_loss(logit, q, has_label)
+    wrong, right = math.log(2.0), math.log1p(math.exp(-4.0))
+    assert float(plain) == pytest.approx((wrong + 3 * right) / 4)
+    assert float(balanced) == pytest.approx((wrong + right) / 2)
