@@ -66,21 +66,26 @@ def train_on(
 
     train_args = example.parse_args(
         [url, "--scale", str(args.scale), "--batch-size", str(args.batch_size),
-         "--workers", str(args.loader_workers), "--seed", str(args.seed), "--device", args.device]
+         "--workers", str(args.loader_workers), "--seed", str(args.seed), "--device", args.device,
+         "--net", args.net]
     )  # fmt: skip
     torch.manual_seed(args.seed)
     loader = example.make_loader(url, views, train_args, shuffle=True)
-    model = example.build_model(args.channels).to(torch.device(args.device))
+    model = example.build_network(args.net, args.channels).to(torch.device(args.device))
     optimiser = torch.optim.Adam(model.parameters(), lr=args.lr)
     started, last = time.perf_counter(), {}
     batches = example.forever(loader)
     for _ in range(steps):
-        last = example.train_step(model, optimiser, example.to_device(next(batches), args.device))
+        batch = example.to_device(next(batches), args.device)
+        last = example.train_step(model, optimiser, batch, train_args.loss)
         if not math.isfinite(last["loss"]):
             raise FloatingPointError(f"non-finite loss: {last}")
     seconds = time.perf_counter() - started
     digest = open_dataset(url).manifest.config_digest
-    save_checkpoint(out, model.cpu(), args.channels, args.scale, digest, steps)
+    save_checkpoint(
+        out, model.cpu(), args.channels, args.scale, digest, steps,
+        network=example.network.NETS[args.net], depth_encoding=train_args.depth_encoding,
+    )  # fmt: skip
     return {"views": int(len(views)), "steps": steps, "seconds": seconds, "last_loss": last}
 
 
@@ -99,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--scale", type=float, default=0.25)
     parser.add_argument("--channels", type=int, default=16)
+    parser.add_argument(
+        "--net", choices=("reference", "fcn-resnet50"), default="reference",
+        help="the network trained (examples/train.py --net; fcn-resnet50: the authors')",
+    )  # fmt: skip
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1")
     parser.add_argument("--seed", type=int, default=0)
@@ -123,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     per_object = 180
     needed = min(len(train_idx), max(2, math.ceil(max(sizes) / per_object * 1.2)))
     figures: dict[str, Any] = {"form": form_name, "sizes": sizes, "epochs": args.epochs}
+    figures["net"] = args.net
     with tempfile.TemporaryDirectory() as tmp:
         url = str(Path(tmp) / "train.zarr")
         entries = [catalogue.entries[i] for i in train_idx[:needed]]
