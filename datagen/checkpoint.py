@@ -21,7 +21,7 @@ FORMAT = "gpnet-datagen-checkpoint"
 VERSION = 1
 # the network's input (SPEC §8): depth clipped to [near, far], jet-coloured, BGR, / 255
 INPUT = {"transform": "jet", "near": 0.4, "far": 1.4, "channels": "bgr", "divide": 255.0}
-# SPEC §14: the authors' input, matplotlib's jet as float RGB in [0, 1] (the default since 0.4)
+# SPEC §14: the authors' input, matplotlib's jet as float RGB in [0, 1] (the default now)
 GPNET_INPUT = {"transform": "jet", "near": 0.4, "far": 1.4, "channels": "rgb", "encoding": "gpnet"}
 INPUTS = {"opencv": INPUT, "gpnet": GPNET_INPUT}  # by depth encoding
 NETWORKS = (NETWORK, FCN_RESNET50)

@@ -350,10 +350,10 @@ def export_gpnet(
     tensors.mkdir(parents=True)
     try:
         bar = tqdm(total=len(dataset), unit="view", desc="export", disable=quiet)
-        rows = centres = 0
+        rows = centres = empty = 0
         with bar:
             for _, r, c in export_views(dataset, tensors, options, bar.update):
-                rows, centres = rows + r, centres + c
+                rows, centres, empty = rows + r, centres + c, empty + (r == 0)
         split = dataset.split(options.seed, (1.0 - options.val_fraction, options.val_fraction, 0.0))
         np.savetxt(staging / "train_indices.txt", np.sort(split["train"]), fmt="%d")
         np.savetxt(staging / "val_indices.txt", np.sort(split["val"]), fmt="%d")
@@ -370,6 +370,8 @@ def export_gpnet(
             "val_views": int(len(split["val"])),
             "contact_rows": rows,
             "centre_rows": centres,
+            # their data.py returns two values for these, three for the others (docs/export.md)
+            "views_without_contact_rows": empty,
             "columns": list(COLUMNS),
             "differences": list(DIFFERENCES),
         }

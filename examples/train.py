@@ -128,7 +128,7 @@ def collate(items: list[dict[str, Any]], depth_encoding: str = "gpnet") -> dict[
     Runs in the DataLoader workers."""
     import torch
 
-    if depth_encoding == "opencv":  # as before 0.4, to the tensor's strides
+    if depth_encoding == "opencv":  # as the script made it before, to the tensor's strides
         colours = np.stack([jet(item["depth"].numpy()) for item in items])
         image = torch.from_numpy(colours).permute(0, 3, 1, 2).float().div_(255.0)
     else:

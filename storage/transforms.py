@@ -67,7 +67,7 @@ def encode_depth(
 
     ``gpnet`` (the default, SPEC §14): the authors' ``depth_encoding`` (AuCoRoboticsMU/GP-net
     src/utils.py), matplotlib's jet over [near, far] as RGB, without matplotlib;
-    ``opencv``: :func:`jet`'s OpenCV map, BGR, / 255 (this package's input before 0.4). The
+    ``opencv``: :func:`jet`'s OpenCV map, BGR, / 255 (this package's earlier input). The
     two differ by up to 0.13 a channel, so a network is fed the encoding it was trained on."""
     return np.take(jet_table(encoding).T, jet_index(depth, encoding, near, far), axis=1)
 
