@@ -208,7 +208,9 @@ def encoded_image(depth: Any, encoding: str, near: float = 0.4, far: float = 1.4
     table = torch.from_numpy(jet_table(encoding)).to(depth.device)
     if encoding == "opencv":
         index = torch.round((depth.clamp(near, far) - near) * (255.0 / (far - near))).long()
-    else:  # as transforms.jet_index: float64, floor, clipped to the table
-        norm = (depth.to(torch.float64) - near) / (far - near)
+    else:  # as transforms.jet_index: each step in float64, kept in the depth's float type
+        kept = depth.dtype if depth.dtype in (torch.float32, torch.float64) else torch.float64
+        shifted = (depth.to(torch.float64) - near).to(kept)
+        norm = (shifted.to(torch.float64) / (far - near)).to(kept)
         index = torch.floor(norm * len(table)).clamp_(0, len(table) - 1).long()
     return table[index].movedim(-1, -3).contiguous()

@@ -50,13 +50,20 @@ def jet_table(encoding: str = "gpnet") -> np.ndarray:
 def jet_index(depth: np.ndarray, encoding: str, near: float, far: float) -> np.ndarray:
     """(…) int64 table entries of depths (…) metres: ``gpnet`` as matplotlib indexes its
     table, ``floor(256 (d - near) / (far - near))`` clipped to [0, 255] (below ``near``,
-    0 m included: the first colour; beyond ``far``: the last); ``opencv`` as :func:`jet`,
+    0 m included: the first colour; beyond ``far``: the last), rounded to the depth's float
+    type after each step as matplotlib rounds it; ``opencv`` as :func:`jet`,
     the depth clipped to [near, far] and scaled to 0..255, rounded."""
     check_encoding(encoding)
     if encoding == "opencv":
         scaled = (np.clip(depth, near, far) - near) * (255.0 / (far - near))
         return np.round(scaled).astype(np.int64)
-    norm = (np.asarray(depth, np.float64) - near) / (far - near)
+    depth = np.asarray(depth)
+    # matplotlib's arithmetic (Normalize, then Colormap): each step in float64, its result
+    # kept in the image's float type (float32 stays float32), so that a depth on the edge
+    # of two table entries gets the entry matplotlib gives it
+    kept = depth.dtype if depth.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    shifted = (depth.astype(np.float64) - near).astype(kept)
+    norm = (shifted.astype(np.float64) / (far - near)).astype(kept)
     return np.clip(np.floor(norm * LUT_SIZE), 0, LUT_SIZE - 1).astype(np.int64)
 
 
