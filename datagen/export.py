@@ -63,6 +63,8 @@ DIFFERENCES = (
     "collision_free and hinge_range are computed for every grasp (the authors mark every "
     "grasp of ε < 0.5 as colliding, without testing it). A fully free circle has "
     "hinge_range π (the authors' generator raises an error there).",
+    "A contact row is kept when its other contact projects off the image; the authors drop "
+    "such grasps (centre rows here follow their rule: both contacts in the image).",
 )
 
 
@@ -240,10 +242,12 @@ def view_rows(sample: Any, placed: list[Any]) -> tuple[np.ndarray, np.ndarray]:
                 collision_free,
             ]
         )
-        # a grasp with a stored row: that row (its visible contact, its flipped orientation)
+        # a grasp with a stored row: that row (its visible contact, its flipped orientation);
+        # a row whose other contact lies off the image has no centre row (the authors' rule)
         mine = np.flatnonzero(labels["object_index"] == k)
-        where = np.searchsorted(ids, labels["grasp_id"][mine])
-        rows[where] = contact[mine]
+        where = np.minimum(np.searchsorted(ids, labels["grasp_id"][mine]), len(ids) - 1)
+        found = ids[where] == labels["grasp_id"][mine]
+        rows[where[found]] = contact[mine[found]]
         parts.append(np.column_stack([rows, np.full(len(ids), k), ids]))
     if not parts:
         return contact, np.zeros((0, 13), np.float32)
