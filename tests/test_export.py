@@ -213,3 +213,35 @@ def test_hinge_ranges_are_the_authors_half_regions():
     )
     out = hinge_ranges(free, axes, approach, 15.0)
     np.testing.assert_allclose(out, [np.pi / 6, np.pi, -1.0, np.pi / 6], atol=1e-6)
+
+
+def test_centre_rows_are_grasps_with_both_contacts_in_the_image(store, tmp_path):
+    """A centre row that carries a contact is that contact's stored row, and its grasp has
+    both contacts in the image (the authors' rule); one row per centre pixel."""
+    from gpnet_datagen.render.cameras import project
+    from gpnet_datagen.storage.records import object_record, scene_records
+
+    out = tmp_path / "gpnet"
+    assert main(["export", store, str(out), "-q"]) == 0
+    ds = open_dataset(store)
+    checked = 0
+    for i in range(len(ds)):
+        sample = ds[i]
+        (oid,) = sample.object_ids
+        grasps = object_record(ds.object_group(oid)).grasps
+        scene = {r.scene_id: r for r in scene_records(ds.scene_group(oid))}[sample.scene_id]
+        T = np.linalg.inv(sample.T_world_camera) @ scene.T_world_object[0]
+        centres = np.load(out / "tensors" / f"centre_grasps_{i:07d}.npz")["arr_0"]
+        keys = centres[:, 1].astype(int) * 640 + centres[:, 0].astype(int)
+        assert len(np.unique(keys)) == len(keys)
+        labels = sample.labels
+        row_of = {
+            (int(u), int(v)): g for (u, v), g in zip(labels["uv"], labels["grasp_id"], strict=True)
+        }
+        for row in centres[~np.isnan(centres[:, 3])]:
+            g = row_of[(int(row[3]), int(row[4]))]
+            contacts = grasps.contacts[g] @ T[:3, :3].T + T[:3, 3]
+            uv = np.round(project(contacts, sample.intrinsics))
+            assert np.all((uv >= 0) & (uv < [640, 480])), (i, g, uv)
+            checked += 1
+    assert checked > 50
