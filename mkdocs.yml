@@ -69,7 +69,7 @@ nav:
       - Reading with zarr alone: store-zarr.md
       # - Packed store keys: store-keys.md
   - Training: training.md
-  # - Export: export.md
+  - Exporting for the authors' code: export.md
   - Evaluating:
       - Simulated grasp trials: evaluating.md
       # - Trial protocols: protocols.md

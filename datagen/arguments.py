@@ -49,6 +49,7 @@ RULES: dict[str, Rules] = {
         scene_options=("scene_mode", "support"),
     ),
     "bench": Rules(not_negative=(), at_least_one=("objects", "scenes"), files=("json",)),
+    "export": Rules(folders=("out",)),
 }
 
 
