@@ -492,6 +492,19 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _trial_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The TrialConfig values ``evaluate``'s flags lay over its protocol (SPEC §13a)."""
+    given = {
+        "noise": None if args.depth_noise is None else args.depth_noise == "kinect",
+        "grip_force": args.grip_force,
+        "approach_contact_fails": (
+            None if args.approach_contact is None else args.approach_contact == "fail"
+        ),
+        "pregrasp_open": args.pregrasp_open,
+    }
+    return {k: v for k, v in given.items() if v is not None}
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from gpnet_datagen.datagen.files import check_writable_folder, write_text_atomic
     from gpnet_datagen.schemas.evaluate import TrialConfig
@@ -509,6 +522,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print("datagen: --seed must be >= 0", file=sys.stderr)
         return 2
+    try:
+        trials = TrialConfig(protocol=args.protocol, trials=args.trials, **_trial_overrides(args))
+    except ValidationError as err:
+        return _invalid_config(None, err)
     checkpoint, load_model = None, None
     if args.policy == "model":
         if not args.checkpoint:
@@ -558,7 +575,6 @@ def _evaluate(args: argparse.Namespace) -> int:
     entries, ids = catalogue.entries, object_ids(catalogue.entries)
     if args.max_objects is not None:
         entries, ids = entries[: args.max_objects], ids[: args.max_objects]
-    trials = TrialConfig(trials=args.trials)
     pictures: dict[str, bytes] = {}
     try:
         if args.scenes:
@@ -720,6 +736,26 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("table", "desk", "sideboard", "shelf", "cabinet", "mixed"),
         help="what the scenes stand on (default: the open table)",
     )
+    evaluate.add_argument(
+        "--protocol", choices=("authors", "strict"), default="authors",
+        help="authors: the authors' public simulation, the paper's 74.6 %%; strict: SPEC §13 "
+        "as written (docs/protocols.md)",
+    )  # fmt: skip
+    evaluate.add_argument(
+        "--depth-noise", choices=("none", "kinect"),
+        help="the policy's depth: clean or Kinect-noised (default: the protocol's)",
+    )  # fmt: skip
+    evaluate.add_argument(
+        "--grip-force", type=float, help="N per finger (default: the protocol's, 28 or 5)"
+    )
+    evaluate.add_argument(
+        "--approach-contact", choices=("fail", "allow"),
+        help="a touch on the way in fails the trial or not (default: the protocol's)",
+    )  # fmt: skip
+    evaluate.add_argument(
+        "--pregrasp-open", choices=("width", "widest"),
+        help="a hand opens to the grasp's width and clearances, or its widest",
+    )  # fmt: skip
     evaluate.add_argument("--json", help="write the full report as JSON here")
     evaluate.add_argument("--out", help="folder for an HTML page with one trial per outcome")
     evaluate.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

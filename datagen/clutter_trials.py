@@ -2,12 +2,13 @@
 
 A scene is composed from the annotated objects as ``datagen run --scenes`` composes it; then,
 round after round, one view is rendered (the training cameras about the region on the open
-table, a robot's head on a furniture unit) and its depth noised, the policy's best proposal is
-executed on the object under its pixel with the others and the support in the world, and an
-object that was lifted is removed. The loop stops when the region is empty or after two
-consecutive failures (``TrialConfig.failures_to_stop``; a round without a proposal is one).
-Each round starts from the scene as composed less the objects removed so far: a failed grasp's
-disturbance is not carried over.
+table, a robot's head on a furniture unit) and its depth noised where the protocol says, the
+protocol's proposals are executed by the single-object trials' executor on the object under
+each one's pixel (or the nearest) with the others and the support in the world, and the first
+object lifted is removed, the others settling again. The loop stops when the region is empty
+or after two consecutive failed rounds (``TrialConfig.failures_to_stop``; a round without a
+proposal is one). A failed grasp's disturbance is not carried over: each round starts from the
+scene as it last settled.
 """
 
 from __future__ import annotations
@@ -16,14 +17,13 @@ import time
 
 import numpy as np
 
-from gpnet_datagen.datagen.audit import retreat_distance
 from gpnet_datagen.datagen.trial import (
-    OUTCOMES,
-    Choice,
     Protocol,
+    Simulators,
     TrialView,
-    audit_config,
     choose,
+    execute,
+    trial_cameras,
 )
 from gpnet_datagen.render.cameras import sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
@@ -33,12 +33,17 @@ from gpnet_datagen.schemas.evaluate import TrialConfig, TrialOutcome
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.transforms import kinect_noise
-from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
+from gpnet_datagen.workers.clutter_scene import (
+    AnnotatedObjects,
+    build_scene,
+    draw_support,
+    scene_object,
+)
 from gpnet_datagen.workers.hand import HandModel
-from gpnet_datagen.workers.lift import LiftSimulator
-from gpnet_datagen.workers.proposals import camera_grasps
 from gpnet_datagen.workers.scene_grasps import scene_free
+from gpnet_datagen.workers.scene_settle import settle_on_site
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
+from gpnet_datagen.workers.site import site_of
 
 
 def without(
@@ -85,7 +90,7 @@ def clutter_round(
     rng = object_rng(seed, scene_checksum(scene.scene_id), f"clutter/{round_index}")
     if scene.support == "table":
         centre = np.asarray(scene.region_center)
-        camera = sample_camera(config.cameras, rng, centre, scene.support_z)
+        camera = sample_camera(trial_cameras(config, trials), rng, centre, scene.support_z)
         floor = (scene.support_z, config.render.table_size)
     else:
         camera = head_cameras(scene, config.cameras, config.scenes, config.furniture, seed)(
@@ -102,18 +107,30 @@ def clutter_round(
     return TrialView(scene, records, view, depth, camera)
 
 
-def target_object(seen: TrialView, choice: Choice) -> int | None:
-    """Which object (index in the scene) the best proposal's pixel shows; None off them."""
-    u, v = choice.proposals.uv[0]
-    k = int(seen.view.instance[v, u])
-    return k - 1 if k > 0 else None
+def resettle(
+    scene: SceneRecord, records: list[ObjectAnnotation], keep: list[int], config: RunConfig
+) -> tuple[np.ndarray, list[int]]:
+    """The objects ``keep`` (indices in scene order) settled again on the scene's support, as
+    the scene's own settle would (SPEC §9): what a lifted object held up comes down. Returns
+    their poses (K', 4, 4) and which of ``keep`` stayed on the support (the others fell off:
+    gone, as the authors' simulation removes objects that leave the workspace)."""
+    site = site_of(
+        config.scenes, config.annotation.table.top_z,
+        draw_support(scene.scene_id, config, scene.seed), config.furniture.headroom,
+        config.render.table_size,
+    )  # fmt: skip
+    objects = [scene_object(records[k]) for k in keep]
+    T, kept, _, _ = settle_on_site(objects, scene.T_world_object[keep], config.scenes, site)
+    return T, [keep[i] for i in kept]
 
 
 def clear_scene(
     scene_id: str, object_ids: list[str], objects: AnnotatedObjects, protocol: Protocol
 ) -> dict:
     """One scene's clutter removal: its objects, the rounds' outcomes, successes, attempts and
-    the objects removed (a dict of plain values). It stops when no object is left, after
+    the objects removed (a dict of plain values). Each round executes the protocol's proposals
+    with the single-object trials' executor (:func:`datagen.trial.execute`); after a lift the
+    object is removed and the others settle again. It stops when no object is left, after
     ``trials.failures_to_stop`` failures in a row, or after ``trials.max_rounds`` rounds."""
     started = time.perf_counter()
     config, trials, seed, policy = protocol.config, protocol.trials, protocol.seed, protocol.policy
@@ -122,70 +139,46 @@ def clear_scene(
     total = len(records)
     left = list(range(total))
     outcomes: list[TrialOutcome] = []
+    removed = 0
     failures = 0
-    simulators: dict[str, LiftSimulator] = {}
-    try:
+    with Simulators(protocol, config, config.render.table_size) as simulators:
         for r in range(trials.max_rounds):
             current, current_records = without(scene, records, left, config, hand)
             seen = clutter_round(current, current_records, config, trials, seed, r)
             rng = object_rng(seed, scene_checksum(scene_id), f"clutter/{r}/policy")
             choice = choose(policy, seen, config, trials, rng, r, hand, model)
-            outcome: TrialOutcome = "no_proposal"
-            target = target_object(seen, choice) if len(choice.proposals) else None
-            if target is not None:
-                T_camera_grasp = camera_grasps(
-                    choice.proposals.first(), seen.depth, seen.camera.intrinsics
-                )[0]
-                if np.isfinite(T_camera_grasp).all():
-                    record = current_records[target]
-                    if record.object_id not in simulators:
-                        simulators[record.object_id] = LiftSimulator(
-                            record.collision.pieces(), config.annotation.gripper,
-                            config.annotation.table, audit_config(trials),
-                            table_size=config.render.table_size, hand=hand,
-                            hand_files=protocol.hand_files,
-                        )  # fmt: skip
-                    others = [
-                        (current_records[j].collision.pieces(), current.T_world_object[j])
-                        for j in range(len(current_records))
-                        if j != target
-                    ]
-                    boxes = current.support_boxes if len(current.support_boxes) else None
-                    T_world_grasp = seen.camera.T_world_camera @ T_camera_grasp
-                    retreat = 0.0
-                    if boxes is not None and current.support_headroom is not None:
-                        retreat = retreat_distance(
-                            T_world_grasp, current.T_world_object[target], record.vertices,
-                            boxes, audit_config(trials),
-                        )  # fmt: skip
-                    result = simulators[record.object_id].run(
-                        current.T_world_object[target],
-                        T_world_grasp,
-                        friction=trials.friction,
-                        neighbours=others,
-                        support_boxes=boxes,
-                        retreat=retreat,
-                        width=float(choice.proposals.width[0]),
-                    )
-                    outcome = OUTCOMES[result.outcome]
-            outcomes.append(outcome)
-            if outcome == "success":
-                left.pop(target)  # type: ignore[arg-type]
+            executed = execute(seen, choice, simulators, trials)
+            lifted = None
+            for done in executed:
+                outcomes.append(done.outcome)
+                if done.outcome == "success" and lifted is None:
+                    lifted = done.target
+            if lifted is not None:  # the first lift's object goes; the others settle again
+                removed += 1
+                rest = [k for i, k in enumerate(left) if i != lifted]
+                if rest:
+                    T, rest = resettle(scene, records, rest, config)
+                    scene = _moved(scene, rest, T)
+                left = rest
                 failures = 0
             else:
                 failures += 1
             if not left or failures >= trials.failures_to_stop:
                 break
-    finally:
-        for simulator in simulators.values():
-            simulator.close()
     successes = sum(o == "success" for o in outcomes)
     return {
         "scene_id": scene_id,
         "objects": total,
-        "removed": total - len(left),
+        "removed": removed,
         "attempts": len(outcomes),
         "successes": successes,
         "outcomes": outcomes,
         "seconds": time.perf_counter() - started,
     }
+
+
+def _moved(scene: SceneRecord, keep: list[int], T_world_object: np.ndarray) -> SceneRecord:
+    """The scene record with objects ``keep`` at their new poses (the others as they were)."""
+    T = scene.T_world_object.copy()
+    T[keep] = T_world_object
+    return SceneRecord.model_validate({**scene.model_dump(), "T_world_object": T})

@@ -34,6 +34,7 @@ from gpnet_datagen.schemas.evaluate import (
     TRIAL_OUTCOMES,
     EvaluationReport,
     RateInterval,
+    TrialConfig,
     TrialResult,
 )
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
@@ -55,6 +56,59 @@ def local_ray(workers: int) -> Iterator[None]:
     finally:
         if own:
             ray.shutdown()
+
+
+class Runner:
+    """The one dispatch of the trials' tasks: in this process (``workers`` 1) or as Ray tasks
+    on a local cluster of ``workers`` CPUs (or the one RAY_ADDRESS names), started on first
+    use and stopped with the runner. Results come back in the order of the calls."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._ray: contextlib.ExitStack | None = None
+        self.cpu_seconds = 0.0  # in-process: the CPU seconds of the calls
+
+    def __enter__(self) -> Runner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._ray is not None:
+            self._ray.close()
+
+    def map(
+        self,
+        fn: Any,
+        calls: list[tuple[Any, ...]],
+        shared: tuple[Any, ...] = (),
+        done: Any = None,
+    ) -> list[Any]:
+        """``fn(*call, *shared)`` for each call (``shared`` sent once to the cluster);
+        ``done`` (optional) is called after each result."""
+        if self.workers <= 1:
+            out = []
+            cpu = time.process_time()
+            for call in calls:
+                out.append(fn(*call, *shared))
+                if done is not None:
+                    done()
+            self.cpu_seconds += time.process_time() - cpu
+            return out
+        import ray
+
+        if self._ray is None:
+            self._ray = contextlib.ExitStack()
+            self._ray.enter_context(local_ray(self.workers))
+        task = ray.remote(max_retries=2)(fn)
+        refs = [ray.put(s) for s in shared]
+        index = {task.remote(*call, *refs): k for k, call in enumerate(calls)}
+        results: list[Any] = [None] * len(calls)
+        pending = list(index)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            results[index[ready[0]]] = ray.get(ready[0])
+            if done is not None:
+                done()
+        return results
 
 
 def rate(successes: int, trials: int) -> RateInterval:
@@ -135,35 +189,15 @@ def evaluate(
 
     started = time.perf_counter()
     bar = tqdm(total=len(entries), unit="object", disable=not progress, dynamic_ncols=True)
-    outputs: dict[str, tuple[str, list[TrialResult] | str, dict[str, bytes]]] = {}
     config, policy, trials = protocol.config, protocol.policy, protocol.trials
-    cpu_seconds = 0.0
-    if workers <= 1:
-        cpu = time.process_time()
-        for entry, oid in zip(entries, ids, strict=True):
-            outputs[oid] = object_trials(_bundle(entry, config), oid, protocol)
-            bar.update(1)
-        cpu_seconds = time.process_time() - cpu
-    else:
-        import ray
-
-        with local_ray(workers):
-            task = ray.remote(max_retries=2)(object_trials)
-            shared = ray.put(protocol)
-            refs = {
-                task.remote(
-                    ray.put(_bundle(e, config)) if e.transport == "bytes" else e, oid, shared
-                ): oid
-                for e, oid in zip(entries, ids, strict=True)
-            }
-            pending = list(refs)
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                oid, out, pictures = ray.get(done[0])
-                outputs[oid] = (oid, out, pictures)
-                bar.update(1)
+    calls = [(_bundle(e, config), oid) for e, oid in zip(entries, ids, strict=True)]
+    with Runner(workers) as runner:
+        outs = runner.map(object_trials, calls, (protocol,), lambda: bar.update(1))
+    cpu_seconds = runner.cpu_seconds
+    outputs = {out[0]: out for out in outs}
     bar.close()
     results = [r for oid in ids if isinstance(outputs[oid][1], list) for r in outputs[oid][1]]
+    judged = judged_results(results, trials)
     failures = {oid: out for oid in ids if isinstance(out := outputs[oid][1], str)}
     if not results:
         shown = "; ".join(f"{k}: {v}" for k, v in list(failures.items())[:5])
@@ -175,7 +209,7 @@ def evaluate(
     seconds = time.perf_counter() - started
     trial_seconds = sum(r.seconds for r in results)
     per_object = {
-        oid: rate(sum(r.outcome == "success" for r in rs), len(rs))
+        oid: success_rate(judged_results(rs, trials))
         for oid in ids
         if isinstance(rs := outputs[oid][1], list)
     }
@@ -189,10 +223,11 @@ def evaluate(
     cores = cpu_seconds if workers <= 1 else seconds * workers
     report = EvaluationReport(
         policy=policy,
+        protocol=trials.protocol,
         seed=protocol.seed,
         trials_per_object=trials.trials,
         config=trials,
-        overall=rate(sum(r.outcome == "success" for r in results), len(results)),
+        overall=success_rate(judged),
         per_object=per_object,
         outcomes={k: sum(r.outcome == k for r in results) for k in TRIAL_OUTCOMES},
         per_decile=deciles,
@@ -202,6 +237,19 @@ def evaluate(
         results=results,
     )
     return report, pictures
+
+
+def judged_results(results: list[TrialResult], trials: TrialConfig) -> list[TrialResult]:
+    """The results a rate counts: every one, or under ``execute`` 'all' (the authors' rate,
+    the mean over every executed grasp) those that executed a grasp."""
+    if trials.execute == "all":
+        return [r for r in results if r.outcome != "no_proposal"]
+    return results
+
+
+def success_rate(results: list[TrialResult]) -> RateInterval:
+    """The share of ``results`` that succeeded, with its Wilson interval."""
+    return rate(sum(r.outcome == "success" for r in results), len(results))
 
 
 def _bundle(entry: CatalogueEntry, config: RunConfig) -> SourceBundle | CatalogueEntry:
@@ -224,8 +272,10 @@ def format_report(report: EvaluationReport) -> str:
         if report.clutter is not None
         else f"{report.trials_per_object} trials per object"
     )
+    table = ", ".join(f"{k} {v}" for k, v in report.config.table().items() if k != "protocol")
     lines = [
-        f"policy {report.policy}, {what}, seed {report.seed}",
+        f"policy {report.policy}, {what}, seed {report.seed}, protocol {report.protocol}",
+        f"protocol {report.protocol}: {table}",
         f"{'success':<24}{report.overall.successes:>6} of {n:<6}{_percent(report.overall)}",
     ]
     for outcome, count in report.outcomes.items():
@@ -327,31 +377,13 @@ def evaluate_clutter(
     started = time.perf_counter()
     config = protocol.config
     scene_ids = [f"trial-{scene_name(i)}" for i in range(scenes)]
-    if workers <= 1:
-        annotated = dict(annotate_task(_bundle(e, config), i, protocol)
-                         for e, i in zip(entries, ids, strict=True))  # fmt: skip
+    with Runner(workers) as runner:
+        calls = [(_bundle(e, config), i) for e, i in zip(entries, ids, strict=True)]
+        annotated = dict(runner.map(annotate_task, calls, (protocol,)))
         records = {k: v for k, v in annotated.items() if not isinstance(v, str)}
         if not records:
             raise ValueError("no object of the catalogue could be used for scenes")
-        outs = [scene_task(s, records, protocol) for s in scene_ids]
-    else:
-        import ray
-
-        with local_ray(workers):
-            annotate = ray.remote(max_retries=2)(annotate_task)
-            shared_protocol = ray.put(protocol)
-            annotated = dict(
-                ray.get(
-                    [annotate.remote(_bundle(e, config), i, shared_protocol)
-                     for e, i in zip(entries, ids, strict=True)]
-                )
-            )  # fmt: skip
-            records = {k: v for k, v in annotated.items() if not isinstance(v, str)}
-            if not records:
-                raise ValueError("no object of the catalogue could be used for scenes")
-            shared = ray.put(records)
-            task = ray.remote(max_retries=2)(scene_task)
-            outs = ray.get([task.remote(s, shared, shared_protocol) for s in scene_ids])
+        outs = runner.map(scene_task, [(s,) for s in scene_ids], (records, protocol))
     failures = {k: v for k, v in annotated.items() if isinstance(v, str)}
     failures |= {o["scene_id"]: o["failed"] for o in outs if "failed" in o}
     cleared = [SceneClearance(**o) for o in outs if "failed" not in o]
@@ -363,6 +395,7 @@ def evaluate_clutter(
     seconds = time.perf_counter() - started
     return EvaluationReport(
         policy=protocol.policy,
+        protocol=protocol.trials.protocol,
         seed=protocol.seed,
         trials_per_object=0,
         config=protocol.trials,

@@ -25,7 +25,7 @@ from gpnet_datagen.render.cameras import Camera, sample_camera
 from gpnet_datagen.render.depth import RayCastRenderer
 from gpnet_datagen.render.views import scene_views
 from gpnet_datagen.schemas.audit import AuditConfig
-from gpnet_datagen.schemas.config import RunConfig, SceneConfig
+from gpnet_datagen.schemas.config import CameraConfig, RunConfig, SceneConfig
 from gpnet_datagen.schemas.evaluate import Policy, TrialConfig, TrialOutcome, TrialResult
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import SceneRecord
@@ -37,7 +37,7 @@ from gpnet_datagen.workers.hand import HandModel
 from gpnet_datagen.workers.hand_collision import sweep_hand
 from gpnet_datagen.workers.hand_source import HandFiles
 from gpnet_datagen.workers.hinge import hinge_frames, object_collisions, table_collisions
-from gpnet_datagen.workers.lift import LiftResult, LiftSimulator
+from gpnet_datagen.workers.lift import LiftResult, LiftRules, LiftSimulator
 from gpnet_datagen.workers.proposals import (
     Model,
     Proposals,
@@ -117,7 +117,26 @@ def trial_config(config: RunConfig, trials: TrialConfig) -> RunConfig:
     data = config.model_dump()
     data["scenes"] = scenes.model_dump()
     data["furniture"]["support"] = "table"
+    data["cameras"] = trial_cameras(config, trials).model_dump()
     return RunConfig.model_validate({**data, "storage": config.storage})
+
+
+def trial_cameras(config: RunConfig, trials: TrialConfig) -> CameraConfig:
+    """The run config's cameras (SPEC §6) with the protocol's camera values laid over them
+    (the authors': r U(0.4, 1.1) m, polar U(30°, 70°), f = 530 px at the image centre, looking
+    at the workspace centre)."""
+    cameras = config.cameras.model_dump()
+    if trials.camera_distance is not None:
+        cameras["distance_min"], cameras["distance_max"] = trials.camera_distance
+    if trials.camera_polar_deg is not None:
+        cameras["polar_min_deg"], cameras["polar_max_deg"] = trials.camera_polar_deg
+    if trials.camera_focal is not None:
+        cameras["focal_min"] = cameras["focal_max"] = trials.camera_focal
+        cameras["cx_min"] = cameras["cx_max"] = 0.5 * cameras["width"]
+        cameras["cy_min"] = cameras["cy_max"] = 0.5 * cameras["height"]
+    if trials.camera_lookat_offset is not None:
+        cameras["lookat_offset"] = trials.camera_lookat_offset
+    return CameraConfig.model_validate(cameras)
 
 
 def trial_view(
@@ -127,11 +146,15 @@ def trial_view(
     trials: TrialConfig,
     seed: int,
     hand: HandModel | None = None,
+    attempt: int = 0,
 ) -> TrialView:
-    """Drop, settle, see: trial ``trial`` of ``record`` (``config`` from :func:`trial_config`),
-    seeded by (seed, object, trial) alone. Raises :class:`schemas.errors.SceneError` when the
-    object does not stay (the trial is then drawn again by the caller with another id)."""
+    """Drop, settle, see: drop ``attempt`` of trial ``trial`` of ``record`` (``config`` from
+    :func:`trial_config`), seeded by (seed, object, trial, attempt) alone. Raises
+    :class:`schemas.errors.SceneError` when the object does not stay (the caller then drops
+    it again with the next attempt)."""
     scene_id = f"{record.object_id}.trial-{trial:04d}"
+    if attempt:
+        scene_id += f".drop-{attempt}"
     objects = AnnotatedObjects(lambda _: record)
     scene, records = build_scene(scene_id, [record.object_id], objects, config, seed, hand=hand)
     rng = object_rng(seed, scene_checksum(scene_id), "trial")
@@ -169,15 +192,18 @@ def measured(seen: TrialView) -> np.ndarray:
     return seen.depth[v, u] > 0
 
 
-def oracle_policy(seen: TrialView) -> Choice:
-    """The generator's own labels for this view: the positive row of the highest ε (the
-    first in (v, u) order among equals) among those on a measured pixel."""
+def oracle_policy(seen: TrialView, count: int = 1) -> Choice:
+    """The generator's own labels for this view: its positive rows on a measured pixel by ε,
+    highest first (the first in (v, u) order among equals), one a pixel, at most ``count``."""
     labels = seen.view.labels
     positive = np.flatnonzero((labels.q == 1) & measured(seen))
     if not len(positive):
         return Choice(_rows(seen.view, positive))
-    best = positive[np.argmax(labels.epsilon[positive])]
-    return Choice(_rows(seen.view, np.array([best])), float(labels.epsilon[best]))
+    ranked = positive[np.argsort(-labels.epsilon[positive], kind="stable")]
+    pixel = labels.uv[ranked, 1].astype(np.int64) * 1_000_003 + labels.uv[ranked, 0]
+    _, first = np.unique(pixel, return_index=True)
+    best = ranked[np.sort(first)[:count]]
+    return Choice(_rows(seen.view, best), float(labels.epsilon[best[0]]))
 
 
 def labels_policy(seen: TrialView, trial: int, rng: np.random.Generator) -> Choice:
@@ -269,7 +295,7 @@ def choose(
 ) -> Choice:
     """The pick of ``policy`` on trial (or clutter round) ``index``'s view."""
     if policy == "oracle":
-        return oracle_policy(seen)
+        return oracle_policy(seen, trials.max_proposals if trials.execute == "all" else 1)
     if policy == "labels":
         return labels_policy(seen, index, rng)
     if policy == "random":
@@ -286,7 +312,7 @@ OUTCOMES: dict[str, TrialOutcome] = {
     "pregrasp_contact": "collision",
     "dropped": "slipped",
     "not_lifted": "missed",
-    "unstable_pose": "missed",
+    "unstable_pose": "unstable",
 }
 
 
@@ -299,7 +325,8 @@ def audit_config(trials: TrialConfig) -> AuditConfig:
         pregrasp_distance=trials.pregrasp_distance,
         lift_height=trials.lift_height,
         success_rise=trials.success_rise,
-        fail_on_approach_contact=True,
+        fail_on_approach_contact=trials.approach_contact_fails,
+        hold_time=trials.hold_time,
         # the object was settled by the same physics: small drift between the two worlds is
         # not the policy's doing, so the grasp follows it (SPEC §13 executes on the image)
         settle_tolerance=0.05,
@@ -307,26 +334,114 @@ def audit_config(trials: TrialConfig) -> AuditConfig:
     )
 
 
+def lift_rules(trials: TrialConfig) -> LiftRules:
+    """The lift simulator's rules of the protocol: how the hand opens, retreats, judges."""
+    return LiftRules(
+        widest=trials.pregrasp_open == "widest",
+        side_grasp_deg=trials.side_grasp_deg,
+        success=trials.success_rule,
+        open_fraction=trials.open_fraction,
+    )
+
+
+class Simulators:
+    """One lift simulator per object (built when first needed), for every proposal of a trial
+    or a clutter scene; closed with the pool."""
+
+    def __init__(
+        self, protocol: Protocol, config: RunConfig, table_size: tuple[float, float] = (2.0, 2.0)
+    ) -> None:
+        self.protocol, self.config, self.table_size = protocol, config, table_size
+        self.hand = protocol.hand()
+        self._simulators: dict[str, LiftSimulator] = {}
+
+    def of(self, record: ObjectAnnotation) -> LiftSimulator:
+        if record.object_id not in self._simulators:
+            self._simulators[record.object_id] = LiftSimulator(
+                record.collision.pieces(), self.config.annotation.gripper,
+                self.config.annotation.table, audit_config(self.protocol.trials),
+                table_size=self.table_size, hand=self.hand,
+                hand_files=self.protocol.hand_files,
+            )  # fmt: skip
+        return self._simulators[record.object_id]
+
+    def close(self) -> None:
+        for simulator in self._simulators.values():
+            simulator.close()
+        self._simulators.clear()
+
+    def __enter__(self) -> Simulators:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class Executed:
+    """One executed (or unexecutable) proposal: its index in the choice, the outcome, the
+    target object's index in the scene (None: nothing executed), the lift's result and
+    T_world_grasp (4, 4)."""
+
+    proposal: int
+    outcome: TrialOutcome
+    target: int | None
+    lift: LiftResult | None
+    T_world_grasp: np.ndarray | None
+
+
+def target_of(seen: TrialView, uv: np.ndarray, T_world_grasp: np.ndarray) -> int:
+    """The object (index in the scene) a proposal at pixel ``uv`` (2,) acts on: the one its
+    pixel shows, else the one whose centre lies nearest the grasp centre."""
+    k = int(seen.view.instance[uv[1], uv[0]])
+    if k > 0:
+        return k - 1
+    centres = seen.scene.T_world_object[:, :3, 3]
+    return int(np.argmin(np.linalg.norm(centres - T_world_grasp[:3, 3], axis=1)))
+
+
 def execute(
-    seen: TrialView,
-    choice: Choice,
-    simulator: LiftSimulator,
-    trials: TrialConfig,
-) -> tuple[TrialOutcome, LiftResult | None, np.ndarray | None]:
-    """The best proposal, re-projected from the noisy depth and lifted: the outcome, the lift
-    simulator's result and T_world_grasp (None where there was nothing to execute)."""
-    if not len(choice.proposals):
-        return "no_proposal", None, None
-    best = choice.proposals.first()
-    T_camera_grasp = camera_grasps(best, seen.depth, seen.camera.intrinsics)[0]
-    if not np.isfinite(T_camera_grasp).all():
-        return "no_proposal", None, None
-    T_world_grasp = seen.camera.T_world_camera @ T_camera_grasp
-    result = simulator.run(
-        seen.scene.T_world_object[0], T_world_grasp, friction=trials.friction,
-        width=float(best.width[0]),
-    )  # fmt: skip
-    return OUTCOMES[result.outcome], result, T_world_grasp
+    seen: TrialView, choice: Choice, simulators: Simulators, trials: TrialConfig
+) -> list[Executed]:
+    """The one executor of single-object trials and clutter rounds: the proposals the protocol
+    executes (``trials.execute``: the best, or every one), each re-projected from the depth the
+    policy saw and lifted from the same scene (each lift starts from the scene as it was seen:
+    the restored state), on the object its pixel shows (or the nearest), the scene's other
+    objects and a unit's boards in the world. Nothing to execute: one ``no_proposal``."""
+    from gpnet_datagen.datagen.audit import retreat_distance
+
+    count = len(choice.proposals) if trials.execute == "all" else min(1, len(choice.proposals))
+    if count == 0:
+        return [Executed(0, "no_proposal", None, None, None)]
+    scene, records = seen.scene, seen.records
+    boxes = scene.support_boxes if len(scene.support_boxes) else None
+    T_camera = camera_grasps(choice.proposals, seen.depth, seen.camera.intrinsics)
+    done = []
+    for k in range(count):
+        if not np.isfinite(T_camera[k]).all():
+            done.append(Executed(k, "no_proposal", None, None, None))
+            continue
+        T_world_grasp = seen.camera.T_world_camera @ T_camera[k]
+        target = target_of(seen, choice.proposals.uv[k], T_world_grasp)
+        record = records[target]
+        others = [
+            (records[j].collision.pieces(), scene.T_world_object[j])
+            for j in range(len(records))
+            if j != target
+        ]
+        retreat = 0.0
+        if boxes is not None and scene.support_headroom is not None:
+            retreat = retreat_distance(
+                T_world_grasp, scene.T_world_object[target], record.vertices, boxes,
+                audit_config(trials),
+            )  # fmt: skip
+        result = simulators.of(record).run(
+            scene.T_world_object[target], T_world_grasp, friction=trials.friction,
+            neighbours=others, support_boxes=boxes, retreat=retreat,
+            width=float(choice.proposals.width[k]), rules=lift_rules(trials),
+        )  # fmt: skip
+        done.append(Executed(k, OUTCOMES[result.outcome], target, result, T_world_grasp))
+    return done
 
 
 def run_trials(
@@ -344,41 +459,44 @@ def run_trials(
     config = trial_config(protocol.config, trials)
     hand, model = protocol.hand(), protocol.model()
     results = []
-    with LiftSimulator(
-        record.collision.pieces(), config.annotation.gripper, config.annotation.table,
-        audit_config(trials), hand=hand, hand_files=protocol.hand_files,
-    ) as simulator:  # fmt: skip
+    with Simulators(protocol, config) as simulators:
         for t in range(trials.trials):
             start = time.perf_counter()
             rng = object_rng(seed, record.checksum, f"trial/{t}/policy")
             seen = None
             for attempt in range(trials.drops):  # an object that does not stay: dropped again
                 try:
-                    seen = trial_view(
-                        record, t + attempt * trials.trials, config, trials, seed, hand
-                    )
+                    seen = trial_view(record, t, config, trials, seed, hand, attempt)
                     break
                 except SceneError:
                     continue
-            if seen is None:
-                raise SceneError(
-                    f"{record.object_id}: no drop of trial {t} stayed in {trials.drops} tries"
-                )
+            if seen is None:  # it never stayed where it landed
+                results.append(
+                    TrialResult(
+                        object_id=record.object_id, trial=t, policy=policy, outcome="unstable",
+                        seconds=time.perf_counter() - start,
+                    )
+                )  # fmt: skip
+                continue
             choice = choose(policy, seen, config, trials, rng, t, hand, model)
-            outcome, lift, _ = execute(seen, choice, simulator, trials)
-            executed = len(choice.proposals) > 0 and outcome != "no_proposal"
-            result = TrialResult(
-                object_id=record.object_id,
-                trial=t,
-                policy=policy,
-                outcome=outcome,
-                q=float(choice.proposals.q[0]) if executed else None,
-                epsilon=choice.epsilon if executed else None,
-                width=float(choice.proposals.width[0]) if executed else None,
-                rise=lift.rise if lift is not None else 0.0,
-                seconds=time.perf_counter() - start,
-            )
-            if on_trial is not None:
-                on_trial(seen, choice, result)
-            results.append(result)
+            executed = execute(seen, choice, simulators, trials)
+            seconds = (time.perf_counter() - start) / len(executed)
+            for done in executed:
+                ran = done.lift is not None
+                k = done.proposal
+                result = TrialResult(
+                    object_id=record.object_id,
+                    trial=t,
+                    policy=policy,
+                    proposal=k,
+                    outcome=done.outcome,
+                    q=float(choice.proposals.q[k]) if ran else None,
+                    epsilon=(choice.epsilon if k == 0 else None) if ran else None,
+                    width=float(choice.proposals.width[k]) if ran else None,
+                    rise=done.lift.rise if done.lift is not None else 0.0,
+                    seconds=seconds,
+                )
+                if on_trial is not None:
+                    on_trial(seen, choice, result)
+                results.append(result)
     return results

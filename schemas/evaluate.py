@@ -7,18 +7,22 @@ render) is the dataset's, given with ``--config`` as for ``datagen run``.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Policy = Literal["random", "oracle", "labels", "model"]
-TrialOutcome = Literal["success", "collision", "missed", "slipped", "no_proposal"]
+TrialOutcome = Literal["success", "collision", "missed", "slipped", "unstable", "no_proposal"]
+ProtocolName = Literal["authors", "strict"]
+PROTOCOL_NAMES: tuple[str, ...] = ("authors", "strict")
+DepthNoise = Literal["none", "kinect"]
 
 TRIAL_OUTCOMES: dict[str, str] = {
     "success": "lifted 0.1 m with the hand and still held by both fingers",
     "collision": "the hand met the object or the plane before it closed",
     "missed": "the fingers closed on nothing",
     "slipped": "the fingers held the object, which fell out during the lift",
+    "unstable": "the object never stayed where it landed (in every drop)",
     "no_proposal": "the policy proposed no grasp on this image",
 }
 
@@ -27,9 +31,47 @@ class _Frozen(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class TrialConfig(_Frozen):
-    """The protocol of SPEC §13 (the paper's §IV-A, VGN's simulation)."""
+# The named protocols of SPEC §13a: the values each sets (every other field keeps its
+# default). ``strict`` is SPEC §13 as written, the field defaults; ``authors`` is the authors'
+# public simulation (AuCoRoboticsMU/GP-net, src/experiments/), each value's source in
+# docs/protocols.md, whose table tests/test_protocols.py holds to this one.
+PROTOCOLS: dict[str, dict[str, Any]] = {
+    "strict": {},
+    "authors": {
+        "workspace_size": (0.14, 0.14),
+        "grip_force": 28.0,
+        "threshold": 0.1,
+        "max_proposals": 5,
+        "execute": "all",
+        "noise": False,
+        "approach_contact_fails": False,
+        "pregrasp_open": "widest",
+        "side_grasp_deg": 60.0,
+        "success_rule": "touch_open",
+        "open_fraction": 0.1,
+        "hold_time": 0.0,
+        "camera_distance": (0.4, 1.1),
+        "camera_polar_deg": (30.0, 70.0),
+        "camera_focal": 530.0,
+        "camera_lookat_offset": 0.0,
+    },
+}
 
+
+class TrialConfig(_Frozen):
+    """The protocol of SPEC §13 (the paper's §IV-A, VGN's simulation), or one of §13a's.
+
+    ``protocol`` names a set of values (:data:`PROTOCOLS`): a field not given takes that
+    protocol's value, one given overrides it (so ``TrialConfig(protocol="authors",
+    noise=True)`` is the authors' trials on Kinect-noised depth)."""
+
+    protocol: ProtocolName = Field(
+        "strict",
+        description=(
+            "The named protocol whose values the fields not given take (SPEC §13a): 'strict' "
+            "(SPEC §13 as written) or 'authors' (the authors' public simulation)."
+        ),
+    )
     trials: int = Field(100, gt=0, description="Trials per object (the paper: 100).")
     workspace_size: tuple[float, float] = Field(
         (0.30, 0.30), description="The workspace on the plane the object lands in, m."
@@ -70,6 +112,76 @@ class TrialConfig(_Frozen):
         2, gt=0, description="Clutter removal stops after this many failures in a row (VGN: 2)."
     )
     max_rounds: int = Field(30, gt=0, description="Clutter removal stops after this many rounds.")
+    execute: Literal["best", "all"] = Field(
+        "best",
+        description=(
+            "'best': the highest-q proposal only; 'all': every proposal (at most "
+            "max_proposals), each from the same restored scene, each its own result."
+        ),
+    )
+    approach_contact_fails: bool = Field(
+        True,
+        description="A touch of the object on the way from pre-grasp to grasp fails the trial "
+        "(a touch at the pre-grasp pose always does).",
+    )
+    pregrasp_open: Literal["width", "widest"] = Field(
+        "width",
+        description=(
+            "How far a hand opens before the approach: 'width' the grasp's width plus its "
+            "clearances (as the labels checked it), 'widest' its widest. The box model always "
+            "opens to gripper.opening."
+        ),
+    )
+    side_grasp_deg: float | None = Field(
+        None,
+        ge=0,
+        le=180,
+        description=(
+            "None: the hand lifts along world +z; a number: only a grasp whose approach is "
+            "more than this many degrees from straight down lifts along +z, any other backs "
+            "lift_height along its approach."
+        ),
+    )
+    success_rule: Literal["held_rise", "touch_open"] = Field(
+        "held_rise",
+        description=(
+            "'held_rise': both fingers hold it and its centre rose success_rise of the lift; "
+            "'touch_open': the hand still touches it and is open more than open_fraction of "
+            "its widest."
+        ),
+    )
+    open_fraction: float = Field(
+        0.1, ge=0, lt=1, description="'touch_open': the hand must be open more than this."
+    )
+    hold_time: float = Field(
+        0.5, ge=0, description="Seconds the hand holds still after the lift before the judgment."
+    )
+    camera_distance: tuple[float, float] | None = Field(
+        None, description="The camera's distance range, m (None: the run config's, SPEC §6)."
+    )
+    camera_polar_deg: tuple[float, float] | None = Field(
+        None, description="The camera's polar angle range, ° (None: the run config's)."
+    )
+    camera_focal: float | None = Field(
+        None,
+        gt=0,
+        description="fx = fy, pixels, the principal point the image centre (None: the run "
+        "config's ranges).",
+    )
+    camera_lookat_offset: float | None = Field(
+        None, ge=0, description="The look-at jitter about the centre, m (None: the run config's)."
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _protocol_values(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("protocol") in PROTOCOLS:
+            return {**PROTOCOLS[data["protocol"]], **data}
+        return data
+
+    def table(self) -> dict[str, Any]:
+        """Every value that decides a trial, by field name (the report's protocol table)."""
+        return self.model_dump(exclude={"trials"})
 
 
 class TrialResult(_Frozen):
@@ -78,6 +190,9 @@ class TrialResult(_Frozen):
     object_id: str
     trial: int = Field(ge=0)
     policy: Policy
+    proposal: int = Field(
+        0, ge=0, description="Which proposal of the trial's image (execute 'all': 0, 1, ...)."
+    )
     outcome: TrialOutcome
     q: float | None = Field(None, description="The executed proposal's q (the policy's score).")
     epsilon: float | None = Field(None, description="The executed row's ε, where it was a row.")
@@ -121,6 +236,7 @@ class EvaluationReport(_Frozen):
     """Everything ``datagen evaluate --json`` writes."""
 
     policy: Policy
+    protocol: ProtocolName = Field("strict", description="The named protocol (config.protocol).")
     seed: int
     trials_per_object: int
     config: TrialConfig

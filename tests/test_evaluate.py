@@ -17,7 +17,7 @@ from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.datagen.evaluate import evaluate
 from gpnet_datagen.datagen.trial import (
     Protocol,
-    audit_config,
+    Simulators,
     execute,
     model_policy,
     oracle_policy,
@@ -28,7 +28,6 @@ from gpnet_datagen.datagen.trial import (
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import TrialConfig
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.lift import LiftSimulator
 from gpnet_datagen.workers.proposals import camera_grasps, rows_to_maps, select_proposals
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
@@ -109,10 +108,7 @@ def test_the_model_interface_executes_its_best_proposal(cube):
     proposes and lifts the cube through the post-processing, like the oracle does."""
     trials = TrialConfig()
     config = trial_config(AS_IS, trials)
-    with LiftSimulator(
-        cube.collision.pieces(), config.annotation.gripper, config.annotation.table,
-        audit_config(trials),
-    ) as simulator:  # fmt: skip
+    with Simulators(Protocol(config, "model", trials), config) as simulators:
         seen = trial_view(cube, 1, config, trials, 0)
         labels = seen.view.labels
         score = labels.q * labels.epsilon
@@ -123,8 +119,10 @@ def test_the_model_interface_executes_its_best_proposal(cube):
 
         choice = model_policy(seen, stand_in, trials)
         assert len(choice.proposals) and choice.proposals.q[0] == score.max()
-        assert execute(seen, choice, simulator, trials)[0] == "success"
-        assert execute(seen, oracle_policy(seen), simulator, trials)[0] == "success"
+        assert [e.outcome for e in execute(seen, choice, simulators, trials)] == ["success"]
+        assert [e.outcome for e in execute(seen, oracle_policy(seen), simulators, trials)] == [
+            "success"
+        ]
 
 
 def test_the_same_seed_gives_the_same_trials_with_one_and_two_workers():

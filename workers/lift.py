@@ -62,6 +62,26 @@ class LiftResult:
         return self.outcome == "lifted"
 
 
+@dataclass(frozen=True)
+class LiftRules:
+    """How a lift test opens, retreats and judges (defaults: SPEC §13's strict protocol).
+
+    widest : a hand opens to its widest before the approach (else to the grasp's width plus
+        its clearances); the box model always opens to ``gripper.opening``
+    side_grasp_deg : None: the hand lifts along world +z; a number: only a grasp whose
+        approach is more than this from straight down lifts along +z, any other backs along
+        its approach
+    success : ``held_rise``: both fingers hold it and it rose ``success_rise`` of the lift;
+        ``touch_open``: the hand touches it and is open more than ``open_fraction`` of its
+        widest
+    """
+
+    widest: bool = False
+    side_grasp_deg: float | None = None
+    success: str = "held_rise"
+    open_fraction: float = 0.1
+
+
 _TOUCH = 1e-3  # m: a finger within this of the object (Bullet's contact margin) touches it
 # The table and a unit's boxes: friction 1, so the object's own is the contact's (see _object).
 _SUPPORT_FRICTION = 1.0
@@ -126,6 +146,7 @@ class LiftSimulator:
         support_boxes: np.ndarray | None = None,
         retreat: float = 0.0,
         width: float | None = None,
+        rules: LiftRules | None = None,
     ) -> LiftResult:
         """Settle, pre-grasp, approach, close, lift and hold.
 
@@ -139,12 +160,15 @@ class LiftSimulator:
         lifts. ``width`` is the grasp's width (m, the distance between its contacts): a hand
         approaches opened to it plus twice ``gripper.clearance`` plus its ``pregrasp_gap`` (at
         most its widest), as its collisions were checked; the box model ignores it.
+        ``rules`` (default: :class:`LiftRules`' defaults, the strict protocol's) say how the
+        hand opens, retreats and what counts as success.
 
         T_world_object, T_world_grasp : (4, 4) float64. The object first settles alone on the
         table; the grasp then moves with it, so a pose that sinks or shifts a little (contact
         margins, a table below z = 0) is grasped where the label meant.
         """
         p, c, cfg = self._p, self.client, self.config
+        rules = rules if rules is not None else LiftRules()
         if self.hand is not None and width is None:
             raise ValueError("a hand's lift test needs the grasp's width")
         self.world.reset(self._settings(support_boxes))
@@ -172,7 +196,7 @@ class LiftSimulator:
             fingers: tuple[tuple[int, ...], ...] = ((0,), (1,))
         else:
             assert width is not None
-            s_open = self._pregrasp_state(width)
+            s_open = self._pregrasp_state(width, rules.widest)
             hand, arm = self._hand_gripper(T_pre, s_open)
             gripper, fingers = hand.body, hand.fingers
         p.performCollisionDetection(physicsClientId=c)
@@ -213,7 +237,7 @@ class LiftSimulator:
             for pose in _path(T_world_grasp, T_from, retreat, cfg):
                 self._move(arm, pose)
                 p.stepSimulation(physicsClientId=c)
-        T_lift = _translation(0.0, 0.0, cfg.lift_height) @ T_from
+        T_lift = retreat_pose(T_from, cfg.lift_height, rules.side_grasp_deg)
         for pose in _path(T_from, T_lift, cfg.lift_height, cfg):
             self._move(arm, pose)
             p.stepSimulation(physicsClientId=c)
@@ -227,9 +251,14 @@ class LiftSimulator:
             for contact in p.getContactPoints(gripper, body, physicsClientId=c)
             if contact[8] < _TOUCH
         }
-        held = all(touched.intersection(finger) for finger in fingers)
-        if rise >= cfg.success_rise * cfg.lift_height and held:
-            return LiftResult("lifted", rise, approach_contact, turn)
+        if rules.success == "touch_open":
+            widest = self.gripper.opening if self.hand is None else self.hand.opening_range[1]
+            if touched and self._opening(gripper) > rules.open_fraction * widest:
+                return LiftResult("lifted", rise, approach_contact, turn)
+        else:
+            held = all(touched.intersection(finger) for finger in fingers)
+            if rise >= cfg.success_rise * cfg.lift_height and held:
+                return LiftResult("lifted", rise, approach_contact, turn)
         outcome: Outcome = "dropped" if touched else "not_lifted"
         return LiftResult(outcome, rise, approach_contact, turn)
 
@@ -331,12 +360,15 @@ class LiftSimulator:
         p.changeConstraint(arm, maxForce=cfg.arm_force, physicsClientId=c)
         return int(body), int(arm)
 
-    def _pregrasp_state(self, width: float) -> float:
+    def _pregrasp_state(self, width: float, widest_open: bool = False) -> float:
         """The hand's opening state at the pre-grasp: the grasp's ``width`` plus twice the
         clearance plus the hand's pregrasp_gap, at most its widest (as
-        :func:`workers.hand_collision.sweep_hand` checked it)."""
+        :func:`workers.hand_collision.sweep_hand` checked it); with ``widest_open``, its
+        widest."""
         assert self.hand is not None and self.gripper.hand is not None
         widest = self.hand.opening_range[1]
+        if widest_open:
+            return float(self.hand.state_for_width(np.array([widest]))[0])
         gap = 2.0 * self.gripper.clearance + self.gripper.hand.pregrasp_gap
         return float(self.hand.state_for_width(np.array([min(width + gap, widest)]))[0])
 
@@ -382,6 +414,23 @@ class LiftSimulator:
             physicsClientId=self.client,
         )
 
+    def _opening(self, gripper: int) -> float:
+        """The distance between the fingers now, m: the box model's opening less both joints'
+        travel; a hand's width at the opening state its first driven joint is at."""
+        p, c = self._p, self.client
+        if self.hand is None:
+            travel = sum(p.getJointState(gripper, j, physicsClientId=c)[0] for j in (0, 1))
+            return float(self.gripper.opening - travel)
+        name, (low, high) = next(iter(self.hand.drive.items()))
+        joints = {
+            p.getJointInfo(gripper, j, physicsClientId=c)[1].decode(): j
+            for j in range(p.getNumJoints(gripper, physicsClientId=c))
+        }
+        value = p.getJointState(gripper, joints[name], physicsClientId=c)[0]
+        state = (value - low) / (high - low) if high != low else 1.0
+        state = 1.0 - state if self.hand.flip else state
+        return float(self.hand.width(np.array([np.clip(state, 0.0, 1.0)]))[0])
+
     def _settle(self, seconds: float) -> None:
         self.world.step(int(np.ceil(seconds / self.config.time_step)))
 
@@ -392,6 +441,22 @@ class LiftSimulator:
     def _pose(self, body: int) -> np.ndarray:
         """(4, 4) world pose of a body's base (for the object: its centre of mass)."""
         return self.world.pose(body)
+
+
+def retreat_pose(
+    T_world_grasp: np.ndarray, distance: float, side_grasp_deg: float | None
+) -> np.ndarray:
+    """Where the hand goes after it closed, (4, 4): ``distance`` up along world +z; with
+    ``side_grasp_deg``, only a side grasp (its approach, +z of the grasp frame, more than that
+    many degrees from straight down) goes up, any other backs ``distance`` along its approach
+    (the authors' rule)."""
+    up = _translation(0.0, 0.0, distance) @ T_world_grasp
+    if side_grasp_deg is None:
+        return up
+    down = float(np.degrees(np.arccos(np.clip(-T_world_grasp[2, 2], -1.0, 1.0))))
+    if down > side_grasp_deg:
+        return up
+    return T_world_grasp @ _translation(0.0, 0.0, -distance)
 
 
 def _path(start: np.ndarray, end: np.ndarray, length: float, config: AuditConfig):
