@@ -139,11 +139,14 @@ def clear_scene(
     total = len(records)
     left = list(range(total))
     outcomes: list[TrialOutcome] = []
+    counts: list[int] = []
+    rounds: list[int] = []
     removed = 0
     failures = 0
     with Simulators(protocol, config, config.render.table_size) as simulators:
         for r in range(trials.max_rounds):
             current, current_records = without(scene, records, left, config, hand)
+            counts.append(len(left))
             seen = clutter_round(current, current_records, config, trials, seed, r)
             rng = object_rng(seed, scene_checksum(scene_id), f"clutter/{r}/policy")
             choice = choose(policy, seen, config, trials, rng, r, hand, model)
@@ -151,6 +154,7 @@ def clear_scene(
             lifted = None
             for done in executed:
                 outcomes.append(done.outcome)
+                rounds.append(r)
                 if done.outcome == "success" and lifted is None:
                     lifted = done.target
             if lifted is not None:  # the first lift's object goes; the others settle again
@@ -173,6 +177,8 @@ def clear_scene(
         "attempts": len(outcomes),
         "successes": successes,
         "outcomes": outcomes,
+        "objects_per_round": counts,
+        "round_of": rounds,
         "seconds": time.perf_counter() - started,
     }
 

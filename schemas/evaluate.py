@@ -18,7 +18,8 @@ PROTOCOL_NAMES: tuple[str, ...] = ("authors", "strict")
 DepthNoise = Literal["none", "kinect"]
 
 TRIAL_OUTCOMES: dict[str, str] = {
-    "success": "lifted 0.1 m with the hand and still held by both fingers",
+    "success": "the protocol's success (strict: lifted 0.1 m, still held by both fingers; "
+    "authors: still touched by the open hand after the retreat)",
     "collision": "the hand met the object or the plane before it closed",
     "missed": "the fingers closed on nothing",
     "slipped": "the fingers held the object, which fell out during the lift",
@@ -48,7 +49,6 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
         "pregrasp_open": "widest",
         "side_grasp_deg": 60.0,
         "success_rule": "touch_open",
-        "open_fraction": 0.1,
         "hold_time": 0.0,
         "camera_distance": (0.4, 1.1),
         "camera_polar_deg": (30.0, 70.0),
@@ -219,7 +219,15 @@ class SceneClearance(_Frozen):
     removed: int = Field(ge=0, description="Objects lifted and removed.")
     attempts: int = Field(ge=0)
     successes: int = Field(ge=0)
-    outcomes: list[TrialOutcome]
+    outcomes: list[TrialOutcome] = Field(
+        description="Every executed proposal's outcome, round by round."
+    )
+    objects_per_round: list[int] = Field(
+        default_factory=list, description="Objects in the scene at the start of each round."
+    )
+    round_of: list[int] = Field(
+        default_factory=list, description="The round of each outcome (0, 1, ...)."
+    )
     seconds: float = Field(ge=0)
 
 

@@ -1,0 +1,257 @@
+"""The two trial protocols of SPEC §13a (``strict``, ``authors``) from analytic cases: what a
+touch on the way in does under each, where the hand retreats, how many grasps five proposals
+execute, the documented parameter tables, the labels policy and the one executor."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from gpnet_datagen.datagen.evaluate import evaluate, format_report
+from gpnet_datagen.datagen.trial import (
+    DECILES,
+    Choice,
+    Protocol,
+    Simulators,
+    audit_config,
+    epsilon_decile,
+    execute,
+    labels_policy,
+    lift_rules,
+    oracle_policy,
+    run_trials,
+    trial_config,
+    trial_view,
+)
+from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.schemas.evaluate import PROTOCOL_NAMES, PROTOCOLS, TrialConfig
+from gpnet_datagen.workers import annotate_object
+from gpnet_datagen.workers.lift import LiftSimulator, retreat_pose
+from gpnet_datagen.workers.proposals import Proposals
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "protocols.md"
+AS_IS = RunConfig.model_validate({"annotation": {"mesh": {"rescale": "none"}}})
+STRICT, AUTHORS = TrialConfig(protocol="strict"), TrialConfig(protocol="authors")
+
+
+@pytest.fixture(scope="module")
+def cube():
+    """A 5 cm cube, annotated at its own size."""
+    mesh = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    return annotate_object(mesh, AS_IS.annotation, 0, object_id="cube")
+
+
+def _top_grasp(x: float, z: float) -> np.ndarray:
+    """A grasp from straight above (+z of the grasp down), closing along world x, its centre
+    at (x, 0, z)."""
+    T = np.eye(4)
+    T[:3, :3] = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+    T[:3, 3] = (x, 0.0, z)
+    return T
+
+
+def test_a_touch_on_the_way_in_fails_strict_and_passes_authors(cube):
+    """A top grasp of the 5 cm cube moved 15.5 mm along its closing axis: the left finger's
+    inner face (4 cm from the centre when open) comes down 0.5 mm inside the cube's face, so it
+    brushes the cube all the way in, then both close on the cube. Strict fails it as a touch
+    on the approach; the authors' protocol allows the touch and lifts it."""
+    top = AS_IS.annotation.table.top_z
+    T_object = np.eye(4)
+    T_object[2, 3] = top + 0.025
+    T_grasp = _top_grasp(0.0155, top + 0.035)
+    outcomes = {}
+    for trials in (STRICT, AUTHORS):
+        with LiftSimulator(
+            cube.collision.pieces(), AS_IS.annotation.gripper, AS_IS.annotation.table,
+            audit_config(trials),
+        ) as simulator:  # fmt: skip
+            result = simulator.run(
+                T_object, T_grasp, friction=trials.friction, width=0.05, rules=lift_rules(trials)
+            )
+        assert result.approach_contact
+        outcomes[trials.protocol] = result.outcome
+    assert outcomes == {"strict": "approach_contact", "authors": "lifted"}
+    # centred, it touches nothing on the way in, and both protocols lift it
+    for trials in (STRICT, AUTHORS):
+        with LiftSimulator(
+            cube.collision.pieces(), AS_IS.annotation.gripper, AS_IS.annotation.table,
+            audit_config(trials),
+        ) as simulator:  # fmt: skip
+            centred = simulator.run(
+                T_object, _top_grasp(0.0, top + 0.035), friction=trials.friction,
+                width=0.05, rules=lift_rules(trials),
+            )  # fmt: skip
+        assert centred.outcome == "lifted" and not centred.approach_contact
+
+
+@pytest.mark.parametrize("down_deg", [0.0, 45.0, 59.0, 61.0, 80.0, 90.0])
+def test_a_side_grasp_retreats_along_z_and_a_top_grasp_along_its_approach(down_deg):
+    """The authors' retreat: a grasp whose approach is more than 60° from straight down goes
+    0.1 m up world z; any other backs 0.1 m along its approach (so one tilted 45° also moves
+    sideways by 0.1 sin 45°). Strict always goes up."""
+    a = np.radians(down_deg)
+    approach = np.array([np.sin(a), 0.0, -np.cos(a)])  # the grasp's +z
+    x = np.array([0.0, 1.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(approach, x), approach], axis=1)
+    T[:3, 3] = (0.3, 0.2, 0.1)
+    moved = retreat_pose(T, 0.1, AUTHORS.side_grasp_deg)[:3, 3] - T[:3, 3]
+    expected = np.array([0, 0, 0.1]) if down_deg > 60 else -0.1 * approach
+    np.testing.assert_allclose(moved, expected, atol=1e-12)
+    up = retreat_pose(T, 0.1, STRICT.side_grasp_deg)[:3, 3] - T[:3, 3]
+    np.testing.assert_allclose(up, [0, 0, 0.1], atol=1e-12)
+    np.testing.assert_array_equal(retreat_pose(T, 0.1, None)[:3, :3], T[:3, :3])
+
+
+def test_five_proposals_give_five_executed_grasps_from_one_restored_state(cube):
+    """Under authors every proposal is executed, each from the scene as it was seen: the same
+    proposal five times gives five equal lifts (no grasp disturbs the next); five different
+    ones give five results numbered 0-4. Strict executes the first only."""
+    config = trial_config(AS_IS, AUTHORS)
+    seen = trial_view(cube, 0, config, AUTHORS, 0)
+    best = oracle_policy(seen, 5)
+    assert len(best.proposals) == 5 and len(np.unique(best.proposals.uv, axis=0)) == 5
+    p = best.proposals
+    same = Choice(Proposals(*(np.repeat(a[:1], 5, axis=0) for a in (p.uv, p.q, p.quaternion,
+                                                                      p.width))))  # fmt: skip
+    with Simulators(Protocol(config, "oracle", AUTHORS), config) as simulators:
+        repeated = execute(seen, same, simulators, AUTHORS)
+        assert [e.proposal for e in repeated] == [0, 1, 2, 3, 4]
+        assert len({(e.outcome, e.lift.rise, e.lift.turn_deg) for e in repeated}) == 1
+        assert repeated[0].outcome == "success"
+        assert [e.proposal for e in execute(seen, best, simulators, AUTHORS)] == [0, 1, 2, 3, 4]
+        assert len(execute(seen, best, simulators, STRICT)) == 1
+    results = run_trials(cube, Protocol(AS_IS, "oracle", TrialConfig(protocol="authors", trials=2)))
+    assert [(r.trial, r.proposal) for r in results] == [(t, k) for t in (0, 1) for k in range(5)]
+
+
+def _documented() -> dict[str, dict[str, object]]:
+    """docs/protocols.md's parameter table: field -> {protocol: value} (JSON in backticks)."""
+    rows = {}
+    for line in DOCS.read_text().splitlines():
+        m = re.match(r"^\| `(\w+)` \| `([^`]*)` \| `([^`]*)` \|", line)
+        if m:
+            rows[m[1]] = {"strict": json.loads(m[2]), "authors": json.loads(m[3])}
+    return rows
+
+
+def test_the_two_protocols_parameter_tables_equal_the_documented_ones():
+    documented = _documented()
+    for name in PROTOCOL_NAMES:
+        values = TrialConfig(protocol=name).model_dump(mode="json", exclude={"trials"})
+        values.pop("protocol")
+        assert {k: v[name] for k, v in documented.items()} == values, name
+    # every value the authors' protocol sets differs from strict's, and the table says so
+    strict = TrialConfig(protocol="strict")
+    for field, value in PROTOCOLS["authors"].items():
+        assert getattr(strict, field) != value, field
+
+
+def test_a_flag_lays_its_value_over_the_protocol():
+    noisy = TrialConfig(protocol="authors", noise=True, grip_force=20.0)
+    assert noisy.noise and noisy.grip_force == 20.0 and noisy.threshold == 0.1
+    assert TrialConfig().protocol == "strict" and TrialConfig() == STRICT
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--protocol", "nope"], "invalid choice: 'nope' (choose from 'authors', 'strict')"),
+        (["--depth-noise", "loud"], "(choose from 'none', 'kinect')"),
+        (["--grip-force", "0"], "grip_force"),
+    ],
+)
+def test_a_bad_protocol_is_refused_with_exit_2_before_anything_loads(tmp_path, args, message):
+    code = (
+        "import sys\n"
+        "from gpnet_datagen.datagen.cli import main\n"
+        "try:\n"
+        f"    status = main({['evaluate', *args]!r})\n"
+        "except SystemExit as exit:\n"
+        "    status = exit.code\n"
+        "heavy = ('ray', 'trimesh', 'pybullet', 'embreex', 'coacd', 'fcl')\n"
+        "print('status', status, [m for m in heavy if m in sys.modules])\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert done.stdout.strip().splitlines()[-1] == "status 2 []", done.stdout + done.stderr
+    assert message in done.stderr
+
+
+def test_a_redropped_trial_depends_on_its_attempt_not_on_the_number_of_trials(cube):
+    """Drop 1 of trial 0 is its own scene; and trials 0-1 of a run of 2 equal those of 3."""
+    config = trial_config(AS_IS, STRICT)
+    first, again = (trial_view(cube, 0, config, STRICT, 0, attempt=a) for a in (0, 1))
+    assert first.scene.scene_id == "cube.trial-0000"
+    assert again.scene.scene_id == "cube.trial-0000.drop-1"
+    assert not np.array_equal(first.scene.T_world_object, again.scene.T_world_object)
+
+    def run(n):
+        trials = TrialConfig(trials=n, noise=False)
+        rs = run_trials(cube, Protocol(AS_IS, "oracle", trials))
+        return [r.model_dump(exclude={"seconds"}) for r in rs]
+
+    assert run(2) == run(3)[:2]
+
+
+def test_the_labels_policy_spreads_its_rows_over_the_epsilon_deciles(cube):
+    """Trial t draws a collision-free row of decile t % 10 where the view has one, else of
+    the nearest decile it has (the lower of two as near); the report's per-decile rates count
+    each executed row in its own ε decile and add up to the overall."""
+    config = trial_config(AS_IS, STRICT)
+    seen = trial_view(cube, 0, config, STRICT, 0)
+    labels = seen.view.labels
+    free = labels.collision_free & (seen.depth[labels.uv[:, 1], labels.uv[:, 0]] > 0)
+    present = np.unique(epsilon_decile(labels.epsilon[free]))
+    assert len(present) >= 2
+    rng = np.random.default_rng(0)
+    for t in range(DECILES):
+        choice = labels_policy(seen, t, rng)
+        got = int(epsilon_decile(np.array([choice.epsilon]))[0])
+        distance = np.abs(present - t)
+        nearest = present[distance == distance.min()].min()
+        assert got == nearest, (t, got, present)
+        row = np.flatnonzero((labels.uv == choice.proposals.uv[0]).all(axis=1))
+        assert free[row].any()
+    from conftest import CATALOGUE
+
+    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+
+    entries = resolve_catalogue(str(CATALOGUE / "000")).entries
+    report, _ = evaluate(
+        entries, object_ids(entries), Protocol(RunConfig(), "labels", TrialConfig(trials=10))
+    )
+    assert len(report.per_decile) == DECILES
+    executed = [r for r in report.results if r.epsilon is not None]
+    assert sum(d.trials for d in report.per_decile) == len(executed)
+    assert sum(d.successes for d in report.per_decile) == sum(
+        r.outcome == "success" for r in executed
+    )
+    for d, interval in enumerate(report.per_decile):
+        inside = [r for r in executed if epsilon_decile(np.array([r.epsilon]))[0] == d]
+        assert interval.trials == len(inside)
+    assert "success by the executed row's ε decile:" in format_report(report)
+
+
+def test_the_report_names_the_protocol_and_every_value(cube):
+    from conftest import CATALOGUE
+
+    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
+
+    entries = resolve_catalogue(str(CATALOGUE / "000")).entries
+    trials = TrialConfig(protocol="authors", trials=1)
+    report, _ = evaluate(entries, object_ids(entries), Protocol(RunConfig(), "oracle", trials))
+    assert report.protocol == "authors" and report.config == trials
+    text = format_report(report)
+    assert "protocol authors" in text
+    for field, value in trials.table().items():
+        if field != "protocol":
+            assert f"{field} {value}" in text, field
