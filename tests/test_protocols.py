@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import CATALOGUE
+from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.datagen.evaluate import evaluate, format_report
 from gpnet_datagen.datagen.trial import (
     DECILES,
@@ -221,10 +223,6 @@ def test_the_labels_policy_spreads_its_rows_over_the_epsilon_deciles(cube):
         assert got == nearest, (t, got, present)
         row = np.flatnonzero((labels.uv == choice.proposals.uv[0]).all(axis=1))
         assert free[row].any()
-    from conftest import CATALOGUE
-
-    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
-
     entries = resolve_catalogue(str(CATALOGUE / "000")).entries
     report, _ = evaluate(
         entries, object_ids(entries), Protocol(RunConfig(), "labels", TrialConfig(trials=10))
@@ -242,10 +240,6 @@ def test_the_labels_policy_spreads_its_rows_over_the_epsilon_deciles(cube):
 
 
 def test_the_report_names_the_protocol_and_every_value(cube):
-    from conftest import CATALOGUE
-
-    from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
-
     entries = resolve_catalogue(str(CATALOGUE / "000")).entries
     trials = TrialConfig(protocol="authors", trials=1)
     report, _ = evaluate(entries, object_ids(entries), Protocol(RunConfig(), "oracle", trials))
