@@ -176,9 +176,9 @@ def test_bad_input_is_refused_with_exit_2(tmp_path, capsys, args, message):
 
 
 def test_clutter_removal_removes_what_it_lifts_and_stops_after_two_failures(cube):
-    """Two 5 cm cubes arranged on the table: every success removes one object (the next
-    round's scene holds one fewer), and the loop ends with the region empty or after two
-    failures in a row; two 12 cm cubes are never lifted: two failed attempts, nothing removed."""
+    """Two 5 cm cubes arranged on the table: each round's scene holds one object fewer than
+    the last exactly when the last lifted one (2, then 1), and the oracle lifts both; two 12 cm
+    cubes are never lifted: two failed rounds, both with 2 objects, nothing removed."""
     from gpnet_datagen.datagen.clutter_trials import clear_scene
     from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
 
@@ -194,19 +194,67 @@ def test_clutter_removal_removes_what_it_lifts_and_stops_after_two_failures(cube
             "scene-000000", sorted(records), AnnotatedObjects(records.__getitem__),
             Protocol(config, "oracle", TrialConfig()),
         )  # fmt: skip
-        outcomes = out["outcomes"]
-        assert out["objects"] == 2 and out["removed"] == out["successes"]
-        assert (
-            out["removed"] == 2
-            or outcomes[-2:] != ["success"]
-            and all(o != "success" for o in outcomes[-2:])
-        )
-        for a, b in zip(outcomes, outcomes[1:-1], strict=False):  # two failures end it
-            assert a == "success" or b == "success"
+        counts, outcomes = out["objects_per_round"], out["outcomes"]
+        assert out["objects"] == 2 and out["round_of"] == list(range(len(counts)))  # strict: 1
+        expected = [2]
+        for outcome in outcomes[:-1]:
+            expected.append(expected[-1] - (outcome == "success"))
+        assert counts == expected
         if lifted:
-            assert out["removed"] >= 1
+            assert counts == [2, 1] and outcomes == ["success", "success"]
+            assert out["removed"] == 2
         else:
-            assert out["removed"] == 0 and out["attempts"] == 2
+            assert counts == [2, 2] and "success" not in outcomes and out["removed"] == 0
+
+
+def test_after_a_removal_what_it_held_up_settles_again(cube):
+    """A cube left 3 cm above the table (where a lifted neighbour held it) comes down to rest
+    on the table when the scene settles again; one resting stays where it was."""
+    from gpnet_datagen.datagen.clutter_trials import _moved, resettle
+    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
+
+    config = RunConfig.model_validate(
+        {"annotation": {"mesh": {"rescale": "none"}}, "scenes": {"arranged_objects": [2, 2]}}
+    )
+    records = {k: cube.model_copy(update={"object_id": k}) for k in "ab"}
+    scene, recs = build_scene("scene-000000", ["a", "b"], AnnotatedObjects(records.__getitem__),
+                              config, 0)  # fmt: skip
+    rest = scene.T_world_object.copy()
+    lifted = rest.copy()
+    lifted[1, 2, 3] += 0.03
+    T, kept = resettle(_moved(scene, [0, 1], lifted), recs, [0, 1], config)
+    assert kept == [0, 1]
+    np.testing.assert_allclose(T[:, 2, 3], rest[:, 2, 3], atol=2e-3)
+    np.testing.assert_allclose(T[0, :2, 3], rest[0, :2, 3], atol=2e-3)
+
+
+def test_a_proposal_on_no_object_is_executed_in_clutter_as_alone(cube):
+    """A proposal on a background pixel is executed on the nearest object (and misses), in a
+    single-object trial and in a clutter round alike: never recorded as no proposal."""
+    from gpnet_datagen.datagen.clutter_trials import clutter_round
+    from gpnet_datagen.datagen.trial import Choice
+    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
+    from gpnet_datagen.workers.proposals import Proposals
+
+    trials = TrialConfig(noise=False)
+    single = trial_config(AS_IS, trials)
+    config = RunConfig.model_validate(
+        {"annotation": {"mesh": {"rescale": "none"}}, "scenes": {"arranged_objects": [2, 2]}}
+    )
+    records = {k: cube.model_copy(update={"object_id": k}) for k in "ab"}
+    scene, recs = build_scene("scene-000000", ["a", "b"], AnnotatedObjects(records.__getitem__),
+                              config, 0)  # fmt: skip
+    for seen, cfg in (
+        (trial_view(cube, 0, single, trials, 0), single),
+        (clutter_round(scene, recs, config, trials, 0, 0), config),
+    ):
+        v, u = np.argwhere((seen.view.instance == 0) & (seen.depth > 0))[0]
+        off = Choice(Proposals(np.array([[u, v]]), np.ones(1), np.array([[0.0, 1, 0, 0]]),
+                               np.array([0.05])))  # fmt: skip
+        with Simulators(Protocol(cfg, "oracle", trials), cfg) as simulators:
+            (done,) = execute(seen, off, simulators, trials)
+        assert done.lift is not None and done.target is not None
+        assert done.outcome in {"missed", "collision"}
 
 
 def test_the_trials_use_the_gripper_the_labels_were_made_for():
