@@ -149,15 +149,18 @@ def trial_picture(seen: TrialView, choice: Choice, result: TrialResult) -> bytes
 
     from gpnet_datagen.render.cameras import project
     from gpnet_datagen.storage.transforms import jet
-    from gpnet_datagen.workers.proposals import camera_grasps
+    from gpnet_datagen.workers.proposals import Proposals, camera_grasps
 
     image = np.ascontiguousarray(jet(seen.depth)[..., ::-1])  # BGR for OpenCV
     outline, _ = cv2.findContours(
         (seen.view.instance > 0).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
     )
     cv2.drawContours(image, outline, -1, (255, 255, 255), 1)
-    if len(choice.proposals):
-        best = choice.proposals.first()
+    k = result.proposal
+    if len(choice.proposals) > k:
+        p = choice.proposals
+        best = Proposals(p.uv[k : k + 1], p.q[k : k + 1], p.quaternion[k : k + 1],
+                         p.width[k : k + 1])  # fmt: skip
         T = camera_grasps(best, seen.depth, seen.camera.intrinsics)[0]
         if np.isfinite(T).all():
             far = T[:3, 3] + 0.5 * best.width[0] * T[:3, 0]
@@ -166,9 +169,10 @@ def trial_picture(seen: TrialView, choice: Choice, result: TrialResult) -> bytes
             colour = (0, 200, 0) if result.outcome == "success" else (0, 0, 230)
             cv2.line(image, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), colour, 2)
             cv2.circle(image, (int(a[0]), int(a[1])), 4, colour, -1)
+    proposal = f", proposal {k}" if k else ""
+    label = f"{result.object_id} trial {result.trial}{proposal}: {result.outcome}"
     cv2.putText(
-        image, f"{result.object_id} trial {result.trial}: {result.outcome}", (8, 24),
-        cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2,
+        image, label, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2,
     )  # fmt: skip
     ok, png = cv2.imencode(".png", image)
     assert ok
