@@ -5,13 +5,16 @@ objects with the random floor, the trained network and the oracle side by side.
 
     python benchmarks/downstream.py [--quick | --smoke] [--catalogue PATH] [--views 2000 8000
         32000] [--epochs 2] [--held-out 10] [--trials 20] [--workers 2] [--device cpu]
-        [--scenes N] [--json FILE]
+        [--scenes N] [--protocols authors,strict] [--json FILE]
 
 The full form is sized for a 2-core machine in about two hours; ``--quick`` takes minutes,
 ``--smoke`` (CI) well under one. Every step is seeded. Success rates come with their 95 %
 Wilson intervals; no figure here is a test's pass condition. With ``--scenes N`` each policy
 and each trained network also clears N clutter scenes of the held-out objects (VGN's protocol,
-SPEC §13): its success rate and the percentage of objects removed.
+SPEC §13): its success rate and the percentage of objects removed. Every policy runs under
+each named protocol of ``--protocols`` (SPEC §13a; default both, ``authors`` the headline):
+each measure's top-level figures are the first protocol's, ``protocols`` holds every one's.
+The ``labels`` policy (rows spread over ε) runs too, its success by ε decile under each.
 """
 
 from __future__ import annotations
@@ -103,13 +106,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scenes", type=int, default=0, help="clutter scenes per policy")
+    parser.add_argument(
+        "--protocols", default="authors,strict", help="named trial protocols, headline first"
+    )
     parser.add_argument("--json", type=Path, help="write the figures here")
     args = parser.parse_args(argv)
+    names = args.protocols.split(",")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     form_name = "smoke" if args.smoke else "quick" if args.quick else "full"
     sizes = tuple(args.views or SIZES[form_name])
     held = args.held_out or {"full": 10, "quick": 3, "smoke": 1}[form_name]
-    trials = TrialConfig(trials=args.trials or {"full": 20, "quick": 5, "smoke": 2}[form_name])
+    per_test = args.trials or {"full": 20, "quick": 5, "smoke": 2}[form_name]
+    protocols = {name: TrialConfig(protocol=name, trials=per_test) for name in names}
     if args.smoke:  # one Ray start (the store's); the trials run in this process
         args.loader_workers, args.epochs, args.workers = 0, 1.0, 1
     started = time.perf_counter()
@@ -122,7 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     # catalogue's objects keep about 9 poses (98 objects gave 17,860 views)
     per_object = 180
     needed = min(len(train_idx), max(2, math.ceil(max(sizes) / per_object * 1.2)))
-    figures: dict[str, Any] = {"form": form_name, "sizes": sizes, "epochs": args.epochs}
+    figures: dict[str, Any] = {
+        "form": form_name,
+        "sizes": sizes,
+        "epochs": args.epochs,
+        "protocols": {n: t.model_dump(mode="json") for n, t in protocols.items()},
+    }
     with tempfile.TemporaryDirectory() as tmp:
         url = str(Path(tmp) / "train.zarr")
         entries = [catalogue.entries[i] for i in train_idx[:needed]]
@@ -142,6 +155,12 @@ def main(argv: list[str] | None = None) -> int:
         test_ids = [ids[i] for i in test_idx]
 
         def trials_of(policy: str, checkpoint: bytes | None = None) -> dict:
+            """``policy`` under every protocol: the first one's figures, and all in
+            ``protocols``."""
+            each = {name: under(policy, checkpoint, trials) for name, trials in protocols.items()}
+            return {**each[names[0]], "protocol": names[0], "protocols": each}
+
+        def under(policy: str, checkpoint: bytes | None, trials: TrialConfig) -> dict:
             loader = checkpoint_model if checkpoint else None
             protocol = Protocol(config, policy, trials, args.seed, None, checkpoint, loader)
             report, _ = evaluate(test_entries, test_ids, protocol, args.workers)
@@ -151,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                 "per_object": {k: v.model_dump() for k, v in report.per_object.items()},
                 "failures": report.failures,
                 "seconds_per_trial": report.seconds_per_trial,
+                "per_decile": [d.model_dump() for d in report.per_decile],
             }
             if args.scenes:
                 scenes = Protocol(scene_config, policy, trials, args.seed, None, checkpoint, loader)
@@ -176,17 +196,21 @@ def main(argv: list[str] | None = None) -> int:
             trained = train_on(example, url, views, steps, args, path)
             measured = trials_of("model", path.read_bytes())
             curve.append({"requested_views": size, **trained, "trials": measured})
-            print(
-                f"model after {trained['views']:>6} views ({steps} steps, "
-                f"{trained['seconds']:.0f} s): {_rate(measured)}",
-                flush=True,
-            )
+            for name, each in measured["protocols"].items():
+                print(
+                    f"model after {trained['views']:>6} views ({steps} steps, "
+                    f"{trained['seconds']:.0f} s), {name}: {_rate(each)}",
+                    flush=True,
+                )
         figures["curve"] = curve
         figures["random"] = trials_of("random")
         figures["oracle"] = trials_of("oracle")
+        figures["labels"] = trials_of("labels")
     figures["held_out"] = test_ids
     figures["seconds"] = time.perf_counter() - started
-    print(f"random {_rate(figures['random'])}\noracle {_rate(figures['oracle'])}")
+    for policy in ("random", "oracle", "labels"):
+        for name, measured in figures[policy]["protocols"].items():
+            print(f"{policy} ({name}) {_rate(measured)}")
     print(f"held-out objects {', '.join(test_ids)}; {figures['seconds']:.0f} s in all")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1))

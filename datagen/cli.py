@@ -729,8 +729,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenes", type=int, help="clutter removal on N scenes of the catalogue's objects"
     )
     evaluate.add_argument(
-        "--scene-mode", choices=("arranged", "piled", "mixed"), help="how scenes are composed"
-    )
+        "--scene-mode", choices=("arranged", "piled", "mixed", "packed", "pile"),
+        help="how scenes are composed (packed, pile: VGN's, as the authors build them)",
+    )  # fmt: skip
     evaluate.add_argument(
         "--support",
         choices=("table", "desk", "sideboard", "shelf", "cabinet", "mixed"),

@@ -52,7 +52,7 @@ class SceneRecord(BaseModel):
     model_config = _RECORD
     scene_id: str
     seed: int = Field(ge=0)
-    mode: Literal["single", "arranged", "piled"] = Field(
+    mode: Literal["single", "arranged", "piled", "packed", "pile"] = Field(
         description="single: one object in a stable pose on the open table (the paper's "
         "views); arranged or piled: a clutter scene (SPEC §9)."
     )

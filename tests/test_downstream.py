@@ -32,12 +32,23 @@ def test_the_smoke_form_runs_end_to_end_and_writes_its_json(tmp_path):
     assert figures["form"] == "smoke" and figures["store"]["views"] > 0
     (point,) = figures["curve"]
     assert point["views"] > 0 and point["steps"] >= 1
-    for trials in (point["trials"], figures["random"], figures["oracle"]):
-        assert trials["overall"]["trials"] == 2 and sum(trials["outcomes"].values()) == 2
-        clutter = trials["clutter"]  # one scene of the held-out object's copies, cleared
-        assert clutter["scenes"] == 1 and clutter["success"]["trials"] >= 1
-        assert 0 <= clutter["cleared"] <= 100
-        assert sum(clutter["outcomes"].values()) == clutter["success"]["trials"]
+    measures = (point["trials"], figures["random"], figures["oracle"], figures["labels"])
+    for measure in measures:
+        assert measure["protocol"] == "authors" and set(measure["protocols"]) == {
+            "authors",
+            "strict",
+        }
+        for name, trials in measure["protocols"].items():
+            executed = sum(trials["outcomes"].values()) - trials["outcomes"]["no_proposal"]
+            if name == "strict":  # the best proposal of each of the 2 trials
+                assert trials["overall"]["trials"] == 2 and sum(trials["outcomes"].values()) == 2
+            else:  # every proposal executed, at most 5 an image; the rate over the executed
+                assert trials["overall"]["trials"] == executed <= 10
+            clutter = trials["clutter"]  # one scene of the held-out object's copies, cleared
+            assert clutter["scenes"] == 1 and clutter["success"]["trials"] >= 1
+            assert 0 <= clutter["cleared"] <= 100
+            assert sum(clutter["outcomes"].values()) == clutter["success"]["trials"]
+    assert len(figures["labels"]["protocols"]["strict"]["per_decile"]) == 10
     assert len(figures["held_out"]) == 1  # whole objects: none of them trained on
     assert set(figures["held_out"]).isdisjoint(figures["trained_on"])
     printed = done.stdout

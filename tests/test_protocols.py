@@ -249,3 +249,33 @@ def test_the_report_names_the_protocol_and_every_value(cube):
     for field, value in trials.table().items():
         if field != "protocol":
             assert f"{field} {value}" in text, field
+
+
+@pytest.mark.parametrize("mode", ["packed", "pile"])
+def test_vgns_packed_and_pile_scenes_compose_and_are_cleared(mode):
+    """Four 4 cm cubes: a packed scene stands them inside the 14 cm square about the centre
+    (x, y U(0.08, 0.22) of the 0.30 m workspace), a pile drops them into the walls; both keep
+    the mode in the record, and the oracle clears them round by round (one fewer each)."""
+    from gpnet_datagen.datagen.clutter_trials import clear_scene
+    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
+
+    config = RunConfig.model_validate(
+        {
+            "annotation": {"mesh": {"rescale": "none"}},
+            "scenes": {"mode": mode, "arranged_objects": [4, 4], "piled_mean": 3},
+        }
+    )
+    small = annotate_object(
+        trimesh.creation.box(extents=(0.04, 0.04, 0.04)), config.annotation, 0, object_id="c"
+    )
+    records = {k: small.model_copy(update={"object_id": k}) for k in "abcd"}
+    objects = AnnotatedObjects(records.__getitem__)
+    scene, _ = build_scene("scene-000001", sorted(records), objects, config, 0)
+    assert scene.mode == mode and len(scene.object_ids) >= 2
+    xy = scene.T_world_object[:, :2, 3] - np.asarray(config.scenes.region_center)
+    if mode == "packed":
+        assert len(scene.object_ids) == 4 and np.abs(xy).max() <= 0.07
+    out = clear_scene("scene-000001", sorted(records), objects, Protocol(config, "oracle", STRICT))
+    counts = out["objects_per_round"]
+    assert counts[0] == len(scene.object_ids) and np.all(np.diff(counts) <= 0)
+    assert out["removed"] >= 1

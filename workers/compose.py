@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -94,6 +94,26 @@ def compose_scene(
     )
 
 
+# VGN's packed scene (AuCoRoboticsMU/GP-net src/experiments/simulation.py:109-134, as
+# ethz-asl/vgn src/vgn/simulation.py): x, y U(0.08, 0.22) of a 0.30 m workspace, so a 0.14 m
+# square about its centre; 12 tries in all; a try that touches another object is dropped.
+PACKED_REGION = np.array([0.14, 0.14])
+PACKED_TRIES = 12
+
+
+def packed_config(config: SceneConfig) -> SceneConfig:
+    """The placement settings of a packed scene: the whole 14 cm square (no erosion), 12 tries
+    in all, any gap between objects (none touching)."""
+    return config.model_copy(
+        update={
+            "erosion": 0.0,
+            "clearance": 1e-4,
+            "max_tries": PACKED_TRIES,
+            "max_object_tries": PACKED_TRIES,
+        }
+    )
+
+
 def _draw(
     mode: str,
     objects: list[SceneObject],
@@ -106,6 +126,11 @@ def _draw(
     removed."""
     if mode == "piled":
         return pile(objects, config, site, rng)
+    if mode == "pile":  # VGN's pile (the authors' generate_pile_scene)
+        return pile(objects, config, site, rng, spread=1.0 / 6.0)
+    if mode == "packed":  # VGN's packed (the authors' generate_packed_scene)
+        config = packed_config(config)
+        site = replace(site, size=np.minimum(site.size, PACKED_REGION))
     T, placed = place_on_site(objects, config, site, rng)
     skipped = [(o.object_id, "no_placement") for k, o in enumerate(objects) if k not in placed]
     T, kept, removed, steps = settle_on_site([objects[k] for k in placed], T, config, site)

@@ -26,8 +26,9 @@ def draw_mode(config: SceneConfig, rng: np.random.Generator) -> str:
 
 
 def draw_count(mode: str, config: SceneConfig, rng: np.random.Generator) -> int:
-    """Objects to draw: arranged uniform in [low, high]; piled min(Poisson(mean) + 1, max)."""
-    if mode == "arranged":
+    """Objects to draw: arranged (and packed) uniform in [low, high]; piled (and pile)
+    min(Poisson(mean) + 1, max)."""
+    if mode in ("arranged", "packed"):
         low, high = config.arranged_objects
         return int(rng.integers(low, high + 1))
     return min(int(rng.poisson(config.piled_mean)) + 1, config.piled_max)

@@ -37,11 +37,17 @@ def settle_on_site(
 
 
 def pile(
-    objects: list[SceneObject], config: SceneConfig, site: Site, rng: np.random.Generator
+    objects: list[SceneObject],
+    config: SceneConfig,
+    site: Site,
+    rng: np.random.Generator,
+    spread: float = 0.0,
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     """Drop each object in a uniform rotation into walls around the region, settling after
     each; remove the walls and settle; as :func:`settle_scene`. Under a board the drop starts
-    as high as the object's bounding sphere leaves room for."""
+    as high as the object's bounding sphere leaves room for. ``spread`` > 0 drops each from
+    a uniform place within ±spread times the region's size of its centre (VGN's pile: 1/6,
+    from U(1/3, 2/3) of the workspace); 0 from the centre."""
     with World(_settings(config, site)) as world:
         walls, bodies, steps = [world.add_box(w) for w in _walls(config, site)], [], 0
         for obj in objects:
@@ -50,6 +56,8 @@ def pile(
             T[:3, :3] = trimesh.transformations.quaternion_matrix(quaternion)[:3, :3]
             height = min(config.drop_height, site.space - radius(obj))
             T[:3, 3] = (*site.centre, site.top + height)
+            if spread > 0:
+                T[:2, 3] += rng.uniform(-spread, spread, 2) * site.size
             bodies.append(_body(world, obj, T, config))
             steps += _settle(world, bodies, config)
         for wall in walls:

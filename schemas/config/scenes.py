@@ -23,10 +23,13 @@ class SceneConfig(FrozenModel):
         description="Scenes per run (datagen run --scenes N); at most a million (20 million "
         "views), so that a mistyped count is refused, not held in the driver's memory.",
     )
-    mode: Literal["arranged", "piled", "mixed"] = Field(
+    mode: Literal["arranged", "piled", "mixed", "packed", "pile"] = Field(
         "arranged",
         description="'arranged': stable poses placed apart; 'piled': dropped into walls; "
-        "'mixed': each scene draws one of the two with equal odds.",
+        "'mixed': each scene draws one of the two with equal odds; 'packed' and 'pile': "
+        "VGN's scenes as the authors' simulation builds them (packed: standing on a 14 cm "
+        "square about the centre, 12 tries, none touching; pile: dropped into walls from "
+        "U(1/3, 2/3) of the region).",
     )
     arranged_objects: tuple[int, int] = Field(
         (2, 6), description="Objects of an arranged scene: uniform in [low, high]."
@@ -96,4 +99,5 @@ class SceneConfig(FrozenModel):
     def min_objects(self, mode: str) -> int:
         """A scene of ``mode`` with fewer objects is redrawn: 2, or 1 for an arranged scene
         where arranged scenes hold one object (SPEC §9; a piled scene always needs 2)."""
-        return 1 if mode == "arranged" and self.arranged_objects[1] == 1 else 2
+        alone = mode in ("arranged", "packed") and self.arranged_objects[1] == 1
+        return 1 if alone else 2
