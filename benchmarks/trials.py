@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -71,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     config = RunConfig.model_validate({"annotation": {"gripper": args.gripper}})
     config, hand_files = resolve_run_gripper(config)
     figures: dict = {
-        "command": "python benchmarks/trials.py " + " ".join(argv if argv is not None else []),
+        "command": " ".join(["python benchmarks/trials.py", *(argv or sys.argv[1:])]),
         "gripper": args.gripper,
         "trials_per_object": args.trials,
         "overrides": overrides,
@@ -87,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
             ],
         }
         for stratum, files in paths.items():
+            if not files:  # --scans "" or --objects 0: that stratum is not run
+                continue
             entries = [e for p in files for e in resolve_catalogue(str(p)).entries]
             ids = object_ids(entries)
             for name, policy in [
