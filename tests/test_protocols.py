@@ -279,3 +279,21 @@ def test_vgns_packed_and_pile_scenes_compose_and_are_cleared(mode):
     counts = out["objects_per_round"]
     assert counts[0] == len(scene.object_ids) and np.all(np.diff(counts) <= 0)
     assert out["removed"] >= 1
+
+
+def test_an_object_that_does_not_stay_on_its_landing_is_unstable_not_missed(cube):
+    """The cube of a trial view left 10 cm above the table: it falls before the hand comes,
+    and the trial's outcome is ``unstable`` (not ``missed``) under both protocols."""
+    from gpnet_datagen.datagen.trial import TrialView
+    from gpnet_datagen.schemas.scenes import SceneRecord
+
+    for trials in (STRICT, AUTHORS):
+        config = trial_config(AS_IS, trials)
+        seen = trial_view(cube, 0, config, trials, 0)
+        T = seen.scene.T_world_object.copy()
+        T[0, 2, 3] += 0.10
+        floating = SceneRecord.model_validate({**seen.scene.model_dump(), "T_world_object": T})
+        up = TrialView(floating, seen.records, seen.view, seen.depth, seen.camera)
+        with Simulators(Protocol(config, "oracle", trials), config) as simulators:
+            done = execute(up, oracle_policy(seen, trials.max_proposals), simulators, trials)
+        assert done and {e.outcome for e in done} == {"unstable"}
