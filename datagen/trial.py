@@ -1,13 +1,16 @@
-"""One simulated grasp trial of the paper's protocol (SPEC §13), on one annotated object.
+"""One simulated grasp trial (SPEC §13) under a named protocol (SPEC §13a: ``strict`` or
+``authors``), on one annotated object; and the one executor that clutter removal shares.
 
 The object lands at a uniform random place and yaw of the workspace in a stable pose drawn by
 its probability, and is settled by the one physics module (the smallest scene of SPEC §9:
-one object on the open table); one camera is drawn within the training bounds of §6 about the
-workspace centre; the view is rendered and labelled as the dataset would be, and its depth
-goes through the Kinect model of §8. The policy sees only the noisy depth and the intrinsics
-(the oracle and labels policies also the view's label rows); its best proposal is re-projected
-from the noisy depth (SPEC §13) and executed by the lift simulator: pre-grasp 0.15 m back
-along the grasp's z, approach, close with at most 5 N per finger, lift.
+one object on the open table); one camera is drawn within the protocol's bounds (strict: the
+training bounds of §6; authors: theirs) about the workspace centre; the view is rendered and
+labelled as the dataset would be, and its depth goes through the Kinect model of §8 where the
+protocol says. The policy sees only that depth and the intrinsics (the oracle and labels
+policies also the view's label rows); the protocol's proposals (strict: the best; authors:
+up to 5, each from the same scene) are re-projected from that depth and executed by the lift
+simulator: pre-grasp 0.15 m back along the grasp's z, approach, close, lift or retreat, judged
+by the protocol's rule.
 
 World frame as SPEC §0: the plane's top at ``annotation.table.top_z``.
 """
