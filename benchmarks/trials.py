@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     with tempfile.TemporaryDirectory() as tmp:
         paths = {
-            "default": usable(args.objects),
+            "default": usable(args.objects) if args.objects > 0 else [],
             "scans": [
                 p
                 for p in scan_meshes(Path(tmp), 6)
