@@ -72,7 +72,7 @@ nav:
   - Exporting for the authors' code: export.md
   - Evaluating:
       - Simulated grasp trials: evaluating.md
-      # - Trial protocols: protocols.md
+      - The two trial protocols: protocols.md
       - Checking the labels: audit.md
   - Running on a cluster: cluster.md
   - Reliability:
