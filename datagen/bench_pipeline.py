@@ -60,7 +60,7 @@ def pipeline(
         seed,
         object_id=bench_id(path),
         clock=clock,
-        exact_pieces=config.scenes.count > 0,  # as the task: only scenes need the pieces
+        exact_pieces=False,  # as the task: scenes make the pieces where their certificate fails
     )
     observe = None if floor is None else partial(floor.measure, renderer)
     rendered = iter_views(

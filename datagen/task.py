@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gpnet_datagen.datagen.collision_pieces import cached_decomposer
+from gpnet_datagen.datagen.collision_pieces import cached_decomposer, exact_collision
 from gpnet_datagen.datagen.lease import holder_fence
 from gpnet_datagen.render import iter_views
 from gpnet_datagen.schemas import MeshError
@@ -119,7 +119,9 @@ def _pipeline(store, source, object_id, config, seed, fault, fence=None, hand=No
         config.annotation,
         seed,
         object_id=object_id,
-        exact_pieces=config.scenes.count > 0,  # only scenes need the exact pieces in a run
+        # scenes settle on hulls and make the pieces only where their certificate fails
+        # (SPEC §11a), through the collision cache: no stage of the annotation needs them
+        exact_pieces=False,
         decomposer=cached_decomposer(shared_caches(config)),
         hand=hand,
     )
@@ -240,6 +242,8 @@ def process_scene(
     fence = holder_fence(store, lease_owner) if lease_owner else None
     fault = Fault.from_environment(scene_id)
     objects = _annotated_objects(store, url)
+    caches = [store, *shared_caches(config)]
+    objects.pieces = lambda record: exact_collision(record, config.annotation.collision, caches)
     written = 0
 
     def on_array(name: str) -> None:

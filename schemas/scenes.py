@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_serializer
 
 from gpnet_datagen.schemas.arrays import check_array, check_rigid_transforms
 from gpnet_datagen.schemas.cross_checks import cross_check
@@ -81,6 +81,27 @@ class SceneRecord(BaseModel):
     grasp_offsets: Any
     free: Any
     positive: Any
+    bodies: tuple[Literal["hull", "pieces"], ...] = Field(
+        (),
+        description="Per object, the body it settled as: its convex hull, proven by the contact "
+        "certificate, or its exact pieces (SPEC §11a); empty for a lone object in a stable pose "
+        "and in stores made before the certificate.",
+    )
+    contact_errors: tuple[float, ...] = Field(
+        (),
+        description="Per object, the certificate's worst distance of a contact on its body "
+        "from its real surface, m (SPEC §11a); empty where ``bodies`` is.",
+    )
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: Any) -> dict[str, Any]:
+        """The fields, without the certificate's where there are none (a lone object's scene
+        and a store made before the certificate keep the attributes they had)."""
+        out: dict[str, Any] = handler(self)
+        for name in ("bodies", "contact_errors"):
+            if name in out and not len(out[name]):
+                del out[name]
+        return out
 
     @field_validator("T_world_object")
     @classmethod
@@ -129,6 +150,10 @@ class SceneRecord(BaseModel):
             raise ValueError("scene.positive: a positive grasp must have a free orientation")
         if k + len(self.removed) > self.requested:
             raise ValueError("scene: more objects placed and removed than drawn")
+        if len(self.contact_errors) != len(self.bodies) or len(self.bodies) not in (0, k):
+            raise ValueError("scene.bodies, scene.contact_errors: not one per object")
+        if any(not np.isfinite(e) or e < 0 for e in self.contact_errors):
+            raise ValueError("scene.contact_errors: a distance that is not finite and >= 0")
         return self
 
     def object_rows(self, k: int) -> slice:

@@ -4,14 +4,16 @@ object's grasps in the scene (SPEC §9)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 import numpy as np
+import trimesh
 
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.schemas.errors import SceneError
-from gpnet_datagen.schemas.records import ObjectAnnotation
+from gpnet_datagen.schemas.errors import MeshError, SceneError
+from gpnet_datagen.schemas.records import CollisionTable, ObjectAnnotation
 from gpnet_datagen.schemas.scenes import RemovedObject, SceneRecord
 from gpnet_datagen.workers.compose import compose_scene
 from gpnet_datagen.workers.furniture import Unit, draw_kind, draw_unit, open_table
@@ -24,14 +26,33 @@ from gpnet_datagen.workers.timing import timed
 
 
 def scene_object(record: ObjectAnnotation) -> SceneObject:
-    """What composing needs of an annotation: its exact pieces and its stable poses."""
-    return SceneObject(
-        object_id=record.object_id,
-        pieces=record.collision.pieces(),
-        stable_poses=record.stable_poses.transforms,
-        probabilities=record.stable_poses.probabilities,
+    """What composing needs of an annotation, its first body the mesh's convex hull with the
+    solid's own inertia (SPEC §11a): the mesh, its stable poses, its mass properties."""
+    mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
+    return replace(
+        SceneObject.of_mesh(
+            record.object_id,
+            mesh,
+            record.stable_poses.transforms,
+            record.stable_poses.probabilities,
+        ),
         volume=record.volume,
     )
+
+
+Pieces = Callable[[ObjectAnnotation], CollisionTable]
+
+
+def record_pieces(record: ObjectAnnotation) -> CollisionTable:
+    """The annotation's own exact pieces; raises :class:`MeshError` where it deferred them
+    and no maker of pieces is given."""
+    if record.collision.method == "deferred":
+        raise MeshError(
+            "its exact pieces were deferred and no collision cache makes them here",
+            record.object_id,
+            "collision_body_inexact",
+        )
+    return record.collision
 
 
 class AnnotatedObjects:
@@ -41,9 +62,33 @@ class AnnotatedObjects:
     Holds the ``limit`` objects used last. Records in a store never change once committed:
     one instance serves one store."""
 
-    def __init__(self, load: Callable[[str], ObjectAnnotation], limit: int = 32) -> None:
-        self.load, self.limit = load, limit
+    def __init__(
+        self,
+        load: Callable[[str], ObjectAnnotation],
+        limit: int = 32,
+        pieces: Pieces = record_pieces,
+    ) -> None:
+        self.load, self.limit, self.pieces = load, limit, pieces
         self._kept: OrderedDict[str, tuple[ObjectAnnotation, SceneObject]] = OrderedDict()
+        self._exact: dict[str, SceneObject | MeshError] = {}
+        self.decomposed = 0  # objects whose pieces were asked for (made or read)
+
+    def exact(self, oid: str) -> SceneObject:
+        """Object ``oid`` with its exact pieces as its body (``pieces`` of its annotation:
+        its own, or made through a collision cache), kept once made; raises
+        :class:`MeshError` where none hold the bound."""
+        if oid not in self._exact:
+            record, first = self._entry(oid)
+            self.decomposed += 1
+            try:
+                table = self.pieces(record)
+                self._exact[oid] = first.with_pieces(table.pieces(), table.outward_error)
+            except MeshError as err:
+                self._exact[oid] = err
+        kept = self._exact[oid]
+        if isinstance(kept, MeshError):
+            raise kept
+        return kept
 
     def record(self, oid: str) -> ObjectAnnotation:
         """The annotation of object ``oid``."""
@@ -127,6 +172,8 @@ def build_scene(
             support=unit,
             headroom=config.furniture.headroom,
             table_size=config.render.table_size,
+            exact=objects.exact,
+            bound=config.annotation.collision.max_outward_error,
         )
     records = [objects.record(oid) for oid in composition.object_ids]
     with timed(clock, "scene_grasps"):
@@ -164,5 +211,7 @@ def build_scene(
         grasp_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
         free=np.concatenate(free),
         positive=np.concatenate(positive),
+        bodies=composition.bodies,
+        contact_errors=composition.contact_errors,
     )
     return scene, records

@@ -4,8 +4,11 @@ World frame as SPEC §0: the support's top at ``z = table_z`` (or a furniture un
 gravity along -z; the region is the rectangle ``config.region_center ± config.region_size / 2``
 of that top. Each draw runs the stages in turn, each in its own module: where the scene stands
 (:mod:`workers.site`), placement (:mod:`workers.placement`, or the pile's drops), the settle
-and removal (:mod:`workers.scene_settle`), then the contacts that reject a draw
-(:mod:`workers.contacts`).
+and removal (:mod:`workers.scene_settle`), the certificate of the resting contacts
+(:mod:`workers.contact_certificate`, SPEC §11a), then the contacts that reject a draw
+(:mod:`workers.contacts`). Each object settles as its convex hull first; an object whose hull
+the certificate does not prove gets its exact pieces (``exact``) and the draw settles again
+from the same start; a draw where no exact body proves out is drawn again.
 """
 
 from __future__ import annotations
@@ -18,11 +21,12 @@ from typing import Any
 import numpy as np
 
 from gpnet_datagen.schemas.config import SceneConfig
-from gpnet_datagen.schemas.errors import SceneError
+from gpnet_datagen.schemas.errors import MeshError, SceneError
+from gpnet_datagen.workers.contact_certificate import certify
 from gpnet_datagen.workers.contacts import penetration_depths, support_penetration
 from gpnet_datagen.workers.placement import draw_count, draw_mode, place_on_site
 from gpnet_datagen.workers.scene_objects import SceneObject
-from gpnet_datagen.workers.scene_settle import pile, settle_on_site
+from gpnet_datagen.workers.scene_settle import Contacts, pile, settle_on_site
 from gpnet_datagen.workers.site import Site, site_of
 
 log = logging.getLogger(__name__)
@@ -33,7 +37,9 @@ class Composition:
     """A settled scene. T_world_object : (K, 4, 4) float64, the k-th object has instance k+1;
     ``removed`` pairs (object id, reason) with reason "no_placement", "left_support",
     "below_support" or "no_headroom"; ``requested`` objects were drawn, ``redraws`` draws
-    rejected before."""
+    rejected before. ``bodies`` (K,) the body each object settled as ("hull" or "pieces"),
+    ``contact_errors`` (K,) the certificate's worst contact distance from its real surface, m;
+    ``settles`` the settles of the kept draw (1 + the fallbacks to pieces)."""
 
     mode: str
     requested: int
@@ -42,6 +48,9 @@ class Composition:
     removed: tuple[tuple[str, str], ...]
     redraws: int
     settle_steps: int
+    bodies: tuple[str, ...] = ()
+    contact_errors: tuple[float, ...] = ()
+    settles: int = 1
 
 
 def compose_scene(
@@ -53,12 +62,16 @@ def compose_scene(
     support: Any = None,
     headroom: float = 0.0,
     table_size: tuple[float, float] = (2.0, 2.0),
+    exact: Callable[[str], SceneObject] | None = None,
+    bound: float = 0.003,
 ) -> Composition:
-    """Draw, place and settle a scene; redraw (same mode) while too few objects stay or two
-    interpenetrate by more than ``config.max_penetration``; raise :class:`SceneError` after
-    ``config.max_redraws`` redraws. ``table_z`` is the height the objects' stable poses rest
-    on; ``support`` a furniture unit to stand them on instead of the table (SPEC §10), their
-    tops ``headroom`` below the board above."""
+    """Draw, place and settle a scene; redraw (same mode) while too few objects stay, two
+    interpenetrate by more than ``config.max_penetration``, or no exact body proves out;
+    raise :class:`SceneError` after ``config.max_redraws`` redraws. ``table_z`` is the height
+    the objects' stable poses rest on; ``support`` a furniture unit to stand them on instead
+    of the table (SPEC §10), their tops ``headroom`` below the board above. ``load`` gives an
+    object's first body (its hull), ``exact`` its exact pieces (raising :class:`MeshError`
+    where none hold ``bound``, m, SPEC §11a); without ``exact`` the first bodies stand."""
     site = site_of(config, table_z, support, headroom, table_size)
     mode = draw_mode(config, rng)
     reason = "too_few_objects"
@@ -66,12 +79,35 @@ def compose_scene(
         count = draw_count(mode, config, rng)
         ids = [object_ids[int(i)] for i in rng.integers(len(object_ids), size=count)]
         objects = [load(i) for i in ids]
-        T, kept, removed, steps = _draw(mode, objects, config, site, rng)
-        log.debug("scene draw %d: %s, %d of %d objects stay", redraws, mode, len(kept), count)
+        start = rng.bit_generator.state
+        settles = 0
+        while True:  # settle, certify, and settle again with the unproven objects' pieces
+            rng.bit_generator.state = start
+            found: list[Contacts] = []
+            T, kept, removed, steps = _draw(mode, objects, config, site, rng, found)
+            settles += 1
+            log.debug("scene draw %d: %s, %d of %d objects stay", redraws, mode, len(kept), count)
+            if len(kept) < config.min_objects(mode):
+                reason = "too_few_objects"
+                break
+            placed = [objects[i] for i in kept]
+            certificate = certify(placed, T, site.boxes, found[0], bound, config.max_penetration)
+            unproven = [kept[j] for j in np.flatnonzero(certificate.unproven)]
+            hulls = [i for i in unproven if objects[i].body == "hull"]
+            if not unproven or not hulls or exact is None:
+                break
+            try:
+                swapped = {i: exact(objects[i].object_id) for i in hulls}
+            except MeshError as err:  # no exact body within the bound: draw again
+                log.debug("scene draw %d: %s", redraws, err)
+                reason, kept = "interpenetrating", []
+                break
+            objects = [swapped.get(i, o) for i, o in enumerate(objects)]
         if len(kept) < config.min_objects(mode):
-            reason = "too_few_objects"
             continue
-        placed = [objects[i] for i in kept]
+        if unproven:  # bodies that are already exact, still not proven
+            reason = "interpenetrating"
+            continue
         depth = penetration_depths(placed, T)
         into = support_penetration(placed, T, site.boxes)  # SPEC §9: the support is a body too
         if max(depth.max(initial=0.0), into.max(initial=0.0)) > config.max_penetration:
@@ -85,6 +121,9 @@ def compose_scene(
             removed=tuple(removed),
             redraws=redraws,
             settle_steps=steps,
+            bodies=tuple(o.body for o in placed),
+            contact_errors=tuple(float(e) for e in certificate.worst),
+            settles=settles,
         )
     raise SceneError(
         f"no {mode} scene kept {config.min_objects(mode)} or more objects on the support without "
@@ -100,13 +139,18 @@ def _draw(
     config: SceneConfig,
     site: Site,
     rng: np.random.Generator,
+    contacts: list[Contacts],
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     """Place (arranged) or drop (piled) ``objects`` and settle them; as
     :func:`workers.scene_settle.settle_scene`, the objects never placed first among the
-    removed."""
+    removed, the resting contacts appended to ``contacts`` (indices among the kept)."""
     if mode == "piled":
-        return pile(objects, config, site, rng)
+        return pile(objects, config, site, rng, contacts)
     T, placed = place_on_site(objects, config, site, rng)
     skipped = [(o.object_id, "no_placement") for k, o in enumerate(objects) if k not in placed]
-    T, kept, removed, steps = settle_on_site([objects[k] for k in placed], T, config, site)
+    T, kept, removed, steps = settle_on_site(
+        [objects[k] for k in placed], T, config, site, contacts
+    )
+    if not contacts:
+        contacts.append(Contacts.none())
     return T, [placed[k] for k in kept], skipped + removed, steps

@@ -1,13 +1,18 @@
 """The settle of a scene's objects on its site, and the removal of those that leave it
 (SPEC §9, §10).
 
-World frame as SPEC §0. Each object is a rigid compound of its exact convex pieces
-(:mod:`workers.collision`) in a world of :mod:`workers.physics` built from the scene config's
-step and solver, the site's boxes its static supports; every draw gets a fresh world, since
-removed bodies leak. A settle steps until every object is at rest or the time runs out.
+World frame as SPEC §0. Each object is a rigid compound of its body's convex pieces (its
+hull, or its exact pieces: :mod:`workers.scene_objects`), with the solid mesh's mass, centre of
+mass and inertia where the mesh is known (SPEC §2a, §11a), in a world of :mod:`workers.physics`
+built from the scene config's step and solver, the site's boxes its static supports; every draw
+gets a fresh world, since removed bodies leak. A settle steps until every object is at rest or
+the time runs out. Where asked, the settle also hands back the contact points Bullet keeps in
+the resting scene (:class:`Contacts`), for the certificate of :mod:`workers.contact_certificate`.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -16,6 +21,24 @@ from gpnet_datagen.schemas.config import SceneConfig
 from gpnet_datagen.workers.physics import StaticBox, World, WorldSettings
 from gpnet_datagen.workers.scene_objects import SceneObject, radius, top_z
 from gpnet_datagen.workers.site import Site, site_of
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """Bullet's contact points of a resting scene, world frame, metres.
+
+    pairs : (n, 2) int64 the two bodies of each point: the index of an object among the kept
+    ones (scene order), or -1 for the support. on_a, on_b : (n, 3) float64 the point on each
+    body's surface. distance : (n,) float64 their signed distance (negative: overlap)."""
+
+    pairs: np.ndarray
+    on_a: np.ndarray
+    on_b: np.ndarray
+    distance: np.ndarray
+
+    @classmethod
+    def none(cls) -> Contacts:
+        return cls(np.zeros((0, 2), np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
 
 
 def settle_scene(
@@ -28,20 +51,29 @@ def settle_scene(
 
 
 def settle_on_site(
-    objects: list[SceneObject], T_world_object: np.ndarray, config: SceneConfig, site: Site
+    objects: list[SceneObject],
+    T_world_object: np.ndarray,
+    config: SceneConfig,
+    site: Site,
+    contacts: list[Contacts] | None = None,
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
-    """:func:`settle_scene` on ``site``."""
+    """:func:`settle_scene` on ``site``; the resting scene's :class:`Contacts` appended to
+    ``contacts`` where given."""
     with World(_settings(config, site)) as world:
         bodies = [_body(world, o, T, config) for o, T in zip(objects, T_world_object, strict=True)]
-        return _settle_and_remove(world, bodies, objects, config, site, 0)
+        return _settle_and_remove(world, bodies, objects, config, site, 0, contacts)
 
 
 def pile(
-    objects: list[SceneObject], config: SceneConfig, site: Site, rng: np.random.Generator
+    objects: list[SceneObject],
+    config: SceneConfig,
+    site: Site,
+    rng: np.random.Generator,
+    contacts: list[Contacts] | None = None,
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     """Drop each object in a uniform rotation into walls around the region, settling after
-    each; remove the walls and settle; as :func:`settle_scene`. Under a board the drop starts
-    as high as the object's bounding sphere leaves room for."""
+    each; remove the walls and settle; as :func:`settle_on_site`. Under a board the drop
+    starts as high as the object's bounding sphere leaves room for."""
     with World(_settings(config, site)) as world:
         walls, bodies, steps = [world.add_box(w) for w in _walls(config, site)], [], 0
         for obj in objects:
@@ -54,7 +86,7 @@ def pile(
             steps += _settle(world, bodies, config)
         for wall in walls:
             world.remove(wall)
-        return _settle_and_remove(world, bodies, objects, config, site, steps)
+        return _settle_and_remove(world, bodies, objects, config, site, steps, contacts)
 
 
 def _settle_and_remove(
@@ -64,6 +96,7 @@ def _settle_and_remove(
     config: SceneConfig,
     site: Site,
     steps: int,
+    contacts: list[Contacts] | None = None,
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     """Settle, remove every body whose centre of mass left the support's footprint (SPEC §9:
     the face it stands on, not the region; "left_support", first), lies below the support's
@@ -75,7 +108,7 @@ def _settle_and_remove(
     removed: list[tuple[str, str]] = []
     while True:
         steps += _settle(world, [bodies[i] for i in kept], config)
-        T = np.asarray([world.pose(bodies[i]) for i in kept]).reshape(-1, 4, 4)
+        T = np.asarray([_pose(world, bodies[i], objects[i]) for i in kept]).reshape(-1, 4, 4)
         outside = np.any((T[:, :2, 3] < low) | (T[:, :2, 3] > high), axis=1)
         below = T[:, 2, 3] < site.top
         tall = np.array(
@@ -83,6 +116,8 @@ def _settle_and_remove(
             dtype=bool,
         )
         if not np.any(outside | below | tall):
+            if contacts is not None:
+                contacts.append(_contacts(world, [bodies[i] for i in kept]))
             return T, kept, removed, steps
         for i, out, sunk, over in zip(list(kept), outside, below, tall, strict=True):
             if out or sunk or over:
@@ -129,9 +164,41 @@ def _walls(config: SceneConfig, site: Site) -> list[StaticBox]:
     return [StaticBox(centre, half, config.support_friction) for half, centre in specs]
 
 
+def _contacts(world: World, bodies: list[int]) -> Contacts:
+    """Every contact point Bullet keeps in ``world``, its bodies named as :class:`Contacts`."""
+    points = world.p.getContactPoints(physicsClientId=world.client)
+    if not points:
+        return Contacts.none()
+    index = {b: k for k, b in enumerate(bodies)}
+    pairs = np.array([(index.get(c[1], -1), index.get(c[2], -1)) for c in points], np.int64)
+    on_a = np.array([c[5] for c in points], np.float64).reshape(-1, 3)
+    on_b = np.array([c[6] for c in points], np.float64).reshape(-1, 3)
+    distance = np.array([c[8] for c in points], np.float64)
+    return Contacts(pairs, on_a, on_b, distance)
+
+
+def _rotation(obj: SceneObject) -> np.ndarray:
+    """T_object_body (4, 4): the body's frame (principal, :attr:`SceneObject.body_pieces`)."""
+    T = np.eye(4)
+    if obj.principal is not None:
+        T[:3, :3] = obj.principal[0]
+    return T
+
+
+def _pose(world: World, body: int, obj: SceneObject) -> np.ndarray:
+    """T_world_object (4, 4) of ``obj``'s ``body``."""
+    return world.pose(body) @ _rotation(obj).T
+
+
 def _body(world: World, obj: SceneObject, T: np.ndarray, config: SceneConfig) -> int:
+    """``obj``'s body at T_world_object (4, 4): of mass density × volume, and the solid's own
+    inertia (principal moments, its frame the principal one) where the mesh is known."""
     mass = config.density * obj.volume
-    body = world.add_convex(obj.pieces, mass, config.object_friction, pieces_text=obj.pieces_text)
-    world.set_dynamics(body, collisionMargin=config.collision_margin)
-    world.place(body, T)
+    dynamics = {"collisionMargin": config.collision_margin}
+    if obj.principal is not None:
+        dynamics["localInertiaDiagonal"] = (obj.principal[1] * mass).tolist()
+    body = world.add_convex(
+        obj.body_pieces, mass, config.object_friction, pieces_text=obj.body_text, **dynamics
+    )
+    world.place(body, T @ _rotation(obj))
     return body

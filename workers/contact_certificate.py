@@ -1,0 +1,179 @@
+"""The certificate that a settled scene's convex hulls stand for its objects (SPEC §11a).
+
+World frame as SPEC §0, metres. A hull is exact wherever a contact lands on one of its vertices
+(a vertex of the mesh) or on a face lying on the mesh's surface; it is wrong only where it
+bridges a concavity something rests in or against. So the resting scene is judged where its
+bodies touch, not only at the few points Bullet keeps per pair:
+
+- every contact point Bullet reports lies within ``bound`` of the real surface of each object
+  it belongs to (the support's boxes are exact);
+- for each pair of objects that touch (a Bullet contact, or bodies within ``near``), every
+  vertex of one body within ``near`` of the other's body lies within ``bound + near`` of the
+  other's real surface (a sphere resting on a bowl's hull top lies far above the bowl's floor);
+- the exact meshes (python-fcl on their triangles, BVH) reach into each other and into the
+  support's boxes by at most ``max_penetration``.
+
+An object whose contact points fail, or whose exact mesh reaches too far into another's or the
+support, is one whose body the certificate does not prove. Distances to a surface are taken in
+one batch per object: the nearest mesh vertex first (a k-d tree, an upper bound that settles
+the dense meshes of scans), the exact closest point on the triangles only for the points it
+leaves above ``bound``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+import trimesh
+
+from gpnet_datagen.workers.scene_objects import SceneObject, sphere_gaps
+from gpnet_datagen.workers.scene_settle import Contacts
+
+NEAR = 1e-3  # m: a vertex this close to another body touches it (Bullet's resting gaps: 0.1 mm)
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """What the certificate found in one resting scene of K objects.
+
+    worst : (K,) float64 the largest distance, m, of a contact on object k's body from its
+    real surface (0 where it touches nothing). penetration : (K,) float64 the deepest reach, m,
+    of object k's exact mesh into another's or into the support. unproven : (K,) bool, the
+    objects whose body the certificate does not prove: worst > bound or penetration >
+    max_penetration."""
+
+    worst: np.ndarray
+    penetration: np.ndarray
+    unproven: np.ndarray
+
+    @property
+    def holds(self) -> bool:
+        return not bool(self.unproven.any())
+
+
+def certify(
+    objects: list[SceneObject],
+    T_world_object: np.ndarray,
+    boxes: np.ndarray,
+    contacts: Contacts,
+    bound: float,
+    max_penetration: float,
+    near: float = NEAR,
+) -> Certificate:
+    """The certificate of ``objects`` resting at T_world_object (K, 4, 4) on the support's
+    ``boxes`` (B, 2, 3) world min/max corners, with Bullet's ``contacts`` of that scene."""
+    count = len(objects)
+    points: list[list[np.ndarray]] = [[] for _ in range(count)]
+    slack: list[list[np.ndarray]] = [[] for _ in range(count)]
+    pairs = contacts.pairs
+    for side, on in ((0, contacts.on_a), (1, contacts.on_b)):
+        for k in range(count):
+            mine = on[pairs[:, side] == k]
+            points[k].append(mine)
+            slack[k].append(np.zeros(len(mine)))
+    touching = {(int(min(a, b)), int(max(a, b))) for a, b in pairs if a >= 0 and b >= 0 and a != b}
+    gaps = sphere_gaps(objects, T_world_object) if count else np.zeros((0, 0))
+    touching |= {
+        (int(a), int(b)) for a, b in zip(*np.nonzero(np.triu(gaps < near, 1)), strict=True)
+    }
+    for a, b in sorted(touching):
+        for mover, other in ((a, b), (b, a)):
+            found, distance = _vertices_near(
+                objects[mover], T_world_object[mover], objects[other], T_world_object[other], near
+            )
+            points[other].append(found)
+            slack[other].append(np.maximum(distance, 0.0))
+    worst = np.zeros(count)
+    for k, obj in enumerate(objects):
+        world = np.concatenate(points[k]).reshape(-1, 3)
+        if not len(world):
+            continue
+        local = (world - T_world_object[k][:3, 3]) @ T_world_object[k][:3, :3]
+        excess = surface_distance(obj, local, bound) - np.concatenate(slack[k])
+        worst[k] = float(max(excess.max(), 0.0))
+    penetration = exact_penetration(objects, T_world_object, boxes, sorted(touching))
+    return Certificate(worst, penetration, (worst > bound) | (penetration > max_penetration))
+
+
+def surface_distance(obj: SceneObject, points: np.ndarray, bound: float) -> np.ndarray:
+    """(N,) float64 distance, m, of ``points`` (N, 3) object frame from ``obj``'s real surface:
+    exact where it exceeds ``bound`` (and where the nearest vertex is that far), else at most
+    the distance to the nearest vertex."""
+    distance, _ = obj.vertex_tree.query(points)
+    distance = np.asarray(distance, dtype=np.float64)
+    far = distance > bound
+    if far.any():
+        _, exact, _ = trimesh.proximity.closest_point(obj.mesh, points[far])
+        distance[far] = exact
+    return distance
+
+
+def _vertices_near(
+    mover: SceneObject, T_mover: np.ndarray, other: SceneObject, T_other: np.ndarray, near: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices (n, 3) world of ``mover``'s body within ``near`` of ``other``'s body (by
+    its pieces' face planes) and their signed distances (n,) to it, m."""
+    vertices = np.concatenate(mover.pieces).reshape(-1, 3)
+    local = (vertices @ T_mover[:3, :3].T + T_mover[:3, 3] - T_other[:3, 3]) @ T_other[:3, :3]
+    low = np.min([p.min(axis=0) for p in other.pieces], axis=0) - near
+    high = np.max([p.max(axis=0) for p in other.pieces], axis=0) + near
+    local = local[np.all((local >= low) & (local <= high), axis=1)]
+    if not len(local):
+        return np.zeros((0, 3)), np.zeros(0)
+    signed = np.full(len(local), np.inf)
+    for normals, offsets in other.planes:
+        signed = np.minimum(signed, (local @ normals.T - offsets).max(axis=1))
+    close = signed <= near
+    world = local[close] @ T_other[:3, :3].T + T_other[:3, 3]
+    return world, signed[close]
+
+
+def exact_penetration(
+    objects: list[SceneObject],
+    T_world_object: np.ndarray,
+    boxes: np.ndarray,
+    pairs: list[tuple[int, int]] | None = None,
+) -> np.ndarray:
+    """(K,) float64 the deepest reach, m, of each object's exact mesh (python-fcl BVH of its
+    triangles) into another object's among ``pairs`` (default: every pair whose bounding
+    spheres meet) and into the support's ``boxes`` (B, 2, 3) world min/max corners."""
+    count = len(objects)
+    depth = np.zeros(count)
+    if not count:
+        return depth
+    shapes = [
+        fcl.CollisionObject(o.bvh, fcl.Transform(T[:3, :3], T[:3, 3]))
+        for o, T in zip(objects, T_world_object, strict=True)
+    ]
+    if pairs is None:
+        gaps = sphere_gaps(objects, T_world_object)
+        pairs = [(int(a), int(b)) for a, b in zip(*np.nonzero(np.triu(gaps < 0.0, 1)), strict=True)]
+    for a, b in pairs:
+        deepest = _deepest(shapes[a], shapes[b])
+        depth[a], depth[b] = max(depth[a], deepest), max(depth[b], deepest)
+    if len(boxes):
+        low, high = boxes[:, 0], boxes[:, 1]
+        centres = T_world_object[:, :3, 3]
+        outside = np.maximum(
+            np.maximum(low[None] - centres[:, None], 0.0), centres[:, None] - high[None]
+        )
+        radii = np.array([o.radius for o in objects])
+        reach = np.linalg.norm(outside, axis=2) < radii[:, None]
+        solids = [
+            fcl.CollisionObject(fcl.Box(*(h - lo)), fcl.Transform(np.eye(3), (lo + h) / 2.0))
+            for lo, h in zip(low, high, strict=True)
+        ]
+        for k, j in zip(*np.nonzero(reach), strict=True):
+            depth[k] = max(depth[k], _deepest(shapes[k], solids[j]))
+    return depth
+
+
+def _deepest(a: fcl.CollisionObject, b: fcl.CollisionObject) -> float:
+    """The largest penetration depth, m, of python-fcl's contacts between ``a`` and ``b``."""
+    request = fcl.CollisionRequest(num_max_contacts=100_000, enable_contact=True)
+    result = fcl.CollisionResult()
+    if not fcl.collide(a, b, request, result):
+        return 0.0
+    return float(max(c.penetration_depth for c in result.contacts))
