@@ -26,6 +26,7 @@ from gpnet_datagen.storage.layout import (
 )
 from gpnet_datagen.storage.reader import read_commits, unpack_rows
 from gpnet_datagen.storage.records import object_record, scene_records, view_record
+from gpnet_datagen.storage.sink import placed_depths
 from gpnet_datagen.storage.store import list_prefix, open_store, read
 from gpnet_datagen.storage.writer import read_manifest, scalars_digest, scene_scalars
 
@@ -210,11 +211,13 @@ def _check_placed(
     gid: str, scene: SceneRecord, grasps: _GraspTables, table_size: tuple[float, float]
 ) -> list[Problem]:
     """Every object a scene places is committed, with as many grasps as the scene flags,
-    and no placed mesh reaches more than ``SUNK_TOLERANCE`` into the support: its boxes, or
-    the open table's slab of ``table_size`` (a body smaller than its object lets it sink:
-    SPEC §11). A lone object in its stable pose is placed by construction."""
+    and no placed mesh's triangles reach more than ``SUNK_TOLERANCE`` into the support (its
+    boxes, or the open table's slab of ``table_size``: a body smaller than its object lets it
+    sink, SPEC §11) or into another placed mesh (SPEC §9, §11a). A lone object in its stable
+    pose is placed by construction."""
     problems = []
     boxes = _support_boxes(scene, table_size)
+    meshes: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]] = []
     for k, oid in enumerate(scene.object_ids, start=1):
         rows = scene.object_rows(k)
         table = grasps.of(oid)
@@ -226,8 +229,17 @@ def _check_placed(
         vertices = grasps.vertices(oid)
         if scene.mode == "single" or vertices is None or not len(vertices):
             continue
-        T = scene.T_world_object[k - 1]
-        depth = _depth_into(vertices @ T[:3, :3].T + T[:3, 3], boxes)
+        try:
+            faces = read(grasps.root, f"{object_path(oid)}/mesh/faces")
+        except Exception:  # its own check reports a damaged mesh
+            continue
+        meshes.append((oid, vertices, faces, scene.T_world_object[k - 1]))
+    if not meshes:
+        return problems
+    into_support, into_others = placed_depths(
+        [(v, f) for _, v, f, _ in meshes], np.array([T for *_, T in meshes]), boxes
+    )
+    for (oid, *_), depth in zip(meshes, into_support, strict=True):
         if depth > SUNK_TOLERANCE:
             problems.append(
                 Problem(
@@ -237,6 +249,15 @@ def _check_placed(
                     f"{SUNK_TOLERANCE * 1000:g} mm)",
                 )
             )
+    for a, b in zip(*np.nonzero(np.triu(into_others > SUNK_TOLERANCE, 1)), strict=True):
+        problems.append(
+            Problem(
+                gid,
+                None,
+                f"objects {meshes[a][0]} and {meshes[b][0]} reach {into_others[a, b] * 1000:.1f} "
+                f"mm into each other (more than {SUNK_TOLERANCE * 1000:g} mm)",
+            )
+        )
     return problems
 
 
@@ -246,12 +267,6 @@ def _support_boxes(scene: SceneRecord, table_size: tuple[float, float]) -> np.nd
         return scene.support_boxes
     hx, hy, top = table_size[0] / 2, table_size[1] / 2, scene.support_z
     return np.array([[[-hx, -hy, top - OPEN_TABLE_THICKNESS], [hx, hy, top]]])
-
-
-def _depth_into(points: np.ndarray, boxes: np.ndarray) -> float:
-    """The deepest of ``points`` (N, 3) inside any of ``boxes`` (U, 2, 3), m (0: none)."""
-    inside = np.minimum(points[:, None] - boxes[None, :, 0], boxes[None, :, 1] - points[:, None])
-    return float(max(inside.min(axis=-1).max(initial=0.0), 0.0))
 
 
 def _check_pose_scenes(gid: str, scenes: list[SceneRecord], record: Any) -> list[Problem]:

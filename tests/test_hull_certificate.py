@@ -8,6 +8,7 @@ import pytest
 import trimesh
 
 from gpnet_datagen.schemas.config import CollisionConfig, SceneConfig
+from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.workers.collision import decompose
 from gpnet_datagen.workers.compose import compose_scene
 from gpnet_datagen.workers.contact_certificate import certify, surface_distance
@@ -135,3 +136,74 @@ def test_surface_distance_is_exact_for_a_coarse_mesh():
     points = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.06], [0.02, 0.01, 0.0]])
     distance = surface_distance(obj, points, BOUND)
     np.testing.assert_allclose(distance, [0.0, 0.01, 0.03], atol=1e-9)
+
+
+def plank_scene(sunk: float):
+    """A coarse plank (8 vertices, 0.5 m long) lying across a 0.3 m deep board, ``sunk`` m
+    into it: every vertex overhangs the board's front or back, none lies inside it."""
+    plank = trimesh.creation.box((0.02, 0.5, 0.02))
+    board = np.array([[[-0.4, -0.15, 0.70], [0.4, 0.15, 0.72]]])  # a desk's 20 mm top
+    T = np.eye(4)
+    T[2, 3] = 0.72 + 0.01 - sunk
+    scene = SceneRecord(
+        scene_id="scene-000000",
+        seed=0,
+        mode="arranged",
+        requested=1,
+        redraws=0,
+        removed=(),
+        support="desk",
+        support_z=0.72,
+        support_boxes=board,
+        region_center=(0.0, 0.0),
+        region_size=(0.3, 0.3),
+        step_deg=15.0,
+        object_ids=("plank",),
+        T_world_object=T[None],
+        grasp_offsets=np.array([0, 0], np.int64),
+        free=np.zeros((0, 24), bool),
+        positive=np.zeros(0, bool),
+    )
+    return plank, scene, board
+
+
+@pytest.mark.parametrize("sunk", [0.002, 0.0005])
+def test_the_sink_check_takes_the_triangles_of_a_plank_across_a_board(sunk, tmp_path):
+    import zarr
+
+    from gpnet_datagen.storage.layout import object_path
+    from gpnet_datagen.storage.validate import _check_placed, _GraspTables
+
+    plank, scene, board = plank_scene(sunk)
+    vertices = plank.vertices @ scene.T_world_object[0, :3, :3].T + scene.T_world_object[0, :3, 3]
+    inside = np.all((vertices > board[0, 0]) & (vertices < board[0, 1]), axis=1)
+    assert not inside.any()  # the vertices alone never see it
+    root = zarr.open_group(str(tmp_path / "store.zarr"), mode="w")
+    group = root.create_group(object_path("plank"))
+    for name, data in {
+        "grasps/epsilon": np.zeros(0),
+        "grasps/widths": np.zeros(0),
+        "mesh/vertices": np.asarray(plank.vertices),
+        "mesh/faces": np.asarray(plank.faces, np.int64),
+    }.items():
+        group.create_array(name, data=data)
+    problems = _check_placed("scene-000000", scene, _GraspTables(root, {"plank"}), (2.0, 2.0))
+    if sunk > 1e-3:
+        assert [p.message for p in problems] == [
+            "object plank reaches 2.0 mm into the support (more than 1 mm)"
+        ]
+    else:
+        assert problems == []
+
+
+def test_the_sink_check_finds_two_meshes_reaching_into_each_other():
+    from gpnet_datagen.storage.sink import placed_depths
+
+    box = trimesh.creation.box((0.05, 0.05, 0.05))
+    T = np.stack([np.eye(4), np.eye(4)])
+    T[1, 0, 3] = 0.05 - 0.003  # 3 mm into its neighbour
+    into_support, into_others = placed_depths(
+        [(box.vertices, box.faces)] * 2, T, np.zeros((0, 2, 3))
+    )
+    assert into_support.tolist() == [0.0, 0.0]
+    assert into_others[0, 1] == pytest.approx(0.003, abs=1e-6) and into_others[0, 0] == 0.0

@@ -4,9 +4,9 @@ object's grasps in the scene (SPEC §9)."""
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 import trimesh

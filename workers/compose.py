@@ -23,7 +23,6 @@ import numpy as np
 from gpnet_datagen.schemas.config import SceneConfig
 from gpnet_datagen.schemas.errors import MeshError, SceneError
 from gpnet_datagen.workers.contact_certificate import certify
-from gpnet_datagen.workers.contacts import penetration_depths, support_penetration
 from gpnet_datagen.workers.placement import draw_count, draw_mode, place_on_site
 from gpnet_datagen.workers.scene_objects import SceneObject
 from gpnet_datagen.workers.scene_settle import Contacts, pile, settle_on_site
@@ -105,12 +104,7 @@ def compose_scene(
             objects = [swapped.get(i, o) for i, o in enumerate(objects)]
         if len(kept) < config.min_objects(mode):
             continue
-        if unproven:  # bodies that are already exact, still not proven
-            reason = "interpenetrating"
-            continue
-        depth = penetration_depths(placed, T)
-        into = support_penetration(placed, T, site.boxes)  # SPEC §9: the support is a body too
-        if max(depth.max(initial=0.0), into.max(initial=0.0)) > config.max_penetration:
+        if unproven:  # bodies already exact that interpenetrate (SPEC §9), or unproven
             reason = "interpenetrating"
             continue
         return Composition(

@@ -10,8 +10,11 @@ bodies touch, not only at the few points Bullet keeps per pair:
 - for each pair of objects that touch (a Bullet contact, or bodies within ``near``), every
   vertex of one body within ``near`` of the other's body lies within ``bound + near`` of the
   other's real surface (a sphere resting on a bowl's hull top lies far above the bowl's floor);
-- the exact meshes (python-fcl on their triangles, BVH) reach into each other and into the
-  support's boxes by at most ``max_penetration``.
+- the exact meshes reach into each other and into the support's boxes by at most
+  ``max_penetration``: measured on the bodies (python-fcl's convex penetration depths), which
+  hold the meshes, so that no mesh reaches deeper than its body (python-fcl's depths between
+  triangles are not a reach: 7.35 mm and 400 mm for a plank 2 mm into a board; ``validate``
+  measures the meshes' triangles themselves, :mod:`storage.sink`).
 
 An object whose contact points fail, or whose exact mesh reaches too far into another's or the
 support, is one whose body the certificate does not prove. Distances to a surface are taken in
@@ -24,10 +27,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import fcl
 import numpy as np
 import trimesh
 
+from gpnet_datagen.workers.contacts import penetration_depths, support_penetration
 from gpnet_datagen.workers.scene_objects import SceneObject, sphere_gaps
 from gpnet_datagen.workers.scene_settle import Contacts
 
@@ -40,9 +43,9 @@ class Certificate:
 
     worst : (K,) float64 the largest distance, m, of a contact on object k's body from its
     real surface (0 where it touches nothing). penetration : (K,) float64 the deepest reach, m,
-    of object k's exact mesh into another's or into the support. unproven : (K,) bool, the
-    objects whose body the certificate does not prove: worst > bound or penetration >
-    max_penetration."""
+    of object k's body (and so of its exact mesh) into another's or into the support.
+    unproven : (K,) bool, the objects whose body the certificate does not prove: worst > bound
+    or penetration > max_penetration."""
 
     worst: np.ndarray
     penetration: np.ndarray
@@ -93,8 +96,20 @@ def certify(
         local = (world - T_world_object[k][:3, 3]) @ T_world_object[k][:3, :3]
         excess = surface_distance(obj, local, bound) - np.concatenate(slack[k])
         worst[k] = float(max(excess.max(), 0.0))
-    penetration = exact_penetration(objects, T_world_object, boxes, sorted(touching))
+    penetration = body_penetration(objects, T_world_object, boxes)
     return Certificate(worst, penetration, (worst > bound) | (penetration > max_penetration))
+
+
+def body_penetration(
+    objects: list[SceneObject], T_world_object: np.ndarray, boxes: np.ndarray
+) -> np.ndarray:
+    """(K,) float64 the deepest reach, m, of each object's body into another's or into the
+    support's ``boxes`` (B, 2, 3), python-fcl's convex penetration depths. A body holds its
+    exact mesh (a hull or pieces never shrink, SPEC §11), so the meshes reach no deeper."""
+    into = support_penetration(objects, T_world_object, boxes)
+    if len(objects) > 1:
+        into = np.maximum(into, penetration_depths(objects, T_world_object).max(axis=1))
+    return into
 
 
 def surface_distance(obj: SceneObject, points: np.ndarray, bound: float) -> np.ndarray:
@@ -128,52 +143,3 @@ def _vertices_near(
     close = signed <= near
     world = local[close] @ T_other[:3, :3].T + T_other[:3, 3]
     return world, signed[close]
-
-
-def exact_penetration(
-    objects: list[SceneObject],
-    T_world_object: np.ndarray,
-    boxes: np.ndarray,
-    pairs: list[tuple[int, int]] | None = None,
-) -> np.ndarray:
-    """(K,) float64 the deepest reach, m, of each object's exact mesh (python-fcl BVH of its
-    triangles) into another object's among ``pairs`` (default: every pair whose bounding
-    spheres meet) and into the support's ``boxes`` (B, 2, 3) world min/max corners."""
-    count = len(objects)
-    depth = np.zeros(count)
-    if not count:
-        return depth
-    shapes = [
-        fcl.CollisionObject(o.bvh, fcl.Transform(T[:3, :3], T[:3, 3]))
-        for o, T in zip(objects, T_world_object, strict=True)
-    ]
-    if pairs is None:
-        gaps = sphere_gaps(objects, T_world_object)
-        pairs = [(int(a), int(b)) for a, b in zip(*np.nonzero(np.triu(gaps < 0.0, 1)), strict=True)]
-    for a, b in pairs:
-        deepest = _deepest(shapes[a], shapes[b])
-        depth[a], depth[b] = max(depth[a], deepest), max(depth[b], deepest)
-    if len(boxes):
-        low, high = boxes[:, 0], boxes[:, 1]
-        centres = T_world_object[:, :3, 3]
-        outside = np.maximum(
-            np.maximum(low[None] - centres[:, None], 0.0), centres[:, None] - high[None]
-        )
-        radii = np.array([o.radius for o in objects])
-        reach = np.linalg.norm(outside, axis=2) < radii[:, None]
-        solids = [
-            fcl.CollisionObject(fcl.Box(*(h - lo)), fcl.Transform(np.eye(3), (lo + h) / 2.0))
-            for lo, h in zip(low, high, strict=True)
-        ]
-        for k, j in zip(*np.nonzero(reach), strict=True):
-            depth[k] = max(depth[k], _deepest(shapes[k], solids[j]))
-    return depth
-
-
-def _deepest(a: fcl.CollisionObject, b: fcl.CollisionObject) -> float:
-    """The largest penetration depth, m, of python-fcl's contacts between ``a`` and ``b``."""
-    request = fcl.CollisionRequest(num_max_contacts=100_000, enable_contact=True)
-    result = fcl.CollisionResult()
-    if not fcl.collide(a, b, request, result):
-        return 0.0
-    return float(max(c.penetration_depth for c in result.contacts))

@@ -116,16 +116,6 @@ class SceneObject:
         return cKDTree(np.asarray(self.mesh.vertices))
 
     @cached_property
-    def bvh(self) -> fcl.BVHModel:
-        """:attr:`mesh` as a python-fcl BVH of its triangles."""
-        model = fcl.BVHModel()
-        mesh = self.mesh
-        model.beginModel(len(mesh.vertices), len(mesh.faces))
-        model.addSubModel(np.asarray(mesh.vertices), np.asarray(mesh.faces))
-        model.endModel()
-        return model
-
-    @cached_property
     def planes(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Each piece's face planes: outward unit normals (f, 3) and offsets (f,), object
         frame; a point's largest ``normals @ p - offsets`` is its signed distance to the
