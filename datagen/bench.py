@@ -28,12 +28,13 @@ from gpnet_datagen.datagen.bench_pipeline import (
     epsilon_speedup,
 )
 from gpnet_datagen.datagen.bench_scaling import scaling
-from gpnet_datagen.datagen.bench_scans import scan_meshes
+from gpnet_datagen.datagen.bench_scans import SCAN_COUNT, scan_meshes
 from gpnet_datagen.datagen.bench_scenes import (
     Annotations,
     arranged,
     print_scenes,
     print_units,
+    scan_scene_bench,
     scene_bench,
 )
 from gpnet_datagen.datagen.catalogue import default_catalogue
@@ -116,25 +117,16 @@ def main(argv: list[str] | None = None) -> int:
             for kind in ("desk", "shelf")
         }
         # the scan-like stratum: dense concave meshes through the same stages (SPEC §11)
-        scan_paths = scan_meshes(folder, 3 if args.quick else 6)
+        scan_paths = scan_meshes(folder, 3 if args.quick else SCAN_COUNT)
         scan_views, scan_cpu, scan_phases, _ = end_to_end(
             scan_paths, paper, RayCastRenderer(), folder, "scans"
         )
-        # and their scenes, which need their exact pieces (CoACD, 5-20 s an object on these
-        # cores): the full bench only, so that the quick one keeps to CI's time
+        # and their scenes, arranged and piled, on hulls the contacts prove and exact pieces
+        # (CoACD, 5-40 s an object on these cores, no cache) only where they do not (SPEC
+        # §11a): the full bench only, so that the quick one keeps to CI's time
         scan_scenes = None
         if not args.quick:
-            scan_objects = Annotations(scan_paths, arranged(paper), 0)
-            refused = scan_objects.keep_usable()  # annotated here: their CPU counted below
-            scan_scenes = scene_bench(
-                scan_paths, paper, folder, max(1, count // 2), objects=scan_objects, name="scans"
-            )
-            with_annotation = scan_scenes["views"] / (scan_scenes["cpu_seconds"] + scan_objects.cpu)
-            scan_scenes |= {
-                "views_per_core_second": with_annotation,
-                "annotate_seconds_per_object": scan_objects.cpu / len(scan_paths),
-                "refused": refused,
-            }
+            scan_scenes = scan_scene_bench(scan_paths, paper, folder, max(1, count // 2))
         # the Panda's hand from its URDF (SPEC §12) against the box model, same objects
         grippers = gripper_bench(paths[: max(1, n // 3)], paper, folder)
         elapsed = time.perf_counter() - t0
@@ -244,9 +236,11 @@ def _print_scans(scans: dict) -> None:
     annotate = scenes["annotate_seconds_per_object"]
     print(
         f"{'scene views per core-second':<36}{scenes['views_per_core_second']:>20.1f}   >= 25 "
-        f"({scenes['scenes']} scenes, {scenes['views']} views; annotation with exact pieces "
-        f"counted, {annotate:.1f} CPU-s an object)\n"
-        f"{'  without annotation':<36}{scenes['views_per_core_second_without_annotation']:>20.1f}"
+        f"({scenes['scenes']} scenes, {scenes['views']} views; annotation counted, "
+        f"{annotate:.1f} CPU-s an object; pieces made cold where needed)\n"
+        f"{'  without annotation':<36}{scenes['views_per_core_second_without_annotation']:>20.1f}\n"
+        f"{'  objects on their pieces':<36}{scenes['pieces_share']:>20.1%}   "
+        f"({scenes['bodies']}; worst contact {scenes['contact_error_max_mm']:.2f} mm)"
     )
     for oid, reason in scenes["refused"].items():
         print(f"  not in scenes: {oid} ({reason})")

@@ -2,9 +2,10 @@
 closed, concave, with small dimples — through the same stages as the default catalogue.
 
 :func:`scan_meshes` writes them: pybullet_data's bunny and duck and the teddy's hull, a
-dimpled sphere, and a mug-like cup and a thin plate made of subdivided solids, each about
-16,000 faces, with seeded surface noise (0.2 mm) and dimples (0.5-2.5 mm deep, as SPEC §11
-measured on real scans)."""
+dimpled sphere, and a mug-like cup, a thin plate and a wide bowl made of subdivided solids
+(the cup and the bowl are what other objects nest in, in scenes), each about 16,000 faces,
+with seeded surface noise (0.2 mm) and dimples (0.5-2.5 mm deep, as SPEC §11 measured on
+real scans)."""
 
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ def scan_meshes(folder: Path, count: int, seed: int = 0) -> list[Path]:
         "sphere": lambda: trimesh.creation.icosphere(subdivisions=3, radius=0.04),
         "plate": lambda: trimesh.creation.cylinder(radius=0.06, height=0.008, sections=96),
         "teddy": lambda: trimesh.load(data / "teddy2_VHACD_CHs.obj", force="mesh"),
+        "bowl": _bowl,
     }
     out = []
     for name, make in list(makers.items())[:count]:
@@ -44,6 +46,17 @@ def _cup() -> trimesh.Trimesh:
     inner = trimesh.creation.cylinder(radius=0.035, height=0.10, sections=64)
     inner.apply_translation([0, 0, 0.005 + 1e-4])
     return outer.difference(inner)
+
+
+def _bowl() -> trimesh.Trimesh:
+    """A 6 cm radius, 4 cm tall bowl with a 6 mm wall and bottom."""
+    outer = trimesh.creation.cylinder(radius=0.06, height=0.04, sections=64)
+    inner = trimesh.creation.cylinder(radius=0.054, height=0.04, sections=64)
+    inner.apply_translation([0, 0, 0.006 + 1e-4])
+    return outer.difference(inner)
+
+
+SCAN_COUNT = 7  # the meshes :func:`scan_meshes` makes at most
 
 
 def _scan_like(mesh: trimesh.Trimesh, rng: np.random.Generator) -> trimesh.Trimesh:

@@ -5,7 +5,9 @@ Each scene goes through what a run's task calls (``datagen.task.process_scene``)
 ``workers.clutter_scene.build_scene``, ``render.views.render_scene_views`` and
 ``storage.writer.write_scene``, whose phase clocks time their stages apart. The objects a scene
 draws are annotated when it first draws them, once each, and that annotation counts towards
-the scenes' core-seconds.
+the scenes' core-seconds. As a run's task, the annotation defers the exact pieces and a scene
+makes them only for the objects whose hull its contact certificate does not prove (SPEC §11a),
+through a collision cache the bench starts cold; their seconds count in the scene's settle.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from gpnet_datagen.datagen.bench_pipeline import bench_id
+from gpnet_datagen.datagen.collision_pieces import exact_collision
 from gpnet_datagen.render.views import render_scene_views
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.errors import MeshError, SceneError
@@ -45,9 +48,10 @@ OBJECT_PHASES = {
 }
 
 
-def arranged(config: RunConfig) -> RunConfig:
-    """``config`` with arranged scenes (SPEC §9), its other scene settings as given."""
-    scenes = config.scenes.model_copy(update={"mode": "arranged"})
+def arranged(config: RunConfig, mode: str = "arranged") -> RunConfig:
+    """``config`` with arranged scenes (SPEC §9; or ``mode``), its other scene settings as
+    given."""
+    scenes = config.scenes.model_copy(update={"mode": mode})
     return config.model_copy(update={"scenes": scenes})
 
 
@@ -61,14 +65,21 @@ class Annotations:
         self.config, self.seed = config, seed
         self.records: dict[str, ObjectAnnotation] = {}
         self.seconds = self.cpu = 0.0
-        self.annotated = AnnotatedObjects(self.load, limit=max(32, len(self.paths)))
+        collision = config.annotation.collision
+        self.annotated = AnnotatedObjects(
+            self.load,
+            limit=max(32, len(self.paths)),
+            pieces=lambda record: exact_collision(record, collision, []),
+        )
 
     def load(self, oid: str) -> ObjectAnnotation:
         if oid not in self.records:
             clock, cpu = time.perf_counter(), time.process_time()
             path, a = self.paths[oid], self.config.annotation
             try:
-                self.records[oid] = annotate_object(path, a, self.seed, object_id=oid)
+                self.records[oid] = annotate_object(
+                    path, a, self.seed, object_id=oid, exact_pieces=False
+                )
             finally:  # a refused object's seconds count too: a run pays them as well
                 self.seconds += time.perf_counter() - clock
                 self.cpu += time.process_time() - cpu
@@ -96,6 +107,7 @@ def scene_bench(
     support: str = "table",
     objects: Annotations | None = None,
     name: str | None = None,
+    mode: str = "arranged",
 ):
     """``count`` arranged scenes (ids as a run's) on ``support`` drawn from the objects at
     ``paths``, through ``build_scene``, ``render_scene_views`` and ``write_scene`` with their
@@ -103,8 +115,8 @@ def scene_bench(
     the settle (wall seconds of support, placement and physics) per scene, seconds per
     phase. ``objects`` shares the annotations of an earlier call (only the objects it has not
     annotated yet count here). The store is ``scenes-<name>.zarr`` in ``folder`` (``name``
-    defaults to the support)."""
-    config = arranged(config)
+    defaults to the support). ``mode`` "piled" or "mixed" composes those scenes instead."""
+    config = arranged(config, mode)
     config = config.model_copy(
         update={"furniture": config.furniture.model_copy(update={"support": support})}
     )
@@ -152,7 +164,46 @@ def scene_bench(
     t["annotate"] = objects.seconds - annotating
     rates = views / cpu, views / (cpu - (objects.cpu - annotating_cpu))
     out = figures(t, rates, views, settled, failed, len(objects.records) - annotated, config)
-    return out | {"cpu_seconds": cpu, "seconds": wall, "support": support}
+    return out | {
+        "cpu_seconds": cpu,
+        "seconds": wall,
+        "support": support,
+        "sunk_scenes": sunk_scenes([s for _, s in settled], objects.records, config),
+    }
+
+
+def sunk_scenes(
+    scenes: list[SceneRecord], records: dict[str, ObjectAnnotation], config: RunConfig
+) -> int:
+    """How many of ``scenes`` fail ``validate``'s sink check (a mesh's triangles more than
+    1 mm into the support or another placed mesh)."""
+    from gpnet_datagen.storage.sink import scene_depths
+    from gpnet_datagen.storage.validate import SUNK_TOLERANCE
+
+    meshes = {oid: (r.vertices, r.faces) for oid, r in records.items()}
+    sunk = 0
+    for scene in scenes:
+        into_support, into_others = scene_depths(scene, meshes, config.render.table_size)
+        sunk += max(into_support.max(initial=0.0), into_others.max(initial=0.0)) > SUNK_TOLERANCE
+    return sunk
+
+
+def scan_scene_bench(paths: list[Path], config: RunConfig, folder: Path, count: int) -> dict:
+    """``count`` scenes of the scan-like meshes at ``paths``, arranged and piled ("mixed"),
+    through :func:`scene_bench`, every object annotated first (its CPU counted) and the exact
+    pieces made only where a scene's certificate asks for them, with no cache; the figures of
+    :func:`scene_bench` with the annotation counted in ``views_per_core_second``, the objects
+    refused (by id) and the annotation's CPU-seconds per object."""
+    mixed = arranged(config, "mixed")
+    objects = Annotations(paths, mixed, 0)
+    refused = objects.keep_usable()  # annotated here: their CPU counted below
+    out = scene_bench(paths, config, folder, count, objects=objects, name="scans", mode="mixed")
+    return out | {
+        "views_per_core_second": out["views"] / (out["cpu_seconds"] + objects.cpu),
+        "annotate_seconds_per_object": objects.cpu / len(paths),
+        "refused": refused,
+        "objects_decomposed": objects.annotated.decomposed,
+    }
 
 
 def figures(t, rates, views, settled, failed, annotated, config: RunConfig) -> dict:
@@ -163,7 +214,14 @@ def figures(t, rates, views, settled, failed, annotated, config: RunConfig) -> d
     settle = [seconds for seconds, _ in settled]
     compositions = [c for _, c in settled]
     removed = Counter(r.reason for c in compositions for r in c.removed)
+    bodies = Counter(b for c in compositions for b in c.bodies)
+    placed = sum(bodies.values())
+    errors = [e for c in compositions for e in c.contact_errors]
     return {
+        "bodies": dict(bodies),
+        "pieces_share": bodies["pieces"] / max(placed, 1),
+        "contact_error_max_mm": 1e3 * max(errors, default=0.0),
+        "modes": dict(Counter(c.mode for c in compositions)),
         "views_per_core_second": rates[0],
         "views_per_core_second_without_annotation": rates[1],
         "settle_seconds_mean": float(np.mean(settle)),

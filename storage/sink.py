@@ -20,10 +20,35 @@ import itertools
 import numpy as np
 import trimesh
 
+from gpnet_datagen.schemas.scenes import OPEN_TABLE_THICKNESS, SceneRecord
+
 _CHUNK = 2048  # triangles a box at a time (84 small systems each)
 EDGE_STEP = 1e-3  # m between the points along an edge tested inside another mesh
 # the 84 choices of 3 of a triangle's 9 constraints (3 barycentric, 6 box faces)
 _VERTICES = np.array(list(itertools.combinations(range(9), 3)))
+
+
+def support_boxes(scene: SceneRecord, table_size: tuple[float, float]) -> np.ndarray:
+    """(U, 2, 3) world min/max corners of what a scene's objects stand on: its unit's boxes,
+    or the open table's slab of ``table_size``."""
+    if len(scene.support_boxes):
+        return scene.support_boxes
+    hx, hy, top = table_size[0] / 2, table_size[1] / 2, scene.support_z
+    return np.array([[[-hx, -hy, top - OPEN_TABLE_THICKNESS], [hx, hy, top]]])
+
+
+def scene_depths(
+    scene: SceneRecord,
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]],
+    table_size: tuple[float, float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`placed_depths` of a clutter scene's objects, their meshes (vertices, faces) by
+    object id."""
+    return placed_depths(
+        [meshes[oid] for oid in scene.object_ids],
+        scene.T_world_object,
+        support_boxes(scene, table_size),
+    )
 
 
 def placed_depths(

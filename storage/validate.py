@@ -14,7 +14,7 @@ import zarr
 from pydantic import ValidationError
 
 from gpnet_datagen.schemas.manifest import SCHEMA_VERSION, ArrayDigest, Commit, RunManifest
-from gpnet_datagen.schemas.scenes import OPEN_TABLE_THICKNESS, SceneRecord
+from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS
 from gpnet_datagen.storage.layout import (
     COMMITS,
@@ -26,7 +26,7 @@ from gpnet_datagen.storage.layout import (
 )
 from gpnet_datagen.storage.reader import read_commits, unpack_rows
 from gpnet_datagen.storage.records import object_record, scene_records, view_record
-from gpnet_datagen.storage.sink import placed_depths
+from gpnet_datagen.storage.sink import placed_depths, support_boxes
 from gpnet_datagen.storage.store import list_prefix, open_store, read
 from gpnet_datagen.storage.writer import read_manifest, scalars_digest, scene_scalars
 
@@ -216,7 +216,7 @@ def _check_placed(
     sink, SPEC §11) or into another placed mesh (SPEC §9, §11a). A lone object in its stable
     pose is placed by construction."""
     problems = []
-    boxes = _support_boxes(scene, table_size)
+    boxes = support_boxes(scene, table_size)
     meshes: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]] = []
     for k, oid in enumerate(scene.object_ids, start=1):
         rows = scene.object_rows(k)
@@ -259,14 +259,6 @@ def _check_placed(
             )
         )
     return problems
-
-
-def _support_boxes(scene: SceneRecord, table_size: tuple[float, float]) -> np.ndarray:
-    """(U, 2, 3) world min/max corners of what a scene's objects stand on."""
-    if len(scene.support_boxes):
-        return scene.support_boxes
-    hx, hy, top = table_size[0] / 2, table_size[1] / 2, scene.support_z
-    return np.array([[[-hx, -hy, top - OPEN_TABLE_THICKNESS], [hx, hy, top]]])
 
 
 def _check_pose_scenes(gid: str, scenes: list[SceneRecord], record: Any) -> list[Problem]:

@@ -92,6 +92,14 @@ def compose_scene(
             placed = [objects[i] for i in kept]
             certificate = certify(placed, T, site.boxes, found[0], bound, config.max_penetration)
             unproven = [kept[j] for j in np.flatnonzero(certificate.unproven)]
+            log.debug(
+                "scene draw %d: %s on %s, worst contact %s mm, reach %s mm",
+                redraws,
+                [objects[i].object_id for i in kept],
+                [objects[i].body for i in kept],
+                np.round(certificate.worst * 1e3, 2).tolist(),
+                np.round(certificate.penetration * 1e3, 2).tolist(),
+            )
             hulls = [i for i in unproven if objects[i].body == "hull"]
             if not unproven or not hulls or exact is None:
                 break

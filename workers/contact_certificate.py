@@ -71,9 +71,12 @@ def certify(
     points: list[list[np.ndarray]] = [[] for _ in range(count)]
     slack: list[list[np.ndarray]] = [[] for _ in range(count)]
     pairs = contacts.pairs
+    # a contact on one face of a support box is exact for any body: a hull's face on a plane
+    # is the hull of the mesh's own vertices on it (SPEC §2a); one at a box's edge is judged
+    flat = _on_one_face(contacts, boxes, near)
     for side, on in ((0, contacts.on_a), (1, contacts.on_b)):
         for k in range(count):
-            mine = on[pairs[:, side] == k]
+            mine = on[(pairs[:, side] == k) & ~flat]
             points[k].append(mine)
             slack[k].append(np.zeros(len(mine)))
     touching = {(int(min(a, b)), int(max(a, b))) for a, b in pairs if a >= 0 and b >= 0 and a != b}
@@ -125,6 +128,25 @@ def surface_distance(obj: SceneObject, points: np.ndarray, bound: float) -> np.n
     return distance
 
 
+def _on_one_face(contacts: Contacts, boxes: np.ndarray, near: float) -> np.ndarray:
+    """(n,) bool: the contact is with the support and its point there lies on exactly one face
+    of a box (no other face within ``near``)."""
+    support = np.any(contacts.pairs < 0, axis=1)
+    flat = np.zeros(len(support), dtype=bool)
+    if not support.any() or not len(boxes):
+        return flat
+    on_support = np.where((contacts.pairs[:, :1] < 0), contacts.on_a, contacts.on_b)[support]
+    low, high = boxes[:, 0], boxes[:, 1]  # (B, 3)
+    inward = np.concatenate(
+        [on_support[:, None] - low[None], high[None] - on_support[:, None]], axis=2
+    )  # (m, B, 6): distances inside each face's plane
+    outside = np.linalg.norm(np.maximum(-inward, 0.0), axis=2)  # (m, B)
+    nearest = np.argmin(outside, axis=1)
+    faces = np.abs(inward[np.arange(len(nearest)), nearest]) <= near  # (m, 6)
+    flat[support] = faces.sum(axis=1) == 1
+    return flat
+
+
 def _vertices_near(
     mover: SceneObject, T_mover: np.ndarray, other: SceneObject, T_other: np.ndarray, near: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -138,8 +160,18 @@ def _vertices_near(
     if not len(local):
         return np.zeros((0, 3)), np.zeros(0)
     signed = np.full(len(local), np.inf)
-    for normals, offsets in other.planes:
+    for normals, offsets in other.planes:  # a lower bound outside a piece, exact inside
         signed = np.minimum(signed, (local @ normals.T - offsets).max(axis=1))
     close = signed <= near
-    world = local[close] @ T_other[:3, :3].T + T_other[:3, 3]
-    return world, signed[close]
+    local, signed = local[close], signed[close]
+    outside = signed > 0.0
+    if outside.any():  # the exact distance to the body where the planes only bound it
+        distance = np.full(int(outside.sum()), np.inf)
+        for hull in other.hull_meshes:
+            _, d, _ = trimesh.proximity.closest_point(hull, local[outside])
+            distance = np.minimum(distance, d)
+        signed[outside] = distance
+        keep = signed <= near
+        local, signed = local[keep], signed[keep]
+    world = local @ T_other[:3, :3].T + T_other[:3, 3]
+    return world, signed

@@ -116,6 +116,11 @@ class SceneObject:
         return cKDTree(np.asarray(self.mesh.vertices))
 
     @cached_property
+    def hull_meshes(self) -> list[trimesh.Trimesh]:
+        """Each piece's hull as a mesh, object frame."""
+        return [trimesh.Trimesh(v, f, process=False) for v, f in self.hulls]
+
+    @cached_property
     def planes(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Each piece's face planes: outward unit normals (f, 3) and offsets (f,), object
         frame; a point's largest ``normals @ p - offsets`` is its signed distance to the
