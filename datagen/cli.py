@@ -375,9 +375,11 @@ def _info(args: argparse.Namespace) -> int:
         if key == "failures":
             for failure in value:
                 print(f"  failed {failure['object']}: {failure['reason']}")
-        elif key == "scene_supports":
+        elif key in ("scene_supports", "scene_bodies"):
             shown = ", ".join(f"{kind} {n}" for kind, n in value.items()) or "-"
             print(f"{key:<{width}}{shown}")
+        elif key == "scene_contact_error_mm":
+            print(f"{key:<{width}}{value:.2f}")
         elif key == "scene_failures":
             for failure in value:
                 print(f"  not composed {failure['scene']}: {failure['reason']}")

@@ -325,6 +325,12 @@ def _page(
             ("scenes composed", f"{info['scenes']:,}"),
             ("scenes not composed", f"{info['scenes_failed']:,}"),
             ("objects placed in scenes", f"{info['scene_objects']:,}"),
+            (
+                "settled as hull / pieces",
+                f"{info['scene_bodies'].get('hull', 0):,} / "
+                f"{info['scene_bodies'].get('pieces', 0):,}",
+            ),
+            ("worst certified contact", f"{info['scene_contact_error_mm']:.2f} mm"),
             ("scene views", f"{info['scene_views']:,}"),
             ("scene label rows", f"{info['scene_label_rows']:,}"),
             ("scene positive rows", f"{info['scene_positive_rows']:,}"),

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 from gpnet_datagen.schemas.manifest import RunManifest
 from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.layout import group_attributes, scene_path
 from gpnet_datagen.storage.reader import check_schema, read_commits
-from gpnet_datagen.storage.store import open_store, size_of
+from gpnet_datagen.storage.store import get_bytes, open_store, size_of
 from gpnet_datagen.storage.writer import read_manifest
 
 
@@ -55,6 +57,7 @@ def store_info(
             for kind in sorted({c.support for c in composed})
         },
         "scene_objects": sum(len(c.object_ids) for c in composed),
+        **_bodies(store, composed),
         "scene_views": scene_views,
         "scene_label_rows": sum(c.label_rows for c in composed),
         "scene_positive_rows": sum(c.positive_rows for c in composed),
@@ -63,6 +66,26 @@ def store_info(
         "gripper": _gripper(manifest),
         "software": _software(manifest),
     } | ({"data_sha256": data_digest(url, **storage_options)} if with_digest else {})
+
+
+def _bodies(store: Any, composed: list[Any]) -> dict[str, Any]:
+    """What the clutter scenes' objects settled as (SPEC §11a), from their scene groups'
+    attributes: ``scene_bodies`` the objects per body ("hull": proven by the contact
+    certificate, "pieces": exact pieces; "unrecorded": a store made before the certificate)
+    and ``scene_contact_error_mm`` the certificate's worst contact distance, mm."""
+    bodies: Counter[str] = Counter()
+    worst = 0.0
+    for commit in composed:
+        raw = get_bytes(store, f"{scene_path(commit.id)}/zarr.json") or b"{}"
+        try:
+            scenes = group_attributes(raw).get("scenes", [])
+        except ValueError:  # validate reports it; the counts go on
+            scenes = []
+        for scene in scenes:
+            recorded = scene.get("bodies", [])
+            bodies.update(recorded or ["unrecorded"] * len(scene.get("object_ids", [])))
+            worst = max([worst, *scene.get("contact_errors", [])])
+    return {"scene_bodies": dict(sorted(bodies.items())), "scene_contact_error_mm": 1e3 * worst}
 
 
 def _spread(values: list[float]) -> dict[str, float]:

@@ -200,6 +200,8 @@ def test_info_keys_counts_and_size(tmp_path, objects):
         "scene_failures",
         "scene_supports",
         "scene_objects",
+        "scene_bodies",
+        "scene_contact_error_mm",
         "scene_views",
         "scene_label_rows",
         "scene_positive_rows",
@@ -210,6 +212,7 @@ def test_info_keys_counts_and_size(tmp_path, objects):
     ]
     assert list(store_info(url, with_digest=True))[-1] == "data_sha256"
     assert info["scenes"] == info["scene_views"] == 0 and info["scene_supports"] == {}
+    assert info["scene_bodies"] == {} and info["scene_contact_error_mm"] == 0.0
     views = [v for _, vs in objects for v in vs]
     assert info["views"] == len(views)
     assert info["label_rows"] == sum(len(v.labels) for v in views)
