@@ -47,7 +47,9 @@ def main() -> None:
     print(
         f"{figures['scenes']} scenes ({figures['modes']}), {figures['views']} views: "
         f"{figures['views_per_core_second']:.1f} scene views per core-second with annotation "
-        f"({figures['views_per_core_second_without_annotation']:.1f} without); "
+        f"({figures['views_per_core_second_warm_cache']:.1f} with a warm collision cache: "
+        f"{figures['objects_decomposed']} decompositions, "
+        f"{figures['decompose_cpu_seconds']:.0f} CPU-s); "
         f"bodies {figures['bodies']} ({figures['pieces_share']:.1%} pieces); worst contact "
         f"{figures['contact_error_max_mm']:.2f} mm; refused {figures['refused'] or 'none'}; "
         f"scenes failing the sink check {figures['sunk_scenes']}"

@@ -192,17 +192,23 @@ def scan_scene_bench(paths: list[Path], config: RunConfig, folder: Path, count: 
     """``count`` scenes of the scan-like meshes at ``paths``, arranged and piled ("mixed"),
     through :func:`scene_bench`, every object annotated first (its CPU counted) and the exact
     pieces made only where a scene's certificate asks for them, with no cache; the figures of
-    :func:`scene_bench` with the annotation counted in ``views_per_core_second``, the objects
-    refused (by id) and the annotation's CPU-seconds per object."""
+    :func:`scene_bench` with the annotation counted in ``views_per_core_second`` (and, in
+    ``views_per_core_second_warm_cache``, without the decompositions' CPU, which a collision
+    cache serves every later run), the objects refused (by id), the annotation's CPU-seconds
+    per object, the objects whose pieces were asked for and their CPU-seconds."""
     mixed = arranged(config, "mixed")
     objects = Annotations(paths, mixed, 0)
     refused = objects.keep_usable()  # annotated here: their CPU counted below
     out = scene_bench(paths, config, folder, count, objects=objects, name="scans", mode="mixed")
+    made = objects.annotated.decompose_cpu
+    cpu = out["cpu_seconds"] + objects.cpu
     return out | {
-        "views_per_core_second": out["views"] / (out["cpu_seconds"] + objects.cpu),
+        "views_per_core_second": out["views"] / cpu,
+        "views_per_core_second_warm_cache": out["views"] / (cpu - made),
         "annotate_seconds_per_object": objects.cpu / len(paths),
         "refused": refused,
         "objects_decomposed": objects.annotated.decomposed,
+        "decompose_cpu_seconds": made,
     }
 
 

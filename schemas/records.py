@@ -306,8 +306,8 @@ class CollisionTable(BaseModel):
         """(n_c, 3) vertices of each piece; ``ValueError`` where they are deferred."""
         if self.method == "deferred":
             raise ValueError(
-                "the collision pieces were deferred (a run without scenes): make them from the "
-                "mesh (datagen.collision_pieces.exact_collision)"
+                "the collision pieces were deferred (made only where a stage needs them): make "
+                "them from the mesh (datagen.collision_pieces.exact_collision)"
             )
         return np.split(self.vertices, self.offsets[1:-1])
 

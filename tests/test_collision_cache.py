@@ -1,6 +1,6 @@
-"""Collision bodies only where a stage needs them, made once (SPEC §11): a run without scenes
-makes no decomposition, the audit makes a deferred one from the stored mesh with the bytes a
-run with scenes stores, and a content-addressed cache serves every later run."""
+"""Collision bodies only where a stage needs them, made once (SPEC §11, §11a): a run makes no
+decomposition for its annotations, the audit or a scene whose certificate asks makes a deferred
+one from the stored mesh, and a content-addressed cache serves every later run."""
 
 from __future__ import annotations
 
@@ -143,23 +143,29 @@ def test_a_run_without_scenes_defers_the_l_and_the_audit_makes_it_once(concave_c
     assert data_digest(url) == before and validate_store(url) == []  # the data is as it was
 
 
-def test_a_run_with_scenes_builds_each_body_once_and_a_shared_cache_serves_the_next(
+def test_a_run_with_scenes_defers_the_bodies_and_a_shared_cache_serves_what_scenes_made(
     concave_catalogue, tmp_path
 ):
+    """Scenes settle on hulls (SPEC §11a): the annotation defers the L's decomposition, a scene
+    makes it only where its certificate asks, into the run's store and the shared cache, and
+    the next run reads it from there, never making it again."""
     from gpnet_datagen.datagen.cli import main
+    from gpnet_datagen.storage.data_digest import data_digest
+    from gpnet_datagen.storage.info import store_info
 
     cache = tmp_path / "bodies.zarr"
     args = ["run", "--catalogue", str(concave_catalogue), "--num-cpus", "2", "-q"]
-    args += ["--scenes", "1", "--collision-cache", str(cache)]
+    args += ["--scenes", "4", "--collision-cache", str(cache)]
     assert main([*args, "--output", str(tmp_path / "a.zarr")]) == 0
-    assert _methods(str(tmp_path / "a.zarr")) == {"cube": "hull", "ell": "coacd"}
+    assert _methods(str(tmp_path / "a.zarr")) == {"cube": "hull", "ell": "deferred"}
+    info = store_info(str(tmp_path / "a.zarr"))
+    assert sum(info["scene_bodies"].values()) == info["scene_objects"] > 0
+    assert info["scene_contact_error_mm"] <= 3.0
     files = {p: p.stat().st_mtime_ns for p in (cache / CACHE).rglob("*") if p.is_file()}
-    assert files  # the L's body, made in its object's task
+    assert bool(files) == (info["scene_bodies"].get("pieces", 0) > 0), info["scene_bodies"]
     assert main([*args, "--output", str(tmp_path / "b.zarr")]) == 0
-    # the second run made no decomposition: the entry was read, never written again
+    # the second run made no decomposition: an entry was read, never written again
     assert {p: p.stat().st_mtime_ns for p in (cache / CACHE).rglob("*") if p.is_file()} == files
-    from gpnet_datagen.storage.data_digest import data_digest
-
     assert data_digest(str(tmp_path / "a.zarr")) == data_digest(str(tmp_path / "b.zarr"))
 
 

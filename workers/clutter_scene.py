@@ -4,10 +4,12 @@ object's grasps in the scene (SPEC §9)."""
 from __future__ import annotations
 
 import math
+import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
+import fcl
 import numpy as np
 import trimesh
 
@@ -19,6 +21,7 @@ from gpnet_datagen.workers.compose import compose_scene
 from gpnet_datagen.workers.furniture import Unit, draw_kind, draw_unit, open_table
 from gpnet_datagen.workers.hand import HandModel
 from gpnet_datagen.workers.hand_source import local_hand
+from gpnet_datagen.workers.hinge import mesh_bvh
 from gpnet_datagen.workers.scene_grasps import scene_free
 from gpnet_datagen.workers.scene_objects import SceneObject
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
@@ -71,7 +74,21 @@ class AnnotatedObjects:
         self.load, self.limit, self.pieces = load, limit, pieces
         self._kept: OrderedDict[str, tuple[ObjectAnnotation, SceneObject]] = OrderedDict()
         self._exact: dict[str, SceneObject | MeshError] = {}
+        self._bvhs: dict[str, fcl.BVHModel] = {}
         self.decomposed = 0  # objects whose pieces were asked for (made or read)
+        self.decompose_cpu = 0.0  # process seconds spent getting them
+
+    def bvh(self, oid: str) -> fcl.BVHModel:
+        """Object ``oid``'s mesh as a python-fcl BVH of its triangles, made once while the
+        object is kept (the scene grasps' test against it as a neighbour)."""
+        record = self.record(oid)
+        if oid not in self._bvhs:
+            self._bvhs[oid] = mesh_bvh(
+                trimesh.Trimesh(record.vertices, record.faces, process=False)
+            )
+        for gone in set(self._bvhs) - set(self._kept):
+            del self._bvhs[gone]
+        return self._bvhs[oid]
 
     def exact(self, oid: str) -> SceneObject:
         """Object ``oid`` with its exact pieces as its body (``pieces`` of its annotation:
@@ -80,11 +97,14 @@ class AnnotatedObjects:
         if oid not in self._exact:
             record, first = self._entry(oid)
             self.decomposed += 1
+            started = time.process_time()
             try:
                 table = self.pieces(record)
                 self._exact[oid] = first.with_pieces(table.pieces(), table.outward_error)
             except MeshError as err:
                 self._exact[oid] = err
+            finally:
+                self.decompose_cpu += time.process_time() - started
         kept = self._exact[oid]
         if isinstance(kept, MeshError):
             raise kept
@@ -185,6 +205,7 @@ def build_scene(
             unit.boxes if len(unit.boxes) else None,
             config.furniture.wrist_size,
             hand,
+            bvh_of=lambda k: objects.bvh(composition.object_ids[k]),
         )
     positive = [
         f.any(axis=-1) & (r.grasps.epsilon >= r.quality_threshold)

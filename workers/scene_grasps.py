@@ -7,6 +7,8 @@ objects are brought into it with their settled poses ``T_world_object``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import fcl
 import numpy as np
 import trimesh
@@ -35,6 +37,7 @@ def scene_free(
     support_boxes: np.ndarray | None = None,
     wrist_size: tuple[float, float, float] | None = None,
     hand: HandModel | None = None,
+    bvh_of: Callable[[int], fcl.BVHModel] | None = None,
 ) -> list[np.ndarray]:
     """Per object k its collision-free orientations (G_k, H) bool in the scene: free of
     itself (its annotation's ``object_free``), of every other object (python-fcl, box against
@@ -45,7 +48,8 @@ def scene_free(
 
     records : the K objects' annotations, in scene order; T_world_object : (K, 4, 4) settled.
     With ``hand`` (a robot description's, SPEC §12) its swept hulls at each grasp's opening
-    are tested instead of the boxes, the same way.
+    are tested instead of the boxes, the same way. ``bvh_of`` gives object k's BVH of its
+    triangles (:func:`workers.hinge.mesh_bvh`) where a caller keeps them between scenes.
     """
     meshes = [trimesh.Trimesh(r.vertices, r.faces, process=False) for r in records]
     vertices = [np.asarray(r.vertices, np.float64) for r in records]
@@ -53,7 +57,7 @@ def scene_free(
 
     def bvh(j: int) -> fcl.BVHModel:
         if j not in bvhs:
-            bvhs[j] = mesh_bvh(meshes[j])
+            bvhs[j] = bvh_of(j) if bvh_of is not None else mesh_bvh(meshes[j])
         return bvhs[j]
 
     swept = gripper_boxes(gripper, gripper.approach_distance, gripper.clearance)
