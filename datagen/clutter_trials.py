@@ -68,6 +68,8 @@ def without(
         "grasp_offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
         "free": np.concatenate(free),
         "positive": np.concatenate(positive),
+        "bodies": tuple(scene.bodies[k] for k in keep) if scene.bodies else (),
+        "contact_errors": tuple(scene.contact_errors[k] for k in keep) if scene.bodies else (),
     }
     return SceneRecord.model_validate({**scene.model_dump(), **update}), kept
 
