@@ -221,10 +221,15 @@ def figures(t, rates, views, settled, failed, annotated, config: RunConfig) -> d
     compositions = [c for _, c in settled]
     removed = Counter(r.reason for c in compositions for r in c.removed)
     bodies = Counter(b for c in compositions for b in c.bodies)
+    by_object: dict[str, Counter[str]] = {}
+    for c in compositions:
+        for oid, body in zip(c.object_ids, c.bodies, strict=True):
+            by_object.setdefault(oid, Counter())[body] += 1
     placed = sum(bodies.values())
     errors = [e for c in compositions for e in c.contact_errors]
     return {
         "bodies": dict(bodies),
+        "bodies_by_object": {oid: dict(n) for oid, n in sorted(by_object.items())},
         "pieces_share": bodies["pieces"] / max(placed, 1),
         "contact_error_max_mm": 1e3 * max(errors, default=0.0),
         "modes": dict(Counter(c.mode for c in compositions)),
