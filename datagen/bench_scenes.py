@@ -184,7 +184,9 @@ def sunk_scenes(
     sunk = 0
     for scene in scenes:
         into_support, into_others = scene_depths(scene, meshes, config.render.table_size)
-        sunk += max(into_support.max(initial=0.0), into_others.max(initial=0.0)) > SUNK_TOLERANCE
+        sunk += int(
+            max(into_support.max(initial=0.0), into_others.max(initial=0.0)) > SUNK_TOLERANCE
+        )
     return sunk
 
 
