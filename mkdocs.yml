@@ -57,7 +57,7 @@ nav:
       - Grasps and force closure: pipeline/grasps.md
       - Views and label rows: pipeline/views.md
       - Physics worlds: pipeline/physics.md
-      # - Collision bodies: collision-bodies.md
+      - Collision bodies: collision-bodies.md
       - Defaults and their sources: pipeline/defaults.md
   - Scenes and furniture:
       - Scenes: scenes.md

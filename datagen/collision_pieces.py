@@ -61,14 +61,18 @@ def cached_decomposer(caches: list[Store], use: CacheUse | None = None) -> Decom
 
 
 def exact_collision(
-    record: ObjectAnnotation, config: CollisionConfig, caches: list[Store]
+    record: ObjectAnnotation,
+    config: CollisionConfig,
+    caches: list[Store],
+    use: CacheUse | None = None,
 ) -> CollisionTable:
     """``record``'s exact pieces: its own, or, where they were deferred, the cached or newly
-    made decomposition of its mesh (the bytes a run with scenes would have stored)."""
+    made decomposition of its mesh (the bytes a run with scenes would have stored); what was
+    asked of ``caches`` counted in ``use``."""
     if record.collision.method != "deferred":
         return record.collision
     mesh = trimesh.Trimesh(record.vertices, record.faces, process=False)
-    bodies = cached_decomposer(caches)(mesh, config, record.object_id)
+    bodies = cached_decomposer(caches, use)(mesh, config, record.object_id)
     return CollisionTable.from_pieces(
         bodies.pieces, bodies.method, bodies.outward_error, bodies.volume_ratio
     )

@@ -216,7 +216,7 @@ def run(
     import ray
 
     from gpnet_datagen.datagen.lease import Lease
-    from gpnet_datagen.datagen.task import object_task, process_scene
+    from gpnet_datagen.datagen.task import object_task, scene_task
 
     start = time.perf_counter()
     check_object_ids(ids)  # before anything starts: each id is a folder of the store
@@ -258,10 +258,10 @@ def run(
                         max_retries,
                     )  # fmt: skip
                 if config.scenes.count:
-                    scene_task = ray.remote(max_retries=0, max_calls=max_calls)(process_scene)
+                    remote_scene = ray.remote(max_retries=0, max_calls=max_calls)(scene_task)
                     phase = _ScenePhase(
                         ray=ray,
-                        task=scene_task,
+                        task=remote_scene,
                         store=store,
                         config=config,
                         seed=seed,

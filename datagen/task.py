@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gpnet_datagen.datagen.collision_pieces import cached_decomposer
+from gpnet_datagen.datagen.collision_pieces import cached_decomposer, exact_collision
 from gpnet_datagen.datagen.lease import holder_fence
 from gpnet_datagen.render import iter_views
 from gpnet_datagen.schemas import MeshError
@@ -92,6 +92,13 @@ def object_task(*args: Any, **kwargs: Any) -> TaskResult:
     return TaskResult(process_object(*args, cache_use=use, **kwargs), use)
 
 
+def scene_task(*args: Any, **kwargs: Any) -> TaskResult:
+    """:func:`process_scene` (the same arguments) as a run's task: its commit and its use of
+    the collision cache (the pieces of the objects whose hull certificate failed)."""
+    use = CacheUse()
+    return TaskResult(process_scene(*args, cache_use=use, **kwargs), use)
+
+
 def shared_caches(config: RunConfig) -> list[Any]:
     """The shared collision cache of ``config.storage``, opened, if one is set."""
     url = config.storage.collision_cache
@@ -141,7 +148,9 @@ def _pipeline(
         config.annotation,
         seed,
         object_id=object_id,
-        exact_pieces=config.scenes.count > 0,  # only scenes need the exact pieces in a run
+        # scenes settle on hulls and make the pieces only where their certificate fails
+        # (SPEC §11a), through the collision cache: no stage of the annotation needs them
+        exact_pieces=False,
         decomposer=cached_decomposer(shared_caches(config), cache_use),
         hand=hand,
     )
@@ -247,11 +256,13 @@ def process_scene(
     storage_options: dict[str, Any] | None = None,
     lease_owner: str | None = None,
     hand_files: HandFiles | None = None,
+    cache_use: CacheUse | None = None,
 ) -> Commit:
     """Everything for one scene, ending in its commit: its objects' annotations are read from
     the store (never through the driver), composed, settled, rendered, written. A scene that
     cannot be composed is committed as a failure with its reason; any other error propagates
-    (so that the task is retried)."""
+    (so that the task is retried). ``cache_use`` counts what it asked of the shared
+    collision cache."""
     from gpnet_datagen.render.views import render_scene_views
     from gpnet_datagen.storage.writer import write_scene
     from gpnet_datagen.workers.clutter_scene import build_scene, support_kind
@@ -262,6 +273,12 @@ def process_scene(
     fence = holder_fence(store, lease_owner) if lease_owner else None
     fault = Fault.from_environment(scene_id)
     objects = _annotated_objects(store, url)
+    shared = shared_caches(config)
+    caches = [store, *shared]
+    counted = cache_use if shared else None  # the summary counts the shared cache's use
+    objects.pieces = lambda record: exact_collision(
+        record, config.annotation.collision, caches, counted
+    )
     written = 0
 
     def on_array(name: str) -> None:

@@ -1,10 +1,11 @@
-"""Collision bodies only where a stage needs them, made once (SPEC §11): a run without scenes
-makes no decomposition, the audit makes a deferred one from the stored mesh with the bytes a
-run with scenes stores, and a content-addressed cache serves every later run."""
+"""Collision bodies only where a stage needs them, made once (SPEC §11, §11a): a run makes no
+decomposition for its annotations, the audit or a scene whose certificate asks makes a deferred
+one from the stored mesh, and a content-addressed cache serves every later run."""
 
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -167,28 +168,44 @@ def test_a_run_without_scenes_defers_the_l_and_the_audit_makes_it_once(concave_c
     assert data_digest(url) == before and validate_store(url) == []  # the data is as it was
 
 
-def test_a_run_with_scenes_builds_each_body_once_and_a_shared_cache_serves_the_next(
+def _cache_counts(summary: str) -> tuple[int, int, int]:
+    """The hits, misses and failed writes a run's summary counts for the collision cache."""
+    found = re.search(r"collision cache: (\d+) hits, (\d+) misses, (\d+) failed writes", summary)
+    assert found, summary
+    return int(found[1]), int(found[2]), int(found[3])
+
+
+def test_a_run_with_scenes_defers_the_bodies_and_a_shared_cache_serves_what_scenes_made(
     concave_catalogue, tmp_path, capsys
 ):
-    """The run's summary counts the cache's use in its tasks: the first run's miss (the L's
-    body made and kept), the second run's hit."""
+    """Scenes settle on hulls (SPEC §11a): the annotation defers the L's decomposition, a scene
+    makes it only where its certificate asks, into the run's store and the shared cache, and
+    the next run reads it from there, never making it again; the run's summary counts the
+    scenes' use of the cache."""
     from gpnet_datagen.datagen.cli import main
+    from gpnet_datagen.storage.data_digest import data_digest
+    from gpnet_datagen.storage.info import store_info
 
     cache = tmp_path / "bodies.zarr"
     args = ["run", "--catalogue", str(concave_catalogue), "--num-cpus", "2", "-q"]
-    args += ["--scenes", "1", "--collision-cache", str(cache)]
+    args += ["--scenes", "4", "--collision-cache", str(cache)]
     capsys.readouterr()
     assert main([*args, "--output", str(tmp_path / "a.zarr")]) == 0
-    assert "collision cache: 0 hits, 1 misses, 0 failed writes\n" in capsys.readouterr().out
-    assert _methods(str(tmp_path / "a.zarr")) == {"cube": "hull", "ell": "coacd"}
+    first = capsys.readouterr().out
+    assert _methods(str(tmp_path / "a.zarr")) == {"cube": "hull", "ell": "deferred"}
+    info = store_info(str(tmp_path / "a.zarr"))
+    assert sum(info["scene_bodies"].values()) == info["scene_objects"] > 0
+    assert info["scene_contact_error_mm"] <= 3.0
     files = {p: p.stat().st_mtime_ns for p in (cache / CACHE).rglob("*") if p.is_file()}
-    assert files  # the L's body, made in its object's task
+    assert bool(files) == (info["scene_bodies"].get("pieces", 0) > 0), info["scene_bodies"]
     assert main([*args, "--output", str(tmp_path / "b.zarr")]) == 0
-    assert "collision cache: 1 hits, 0 misses, 0 failed writes\n" in capsys.readouterr().out
-    # the second run made no decomposition: the entry was read, never written again
+    second = capsys.readouterr().out
+    made = 1 if files else 0  # the L's pieces, made once in the first run where a scene asked
+    assert _cache_counts(first)[1:] == (made, 0), first
+    hits, misses, failed = _cache_counts(second)
+    assert (misses, failed) == (0, 0) and (hits >= 1) == bool(made), second
+    # the second run made no decomposition: an entry was read, never written again
     assert {p: p.stat().st_mtime_ns for p in (cache / CACHE).rglob("*") if p.is_file()} == files
-    from gpnet_datagen.storage.data_digest import data_digest
-
     assert data_digest(str(tmp_path / "a.zarr")) == data_digest(str(tmp_path / "b.zarr"))
 
 

@@ -1,0 +1,209 @@
+"""Scenes settle on convex hulls where their contacts prove them exact (SPEC §11a): analytic
+cases through the real settle, certificate and CoACD fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from gpnet_datagen.schemas.config import CollisionConfig, SceneConfig
+from gpnet_datagen.schemas.scenes import SceneRecord
+from gpnet_datagen.workers.collision import decompose
+from gpnet_datagen.workers.compose import compose_scene
+from gpnet_datagen.workers.contact_certificate import certify, surface_distance
+from gpnet_datagen.workers.scene_objects import SceneObject
+from gpnet_datagen.workers.scene_settle import settle_on_site
+from gpnet_datagen.workers.site import site_of
+
+TABLE_Z = 0.5
+BOUND = CollisionConfig().max_outward_error
+FLOOR = 0.005  # m: the bowl's bottom
+BALL = 0.02  # m: the ball's radius
+
+
+def centred(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    mesh.apply_translation(-mesh.center_mass)
+    return mesh
+
+
+def resting(mesh: trimesh.Trimesh) -> np.ndarray:
+    """(1, 4, 4) the mesh upright on the table at the world origin."""
+    T = np.eye(4)
+    T[2, 3] = TABLE_Z - mesh.bounds[0, 2]
+    return T[None]
+
+
+@pytest.fixture(scope="module")
+def bowl() -> trimesh.Trimesh:
+    """A 6 cm radius, 4 cm tall bowl with a 1 cm wall and a 5 mm floor."""
+    outer = trimesh.creation.cylinder(radius=0.06, height=0.04, sections=48)
+    inner = trimesh.creation.cylinder(radius=0.05, height=0.04, sections=48)
+    inner.apply_translation([0, 0, FLOOR + 1e-4])
+    return centred(outer.difference(inner))
+
+
+@pytest.fixture(scope="module")
+def pieces(bowl: trimesh.Trimesh):
+    """The bowl's exact pieces (CoACD, as a scene's fallback makes them)."""
+    return decompose(bowl, CollisionConfig(), "bowl")
+
+
+def ball_in(bowl: trimesh.Trimesh):
+    ball = centred(trimesh.creation.icosphere(subdivisions=3, radius=BALL))
+    T_bowl = resting(bowl)[0]
+    T_ball = np.eye(4)
+    T_ball[2, 3] = T_bowl[2, 3] + bowl.bounds[1, 2] + BALL + 0.002  # just above the rim
+    first = SceneObject.of_mesh("bowl", bowl, T_bowl[None], np.ones(1))
+    return first, SceneObject.of_mesh("ball", ball, np.eye(4)[None], np.ones(1)), T_bowl, T_ball
+
+
+def test_a_ball_on_a_bowls_hull_fails_and_rests_on_its_floor_with_the_pieces(bowl, pieces):
+    first, ball, T_bowl, T_ball = ball_in(bowl)
+    config = SceneConfig(region_size=(0.3, 0.3))
+    site = site_of(config, TABLE_Z)
+    found: list = []
+    T, kept, _, _ = settle_on_site([first, ball], np.stack([T_bowl, T_ball]), config, site, found)
+    assert kept == [0, 1]
+    hull = certify([first, ball], T, site.boxes, found[0], BOUND, config.max_penetration)
+    # the ball lies on the hull's lid, 3.5 cm above the bowl's floor: not the bowl
+    assert hull.unproven.tolist() == [True, False]
+    assert hull.worst[0] > 0.02
+    assert T[1, 2, 3] == pytest.approx(TABLE_Z + bowl.extents[2] + BALL, abs=2e-3)
+    bodies = pieces
+    exact = first.with_pieces(bodies.pieces, bodies.outward_error)
+    found = []
+    T, kept, _, _ = settle_on_site([exact, ball], np.stack([T_bowl, T_ball]), config, site, found)
+    after = certify([exact, ball], T, site.boxes, found[0], BOUND, config.max_penetration)
+    assert after.holds and after.worst.max() <= BOUND
+    assert T[1, 2, 3] == pytest.approx(TABLE_Z + FLOOR + BALL, abs=1.5e-3)  # on the floor
+
+
+def test_compose_falls_back_to_the_bowls_pieces_and_records_them(bowl, pieces):
+    first, ball, _, _ = ball_in(bowl)
+    bodies = pieces
+    asked: list[str] = []
+
+    def exact(oid: str) -> SceneObject:
+        asked.append(oid)
+        assert oid == "bowl"
+        return first.with_pieces(bodies.pieces, bodies.outward_error)
+
+    # piled: the ball dropped after the bowl, into the region the bowl stands in
+    config = SceneConfig(mode="piled", region_size=(0.13, 0.13), piled_mean=20.0, piled_max=2)
+    loads = {"bowl": first, "ball": ball}
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        composition = compose_scene(
+            ["ball", "bowl"], loads.__getitem__, config, TABLE_Z, rng, exact=exact, bound=BOUND
+        )
+        if "pieces" in composition.bodies:
+            break
+    assert "pieces" in composition.bodies, "no draw nested the ball in the bowl"
+    assert asked == ["bowl"] * len(asked) and asked
+    for oid, body, error in zip(
+        composition.object_ids, composition.bodies, composition.contact_errors, strict=True
+    ):
+        assert body == ("pieces" if oid == "bowl" else "hull")
+        assert 0.0 <= error <= BOUND
+    assert composition.settles >= 2
+
+
+def test_a_box_on_a_table_is_proven_by_its_hull_with_no_decomposition():
+    box = centred(trimesh.creation.box((0.05, 0.04, 0.03)))
+    obj = SceneObject.of_mesh("box", box, resting(box), np.ones(1))
+
+    def exact(oid: str) -> SceneObject:
+        raise AssertionError(f"{oid}: a box's hull is the box")
+
+    config = SceneConfig(mode="arranged", arranged_objects=(2, 3), region_size=(0.3, 0.3))
+    for seed in range(3):
+        composition = compose_scene(
+            ["box"], {"box": obj}.__getitem__, config, TABLE_Z, np.random.default_rng(seed),
+            exact=exact, bound=BOUND,
+        )  # fmt: skip
+        assert composition.bodies == ("hull",) * len(composition.object_ids)
+        assert composition.settles == 1
+        assert max(composition.contact_errors) < 1e-3
+        # the box stands on the table, a face down: its centre half its height above
+        heights = composition.T_world_object[:, 2, 3] - TABLE_Z
+        assert np.all(np.min(np.abs(heights[:, None] - [0.025, 0.02, 0.015]), axis=1) < 1e-3)
+
+
+def test_surface_distance_is_exact_for_a_coarse_mesh():
+    box = trimesh.creation.box((0.1, 0.1, 0.1))  # 8 vertices: the nearest is far from a face
+    obj = SceneObject.of_mesh("box", box, np.eye(4)[None], np.ones(1))
+    points = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.06], [0.02, 0.01, 0.0]])
+    distance = surface_distance(obj, points, BOUND)
+    np.testing.assert_allclose(distance, [0.0, 0.01, 0.03], atol=1e-9)
+
+
+def plank_scene(sunk: float):
+    """A coarse plank (8 vertices, 0.5 m long) lying across a 0.3 m deep board, ``sunk`` m
+    into it: every vertex overhangs the board's front or back, none lies inside it."""
+    plank = trimesh.creation.box((0.02, 0.5, 0.02))
+    board = np.array([[[-0.4, -0.15, 0.70], [0.4, 0.15, 0.72]]])  # a desk's 20 mm top
+    T = np.eye(4)
+    T[2, 3] = 0.72 + 0.01 - sunk
+    scene = SceneRecord(
+        scene_id="scene-000000",
+        seed=0,
+        mode="arranged",
+        requested=1,
+        redraws=0,
+        removed=(),
+        support="desk",
+        support_z=0.72,
+        support_boxes=board,
+        region_center=(0.0, 0.0),
+        region_size=(0.3, 0.3),
+        step_deg=15.0,
+        object_ids=("plank",),
+        T_world_object=T[None],
+        grasp_offsets=np.array([0, 0], np.int64),
+        free=np.zeros((0, 24), bool),
+        positive=np.zeros(0, bool),
+    )
+    return plank, scene, board
+
+
+@pytest.mark.parametrize("sunk", [0.002, 0.0005])
+def test_the_sink_check_takes_the_triangles_of_a_plank_across_a_board(sunk, tmp_path):
+    import zarr
+
+    from gpnet_datagen.storage.layout import object_path
+    from gpnet_datagen.storage.validate import _check_placed, _GraspTables
+
+    plank, scene, board = plank_scene(sunk)
+    vertices = plank.vertices @ scene.T_world_object[0, :3, :3].T + scene.T_world_object[0, :3, 3]
+    inside = np.all((vertices > board[0, 0]) & (vertices < board[0, 1]), axis=1)
+    assert not inside.any()  # the vertices alone never see it
+    root = zarr.open_group(str(tmp_path / "store.zarr"), mode="w")
+    group = root.create_group(object_path("plank"))
+    for name, data in {
+        "grasps/epsilon": np.zeros(0),
+        "grasps/widths": np.zeros(0),
+        "mesh/vertices": np.asarray(plank.vertices),
+        "mesh/faces": np.asarray(plank.faces, np.int64),
+    }.items():
+        group.create_array(name, data=data)
+    problems = _check_placed("scene-000000", scene, _GraspTables(root, {"plank"}), (2.0, 2.0))
+    if sunk > 1e-3:
+        assert [p.message for p in problems] == [
+            "object plank reaches 2.0 mm into the support (more than 1 mm)"
+        ]
+    else:
+        assert problems == []
+
+
+def test_the_sink_check_finds_two_meshes_reaching_into_each_other():
+    from gpnet_datagen.storage.sink import placed_depths
+
+    box = trimesh.creation.box((0.05, 0.05, 0.05))
+    T = np.stack([np.eye(4), np.eye(4)])
+    T[1, 0, 3] = 0.05 - 0.003  # 3 mm into its neighbour
+    into_support, into_others = placed_depths(
+        [(box.vertices, box.faces)] * 2, T, np.zeros((0, 2, 3))
+    )
+    assert into_support.tolist() == [0.0, 0.0]
+    assert into_others[0, 1] == pytest.approx(0.003, abs=1e-6) and into_others[0, 0] == 0.0
