@@ -14,7 +14,10 @@ from gpnet_datagen.schemas.sources import CatalogueInfo
 
 # 2: commits and the lease are zarr groups (a plain zarr walk sees no stray key)
 # 3: views store an instance map (uint16) instead of a mask, rows their object's index; scenes
-SCHEMA_VERSION = 4
+# 4: one commit model; every view in a scene group (an object's: one scene per stable pose)
+# 5: a group's small arrays packed into one array, its index in the group's attributes; a
+#    scene group's image stacks and label rows at its top (few keys an object)
+SCHEMA_VERSION = 5
 
 
 class SoftwareVersions(BaseModel):

@@ -15,9 +15,19 @@ import numpy as np
 
 from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.storage.chunks import encode_chunk, shard
-from gpnet_datagen.storage.layout import DEPTH_MAX, DEPTH_UNIT, FLOAT_COLUMNS, INT_COLUMNS
+from gpnet_datagen.storage.layout import (
+    DEPTH,
+    DEPTH_MAX,
+    DEPTH_UNIT,
+    FLOAT_COLUMNS,
+    INSTANCE,
+    INT_COLUMNS,
+    LABEL_FLOATS,
+    LABEL_INTS,
+)
 
-IMAGE_ARRAYS = ("views/depth", "views/instance")
+IMAGE_ARRAYS = (DEPTH, INSTANCE)  # arrays of their own, one chunk a view
+ROW_TABLES = (LABEL_INTS, LABEL_FLOATS)  # arrays of their own, chunks of rows
 
 
 def encode_depth(depth: np.ndarray) -> np.ndarray:
@@ -118,8 +128,8 @@ class EncodedViews:
             "views/view_index": index[:, 2].copy(),
             "views/depth_rule_dropped": index[:, 3].copy(),
             "labels/offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-            "labels/ints": _concatenate(self._ints, len(INT_COLUMNS), np.int32),
-            "labels/floats": _concatenate(self._floats, len(FLOAT_COLUMNS), np.float32),
+            LABEL_INTS: _concatenate(self._ints, len(INT_COLUMNS), np.int32),
+            LABEL_FLOATS: _concatenate(self._floats, len(FLOAT_COLUMNS), np.float32),
         }
 
 

@@ -20,22 +20,21 @@ from gpnet_datagen.storage.chunks import ChunkReader, rows, rows_now
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     COMMITS,
+    DEPTH,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
+    INSTANCE,
     INT_COLUMNS,
+    LABEL_FLOATS,
+    LABEL_INTS,
     ROW_CHUNK,
     group_attributes,
     is_commit_key,
     object_path,
     scene_path,
 )
-from gpnet_datagen.storage.store import (
-    array,
-    get_many,
-    list_prefix,
-    open_store,
-    read,
-)
+from gpnet_datagen.storage.packed import packed_arrays
+from gpnet_datagen.storage.store import array, get_many, list_prefix, open_store
 from gpnet_datagen.storage.writer import StoreError, read_manifest
 
 
@@ -116,16 +115,17 @@ class _Views:
         self.scene_ids = [str(s["scene_id"]) for s in scenes]
         self.object_ids = [tuple(s["object_ids"]) for s in scenes]
         self.single = [s["mode"] == "single" for s in scenes]
-        self.scene_index = read(group, "views/scene_index")
-        self._depth = ChunkReader(store, array(group, "views/depth"))
-        self._instance = ChunkReader(store, array(group, "views/instance"))
-        self._ints = ChunkReader(store, array(group, "labels/ints"))
-        self._floats = ChunkReader(store, array(group, "labels/floats"))
-        self.offsets = read(group, "labels/offsets")
-        self.intrinsics = read(group, "views/intrinsics")
-        self.T_world_camera = read(group, "views/T_world_camera")
-        self.pose_index = read(group, "views/pose_index")
-        self.view_index = read(group, "views/view_index")
+        tables = packed_arrays(group)  # one read: every small table of the group
+        self.scene_index = tables["views/scene_index"]
+        self._depth = ChunkReader(store, array(group, DEPTH))
+        self._instance = ChunkReader(store, array(group, INSTANCE))
+        self._ints = ChunkReader(store, array(group, LABEL_INTS))
+        self._floats = ChunkReader(store, array(group, LABEL_FLOATS))
+        self.offsets = tables["labels/offsets"]
+        self.intrinsics = tables["views/intrinsics"]
+        self.T_world_camera = tables["views/T_world_camera"]
+        self.pose_index = tables["views/pose_index"]
+        self.view_index = tables["views/view_index"]
 
     def read(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Depth steps, instance map and packed rows of view ``j``: read directly from local
@@ -339,9 +339,9 @@ def check_schema(url: str | Path, manifest: RunManifest) -> None:
     if manifest.schema_version != SCHEMA_VERSION:
         raise StoreError(
             f"{url} holds store schema {manifest.schema_version}; this version of "
-            f"gpnet-datagen reads schema {SCHEMA_VERSION} (every view in a scene group, "
-            "since 0.3): regenerate the store with this version, or read it with the version "
-            "that made it"
+            f"gpnet-datagen reads schema {SCHEMA_VERSION} (since schema 5 a group's small "
+            "arrays are packed into one): regenerate the store with this version, or read "
+            "it with the version that made it"
         )
 
 

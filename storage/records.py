@@ -21,7 +21,7 @@ from gpnet_datagen.schemas.records import (
 from gpnet_datagen.schemas.scenes import SceneRecord, unpack_free
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
 from gpnet_datagen.storage.layout import DEPTH_UNIT
-from gpnet_datagen.storage.store import read as read_array
+from gpnet_datagen.storage.packed import packed_arrays
 
 
 def object_record(group: zarr.Group) -> ObjectAnnotation:
@@ -32,8 +32,12 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
     outward = attrs.pop("collision_outward_error")
     volume_ratio = attrs.pop("collision_volume_ratio", 0.0)  # 0: a store made before 0.2
 
+    tables = packed_arrays(group)  # every array of the record, in one read
+
     def read(name: str) -> np.ndarray:
-        return read_array(group, name)
+        if name not in tables:
+            raise KeyError(f"{group.path}: the record has no array {name}")
+        return tables[name]
 
     return ObjectAnnotation(
         **attrs,
@@ -52,7 +56,7 @@ def object_record(group: zarr.Group) -> ObjectAnnotation:
         ),
         settle=(
             SettleTable(**{k: read(f"settle/{k}") for k in SETTLE_ARRAYS})
-            if "settle" in group
+            if "settle/kept" in tables
             else None  # a store made before 0.2
         ),
         grasps=GraspTable(**{k: read(f"grasps/{k}") for k in GRASP_ARRAYS}),
@@ -89,12 +93,14 @@ def view_record(
 def scene_records(group: zarr.Group) -> list[SceneRecord]:
     """The :class:`SceneRecord` s stored in a scene group, in order (validated again)."""
     scalars: list[dict[str, Any]] = list(group.attrs["scenes"])  # type: ignore[arg-type]
-    objects = read_array(group, "scene/objects")
-    poses = read_array(group, "scene/T_world_object")
-    grasps = read_array(group, "grasps/offsets")
-    positive = read_array(group, "grasps/positive")
-    packed = read_array(group, "grasps/free")
-    boxes, box_offsets = read_array(group, "support/boxes"), read_array(group, "support/offsets")
+    tables = packed_arrays(group)
+    try:
+        objects, poses = tables["scene/objects"], tables["scene/T_world_object"]
+        grasps, positive = tables["grasps/offsets"], tables["grasps/positive"]
+        packed = tables["grasps/free"]
+        boxes, box_offsets = tables["support/boxes"], tables["support/offsets"]
+    except KeyError as err:
+        raise KeyError(f"{group.path}: the scene group has no array {err}") from None
     if len(objects) != len(scalars) + 1 or len(box_offsets) != len(scalars) + 1:
         raise ValueError("scene group: its tables do not hold one row per scene")
     out = []

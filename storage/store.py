@@ -198,13 +198,24 @@ def array(group: zarr.Group, name: str) -> zarr.Array:
 
 
 def read(group: zarr.Group, name: str, selection: Any = Ellipsis) -> np.ndarray:
-    """``group[name][selection]`` as a numpy array; a whole array of one chunk in a local
+    """``group[name][selection]`` as a numpy array, or the member ``name`` of a group's
+    packed small arrays (:mod:`storage.packed`); a whole array of one chunk in a local
     store is read from its files directly (:func:`storage.chunks.whole_now`: a tenth of the
     time through zarr, whose every array costs about 1.5 ms of event-loop round trips)."""
+    path = f"{group.path}/{name}".strip("/")
     if selection is Ellipsis:
         from gpnet_datagen.storage.chunks import whole_now
 
-        direct = whole_now(group.store, f"{group.path}/{name}".strip("/"))
+        direct = whole_now(group.store, path)
         if direct is not None:
             return direct
-    return np.asarray(array(group, name)[selection])
+    try:
+        node = array(group, name)
+    except KeyError:
+        from gpnet_datagen.storage.packed import packed_member
+
+        member = packed_member(group.store, path)  # one of a group's packed small arrays
+        if member is None:
+            raise
+        return np.asarray(member[selection])
+    return np.asarray(node[selection])

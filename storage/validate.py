@@ -15,15 +15,20 @@ from pydantic import ValidationError
 
 from gpnet_datagen.schemas.manifest import SCHEMA_VERSION, ArrayDigest, Commit, RunManifest
 from gpnet_datagen.schemas.scenes import OPEN_TABLE_THICKNESS, SceneRecord
-from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS
+from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, ROW_TABLES
 from gpnet_datagen.storage.layout import (
     COMMITS,
+    DEPTH,
     DEPTH_UNIT,
+    INSTANCE,
+    LABEL_FLOATS,
+    LABEL_INTS,
     commit_key,
     is_commit_key,
     object_path,
     scene_path,
 )
+from gpnet_datagen.storage.packed import packed_arrays
 from gpnet_datagen.storage.reader import read_commits, unpack_rows
 from gpnet_datagen.storage.records import object_record, scene_records, view_record
 from gpnet_datagen.storage.store import list_prefix, open_store, read
@@ -319,16 +324,40 @@ def _scene_rows(gid: str, group: Any, scenes: list[SceneRecord], grasps: _GraspT
 def _check_arrays(gid: str, root: zarr.Group, commit: Commit) -> list[Problem]:
     """Every array of a task but the images (read view by view) against its commit."""
     problems = []
+    packs: dict[str, dict[str, np.ndarray] | Exception] = {}  # each group's, read once
     for name, expected in commit.arrays.items():
         if any(name.endswith(f"/{image}") for image in IMAGE_ARRAYS):
             continue
         try:
-            data = read(root, name)
+            data = _stored(root, name, packs)
         except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
             problems.append(Problem(gid, None, f"{name}: cannot be read ({_brief(err)})"))
             continue
         problems += _compare(gid, None, name, data, expected)
     return problems
+
+
+def _stored(
+    root: zarr.Group, name: str, packs: dict[str, dict[str, np.ndarray] | Exception]
+) -> np.ndarray:
+    """The array at store path ``name`` (``<kind>/<id>/<member>``): a member of its group's
+    packed arrays (``packs`` keeps each group's, or the error reading it gave), or an array
+    of its own (a scene group's label rows)."""
+    parts = name.split("/", 2)
+    if len(parts) < 3 or parts[2] in ROW_TABLES:
+        return read(root, name)
+    group = "/".join(parts[:2])
+    if group not in packs:
+        try:
+            packs[group] = packed_arrays(zarr.open_group(root.store, path=group, mode="r"))
+        except Exception as err:  # a corrupt chunk, a missing group
+            packs[group] = err
+    found = packs[group]
+    if isinstance(found, Exception):
+        raise found
+    if parts[2] not in found:
+        raise KeyError(f"{group} packs no array {parts[2]}")
+    return found[parts[2]]
 
 
 def _check_views(
@@ -342,11 +371,12 @@ def _check_views(
     ``check_rows(j, instance, rows)`` adds the checks against the view's scene."""
     problems: list[Problem] = []
     try:
-        offsets = read(group, "labels/offsets")
-        ints, floats = read(group, "labels/ints"), read(group, "labels/floats")
-        intrinsics = read(group, "views/intrinsics")
-        poses = read(group, "views/T_world_camera")
-        pose_index, view_index = read(group, "views/pose_index"), read(group, "views/view_index")
+        tables = packed_arrays(group)
+        offsets = tables["labels/offsets"]
+        ints, floats = read(group, LABEL_INTS), read(group, LABEL_FLOATS)
+        intrinsics = tables["views/intrinsics"]
+        poses = tables["views/T_world_camera"]
+        pose_index, view_index = tables["views/pose_index"], tables["views/view_index"]
     except Exception as err:
         return [Problem(gid, None, f"view tables cannot be read ({_brief(err)})")]
     if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
@@ -358,7 +388,7 @@ def _check_views(
     )
     for j in range(commit.views):
         try:
-            steps, instance = read(group, "views/depth", j), read(group, "views/instance", j)
+            steps, instance = read(group, DEPTH, j), read(group, INSTANCE, j)
         except Exception as err:
             problems.append(Problem(gid, j, f"image chunk cannot be read ({_brief(err)})"))
             continue
@@ -383,7 +413,7 @@ def _check_views(
         if check_rows is not None:
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
-        for name, h in (("views/depth", depth_hash), ("views/instance", instance_hash)):
+        for name, h in ((DEPTH, depth_hash), (INSTANCE, instance_hash)):
             if not h.matches():
                 problems.append(Problem(gid, None, f"{name}: content differs from its commit"))
     return problems

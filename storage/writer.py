@@ -34,12 +34,14 @@ from gpnet_datagen.schemas.scenes import SceneRecord, pack_free, pose_scenes
 from gpnet_datagen.schemas.sources import CatalogueInfo
 from gpnet_datagen.schemas.views import ViewRecord
 from gpnet_datagen.storage.chunks import array_blobs, array_metadata, group_metadata_document
-from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, EncodedViews
+from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, ROW_TABLES, EncodedViews
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     COMMITS,
     LEASE_KEY,
     OBJECTS,
+    PACK_ATTRIBUTE,
+    PACKED,
     ROOT_KEY,
     ROW_CHUNK,
     SCENES,
@@ -49,6 +51,7 @@ from gpnet_datagen.storage.layout import (
     object_path,
     scene_path,
 )
+from gpnet_datagen.storage.packed import pack
 from gpnet_datagen.storage.software import package_version, software_versions
 from gpnet_datagen.storage.store import (
     delete_key,
@@ -404,79 +407,92 @@ def _encoded(gid: str, views: Iterable[ViewRecord] | EncodedViews) -> EncodedVie
 def write_arrays(
     store: Store, path: str, attribute: tuple[str, Any], arrays: dict[str, np.ndarray]
 ) -> None:
-    """Write the group at ``path`` with ``attribute`` and ``arrays``, each one whole chunk
-    (a cache entry: written over where it was, never committed)."""
+    """Write the group at ``path`` with ``attribute`` and ``arrays`` (names without '/'),
+    each an array of its own of one whole chunk (a cache entry, shared by versions of this
+    package: written over where it was, never committed)."""
     delete_prefix(store, path)
-    _write_group(store, path, attribute, {k: _whole(a) for k, a in arrays.items()}, None, None)
+    files = {"zarr.json": group_metadata_document({attribute[0]: attribute[1]})}
+    for name, a in arrays.items():
+        chunks = _whole(a)[1]
+        files[f"{name}/zarr.json"] = array_metadata(a.shape, a.dtype, chunks, None)
+        files |= {f"{name}/{key}": blob for key, blob in array_blobs(a, chunks, None)}
+    set_many(store, {f"{path}/{key}": data for key, data in files.items()})
 
 
 def _write_group(
     store: Store,
     path: str,
     attribute: tuple[str, Any],
-    arrays: dict[str, tuple],
+    arrays: dict[str, np.ndarray],
     views: EncodedViews | None,
     on_array: Callable[[str], None] | None,
 ) -> dict[str, ArrayDigest]:
-    """Write the group at ``path``: its scalars as one attribute, its own ``arrays`` and
-    its views' arrays, if any; the digest of each array, by its path in the store.
+    """Write the group at ``path``: its scalars as one attribute, its own small ``arrays``
+    and its views' small tables packed into one array (:mod:`storage.packed`, the index in
+    the group's attributes), and the views' image stacks and label rows as arrays of their
+    own, if any; the digest of each array, packed or not, by its path in the store.
 
     Every file is the one zarr would write (its metadata is made by zarr, its chunks by
-    :mod:`storage.chunks`), written directly, array by array."""
-    tables = dict(arrays)
-    specs = {
-        name: (a.shape, a.dtype, chunks, shards) for name, (a, chunks, shards) in tables.items()
-    }
-    images: tuple[str, ...] = ()
+    :mod:`storage.chunks`), written directly: the group's metadata with the packed array,
+    then the views' arrays. ``on_array`` is called with each array's name (a packed one's
+    too) once the array holding it is written."""
+    small = dict(arrays)
+    rows: dict[str, tuple] = {}
+    specs: dict[str, tuple] = {}
     if views is not None:
+        tables = views.arrays()
+        for name in ROW_TABLES:
+            table = tables.pop(name)
+            row_shard = -(-max(len(table), 1) // ROW_CHUNK) * ROW_CHUNK
+            rows[name] = (table, (ROW_CHUNK, table.shape[1]), (row_shard, table.shape[1]))
+        small |= tables
         n, h, w = views.image_shape()
         image = ((1, max(h, 1), max(w, 1)), (max(n, 1), max(h, 1), max(w, 1)))
-        tables |= _view_tables(views)
-        specs |= {
-            name: (a.shape, a.dtype, chunks, shards)
-            for name, (a, chunks, shards) in tables.items()
-            if name not in arrays
-        }
-        images = IMAGE_ARRAYS
         for name in IMAGE_ARRAYS:
             specs[name] = ((n, h, w), np.dtype(np.uint16), *image)
-    order = list(arrays) + list(images) + [k for k in tables if k not in arrays]
-    metadata = _metadata(attribute, {name: specs[name] for name in order})
-    set_many(store, {f"{path}/{key}": data for key, data in metadata.items() if "/" not in key})
-    shards = views.image_shards() if views is not None and len(views) else {}
-    digests = {}
-    for name in order:
-        files = {f"{name}/zarr.json": metadata[f"{name}/zarr.json"]}
-        if name in images:
-            assert views is not None
-            if name in shards:
-                files[f"{name}/c/0/0/0"] = shards[name]
-            digests[f"{path}/{name}"] = ArrayDigest(
-                shape=specs[name][0], dtype="uint16", crc32c=f"{views.crc32c[name]:08x}"
-            )
-        else:
-            array, chunks, shard_shape = tables[name]
-            files |= {
-                f"{name}/{key}": blob for key, blob in array_blobs(array, chunks, shard_shape)
-            }
-            digests[f"{path}/{name}"] = digest(array)
-        parent = name.rsplit("/", 1)[0] + "/zarr.json"
-        if parent in metadata:
-            files[parent] = metadata.pop(parent)
-        set_many(store, {f"{path}/{key}": data for key, data in files.items()})
-        if on_array is not None:
+    blob, index = pack(small)
+    whole = _whole(blob)
+    specs = {PACKED: (blob.shape, blob.dtype, whole[1], None)} | specs
+    specs |= {name: (a.shape, a.dtype, chunks, shard) for name, (a, chunks, shard) in rows.items()}
+    metadata = _metadata(attribute, index, specs)
+    first = {key: metadata[key] for key in ("zarr.json", f"{PACKED}/zarr.json")}
+    first |= {f"{PACKED}/{key}": b for key, b in array_blobs(blob, whole[1], None)}
+    set_many(store, {f"{path}/{key}": data for key, data in first.items()})
+    digests = {f"{path}/{name}": digest(a) for name, a in small.items()}
+    if on_array is not None:
+        for name in small:
+            on_array(name)
+    if views is None:
+        return digests
+    files: dict[str, bytes] = {}
+    shards = views.image_shards() if len(views) else {}
+    for name in IMAGE_ARRAYS:
+        files[f"{name}/zarr.json"] = metadata[f"{name}/zarr.json"]
+        if name in shards:
+            files[f"{name}/c/0/0/0"] = shards[name]
+        digests[f"{path}/{name}"] = ArrayDigest(
+            shape=specs[name][0], dtype="uint16", crc32c=f"{views.crc32c[name]:08x}"
+        )
+    for name, (table, chunks, shard_shape) in rows.items():
+        files[f"{name}/zarr.json"] = metadata[f"{name}/zarr.json"]
+        files |= {f"{name}/{key}": b for key, b in array_blobs(table, chunks, shard_shape)}
+        digests[f"{path}/{name}"] = digest(table)
+    set_many(store, {f"{path}/{key}": data for key, data in files.items()})
+    if on_array is not None:
+        for name in (*IMAGE_ARRAYS, *rows):
             on_array(name)
     return digests
 
 
-def _metadata(attribute: tuple[str, Any], specs: dict[str, tuple]) -> dict[str, bytes]:
-    """Every ``zarr.json`` (keys relative to the group) of a group with ``attribute`` and
-    arrays of ``specs`` (shape, dtype, chunks, shards), exactly the files zarr would write:
-    by :func:`storage.chunks.group_metadata_document` for the groups and
-    :func:`storage.chunks.array_metadata` for the arrays."""
-    out = {"zarr.json": group_metadata_document({attribute[0]: attribute[1]})}
-    for name in sorted({n.rsplit("/", 1)[0] for n in specs if "/" in n}):
-        out[f"{name}/zarr.json"] = group_metadata_document({})
+def _metadata(
+    attribute: tuple[str, Any], index: dict[str, Any], specs: dict[str, tuple]
+) -> dict[str, bytes]:
+    """Every ``zarr.json`` (keys relative to the group) of a group with ``attribute``, the
+    packed ``index`` and arrays of ``specs`` (shape, dtype, chunks, shards; no subgroups),
+    exactly the files zarr would write: by :func:`storage.chunks.group_metadata_document`
+    for the group and :func:`storage.chunks.array_metadata` for the arrays."""
+    attributes = {attribute[0]: attribute[1], PACK_ATTRIBUTE: index}
+    out = {"zarr.json": group_metadata_document(attributes)}
     for name, spec in specs.items():
         out[f"{name}/zarr.json"] = array_metadata(*spec)
     return out
@@ -490,19 +506,19 @@ def scene_scalars(record: SceneRecord) -> dict[str, Any]:
     )
 
 
-def _scene_arrays(scenes: list[SceneRecord]) -> dict[str, tuple]:
+def _scene_arrays(scenes: list[SceneRecord]) -> dict[str, np.ndarray]:
     """A group's scenes as CSR tables: scene s places rows objects[s]:objects[s + 1]."""
     placed = np.array([len(s.object_ids) for s in scenes], dtype=np.int64)
     sizes = np.concatenate([np.diff(s.grasp_offsets) for s in scenes]).astype(np.int64)
     boxes = [s.support_boxes for s in scenes]
     return {
-        "scene/objects": _whole(_offsets(placed)),
-        "scene/T_world_object": _whole(np.concatenate([s.T_world_object for s in scenes])),
-        "grasps/offsets": _whole(_offsets(sizes)),
-        "grasps/free": _whole(pack_free(np.concatenate([s.free for s in scenes]))),
-        "grasps/positive": _whole(np.concatenate([s.positive for s in scenes])),
-        "support/offsets": _whole(_offsets(np.array([len(b) for b in boxes], dtype=np.int64))),
-        "support/boxes": _whole(np.concatenate(boxes).reshape(-1, 2, 3)),
+        "scene/objects": _offsets(placed),
+        "scene/T_world_object": np.concatenate([s.T_world_object for s in scenes]),
+        "grasps/offsets": _offsets(sizes),
+        "grasps/free": pack_free(np.concatenate([s.free for s in scenes])),
+        "grasps/positive": np.concatenate([s.positive for s in scenes]),
+        "support/offsets": _offsets(np.array([len(b) for b in boxes], dtype=np.int64)),
+        "support/boxes": np.concatenate(boxes).reshape(-1, 2, 3),
     }
 
 
@@ -569,31 +585,20 @@ def _whole(array: np.ndarray) -> tuple[np.ndarray, tuple[int, ...], None]:
     return array, tuple(max(n, 1) for n in array.shape), None
 
 
-def _object_arrays(record: ObjectAnnotation) -> dict[str, tuple]:
+def _object_arrays(record: ObjectAnnotation) -> dict[str, np.ndarray]:
     out = {
-        "mesh/vertices": _whole(record.vertices),
-        "mesh/faces": _whole(record.faces),
-        "stable_poses/transforms": _whole(record.stable_poses.transforms),
-        "stable_poses/probabilities": _whole(record.stable_poses.probabilities),
-        "collision/vertices": _whole(record.collision.vertices),
-        "collision/offsets": _whole(record.collision.offsets),
+        "mesh/vertices": record.vertices,
+        "mesh/faces": record.faces,
+        "stable_poses/transforms": record.stable_poses.transforms,
+        "stable_poses/probabilities": record.stable_poses.probabilities,
+        "collision/vertices": record.collision.vertices,
+        "collision/offsets": record.collision.offsets,
     }
     if record.settle is not None:
         for name in SETTLE_ARRAYS:
-            out[f"settle/{name}"] = _whole(getattr(record.settle, name))
+            out[f"settle/{name}"] = getattr(record.settle, name)
     for name in GRASP_ARRAYS:
-        out[f"grasps/{name}"] = _whole(getattr(record.grasps, name))
+        out[f"grasps/{name}"] = getattr(record.grasps, name)
     for name in HINGE_ARRAYS:
-        out[f"hinge/{name}"] = _whole(getattr(record.hinge, name))
-    return out
-
-
-def _view_tables(views: EncodedViews) -> dict[str, tuple]:
-    """The views' arrays but the images, with their chunks and shards."""
-    out: dict[str, tuple] = {name: _whole(array) for name, array in views.arrays().items()}
-    for name in ("labels/ints", "labels/floats"):
-        table = out[name][0]
-        rows = max(len(table), 1)
-        row_shard = -(-rows // ROW_CHUNK) * ROW_CHUNK
-        out[name] = (table, (ROW_CHUNK, table.shape[1]), (row_shard, table.shape[1]))
+        out[f"hinge/{name}"] = getattr(record.hinge, name)
     return out

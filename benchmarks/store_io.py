@@ -1,0 +1,148 @@
+"""Write time per object (a local disk and moto's S3 server on loopback) and the loader's
+views per second, on the objects of an existing store, in this version's layout.
+
+    python benchmarks/store_io.py STORE [--reads 400] [--repeats 3] [--json FILE]
+
+Reads every committed object of STORE back (its annotation and its views, as the loader
+gives them), then writes each again with ``write_object``, ``--repeats`` times, into a fresh
+local store and into a fresh store on moto's S3 server (skipped where moto is not
+installed), and reports the median seconds per object. Then ``--reads`` views of the new
+local store in a seeded random order through ``ds[i]``, as views per second, and the keys
+per object (benchmarks/store_keys.py). Timings only; ratios against the same run's other
+numbers, never a pass condition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from gpnet_datagen.storage.reader import open_dataset  # noqa: E402
+from gpnet_datagen.storage.records import object_record, view_record  # noqa: E402
+from gpnet_datagen.storage.store import read  # noqa: E402
+from gpnet_datagen.storage.writer import create_store, read_manifest, write_object  # noqa: E402
+
+
+def objects_of(url: str) -> list[tuple[Any, list[Any]]]:
+    """(annotation, views) of every committed object of ``url``."""
+    ds = open_dataset(url)
+    out = []
+    for commit in ds.objects:
+        record = object_record(ds.object_group(commit.id))
+        dropped = read(ds.scene_group(commit.id), "views/depth_rule_dropped")
+        views = []
+        for j, i in enumerate(ds.object_views(commit.id)):
+            steps, instance, intrinsics, pose, rows = ds.stored_view(i)
+            sample = ds[i]
+            view = view_record(
+                commit.id,
+                sample.pose_index,
+                sample.view_index,
+                steps,
+                instance,
+                intrinsics,
+                pose,
+                rows,
+            )
+            views.append(
+                view.model_copy(
+                    update={
+                        "scene_index": sample.pose_index,
+                        "depth_rule_dropped": int(dropped[j]),
+                    }
+                )
+            )
+        out.append((record, views))
+    return out
+
+
+def write_seconds(
+    url: str, objects: list[tuple[Any, list[Any]]], source: str, **options: Any
+) -> list[float]:
+    """Seconds of each object's ``write_object`` into a new store at ``url``."""
+    manifest = read_manifest(open_dataset(source).store)
+    assert manifest is not None
+    store = create_store(url, manifest.config, manifest.seed, **options)
+    out = []
+    for record, views in objects:
+        start = time.perf_counter()
+        write_object(store, record, views)
+        out.append(time.perf_counter() - start)
+    return out
+
+
+def loader_rate(url: str, reads: int) -> float:
+    """Views per second of ``ds[i]`` in a seeded random order (groups opened included)."""
+    ds = open_dataset(url)
+    order = np.random.default_rng(0).integers(0, len(ds), reads)
+    start = time.perf_counter()
+    for i in order:
+        ds[int(i)]
+    return reads / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("store")
+    parser.add_argument("--reads", type=int, default=400)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    from benchmarks.store_keys import count_keys
+
+    objects = objects_of(args.store)
+    views = sum(len(v) for _, v in objects)
+    found: dict[str, Any] = {"objects": len(objects), "views": views}
+    with tempfile.TemporaryDirectory() as folder:
+        local = [
+            statistics.median(write_seconds(f"{folder}/w{r}.zarr", objects, args.store))
+            for r in range(args.repeats)
+        ]
+        found["write_s_per_object_local"] = statistics.median(local)
+        found["keys"] = count_keys(f"{folder}/w0.zarr")
+        found["loader_views_per_second"] = loader_rate(f"{folder}/w0.zarr", args.reads)
+    try:
+        from moto.server import ThreadedMotoServer
+    except ImportError:
+        ThreadedMotoServer = None
+    if ThreadedMotoServer is not None:
+        import logging
+
+        import s3fs
+
+        logging.getLogger("werkzeug").setLevel(logging.ERROR)  # one line per request else
+        for k in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY"):
+            os.environ.setdefault(k, "test")
+        os.environ.setdefault("AWS_DEFAULT_REGION", "us-east-1")
+        server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+        server.start()
+        try:
+            endpoint = f"http://127.0.0.1:{server._server.server_port}"
+            options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": endpoint}}
+            s3fs.S3FileSystem(**options).mkdir("bench")
+            remote = [
+                statistics.median(
+                    write_seconds(f"s3://bench/w{r}.zarr", objects, args.store, **options)
+                )
+                for r in range(args.repeats)
+            ]
+            found["write_s_per_object_s3"] = statistics.median(remote)
+        finally:
+            server.stop()
+    print(json.dumps(found, indent=1))
+    if args.json is not None:
+        args.json.write_text(json.dumps(found, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
