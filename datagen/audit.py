@@ -39,7 +39,7 @@ from gpnet_datagen.schemas.audit import (
 )
 from gpnet_datagen.schemas.config import ForceClosureConfig, GripperConfig
 from gpnet_datagen.schemas.errors import MeshError
-from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS
+from gpnet_datagen.storage.layout import FLOAT_COLUMNS, INT_COLUMNS, LABEL_FLOATS, LABEL_INTS
 from gpnet_datagen.storage.reader import Dataset, open_dataset, unpack_rows
 from gpnet_datagen.storage.records import object_record, scene_records
 from gpnet_datagen.storage.store import open_store, read
@@ -89,8 +89,8 @@ def _all_rows(dataset: Dataset) -> _Rows:
     parts: list[tuple[np.ndarray, ...]] = []
     for k, (_, group) in enumerate(_groups(dataset)):
         offsets = read(group, "labels/offsets")
-        floats = read(group, "labels/floats")
-        ints = read(group, "labels/ints")
+        floats = read(group, LABEL_FLOATS)
+        ints = read(group, LABEL_INTS)
         views = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
         within = np.arange(len(floats)) - offsets[views]
         poses = read(group, "views/pose_index")[views]
@@ -267,8 +267,8 @@ def _audit_group(
         for view, row, stratum in picks:
             at = int(offsets[view]) + row
             labels = unpack_rows(
-                read(group, "labels/ints", slice(at, at + 1)),
-                read(group, "labels/floats", slice(at, at + 1)),
+                read(group, LABEL_INTS, slice(at, at + 1)),
+                read(group, LABEL_FLOATS, slice(at, at + 1)),
             )
             grasp_id, pose = int(labels["grasp_id"][0]), int(poses[view])
             k = int(labels["object_index"][0])

@@ -1,4 +1,5 @@
-"""docs/design.md's plain-zarr reader runs as written and prints what the document says."""
+"""The store's plain-zarr reader (docs/store-keys.md) runs as written and prints what the
+page says."""
 
 from __future__ import annotations
 
@@ -12,13 +13,13 @@ import pytest
 from conftest import moved_from_pins, write_small_store
 from gpnet_datagen.storage.writer import write_failure
 
-DESIGN = Path(__file__).resolve().parents[1] / "docs" / "design.md"
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "store-keys.md"
 
 
 @pytest.mark.pinned
-def test_reading_a_store_with_zarr_alone_prints_what_the_design_says(tmp_path, monkeypatch):
-    section = DESIGN.read_text().split("## 6. Reading a store with zarr and numpy only")[1]
-    section = section.split("\n## 7.")[0]
+def test_reading_a_store_with_zarr_alone_prints_what_the_docs_say(tmp_path, monkeypatch):
+    section = PAGE.read_text().split("## Reading a store with zarr and numpy only")[1]
+    section = section.split("\n## ")[0]
     script = re.search(r"```python\n(.*?)```", section, flags=re.S).group(1)
     printed = re.search(r"it prints:\n\n```\n(.*?)```", section, flags=re.S).group(1)
     assert "gpnet_datagen" not in script.replace('attrs["gpnet_datagen"]', "")
@@ -27,5 +28,5 @@ def test_reading_a_store_with_zarr_alone_prints_what_the_design_says(tmp_path, m
     monkeypatch.chdir(tmp_path)
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        exec(compile(script, "docs/design.md section 6", "exec"), {"__name__": "design"})  # noqa: S102
+        exec(compile(script, "docs/store-keys.md", "exec"), {"__name__": "design"})  # noqa: S102
     assert out.getvalue() == printed, moved_from_pins()

@@ -14,6 +14,7 @@ from conftest import CATALOGUE, driver_command, kill_driver_after
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
+from gpnet_datagen.storage.store import read
 from gpnet_datagen.storage.validate import validate_store
 
 SCENES = 4
@@ -37,6 +38,20 @@ def reference(catalogue, tmp_path_factory) -> str:
     url = str(tmp_path_factory.mktemp("scene-reference") / "reference.zarr")
     assert run_cli(1, "--catalogue", str(catalogue), "--output", url) == 0
     return url
+
+
+def edit_packed(url: Path, group: str, name: str, edit) -> None:
+    """Apply ``edit`` (in place) to the packed member ``name`` of the group at ``group``,
+    with zarr and numpy only: the member is a view into the group's packed bytes."""
+    import zarr
+
+    entry = zarr.open_group(str(url), path=group, mode="r").attrs["packed"][name]
+    packed = zarr.open_array(str(url), path=f"{group}/packed", mode="r+")
+    raw = packed[...]
+    size = int(np.prod(entry["shape"])) * np.dtype(entry["dtype"]).itemsize
+    piece = raw[entry["offset"] : entry["offset"] + size].view(entry["dtype"])
+    edit(piece.reshape(entry["shape"]))
+    packed[...] = raw
 
 
 def store_files(url: str) -> dict[str, bytes]:
@@ -264,7 +279,7 @@ def test_scenes_on_furniture_units_end_to_end(catalogue, tmp_path):
     ds = open_dataset(urls[0])
     for commit in ds.scenes:
         group = ds.scene_group(commit.id)
-        boxes = np.asarray(group["support/boxes"][...])
+        boxes = read(group, "support/boxes")
         assert len(boxes) >= 1
         sample = ds[ds.scene_views(commit.id).start]
         # the unit shows in the depth but is no object: instance 0, no rows
@@ -339,17 +354,16 @@ def test_the_scene_phase_has_its_progress_bar_and_the_rate_counts_its_views(
 def test_validate_finds_a_scene_object_sunk_into_its_support(reference, tmp_path):
     """SPEC §11: a body smaller than its object lets the mesh sink into the table; validate
     checks every clutter scene's meshes against the support (1 mm of contact slop)."""
-    import zarr
-
     from gpnet_datagen.storage.reader import open_dataset
 
     url = tmp_path / "sunk.zarr"
     shutil.copytree(reference, url)
     sid = open_dataset(url).scenes[0].id
-    poses = zarr.open_array(str(url), path=f"scenes/{sid}/scene/T_world_object", mode="r+")
-    moved = poses[...]
-    moved[0, 2, 3] -= 0.005  # 5 mm down, into the table
-    poses[...] = moved
+
+    def sink(poses: np.ndarray) -> None:
+        poses[0, 2, 3] -= 0.005  # 5 mm down, into the table
+
+    edit_packed(url, f"scenes/{sid}", "scene/T_world_object", sink)
     sunk = [p for p in validate_store(url) if "into the support" in p.message]
     assert len(sunk) == 1 and sunk[0].group_id == sid
     assert "mm into the support (more than 1 mm)" in sunk[0].message
@@ -362,8 +376,6 @@ def test_validate_ties_a_clutter_commit_to_its_scene_and_each_view_to_its_scene_
     is its scene's (an object's scene s is its pose s, a clutter scene's views pose 0)."""
     import json
 
-    import zarr
-
     from gpnet_datagen.storage.reader import open_dataset
 
     url = tmp_path / "tied.zarr"
@@ -374,10 +386,11 @@ def test_validate_ties_a_clutter_commit_to_its_scene_and_each_view_to_its_scene_
     document = json.loads(meta.read_text())
     document["attributes"]["commit"]["object_ids"] = [oid] * 7
     meta.write_text(json.dumps(document))
-    poses = zarr.open_array(str(url), path=f"scenes/{oid}/views/pose_index", mode="r+")
-    shifted = poses[...]
-    shifted[0] += 1
-    poses[...] = shifted
+
+    def shift(poses: np.ndarray) -> None:
+        poses[0] += 1
+
+    edit_packed(url, f"scenes/{oid}", "views/pose_index", shift)
     problems = validate_store(url)
     assert any(p.group_id == sid and "differ from its commit" in p.message for p in problems)
     assert any(

@@ -217,21 +217,21 @@ def test_info_keys_counts_and_size(tmp_path, objects):
     assert info["grasps"] == sum(len(r.grasps) for r, _ in objects)
     assert info["bytes_per_view"] <= 250_000
     files = [p for f in ("objects", "scenes") for p in (url / f / "001").rglob("*") if p.is_file()]
-    assert len(files) <= 100  # shards: files per object do not grow with its views or poses
+    assert len(files) == 14  # packed small arrays and shards: not growing with views or poses
 
 
 def test_validate_names_the_view_of_a_flipped_byte_and_a_truncated_shard(tmp_path, objects):
     url = tmp_path / "v.zarr"
     write_all(url, objects)
     assert validate_store(url) == []
-    shard = url / "scenes" / "003" / "views" / "depth" / "c" / "0" / "0" / "0"
+    shard = url / "scenes" / "003" / "depth" / "c" / "0" / "0" / "0"
     data = bytearray(shard.read_bytes())
     data[len(data) // 2] ^= 0x40
     shard.write_bytes(bytes(data))
     problems = validate_store(url)
     assert problems and all(p.group_id == "003" for p in problems)
     assert any(p.view is not None for p in problems)
-    mask = url / "scenes" / "001" / "views" / "instance" / "c" / "0" / "0" / "0"
+    mask = url / "scenes" / "001" / "instance" / "c" / "0" / "0" / "0"
     mask.write_bytes(mask.read_bytes()[: mask.stat().st_size // 3])
     problems = validate_store(url)
     assert {p.group_id for p in problems} == {"001", "003"}
@@ -243,7 +243,7 @@ def test_validate_finds_a_record_that_breaks_the_schema(tmp_path, objects):
     store, _ = write_all(url, objects[:1])
     import zarr
 
-    floats = zarr.open_array(store, path="scenes/001/labels/floats", mode="r+")
+    floats = zarr.open_array(store, path="scenes/001/label_floats", mode="r+")
     column = floats[...]
     column[0, 1] = 1.5  # epsilon out of [0, 1]
     floats[...] = column
@@ -365,7 +365,7 @@ def test_chunk_reader_falls_back_to_zarr_for_other_codecs(tmp_path):
 def test_a_corrupt_chunk_fails_loudly_in_the_loader(tmp_path, objects):
     url = tmp_path / "c.zarr"
     write_all(url, objects[:1])
-    shard = url / "scenes" / "001" / "views" / "depth" / "c" / "0" / "0" / "0"
+    shard = url / "scenes" / "001" / "depth" / "c" / "0" / "0" / "0"
     data = bytearray(shard.read_bytes())
     data[100] ^= 0x01
     shard.write_bytes(bytes(data))
@@ -406,7 +406,7 @@ def test_label_rows_under_an_edited_shape_are_refused_not_misread(tmp_path, obje
 
     url = tmp_path / "e.zarr"
     write_all(url, objects[:1])
-    meta = url / "scenes" / "001" / "labels" / "floats" / "zarr.json"
+    meta = url / "scenes" / "001" / "label_floats" / "zarr.json"
     document = json.loads(meta.read_bytes())
     for shape in (
         document["shape"],
@@ -415,7 +415,7 @@ def test_label_rows_under_an_edited_shape_are_refused_not_misread(tmp_path, obje
     ):
         shape[1] += 1
     meta.write_text(json.dumps(document))
-    with pytest.raises(ValueError, match="labels/floats/c/0/0 does not decode"):
+    with pytest.raises(ValueError, match="label_floats/c/0/0 does not decode"):
         open_dataset(url)[0]
 
 
@@ -551,19 +551,23 @@ def test_a_store_of_another_schema_is_refused(tmp_path):
         create_store(url, CONFIG, 0)
 
 
-def test_a_store_of_schema_3_is_refused_by_every_reader_naming_both_versions(tmp_path, objects):
-    """A 0.2 store (views in the object's group, scenes' commits apart) is not read as if it
-    were this layout: the loader, validate and a resumed run each name both schemas."""
+@pytest.mark.parametrize("old", [3, 4])
+def test_a_store_of_an_older_schema_is_refused_by_every_reader_naming_both_versions(
+    tmp_path, objects, old
+):
+    """A 0.2 store (schema 3: views in the object's group, scenes' commits apart) or one of
+    schema 4 (every small array on its own: 93 keys an object) is not read as if it were this
+    layout: the loader, validate and a resumed run each name both schemas."""
     from gpnet_datagen.datagen.driver import check_output
     from gpnet_datagen.schemas.manifest import SCHEMA_VERSION
 
-    url = tmp_path / "v3.zarr"
+    url = tmp_path / f"v{old}.zarr"
     write_all(url, objects[:1])
     meta = url / "zarr.json"
     document = json.loads(meta.read_text())
-    document["attributes"]["gpnet_datagen"]["schema_version"] = 3
+    document["attributes"]["gpnet_datagen"]["schema_version"] = old
     meta.write_text(json.dumps(document))
-    both = f"schema 3.*{SCHEMA_VERSION}"
+    both = f"schema {old}.*{SCHEMA_VERSION}"
     with pytest.raises(StoreError, match=both):
         open_dataset(url)
     with pytest.raises(StoreError, match=both):
@@ -813,9 +817,9 @@ def test_a_local_write_is_whole_or_absent_and_refused_read_only(tmp_path):
 
 def test_record_arrays_read_directly_are_zarrs_arrays(tmp_path, objects):
     """Every one-chunk array of a store read from its files is what zarr reads (dtype, shape,
-    values), every array of an object's record is read so, and sharded arrays and remote
-    stores are left to zarr; a flipped byte is refused naming its chunk; a chunk never
-    written reads as the fill value, as zarr's."""
+    values): a group's packed small arrays are so, and sharded arrays and remote stores are
+    left to zarr; a flipped byte is refused naming its chunk; a chunk never written reads as
+    the fill value, as zarr's."""
     import zarr
 
     from gpnet_datagen.storage.chunks import whole_now
@@ -836,33 +840,90 @@ def test_record_arrays_read_directly_are_zarrs_arrays(tmp_path, objects):
         assert read.dtype == expected.dtype and read.shape == expected.shape
         np.testing.assert_array_equal(read, expected)
         direct.append(path)
-    record = {p.split("/", 2)[2] for p in direct if p.startswith("objects/001/")}
-    assert {"mesh/vertices", "grasps/epsilon", "hinge/free", "collision/offsets"} <= record
+    assert {"objects/001/packed", "scenes/001/packed"} <= set(direct)
     memory = f"memory://direct-{uuid.uuid4().hex}"
     write_all(memory, objects[:1])
-    assert whole_now(open_store(memory), "objects/001/grasps/epsilon") is None
+    assert whole_now(open_store(memory), "objects/001/packed") is None
 
-    chunk = url / "objects" / "001" / "grasps" / "epsilon" / "c" / "0"
+    chunk = url / "objects" / "001" / "packed" / "c" / "0"
     data = bytearray(chunk.read_bytes())
     data[len(data) // 2] ^= 0x01
     chunk.write_bytes(bytes(data))
-    with pytest.raises(ValueError, match="checksum mismatch in objects/001/grasps/epsilon/c/0"):
-        whole_now(store, "objects/001/grasps/epsilon")
+    with pytest.raises(ValueError, match="checksum mismatch in objects/001/packed/c/0"):
+        whole_now(store, "objects/001/packed")
     chunk.unlink()
-    expected = np.asarray(zarr.open(store, path="objects/001/grasps/epsilon", mode="r")[...])
-    np.testing.assert_array_equal(whole_now(store, "objects/001/grasps/epsilon"), expected)
+    expected = np.asarray(zarr.open(store, path="objects/001/packed", mode="r")[...])
+    np.testing.assert_array_equal(whole_now(store, "objects/001/packed"), expected)
 
     # metadata that no longer fits its chunk, or is not JSON, is refused naming the array
-    meta = url / "objects" / "001" / "grasps" / "widths" / "zarr.json"
+    meta = url / "scenes" / "001" / "packed" / "zarr.json"
     document = json.loads(meta.read_text())
     n = document["shape"][0]
     document["shape"] = document["chunk_grid"]["configuration"]["chunk_shape"] = [n + 7]
     meta.write_text(json.dumps(document))
-    with pytest.raises(ValueError, match="objects/001/grasps/widths/c/0 does not decode"):
-        whole_now(store, "objects/001/grasps/widths")
+    with pytest.raises(ValueError, match="scenes/001/packed/c/0 does not decode"):
+        whole_now(store, "scenes/001/packed")
     meta.write_bytes(b"{not json")
-    with pytest.raises(ValueError, match="objects/001/grasps/widths/zarr.json is not valid JSON"):
-        whole_now(store, "objects/001/grasps/widths")
+    with pytest.raises(ValueError, match="scenes/001/packed/zarr.json is not valid JSON"):
+        whole_now(store, "scenes/001/packed")
+
+
+def test_plain_zarr_and_numpy_read_every_packed_array_as_the_record_holds_it(tmp_path, objects):
+    """An object is 15 keys (its annotation's 3, its scene group's 11, its commit), whatever
+    its views or poses; each packed member is its index's bytes of the group's ``packed``
+    array, read with zarr and numpy only, and equals the record's array; a store read back
+    gives the records written."""
+    import zarr
+
+    from gpnet_datagen.storage.records import object_record
+
+    url = tmp_path / "plain.zarr"
+    write_all(url, objects)
+    for record, views in objects:
+        oid = record.object_id
+        keys = [p for f in ("objects", "scenes", "commits") for p in (url / f / oid).rglob("*")]
+        assert len([p for p in keys if p.is_file()]) == 15
+        group = zarr.open_group(str(url), path=f"objects/{oid}", mode="r")
+        raw = np.asarray(group["packed"][...])
+        assert raw.dtype == np.uint8 and raw.ndim == 1
+        members = {}
+        for name, entry in dict(group.attrs["packed"]).items():
+            size = int(np.prod(entry["shape"])) * np.dtype(entry["dtype"]).itemsize
+            assert entry["offset"] % 8 == 0
+            piece = raw[entry["offset"] : entry["offset"] + size].view(entry["dtype"])
+            members[name] = piece.reshape(entry["shape"])
+        np.testing.assert_array_equal(members["mesh/vertices"], record.vertices)
+        np.testing.assert_array_equal(members["hinge/free"], record.hinge.free)
+        np.testing.assert_array_equal(members["grasps/epsilon"], record.grasps.epsilon)
+        assert members["hinge/region_counts"].dtype == record.hinge.region_counts.dtype
+        back = object_record(group)
+        np.testing.assert_array_equal(back.collision.offsets, record.collision.offsets)
+        scenes = zarr.open_group(str(url), path=f"scenes/{oid}", mode="r")
+        index = dict(scenes.attrs["packed"])
+        raw = np.asarray(scenes["packed"][...])
+        entry = index["views/T_world_camera"]
+        poses = raw[entry["offset"] : entry["offset"] + 128 * len(views)].view("<f8")
+        np.testing.assert_array_equal(
+            poses.reshape(entry["shape"]), np.stack([v.T_world_camera for v in views])
+        )
+        assert scenes["depth"].shape[0] == len(views) and "views" not in scenes
+
+
+def test_validate_catches_a_flipped_byte_inside_a_packed_array(tmp_path, objects):
+    """A byte flipped in an object's or a scene group's packed array is a problem of that
+    object, naming the packed array; the rest of the store is still sound."""
+    url = tmp_path / "flip.zarr"
+    write_all(url, objects)
+    assert validate_store(url) == []
+    for kind, oid in (("objects", "001"), ("scenes", "003")):
+        chunk = url / kind / oid / "packed" / "c" / "0"
+        data = bytearray(chunk.read_bytes())
+        data[len(data) // 3] ^= 0x10
+        chunk.write_bytes(bytes(data))
+    problems = validate_store(url)
+    assert {p.group_id for p in problems} == {"001", "003"}
+    assert any(p.group_id == "001" and "objects/001/packed" in p.message for p in problems)
+    assert any(p.group_id == "003" and "scenes/003/packed" in p.message for p in problems)
 
 
 def test_a_samples_camera_is_its_own_and_a_dataset_pickles(tmp_path, objects):
