@@ -88,9 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         t0, driver_rss = time.perf_counter(), 0.0
         # 24 objects: a run of 12 took about 2 s on 2 workers, decided by whichever object
         # came last (the efficiency measured the tail, not the throughput)
-        one, two, worker_rss = scaling(
-            usable(6 if args.quick else 24, skip=n), mini, folder, paths[:2], paper
-        )
+        scaled = scaling(usable(6 if args.quick else 24, skip=n), mini, folder, paths[:2], paper)
+        one, two, worker_rss = scaled.one_s, scaled.two_s, scaled.paper_peak_mb
         driver_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         floor_run = Floors(folder)
         views, cpu, phases, url = end_to_end(
@@ -145,7 +144,13 @@ def main(argv: list[str] | None = None) -> int:
         "views_per_core_second_tinyrenderer": tiny_rate,
         "speedup_vs_tinyrenderer": rate / tiny_rate,
         "epsilon_batch_speedup": eps_speedup,
-        "scaling_efficiency": (one / two) / 2,
+        "scaling_efficiency": scaled.efficiency,
+        "scaling_seconds": {"one_worker_one_cpu": one, "two_workers_one_cpu_each": two},
+        "scaling_pinned_to_cores": scaled.pinned,
+        "scaling_worker_peak_rss_mb": {
+            "one_worker": scaled.one_worker_mb,
+            "two_workers": list(scaled.two_workers_mb),
+        },
         "worker_peak_rss_mb": worker_rss,
         "driver_peak_rss_mb": driver_rss,
         "bytes_per_view": info["bytes_per_view"],
@@ -295,9 +300,21 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
             f"{batched * 1e3:.0f} vs {looped * 1e3:.0f} ms",
         ),
         (
-            "scaling 1 -> 2 workers",
+            "scaling 1 -> 2 workers, 1 CPU each",
             f"{f['scaling_efficiency']:.2f}",
             f">= 0.9 ({one:.1f} s vs {two:.1f} s)",
+        ),
+        (
+            "  their peak RSS",
+            " / ".join(
+                f"{m:.0f}"
+                for m in [
+                    f["scaling_worker_peak_rss_mb"]["one_worker"],
+                    *f["scaling_worker_peak_rss_mb"]["two_workers"],
+                ]
+            )
+            + " MB",
+            "1 worker / 2 workers",
         ),
         ("worker peak RSS", f"{f['worker_peak_rss_mb']:.0f} MB", "<= 400 MB"),
         ("driver peak RSS", f"{f['driver_peak_rss_mb']:.0f} MB", ""),

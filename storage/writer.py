@@ -488,11 +488,12 @@ def _metadata(
     attribute: tuple[str, Any], index: dict[str, Any], specs: dict[str, tuple]
 ) -> dict[str, bytes]:
     """Every ``zarr.json`` (keys relative to the group) of a group with ``attribute``, the
-    packed ``index`` and arrays of ``specs`` (shape, dtype, chunks, shards; no subgroups),
-    exactly the files zarr would write: by :func:`storage.chunks.group_metadata_document`
-    for the group and :func:`storage.chunks.array_metadata` for the arrays."""
+    packed ``index`` and arrays of ``specs`` (shape, dtype, chunks, shards; no subgroups):
+    the group's as compact canonical JSON (:func:`storage.layout.group_metadata`: zarr's
+    indented document took its pure-Python encoder 3 to 6 ms a group), the arrays' exactly
+    the files zarr would write (:func:`storage.chunks.array_metadata`)."""
     attributes = {attribute[0]: attribute[1], PACK_ATTRIBUTE: index}
-    out = {"zarr.json": group_metadata_document(attributes)}
+    out = {"zarr.json": group_metadata(attributes)}
     for name, spec in specs.items():
         out[f"{name}/zarr.json"] = array_metadata(*spec)
     return out
