@@ -1,15 +1,16 @@
 """Write time per object (a local disk and moto's S3 server on loopback) and the loader's
 views per second, on the objects of an existing store, in this version's layout.
 
-    python benchmarks/store_io.py STORE [--reads 400] [--repeats 3] [--json FILE]
+    python -m benchmarks.store_io STORE [--reads 400] [--repeats 3] [--json FILE]
 
 Reads every committed object of STORE back (its annotation and its views, as the loader
 gives them), then writes each again with ``write_object``, ``--repeats`` times, into a fresh
 local store and into a fresh store on moto's S3 server (skipped where moto is not
-installed), and reports the median seconds per object. Then ``--reads`` views of the new
-local store in a seeded random order through ``ds[i]``, as views per second, and the keys
-per object (benchmarks/store_keys.py). Timings only; ratios against the same run's other
-numbers, never a pass condition.
+installed), and reports the median wall and CPU seconds per object (the encoding of its
+views included). Then ``--reads`` views of the new local store in a seeded random order
+through ``ds[i]``, ``--repeats`` times, as views per wall and per CPU second (CPU time is
+the fairer figure on a shared machine), and the keys per object (benchmarks/store_keys.py).
+Timings only, never a pass condition.
 """
 
 from __future__ import annotations
@@ -68,27 +69,36 @@ def objects_of(url: str) -> list[tuple[Any, list[Any]]]:
 
 def write_seconds(
     url: str, objects: list[tuple[Any, list[Any]]], source: str, **options: Any
-) -> list[float]:
-    """Seconds of each object's ``write_object`` into a new store at ``url``."""
+) -> list[tuple[float, float]]:
+    """(wall, CPU) seconds of each object's ``write_object`` into a new store at ``url``
+    (CPU: this process's, moto's server threads included where it serves the store)."""
     manifest = read_manifest(open_dataset(source).store)
     assert manifest is not None
     store = create_store(url, manifest.config, manifest.seed, **options)
     out = []
     for record, views in objects:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         write_object(store, record, views)
-        out.append(time.perf_counter() - start)
+        out.append((time.perf_counter() - start, time.process_time() - cpu))
     return out
 
 
-def loader_rate(url: str, reads: int) -> float:
-    """Views per second of ``ds[i]`` in a seeded random order (groups opened included)."""
+def loader_rate(url: str, reads: int) -> tuple[float, float]:
+    """Views per wall second and per CPU second of ``ds[i]`` in a seeded random order, the
+    groups' opening included."""
     ds = open_dataset(url)
     order = np.random.default_rng(0).integers(0, len(ds), reads)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for i in order:
         ds[int(i)]
-    return reads / (time.perf_counter() - start)
+    return reads / (time.perf_counter() - start), reads / (time.process_time() - cpu)
+
+
+def medians(runs: list[list[tuple[float, float]]]) -> tuple[float, float]:
+    """The median over runs of each run's median (wall, CPU) seconds per object."""
+    wall = statistics.median(statistics.median(w for w, _ in run) for run in runs)
+    cpu = statistics.median(statistics.median(c for _, c in run) for run in runs)
+    return wall, cpu
 
 
 def main() -> None:
@@ -105,12 +115,15 @@ def main() -> None:
     found: dict[str, Any] = {"objects": len(objects), "views": views}
     with tempfile.TemporaryDirectory() as folder:
         local = [
-            statistics.median(write_seconds(f"{folder}/w{r}.zarr", objects, args.store))
-            for r in range(args.repeats)
+            write_seconds(f"{folder}/w{r}.zarr", objects, args.store) for r in range(args.repeats)
         ]
-        found["write_s_per_object_local"] = statistics.median(local)
+        wall, cpu = medians(local)
+        found["write_s_per_object_local"] = wall
+        found["write_cpu_s_per_object_local"] = cpu
         found["keys"] = count_keys(f"{folder}/w0.zarr")
-        found["loader_views_per_second"] = loader_rate(f"{folder}/w0.zarr", args.reads)
+        rates = [loader_rate(f"{folder}/w0.zarr", args.reads) for _ in range(args.repeats)]
+        found["loader_views_per_second"] = statistics.median(r[0] for r in rates)
+        found["loader_views_per_cpu_second"] = statistics.median(r[1] for r in rates)
     try:
         from moto.server import ThreadedMotoServer
     except ImportError:
@@ -131,12 +144,12 @@ def main() -> None:
             options = {"key": "test", "secret": "test", "client_kwargs": {"endpoint_url": endpoint}}
             s3fs.S3FileSystem(**options).mkdir("bench")
             remote = [
-                statistics.median(
-                    write_seconds(f"s3://bench/w{r}.zarr", objects, args.store, **options)
-                )
+                write_seconds(f"s3://bench/w{r}.zarr", objects, args.store, **options)
                 for r in range(args.repeats)
             ]
-            found["write_s_per_object_s3"] = statistics.median(remote)
+            wall, cpu = medians(remote)
+            found["write_s_per_object_s3"] = wall
+            found["write_cpu_s_per_object_s3"] = cpu
         finally:
             server.stop()
     print(json.dumps(found, indent=1))
