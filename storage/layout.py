@@ -10,7 +10,10 @@ zarr.json                          root group; attributes["gpnet_datagen"] = Run
 commits/<id>/zarr.json             group whose attributes["commit"] is the task's Commit
                                    (id: the object's or the clutter scene's), written last in
                                    one operation: the task's output is visible iff present
-objects/<object>/                  an object's annotation; attributes["record"] = its scalars
+objects/<object>/                  an object's annotation: three keys. attributes["record"] =
+                                   its scalars, attributes["packed"] = the index of
+    packed (B,) u1                 its arrays, packed (storage.packed: each member's bytes
+                                   at its index's offset, its dtype and shape there):
     mesh/vertices (V, 3) f8, mesh/faces (F, 3) i8     prepared mesh, object frame
     stable_poses/transforms (P, 4, 4) f8, stable_poses/probabilities (P,) f8
     collision/vertices (K, 3) f8, collision/offsets (C + 1,) i8   exact convex pieces (CSR)
@@ -19,26 +22,29 @@ objects/<object>/                  an object's annotation; attributes["record"] 
     grasps/contacts, normals (G, 2, 3) f8, axes (G, 3) f8, widths, epsilon (G,) f8
     hinge/free (P, G, H) bool, region_medians_deg (P, G, H/2) f8, region_counts (P, G) i2,
           full_circle, collision_free, positive (P, G) bool
-scenes/<id>/                       a task's scene group: S scenes (an object's: S = P, scene s
-                                   its stable pose s; a clutter scene's: S = 1) and their views;
-                                   attributes["scenes"] = each scene's scalar fields, in order
-    scene/objects (S + 1,) i8           scene s places rows objects[s]:objects[s + 1] below
-    scene/T_world_object (ΣK, 4, 4) f8  each placed object's pose (settled, or the stable pose)
-    grasps/offsets (ΣK + 1,) i8         placed object r's grasps: rows offsets[r]:offsets[r + 1]
-    grasps/free (ΣG, ⌈H/8⌉) u1          free orientations, bit h = orientation h (little-endian)
-    grasps/positive (ΣG,) bool          q of each (placed object, grasp) in its scene
-    support/offsets (S + 1,) i8, support/boxes (ΣU, 2, 3) f8   a furniture unit's boxes,
-                                        world min/max (0 rows: the open table)
-    views/depth (N, H, W) u2   metres / 1e-4 (0.1 mm steps; 0 = no return), chunk = 1 view,
+scenes/<id>/                       a task's scene group, eleven keys: S scenes (an object's:
+                                   S = P, scene s its stable pose s; a clutter scene's: S = 1)
+                                   and their views; attributes["scenes"] = each scene's scalar
+                                   fields, in order, attributes["packed"] = the index of
+    packed (B,) u1                 its small tables, packed:
+        scene/objects (S + 1,) i8           scene s places rows objects[s]:objects[s + 1]
+        scene/T_world_object (ΣK, 4, 4) f8  each placed object's pose (settled, or stable)
+        grasps/offsets (ΣK + 1,) i8         placed object r's grasps: offsets[r]:offsets[r + 1]
+        grasps/free (ΣG, ⌈H/8⌉) u1          free orientations, bit h = orientation h (little)
+        grasps/positive (ΣG,) bool          q of each (placed object, grasp) in its scene
+        support/offsets (S + 1,) i8, support/boxes (ΣU, 2, 3) f8   a furniture unit's boxes,
+                                            world min/max (0 rows: the open table)
+        views/intrinsics (N, 3, 3) f8, views/T_world_camera (N, 4, 4) f8
+        views/scene_index (N,) i4           the view's scene in the group
+        views/pose_index, views/view_index (N,) i4   stable pose (0 in a clutter scene), view
+        views/depth_rule_dropped (N,) i4    contacts dropped: the pixel shows a surface behind
+        labels/offsets (N + 1,) i8  rows of view n are offsets[n]:offsets[n + 1] (CSR)
+    depth (N, H, W) u2         metres / 1e-4 (0.1 mm steps; 0 = no return), chunk = 1 view,
                                one shard per group
-    views/instance (N, H, W) u2   0 = no object, k = the scene's k-th object, chunk = 1 view
-    views/intrinsics (N, 3, 3) f8, views/T_world_camera (N, 4, 4) f8
-    views/scene_index (N,) i4       the view's scene in the group
-    views/pose_index, views/view_index (N,) i4   stable pose (0 in a clutter scene), view
-    views/depth_rule_dropped (N,) i4   contacts dropped because the pixel shows a surface behind
-    labels/offsets (N + 1,) i8  rows of view n are offsets[n]:offsets[n + 1] (CSR)
-    labels/ints (R, 4) i4       columns INT_COLUMNS (object_index k: the scene's k-th object)
-    labels/floats (R, 12) f4    columns FLOAT_COLUMNS
+    instance (N, H, W) u2      0 = no object, k = the scene's k-th object, chunk = 1 view
+    label_ints (R, 4) i4       columns INT_COLUMNS (object_index k: the scene's k-th object)
+    label_floats (R, 12) f4    columns FLOAT_COLUMNS; both in chunks of ROW_CHUNK rows, one
+                               shard per group
 """
 
 from __future__ import annotations

@@ -20,12 +20,17 @@ attributes hold the index, ``attributes["packed"]``: member name -> {"offset": b
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zarr
 from zarr.abc.store import Store
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
+from zarr.storage import LocalStore
 
+from gpnet_datagen.storage.chunks import whole_now
 from gpnet_datagen.storage.layout import PACK_ATTRIBUTE, PACKED, group_attributes
 
 ALIGN = 8  # every member starts at a multiple of this many bytes
@@ -80,11 +85,17 @@ def member(blob: np.ndarray, entry: Any, where: str) -> np.ndarray:
 def packed_index(store: Store, path: str) -> dict[str, Any] | None:
     """The packed index of the group at ``path`` (its ``zarr.json`` attributes), None where
     the group is missing or packs nothing."""
-    from gpnet_datagen.storage.store import get_bytes
-
-    raw = get_bytes(store, f"{path}/zarr.json")
-    if raw is None:
-        return None
+    root = getattr(store, "root", None)
+    if isinstance(store, LocalStore) and root:  # a local file: read without the event loop
+        try:
+            raw = Path(root, path, "zarr.json").read_bytes()
+        except (FileNotFoundError, NotADirectoryError):
+            return None
+    else:
+        value = sync(store.get(f"{path}/zarr.json", prototype=default_buffer_prototype()))
+        if value is None:
+            return None
+        raw = value.to_bytes()
     try:
         index = group_attributes(raw).get(PACK_ATTRIBUTE)
     except ValueError:
@@ -95,8 +106,6 @@ def packed_index(store: Store, path: str) -> dict[str, Any] | None:
 def packed_bytes(store: Store, path: str) -> np.ndarray:
     """The stored bytes (B,) uint8 of the group at ``path``'s packed array: from its files
     directly on a local store (CRC32C checked), else through zarr."""
-    from gpnet_datagen.storage.chunks import whole_now
-
     direct = whole_now(store, f"{path}/{PACKED}")
     if direct is not None:
         return direct

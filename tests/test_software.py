@@ -162,7 +162,7 @@ def test_the_data_digest_leaves_out_the_software_record_and_nothing_else(small_s
     assert data_digest(other) == reference
     seeded = edited_copy(small_store, tmp_path / "b", lambda m: m.update(seed=1))
     assert data_digest(seeded) != reference
-    chunk = next((small_store / "objects" / "001" / "grasps" / "epsilon").rglob("c/*"))
+    chunk = next((small_store / "objects" / "001" / "packed").rglob("c/*"))
     changed = tmp_path / "c" / "run.zarr"
     shutil.copytree(small_store, changed)
     target = changed / chunk.relative_to(small_store)
