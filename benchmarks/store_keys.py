@@ -13,47 +13,15 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from gpnet_datagen.storage.layout import COMMITS, OBJECTS, SCENES, is_scene_id
-from gpnet_datagen.storage.reader import read_commits
-from gpnet_datagen.storage.store import get_many, list_prefix, open_store
+from gpnet_datagen.storage.info import task_keys
 
 
 def count_keys(url: str) -> dict[str, Any]:
-    """Keys and bytes by task kind: {"object": {...}, "scene": {...}, "root_keys": n}."""
-    store = open_store(url, read_only=True)
-    keys = list_prefix(store, "")
-    sizes = [len(v or b"") for v in get_many(store, keys)]
-    tasks: dict[str, list[int]] = defaultdict(list)
-    other = 0
-    for key, size in zip(keys, sizes, strict=True):
-        parts = key.split("/")
-        if len(parts) > 2 and parts[0] in (OBJECTS, SCENES, COMMITS):
-            tasks[parts[1]].append(size)
-        else:
-            other += 1
-    views = {c.id: c.views for c in read_commits(store) if c.status == "ok"}
-    out: dict[str, Any] = {"root_keys": other}
-    for kind in ("object", "scene"):
-        ids = sorted(t for t in tasks if (is_scene_id(t) == (kind == "scene")) and t in views)
-        if not ids:
-            continue
-        counts = [len(tasks[t]) for t in ids]
-        stored = sum(sum(tasks[t]) for t in ids)
-        n_views = sum(views[t] for t in ids)
-        out[kind] = {
-            "tasks": len(ids),
-            "keys_mean": sum(counts) / len(ids),
-            "keys_min": min(counts),
-            "keys_max": max(counts),
-            "views": n_views,
-            "bytes": stored,
-            "bytes_per_view": stored / max(n_views, 1),
-        }
-    return out
+    """Keys and bytes by task kind (:func:`storage.info.task_keys`)."""
+    return task_keys(url)
 
 
 def main() -> None:

@@ -41,7 +41,7 @@ from gpnet_datagen.render.depth import RayCastRenderer
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.info import store_info, task_keys
 from gpnet_datagen.workers.mesh_io import load_source
 from gpnet_datagen.workers.prepare import prepare_mesh
 
@@ -101,12 +101,14 @@ def main(argv: list[str] | None = None) -> int:
         batched, looped, eps_speedup = epsilon_speedup(paths[0], paper)
         floor = floor_run.ms_per_view()
         info = store_info(url)
+        keys = task_keys(url)
         loader = loader_rates(url, 200 if args.quick else 500)
         torch_figures = torch_rates(url, *((200, (1, 2)) if args.quick else (600, (1, 2, 4))))
         pool = paths if n >= 3 else usable(3)  # the objects the scenes draw from
         count = args.scenes or (2 if args.quick else 10)
         annotations = Annotations(pool, arranged(paper), 0)
         scenes = scene_bench(pool, paper, folder, count, objects=annotations)
+        scene_keys = task_keys(folder / "scenes-table.zarr").get("scene", {})
         # scenes on furniture units (SPEC §10) of the same objects, against the table's
         units = {
             kind: scene_bench(
@@ -154,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
         "worker_peak_rss_mb": worker_rss,
         "driver_peak_rss_mb": driver_rss,
         "bytes_per_view": info["bytes_per_view"],
+        "keys_per_object": keys["object"]["keys_mean"],
+        "keys_per_scene": scene_keys.get("keys_mean", 0.0),
         "loader_views_per_second": loader["random"],
         "loader_views_per_second_in_order": loader["in_order"],
         "loader_floor_views_per_second": loader["floor"],
@@ -319,6 +323,11 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         ("worker peak RSS", f"{f['worker_peak_rss_mb']:.0f} MB", "<= 400 MB"),
         ("driver peak RSS", f"{f['driver_peak_rss_mb']:.0f} MB", ""),
         ("bytes per view", f"{f['bytes_per_view'] / 1e3:.1f} kB", "<= 250 kB"),
+        (
+            "keys per object / clutter scene",
+            f"{f['keys_per_object']:.0f} / {f['keys_per_scene']:.0f}",
+            "<= 15 / 12 (schema 4: 93 / 42)",
+        ),
         (
             "loader, dense targets, random",
             f"{f['loader_views_per_second']:.0f} views/s",

@@ -7,8 +7,9 @@ from typing import Any
 
 from gpnet_datagen.schemas.manifest import RunManifest
 from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.layout import COMMITS, OBJECTS, SCENES
 from gpnet_datagen.storage.reader import check_schema, read_commits
-from gpnet_datagen.storage.store import open_store, size_of
+from gpnet_datagen.storage.store import get_many, list_prefix, open_store, size_of
 from gpnet_datagen.storage.writer import read_manifest
 
 
@@ -100,3 +101,41 @@ def _software(manifest: RunManifest | None) -> dict[str, str]:
         "python": software.python,
         "gpnet-datagen": f"{software.package} (source {software.package_sha256[:12]})",
     } | {name: version or "not installed" for name, version in software.dependencies.items()}
+
+
+def task_keys(url: str | Path, **storage_options: Any) -> dict[str, Any]:
+    """Keys (stored objects) and bytes per committed task of the store at ``url``: the keys
+    under ``objects/<id>/``, ``scenes/<id>/`` and ``commits/<id>/`` count for task ``<id>``.
+    ``{"object": {...}, "scene": {...}, "root_keys": n}``, each kind (where the store holds
+    one) with its ``tasks``, ``keys_mean``, ``keys_min``, ``keys_max``, ``views``, ``bytes``
+    and ``bytes_per_view``. Reads every key's bytes (their sizes), as the data digest does."""
+    store = open_store(url, read_only=True, **storage_options)
+    keys = list_prefix(store, "")
+    sizes = [len(v or b"") for v in get_many(store, keys)]
+    tasks: dict[str, list[int]] = {}
+    other = 0
+    for key, size in zip(keys, sizes, strict=True):
+        parts = key.split("/")
+        if len(parts) > 2 and parts[0] in (OBJECTS, SCENES, COMMITS):
+            tasks.setdefault(parts[1], []).append(size)
+        else:
+            other += 1
+    commits = {c.id: c for c in read_commits(store) if c.status == "ok"}
+    out: dict[str, Any] = {"root_keys": other}
+    for kind in ("object", "scene"):
+        ids = sorted(t for t in tasks if t in commits and commits[t].kind == kind)
+        if not ids:
+            continue
+        counts = [len(tasks[t]) for t in ids]
+        stored = sum(sum(tasks[t]) for t in ids)
+        views = sum(commits[t].views for t in ids)
+        out[kind] = {
+            "tasks": len(ids),
+            "keys_mean": sum(counts) / len(ids),
+            "keys_min": min(counts),
+            "keys_max": max(counts),
+            "views": views,
+            "bytes": stored,
+            "bytes_per_view": stored / max(views, 1),
+        }
+    return out
