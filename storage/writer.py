@@ -432,9 +432,10 @@ def _write_group(
     the group's attributes), and the views' image stacks and label rows as arrays of their
     own, if any; the digest of each array, packed or not, by its path in the store.
 
-    Every file is the one zarr would write (its metadata is made by zarr, its chunks by
-    :mod:`storage.chunks`), written directly: the group's metadata with the packed array,
-    then the views' arrays. ``on_array`` is called with each array's name (a packed one's
+    Every array's files are the ones zarr would write (their metadata made by zarr, their
+    chunks by :mod:`storage.chunks`), the group's ``zarr.json`` compact JSON, all written
+    directly: the group's metadata with the packed array in one batch, then the views'
+    arrays in another. ``on_array`` is called with each array's name (a packed one's
     too) once the array holding it is written."""
     small = dict(arrays)
     rows: dict[str, tuple] = {}
