@@ -23,6 +23,7 @@ from gpnet_datagen.storage.layout import (
     INSTANCE,
     LABEL_FLOATS,
     LABEL_INTS,
+    PACKED,
     commit_key,
     is_commit_key,
     object_path,
@@ -323,18 +324,31 @@ def _scene_rows(gid: str, group: Any, scenes: list[SceneRecord], grasps: _GraspT
 
 def _check_arrays(gid: str, root: zarr.Group, commit: Commit) -> list[Problem]:
     """Every array of a task but the images (read view by view) against its commit."""
-    problems = []
+    problems: list[Problem] = []
     packs: dict[str, dict[str, np.ndarray] | Exception] = {}  # each group's, read once
     for name, expected in commit.arrays.items():
         if any(name.endswith(f"/{image}") for image in IMAGE_ARRAYS):
             continue
         try:
             data = _stored(root, name, packs)
+        except _PackUnreadable as err:  # one problem for the pack, not one per member
+            message = f"{err.path}: cannot be read ({_brief(err.cause)})"
+            if all(p.message != message for p in problems):
+                problems.append(Problem(gid, None, message))
+            continue
         except Exception as err:  # zarr raises codec-specific errors for corrupt chunks
             problems.append(Problem(gid, None, f"{name}: cannot be read ({_brief(err)})"))
             continue
         problems += _compare(gid, None, name, data, expected)
     return problems
+
+
+class _PackUnreadable(Exception):
+    """A group's packed arrays cannot be read: ``path`` (the pack), ``cause`` (why)."""
+
+    def __init__(self, path: str, cause: Exception) -> None:
+        super().__init__(path)
+        self.path, self.cause = path, cause
 
 
 def _stored(
@@ -354,7 +368,7 @@ def _stored(
             packs[group] = err
     found = packs[group]
     if isinstance(found, Exception):
-        raise found
+        raise _PackUnreadable(f"{group}/{PACKED}", found)
     if parts[2] not in found:
         raise KeyError(f"{group} packs no array {parts[2]}")
     return found[parts[2]]

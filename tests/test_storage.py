@@ -922,7 +922,9 @@ def test_validate_catches_a_flipped_byte_inside_a_packed_array(tmp_path, objects
         chunk.write_bytes(bytes(data))
     problems = validate_store(url)
     assert {p.group_id for p in problems} == {"001", "003"}
-    assert any(p.group_id == "001" and "objects/001/packed" in p.message for p in problems)
+    packed = [p for p in problems if p.message.startswith("objects/001/packed: cannot be read")]
+    assert len(packed) == 1 and "checksum mismatch" in packed[0].message  # once, not per member
+    assert [p.group_id for p in packed] == ["001"]
     assert any(p.group_id == "003" and "scenes/003/packed" in p.message for p in problems)
 
 
