@@ -264,12 +264,15 @@ class Dataset:
         return range(int(self._starts[k]), int(self._starts[k + 1]))
 
     def object_group(self, object_id: str) -> zarr.Group:
-        """The zarr group of a committed object's annotation (its record arrays and mesh)."""
+        """The zarr group of a committed object's annotation: its record's scalars in its
+        attributes, its arrays (mesh, poses, grasps, hinge) packed
+        (:func:`storage.packed.packed_arrays` gives them by name)."""
         return zarr.open_group(self.store, path=object_path(object_id), mode="r")
 
     def scene_group(self, group_id: str) -> zarr.Group:
         """The scene group of a committed task (an object's scenes, or a clutter scene's):
-        its scenes' poses, grasp flags and views."""
+        its scenes' poses, grasp flags and views' small tables packed
+        (:func:`storage.packed.packed_arrays`), its image stacks and label rows."""
         return self._handle(scene_path(group_id)).group
 
     def split(
