@@ -108,7 +108,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    from benchmarks.store_keys import count_keys
+    try:
+        from benchmarks.store_keys import count_keys
+    except ImportError:  # a version before storage.info.task_keys (the schema 4 baseline)
+        count_keys = None
 
     objects = objects_of(args.store)
     views = sum(len(v) for _, v in objects)
@@ -120,7 +123,8 @@ def main() -> None:
         wall, cpu = medians(local)
         found["write_s_per_object_local"] = wall
         found["write_cpu_s_per_object_local"] = cpu
-        found["keys"] = count_keys(f"{folder}/w0.zarr")
+        if count_keys is not None:
+            found["keys"] = count_keys(f"{folder}/w0.zarr")
         rates = [loader_rate(f"{folder}/w0.zarr", args.reads) for _ in range(args.repeats)]
         found["loader_views_per_second"] = statistics.median(r[0] for r in rates)
         found["loader_views_per_cpu_second"] = statistics.median(r[1] for r in rates)
