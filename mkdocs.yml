@@ -67,7 +67,7 @@ nav:
       - store.md
       - Layout: store-layout.md
       - Reading with zarr alone: store-zarr.md
-      # - Packed store keys: store-keys.md
+      - Few keys an object (schema 5): store-keys.md
   - Training: training.md
   - Exporting for the authors' code: export.md
   - Evaluating:

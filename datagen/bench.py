@@ -42,7 +42,7 @@ from gpnet_datagen.render.depth import RayCastRenderer
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.storage.info import store_info
+from gpnet_datagen.storage.info import store_info, task_keys
 from gpnet_datagen.workers.mesh_io import load_source
 from gpnet_datagen.workers.prepare import prepare_mesh
 
@@ -84,9 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         t0, driver_rss = time.perf_counter(), 0.0
         # 24 objects: a run of 12 took about 2 s on 2 workers, decided by whichever object
         # came last (the efficiency measured the tail, not the throughput)
-        one, two, worker_rss = scaling(
-            usable(6 if args.quick else 24, skip=n), mini, folder, paths[:2], paper
-        )
+        scaled = scaling(usable(6 if args.quick else 24, skip=n), mini, folder, paths[:2], paper)
+        one, two, worker_rss = scaled.one_s, scaled.two_s, scaled.paper_peak_mb
         driver_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         floor_run = Floors(folder)
         views, cpu, phases, url = end_to_end(
@@ -98,12 +97,14 @@ def main(argv: list[str] | None = None) -> int:
         batched, looped, eps_speedup = epsilon_speedup(paths[0], paper)
         floor = floor_run.ms_per_view()
         info = store_info(url)
+        keys = task_keys(url)
         loader = loader_rates(url, 200 if args.quick else 500)
         torch_figures = torch_rates(url, *((200, (1, 2)) if args.quick else (600, (1, 2, 4))))
         pool = paths if n >= 3 else usable(3)  # the objects the scenes draw from
         count = args.scenes or (2 if args.quick else 10)
         annotations = Annotations(pool, arranged(paper), 0)
         scenes = scene_bench(pool, paper, folder, count, objects=annotations)
+        scene_keys = task_keys(folder / "scenes-table.zarr").get("scene", {})
         # scenes on furniture units (SPEC §10) of the same objects, against the table's
         units = {
             kind: scene_bench(
@@ -132,10 +133,18 @@ def main(argv: list[str] | None = None) -> int:
         "views_per_core_second_tinyrenderer": tiny_rate,
         "speedup_vs_tinyrenderer": rate / tiny_rate,
         "epsilon_batch_speedup": eps_speedup,
-        "scaling_efficiency": (one / two) / 2,
+        "scaling_efficiency": scaled.efficiency,
+        "scaling_seconds": {"one_worker_one_cpu": one, "two_workers_one_cpu_each": two},
+        "scaling_pinned_to_cores": scaled.pinned,
+        "scaling_worker_peak_rss_mb": {
+            "one_worker": scaled.one_worker_mb,
+            "two_workers": list(scaled.two_workers_mb),
+        },
         "worker_peak_rss_mb": worker_rss,
         "driver_peak_rss_mb": driver_rss,
         "bytes_per_view": info["bytes_per_view"],
+        "keys_per_object": keys["object"]["keys_mean"],
+        "keys_per_scene": scene_keys.get("keys_mean", 0.0),
         "loader_views_per_second": loader["random"],
         "loader_views_per_second_in_order": loader["in_order"],
         "loader_floor_views_per_second": loader["floor"],
@@ -284,13 +293,30 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
             f"{batched * 1e3:.0f} vs {looped * 1e3:.0f} ms",
         ),
         (
-            "scaling 1 -> 2 workers",
+            "scaling 1 -> 2 workers, 1 CPU each",
             f"{f['scaling_efficiency']:.2f}",
             f">= 0.9 ({one:.1f} s vs {two:.1f} s)",
+        ),
+        (
+            "  their peak RSS",
+            " / ".join(
+                f"{m:.0f}"
+                for m in [
+                    f["scaling_worker_peak_rss_mb"]["one_worker"],
+                    *f["scaling_worker_peak_rss_mb"]["two_workers"],
+                ]
+            )
+            + " MB",
+            "1 worker / 2 workers",
         ),
         ("worker peak RSS", f"{f['worker_peak_rss_mb']:.0f} MB", "<= 400 MB"),
         ("driver peak RSS", f"{f['driver_peak_rss_mb']:.0f} MB", ""),
         ("bytes per view", f"{f['bytes_per_view'] / 1e3:.1f} kB", "<= 250 kB"),
+        (
+            "keys per object / clutter scene",
+            f"{f['keys_per_object']:.0f} / {f['keys_per_scene']:.0f}",
+            "<= 15 / 12 (schema 4: 93 / 42)",
+        ),
         (
             "loader, dense targets, random",
             f"{f['loader_views_per_second']:.0f} views/s",

@@ -1,4 +1,5 @@
-"""docs/store-zarr.md's plain-zarr reader runs as written and prints what the page says."""
+"""The store's plain-zarr reader (docs/store-zarr.md) runs as written and prints what the
+page says."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ PAGE = Path(__file__).resolve().parents[1] / "docs" / "store-zarr.md"
 
 
 @pytest.mark.pinned
-def test_reading_a_store_with_zarr_alone_prints_what_the_page_says(tmp_path, monkeypatch):
+def test_reading_a_store_with_zarr_alone_prints_what_the_docs_say(tmp_path, monkeypatch):
     section = PAGE.read_text()
     script = re.search(r"```python\n(.*?)```", section, flags=re.S).group(1)
     printed = re.search(r"it prints:\n\n```\n(.*?)```", section, flags=re.S).group(1)
