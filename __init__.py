@@ -34,12 +34,12 @@ if TYPE_CHECKING:
     from gpnet_datagen.schemas.errors import ConfigError, DatagenError, MeshError, MeshErrorReason
     from gpnet_datagen.schemas.records import ObjectAnnotation
     from gpnet_datagen.schemas.views import ViewRecord
+    from gpnet_datagen.storage.checks.validate import Problem, validate_store
     from gpnet_datagen.storage.info import store_info
+    from gpnet_datagen.storage.loaders.targets import dense_targets
+    from gpnet_datagen.storage.loaders.torch_adapter import torch_loader, torch_views
+    from gpnet_datagen.storage.loaders.transforms import jet, kinect_noise
     from gpnet_datagen.storage.reader import Dataset, ViewSample, open_dataset
-    from gpnet_datagen.storage.targets import dense_targets
-    from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
-    from gpnet_datagen.storage.transforms import jet, kinect_noise
-    from gpnet_datagen.storage.validate import Problem, validate_store
     from gpnet_datagen.workers.annotate import annotate_object
 
 # the module of each public name: the `datagen` command imports this package, and answers
@@ -57,7 +57,7 @@ _EXPORTS = {
     "MeshError": "gpnet_datagen.schemas.errors",
     "MeshErrorReason": "gpnet_datagen.schemas.errors",
     "ObjectAnnotation": "gpnet_datagen.schemas.records",
-    "Problem": "gpnet_datagen.storage.validate",
+    "Problem": "gpnet_datagen.storage.checks.validate",
     "RenderConfig": "gpnet_datagen.schemas.config",
     "RunConfig": "gpnet_datagen.schemas.config",
     "SamplingConfig": "gpnet_datagen.schemas.config",
@@ -66,15 +66,15 @@ _EXPORTS = {
     "ViewRecord": "gpnet_datagen.schemas.views",
     "ViewSample": "gpnet_datagen.storage.reader",
     "annotate_object": "gpnet_datagen.workers.annotate",
-    "dense_targets": "gpnet_datagen.storage.targets",
-    "jet": "gpnet_datagen.storage.transforms",
-    "kinect_noise": "gpnet_datagen.storage.transforms",
+    "dense_targets": "gpnet_datagen.storage.loaders.targets",
+    "jet": "gpnet_datagen.storage.loaders.transforms",
+    "kinect_noise": "gpnet_datagen.storage.loaders.transforms",
     "open_dataset": "gpnet_datagen.storage.reader",
     "render_views": "gpnet_datagen.render.views",
     "store_info": "gpnet_datagen.storage.info",
-    "torch_loader": "gpnet_datagen.storage.torch_adapter",
-    "torch_views": "gpnet_datagen.storage.torch_adapter",
-    "validate_store": "gpnet_datagen.storage.validate",
+    "torch_loader": "gpnet_datagen.storage.loaders.torch_adapter",
+    "torch_views": "gpnet_datagen.storage.loaders.torch_adapter",
+    "validate_store": "gpnet_datagen.storage.checks.validate",
 }
 
 __version__ = package_version()

@@ -25,12 +25,12 @@ import pybullet_data  # noqa: E402
 
 from gpnet_datagen.schemas import AnnotationConfig, MeshError  # noqa: E402
 from gpnet_datagen.workers.annotate import hinge_free  # noqa: E402
-from gpnet_datagen.workers.antipodal import sample_grasps  # noqa: E402
-from gpnet_datagen.workers.hinge import free_regions  # noqa: E402
-from gpnet_datagen.workers.mesh_io import load_source  # noqa: E402
-from gpnet_datagen.workers.prepare import prepare_mesh  # noqa: E402
+from gpnet_datagen.workers.grasps.antipodal import sample_grasps  # noqa: E402
+from gpnet_datagen.workers.grasps.hinge import free_regions  # noqa: E402
+from gpnet_datagen.workers.mesh.mesh_io import load_source  # noqa: E402
+from gpnet_datagen.workers.mesh.prepare import prepare_mesh  # noqa: E402
+from gpnet_datagen.workers.mesh.stable_poses import stable_poses  # noqa: E402
 from gpnet_datagen.workers.seeding import object_rng  # noqa: E402
-from gpnet_datagen.workers.stable_poses import stable_poses  # noqa: E402
 
 PHASES = ("prepare", "stable_poses", "sampling_epsilon", "collision")
 

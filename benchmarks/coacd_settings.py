@@ -1,5 +1,5 @@
 """CoACD's settings against time, outward error and piece volume on scan-like meshes (SPEC §11):
-what `collision.coacd_thresholds` and the fixed settings of `workers/collision.py` rest on.
+what `collision.coacd_thresholds` and the fixed settings of `workers/grasps/collision.py` rest on.
 
     python benchmarks/coacd_settings.py [--meshes 6] [--json FILE]
 
@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from gpnet_datagen.datagen.bench_scans import scan_meshes
+from gpnet_datagen.datagen.bench.bench_scans import scan_meshes
 from gpnet_datagen.schemas.config import RunConfig
-from gpnet_datagen.workers.collision import piece_errors, spans_volume
-from gpnet_datagen.workers.mesh_io import load_source
-from gpnet_datagen.workers.prepare import prepare_mesh
+from gpnet_datagen.workers.grasps.collision import piece_errors, spans_volume
+from gpnet_datagen.workers.mesh.mesh_io import load_source
+from gpnet_datagen.workers.mesh.prepare import prepare_mesh
 from gpnet_datagen.workers.seeding import object_rng
 
 PIPELINE = {

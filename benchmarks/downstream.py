@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
-from gpnet_datagen.datagen.checkpoint import checkpoint_model, save_checkpoint
 from gpnet_datagen.datagen.driver import run
-from gpnet_datagen.datagen.evaluate import evaluate, evaluate_clutter
-from gpnet_datagen.datagen.trial import Protocol
+from gpnet_datagen.datagen.trials.checkpoint import checkpoint_model, save_checkpoint
+from gpnet_datagen.datagen.trials.evaluate import evaluate, evaluate_clutter
+from gpnet_datagen.datagen.trials.trial import Protocol
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import TrialConfig
 from gpnet_datagen.storage.reader import open_dataset

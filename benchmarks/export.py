@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from gpnet_datagen.datagen.cli import main as datagen
-from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.checks.data_digest import data_digest
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 

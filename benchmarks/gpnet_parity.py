@@ -17,8 +17,8 @@ import sys
 
 import numpy as np
 
+from gpnet_datagen.storage.loaders.transforms import encode_depth
 from gpnet_datagen.storage.reader import open_dataset
-from gpnet_datagen.storage.transforms import encode_depth
 
 
 def main() -> int:

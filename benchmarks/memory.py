@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pybullet_data
 
-from gpnet_datagen.datagen.bench_scaling import WorkerMemory
+from gpnet_datagen.datagen.bench.bench_scaling import WorkerMemory
 
 SOURCE = Path(pybullet_data.getDataPath()) / "random_urdfs" / "000"
 

@@ -18,8 +18,8 @@ import numpy as np
 import pybullet_data
 
 from gpnet_datagen.schemas import MeshConfig, MeshError
-from gpnet_datagen.workers.mesh_io import load_source
-from gpnet_datagen.workers.prepare import prepare_mesh
+from gpnet_datagen.workers.mesh.mesh_io import load_source
+from gpnet_datagen.workers.mesh.prepare import prepare_mesh
 
 
 def main() -> None:

@@ -17,8 +17,8 @@ import os
 import tempfile
 from pathlib import Path
 
-from gpnet_datagen.datagen.bench import usable
-from gpnet_datagen.datagen.bench_scaling import scaling
+from gpnet_datagen.datagen.bench.bench import usable
+from gpnet_datagen.datagen.bench.bench_scaling import scaling
 from gpnet_datagen.schemas.config import RunConfig
 
 

@@ -22,8 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from gpnet_datagen.datagen.bench_scans import SCAN_COUNT, scan_meshes
-from gpnet_datagen.datagen.bench_scenes import scan_scene_bench
+from gpnet_datagen.datagen.bench.bench_scans import SCAN_COUNT, scan_meshes
+from gpnet_datagen.datagen.bench.bench_scenes import scan_scene_bench
 from gpnet_datagen.schemas.config import RunConfig
 
 

@@ -26,12 +26,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from gpnet_datagen.datagen.bench import usable
-from gpnet_datagen.datagen.bench_scans import scan_meshes
+from gpnet_datagen.datagen.bench.bench import usable
+from gpnet_datagen.datagen.bench.bench_scans import scan_meshes
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.datagen.driver import resolve_run_gripper
-from gpnet_datagen.datagen.evaluate import evaluate, format_report
-from gpnet_datagen.datagen.trial import Protocol
+from gpnet_datagen.datagen.trials.evaluate import evaluate, format_report
+from gpnet_datagen.datagen.trials.trial import Protocol
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import TrialConfig
 

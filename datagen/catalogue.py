@@ -20,7 +20,7 @@ from typing import Any
 
 from gpnet_datagen.schemas.sources import CatalogueEntry, CatalogueInfo
 from gpnet_datagen.storage.layout import check_object_ids, is_scene_id
-from gpnet_datagen.workers.mesh_io import SUFFIXES
+from gpnet_datagen.workers.mesh.mesh_io import SUFFIXES
 
 DEFAULT_NAME = "pybullet_data/random_urdfs"  # how the embedded catalogue's sources are named
 # fsspec protocols whose files live in this process or on this machine: shipped as bytes

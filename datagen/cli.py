@@ -131,7 +131,7 @@ def _annotate(args: argparse.Namespace) -> int:
     # the geometry stack only now: a wrong argument is answered at once
     from gpnet_datagen.datagen.catalogue import object_ids
     from gpnet_datagen.workers import annotate_object
-    from gpnet_datagen.workers.mesh_io import read_bundle
+    from gpnet_datagen.workers.mesh.mesh_io import read_bundle
 
     entries = _list_catalogue(args.catalogue, config)
     if entries is None:
@@ -331,7 +331,7 @@ def with_run_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from gpnet_datagen.storage.validate import validate_store
+    from gpnet_datagen.storage.checks.validate import validate_store
 
     problems = validate_store(args.url, **_store_options(args))
     for problem in problems:
@@ -422,8 +422,8 @@ def _audit(args: argparse.Namespace) -> int:
         return 2
     if _refused("audit", args):  # refused now, not after the lift tests
         return 2
-    from gpnet_datagen.datagen.audit import format_table, run_audit
     from gpnet_datagen.datagen.files import write_text_atomic
+    from gpnet_datagen.datagen.inspection.audit import format_table, run_audit
 
     options = _store_options(args)
     if problem := _not_a_store(args.url, options):
@@ -459,7 +459,7 @@ def _audit(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     if _refused("report", args):
         return 2
-    from gpnet_datagen.datagen.report import write_report
+    from gpnet_datagen.datagen.inspection.report import write_report
     from gpnet_datagen.schemas.audit import AuditReport
     from gpnet_datagen.storage.reader import open_dataset
 
@@ -520,7 +520,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         if not args.checkpoint:
             print("datagen: --policy model needs --checkpoint FILE", file=sys.stderr)
             return 2
-        from gpnet_datagen.datagen.checkpoint import (
+        from gpnet_datagen.datagen.trials.checkpoint import (
             CheckpointError,
             checkpoint_model,
             read_checkpoint,
@@ -539,13 +539,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     # the trials' stack (Ray, pybullet, the geometry) only now: a wrong argument is answered
     # at once
     from gpnet_datagen.datagen.driver import resolve_run_gripper
-    from gpnet_datagen.datagen.evaluate import (
+    from gpnet_datagen.datagen.trials.evaluate import (
         evaluate,
         evaluate_clutter,
         format_report,
         write_page,
     )
-    from gpnet_datagen.datagen.trial import Protocol
+    from gpnet_datagen.datagen.trials.trial import Protocol
 
     try:
         config, hand_files = resolve_run_gripper(config)
@@ -812,7 +812,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     export.set_defaults(run=_export)
     bench = commands.add_parser(
-        "bench", help="measure the service (see datagen/bench.py)", add_help=False
+        "bench", help="measure the service (see datagen/bench/bench.py)", add_help=False
     )
     bench.set_defaults(run=None)
     return parser
@@ -825,7 +825,7 @@ def main(argv: list[str] | None = None) -> int:
 
         if isinstance(checked := bench_arguments(argv[1:]), int):
             return checked  # refused before the bench's stack loads
-        from gpnet_datagen.datagen.bench import main as bench
+        from gpnet_datagen.datagen.bench.bench import main as bench
 
         return bench(argv[1:])
     args = build_parser().parse_args(argv)

@@ -19,7 +19,7 @@ from gpnet_datagen.storage.collision_cache import (
     write_entry,
 )
 from gpnet_datagen.storage.software import software_versions
-from gpnet_datagen.workers.collision import CollisionBodies, Decompose, bodies_of, decompose
+from gpnet_datagen.workers.grasps.collision import CollisionBodies, Decompose, bodies_of, decompose
 
 log = logging.getLogger(__name__)
 

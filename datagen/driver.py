@@ -28,9 +28,9 @@ from gpnet_datagen.storage.writer import (
     refuse_foreign,
     store_full,
 )
-from gpnet_datagen.workers.hand_source import HandFiles, resolve_gripper, urdf_location
-from gpnet_datagen.workers.mesh_io import read_bundle
-from gpnet_datagen.workers.urdf import DescriptionError
+from gpnet_datagen.workers.hands.hand_source import HandFiles, resolve_gripper, urdf_location
+from gpnet_datagen.workers.hands.urdf import DescriptionError
+from gpnet_datagen.workers.mesh.mesh_io import read_bundle
 
 log = logging.getLogger(__name__)
 

@@ -101,7 +101,7 @@ def hinge_ranges(
 
     free : (n, H) bool; axes : (n, 3) the grasps' closing axes (contact 0 to 1, object frame);
     approach : (n, 3) the chosen approach (grasp z), object frame."""
-    from gpnet_datagen.workers.hinge import reference_approach
+    from gpnet_datagen.workers.grasps.hinge import reference_approach
 
     n, h = free.shape
     if n == 0:
@@ -293,7 +293,7 @@ def export_views(
 ) -> Iterator[tuple[int, int, int]]:
     """Write every view of ``dataset`` into ``tensors``; yields (view, contact rows, centre
     rows) as each is written."""
-    from gpnet_datagen.storage.transforms import kinect_noise
+    from gpnet_datagen.storage.loaders.transforms import kinect_noise
 
     source = _Placed(dataset)
     object_number = {c.id: n for n, c in enumerate(dataset.objects)}
@@ -339,7 +339,7 @@ def export_gpnet(
     reader's ``FileNotFoundError`` / ``StoreError`` for a store that does not open."""
     from tqdm import tqdm
 
-    from gpnet_datagen.storage.data_digest import data_digest
+    from gpnet_datagen.storage.checks.data_digest import data_digest
     from gpnet_datagen.storage.reader import open_dataset
     from gpnet_datagen.storage.software import package_version
 

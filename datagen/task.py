@@ -26,12 +26,12 @@ from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.store import get_bytes, open_store
 from gpnet_datagen.storage.writer import check_writer_software, write_failure, write_object
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.hand import HandModel
-from gpnet_datagen.workers.hand_source import HandFiles, hand_from_files
-from gpnet_datagen.workers.mesh_io import read_bundle
+from gpnet_datagen.workers.hands.hand import HandModel
+from gpnet_datagen.workers.hands.hand_source import HandFiles, hand_from_files
+from gpnet_datagen.workers.mesh.mesh_io import read_bundle
 
 if TYPE_CHECKING:
-    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
+    from gpnet_datagen.workers.scenes.clutter_scene import AnnotatedObjects
 
 log = logging.getLogger(__name__)
 
@@ -190,7 +190,7 @@ def _annotated_objects(store: Any, url: str) -> AnnotatedObjects:
 
     from gpnet_datagen.storage.layout import object_path
     from gpnet_datagen.storage.records import object_record
-    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
+    from gpnet_datagen.workers.scenes.clutter_scene import AnnotatedObjects
 
     def load(oid: str) -> ObjectAnnotation:  # through this task's store, never an older one
         return object_record(zarr.open_group(store, path=object_path(oid), mode="r"))
@@ -265,7 +265,7 @@ def process_scene(
     collision cache."""
     from gpnet_datagen.render.views import render_scene_views
     from gpnet_datagen.storage.writer import write_scene
-    from gpnet_datagen.workers.clutter_scene import build_scene, support_kind
+    from gpnet_datagen.workers.scenes.clutter_scene import build_scene, support_kind
 
     ignore_interrupts()
     store = open_store(url, retry=config.storage.retry, **(storage_options or {}))

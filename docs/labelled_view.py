@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from gpnet_datagen.datagen.overlay import draw_view
+from gpnet_datagen.datagen.inspection.overlay import draw_view
 from gpnet_datagen.storage.reader import open_dataset
 
 

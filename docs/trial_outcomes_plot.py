@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 
 from gpnet_datagen.datagen.catalogue import default_catalogue, object_ids, resolve_catalogue
-from gpnet_datagen.datagen.evaluate import annotate_task, trial_picture
-from gpnet_datagen.datagen.trial import Protocol, run_trials
+from gpnet_datagen.datagen.trials.evaluate import annotate_task, trial_picture
+from gpnet_datagen.datagen.trials.trial import Protocol, run_trials
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import TRIAL_OUTCOMES, EvaluationReport, TrialResult
 

@@ -37,8 +37,8 @@ import cv2
 import numpy as np
 
 from gpnet_datagen import ViewSample, open_dataset, torch_views
-from gpnet_datagen.datagen import checkpoint, network
-from gpnet_datagen.storage.transforms import DEPTH_ENCODINGS, encode_depth, jet
+from gpnet_datagen.datagen.trials import checkpoint, network
+from gpnet_datagen.storage.loaders.transforms import DEPTH_ENCODINGS, encode_depth, jet
 
 TORCH_HINT = "examples/train.py needs PyTorch: pip install 'gpnet-datagen[torch]'"
 ROTATION_WEIGHT = 0.1

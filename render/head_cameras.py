@@ -10,7 +10,7 @@ import numpy as np
 
 from gpnet_datagen.render.cameras import Camera, look_at_pose
 from gpnet_datagen.schemas.config import CameraConfig, FurnitureConfig
-from gpnet_datagen.workers.furniture import Unit, head_view
+from gpnet_datagen.workers.scenes.furniture import Unit, head_view
 
 
 def head_camera(

@@ -14,7 +14,7 @@ from gpnet_datagen.schemas.config import RenderConfig
 from gpnet_datagen.schemas.records import GraspTable, ObjectAnnotation
 from gpnet_datagen.schemas.views import LabelRows
 from gpnet_datagen.workers.frames import cross
-from gpnet_datagen.workers.hinge import approach_directions, free_regions, reference_approach
+from gpnet_datagen.workers.grasps.hinge import approach_directions, free_regions, reference_approach
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from gpnet_datagen.schemas.config import CameraConfig, FurnitureConfig, RenderCo
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.scenes import SceneRecord, pose_scene
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
-from gpnet_datagen.workers.furniture import Unit
+from gpnet_datagen.workers.scenes.furniture import Unit
 from gpnet_datagen.workers.seeding import object_rng, scene_checksum
 from gpnet_datagen.workers.timing import timed
 

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from gpnet_datagen.schemas.manifest import RunManifest
-from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.checks.data_digest import data_digest
 from gpnet_datagen.storage.layout import COMMITS, OBJECTS, SCENES, group_attributes, scene_path
 from gpnet_datagen.storage.reader import check_schema, read_commits
 from gpnet_datagen.storage.store import get_bytes, get_many, list_prefix, open_store, size_of

@@ -249,7 +249,7 @@ class Dataset:
 
     def dense_targets(self, index: int) -> dict[str, np.ndarray]:
         """SPEC §8 training maps of view ``index`` (see :func:`storage.targets.dense_targets`)."""
-        from gpnet_datagen.storage.targets import dense_targets
+        from gpnet_datagen.storage.loaders.targets import dense_targets
 
         return dense_targets(self[index])
 

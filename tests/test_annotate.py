@@ -130,7 +130,7 @@ class CountingRays:
 
 def test_ray_casts_are_batched_per_round():
     from gpnet_datagen.schemas import ForceClosureConfig, SamplingConfig
-    from gpnet_datagen.workers.antipodal import sample_grasps
+    from gpnet_datagen.workers.grasps.antipodal import sample_grasps
 
     mesh = trimesh.creation.box((0.06, 0.07, 0.08))
     counter = CountingRays(mesh.ray)
@@ -161,7 +161,7 @@ def test_catalogue_objects_annotate_into_consistent_records(index):
     mesh = trimesh.Trimesh(rec.vertices, rec.faces, process=False)
     assert mesh.is_watertight
     if mesh.body_count > 1:  # shells a hair apart are one rigid object (SPEC §2a)
-        from gpnet_datagen.workers.prepare import shells_connected
+        from gpnet_datagen.workers.mesh.prepare import shells_connected
 
         gap = CONFIG.mesh.shell_gap * rec.width * (1 + 1e-6)
         assert shells_connected(mesh.split(only_watertight=True), gap)

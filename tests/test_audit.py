@@ -8,13 +8,18 @@ import numpy as np
 import pytest
 
 from conftest import small_config, write_small_store
-from gpnet_datagen.datagen.audit import row_grasp, run_audit, sample_rows, wilson_interval
 from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.datagen.inspection.audit import (
+    row_grasp,
+    run_audit,
+    sample_rows,
+    wilson_interval,
+)
 from gpnet_datagen.schemas.audit import STRATA, AuditReport
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.records import object_record
 from gpnet_datagen.storage.writer import create_store, write_failure
-from gpnet_datagen.workers.hinge import approach_directions, reference_approach
+from gpnet_datagen.workers.grasps.hinge import approach_directions, reference_approach
 
 CONFIG = small_config()
 
@@ -176,7 +181,7 @@ def test_sampled_friction_draws_per_trial_and_reports_calibration(store, tmp_pat
     """With ``friction: sampled`` each trial's friction is drawn from the labels' own
     N(0.4, sqrt(0.1)) clipped at 0, seeded by the trial (the same report twice), and the
     report gives each ε bin's mean ε and the weighted calibration error."""
-    from gpnet_datagen.datagen.audit import calibration_error, trial_friction
+    from gpnet_datagen.datagen.inspection.audit import calibration_error, trial_friction
     from gpnet_datagen.schemas.audit import AuditConfig
 
     sampled = AuditConfig(friction="sampled")

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from gpnet_datagen.datagen.bench_scenes import SCENE_PHASES
+from gpnet_datagen.datagen.bench.bench_scenes import SCENE_PHASES
 from gpnet_datagen.datagen.cli import main
 
 KEYS = {

@@ -16,8 +16,8 @@ torch = pytest.importorskip("torch", reason="needs the optional extra gpnet-data
 @pytest.fixture(scope="module")
 def content(tmp_path_factory) -> dict:
     """A sound checkpoint's dict, as examples/train.py --save writes it (4 channels)."""
-    from gpnet_datagen.datagen.checkpoint import save_checkpoint
-    from gpnet_datagen.datagen.network import build_model
+    from gpnet_datagen.datagen.trials.checkpoint import save_checkpoint
+    from gpnet_datagen.datagen.trials.network import build_model
 
     path = tmp_path_factory.mktemp("checkpoint") / "net.pt"
     save_checkpoint(path, build_model(4), 4, 0.25, "0" * 64, 3)
@@ -31,7 +31,7 @@ def as_bytes(content: dict) -> bytes:
 
 
 def test_a_sound_checkpoint_reads(content):
-    from gpnet_datagen.datagen.checkpoint import read_checkpoint
+    from gpnet_datagen.datagen.trials.checkpoint import read_checkpoint
 
     assert read_checkpoint(as_bytes(content))["channels"] == 4
 
@@ -56,7 +56,7 @@ def test_a_sound_checkpoint_reads(content):
 def test_a_malformed_checkpoint_is_refused_naming_its_field(
     content, tmp_path, capsys, change, said
 ):
-    from gpnet_datagen.datagen.checkpoint import CheckpointError, read_checkpoint
+    from gpnet_datagen.datagen.trials.checkpoint import CheckpointError, read_checkpoint
 
     bad = dict(content)
     for field, value in change.items():

@@ -25,9 +25,9 @@ from conftest import (
     moto_s3,
     processes_under,
 )
+from gpnet_datagen.storage.checks.validate import validate_store
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
-from gpnet_datagen.storage.validate import validate_store
 
 CONFIG = """\
 annotation: {sampling: {target_grasps: 20}, stable_poses: {max_poses: 2}}

@@ -10,8 +10,8 @@ from conftest import catalogue_urdf
 from gpnet_datagen.schemas import AnnotationConfig, MeshError
 from gpnet_datagen.schemas.config import CollisionConfig, StablePoseConfig
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.collision import collision_bodies, outward_error
-from gpnet_datagen.workers.settle import RigidHull, settle_motion
+from gpnet_datagen.workers.grasps.collision import collision_bodies, outward_error
+from gpnet_datagen.workers.physics.settle import RigidHull, settle_motion
 
 FEW = AnnotationConfig(sampling={"target_grasps": 10})
 
@@ -121,7 +121,7 @@ def test_shells_half_a_percent_apart_are_one_object_twenty_percent_apart_are_not
 def test_a_flat_piece_is_no_piece():
     """CoACD returned a flat piece for a scan-like mesh: its hull had no volume, and sampling
     inside it (the outward error) failed on NaN weights. Pieces must span a volume."""
-    from gpnet_datagen.workers.collision import spans_volume
+    from gpnet_datagen.workers.grasps.collision import spans_volume
 
     square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64) * 0.01
     assert not spans_volume(square) and not spans_volume(square[:3])

@@ -18,7 +18,7 @@ from gpnet_datagen.schemas import AnnotationConfig
 from gpnet_datagen.storage.collision_cache import CACHE, read_entry
 from gpnet_datagen.storage.store import open_store
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.collision import decompose
+from gpnet_datagen.workers.grasps.collision import decompose
 
 FEW = AnnotationConfig(sampling={"target_grasps": 10})
 
@@ -151,8 +151,8 @@ def _methods(url: str) -> dict[str, str]:
 
 def test_a_run_without_scenes_defers_the_l_and_the_audit_makes_it_once(concave_catalogue, tmp_path):
     from gpnet_datagen.datagen.cli import main
-    from gpnet_datagen.storage.data_digest import data_digest
-    from gpnet_datagen.storage.validate import validate_store
+    from gpnet_datagen.storage.checks.data_digest import data_digest
+    from gpnet_datagen.storage.checks.validate import validate_store
 
     url = str(tmp_path / "run.zarr")
     args = ["run", "--catalogue", str(concave_catalogue), "--num-cpus", "2", "-q"]
@@ -183,7 +183,7 @@ def test_a_run_with_scenes_defers_the_bodies_and_a_shared_cache_serves_what_scen
     the next run reads it from there, never making it again; the run's summary counts the
     scenes' use of the cache."""
     from gpnet_datagen.datagen.cli import main
-    from gpnet_datagen.storage.data_digest import data_digest
+    from gpnet_datagen.storage.checks.data_digest import data_digest
     from gpnet_datagen.storage.info import store_info
 
     cache = tmp_path / "bodies.zarr"

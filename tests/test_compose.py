@@ -11,11 +11,11 @@ from conftest import catalogue_urdf
 from gpnet_datagen.schemas.config import AnnotationConfig, SceneConfig
 from gpnet_datagen.schemas.errors import SceneError
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.compose import compose_scene
-from gpnet_datagen.workers.contacts import penetration_depths
-from gpnet_datagen.workers.placement import draw_count, draw_mode, place_arranged
-from gpnet_datagen.workers.scene_objects import SceneObject
-from gpnet_datagen.workers.scene_settle import settle_scene
+from gpnet_datagen.workers.scenes.compose import compose_scene
+from gpnet_datagen.workers.scenes.contacts import penetration_depths
+from gpnet_datagen.workers.scenes.placement import draw_count, draw_mode, place_arranged
+from gpnet_datagen.workers.scenes.scene_objects import SceneObject
+from gpnet_datagen.workers.scenes.scene_settle import settle_scene
 
 TABLE_Z = -0.005
 
@@ -213,7 +213,7 @@ def test_the_clearance_test_asks_only_near_pieces_and_agrees_with_every_pair(obj
     """``clear_of`` skips the pairs of pieces whose bounding spheres are at least the
     clearance apart: its verdict is python-fcl's over every pair of pieces, near the
     clearance too (a many-pieced object against another, moved about)."""
-    from gpnet_datagen.workers.contacts import clear_of, fcl_pieces, placed
+    from gpnet_datagen.workers.scenes.contacts import clear_of, fcl_pieces, placed
 
     mesh, brick = objects["mesh"], BOXES["brick"]
     assert len(mesh.pieces) > 1

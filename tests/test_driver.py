@@ -21,7 +21,7 @@ from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.store import open_store
-from gpnet_datagen.workers.mesh_io import read_bundle
+from gpnet_datagen.workers.mesh.mesh_io import read_bundle
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
@@ -424,7 +424,7 @@ def test_a_catalogue_folder_without_meshes_and_a_damaged_manifest_are_said(tmp_p
 def test_a_urdf_naming_a_file_of_another_type_is_refused_without_reading_it(tmp_path):
     """The mesh a URDF names is refused by its name before it is read: /dev/zero would be
     read without end."""
-    from gpnet_datagen.workers.mesh_io import parse_bundle, read_bundle
+    from gpnet_datagen.workers.mesh.mesh_io import parse_bundle, read_bundle
 
     urdf = tmp_path / "zero.urdf"
     mesh = '<geometry><mesh filename="/dev/zero"/></geometry>'

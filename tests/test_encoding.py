@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import write_small_store
-from gpnet_datagen.storage.transforms import encode_depth, jet, jet_table
+from gpnet_datagen.storage.loaders.transforms import encode_depth, jet, jet_table
 
 # matplotlib's jet, lib/matplotlib/_cm.py ``_jet_data``: per channel the knots (x, value) of
 # the published segment table, written here from it (matplotlib is not a dependency)
@@ -50,7 +50,7 @@ def test_the_opencv_encoding_is_the_old_input_and_differs_by_up_to_0_13():
 
 def test_torch_gives_the_same_input_in_the_dataset_and_the_loader(tmp_path):
     torch = pytest.importorskip("torch", reason="needs the optional extra gpnet-datagen[torch]")
-    from gpnet_datagen.storage.torch_adapter import encoded_image, torch_loader, torch_views
+    from gpnet_datagen.storage.loaders.torch_adapter import encoded_image, torch_loader, torch_views
 
     rng = np.random.default_rng(0)
     depth = rng.uniform(0.0, 1.6, (2, 30, 40)).astype(np.float32)

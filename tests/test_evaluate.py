@@ -14,8 +14,8 @@ import trimesh
 from conftest import CATALOGUE
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.datagen.cli import main
-from gpnet_datagen.datagen.evaluate import evaluate
-from gpnet_datagen.datagen.trial import (
+from gpnet_datagen.datagen.trials.evaluate import evaluate
+from gpnet_datagen.datagen.trials.trial import (
     Protocol,
     Simulators,
     execute,
@@ -28,7 +28,7 @@ from gpnet_datagen.datagen.trial import (
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import TrialConfig
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.proposals import camera_grasps, rows_to_maps, select_proposals
+from gpnet_datagen.workers.grasps.proposals import camera_grasps, rows_to_maps, select_proposals
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 AS_IS = RunConfig.model_validate({"annotation": {"mesh": {"rescale": "none"}}})
@@ -179,8 +179,8 @@ def test_clutter_removal_removes_what_it_lifts_and_stops_after_two_failures(cube
     """Two 5 cm cubes arranged on the table: each round's scene holds one object fewer than
     the last exactly when the last lifted one (2, then 1), and the oracle lifts both; two 12 cm
     cubes are never lifted: two failed rounds, both with 2 objects, nothing removed."""
-    from gpnet_datagen.datagen.clutter_trials import clear_scene
-    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects
+    from gpnet_datagen.datagen.trials.clutter_trials import clear_scene
+    from gpnet_datagen.workers.scenes.clutter_scene import AnnotatedObjects
 
     config = RunConfig.model_validate(
         {"annotation": {"mesh": {"rescale": "none"}}, "scenes": {"arranged_objects": [2, 2]}}
@@ -210,8 +210,8 @@ def test_clutter_removal_removes_what_it_lifts_and_stops_after_two_failures(cube
 def test_after_a_removal_what_it_held_up_settles_again(cube):
     """A cube left 3 cm above the table (where a lifted neighbour held it) comes down to rest
     on the table when the scene settles again; one resting stays where it was."""
-    from gpnet_datagen.datagen.clutter_trials import _moved, resettle
-    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
+    from gpnet_datagen.datagen.trials.clutter_trials import _moved, resettle
+    from gpnet_datagen.workers.scenes.clutter_scene import AnnotatedObjects, build_scene
 
     config = RunConfig.model_validate(
         {"annotation": {"mesh": {"rescale": "none"}}, "scenes": {"arranged_objects": [2, 2]}}
@@ -231,10 +231,10 @@ def test_after_a_removal_what_it_held_up_settles_again(cube):
 def test_a_proposal_on_no_object_is_executed_in_clutter_as_alone(cube):
     """A proposal on a background pixel is executed on the nearest object (and misses), in a
     single-object trial and in a clutter round alike: never recorded as no proposal."""
-    from gpnet_datagen.datagen.clutter_trials import clutter_round
-    from gpnet_datagen.datagen.trial import Choice
-    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
-    from gpnet_datagen.workers.proposals import Proposals
+    from gpnet_datagen.datagen.trials.clutter_trials import clutter_round
+    from gpnet_datagen.datagen.trials.trial import Choice
+    from gpnet_datagen.workers.grasps.proposals import Proposals
+    from gpnet_datagen.workers.scenes.clutter_scene import AnnotatedObjects, build_scene
 
     trials = TrialConfig(noise=False)
     single = trial_config(AS_IS, trials)
@@ -261,7 +261,7 @@ def test_the_trials_use_the_gripper_the_labels_were_made_for():
     """With gripper: panda the labels, the random floor's free orientations and the lift are
     the Panda's: its oracle lifts the 5 cm cube too, the hand loaded from its URDF."""
     from gpnet_datagen.datagen.driver import resolve_run_gripper
-    from gpnet_datagen.workers.hand_source import hand_from_files
+    from gpnet_datagen.workers.hands.hand_source import hand_from_files
 
     config = RunConfig.model_validate(
         {"annotation": {"mesh": {"rescale": "none"}, "gripper": "panda"}}

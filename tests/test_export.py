@@ -13,8 +13,8 @@ import pytest
 from conftest import small_config, write_small_store
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.datagen.export import COLUMNS, hinge_ranges, run_lengths
+from gpnet_datagen.storage.loaders.targets import dense_targets
 from gpnet_datagen.storage.reader import open_dataset
-from gpnet_datagen.storage.targets import dense_targets
 
 
 def y_true_of(root: Path, i: int, threshold: float = 0.5) -> np.ndarray:
@@ -79,7 +79,7 @@ def scene_store(tmp_path_factory) -> str:
     from gpnet_datagen.render.views import render_scene_views
     from gpnet_datagen.storage.records import object_record
     from gpnet_datagen.storage.writer import write_scene
-    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
+    from gpnet_datagen.workers.scenes.clutter_scene import AnnotatedObjects, build_scene
 
     url = str(tmp_path_factory.mktemp("export-scene") / "s.zarr")
     config = small_config()
@@ -99,7 +99,7 @@ def scene_store(tmp_path_factory) -> str:
 
 
 def test_an_export_rebuilds_our_targets_as_the_authors_data_py_does(store, tmp_path, capsys):
-    from gpnet_datagen.storage.data_digest import data_digest
+    from gpnet_datagen.storage.checks.data_digest import data_digest
 
     before = data_digest(store)
     out = tmp_path / "gpnet"
@@ -151,7 +151,7 @@ def test_a_clutter_scene_exports_to_the_same_targets(scene_store, tmp_path):
 
 
 def test_noisy_depth_is_the_stores_kinect_model_seeded(store, tmp_path):
-    from gpnet_datagen.storage.transforms import kinect_noise
+    from gpnet_datagen.storage.loaders.transforms import kinect_noise
 
     out = tmp_path / "noisy"
     assert main(["export", store, str(out), "-q", "--depth", "noisy", "--seed", "3"]) == 0
@@ -211,7 +211,7 @@ def test_hinge_ranges_are_the_authors_half_regions():
     np.testing.assert_array_equal(run_lengths(free)[3, [22, 23, 0, 1, 2]], [4, 4, 4, 4, 0])
     axes = np.tile([0.0, 1.0, 0.0], (4, 1))
     theta = np.radians([4 * 15.0, 0.0, 0.0, 0.0 - 7.5])  # region 3's median: half-way 23, 0
-    from gpnet_datagen.workers.hinge import approach_directions
+    from gpnet_datagen.workers.grasps.hinge import approach_directions
 
     approach = np.stack(
         [approach_directions(axes[i : i + 1], theta[i : i + 1])[0, 0] for i in range(4)]

@@ -14,10 +14,10 @@ import trimesh
 
 from conftest import CATALOGUE, driver_command, kill_driver_after
 from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.storage.checks.validate import validate_store
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.store import open_store
-from gpnet_datagen.storage.validate import validate_store
 
 
 def run_cli(*args: str) -> int:

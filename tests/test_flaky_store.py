@@ -17,7 +17,7 @@ from gpnet_datagen.datagen.cli import _retried_line
 from gpnet_datagen.datagen.retry_causes import CAUSES, STORE_UNREACHABLE
 from gpnet_datagen.schemas.config import RetryConfig, RunConfig
 from gpnet_datagen.schemas.errors import StoreUnreachable
-from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.checks.data_digest import data_digest
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.store import get_bytes, open_store, set_bytes
 

@@ -11,8 +11,12 @@ import trimesh
 from conftest import p_friction_at_least, wedge
 from gpnet_datagen.schemas import AnnotationConfig, ForceClosureConfig, MeshConfig, SamplingConfig
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.antipodal import cone_axes, evaluate_candidates
-from gpnet_datagen.workers.force_closure import draw_perturbations, in_force_closure, robust_epsilon
+from gpnet_datagen.workers.grasps.antipodal import cone_axes, evaluate_candidates
+from gpnet_datagen.workers.grasps.force_closure import (
+    draw_perturbations,
+    in_force_closure,
+    robust_epsilon,
+)
 
 DRAWS = 2000
 PRECISE = ForceClosureConfig(num_draws=DRAWS)

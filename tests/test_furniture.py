@@ -13,7 +13,7 @@ from trimesh.ray.ray_triangle import RayMeshIntersector
 from gpnet_datagen.render.cameras import project
 from gpnet_datagen.render.head_cameras import head_camera
 from gpnet_datagen.schemas.config import CameraConfig, FurnitureConfig, SceneConfig
-from gpnet_datagen.workers.furniture import (
+from gpnet_datagen.workers.scenes.furniture import (
     UNIT_KINDS,
     Unit,
     draw_kind,
@@ -107,7 +107,7 @@ def test_the_open_table_is_a_support_without_boxes_and_physics_gives_it_its_slab
     """The open table is a support like the units: no boxes (a plane in closed form), open
     above, its region where the scenes put it; composing on it is composing on the table."""
     from gpnet_datagen.schemas.config import SceneConfig
-    from gpnet_datagen.workers.site import site_of
+    from gpnet_datagen.workers.scenes.site import site_of
 
     unit = open_table(0.25, (0.1, -0.05), (0.3, 0.3))
     assert unit.kind == "table" and unit.boxes.shape == (0, 2, 3) and unit.params == {}

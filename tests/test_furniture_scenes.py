@@ -18,12 +18,12 @@ from gpnet_datagen.schemas.config import (
     TableConfig,
 )
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.clutter_scene import scene_object
-from gpnet_datagen.workers.compose import compose_scene
-from gpnet_datagen.workers.furniture import Unit
-from gpnet_datagen.workers.hinge import hinge_frames
-from gpnet_datagen.workers.lift import LiftSimulator
-from gpnet_datagen.workers.scene_grasps import scene_free
+from gpnet_datagen.workers.grasps.hinge import hinge_frames
+from gpnet_datagen.workers.physics.lift import LiftSimulator
+from gpnet_datagen.workers.scenes.clutter_scene import scene_object
+from gpnet_datagen.workers.scenes.compose import compose_scene
+from gpnet_datagen.workers.scenes.furniture import Unit
+from gpnet_datagen.workers.scenes.scene_grasps import scene_free
 
 GRIPPER = GripperConfig()
 FURNITURE = FurnitureConfig()
@@ -142,7 +142,7 @@ def test_objects_too_tall_for_the_board_above_are_never_placed_there(cube):
 
 
 def test_the_audit_lifts_out_from_under_a_board_and_a_blocked_grasp_fails_at_pregrasp(cube):
-    from gpnet_datagen.datagen.audit import retreat_distance
+    from gpnet_datagen.datagen.inspection.audit import retreat_distance
 
     s = side(cube)
     T = on_board(cube)
@@ -191,7 +191,7 @@ def test_no_object_is_left_inside_the_units_boxes(cube):
     boxes included. A block standing on half the board takes placements the arranged draw
     does not test against the unit; physics cannot push a cube out of it, and such draws
     (seeds 3 and 4 left a cube 114 and 92 mm deep) are redrawn."""
-    from gpnet_datagen.workers.contacts import support_penetration
+    from gpnet_datagen.workers.scenes.contacts import support_penetration
 
     objects = {cube.object_id: scene_object(cube)}
     block = [[-0.15, -0.15, BOARD], [0.0, 0.15, BOARD + 0.3]]
@@ -206,7 +206,7 @@ def test_no_object_is_left_inside_the_units_boxes(cube):
 
 
 def test_support_penetration_is_the_depth_inside_a_box(cube):
-    from gpnet_datagen.workers.contacts import support_penetration
+    from gpnet_datagen.workers.scenes.contacts import support_penetration
 
     obj = scene_object(cube)
     unit = shelf(above=None, back=False)

@@ -17,15 +17,15 @@ from scipy.spatial.transform import Rotation
 from conftest import CATALOGUE
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, MeshConfig
-from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.checks.data_digest import data_digest
+from gpnet_datagen.storage.checks.validate import validate_store
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.store import open_store
-from gpnet_datagen.storage.validate import validate_store
 from gpnet_datagen.storage.writer import read_manifest
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.hand_collision import sweep_hand
-from gpnet_datagen.workers.hand_source import local_hand
-from gpnet_datagen.workers.hinge import hinge_frames, table_collisions
+from gpnet_datagen.workers.grasps.hinge import hinge_frames, table_collisions
+from gpnet_datagen.workers.hands.hand_collision import sweep_hand
+from gpnet_datagen.workers.hands.hand_source import local_hand
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 DATA = Path(pybullet_data.getDataPath())
@@ -255,7 +255,7 @@ def test_in_a_scene_the_hand_is_blocked_by_the_neighbour_and_the_board_above():
     """Two 5 cm cubes 1 cm apart on the table, a board 3 cm above them: the Panda's free
     orientations in the scene are a subset of each cube's own, fewer with the neighbour,
     fewer again under the board, and no approach from straight above stays free under it."""
-    from gpnet_datagen.workers.scene_grasps import scene_free
+    from gpnet_datagen.workers.scenes.scene_grasps import scene_free
 
     panda = preset("panda")
     config = AnnotationConfig(mesh=MeshConfig(rescale="none"), gripper=panda)

@@ -13,16 +13,20 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from conftest import catalogue_urdf, small_config
-from gpnet_datagen.datagen.audit import hand_files_for
 from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.datagen.inspection.audit import hand_files_for
 from gpnet_datagen.schemas.audit import AuditConfig, AuditReport
 from gpnet_datagen.schemas.config import GripperConfig, TableConfig
 from gpnet_datagen.workers.frames import xyzw_from_matrix
-from gpnet_datagen.workers.hand_collision import mesh_collisions, sweep_hand
-from gpnet_datagen.workers.hand_pybullet import load_hand, set_opening, write_hand_urdf
-from gpnet_datagen.workers.hand_source import hand_from_files, read_hand_files, resolve_gripper
-from gpnet_datagen.workers.lift import LiftSimulator
-from gpnet_datagen.workers.mesh_io import load_source
+from gpnet_datagen.workers.hands.hand_collision import mesh_collisions, sweep_hand
+from gpnet_datagen.workers.hands.hand_pybullet import load_hand, set_opening, write_hand_urdf
+from gpnet_datagen.workers.hands.hand_source import (
+    hand_from_files,
+    read_hand_files,
+    resolve_gripper,
+)
+from gpnet_datagen.workers.mesh.mesh_io import load_source
+from gpnet_datagen.workers.physics.lift import LiftSimulator
 
 AUDIT = AuditConfig()
 # Bullet pads every convex hull it makes of a mesh (a URDF's, or createCollisionShape's) with

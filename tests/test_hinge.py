@@ -7,8 +7,8 @@ import pytest
 import trimesh
 
 from gpnet_datagen.schemas import GripperConfig
-from gpnet_datagen.workers.gripper import gripper_boxes
-from gpnet_datagen.workers.hinge import (
+from gpnet_datagen.workers.grasps.gripper import gripper_boxes
+from gpnet_datagen.workers.grasps.hinge import (
     free_regions,
     hinge_frames,
     object_collisions,
@@ -191,8 +191,8 @@ def test_closed_form_table_check_agrees_with_fcl_against_a_table_box():
 def test_object_check_agrees_with_points_sampled_in_the_boxes():
     from conftest import catalogue_urdf
     from gpnet_datagen.schemas import MeshConfig
-    from gpnet_datagen.workers.mesh_io import load_source
-    from gpnet_datagen.workers.prepare import prepare_mesh
+    from gpnet_datagen.workers.mesh.mesh_io import load_source
+    from gpnet_datagen.workers.mesh.prepare import prepare_mesh
 
     mesh = prepare_mesh(
         load_source(catalogue_urdf(3), "003"), MeshConfig(), np.random.default_rng(0)

@@ -9,12 +9,12 @@ import trimesh
 
 from gpnet_datagen.schemas.config import CollisionConfig, SceneConfig
 from gpnet_datagen.schemas.scenes import SceneRecord
-from gpnet_datagen.workers.collision import decompose
-from gpnet_datagen.workers.compose import compose_scene
-from gpnet_datagen.workers.contact_certificate import certify, surface_distance
-from gpnet_datagen.workers.scene_objects import SceneObject
-from gpnet_datagen.workers.scene_settle import settle_on_site
-from gpnet_datagen.workers.site import site_of
+from gpnet_datagen.workers.grasps.collision import decompose
+from gpnet_datagen.workers.scenes.compose import compose_scene
+from gpnet_datagen.workers.scenes.contact_certificate import certify, surface_distance
+from gpnet_datagen.workers.scenes.scene_objects import SceneObject
+from gpnet_datagen.workers.scenes.scene_settle import settle_on_site
+from gpnet_datagen.workers.scenes.site import site_of
 
 TABLE_Z = 0.5
 BOUND = CollisionConfig().max_outward_error
@@ -171,8 +171,8 @@ def plank_scene(sunk: float):
 def test_the_sink_check_takes_the_triangles_of_a_plank_across_a_board(sunk, tmp_path):
     import zarr
 
+    from gpnet_datagen.storage.checks.validate import _check_placed, _GraspTables
     from gpnet_datagen.storage.layout import object_path
-    from gpnet_datagen.storage.validate import _check_placed, _GraspTables
 
     plank, scene, board = plank_scene(sunk)
     vertices = plank.vertices @ scene.T_world_object[0, :3, :3].T + scene.T_world_object[0, :3, 3]
@@ -197,7 +197,7 @@ def test_the_sink_check_takes_the_triangles_of_a_plank_across_a_board(sunk, tmp_
 
 
 def test_the_sink_check_finds_two_meshes_reaching_into_each_other():
-    from gpnet_datagen.storage.sink import placed_depths
+    from gpnet_datagen.storage.checks.sink import placed_depths
 
     box = trimesh.creation.box((0.05, 0.05, 0.05))
     T = np.stack([np.eye(4), np.eye(4)])

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from conftest import free_port, installed_script, processes_under
+from gpnet_datagen.storage.checks.validate import validate_store
 from gpnet_datagen.storage.info import store_info
-from gpnet_datagen.storage.validate import validate_store
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -294,3 +294,88 @@ def test_the_checks_fail_on_a_cycle_and_a_layer_violation():
     assert problems[2].startswith(f"{st} (storage/) imports gpnet_datagen.render.d (render/)")
     # the allow-list excuses exactly what it names
     assert len(layer_violations(graph, {(s, w): "synthetic"})) == 2
+
+
+# The rooms of a folder (its sub-packages), and which other rooms of the same folder each may
+# import. A folder's loose modules may import any of its rooms (``annotate`` runs them all), and
+# every room may import the folder's loose modules (``frames``, ``seeding``): the cycle test
+# above keeps the two directions from meeting.
+ROOMS: dict[str, dict[str, frozenset[str]]] = {
+    "workers": {
+        "mesh": frozenset(),
+        "hands": frozenset(),
+        "grasps": frozenset({"hands"}),
+        "physics": frozenset({"grasps", "hands"}),
+        "scenes": frozenset({"mesh", "grasps", "hands", "physics"}),
+    },
+    "datagen": {
+        "bench": frozenset(),
+        "inspection": frozenset(),
+        "trials": frozenset({"inspection"}),
+    },
+    "storage": {"checks": frozenset(), "loaders": frozenset()},
+}
+MOST_MODULES = 15
+
+
+def room(module: str) -> str | None:
+    """The sub-package of its folder a module stands in, None for a folder's loose modules."""
+    parts = module.split(".")
+    return parts[2] if len(parts) > 3 else None
+
+
+def room_violations(graph: Graph) -> list[str]:
+    """One sentence per import from one room of a folder into another that ``ROOMS`` forbids."""
+    out = []
+    for module, edges in sorted(graph.items()):
+        src = room(module)
+        for edge in edges:
+            dst = room(edge.target)
+            if layer(module) != layer(edge.target) or src is None or dst in (None, src):
+                continue
+            may = ROOMS[layer(module)][src]
+            if dst not in may:
+                out.append(
+                    f"{module} ({layer(module)}/{src}/) imports {edge.target} "
+                    f"({layer(module)}/{dst}/), {_describe(edge)}: {src}/ may import only "
+                    f"{sorted(may) or 'its own folder loose modules'}"
+                )
+    return out
+
+
+def test_every_import_keeps_the_rooms_of_its_folder():
+    problems = room_violations(import_graph(package_files()))
+    assert not problems, "\n".join(problems)
+
+
+def test_every_room_is_named_in_the_rules_and_says_what_it_computes():
+    for folder in FOLDERS:
+        rooms = sorted(p.parent.name for p in (ROOT / folder).glob("*/__init__.py"))
+        if folder == "schemas":
+            continue  # schemas/config is one record type's home, not a room of rules
+        assert rooms == sorted(ROOMS.get(folder, {})), (folder, rooms)
+        for name in rooms:
+            doc = ast.get_docstring(ast.parse((ROOT / folder / name / "__init__.py").read_text()))
+            assert doc and "May import" in " ".join(doc.split()), (
+                f"{folder}/{name}: say what it may import"
+            )
+
+
+def test_no_folder_holds_more_than_fifteen_modules():
+    crowded = {}
+    for folder in [ROOT / f for f in FOLDERS] + [
+        p.parent for f in FOLDERS for p in (ROOT / f).glob("*/__init__.py")
+    ]:
+        modules = [p for p in folder.glob("*.py") if p.name != "__init__.py"]
+        if len(modules) > MOST_MODULES:
+            crowded[str(folder.relative_to(ROOT))] = len(modules)
+    assert not crowded, f"more than {MOST_MODULES} modules: {crowded}"
+
+
+def test_the_room_check_fails_on_an_import_against_the_rules():
+    hands, grasps = "gpnet_datagen.workers.hands.hand", "gpnet_datagen.workers.grasps.hinge"
+    graph = {hands: [Edge(grasps, 4, False)], grasps: [Edge(hands, 2, False)]}
+    problems = room_violations(graph)
+    assert len(problems) == 1 and problems[0].startswith(
+        f"{hands} (workers/hands/) imports {grasps}"
+    )

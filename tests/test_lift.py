@@ -8,7 +8,7 @@ import trimesh
 
 from gpnet_datagen.schemas.audit import AuditConfig
 from gpnet_datagen.schemas.config import GripperConfig, TableConfig
-from gpnet_datagen.workers.lift import LiftSimulator
+from gpnet_datagen.workers.physics.lift import LiftSimulator
 
 AUDIT = AuditConfig()
 

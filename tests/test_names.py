@@ -21,7 +21,7 @@ from conftest import CATALOGUE, kill_all, moto_s3, processes_under
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.storage.layout import check_object_ids
-from gpnet_datagen.workers.mesh_io import parse_bundle, read_bundle
+from gpnet_datagen.workers.mesh.mesh_io import parse_bundle, read_bundle
 
 SAFE = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-"
 
@@ -296,7 +296,7 @@ def test_a_catalogue_of_bad_names_writes_only_inside_its_store(nasty, nasty_runs
     """Names that are no store keys get safe ids (the name kept as the source), the URDFs
     whose mesh lies outside their folder fail as unsafe_path, and nothing outside the store
     changes: the folder holding the catalogue, the outside mesh and the store is as it was."""
-    from gpnet_datagen.storage.validate import validate_store
+    from gpnet_datagen.storage.checks.validate import validate_store
 
     folder, root, _ = nasty
     (result, store, before), _ = nasty_runs
@@ -374,9 +374,9 @@ def test_a_full_disk_stops_the_run_with_one_line_and_resume_finishes_the_same_st
     line naming the store and its free space; what it committed validates; once a filler
     file is removed, ``--resume`` gives the undisturbed run's data digest. In a mount
     namespace of its own (``unshare -m``): the tmpfs goes with it."""
-    from gpnet_datagen.storage.data_digest import data_digest
+    from gpnet_datagen.storage.checks.data_digest import data_digest
+    from gpnet_datagen.storage.checks.validate import validate_store
     from gpnet_datagen.storage.reader import open_dataset
-    from gpnet_datagen.storage.validate import validate_store
 
     if os.geteuid() != 0:
         pytest.fail("the full-disk test mounts a tmpfs in its own namespace: run it as root")

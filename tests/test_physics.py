@@ -1,4 +1,4 @@
-"""The one pybullet world (workers/physics.py): closed-form motion, the settings a world is
+"""The one pybullet world (workers/physics/physics.py): closed-form motion, the settings a world is
 built with, and that no other module builds one."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from gpnet_datagen.workers.physics import StaticBox, World, WorldSettings
+from gpnet_datagen.workers.physics.physics import StaticBox, World, WorldSettings
 
 PACKAGE = Path(__file__).resolve().parents[1]
 STEP = 1.0 / 240.0
@@ -85,11 +85,12 @@ def test_supports_stand_where_their_boxes_say_in_order_and_the_client_is_closed(
     assert world.client == -1
 
 
-# What builds a world: only workers/physics.py calls these. render/tinyrenderer.py connects its
-# own client to rasterise visual shapes (no physics: no gravity, no steps); it is the renderer's.
+# What builds a world: only workers/physics/physics.py calls these. render/tinyrenderer.py
+# connects its own client to rasterise visual shapes (no physics: no gravity, no steps); it is
+# the renderer's.
 _WORLD_CALLS = {"connect", "setGravity", "setTimeStep", "setPhysicsEngineParameter"}
 _RENDERER = {"connect", "resetSimulation"}
-_ALLOWED = {Path("workers/physics.py"): _WORLD_CALLS | {"resetSimulation"}}
+_ALLOWED = {Path("workers/physics/physics.py"): _WORLD_CALLS | {"resetSimulation"}}
 _ALLOWED[Path("render/tinyrenderer.py")] = _RENDERER
 
 

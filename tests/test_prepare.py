@@ -11,8 +11,8 @@ import trimesh
 
 from conftest import catalogue_urdf
 from gpnet_datagen.schemas import MeshConfig, MeshError
-from gpnet_datagen.workers.mesh_io import load_source
-from gpnet_datagen.workers.prepare import prepare_mesh
+from gpnet_datagen.workers.mesh.mesh_io import load_source
+from gpnet_datagen.workers.mesh.prepare import prepare_mesh
 
 REJECTS = json.loads((Path(__file__).parent / "data" / "random_urdfs_rejects.json").read_text())
 
@@ -196,7 +196,7 @@ def open_tube(inner: float = 0.3, outer: float = 0.5, height: float = 1.0) -> tr
 
 
 def test_a_piece_is_convex_up_to_the_tolerance_with_or_without_holes():
-    from gpnet_datagen.workers.fuse import nearly_convex
+    from gpnet_datagen.workers.mesh.fuse import nearly_convex
 
     tol = MeshConfig().convex_piece_tolerance
     box = trimesh.creation.box((1, 1, 1))
@@ -242,7 +242,7 @@ def test_a_scan_like_teddy_whose_union_leaves_an_empty_body_does_not_crash_the_w
     """A dense, dimpled copy of the teddy's convex hulls fused into a body of no triangles
     besides the teddy: python-fcl's distance to that empty model crashed the process
     (segmentation fault). The empty body is dropped and the teddy prepares."""
-    from gpnet_datagen.datagen.bench_scans import scan_meshes
+    from gpnet_datagen.datagen.bench.bench_scans import scan_meshes
 
     teddy = next(p for p in scan_meshes(tmp_path, 6) if p.stem == "scan-teddy")
     prepared = prepare(teddy)

@@ -16,8 +16,8 @@ import trimesh
 
 from conftest import CATALOGUE
 from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
-from gpnet_datagen.datagen.evaluate import evaluate, format_report
-from gpnet_datagen.datagen.trial import (
+from gpnet_datagen.datagen.trials.evaluate import evaluate, format_report
+from gpnet_datagen.datagen.trials.trial import (
     DECILES,
     Choice,
     Protocol,
@@ -35,8 +35,8 @@ from gpnet_datagen.datagen.trial import (
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.evaluate import PROTOCOL_NAMES, PROTOCOLS, TrialConfig
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.lift import LiftSimulator, retreat_pose
-from gpnet_datagen.workers.proposals import Proposals
+from gpnet_datagen.workers.grasps.proposals import Proposals
+from gpnet_datagen.workers.physics.lift import LiftSimulator, retreat_pose
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "protocols.md"
 AS_IS = RunConfig.model_validate({"annotation": {"mesh": {"rescale": "none"}}})
@@ -256,8 +256,8 @@ def test_vgns_packed_and_pile_scenes_compose_and_are_cleared(mode):
     """Four 4 cm cubes: a packed scene stands them inside the 14 cm square about the centre
     (x, y U(0.08, 0.22) of the 0.30 m workspace), a pile drops them into the walls; both keep
     the mode in the record, and the oracle clears them round by round (one fewer each)."""
-    from gpnet_datagen.datagen.clutter_trials import clear_scene
-    from gpnet_datagen.workers.clutter_scene import AnnotatedObjects, build_scene
+    from gpnet_datagen.datagen.trials.clutter_trials import clear_scene
+    from gpnet_datagen.workers.scenes.clutter_scene import AnnotatedObjects, build_scene
 
     config = RunConfig.model_validate(
         {
@@ -284,7 +284,7 @@ def test_vgns_packed_and_pile_scenes_compose_and_are_cleared(mode):
 def test_an_object_that_does_not_stay_on_its_landing_is_unstable_not_missed(cube):
     """The cube of a trial view left 10 cm above the table: it falls before the hand comes,
     and the trial's outcome is ``unstable`` (not ``missed``) under both protocols."""
-    from gpnet_datagen.datagen.trial import TrialView
+    from gpnet_datagen.datagen.trials.trial import TrialView
     from gpnet_datagen.schemas.scenes import SceneRecord
 
     for trials in (STRICT, AUTHORS):

@@ -143,7 +143,7 @@ def test_the_link_check_finds_a_broken_link(tmp_path):
     page.write_text("# A page\n\n## Its part\n\n[ok](#its-part) [bad](#nothing) [gone](gone.md)\n")
     assert anchors(page) == {"a-page", "its-part"}
     assert links(page) == ["#its-part", "#nothing", "gone.md"]
-    heading = "3.2 Stable poses (`workers/stable_poses.py`)"
+    heading = "3.2 Stable poses (`workers/mesh/stable_poses.py`)"
     assert slug(heading) == "32-stable-poses-workersstable_posespy"
 
 

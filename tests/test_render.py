@@ -25,7 +25,7 @@ from gpnet_datagen.schemas import (
     RenderConfig,
 )
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.hinge import approach_directions
+from gpnet_datagen.workers.grasps.hinge import approach_directions
 
 CAMERAS = CameraConfig()
 RENDER = RenderConfig()
@@ -322,7 +322,7 @@ def duplicated(record, epsilon_b, free_b):
         widths=np.concatenate([g.widths, g.widths]),
         epsilon=np.concatenate([g.epsilon, epsilon_b]),
     )
-    from gpnet_datagen.workers.hinge import free_regions
+    from gpnet_datagen.workers.grasps.hinge import free_regions
 
     free = np.concatenate([record.hinge.free, free_b], axis=1)
     medians, counts, full = free_regions(free, record.hinge.step_deg)
@@ -430,8 +430,8 @@ def test_every_row_of_a_catalogue_store_matches_its_depth(tmp_path):
     """An independent check through the loader: each row's pixel shows its contact's depth
     (within the tolerance and the stored depth's 0.05 mm rounding)."""
     from conftest import write_small_store
+    from gpnet_datagen.storage.checks.validate import validate_store
     from gpnet_datagen.storage.reader import open_dataset
-    from gpnet_datagen.storage.validate import validate_store
 
     url = str(tmp_path / "rows.zarr")
     write_small_store(url, (1, 3))

@@ -15,7 +15,7 @@ from scipy.spatial import ConvexHull
 
 from conftest import small_config, write_small_store
 from gpnet_datagen.datagen.cli import main
-from gpnet_datagen.datagen.overlay import gripper_outline
+from gpnet_datagen.datagen.inspection.overlay import gripper_outline
 from gpnet_datagen.render.cameras import project
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
@@ -200,7 +200,7 @@ def test_report_opens_offline_in_chromium_and_shows_the_grid(report, tmp_path):
 
 def test_a_long_caption_fits_its_tile():
     """The scene tiles' captions ran past the tile's edge."""
-    from gpnet_datagen.datagen.figures import FONT, caption, fit_text
+    from gpnet_datagen.datagen.inspection.figures import FONT, caption, fit_text
 
     text = "scene-000123 (sideboard) view 17: 5 objects, 1,234 rows, 567 q=1"
     width = 360 - 12

@@ -12,10 +12,10 @@ import pytest
 
 from conftest import CATALOGUE, driver_command, kill_driver_after
 from gpnet_datagen.datagen.cli import main
+from gpnet_datagen.storage.checks.validate import validate_store
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.store import read
-from gpnet_datagen.storage.validate import validate_store
 
 SCENES = 4
 
@@ -129,7 +129,7 @@ def test_a_killed_driver_resumes_the_scenes_it_had_not_committed(catalogue, refe
 
 def test_scene_views_load_through_the_torch_adapter(reference):
     torch = pytest.importorskip("torch", reason="the optional torch extra")
-    from gpnet_datagen.storage.torch_adapter import torch_views
+    from gpnet_datagen.storage.loaders.torch_adapter import torch_views
 
     ds = open_dataset(reference)
     scene_views = np.arange(ds.object_view_count, len(ds))
@@ -163,7 +163,7 @@ def in_steps(sample):
 
 def test_the_torch_loader_gives_a_dataloaders_batches_of_torch_views(reference):
     torch = pytest.importorskip("torch", reason="the optional torch extra")
-    from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
+    from gpnet_datagen.storage.loaders.torch_adapter import torch_loader, torch_views
 
     ds = open_dataset(reference)
     picked = np.r_[0 : ds.object_view_count : 4, ds.object_view_count : len(ds) : 2]
@@ -207,7 +207,7 @@ def test_the_torch_loader_gives_a_dataloaders_batches_of_torch_views(reference):
 
 
 def test_audit_lifts_scene_rows_with_their_neighbours(reference):
-    from gpnet_datagen.datagen.audit import run_audit, sample_rows
+    from gpnet_datagen.datagen.inspection.audit import run_audit, sample_rows
 
     ds = open_dataset(reference)
     chosen = sample_rows(ds, 400, seed=0)
@@ -229,8 +229,8 @@ def test_audit_lifts_scene_rows_with_their_neighbours(reference):
 def test_report_shows_scene_tiles_with_instance_outlines(reference, tmp_path):
     import cv2
 
-    from gpnet_datagen.datagen.overlay import OUTLINE, draw_view
-    from gpnet_datagen.datagen.report import write_report
+    from gpnet_datagen.datagen.inspection.overlay import OUTLINE, draw_view
+    from gpnet_datagen.datagen.inspection.report import write_report
 
     page = write_report(reference, tmp_path / "report", views=4)
     html = page.read_text()
@@ -248,7 +248,7 @@ def test_report_shows_scene_tiles_with_instance_outlines(reference, tmp_path):
 
 
 def test_scenes_on_furniture_units_end_to_end(catalogue, tmp_path):
-    from gpnet_datagen.datagen.audit import run_audit
+    from gpnet_datagen.datagen.inspection.audit import run_audit
 
     urls = [str(tmp_path / f"units-{cpus}.zarr") for cpus in (2, 1)]
     for cpus, url in zip((2, 1), urls, strict=True):

@@ -16,9 +16,9 @@ from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, RenderConfig
 from gpnet_datagen.schemas.scenes import SceneRecord, pack_free, unpack_free
 from gpnet_datagen.workers import annotate_object
-from gpnet_datagen.workers.gripper import box_corners, gripper_boxes
-from gpnet_datagen.workers.hinge import hinge_frames
-from gpnet_datagen.workers.scene_grasps import scene_free
+from gpnet_datagen.workers.grasps.gripper import box_corners, gripper_boxes
+from gpnet_datagen.workers.grasps.hinge import hinge_frames
+from gpnet_datagen.workers.scenes.scene_grasps import scene_free
 
 GRIPPER = GripperConfig()
 RENDER = RenderConfig()
@@ -206,7 +206,7 @@ def test_instances_come_from_the_geometry_at_a_depth_tie(cube):
 def test_a_lift_in_a_scene_meets_the_other_objects_in_place(cube):
     from gpnet_datagen.schemas.audit import AuditConfig
     from gpnet_datagen.schemas.config import TableConfig
-    from gpnet_datagen.workers.lift import LiftSimulator
+    from gpnet_datagen.workers.physics.lift import LiftSimulator
 
     s = side(cube)
     T_object = placed(cube, 0.0)
@@ -230,7 +230,7 @@ def test_a_swept_box_that_misses_every_bounding_box_is_never_tested():
     found, so that python-fcl decides them."""
     from scipy.spatial.transform import Rotation
 
-    from gpnet_datagen.workers.scene_grasps import _meets_bounds
+    from gpnet_datagen.workers.scenes.scene_grasps import _meets_bounds
 
     rng = np.random.default_rng(2)
     boxes = gripper_boxes(GRIPPER, GRIPPER.approach_distance, GRIPPER.clearance)
@@ -260,7 +260,7 @@ def test_posed_obstacles_block_what_their_meshes_moved_into_the_frame_would(cube
     """The gripper against other objects posed by their own BVHs (each built once a scene)
     blocks the very orientations that the objects' meshes moved into the grasps' frame and
     joined into one mesh do (how every object was tested before)."""
-    from gpnet_datagen.workers.hinge import (
+    from gpnet_datagen.workers.grasps.hinge import (
         Obstacle,
         mesh_bvh,
         object_collisions,

@@ -10,10 +10,10 @@ import trimesh
 from gpnet_datagen.schemas import MeshConfig, MeshError
 from gpnet_datagen.schemas.config import AnnotationConfig
 from gpnet_datagen.workers.annotate import holding_poses
-from gpnet_datagen.workers.mesh_io import load_source
-from gpnet_datagen.workers.prepare import prepare_mesh
-from gpnet_datagen.workers.settle import RigidHull, settle_motion
-from gpnet_datagen.workers.stable_poses import stable_poses
+from gpnet_datagen.workers.mesh.mesh_io import load_source
+from gpnet_datagen.workers.mesh.prepare import prepare_mesh
+from gpnet_datagen.workers.mesh.stable_poses import stable_poses
+from gpnet_datagen.workers.physics.settle import RigidHull, settle_motion
 
 REAL_SIZE = AnnotationConfig.model_validate({"mesh": {"rescale": "none"}})
 
@@ -176,7 +176,7 @@ def test_the_settled_body_carries_the_solids_mass_properties_not_its_hulls():
     """A 4 x 6 x 10 cm box: principal moments m (b² + c²) / 12 at the settle's mass, axes a
     proper rotation, the hull's vertices in that frame; a cup of the same hull has the cup's
     own, smaller moments (pybullet would derive the hull's)."""
-    from gpnet_datagen.workers.settle import _MASS
+    from gpnet_datagen.workers.physics.settle import _MASS
 
     a, b, c = 0.04, 0.06, 0.10
     box = RigidHull.of(trimesh.creation.box((a, b, c)))

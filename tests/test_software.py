@@ -15,16 +15,16 @@ import trimesh
 from conftest import CATALOGUE, small_config, write_small_store
 from gpnet_datagen.datagen.cli import main
 from gpnet_datagen.datagen.task import process_object
-from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.checks.data_digest import data_digest
+from gpnet_datagen.storage.checks.validate import validate_store
 from gpnet_datagen.storage.layout import commit_key
 from gpnet_datagen.storage.reader import read_commits
 from gpnet_datagen.storage.software import BYTE_DEPENDENCIES, software_versions
 from gpnet_datagen.storage.store import get_bytes, open_store, set_bytes
-from gpnet_datagen.storage.validate import validate_store
 from gpnet_datagen.storage.writer import StoreError, create_store, read_manifest
-from gpnet_datagen.workers.canonical_order import canonical_mesh
-from gpnet_datagen.workers.fuse import fuse_pieces
-from gpnet_datagen.workers.mesh_io import read_bundle
+from gpnet_datagen.workers.mesh.canonical_order import canonical_mesh
+from gpnet_datagen.workers.mesh.fuse import fuse_pieces
+from gpnet_datagen.workers.mesh.mesh_io import read_bundle
 
 
 @pytest.fixture(scope="module")
@@ -190,8 +190,8 @@ def test_canonical_order_depends_on_the_triangles_only():
 
 
 def test_a_sources_vertex_and_face_order_does_not_change_the_prepared_mesh():
-    from gpnet_datagen.workers.mesh_io import RawMesh
-    from gpnet_datagen.workers.prepare import prepare_mesh
+    from gpnet_datagen.workers.mesh.mesh_io import RawMesh
+    from gpnet_datagen.workers.mesh.prepare import prepare_mesh
 
     config = small_config().annotation.mesh
     mesh = trimesh.creation.capsule(height=0.05, radius=0.02, count=[12, 12])

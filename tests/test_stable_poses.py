@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from gpnet_datagen.schemas import StablePoseConfig
-from gpnet_datagen.workers.stable_poses import stable_poses
+from gpnet_datagen.workers.mesh.stable_poses import stable_poses
 
 
 def rest(mesh, config=StablePoseConfig(), table_z=0.0):

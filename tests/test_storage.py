@@ -17,15 +17,15 @@ from gpnet_datagen.render import iter_views, render_views
 from gpnet_datagen.schemas import MeshError
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.manifest import SCHEMA_VERSION
-from gpnet_datagen.storage.data_digest import data_digest
+from gpnet_datagen.storage.checks.data_digest import data_digest
+from gpnet_datagen.storage.checks.validate import validate_store
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.layout import DEPTH_UNIT
+from gpnet_datagen.storage.loaders.targets import dense_targets
+from gpnet_datagen.storage.loaders.transforms import jet, kinect_noise
 from gpnet_datagen.storage.reader import open_dataset
 from gpnet_datagen.storage.records import object_record
 from gpnet_datagen.storage.store import open_store
-from gpnet_datagen.storage.targets import dense_targets
-from gpnet_datagen.storage.transforms import jet, kinect_noise
-from gpnet_datagen.storage.validate import validate_store
 from gpnet_datagen.storage.writer import StoreError, create_store, write_failure, write_object
 from gpnet_datagen.workers import annotate_object
 
@@ -426,7 +426,7 @@ def test_torch_adapter_with_a_multi_worker_loader(tmp_path, objects):
     torch = pytest.importorskip(
         "torch", reason="PyTorch is not installed (optional extra: gpnet-datagen[torch])"
     )
-    from gpnet_datagen.storage.torch_adapter import torch_views
+    from gpnet_datagen.storage.loaders.torch_adapter import torch_views
 
     url = tmp_path / "torch.zarr"
     write_all(url, objects)
@@ -977,7 +977,7 @@ def test_torch_views_take_a_transform_that_flips_the_image(tmp_path, objects):
     torch = pytest.importorskip(
         "torch", reason="PyTorch is not installed (optional extra: gpnet-datagen[torch])"
     )
-    from gpnet_datagen.storage.torch_adapter import torch_views
+    from gpnet_datagen.storage.loaders.torch_adapter import torch_views
 
     def flip(sample):
         uv = sample.labels["uv"].copy()
@@ -1007,7 +1007,7 @@ def test_torch_paths_refuse_indices_past_the_store_when_made(tmp_path, objects):
     pytest.importorskip(
         "torch", reason="PyTorch is not installed (optional extra: gpnet-datagen[torch])"
     )
-    from gpnet_datagen.storage.torch_adapter import torch_loader, torch_views
+    from gpnet_datagen.storage.loaders.torch_adapter import torch_loader, torch_views
 
     url = tmp_path / "i.zarr"
     write_all(url, objects[:1])

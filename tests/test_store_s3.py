@@ -10,11 +10,11 @@ import pytest
 from conftest import catalogue_urdf, moto_s3, ray_in_process
 from gpnet_datagen.datagen.task import process_object
 from gpnet_datagen.schemas.config import RunConfig
+from gpnet_datagen.storage.checks.validate import validate_store
 from gpnet_datagen.storage.info import store_info
 from gpnet_datagen.storage.reader import open_dataset
-from gpnet_datagen.storage.validate import validate_store
 from gpnet_datagen.storage.writer import create_store
-from gpnet_datagen.workers.mesh_io import read_bundle
+from gpnet_datagen.workers.mesh.mesh_io import read_bundle
 
 CONFIG = RunConfig.model_validate(
     {
@@ -81,8 +81,8 @@ def test_ray_workers_write_one_s3_store(s3, ray_cluster, tmp_path):
         for name in a.labels:
             np.testing.assert_array_equal(a.labels[name], b.labels[name])
     # audit and report reach the S3 store with --endpoint-url, as info and validate do
-    from gpnet_datagen.datagen.audit import run_audit
     from gpnet_datagen.datagen.cli import main
+    from gpnet_datagen.datagen.inspection.audit import run_audit
 
     endpoint = s3["client_kwargs"]["endpoint_url"]
     assert run_audit(url, 4, storage_options=s3).trials == run_audit(str(local), 4).trials

@@ -128,13 +128,13 @@ def test_a_saved_checkpoint_proposes_grasps_on_the_object(store_from_above, exam
     through the checkpoint too, and every grasp the post-processing proposes lies on the
     object's mask. The script's --save writes one; a bare state_dict and a damaged file are
     refused with their reason."""
-    from gpnet_datagen.datagen.checkpoint import (
+    from gpnet_datagen.datagen.trials.checkpoint import (
         CheckpointError,
         checkpoint_model,
         read_checkpoint,
         save_checkpoint,
     )
-    from gpnet_datagen.workers.proposals import select_proposals
+    from gpnet_datagen.workers.grasps.proposals import select_proposals
 
     store = store_from_above
     # the OpenCV input this fit was tuned on (the authors' input, the default, is checked
@@ -190,8 +190,8 @@ def test_the_authors_network_trains_saves_and_is_evaluated(store, example, tmp_p
     (ResNet-50 without its classifier 23,508,032 parameters, the FCN head 9,441,286: 2048 x
     512 x 9, 1,024 of batch norm, 512 x 6 + 6), with their loss by default; a few steps on
     the CPU, saved in our checkpoint format, and one trial of datagen evaluate --policy model."""
-    from gpnet_datagen.datagen.checkpoint import read_checkpoint
     from gpnet_datagen.datagen.cli import main
+    from gpnet_datagen.datagen.trials.checkpoint import read_checkpoint
 
     net = example.build_network("fcn-resnet50")
     assert sum(p.numel() for p in net.parameters()) == 23_508_032 + 9_441_286
@@ -211,8 +211,8 @@ def test_the_authors_network_trains_saves_and_is_evaluated(store, example, tmp_p
     assert content["network"] == "fcn-resnet50" and content["input"]["encoding"] == "gpnet"
     # the checkpoint's model is the saved network fed the authors' input: its maps at the
     # training scale are the network's own on the encoded, downscaled depth
-    from gpnet_datagen.datagen.checkpoint import checkpoint_model
-    from gpnet_datagen.storage.transforms import encode_depth
+    from gpnet_datagen.datagen.trials.checkpoint import checkpoint_model
+    from gpnet_datagen.storage.loaders.transforms import encode_depth
 
     sample = open_dataset(store)[0]
     q, _, _ = checkpoint_model(saved.read_bytes())(sample.depth, sample.intrinsics)

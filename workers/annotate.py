@@ -19,22 +19,22 @@ from gpnet_datagen.schemas.records import (
     StablePoseTable,
 )
 from gpnet_datagen.schemas.sources import SourceBundle
-from gpnet_datagen.workers.antipodal import SampledGrasps, sample_grasps
-from gpnet_datagen.workers.collision import CollisionBodies, Decompose, collision_bodies
-from gpnet_datagen.workers.hand import HandModel
-from gpnet_datagen.workers.hand_collision import sweep_hand
-from gpnet_datagen.workers.hand_source import local_hand
-from gpnet_datagen.workers.hinge import (
+from gpnet_datagen.workers.grasps.antipodal import SampledGrasps, sample_grasps
+from gpnet_datagen.workers.grasps.collision import CollisionBodies, Decompose, collision_bodies
+from gpnet_datagen.workers.grasps.hinge import (
     free_regions,
     hinge_frames,
     object_collisions,
     table_collisions,
 )
-from gpnet_datagen.workers.mesh_io import RawMesh, default_object_id, load_source
-from gpnet_datagen.workers.prepare import PreparedMesh, prepare_mesh
+from gpnet_datagen.workers.hands.hand import HandModel
+from gpnet_datagen.workers.hands.hand_collision import sweep_hand
+from gpnet_datagen.workers.hands.hand_source import local_hand
+from gpnet_datagen.workers.mesh.mesh_io import RawMesh, default_object_id, load_source
+from gpnet_datagen.workers.mesh.prepare import PreparedMesh, prepare_mesh
+from gpnet_datagen.workers.mesh.stable_poses import stable_poses
+from gpnet_datagen.workers.physics.settle import RigidHull, settle_motion
 from gpnet_datagen.workers.seeding import object_rng
-from gpnet_datagen.workers.settle import RigidHull, settle_motion
-from gpnet_datagen.workers.stable_poses import stable_poses
 from gpnet_datagen.workers.timing import timed
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,210 @@
+"""The settle of a scene's objects on its site, and the removal of those that leave it
+(SPEC §9, §10).
+
+World frame as SPEC §0. Each object is a rigid compound of its body's convex pieces (its
+hull, or its exact pieces: :mod:`workers.scene_objects`), with the solid mesh's mass, centre of
+mass and inertia where the mesh is known (SPEC §2a, §11a), in a world of :mod:`workers.physics`
+built from the scene config's step and solver, the site's boxes its static supports; every draw
+gets a fresh world, since removed bodies leak. A settle steps until every object is at rest or
+the time runs out. Where asked, the settle also hands back the contact points Bullet keeps in
+the resting scene (:class:`Contacts`), for the certificate of :mod:`workers.contact_certificate`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from gpnet_datagen.schemas.config import SceneConfig
+from gpnet_datagen.workers.physics.physics import StaticBox, World, WorldSettings
+from gpnet_datagen.workers.scenes.scene_objects import SceneObject, radius, top_z
+from gpnet_datagen.workers.scenes.site import Site, site_of
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """Bullet's contact points of a resting scene, world frame, metres.
+
+    pairs : (n, 2) int64 the two bodies of each point: the index of an object among the kept
+    ones (scene order), or -1 for the support. on_a, on_b : (n, 3) float64 the point on each
+    body's surface. distance : (n,) float64 their signed distance (negative: overlap)."""
+
+    pairs: np.ndarray
+    on_a: np.ndarray
+    on_b: np.ndarray
+    distance: np.ndarray
+
+    @classmethod
+    def none(cls) -> Contacts:
+        return cls(np.zeros((0, 2), np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+
+
+def settle_scene(
+    objects: list[SceneObject], T_world_object: np.ndarray, config: SceneConfig, table_z: float
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
+    """Settle ``objects`` from T_world_object (K, 4, 4) in a fresh world and remove those that
+    leave the support; returns the settled poses (K', 4, 4), the kept indices (K',), the
+    removed (id, reason) and the physics steps taken."""
+    return settle_on_site(objects, T_world_object, config, site_of(config, table_z))
+
+
+def settle_on_site(
+    objects: list[SceneObject],
+    T_world_object: np.ndarray,
+    config: SceneConfig,
+    site: Site,
+    contacts: list[Contacts] | None = None,
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
+    """:func:`settle_scene` on ``site``; the resting scene's :class:`Contacts` appended to
+    ``contacts`` where given."""
+    with World(_settings(config, site)) as world:
+        bodies = [_body(world, o, T, config) for o, T in zip(objects, T_world_object, strict=True)]
+        return _settle_and_remove(world, bodies, objects, config, site, 0, contacts)
+
+
+def pile(
+    objects: list[SceneObject],
+    config: SceneConfig,
+    site: Site,
+    rng: np.random.Generator,
+    contacts: list[Contacts] | None = None,
+    spread: float = 0.0,
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
+    """Drop each object in a uniform rotation into walls around the region, settling after
+    each; remove the walls and settle; as :func:`settle_on_site`, the resting contacts
+    appended to ``contacts``. Under a board the drop starts as high as the object's bounding
+    sphere leaves room for. ``spread`` > 0 drops each from a uniform place within ±spread
+    times the region's size of its centre (VGN's pile: 1/6, from U(1/3, 2/3) of the
+    workspace); 0 from the centre."""
+    with World(_settings(config, site)) as world:
+        walls, bodies, steps = [world.add_box(w) for w in _walls(config, site)], [], 0
+        for obj in objects:
+            quaternion = rng.normal(size=4)  # a normal 4-vector's direction: uniform rotation
+            T = np.eye(4)
+            T[:3, :3] = trimesh.transformations.quaternion_matrix(quaternion)[:3, :3]
+            height = min(config.drop_height, site.space - radius(obj))
+            T[:3, 3] = (*site.centre, site.top + height)
+            if spread > 0:
+                T[:2, 3] += rng.uniform(-spread, spread, 2) * site.size
+            bodies.append(_body(world, obj, T, config))
+            steps += _settle(world, bodies, config)
+        for wall in walls:
+            world.remove(wall)
+        return _settle_and_remove(world, bodies, objects, config, site, steps, contacts)
+
+
+def _settle_and_remove(
+    world: World,
+    bodies: list[int],
+    objects: list[SceneObject],
+    config: SceneConfig,
+    site: Site,
+    steps: int,
+    contacts: list[Contacts] | None = None,
+) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
+    """Settle, remove every body whose centre of mass left the support's footprint (SPEC §9:
+    the face it stands on, not the region; "left_support", first), lies below the support's
+    top ("below_support") or whose top reaches past the free space under the board above
+    ("no_headroom"), and again until none is removed; ``steps`` taken before are added to the
+    count. As :func:`settle_scene`."""
+    low, high = site.footprint
+    kept: list[int] = list(range(len(bodies)))
+    removed: list[tuple[str, str]] = []
+    while True:
+        steps += _settle(world, [bodies[i] for i in kept], config)
+        T = np.asarray([_pose(world, bodies[i], objects[i]) for i in kept]).reshape(-1, 4, 4)
+        outside = np.any((T[:, :2, 3] < low) | (T[:, :2, 3] > high), axis=1)
+        below = T[:, 2, 3] < site.top
+        tall = np.array(
+            [top_z(objects[i], t) - site.top > site.space for i, t in zip(kept, T, strict=True)],
+            dtype=bool,
+        )
+        if not np.any(outside | below | tall):
+            if contacts is not None:
+                contacts.append(_contacts(world, [bodies[i] for i in kept]))
+            return T, kept, removed, steps
+        for i, out, sunk, over in zip(list(kept), outside, below, tall, strict=True):
+            if out or sunk or over:
+                reason = "left_support" if out else ("below_support" if sunk else "no_headroom")
+                removed.append((objects[i].object_id, reason))
+                world.remove(bodies[i])
+                kept.remove(i)
+
+
+def _settle(world: World, bodies: list[int], config: SceneConfig) -> int:
+    """Step until every body is at rest or ``config.max_settle_seconds`` pass; the steps."""
+    limit = int(np.ceil(config.max_settle_seconds / config.time_step))
+    for step in range(1, limit + 1):
+        world.step()
+        speeds = np.linalg.norm(world.velocities(bodies), axis=2)
+        if np.all(speeds[:, 0] < config.rest_linear_speed) and np.all(
+            speeds[:, 1] < config.rest_angular_speed
+        ):
+            return step
+    return limit
+
+
+def _settings(config: SceneConfig, site: Site) -> WorldSettings:
+    """The scene config's step and solver; the site's boxes static, of ``support_friction``."""
+    supports = tuple(
+        StaticBox.between(low, high, config.support_friction) for low, high in site.boxes
+    )
+    return WorldSettings(config.time_step, config.solver_iterations, supports=supports)
+
+
+def _walls(config: SceneConfig, site: Site) -> list[StaticBox]:
+    """Four static boxes ``config.wall_height`` tall (at most the free space above) whose
+    inner faces bound the region."""
+    (cx, cy), (hx, hy) = site.centre, site.size / 2.0
+    wall = config.wall_thickness
+    t, hz = wall / 2.0, min(config.wall_height, site.space) / 2.0
+    z = site.top + hz
+    specs = [
+        ((t, hy + wall, hz), (cx - hx - t, cy, z)),
+        ((t, hy + wall, hz), (cx + hx + t, cy, z)),
+        ((hx + wall, t, hz), (cx, cy - hy - t, z)),
+        ((hx + wall, t, hz), (cx, cy + hy + t, z)),
+    ]
+    return [StaticBox(centre, half, config.support_friction) for half, centre in specs]
+
+
+def _contacts(world: World, bodies: list[int]) -> Contacts:
+    """Every contact point Bullet keeps in ``world``, its bodies named as :class:`Contacts`."""
+    points = world.p.getContactPoints(physicsClientId=world.client)
+    if not points:
+        return Contacts.none()
+    index = {b: k for k, b in enumerate(bodies)}
+    pairs = np.array([(index.get(c[1], -1), index.get(c[2], -1)) for c in points], np.int64)
+    on_a = np.array([c[5] for c in points], np.float64).reshape(-1, 3)
+    on_b = np.array([c[6] for c in points], np.float64).reshape(-1, 3)
+    distance = np.array([c[8] for c in points], np.float64)
+    return Contacts(pairs, on_a, on_b, distance)
+
+
+def _rotation(obj: SceneObject) -> np.ndarray:
+    """T_object_body (4, 4): the body's frame (principal, :attr:`SceneObject.body_pieces`)."""
+    T = np.eye(4)
+    if obj.principal is not None:
+        T[:3, :3] = obj.principal[0]
+    return T
+
+
+def _pose(world: World, body: int, obj: SceneObject) -> np.ndarray:
+    """T_world_object (4, 4) of ``obj``'s ``body``."""
+    return world.pose(body) @ _rotation(obj).T
+
+
+def _body(world: World, obj: SceneObject, T: np.ndarray, config: SceneConfig) -> int:
+    """``obj``'s body at T_world_object (4, 4): of mass density × volume, and the solid's own
+    inertia (principal moments, its frame the principal one) where the mesh is known."""
+    mass = config.density * obj.volume
+    dynamics = {"collisionMargin": config.collision_margin}
+    if obj.principal is not None:
+        dynamics["localInertiaDiagonal"] = (obj.principal[1] * mass).tolist()
+    body = world.add_convex(
+        obj.body_pieces, mass, config.object_friction, pieces_text=obj.body_text, **dynamics
+    )
+    world.place(body, T @ _rotation(obj))
+    return body
