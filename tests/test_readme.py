@@ -144,7 +144,7 @@ def test_the_link_check_finds_a_broken_link(tmp_path):
     assert anchors(page) == {"a-page", "its-part"}
     assert links(page) == ["#its-part", "#nothing", "gone.md"]
     heading = "3.2 Stable poses (`workers/mesh/stable_poses.py`)"
-    assert slug(heading) == "32-stable-poses-workersstable_posespy"
+    assert slug(heading) == "32-stable-poses-workersmeshstable_posespy"
 
 
 def test_the_command_line_page_is_made_from_the_parser_datagen_runs():
