@@ -2,7 +2,7 @@
 
     python -m benchmarks.scaling [--objects 12] [--json FILE]
 
-What ``datagen bench`` measures (:func:`datagen.bench_scaling.scaling`), alone: the bench's
+What ``datagen bench`` measures (:func:`datagen.bench.bench_scaling.scaling`), alone: the bench's
 small per-object config (2 poses, 50 grasps, 5 views a pose), ``--objects`` default-catalogue
 objects after the bench's own end-to-end ones, each worker a Ray actor held to a core of its
 own (Linux); the wall seconds of each run, the efficiency (one / two) / 2 and each worker's

@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 
 
 def cached_decomposer(caches: list[Store], use: CacheUse | None = None) -> Decompose:
-    """:func:`workers.collision.decompose` behind ``caches``, looked up in order: a hit is
+    """:func:`workers.grasps.collision.decompose` behind ``caches``, looked up in order: a hit is
     taken as it is, a miss made and written to every cache. With ``caches``, each hit, miss
     and write that failed is counted in ``use``."""
     use = use if use is not None else CacheUse()

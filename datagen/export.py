@@ -71,7 +71,7 @@ DIFFERENCES = (
 @dataclass(frozen=True)
 class ExportOptions:
     """What an export is asked for. depth: the store's clean depth, or it through the store's
-    Kinect model (``storage.transforms.kinect_noise``, seeded by ``seed`` and the view);
+    Kinect model (``storage.loaders.transforms.kinect_noise``, seeded by ``seed`` and the view);
     val_fraction: of the objects, for ``val_indices.txt``; seed: the split's and the noise's."""
 
     format: Literal["gpnet"] = "gpnet"
@@ -108,7 +108,7 @@ def hinge_ranges(
         return np.zeros(0, np.float32)
     z0 = reference_approach(axes)
     y0 = np.cross(z0, axes)
-    # workers.hinge.approach_directions: z = cos θ z0 - sin θ y0
+    # workers.grasps.hinge.approach_directions: z = cos θ z0 - sin θ y0
     theta = np.arctan2(-np.sum(approach * y0, axis=1), np.sum(approach * z0, axis=1))
     t = np.mod(theta / np.radians(step_deg), h)
     lengths = run_lengths(free)

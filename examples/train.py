@@ -6,7 +6,7 @@
 
 Views come through ``gpnet_datagen.torch_views`` and a multi-worker ``DataLoader``; train and
 validation views are split by object (``Dataset.split``), so no object is in both. The input is
-the jet-coloured depth (``storage.transforms.encode_depth``, 3 channels): by default the
+the jet-coloured depth (``storage.loaders.transforms.encode_depth``, 3 channels): by default the
 authors' encoding, matplotlib's jet over 0.4-1.4 m as RGB (``--depth-encoding opencv``: the
 OpenCV map of earlier versions); input and targets are downscaled by ``--scale`` together
 (nearest neighbour, label pixels moved to their downscaled pixel). The network predicts, per

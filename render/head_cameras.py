@@ -1,6 +1,6 @@
 """Robot-head cameras in front of a furniture unit (SPEC §10 Cameras).
 
-Where the head stands is geometry and lives in ``workers.furniture.head_view``; this module
+Where the head stands is geometry and lives in ``workers.scenes.furniture.head_view``; this module
 turns it into a ``Camera``: a no-roll pose and intrinsics jittered as ``sample_camera`` does.
 """
 

@@ -1,7 +1,7 @@
 """Physics audit of stored labels: its settings and its results.
 
-The audit replays sampled label rows as lift tests in pybullet (``workers.lift``). Its settings
-do not change a dataset, so they are not part of :class:`schemas.config.RunConfig`; the
+The audit replays sampled label rows as lift tests in pybullet (``workers.physics.lift``). Its
+settings do not change a dataset, so they are not part of :class:`schemas.config.RunConfig`; the
 gripper's geometry and the table come from the store's own run config.
 """
 
@@ -192,7 +192,7 @@ class AuditReport(_Frozen):
     trials: list[Trial]
     collision_models: dict[str, str] = Field(
         description="Per audited object, how its exact convex pieces were made "
-        "(workers.collision); collision_body_inexact where a run deferred them and no "
+        "(workers.grasps.collision); collision_body_inexact where a run deferred them and no "
         "decomposition holds the bound (that object's rows are not replayed)."
     )
     calibration_error: float | None = Field(

@@ -248,7 +248,8 @@ class Dataset:
         return steps, instance, handle.intrinsics[j].copy(), handle.T_world_camera[j].copy(), labels
 
     def dense_targets(self, index: int) -> dict[str, np.ndarray]:
-        """SPEC §8 training maps of view ``index`` (see :func:`storage.targets.dense_targets`)."""
+        """SPEC §8 training maps of view ``index`` (see
+        :func:`storage.loaders.targets.dense_targets`)."""
         from gpnet_datagen.storage.loaders.targets import dense_targets
 
         return dense_targets(self[index])

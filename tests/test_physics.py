@@ -110,7 +110,7 @@ def test_no_module_but_physics_builds_a_pybullet_world():
                     offenders.append(f"{relative}:{node.lineno} {name}")
                 if name == "createMultiBody" and _static(node) and relative not in _ALLOWED:
                     offenders.append(f"{relative}:{node.lineno} a static body (a support)")
-    assert not offenders, "build pybullet worlds with workers.physics.World: " + ", ".join(
+    assert not offenders, "build pybullet worlds with workers.physics.physics.World: " + ", ".join(
         offenders
     )
 

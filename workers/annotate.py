@@ -58,7 +58,7 @@ def annotate_object(
     bodies included), "sampling_epsilon", "collision_hinge" and "assemble" (validation).
     Without ``exact_pieces`` (a run without scenes), a mesh whose source pieces and hull do
     not stand in for it keeps no pieces ("deferred"); ``decomposer`` makes the decomposition
-    where one is needed (a cache in front of :func:`workers.collision.decompose`).
+    where one is needed (a cache in front of :func:`workers.grasps.collision.decompose`).
     With a robot description as the gripper, ``hand`` is its model (made from the files the
     task carries); without one, it is read from ``config.gripper.hand``'s own location.
     """

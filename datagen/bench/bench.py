@@ -3,9 +3,9 @@ every figure beside its baseline from the same run.
 
     datagen bench [--quick] [--objects N] [--scenes N] [--json FILE]
 
-The figures come from :mod:`datagen.bench_pipeline` (one object's stages and their floors),
-:mod:`datagen.bench_scaling` (Ray workers), :mod:`datagen.bench_loader` (reading) and
-:mod:`datagen.bench_scenes` (arranged scenes, SPEC §9).
+The figures come from :mod:`datagen.bench.bench_pipeline` (one object's stages and their floors),
+:mod:`datagen.bench.bench_scaling` (Ray workers), :mod:`datagen.bench.bench_loader` (reading) and
+:mod:`datagen.bench.bench_scenes` (arranged scenes, SPEC §9).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 every stage, timed by phase, beside the same run's single-object figures.
 
 Each scene goes through what a run's task calls (``datagen.task.process_scene``):
-``workers.clutter_scene.build_scene``, ``render.views.render_scene_views`` and
+``workers.scenes.clutter_scene.build_scene``, ``render.views.render_scene_views`` and
 ``storage.writer.write_scene``, whose phase clocks time their stages apart. The objects a scene
 draws are annotated when it first draws them, once each, and that annotation counts towards
 the scenes' core-seconds. As a run's task, the annotation defers the exact pieces and a scene
@@ -39,7 +39,8 @@ SCENE_PHASES = (
     "labels",
     "validate_write",
 )
-# the single-object phases (datagen.bench_pipeline.PHASES) that do the same work for one object
+# the single-object phases (datagen.bench.bench_pipeline.PHASES) that do the same work for one
+# object
 OBJECT_PHASES = {
     "annotate": ("prepare", "stable_poses", "sampling_epsilon", "collision_hinge"),
     "render": ("render",),
@@ -58,7 +59,7 @@ def arranged(config: RunConfig, mode: str = "arranged") -> RunConfig:
 class Annotations:
     """The objects at ``paths`` annotated on first use, each once, as ``load`` for a scene;
     ``seconds`` (wall) and ``cpu`` (process) spent annotating. ``annotated`` serves them to
-    scenes as a worker does (:class:`workers.clutter_scene.AnnotatedObjects`)."""
+    scenes as a worker does (:class:`workers.scenes.clutter_scene.AnnotatedObjects`)."""
 
     def __init__(self, paths: list[Path], config: RunConfig, seed: int) -> None:
         self.paths = {bench_id(p): p for p in paths}

@@ -21,7 +21,7 @@ from gpnet_datagen.workers.hands.hand_source import local_hand
 POSITIVE = (0, 200, 0)
 NEGATIVE = (0, 0, 230)
 OUTLINE = (255, 255, 255)
-# the 12 edges of a box, as pairs of corner numbers of workers.gripper.box_corners
+# the 12 edges of a box, as pairs of corner numbers of workers.grasps.gripper.box_corners
 _EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
 
 

@@ -43,7 +43,7 @@ def save_checkpoint(
     depth_encoding: str = "gpnet",
 ) -> None:
     """Write ``model``'s checkpoint to ``path``: ``network`` one of :data:`NETWORKS`, its
-    input the depth encoding it was trained on (``storage.transforms.encode_depth``)."""
+    input the depth encoding it was trained on (``storage.loaders.transforms.encode_depth``)."""
     import torch
 
     from gpnet_datagen.storage.software import package_version
@@ -138,7 +138,7 @@ def _field_fits(field: str, value: Any) -> bool:
 
 
 def checkpoint_model(data: bytes) -> Any:
-    """The model of ``workers.proposals.Model`` that the checkpoint's network makes: depth
+    """The model of ``workers.grasps.proposals.Model`` that the checkpoint's network makes: depth
     (H, W) float32 metres and intrinsics (3, 3) -> q (H, W) in [0, 1], quaternion (H, W, 4),
     width (H, W), at the input's resolution (the network's maps resized back by nearest
     neighbour)."""

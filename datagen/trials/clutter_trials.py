@@ -131,7 +131,7 @@ def clear_scene(
 ) -> dict:
     """One scene's clutter removal: its objects, the rounds' outcomes, successes, attempts and
     the objects removed (a dict of plain values). Each round executes the protocol's proposals
-    with the single-object trials' executor (:func:`datagen.trial.execute`); after a lift the
+    with the single-object trials' executor (:func:`datagen.trials.trial.execute`); after a lift the
     object is removed and the others settle again. It stops when no object is left, after
     ``trials.failures_to_stop`` failures in a row, or after ``trials.max_rounds`` rounds."""
     started = time.perf_counter()

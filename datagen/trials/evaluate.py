@@ -355,7 +355,7 @@ def annotate_task(
 
 
 def scene_task(scene_id: str, records: dict[str, Any], protocol: Protocol) -> dict:
-    """One clutter scene's removal (:func:`datagen.clutter_trials.clear_scene`)."""
+    """One clutter scene's removal (:func:`datagen.trials.clutter_trials.clear_scene`)."""
     from gpnet_datagen.datagen.trials.clutter_trials import clear_scene
     from gpnet_datagen.workers.scenes.clutter_scene import AnnotatedObjects
 

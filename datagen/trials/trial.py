@@ -52,7 +52,7 @@ from gpnet_datagen.workers.seeding import object_rng, scene_checksum
 
 DECILES = 10  # the labels policy's success by ε decile: tenths of [0, 1]
 
-# checkpoint bytes -> a model of workers.proposals.Model
+# checkpoint bytes -> a model of workers.grasps.proposals.Model
 ModelLoader = Callable[[bytes], Model]
 
 

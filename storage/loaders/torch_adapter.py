@@ -33,8 +33,8 @@ def torch_views(
     (a split); ``transform`` maps the :class:`storage.reader.ViewSample` first (e.g. Kinect
     noise). Every DataLoader worker opens the store itself, so it works with
     ``num_workers > 0``, forked or spawned. With ``depth_encoding`` (``"gpnet"``, the authors'
-    input, or ``"opencv"``; :func:`storage.transforms.encode_depth`) each item also holds the
-    network's input ``image`` (3, H, W) float32, made from the (transformed) depth."""
+    input, or ``"opencv"``; :func:`storage.loaders.transforms.encode_depth`) each item also holds
+    the network's input ``image`` (3, H, W) float32, made from the (transformed) depth."""
     if depth_encoding is not None:
         check_encoding(depth_encoding)
     try:
@@ -201,8 +201,8 @@ def expand_views(packed: dict[str, Any], device: Any) -> dict[str, Any]:
 
 
 def encoded_image(depth: Any, encoding: str, near: float = 0.4, far: float = 1.4) -> Any:
-    """:func:`storage.transforms.encode_depth` in torch, on the depth's device: depth (…, H, W)
-    float32 metres -> (…, 3, H, W) float32, the same values as the numpy encoding gives."""
+    """:func:`storage.loaders.transforms.encode_depth` in torch, on the depth's device: depth (…,
+    H, W) float32 metres -> (…, 3, H, W) float32, the same values as the numpy encoding gives."""
     import torch
 
     table = torch.from_numpy(jet_table(encoding)).to(depth.device)

@@ -1,4 +1,4 @@
-"""The ``torch.utils.data.Dataset`` of :func:`storage.torch_adapter.torch_views`. It imports
+"""The ``torch.utils.data.Dataset`` of :func:`storage.loaders.torch_adapter.torch_views`. It imports
 torch, so only ``torch_views`` imports it, when called; a worker process that unpickles the
 dataset (the ``spawn`` start method, macOS's default) finds the class here by its name."""
 
@@ -18,8 +18,8 @@ from gpnet_datagen.storage.loaders.view_source import ViewSource
 class TorchViews(ViewSource, TorchDataset):
     """Each item a dict of tensors: ``depth`` (H, W) float32 metres, ``mask`` (H, W) bool,
     ``instance`` (H, W) int32, ``intrinsics`` (3, 3) and ``T_world_camera`` (4, 4) float64,
-    and :func:`storage.targets.dense_targets`' maps; with a ``depth_encoding``, ``image``
-    (3, H, W) float32 (:func:`storage.transforms.encode_depth`)."""
+    and :func:`storage.loaders.targets.dense_targets`' maps; with a ``depth_encoding``, ``image``
+    (3, H, W) float32 (:func:`storage.loaders.transforms.encode_depth`)."""
 
     depth_encoding: str | None = None
 

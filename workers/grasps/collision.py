@@ -47,7 +47,7 @@ Decompose = Callable[[trimesh.Trimesh, CollisionConfig, str], "CollisionBodies"]
 class CollisionBodies:
     """pieces : list of (n_k, 3) float64 vertices of convex hulls, object frame, metres
     outward_error : metres the pieces reach outside the surface at most (0 when inside)
-    hulls : each piece's hull as :func:`workers.physics.piece_hulls` gives it (vertices
+    hulls : each piece's hull as :func:`workers.physics.physics.piece_hulls` gives it (vertices
     (m_k, 3) float64, outward triangles (f_k, 3)), made once when the pieces were measured"""
 
     pieces: list[np.ndarray]
@@ -165,7 +165,7 @@ def _hulls(pieces: list[np.ndarray]) -> list[trimesh.Trimesh]:
 
 
 def _faces(hulls: list[trimesh.Trimesh]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The hulls as :func:`workers.physics.piece_hulls` gives them."""
+    """The hulls as :func:`workers.physics.physics.piece_hulls` gives them."""
     return [(np.asarray(h.vertices, np.float64), np.asarray(h.faces)) for h in hulls]
 
 

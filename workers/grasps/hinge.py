@@ -68,7 +68,7 @@ def object_collisions(
     """Whether the gripper, swept along its approach, meets the object: (G, H) bool; with
     ``where`` (G, H) bool, only those orientations are tested (the others come back False).
     With ``swept`` (a robot description's hand at these G grasps, SPEC §12) that hand is
-    tested (:func:`workers.hand_collision.mesh_collisions`), else the box model
+    tested (:func:`workers.hands.hand_collision.mesh_collisions`), else the box model
     (:func:`obstacle_collisions` with the mesh where the grasps are).
     """
     if swept is not None:

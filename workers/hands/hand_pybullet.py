@@ -2,7 +2,7 @@
 
 The URDF written here has the palm link as its root (the base), the hand's links below it with
 their own collision elements (boxes, cylinders and spheres as given; meshes from the
-:class:`workers.hand_source.HandFiles` bytes, written beside the URDF under their own file
+:class:`workers.hands.hand_source.HandFiles` bytes, written beside the URDF under their own file
 names, so that pybullet reads the original meshes and makes its own hulls of them), and the
 links fixed behind the palm (a flange, a wrist) attached to it by fixed joints at
 ``HandModel.rigid``'s T_palm_link. Joint origins, axes and limits are the description's; a
@@ -11,7 +11,7 @@ holds it. Pybullet ignores ``<mimic>``, so every moving joint gets its own motor
 from ``HandModel.joint_values(s)``.
 
 Frames: the base frame is the palm link's (its inertial origin is put there too, so that
-pybullet's base pose is the palm's); tool frame as in :mod:`workers.hand` (x closing, z the
+pybullet's base pose is the palm's); tool frame as in :mod:`workers.hands.hand` (x closing, z the
 approach, origin the TCP).
 """
 

@@ -2,7 +2,7 @@
 
 The driver reads the URDF and every mesh it names (a path or any fsspec URL, meshes relative
 to the URDF; ``package://`` names as pybullet reads them) into :class:`HandFiles`; a worker
-builds the :class:`workers.hand.HandModel` from those bytes and never opens a path itself.
+builds the :class:`workers.hands.hand.HandModel` from those bytes and never opens a path itself.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ class PreparedMesh:
     center_of_mass : (3,) float64, in the scaled source frame
     convex_pieces : the source's pieces, (n_k, 3) float64 vertices each in the object frame,
         where the source is a decomposition into two or more convex pieces; else None. The
-        mesh and the pieces are in canonical order (:mod:`workers.canonical_order`).
+        mesh and the pieces are in canonical order (:mod:`workers.mesh.canonical_order`).
     width : the smallest extent of the oriented bounding box, m, after rescaling
     size_cap : the factor by which ``mesh.max_extent`` scaled the object down (1: it did not)
     extent : the largest extent of the oriented bounding box, m, after rescaling

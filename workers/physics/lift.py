@@ -2,10 +2,10 @@
 
 World frame as SPEC §0: the table top at ``z = table.top_z``, gravity along -z. Grasp frame as
 SPEC §5: origin at the grasp centre, +x the closing axis, +z the approach direction. The gripper
-is the box model of :func:`workers.gripper.gripper_boxes`: the palm is the base of a multibody
-held by a fixed constraint (the arm, with a bounded force), the fingers ride on prismatic
+is the box model of :func:`workers.grasps.gripper.gripper_boxes`: the palm is the base of a
+multibody held by a fixed constraint (the arm, with a bounded force), the fingers ride on prismatic
 joints along x and close under a bounded force. With a robot description's hand (SPEC §12)
-the gripper is that hand's URDF (:mod:`workers.hand_pybullet`): its palm the base, held by the
+the gripper is that hand's URDF (:mod:`workers.hands.hand_pybullet`): its palm the base, held by the
 same constraint at the tool frame, every finger joint driven by its own motor under the same
 force bound.
 """
@@ -89,7 +89,7 @@ _TABLE_THICKNESS = OPEN_TABLE_THICKNESS  # m, below table.top_z
 
 
 class LiftSimulator:
-    """A world (:class:`workers.physics.World`) that runs lift tests of one gripper on one
+    """A world (:class:`workers.physics.physics.World`) that runs lift tests of one gripper on one
     object.
 
     Each test resets the whole world, so tests do not depend on one another. With ``hand``
@@ -363,7 +363,7 @@ class LiftSimulator:
     def _pregrasp_state(self, width: float, widest_open: bool = False) -> float:
         """The hand's opening state at the pre-grasp: the grasp's ``width`` plus twice the
         clearance plus the hand's pregrasp_gap, at most its widest (as
-        :func:`workers.hand_collision.sweep_hand` checked it); with ``widest_open``, its
+        :func:`workers.hands.hand_collision.sweep_hand` checked it); with ``widest_open``, its
         widest."""
         assert self.hand is not None and self.gripper.hand is not None
         widest = self.hand.opening_range[1]
@@ -387,7 +387,7 @@ class LiftSimulator:
             p.changeDynamics(
                 hand.body, link, lateralFriction=1.0, spinningFriction=0.0, physicsClientId=c
             )
-        # the base's inertial frame is the palm link's (workers.hand_pybullet), so the
+        # the base's inertial frame is the palm link's (workers.hands.hand_pybullet), so the
         # constraint's parent frame is the tool frame in the palm's
         arm = p.createConstraint(
             hand.body,

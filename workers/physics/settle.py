@@ -3,8 +3,8 @@
 World frame as SPEC §0: the table top at ``z = table_z``, gravity along -z. One body alone on
 a plane touches it only on its convex hull, so the object is its mesh's convex hull, with the
 mesh's own mass, centre of mass and inertia set explicitly (pybullet would take a hull's), on
-a static box, in a world of :mod:`workers.physics`. The exact convex pieces
-(:mod:`workers.collision`) are for contact with other bodies (scenes, furniture, fingers).
+a static box, in a world of :mod:`workers.physics.physics`. The exact convex pieces
+(:mod:`workers.grasps.collision`) are for contact with other bodies (scenes, furniture, fingers).
 """
 
 from __future__ import annotations

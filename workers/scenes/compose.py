@@ -3,10 +3,10 @@
 World frame as SPEC §0: the support's top at ``z = table_z`` (or a furniture unit's surface),
 gravity along -z; the region is the rectangle ``config.region_center ± config.region_size / 2``
 of that top. Each draw runs the stages in turn, each in its own module: where the scene stands
-(:mod:`workers.site`), placement (:mod:`workers.placement`, or the pile's drops), the settle
-and removal (:mod:`workers.scene_settle`), the certificate of the resting contacts
-(:mod:`workers.contact_certificate`, SPEC §11a), then the contacts that reject a draw
-(:mod:`workers.contacts`). Each object settles as its convex hull first; an object whose hull
+(:mod:`workers.scenes.site`), placement (:mod:`workers.scenes.placement`, or the pile's drops), the
+settle and removal (:mod:`workers.scenes.scene_settle`), the certificate of the resting contacts
+(:mod:`workers.scenes.contact_certificate`, SPEC §11a), then the contacts that reject a draw
+(:mod:`workers.scenes.contacts`). Each object settles as its convex hull first; an object whose hull
 the certificate does not prove gets its exact pieces (``exact``) and the draw settles again
 from the same start; a draw where no exact body proves out is drawn again.
 """
@@ -164,7 +164,7 @@ def _draw(
     contacts: list[Contacts],
 ) -> tuple[np.ndarray, list[int], list[tuple[str, str]], int]:
     """Place (arranged) or drop (piled) ``objects`` and settle them; as
-    :func:`workers.scene_settle.settle_scene`, the objects never placed first among the
+    :func:`workers.scenes.scene_settle.settle_scene`, the objects never placed first among the
     removed, the resting contacts appended to ``contacts`` (indices among the kept)."""
     if mode == "piled":
         return pile(objects, config, site, rng, contacts)

@@ -14,7 +14,7 @@ bodies touch, not only at the few points Bullet keeps per pair:
   ``max_penetration``: measured on the bodies (python-fcl's convex penetration depths), which
   hold the meshes, so that no mesh reaches deeper than its body (python-fcl's depths between
   triangles are not a reach: 7.35 mm and 400 mm for a plank 2 mm into a board; ``validate``
-  measures the meshes' triangles themselves, :mod:`storage.sink`).
+  measures the meshes' triangles themselves, :mod:`storage.checks.sink`).
 
 An object whose contact points fail, or whose exact mesh reaches too far into another's or the
 support, is one whose body the certificate does not prove. Distances to a surface are taken in

@@ -1,6 +1,7 @@
 """Contacts between a scene's objects and with its support, in python-fcl (SPEC §9).
 
-World frame as SPEC §0, metres. Objects are their exact convex pieces (:mod:`workers.collision`)
+World frame as SPEC §0, metres. Objects are their exact convex pieces
+(:mod:`workers.grasps.collision`)
 as python-fcl convexes; the support's boxes are ``(B, 2, 3)`` float64 min and max corners. A
 pair whose bounding spheres (about the centres of mass) are apart is never tested.
 """

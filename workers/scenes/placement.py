@@ -3,7 +3,7 @@ an arranged layout.
 
 World frame as SPEC §0. An arranged object rests in one of its stable poses, turned by a
 uniform yaw, at a uniform position of the site's eroded region, clear of the objects placed
-before it (python-fcl, :mod:`workers.contacts`). Every draw takes the scene's generator, in
+before it (python-fcl, :mod:`workers.scenes.contacts`). Every draw takes the scene's generator, in
 the order the scene's seeding fixes (docs/scenes.md, section 3.10).
 """
 

@@ -49,7 +49,7 @@ def scene_free(
     records : the K objects' annotations, in scene order; T_world_object : (K, 4, 4) settled.
     With ``hand`` (a robot description's, SPEC §12) its swept hulls at each grasp's opening
     are tested instead of the boxes, the same way. ``bvh_of`` gives object k's BVH of its
-    triangles (:func:`workers.hinge.mesh_bvh`) where a caller keeps them between scenes.
+    triangles (:func:`workers.grasps.hinge.mesh_bvh`) where a caller keeps them between scenes.
     """
     meshes = [trimesh.Trimesh(r.vertices, r.faces, process=False) for r in records]
     vertices = [np.asarray(r.vertices, np.float64) for r in records]

@@ -1,9 +1,9 @@
 """What composing a scene needs of one annotated object, and where its points are at a pose.
 
-Object frame as :mod:`workers.collision`: origin at the centre of mass. An object's body in
+Object frame as :mod:`workers.grasps.collision`: origin at the centre of mass. An object's body in
 every scene stage (placement, settle, contacts) is a list of convex pieces: its mesh's convex
 hull first (``body`` "hull"), its exact pieces where the contact certificate of
-:mod:`workers.contact_certificate` does not prove the hull (``body`` "pieces", SPEC §11a).
+:mod:`workers.scenes.contact_certificate` does not prove the hull (``body`` "pieces", SPEC §11a).
 Either settles with the solid mesh's own mass properties where the mesh is known (SPEC §2a).
 """
 
@@ -135,7 +135,7 @@ class SceneObject:
 
     @cached_property
     def hulls(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Each piece's convex hull (:func:`workers.physics.piece_hulls`), made once."""
+        """Each piece's convex hull (:func:`workers.physics.physics.piece_hulls`), made once."""
         return piece_hulls(self.pieces)
 
     @cached_property
@@ -147,7 +147,8 @@ class SceneObject:
     @cached_property
     def pieces_text(self) -> str:
         """The OBJ text of the hulls that pybullet reads as the object's compound shape
-        (:func:`workers.physics.pieces_obj_text`), made once for every scene it settles in."""
+        (:func:`workers.physics.physics.pieces_obj_text`), made once for every scene it settles
+        in."""
         return pieces_obj_text(self.hulls)
 
     @cached_property

@@ -2,12 +2,14 @@
 (SPEC §9, §10).
 
 World frame as SPEC §0. Each object is a rigid compound of its body's convex pieces (its
-hull, or its exact pieces: :mod:`workers.scene_objects`), with the solid mesh's mass, centre of
-mass and inertia where the mesh is known (SPEC §2a, §11a), in a world of :mod:`workers.physics`
+hull, or its exact pieces: :mod:`workers.scenes.scene_objects`), with the solid mesh's mass, centre
+of mass and inertia where the mesh is known (SPEC §2a, §11a), in a world of
+:mod:`workers.physics.physics`
 built from the scene config's step and solver, the site's boxes its static supports; every draw
 gets a fresh world, since removed bodies leak. A settle steps until every object is at rest or
 the time runs out. Where asked, the settle also hands back the contact points Bullet keeps in
-the resting scene (:class:`Contacts`), for the certificate of :mod:`workers.contact_certificate`.
+the resting scene (:class:`Contacts`), for the certificate of
+:mod:`workers.scenes.contact_certificate`.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 free height above it (SPEC §9, §10).
 
 World frame as SPEC §0. Boxes are ``(B, 2, 3)`` float64 min and max corners, metres: the open
-table is one box 0.1 m thick under its top; a furniture unit (:mod:`workers.furniture`) is
+table is one box 0.1 m thick under its top; a furniture unit (:mod:`workers.scenes.furniture`) is
 its own boxes, its region centred on world x = y = 0.
 """
 
@@ -47,8 +47,8 @@ def site_of(
 ) -> Site:
     """The open table (``support`` None, or the open table's unit, which has no boxes) as a
     slab of ``table_size`` (x, y) at ``table_z``, 0.1 m thick, its region centred on
-    ``config.region_center``; or a furniture unit (:class:`workers.furniture.Unit`: its boxes,
-    surface and region, centred on world x = y = 0), objects keeping ``margin`` below the
+    ``config.region_center``; or a furniture unit (:class:`workers.scenes.furniture.Unit`: its
+    boxes, surface and region, centred on world x = y = 0), objects keeping ``margin`` below the
     board above."""
     if support is None or not len(support.boxes):
         centre = np.asarray(config.region_center, dtype=np.float64)
