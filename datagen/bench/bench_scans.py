@@ -40,20 +40,23 @@ def scan_meshes(folder: Path, count: int, seed: int = 0) -> list[Path]:
     return out
 
 
+def _vessel(radius: float, height: float, wall: float) -> trimesh.Trimesh:
+    """An open cylinder of outer ``radius`` and ``height`` (m) with a ``wall``-thick side and
+    bottom, standing on z = -height / 2."""
+    outer = trimesh.creation.cylinder(radius=radius, height=height, sections=64)
+    inner = trimesh.creation.cylinder(radius=radius - wall, height=height, sections=64)
+    inner.apply_translation([0, 0, wall + 1e-4])
+    return outer.difference(inner)
+
+
 def _cup() -> trimesh.Trimesh:
     """A 4 cm radius, 10 cm tall cup with a 5 mm wall and bottom."""
-    outer = trimesh.creation.cylinder(radius=0.04, height=0.10, sections=64)
-    inner = trimesh.creation.cylinder(radius=0.035, height=0.10, sections=64)
-    inner.apply_translation([0, 0, 0.005 + 1e-4])
-    return outer.difference(inner)
+    return _vessel(0.04, 0.10, 0.005)
 
 
 def _bowl() -> trimesh.Trimesh:
     """A 6 cm radius, 4 cm tall bowl with a 6 mm wall and bottom."""
-    outer = trimesh.creation.cylinder(radius=0.06, height=0.04, sections=64)
-    inner = trimesh.creation.cylinder(radius=0.054, height=0.04, sections=64)
-    inner.apply_translation([0, 0, 0.006 + 1e-4])
-    return outer.difference(inner)
+    return _vessel(0.06, 0.04, 0.006)
 
 
 SCAN_COUNT = 7  # the meshes :func:`scan_meshes` makes at most
