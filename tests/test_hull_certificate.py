@@ -10,7 +10,7 @@ import trimesh
 from gpnet_datagen.schemas.config import CollisionConfig, SceneConfig
 from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.workers.grasps.collision import decompose
-from gpnet_datagen.workers.scenes.compose import compose_scene
+from gpnet_datagen.workers.scenes.compose import Composition, compose_scene
 from gpnet_datagen.workers.scenes.contact_certificate import certify, surface_distance
 from gpnet_datagen.workers.scenes.scene_objects import SceneObject
 from gpnet_datagen.workers.scenes.scene_settle import settle_on_site
@@ -20,6 +20,8 @@ TABLE_Z = 0.5
 BOUND = CollisionConfig().max_outward_error
 FLOOR = 0.005  # m: the bowl's bottom
 BALL = 0.02  # m: the ball's radius
+# piled: the ball dropped after the bowl, into the region the bowl stands in
+NESTING = SceneConfig(mode="piled", region_size=(0.13, 0.13), piled_mean=20.0, piled_max=2)
 
 
 def centred(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -136,7 +138,7 @@ def test_compose_falls_back_to_the_bowls_pieces_and_records_them(bowl, pieces):
 
     # piled: the ball dropped after the bowl, into the region the bowl stands in; a draw
     # whose bowl lands upside down on the ball rests on its hull's lid: not held, its pieces
-    config = SceneConfig(mode="piled", region_size=(0.13, 0.13), piled_mean=20.0, piled_max=2)
+    config = NESTING.model_copy(update={"hull_redraws": 0})  # the pieces at the first need
     loads = {"bowl": first, "ball": ball}
     for seed in range(20):
         rng = np.random.default_rng(seed)
@@ -153,6 +155,78 @@ def test_compose_falls_back_to_the_bowls_pieces_and_records_them(bowl, pieces):
         assert body == ("pieces" if oid == "bowl" else "hull")
         assert 0.0 <= error <= BOUND
     assert composition.settles >= 2
+
+
+def nesting_seed(loads, exact) -> tuple[int, Composition]:
+    """The first seed whose scene of ``loads`` takes the bowl's pieces at the first draw that
+    needs them (``hull_redraws`` 0), and that scene."""
+    config = NESTING.model_copy(update={"hull_redraws": 0})
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        composition = compose_scene(
+            ["ball", "bowl"], loads.__getitem__, config, TABLE_Z, rng, exact=exact, bound=BOUND
+        )
+        if "pieces" in composition.bodies:
+            return seed, composition
+    raise AssertionError("no draw nested the ball in the bowl")
+
+
+def test_a_draw_that_needs_pieces_places_the_same_objects_again_first(bowl, pieces):
+    """With ``hull_redraws`` 3, the draw that took the bowl's pieces at once is placed again
+    (the same objects, the placement drawn anew), and the pieces are asked only where three
+    such placements in a row needed them."""
+    first, ball, _, _ = ball_in(bowl)
+    loads = {"bowl": first, "ball": ball}
+    asked: list[str] = []
+
+    def exact(oid: str) -> SceneObject:
+        asked.append(oid)
+        return first.with_pieces(pieces.pieces, pieces.outward_error)
+
+    seed, at_once = nesting_seed(loads, exact)
+    asked.clear()
+    again = compose_scene(
+        ["ball", "bowl"], loads.__getitem__, NESTING, TABLE_Z, np.random.default_rng(seed),
+        exact=exact, bound=BOUND,
+    )  # fmt: skip
+    assert NESTING.hull_redraws == 3
+    assert again.redraws > at_once.redraws and again.requested == at_once.requested
+    if asked:  # three placements in a row needed the pieces: then they are made
+        assert again.redraws >= at_once.redraws + NESTING.hull_redraws
+    else:
+        assert "pieces" not in again.bodies
+
+
+def test_a_cold_and_a_warm_collision_cache_give_the_same_scene(bowl, tmp_path):
+    """Which draw a scene keeps never depends on what a collision cache held before: the bowl's
+    pieces made now (cold) and read back (warm) settle the same scene, to the byte."""
+    from gpnet_datagen.datagen.collision_pieces import cached_decomposer
+    from gpnet_datagen.storage.collision_cache import CacheUse
+    from gpnet_datagen.storage.store import open_store
+
+    first, ball, _, _ = ball_in(bowl)
+    loads = {"bowl": first, "ball": ball}
+    cache = open_store(str(tmp_path / "collision-cache.zarr"))
+    scenes, uses = [], []
+    for _ in range(2):  # cold, then warm: a new decomposer each time, as a new run
+        use = CacheUse()
+        decomposer = cached_decomposer([cache], use)
+
+        def exact(oid: str, decomposer=decomposer) -> SceneObject:
+            bodies = decomposer(bowl, CollisionConfig(), oid)
+            return first.with_pieces(bodies.pieces, bodies.outward_error)
+
+        scenes.append(nesting_seed(loads, exact)[1])
+        uses.append(use)
+    assert (uses[0].misses, uses[0].hits) == (1, 0) and (uses[1].misses, uses[1].hits) == (0, 1)
+    cold, warm = scenes
+    assert cold.T_world_object.tobytes() == warm.T_world_object.tobytes()
+    assert (cold.object_ids, cold.bodies, cold.redraws, cold.contact_errors) == (
+        warm.object_ids,
+        warm.bodies,
+        warm.redraws,
+        warm.contact_errors,
+    )
 
 
 def test_a_box_on_a_table_is_proven_by_its_hull_with_no_decomposition():

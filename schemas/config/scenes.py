@@ -82,6 +82,14 @@ class SceneConfig(FrozenModel):
     max_redraws: int = Field(
         20, ge=0, description="A scene left too small is drawn again at most this many times."
     )
+    hull_redraws: int = Field(
+        3,
+        ge=0,
+        description="A draw where an object rests on a bridging face of its own convex hull "
+        "(its exact pieces needed, SPEC §11a) places the same objects again, at most this many "
+        "times in a scene, before the pieces are made (ours: a draw costs a settle, 0.1-1 "
+        "CPU-s; a decomposition 20-100 CPU-s). Counted among max_redraws.",
+    )
     views_per_scene: int = Field(20, gt=0, description="Views rendered per scene.")
     lookat_offset: float = Field(
         0.1, ge=0, description="Look-at point within ±this of the region centre in x and y, m."

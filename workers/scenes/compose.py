@@ -84,9 +84,14 @@ def compose_scene(
     site = site_of(config, table_z, support, headroom, table_size)
     mode = draw_mode(config, rng)
     reason = "too_few_objects"
+    deferred = 0  # draws placed again rather than decomposed (config.hull_redraws)
+    again: tuple[int, list[str]] | None = None  # the objects to place again
     for redraws in range(config.max_redraws + 1):
-        count = draw_count(mode, config, rng)
-        ids = [object_ids[int(i)] for i in rng.integers(len(object_ids), size=count)]
+        if again is None:
+            count = draw_count(mode, config, rng)
+            ids = [object_ids[int(i)] for i in rng.integers(len(object_ids), size=count)]
+        else:
+            (count, ids), again = again, None
         objects = [load(i) for i in ids]
         start = rng.bit_generator.state
         settles = 0
@@ -136,6 +141,10 @@ def compose_scene(
                 if objects[kept[j]].body == "hull" and not held[j]
             ]
             if not unproven or not bridging or exact is None:
+                break
+            if deferred < config.hull_redraws:  # the same objects placed again: no pieces
+                deferred += 1
+                reason, kept, again = "hull_unproven", [], (count, ids)
                 break
             hulls = sorted({objects[i].object_id for i in bridging}, key=_known_order(known))
             try:  # those known to have no exact body first: a redraw that costs nothing
