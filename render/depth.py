@@ -97,11 +97,19 @@ class RayCastRenderer:
                 groups = [hull_vertices(vertices)]
             else:
                 groups = [
-                    hull_vertices(vertices[np.unique(faces[scene.face_instance == k])])
+                    hull_vertices(vertices[_used(faces[scene.face_instance == k], len(vertices))])
                     for k in np.unique(scene.face_instance)
                 ]
             self._vertex_groups = {key: groups}
         return self._vertex_groups[key]
+
+
+def _used(faces: np.ndarray, count: int) -> np.ndarray:
+    """(count,) bool the vertices that ``faces`` (F, 3) use: ``np.unique(faces)`` as a mask,
+    the same vertices in the same order, without the sort."""
+    used = np.zeros(count, dtype=bool)
+    used[faces.ravel()] = True
+    return used
 
 
 def hull_vertices(points: np.ndarray) -> np.ndarray:
