@@ -8,10 +8,11 @@ scan-like meshes of ``datagen bench`` (bunny, cup, duck, dimpled sphere, plate, 
 about 16,000 faces each) annotated once (the exact pieces deferred, as a run's task does), then
 ``--scenes`` scenes of the paper's config, arranged and piled ("mixed"), each through
 ``build_scene``, ``render_scene_views`` and ``write_scene``. Each object settles as its
-convex hull; only those whose hull the contact certificate does not prove get their CoACD
-pieces, made here with no cache (cold), their CPU counted in the scenes'. Every scene is
-put through ``datagen validate``'s sink check (the meshes' triangles against the support and
-each other). Seconds are this process's CPU time.
+convex hull; one that carries another on its hull's bridge is held as its exact mesh, and a
+draw where one rests on its own hull's bridge is placed again (``scenes.hull_redraws``) before
+its CoACD pieces are made, here through a new (cold) cache, their CPU counted in the scenes'.
+Every scene is put through ``datagen validate``'s sink check (the meshes' triangles against the
+support and each other). Seconds are this process's CPU time.
 """
 
 from __future__ import annotations

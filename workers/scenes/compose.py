@@ -144,6 +144,7 @@ def compose_scene(
                 break
             if deferred < config.hull_redraws:  # the same objects placed again: no pieces
                 deferred += 1
+                log.debug("scene draw %d: placed again, not decomposed (%d)", redraws, deferred)
                 reason, kept, again = "hull_unproven", [], (count, ids)
                 break
             hulls = sorted({objects[i].object_id for i in bridging}, key=_known_order(known))
