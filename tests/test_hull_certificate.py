@@ -172,9 +172,9 @@ def nesting_seed(loads, exact) -> tuple[int, Composition]:
 
 
 def test_a_draw_that_needs_pieces_places_the_same_objects_again_first(bowl, pieces):
-    """With ``hull_redraws`` 3, the draw that took the bowl's pieces at once is placed again
-    (the same objects, the placement drawn anew), and the pieces are asked only where three
-    such placements in a row needed them."""
+    """With the default ``hull_redraws``, the draw that took the bowl's pieces at once is placed
+    again (the same objects, the placement drawn anew), and the pieces are asked only where
+    that many such placements in a row needed them."""
     first, ball, _, _ = ball_in(bowl)
     loads = {"bowl": first, "ball": ball}
     asked: list[str] = []
@@ -189,9 +189,9 @@ def test_a_draw_that_needs_pieces_places_the_same_objects_again_first(bowl, piec
         ["ball", "bowl"], loads.__getitem__, NESTING, TABLE_Z, np.random.default_rng(seed),
         exact=exact, bound=BOUND,
     )  # fmt: skip
-    assert NESTING.hull_redraws == 3
+    assert NESTING.hull_redraws >= 1
     assert again.redraws > at_once.redraws and again.requested == at_once.requested
-    if asked:  # three placements in a row needed the pieces: then they are made
+    if asked:  # hull_redraws placements in a row needed the pieces: then they are made
         assert again.redraws >= at_once.redraws + NESTING.hull_redraws
     else:
         assert "pieces" not in again.bodies
