@@ -88,7 +88,7 @@ class SceneConfig(FrozenModel):
         description="A draw where an object rests on a bridging face of its own convex hull "
         "(its exact pieces needed, SPEC §11a) places the same objects again, at most this many "
         "times in a scene, before the pieces are made (ours: a draw costs a settle, 0.1-1 "
-        "CPU-s; a decomposition 20-100 CPU-s). Counted among max_redraws.",
+        "CPU-s; a decomposition 20-140 CPU-s). Counted among max_redraws.",
     )
     views_per_scene: int = Field(20, gt=0, description="Views rendered per scene.")
     lookat_offset: float = Field(
