@@ -51,6 +51,7 @@ def main() -> None:
         f"({figures['views_per_core_second_warm_cache']:.1f} with a warm collision cache: "
         f"{figures['objects_decomposed']} decompositions, "
         f"{figures['decompose_cpu_seconds']:.0f} CPU-s); "
+        f"{figures['hull_redraws']} of {figures['redraws']} redraws by the hull rule; "
         f"bodies {figures['bodies']} ({figures['pieces_share']:.1%} pieces); worst contact "
         f"{figures['contact_error_max_mm']:.2f} mm; refused {figures['refused'] or 'none'}; "
         f"scenes failing the sink check {figures['sunk_scenes']}"

@@ -58,6 +58,13 @@ class SceneRecord(BaseModel):
     )
     requested: int = Field(ge=1, description="Objects drawn for the scene.")
     redraws: int = Field(ge=0, description="Draws rejected before this one.")
+    hull_redraws: int = Field(
+        0,
+        ge=0,
+        description="Of ``redraws``, the draws placed again because an object rested on a "
+        "bridging face of its own hull (scenes.hull_redraws) rather than settled on its exact "
+        "pieces (SPEC §11a); stored only where above 0.",
+    )
     removed: tuple[RemovedObject, ...]
     support: Literal["table", "desk", "sideboard", "shelf", "cabinet"] = "table"
     support_z: float = Field(description="Height of the top the objects stand on, m.")
@@ -98,11 +105,14 @@ class SceneRecord(BaseModel):
     @model_serializer(mode="wrap")
     def _dump(self, handler: Any) -> dict[str, Any]:
         """The fields, without the certificate's where there are none (a lone object's scene
-        and a store made before the certificate keep the attributes they had)."""
+        and a store made before the certificate keep the attributes they had), nor
+        ``hull_redraws`` where it is 0."""
         out: dict[str, Any] = handler(self)
         for name in ("bodies", "contact_errors"):
             if name in out and not len(out[name]):
                 del out[name]
+        if out.get("hull_redraws") == 0:  # a store made before the rule reads the same
+            del out["hull_redraws"]
         return out
 
     @field_validator("T_world_object")

@@ -191,8 +191,10 @@ def test_a_draw_that_needs_pieces_places_the_same_objects_again_first(bowl, piec
     )  # fmt: skip
     assert NESTING.hull_redraws >= 1
     assert again.redraws > at_once.redraws and again.requested == at_once.requested
+    assert at_once.hull_redraws == 0 and 1 <= again.hull_redraws <= again.redraws
     if asked:  # hull_redraws placements in a row needed the pieces: then they are made
         assert again.redraws >= at_once.redraws + NESTING.hull_redraws
+        assert again.hull_redraws == NESTING.hull_redraws
     else:
         assert "pieces" not in again.bodies
 
@@ -385,3 +387,23 @@ def test_a_held_bodys_reach_is_bullets_deepest_contact_with_a_body_that_is_not_h
     # 0-1: the deeper of 1 and 3 mm, on both; 0-2 apart (a positive distance is no reach); 1-2 both
     # move (fcl's, none here); the support's contact is the support check's
     assert reach == pytest.approx([0.003, 0.003, 0.0], abs=1e-9)
+
+
+def test_a_scenes_hull_redraws_are_stored_only_where_some_and_counted_by_the_bench():
+    """A scene record keeps ``hull_redraws`` where the hull rule placed a draw again (a record
+    without them dumps as before it existed), and the bench's figures add them up beside the
+    redraws in all."""
+    from gpnet_datagen.datagen.bench.bench_scenes import SCENE_PHASES, figures
+    from gpnet_datagen.schemas.config import RunConfig
+
+    _, scene, _ = plank_scene(0.0)
+    scene = scene.model_copy(update={"bodies": ("hull",), "contact_errors": (0.001,)})
+    assert "hull_redraws" not in scene.model_dump()
+    again = SceneRecord.model_validate(
+        {**scene.model_dump(), "redraws": 3, "hull_redraws": 2, "scene_id": "scene-000001"}
+    )
+    assert again.model_dump()["hull_redraws"] == 2
+    assert SceneRecord.model_validate(again.model_dump()).hull_redraws == 2
+    t = dict.fromkeys(SCENE_PHASES, 1.0)
+    out = figures(t, (1.0, 1.0), 2, [(0.1, scene), (0.2, again)], 0, 1, RunConfig())
+    assert (out["redraws"], out["hull_redraws"]) == (3, 2)

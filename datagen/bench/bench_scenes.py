@@ -233,7 +233,9 @@ def scan_scene_bench(paths: list[Path], config: RunConfig, folder: Path, count: 
 def figures(t, rates, views, settled, failed, annotated, config: RunConfig) -> dict:
     """The figures of :func:`scene_bench` from its phase seconds ``t``, (views per core-second
     with and without annotation) ``rates`` and the (settle seconds, composition) of each
-    scene composed."""
+    scene composed; ``redraws`` the draws rejected in all, ``hull_redraws`` those of them
+    placed again by the hull rule (an object on its own hull's bridge: ``scenes.hull_redraws``)
+    rather than decomposed."""
     total, scenes = sum(t.values()), len(settled)
     settle = [seconds for seconds, _ in settled]
     compositions = [c for _, c in settled]
@@ -258,6 +260,8 @@ def figures(t, rates, views, settled, failed, annotated, config: RunConfig) -> d
         "objects_per_scene_mean": float(np.mean([len(c.object_ids) for c in compositions])),
         "objects_requested_mean": float(np.mean([c.requested for c in compositions])),
         "objects_removed": dict(removed),
+        "redraws": sum(c.redraws for c in compositions),
+        "hull_redraws": sum(c.hull_redraws for c in compositions),
         "objects_range": list(config.scenes.arranged_objects),
         "objects_annotated": annotated,
         "annotate_seconds_per_object": t["annotate"] / max(annotated, 1),

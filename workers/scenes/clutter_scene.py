@@ -231,6 +231,7 @@ def build_scene(
         mode=composition.mode,
         requested=composition.requested,
         redraws=composition.redraws,
+        hull_redraws=composition.hull_redraws,
         removed=tuple(RemovedObject(object_id=o, reason=r) for o, r in composition.removed),
         support=unit.kind,
         support_z=unit.surface_z,

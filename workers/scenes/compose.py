@@ -44,7 +44,8 @@ class Composition:
     "below_support" or "no_headroom"; ``requested`` objects were drawn, ``redraws`` draws
     rejected before. ``bodies`` (K,) the body each object settled as ("hull" or "pieces"),
     ``contact_errors`` (K,) the certificate's worst contact distance from its real surface, m;
-    ``settles`` the settles of the kept draw (1 + the fallbacks to pieces)."""
+    ``settles`` the settles of the kept draw (1 + the fallbacks to pieces); ``hull_redraws`` of
+    the ``redraws``, the draws placed again rather than decomposed (``config.hull_redraws``)."""
 
     mode: str
     requested: int
@@ -56,6 +57,7 @@ class Composition:
     bodies: tuple[str, ...] = ()
     contact_errors: tuple[float, ...] = ()
     settles: int = 1
+    hull_redraws: int = 0
 
 
 def compose_scene(
@@ -171,6 +173,7 @@ def compose_scene(
             bodies=tuple("held" if h else o.body for o, h in zip(placed, held, strict=True)),
             contact_errors=tuple(float(e) for e in errors),
             settles=settles,
+            hull_redraws=deferred,
         )
     raise SceneError(
         f"no {mode} scene kept {config.min_objects(mode)} or more objects on the support without "
