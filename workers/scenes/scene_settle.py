@@ -14,6 +14,7 @@ the resting scene (:class:`Contacts`), for the certificate of
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -176,18 +177,39 @@ def _settle_and_remove(
 
 
 def _settle(world: World, bodies: list[int], config: SceneConfig) -> int:
-    """Step until every body is at rest or ``config.max_settle_seconds`` pass; the steps."""
+    """Step until every body is at rest or ``config.max_settle_seconds`` pass; the steps.
+
+    At rest: every body's linear speed below ``config.rest_linear_speed`` and its angular
+    speed below ``config.rest_angular_speed`` (SPEC §9). After each step the body that moved
+    at the step before is asked first and the test stops at the first body still moving:
+    a pile of seven mostly waits on one, so one pybullet call a step instead of seven and no
+    array (the same speeds, √(x² + y² + z²) in numpy's order, so the same step count)."""
     if not bodies:
         return 0
     limit = int(np.ceil(config.max_settle_seconds / config.time_step))
+    order = list(bodies)
     for step in range(1, limit + 1):
         world.step()
-        speeds = np.linalg.norm(world.velocities(bodies), axis=2)
-        if np.all(speeds[:, 0] < config.rest_linear_speed) and np.all(
-            speeds[:, 1] < config.rest_angular_speed
-        ):
+        moving = _moving(world, order, config.rest_linear_speed, config.rest_angular_speed)
+        if moving < 0:
             return step
+        if moving:
+            order.insert(0, order.pop(moving))
     return limit
+
+
+def _moving(world: World, bodies: list[int], linear: float, angular: float) -> int:
+    """The place in ``bodies`` of the first one not at rest (its linear speed, m/s, not below
+    ``linear`` or its angular speed, rad/s, not below ``angular``); -1 where all rest."""
+    velocity, c = world.p.getBaseVelocity, world.client
+    for k, body in enumerate(bodies):
+        (vx, vy, vz), (wx, wy, wz) = velocity(body, physicsClientId=c)
+        if not (
+            math.sqrt(vx * vx + vy * vy + vz * vz) < linear
+            and math.sqrt(wx * wx + wy * wy + wz * wz) < angular
+        ):
+            return k
+    return -1
 
 
 def _settings(config: SceneConfig, site: Site) -> WorldSettings:
