@@ -12,7 +12,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationInfo, field_validator
 
 from gpnet_datagen.schemas.arrays import (
     check_array,
@@ -133,6 +133,7 @@ class ViewRecord(BaseModel):
     depth_rule_dropped: int = Field(
         0, ge=0, description="Contacts dropped because the pixel shows a surface behind them."
     )
+    _depth_bounds: tuple[float, float] | None = PrivateAttr(None)
 
     @field_validator("depth")
     @classmethod
@@ -169,7 +170,8 @@ class ViewRecord(BaseModel):
         h, w = self.depth.shape
         if self.instance.shape != (h, w):
             raise ValueError("instance: shape differs from depth")
-        least = _least_depth(self.depth)
+        least, most = _depth_bounds(self.depth)
+        self._depth_bounds = (least, most)  # found once, here: the writer's encoding reads it
         # an object pixel must have a depth: only a view with pixels of none (sky, or past
         # the table) can break this. The largest instance among those pixels: OpenCV's
         # masked reduction reads the images once, where numpy's masked gather copies first
@@ -193,23 +195,34 @@ class ViewRecord(BaseModel):
         """(H, W) bool, the pixels of any object."""
         return self.instance > 0
 
+    @property
+    def depth_bounds(self) -> tuple[float, float]:
+        """The least and the largest depth, metres ((inf, -inf) for an empty image), as the
+        record's validation found them (a record built without it reads the image again)."""
+        if self._depth_bounds is None:
+            return _depth_bounds(self.depth)
+        return self._depth_bounds
+
 
 _INF_BITS = 0x7F800000  # +inf's bits: a float32 >= +0.0 and finite has bits below them
 
 
-def _least_depth(depth: np.ndarray) -> float:
-    """The least depth (inf when empty), or ``ValueError`` where one is non-finite or below 0
-    (:func:`schemas.arrays.finite_bounds` with ``low=0``). Read as uint32, the finite depths
-    of +0.0 and more are exactly the bit patterns below +inf's, in the order of their values:
-    two integer reductions, about half numpy's float min and max. Anything else (-0.0
-    included, which is 0) takes the float rule."""
+def _depth_bounds(depth: np.ndarray) -> tuple[float, float]:
+    """The least and the largest depth ((inf, -inf) when empty), or ``ValueError`` where one
+    is non-finite or below 0 (:func:`schemas.arrays.finite_bounds` with ``low=0``). Read as
+    int32, the finite depths of +0.0 and more are exactly the bit patterns from 0 to below
+    +inf's, in the order of their values, and every other float (a negative one, -0.0, NaN,
+    an infinity) lies outside that range: one pass of OpenCV's integer min and max (numpy's
+    float min and max are two, each about as long). Anything else takes the float rule."""
     if not depth.size:
-        return np.inf
-    bits = depth.view(np.uint32)
-    if bits.max() >= _INF_BITS:
-        return finite_bounds(depth, "depth", low=0)[0]
-    # ordered as their values for floats >= +0.0: the least bits are the least depth's
-    return float(np.array(bits.min(), np.uint32).view(np.float32))
+        return np.inf, -np.inf
+    if depth.ndim == 2 and depth.flags.c_contiguous:
+        low, high, _, _ = cv2.minMaxLoc(depth.view(np.int32))
+        if 0 <= low and high < _INF_BITS:  # ordered as their values: the bits' are the depths'
+            bits = np.array([low, high], np.int32)
+            least, most = bits.view(np.float32).tolist()
+            return least, most
+    return finite_bounds(depth, "depth", low=0)
 
 
 def _finite(rows: list[list[float]], name: str) -> None:

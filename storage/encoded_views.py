@@ -30,13 +30,24 @@ IMAGE_ARRAYS = (DEPTH, INSTANCE)  # arrays of their own, one chunk a view
 ROW_TABLES = (LABEL_INTS, LABEL_FLOATS)  # arrays of their own, chunks of rows
 
 
-def encode_depth(depth: np.ndarray) -> np.ndarray:
-    """Metres (..., H, W) float32 to 0.1 mm steps uint16; beyond 6.55 m becomes 0 (no return)."""
-    steps = np.multiply(depth, np.float32(1.0 / DEPTH_UNIT), dtype=np.float32)
-    if steps.size and steps.max() > DEPTH_MAX / DEPTH_UNIT:  # rare: mask only then
+def encode_depth(depth: np.ndarray, most: float | None = None) -> np.ndarray:
+    """Metres (..., H, W) float32 to 0.1 mm steps uint16; beyond 6.55 m becomes 0 (no return).
+
+    ``most``: the largest depth, where the caller knows it (a view record's validation found
+    it: :attr:`schemas.views.ViewRecord.depth_bounds`), which spares a pass over the steps:
+    the largest step is its step, float32 rounding being monotonic."""
+    steps = np.multiply(depth, _STEPS_PER_METRE, dtype=np.float32)
+    if most is None:
+        top = steps.max() if steps.size else -np.inf
+    else:
+        top = np.multiply(np.float32(most), _STEPS_PER_METRE, dtype=np.float32)
+    if steps.size and top > DEPTH_MAX / DEPTH_UNIT:  # rare: mask only then
         steps[steps > DEPTH_MAX / DEPTH_UNIT] = 0.0
     steps += np.float32(0.5)
     return steps.astype(np.uint16)
+
+
+_STEPS_PER_METRE = np.float32(1.0 / DEPTH_UNIT)
 
 
 class EncodedViews:
@@ -74,7 +85,7 @@ class EncodedViews:
             self.shape = view.depth.shape
         elif view.depth.shape != self.shape:
             raise ValueError(f"{self.group_id}: views of different image sizes")
-        steps = encode_depth(view.depth)
+        steps = encode_depth(view.depth, view.depth_bounds[1])
         for name, image in zip(IMAGE_ARRAYS, (steps, view.instance), strict=True):
             image = np.ascontiguousarray(image)
             self.chunks[name].append(encode_chunk(image))

@@ -203,6 +203,11 @@ def test_a_view_record_refuses_depth_that_is_not_finite_negative_or_missing_on_a
         view(np.where(instance > 0, -0.0, depth), instance)
     with pytest.raises(ValidationError, match="depth: .*non-finite"):
         view(np.where(instance > 0, -np.nan, depth), instance)
+    # the bounds its validation found, kept for the writer: the image's least and largest
+    for image in (depth, sky, signed, np.where(instance > 0, 6.6, sky)):
+        bounds = view(image, instance).depth_bounds
+        assert bounds == (float(image.min()), float(image.max()))
+        assert np.signbit(bounds[0]) == np.signbit(image.min())
     for name, matrix in (("intrinsics", k), ("T_world_camera", np.eye(4))):
         broken = matrix.copy()
         broken[0, 1] = np.nan
