@@ -43,6 +43,12 @@ def main() -> None:
         parser.error("--objects and --repeats must be at least 1")
     if args.cpu:
         time.perf_counter = time.thread_time  # every clock below: the phases' and the floors'
+    import cv2
+
+    # OpenCV in this thread only, as a task on one CPU runs it (storage.allocator.
+    # opencv_threads, in datagen bench's runs too; set here for an older tree as well): its
+    # own threads did part of a view's checks where this thread's clock did not see them
+    cv2.setNumThreads(1)
 
     import gpnet_datagen
     from gpnet_datagen.datagen.bench.bench import usable

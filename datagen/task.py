@@ -21,7 +21,7 @@ from gpnet_datagen.schemas.errors import SceneError, SourceUnavailable
 from gpnet_datagen.schemas.manifest import Commit
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.schemas.sources import CatalogueEntry, SourceBundle
-from gpnet_datagen.storage.allocator import keep_freed_memory
+from gpnet_datagen.storage.allocator import keep_freed_memory, opencv_threads
 from gpnet_datagen.storage.collision_cache import CacheUse
 from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.store import get_bytes, open_store
@@ -64,9 +64,12 @@ def process_object(
     The worker keeps freed memory for the next view (:func:`storage.allocator.
     keep_freed_memory`): a view's depth, instance map and rays, dropped before the next
     view's, were otherwise given back to the system and faulted in again page by page (on
-    the 2-core development machine over a hundred faults a view, about a tenth of its CPU)."""
+    the 2-core development machine over a hundred faults a view, about a tenth of its CPU).
+    OpenCV runs in the task's thread only (:func:`storage.allocator.opencv_threads`):
+    the task has one CPU."""
     ignore_interrupts()
     keep_freed_memory()
+    opencv_threads(1)
     store = open_store(url, retry=config.storage.retry, **(storage_options or {}))
     check_writer_software(store, url)
     fence = holder_fence(store, lease_owner) if lease_owner else None
@@ -277,6 +280,7 @@ def process_scene(
 
     ignore_interrupts()
     keep_freed_memory()
+    opencv_threads(1)
     store = open_store(url, retry=config.storage.retry, **(storage_options or {}))
     check_writer_software(store, url)
     fence = holder_fence(store, lease_owner) if lease_owner else None

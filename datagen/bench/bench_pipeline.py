@@ -16,7 +16,7 @@ from gpnet_datagen.render.views import iter_views
 from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
-from gpnet_datagen.storage.allocator import keep_freed_memory
+from gpnet_datagen.storage.allocator import keep_freed_memory, opencv_threads
 from gpnet_datagen.storage.encoded_views import EncodedViews
 from gpnet_datagen.storage.writer import create_store, write_object
 from gpnet_datagen.workers.annotate import annotate_object
@@ -196,17 +196,21 @@ def end_to_end(
 ):
     """The objects through :func:`pipeline`: (views, CPU seconds, seconds per phase, store);
     the floors' own CPU time (all of it, the rays they rebuild too) is left out. This
-    process keeps freed memory for the next view, as a worker's task does
-    (:func:`datagen.task.process_object`)."""
+    process keeps freed memory for the next view and runs OpenCV in its thread only, as a
+    worker's task does (:func:`datagen.task.process_object`)."""
     keep_freed_memory()
+    threads = opencv_threads(1)
     store = create_store(folder / f"{name}.zarr", config, 0)
     totals, views = dict.fromkeys(PHASES, 0.0), 0
     cpu = time.process_time()
-    for path in paths:
-        phase, n = pipeline(path, config, 0, store, renderer, floor)
-        views += n
-        for k in PHASES:
-            totals[k] += phase[k]
+    try:
+        for path in paths:
+            phase, n = pipeline(path, config, 0, store, renderer, floor)
+            views += n
+            for k in PHASES:
+                totals[k] += phase[k]
+    finally:
+        opencv_threads(threads)
     cpu = time.process_time() - cpu - (floor.cpu if floor else 0.0)
     return views, cpu, totals, folder / f"{name}.zarr"
 
