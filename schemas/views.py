@@ -210,19 +210,18 @@ _INF_BITS = 0x7F800000  # +inf's bits: a float32 >= +0.0 and finite has bits bel
 def _depth_bounds(depth: np.ndarray) -> tuple[float, float]:
     """The least and the largest depth ((inf, -inf) when empty), or ``ValueError`` where one
     is non-finite or below 0 (:func:`schemas.arrays.finite_bounds` with ``low=0``). Read as
-    int32, the finite depths of +0.0 and more are exactly the bit patterns from 0 to below
-    +inf's, in the order of their values, and every other float (a negative one, -0.0, NaN,
-    an infinity) lies outside that range: one pass of OpenCV's integer min and max (numpy's
-    float min and max are two, each about as long). Anything else takes the float rule."""
+    uint32, the finite depths of +0.0 and more are exactly the bit patterns below +inf's, in
+    the order of their values: two integer reductions, about half numpy's float min and max.
+    Anything else (-0.0 included, which is 0) takes the float rule."""
     if not depth.size:
         return np.inf, -np.inf
-    if depth.ndim == 2 and depth.flags.c_contiguous:
-        low, high, _, _ = cv2.minMaxLoc(depth.view(np.int32))
-        if 0 <= low and high < _INF_BITS:  # ordered as their values: the bits' are the depths'
-            bits = np.array([low, high], np.int32)
-            least, most = bits.view(np.float32).tolist()
-            return least, most
-    return finite_bounds(depth, "depth", low=0)
+    bits = depth.view(np.uint32)
+    high = bits.max()
+    if high >= _INF_BITS:
+        return finite_bounds(depth, "depth", low=0)
+    # ordered as their values for floats >= +0.0: the bits' bounds are the depths'
+    least, most = np.array([bits.min(), high], np.uint32).view(np.float32).tolist()
+    return least, most
 
 
 def _finite(rows: list[list[float]], name: str) -> None:
