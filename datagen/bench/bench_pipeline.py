@@ -17,7 +17,8 @@ from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.storage.allocator import keep_freed_memory, opencv_threads
-from gpnet_datagen.storage.encoded_views import EncodedViews
+from gpnet_datagen.storage.chunks import compress
+from gpnet_datagen.storage.encoded_views import EncodedViews, encode_depth
 from gpnet_datagen.storage.writer import create_store, write_object
 from gpnet_datagen.workers.annotate import annotate_object
 from gpnet_datagen.workers.grasps.antipodal import sample_grasps
@@ -151,9 +152,6 @@ class Floors:
         depth: np.ndarray,
         instance: np.ndarray,
     ) -> None:
-        from gpnet_datagen.storage.chunks import compress
-        from gpnet_datagen.storage.encoded_views import encode_depth
-
         wall = time.perf_counter()  # first: every read of the clocks lies inside it
         cpu = time.thread_time()
         rays = renderer.rays(world, camera)
