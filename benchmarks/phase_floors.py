@@ -6,8 +6,13 @@
 with its :class:`~datagen.bench.bench_pipeline.Floors`) of the first ``--objects``
 default-catalogue objects at the paper's config, annotated once and then rendered, encoded
 and written ``--repeats`` times, each time into a fresh store: each run's ms per view of
-render and of validate + write, each floor's, and their ratios (SPEC §11: ≤ 1.5×). The
-annotation phases, which these two phases do not depend on, are left out, so a repeat costs
+render and of validate + write, each floor's, and their ratios (SPEC §11: ≤ 1.5×). Validate
++ write is set against the store floor (``validate_write_x_floor``: blosc alone on every
+chunk the phase stores, the same bytes, and the write of every file it stores, as many and
+as large; the floor's bytes and files and the store's are given, to show they agree) and
+against the images-only floor of before (``validate_write_x_image_floor``: the views' depth
+steps and instance maps and their bytes' write, one file per image array). The annotation
+phases, which these two phases do not depend on, are left out, so a repeat costs
 seconds rather than minutes. ``--cpu``: every clock of the measurement reads this thread's
 CPU time rather than the wall (``time.perf_counter`` is replaced in this process), so that
 on a shared machine the time the process waits for a core stays out. Timings only.
@@ -78,20 +83,35 @@ def main() -> None:
                     totals[name] += phases[name]
             floors = floor.ms_per_view()
             ms = {name: 1e3 * v / views for name, v in totals.items()}
+            image_floor = floors["compress"] + floors["write"]
             run = {
                 "views": views,
                 "ms_per_view": ms,
                 "floors_ms_per_view": floors,
                 "render_x_floor": ms["render"] / floors["render"],
-                "validate_write_x_floor": ms["validate_write"]
-                / (floors["compress"] + floors["write"]),
+                "validate_write_x_image_floor": ms["validate_write"] / image_floor,
             }
+            if hasattr(floor, "store_ms_per_view"):  # an older tree has the images' floor only
+                store_floor = floor.store_ms_per_view()
+                run["store_floor_ms_per_view"] = store_floor
+                run["validate_write_x_floor"] = ms["validate_write"] / (
+                    store_floor["compress"] + store_floor["write"]
+                )
+                run |= floor.sizes | {"differing_chunks": floor.differing_chunks}
             runs.append(run)
+            store_part = (
+                f"{run['validate_write_x_floor']:.2f}x the store floor (blosc of every "
+                f"chunk and the write of every file: {run['floor_files']} files, "
+                f"{run['floor_bytes']} bytes; the store {run['store_files']} files, "
+                f"{run['store_bytes']} bytes), "
+                if "validate_write_x_floor" in run
+                else ""
+            )
             print(
                 f"run {k + 1}: {views} views; render {ms['render']:.2f} ms "
                 f"({run['render_x_floor']:.2f}x embree alone), validate + write "
-                f"{ms['validate_write']:.2f} ms ({run['validate_write_x_floor']:.2f}x blosc "
-                "and its bytes' write)"
+                f"{ms['validate_write']:.2f} ms ({store_part}"
+                f"{run['validate_write_x_image_floor']:.2f}x the images-only floor)"
             )
     figures = {
         "objects": args.objects,
@@ -127,6 +147,8 @@ def _views_and_write(record, config, store, renderer, floor) -> tuple[dict[str, 
     start = time.perf_counter()
     write_object(store, record, views)
     written = time.perf_counter() - start
+    if hasattr(floor, "measure_store"):  # the store floor, after the write's clock
+        floor.measure_store(store, record.object_id)
     encoding = max(consumed - sum(clock.get(k, 0.0) for k in clocked), 0.0)
     return {
         "render": clock["render"],

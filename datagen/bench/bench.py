@@ -101,6 +101,10 @@ def main(argv: list[str] | None = None) -> int:
             tiny_views, tiny_cpu, _, _ = end_to_end(tiny_paths, paper, tiny, folder, "tiny")
         batched, looped, eps_speedup = epsilon_speedup(paths[0], paper)
         floor = floor_run.ms_per_view()
+        store_floor = floor_run.store_ms_per_view() | floor_run.sizes
+        # the floor of before, the images only, kept as a second figure
+        image_floor = max(floor["compress"] + floor["write"], 1e-9)
+        image_ratio = 1e3 * phases["validate_write"] / views / image_floor
         info = store_info(url)
         keys = task_keys(url)
         loader = loader_rates(url, 200 if args.quick else 500)
@@ -166,7 +170,9 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in phases.items()
         },
         "floors_ms_per_view": floor,
-        "phase_targets": phase_targets(phases, views, floor),
+        "store_floor_ms_per_view": store_floor,
+        "phase_targets": phase_targets(phases, views, floor, store_floor),
+        "validate_write_x_image_floor": image_ratio,
         "scans": {
             "meshes": [p.stem for p in scan_paths],
             "views": scan_views,
@@ -274,15 +280,19 @@ def _print_scans(scans: dict) -> None:
 PHASE_TARGETS = {"render": 1.5, "label_projection": 0.3, "validate_write": 1.5}
 
 
-def phase_targets(phases: dict[str, float], views: int, floor: dict[str, float]) -> dict:
+def phase_targets(
+    phases: dict[str, float], views: int, floor: dict[str, float], store_floor: dict[str, float]
+) -> dict:
     """Per phase of :data:`PHASE_TARGETS`: its floor (ms per view: embree alone on the same
     rays for render, the render itself for label projection, compression alone plus the write
-    of its bytes for validate + write), its ratio to it, the target and whether it is met."""
+    of its bytes for validate + write: the store floor, blosc on every chunk the phase stores
+    and the write of every file, :meth:`Floors.measure_store`), its ratio to it, the target
+    and whether it is met."""
     render = 1e3 * phases["render"] / views
     floors = {
         "render": floor["render"],
         "label_projection": render,
-        "validate_write": floor["compress"] + floor["write"],
+        "validate_write": store_floor["compress"] + store_floor["write"],
     }
     out = {}
     for name, target in PHASE_TARGETS.items():
@@ -394,10 +404,16 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
             line += f"{target['floor_ms']:>10.2f}{target['ratio']:>8.2f}x"
             line += f"{'<= ' + format(target['target'], 'g') + 'x':>9}"
         print(line)
-    floor = f["floors_ms_per_view"]
+    image = f["floors_ms_per_view"]["compress"] + f["floors_ms_per_view"]["write"]
+    print(f"{'  images-only floor':<48}{image:>10.2f}{f['validate_write_x_image_floor']:>8.2f}x")
+    floor, store = f["floors_ms_per_view"], f["store_floor_ms_per_view"]
     print(
         "floors, same run: render = embree alone on the renderer's rays; validate_write = "
-        f"blosc alone ({floor['compress']:.2f} ms) + writing its bytes ({floor['write']:.2f} ms)"
+        f"blosc alone on every chunk it stores ({store['compress']:.2f} ms) + writing every "
+        f"file it stores ({store['write']:.2f} ms; {store['floor_files']} files, "
+        f"{store['floor_bytes']} bytes, the store {store['store_files']} and "
+        f"{store['store_bytes']}); the images-only floor of before = blosc on the images "
+        f"({floor['compress']:.2f} ms) + writing their bytes ({floor['write']:.2f} ms)"
     )
 
 

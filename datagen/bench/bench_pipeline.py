@@ -5,12 +5,16 @@ a loop."""
 
 from __future__ import annotations
 
+import json
+import os
+import struct
 import time
 from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numcodecs import blosc
 
 from gpnet_datagen.render.views import iter_views
 from gpnet_datagen.render.world import RenderWorld
@@ -18,7 +22,8 @@ from gpnet_datagen.schemas.config import RunConfig
 from gpnet_datagen.schemas.records import ObjectAnnotation
 from gpnet_datagen.storage.allocator import keep_freed_memory, opencv_threads
 from gpnet_datagen.storage.chunks import compress
-from gpnet_datagen.storage.encoded_views import EncodedViews, encode_depth
+from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, EncodedViews, encode_depth
+from gpnet_datagen.storage.layout import commit_prefix, object_path, scene_path
 from gpnet_datagen.storage.writer import create_store, write_object
 from gpnet_datagen.workers.annotate import annotate_object
 from gpnet_datagen.workers.grasps.antipodal import sample_grasps
@@ -114,6 +119,8 @@ def views_and_write(
     after = sum(clock.get(k, 0.0) for k in ("render", "labels", "validate"))
     with timed(clock, "write"):
         write_object(store, record, views)
+    if floor is not None:  # after the write's clock: the floor of every file it wrote
+        floor.measure_store(store, record.object_id)
     t = {
         "render": clock.get("render", 0.0),
         "label_projection": clock.get("labels", 0.0),
@@ -126,23 +133,40 @@ def views_and_write(
 
 class Floors:
     """What this machine can do at best for the same work as the timed phases, on the very
-    same views: the raw embree cast of the rays the renderer casts, the raw blosc compression
-    of the same depth steps and instance map (the store's codec), and the raw write of those
-    compressed bytes, an object's in one file per image array as the store's shards hold
-    them (:meth:`flush` after each object). Sums in seconds; :meth:`ms_per_view` averages them.
-    ``cpu`` is the CPU time of every measurement, rebuilding the rays included: the
-    end-to-end figure leaves it out. It is this thread's CPU time (the floors run here):
-    the process's clock took up to milliseconds a call right after an embree cast on a
-    loaded 2-core machine, and its first read in :meth:`measure` fell outside ``wall``, so
-    that time was counted as the encoder's."""
+    same views: the raw embree cast of the rays the renderer casts; for validate + write,
+    the store floor, "compression alone plus the write of its bytes" (:meth:`measure_store`
+    after each object's write): the raw blosc compression (the store's codec and settings,
+    :func:`storage.chunks.compress`) of every chunk of every array the phase stores, the
+    same bytes in, and the raw write of all the files the store got, as many and as large,
+    to the same disk. The images-only floor of before is kept beside it: the raw blosc
+    compression of each view's depth steps and instance map and the raw write of those
+    bytes, an object's in one file per image array (:meth:`flush` after each object).
+    Sums in seconds; :meth:`ms_per_view` and :meth:`store_ms_per_view` average them.
+    ``cpu`` is the CPU time of every measurement, rebuilding the rays and reading the store
+    included: the end-to-end figure leaves it out. It is this thread's CPU time (the floors
+    run here): the process's clock took up to milliseconds a call right after an embree cast
+    on a loaded 2-core machine, and its first read in :meth:`measure` fell outside ``wall``,
+    so that time was counted as the encoder's."""
 
     def __init__(self, folder: Path) -> None:
         self.folder = folder
-        self.seconds = {"render": 0.0, "compress": 0.0, "write": 0.0}
+        self.seconds = {
+            "render": 0.0,
+            "compress": 0.0,  # the images' chunks: both floors
+            "write": 0.0,  # the images' bytes, one file per image array (images-only floor)
+            "compress_rest": 0.0,  # every other chunk the store holds (store floor)
+            "write_store": 0.0,  # every file the store got, metadata included (store floor)
+        }
         self.views = 0
         self.cpu = 0.0
         self.wall = 0.0  # seconds inside measure(), to take out of the clock around it
+        # the store floor's bytes and files against the store's own (they must be equal),
+        # and how many of its compressed chunks differ from the store's (it must be none)
+        self.sizes = {"floor_bytes": 0, "store_bytes": 0, "floor_files": 0, "store_files": 0}
+        self.differing_chunks = 0
         self._pending: list[list[bytes]] = []
+        self._images: dict[str, list[bytes]] = {}  # the last flushed object's image chunks
+        self._objects = 0
 
     def measure(
         self,
@@ -170,18 +194,146 @@ class Floors:
         self.wall += time.perf_counter() - wall
 
     def flush(self) -> None:
-        """Write the bytes of the views measured since the last flush as the store does: one
-        file per image array of the object, each view's chunk after the other."""
+        """Write the bytes of the views measured since the last flush as the images-only
+        floor does: one file per image array of the object, each view's chunk after the
+        other. The chunks are kept for :meth:`measure_store`."""
         cpu = time.thread_time()
+        arrays = list(zip(*self._pending, strict=True))  # per image array: its views' chunks
         clock = time.perf_counter()
-        for k, blobs in enumerate(zip(*self._pending, strict=True)):
+        for k, blobs in enumerate(arrays):
             (self.folder / f"floor-{k}").write_bytes(b"".join(blobs))
         self.seconds["write"] += time.perf_counter() - clock
+        self._images = {name: list(b) for name, b in zip(IMAGE_ARRAYS, arrays, strict=False)}
         self._pending = []
         self.cpu += time.thread_time() - cpu
 
+    def measure_store(self, store: Any, object_id: str) -> None:
+        """The store floor of the object just written to ``store`` (a local one) and flushed
+        here: every file ``write_object`` made for it (its annotation group, its scene group
+        and its commit) is read back, outside the clocks, and each blosc chunk in it decoded
+        to the bytes the writer compressed. Then, clocked: those bytes compressed again as
+        the store compresses them (an image array's chunks are the ones :meth:`measure`
+        compressed, not compressed twice), and every file written as a plain new file of the
+        same size in one folder: the compressed chunks, the metadata documents as the
+        store's bytes, and zero bytes in place of each chunk's CRC32C and each shard's index.
+        Not in the floor: the checks, the depth's conversion, the CRC32C, the packing, the
+        metadata's making, the store's folders and its write-then-rename."""
+        cpu = time.thread_time()
+        stored = _stored_files(Path(store.root), object_id)
+        inputs: list[list[np.ndarray]] = []  # per file of chunks to compress: their bytes
+        plans: list[tuple[str, Any, int]] = []  # per file: kind, what it holds, framing bytes
+        originals: list[list[bytes]] = []
+        for key, data, sharding in stored:
+            if sharding is None:  # a metadata document: written as the store's bytes
+                plans.append(("plain", data, 0))
+                continue
+            chunks, framing = _chunks_of(data, sharding, key)
+            array = key.split("/c/")[0].rsplit("/", 1)[-1]
+            if key.startswith(scene_path(object_id)) and array in IMAGE_ARRAYS:
+                mine = self._images.get(array, [])
+                self.differing_chunks += sum(a != b for a, b in zip(mine, chunks, strict=False))
+                self.differing_chunks += abs(len(mine) - len(chunks))
+                plans.append(("images", array, framing))
+                continue
+            plans.append(("chunks", len(inputs), framing))
+            inputs.append([_decoded_input(c, key) for c in chunks])
+            originals.append(chunks)
+        clock = time.perf_counter()
+        compressed = [[compress(a) for a in chunk_inputs] for chunk_inputs in inputs]
+        self.seconds["compress_rest"] += time.perf_counter() - clock
+        for mine, theirs in zip(compressed, originals, strict=True):
+            self.differing_chunks += sum(a != b for a, b in zip(mine, theirs, strict=True))
+        contents: list[list[bytes]] = []
+        for kind, held, framing in plans:
+            if kind == "plain":
+                contents.append([held])
+            else:
+                blobs = self._images.get(held, []) if kind == "images" else compressed[held]
+                contents.append([*blobs, bytes(framing)])
+        out = self.folder / "store-floor"
+        out.mkdir(exist_ok=True)
+        self._objects += 1
+        clock = time.perf_counter()
+        for k, parts in enumerate(contents):
+            (out / f"{self._objects}-{k}").write_bytes(b"".join(parts))
+        self.seconds["write_store"] += time.perf_counter() - clock
+        self.sizes["floor_bytes"] += sum(len(p) for parts in contents for p in parts)
+        self.sizes["floor_files"] += len(contents)
+        self.sizes["store_bytes"] += sum(len(data) for _, data, _ in stored)
+        self.sizes["store_files"] += len(stored)
+        self.cpu += time.thread_time() - cpu
+
     def ms_per_view(self) -> dict[str, float]:
-        return {k: 1e3 * v / max(self.views, 1) for k, v in self.seconds.items()}
+        """The images-only floor's parts (and render's), ms a view."""
+        keys = ("render", "compress", "write")
+        return {k: 1e3 * self.seconds[k] / max(self.views, 1) for k in keys}
+
+    def store_ms_per_view(self) -> dict[str, float]:
+        """The store floor's parts, ms a view: ``compress`` (``compress_images``, the same as
+        the images-only floor's, plus ``compress_rest``) and ``write``, every file."""
+        n = max(self.views, 1)
+        images, rest = self.seconds["compress"], self.seconds["compress_rest"]
+        return {
+            "compress": 1e3 * (images + rest) / n,
+            "compress_images": 1e3 * images / n,
+            "compress_rest": 1e3 * rest / n,
+            "write": 1e3 * self.seconds["write_store"] / n,
+        }
+
+
+def _stored_files(root: Path, object_id: str) -> list[tuple[str, bytes, tuple[int, bool] | None]]:
+    """Every file of an object's output under the local store ``root`` (its annotation
+    group, scene group and commit), in order: (key, bytes, None for a metadata document,
+    else (chunks the file holds, whether it is a shard))."""
+    out = []
+    for prefix in (object_path(object_id), scene_path(object_id), commit_prefix(object_id)):
+        for folder, dirs, names in os.walk(root / prefix):
+            dirs.sort()
+            for name in sorted(names):
+                path = Path(folder, name)
+                key = path.relative_to(root).as_posix()
+                data = path.read_bytes()
+                if name == "zarr.json":
+                    out.append((key, data, None))
+                    continue
+                metadata = json.loads((root / key.split("/c/")[0] / "zarr.json").read_bytes())
+                codec = metadata["codecs"][0]
+                if codec["name"] != "sharding_indexed":
+                    out.append((key, data, (1, False)))
+                    continue
+                outer = metadata["chunk_grid"]["configuration"]["chunk_shape"]
+                inner = codec["configuration"]["chunk_shape"]
+                n = int(np.prod([o // i for o, i in zip(outer, inner, strict=True)]))
+                out.append((key, data, (n, True)))
+    return out
+
+
+def _chunks_of(data: bytes, sharding: tuple[int, bool], key: str) -> tuple[list[bytes], int]:
+    """The blosc buffers a stored chunk file holds (each one's CRC32C cut off; a shard's
+    chunks by its index) and how many of its bytes are not theirs (CRC32Cs, a shard's
+    index)."""
+    n, sharded = sharding
+    if not sharded:
+        return [data[:-4]], 4
+    index = np.frombuffer(data[len(data) - 16 * n - 4 : -4], "<u8").reshape(n, 2)
+    chunks = [data[int(at) : int(at) + int(size) - 4] for at, size in index.tolist()]
+    if any(at == 2**64 - 1 for at, _ in index.tolist()):
+        raise ValueError(f"{key}: a shard with an empty chunk (the writer makes none)")
+    return chunks, len(data) - sum(len(c) for c in chunks)
+
+
+def _decoded_input(blob: bytes, key: str) -> np.ndarray:
+    """The bytes the blosc buffer ``blob`` was made from, as items of its shuffled size
+    (what :func:`storage.chunks.compress` makes the same buffer of)."""
+    typesize, nbytes = blob[3], struct.unpack_from("<I", blob, 4)[0]
+    if typesize not in _ITEMS:
+        raise ValueError(f"{key}: a chunk of {typesize}-byte items")
+    raw = np.empty(nbytes, np.uint8)
+    blosc.decompress(blob, raw)
+    return raw.view(_ITEMS[typesize])
+
+
+_ITEMS = {1: np.dtype("u1"), 2: np.dtype("<u2"), 4: np.dtype("<u4"), 8: np.dtype("<u8")}
 
 
 def end_to_end(
