@@ -106,14 +106,18 @@ def main() -> None:
                 start = time.thread_time()
                 write_object(store, record, group)
                 written += time.thread_time() - start
+                floor.measure_store(store, record.object_id)  # outside the write's clock
                 views += len(group)
-            floors = floor.ms_per_view()
+            floors, store_floor = floor.ms_per_view(), floor.store_ms_per_view()
             phase = 1e3 * (clock["validate"] + encoding + written) / views
-            bound = floors["compress"] + floors["write"]
+            bound = store_floor["compress"] + store_floor["write"]
+            images = floors["compress"] + floors["write"]
             print(
                 f"run {k + 1}: {views} views; validate + write {phase:.3f} ms a view, its floor "
-                f"{bound:.3f} (blosc {floors['compress']:.3f}, write {floors['write']:.3f}): "
-                f"{phase / bound:.2f}x"
+                f"{bound:.3f} (blosc of every chunk {store_floor['compress']:.3f}, write of "
+                f"every file {store_floor['write']:.3f}): {phase / bound:.2f}x; the images-only "
+                f"floor {images:.3f} (blosc {floors['compress']:.3f}, write "
+                f"{floors['write']:.3f}): {phase / images:.2f}x"
             )
             shares["write_object"] = written
             ms = {name: 1e3 * shares.get(name, 0.0) / views for name in ORDER[:-1]}
@@ -122,7 +126,8 @@ def main() -> None:
                 print(f"    {name:45s} {value:.3f} ms a view")
             runs.append(
                 {"views": views, "ms_per_view": phase, "floors_ms_per_view": floors}
-                | {"x_floor": phase / bound, "shares_ms_per_view": ms}
+                | {"store_floor_ms_per_view": store_floor, "x_floor": phase / bound}
+                | {"x_image_floor": phase / images, "shares_ms_per_view": ms}
             )
     if args.json is not None:
         figures = {"objects": args.objects, "clock": "cpu", "runs": runs}
