@@ -48,7 +48,7 @@ def written(tmp_path_factory) -> tuple[Floors, Path, str, int]:
 def test_store_floor_writes_as_many_files_of_the_same_sizes_as_the_store(written):
     floor, url, oid, views = written
     stored = object_files(url, oid)
-    made = {p.name: p.stat().st_size for p in (floor.folder / "store-floor").iterdir()}
+    made = {p.name: p.stat().st_size for p in floor.store_folder.iterdir()}
     # the annotation group, the scene group (images, label rows, packed tables) and the commit
     assert {key.split("/")[0] for key in stored} == {"objects", "scenes", "commits"}
     assert views == floor.views > 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import tempfile
 import time
 from functools import partial
 from pathlib import Path
@@ -167,6 +168,7 @@ class Floors:
         self._pending: list[list[bytes]] = []
         self._images: dict[str, list[bytes]] = {}  # the last flushed object's image chunks
         self._objects = 0
+        self.store_folder: Path | None = None  # where measure_store writes its files
 
     def measure(
         self,
@@ -250,12 +252,12 @@ class Floors:
             else:
                 blobs = self._images.get(held, []) if kind == "images" else compressed[held]
                 contents.append([*blobs, bytes(framing)])
-        out = self.folder / "store-floor"
-        out.mkdir(exist_ok=True)
+        if self.store_folder is None:  # this measurement's own: every file a new one
+            self.store_folder = Path(tempfile.mkdtemp(prefix="store-floor-", dir=self.folder))
         self._objects += 1
         clock = time.perf_counter()
         for k, parts in enumerate(contents):
-            (out / f"{self._objects}-{k}").write_bytes(b"".join(parts))
+            (self.store_folder / f"{self._objects}-{k}").write_bytes(b"".join(parts))
         self.seconds["write_store"] += time.perf_counter() - clock
         self.sizes["floor_bytes"] += sum(len(p) for parts in contents for p in parts)
         self.sizes["floor_files"] += len(contents)
