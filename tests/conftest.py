@@ -269,3 +269,29 @@ def ray_in_process(num_cpus: int = 2) -> Iterator:
         yield ray
     finally:
         ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def _module_ray() -> Iterator[contextlib.ExitStack]:
+    """The Ray that :func:`held_ray` starts for a module, stopped at the module's end."""
+    with contextlib.ExitStack() as held:
+        yield held
+
+
+@pytest.fixture
+def held_ray(_module_ray: contextlib.ExitStack) -> None:
+    """Ray of 2 CPUs on loopback held by this process for the tests of a module whose runs
+    need no Ray of their own (a run uses the Ray its process holds, SPEC: the same bytes
+    whatever the workers): started by the first such test, not once a run, and stopped at
+    the module's end or by :func:`own_ray`."""
+    import ray
+
+    if not ray.is_initialized():
+        _module_ray.enter_context(ray_in_process(2))
+
+
+@pytest.fixture
+def own_ray(_module_ray: contextlib.ExitStack) -> None:
+    """No Ray held by this process when the test starts: its runs start their own, whose
+    workers inherit the environment the test sets (an injected fault)."""
+    _module_ray.close()

@@ -52,7 +52,7 @@ def undisturbed(mini_of_four) -> str:
 
 @pytest.mark.parametrize("phase", ["annotated", "writing"])
 def test_a_worker_killed_mid_task_is_retried_and_loses_nothing(
-    catalogue, undisturbed, tmp_path, monkeypatch, capsys, phase
+    catalogue, undisturbed, own_ray, tmp_path, monkeypatch, capsys, phase
 ):
     marker = tmp_path / "died"
     monkeypatch.setenv("DATAGEN_FAULT", f"001:{phase}:{marker}")
@@ -64,7 +64,7 @@ def test_a_worker_killed_mid_task_is_retried_and_loses_nothing(
     same_store(url, undisturbed)
 
 
-def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, tmp_path):
+def test_a_killed_driver_resumes_without_recomputing(catalogue, undisturbed, held_ray, tmp_path):
     url = str(tmp_path / "killed.zarr")
     command = driver_command(catalogue, url)
     committed = kill_driver_after(command, Path(url) / "commits", 2, 120)
@@ -103,7 +103,7 @@ def on_another_host(command: list[str]) -> list[str]:
 
 
 def test_a_driver_lost_with_its_host_is_waited_for_then_resumed(
-    catalogue, undisturbed, tmp_path, capsys
+    catalogue, undisturbed, held_ray, tmp_path, capsys
 ):
     """A driver on another host, SIGKILLed mid-run with its whole process tree: a driver here
     cannot see its process, so it is refused while the lease is fresh, and after the lease's
@@ -111,17 +111,17 @@ def test_a_driver_lost_with_its_host_is_waited_for_then_resumed(
     from gpnet_datagen.datagen.lease import lease_record
 
     url = str(tmp_path / "host-lost.zarr")
-    command = on_another_host([*driver_command(catalogue, url), "--lease-timeout", "10"])
+    command = on_another_host([*driver_command(catalogue, url), "--lease-timeout", "5"])
     committed = kill_driver_after(command, Path(url) / "commits", 1, 120)
     assert 1 <= committed < 4
     record = lease_record(open_store(url))
-    assert record is not None and record["host"] == OTHER_HOST and record["timeout"] == 10
+    assert record is not None and record["host"] == OTHER_HOST and record["timeout"] == 5
     assert record["pid"] == 1  # the first process of a process tree of its own
     common = ["--catalogue", str(catalogue), "--output", url, "--resume"]
-    assert run_cli(*common) == 2  # its lease is fresh: at most 2.5 s old
+    assert run_cli(*common) == 2  # its lease is fresh: renewed every 1.25 s
     err = capsys.readouterr().err
     assert f"another run (pid {record['pid']} on {OTHER_HOST}) is writing this store" in err
-    time.sleep(max(0.0, float(record["renewed"]) + 10.5 - time.time()))  # bounded: 10.5 s
+    time.sleep(max(0.0, float(record["renewed"]) + 5.5 - time.time()))  # bounded: 5.5 s
     assert run_cli(*common) == 0
     out = capsys.readouterr().out
     assert f"{'already committed':<22}{committed:>10}" in out  # none computed again
@@ -130,7 +130,7 @@ def test_a_driver_lost_with_its_host_is_waited_for_then_resumed(
     assert digest == store_info(undisturbed, with_digest=True)["data_sha256"]
 
 
-def test_same_seed_same_store_other_seed_other_store(catalogue, undisturbed, tmp_path):
+def test_same_seed_same_store_other_seed_other_store(catalogue, undisturbed, held_ray, tmp_path):
     other = str(tmp_path / "seed1.zarr")
     assert run_cli("--catalogue", str(catalogue / "001"), "--output", other, "--seed", "1") == 0
     a, b = open_dataset(undisturbed), open_dataset(other)
@@ -189,7 +189,7 @@ def _write_big_stl(path: Path, faces: int) -> None:
         f.write(record.tobytes())
 
 
-def test_bad_inputs_are_recorded_with_their_reason_and_the_rest_succeeds(tmp_path):
+def test_bad_inputs_are_recorded_with_their_reason_and_the_rest_succeeds(held_ray, tmp_path):
     folder = tmp_path / "bad"
     expected = bad_catalogue(folder)
     url = str(tmp_path / "bad.zarr")
@@ -232,7 +232,9 @@ def test_unusable_outputs_are_refused_before_anything_runs(tmp_path, capsys):
     assert err.count("datagen:") == 2
 
 
-def test_a_task_that_dies_while_writing_leaves_nothing_visible(catalogue, tmp_path, monkeypatch):
+def test_a_task_that_dies_while_writing_leaves_nothing_visible(
+    catalogue, own_ray, tmp_path, monkeypatch
+):
     from gpnet_datagen.datagen.catalogue import object_ids, resolve_catalogue
     from gpnet_datagen.datagen.driver import run
     from gpnet_datagen.datagen.presets import build_config
