@@ -161,7 +161,10 @@ def panda_runs(tmp_path_factory):
     for name in ("000", "001"):
         shutil.copytree(CATALOGUE / name, catalogue / name)
     config = folder / "panda.yaml"
-    config.write_text("annotation:\n  gripper: panda\ncameras:\n  views_per_pose: 2\n")
+    config.write_text(
+        "annotation:\n  gripper: panda\n  sampling: {target_grasps: 20}\n"
+        "  stable_poses: {max_poses: 1}\ncameras:\n  views_per_pose: 2\n"
+    )
     urls = {}
     for workers in (1, 2):
         url = str(folder / f"w{workers}.zarr")
