@@ -29,11 +29,14 @@ KEYS = {
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory) -> tuple[dict, str]:
-    """One quick bench for every test here: its figures and what it printed."""
+    """One quick bench for every test here, one object and one table scene (the units' one
+    each, as with the quick bench's two): its figures and what it printed."""
     out = tmp_path_factory.mktemp("bench") / "bench.json"
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        assert main(["bench", "--quick", "--objects", "1", "--json", str(out)]) == 0
+        assert (
+            main(["bench", "--quick", "--objects", "1", "--scenes", "1", "--json", str(out)]) == 0
+        )
     return json.loads(out.read_text()), printed.getvalue()
 
 
@@ -105,7 +108,7 @@ def test_bench_quick_writes_the_scene_figures(quick):
     assert set(scenes["phases"]) == set(SCENE_PHASES)
     shares = [p["share"] for p in scenes["phases"].values()]
     assert abs(sum(shares) - 1.0) < 1e-9 and all(s > 0 for s in shares)
-    assert scenes["scenes"] == 2 and scenes["scenes_failed"] == 0
+    assert scenes["scenes"] == 1 and scenes["scenes_failed"] == 0
     assert scenes["views"] == 20 * scenes["scenes"]
     assert 2 <= scenes["objects_per_scene_mean"] <= 6 and scenes["objects_range"] == [2, 6]
     assert scenes["objects_requested_mean"] >= scenes["objects_per_scene_mean"]
