@@ -281,9 +281,10 @@ def _module_ray() -> Iterator[contextlib.ExitStack]:
 @pytest.fixture
 def held_ray(_module_ray: contextlib.ExitStack) -> None:
     """Ray of 2 CPUs on loopback held by this process for the tests of a module whose runs
-    need no Ray of their own (a run uses the Ray its process holds, SPEC: the same bytes
-    whatever the workers): started by the first such test, not once a run, and stopped at
-    the module's end or by :func:`own_ray`."""
+    need no Ray of their own (a run uses the Ray its process holds, as it is): started by
+    the first such test, not once a run, and stopped at the module's end or by
+    :func:`own_ray`. Tests that compare worker counts, inject a fault through the workers'
+    environment or count Ray's processes start their own."""
     import ray
 
     if not ray.is_initialized():
