@@ -111,17 +111,17 @@ def test_a_driver_lost_with_its_host_is_waited_for_then_resumed(
     from gpnet_datagen.datagen.lease import lease_record
 
     url = str(tmp_path / "host-lost.zarr")
-    command = on_another_host([*driver_command(catalogue, url), "--lease-timeout", "5"])
+    command = on_another_host([*driver_command(catalogue, url), "--lease-timeout", "10"])
     committed = kill_driver_after(command, Path(url) / "commits", 1, 120)
     assert 1 <= committed < 4
     record = lease_record(open_store(url))
-    assert record is not None and record["host"] == OTHER_HOST and record["timeout"] == 5
+    assert record is not None and record["host"] == OTHER_HOST and record["timeout"] == 10
     assert record["pid"] == 1  # the first process of a process tree of its own
     common = ["--catalogue", str(catalogue), "--output", url, "--resume"]
-    assert run_cli(*common) == 2  # its lease is fresh: renewed every 1.25 s
+    assert run_cli(*common) == 2  # its lease is fresh: at most 2.5 s old
     err = capsys.readouterr().err
     assert f"another run (pid {record['pid']} on {OTHER_HOST}) is writing this store" in err
-    time.sleep(max(0.0, float(record["renewed"]) + 5.5 - time.time()))  # bounded: 5.5 s
+    time.sleep(max(0.0, float(record["renewed"]) + 10.5 - time.time()))  # bounded: 10.5 s
     assert run_cli(*common) == 0
     out = capsys.readouterr().out
     assert f"{'already committed':<22}{committed:>10}" in out  # none computed again

@@ -199,6 +199,27 @@ def test_a_draw_that_needs_pieces_places_the_same_objects_again_first(bowl, piec
         assert "pieces" not in again.bodies
 
 
+def test_the_last_draw_a_scene_may_make_takes_the_pieces_rather_than_fail(bowl, pieces):
+    """The hull rule never places the last draw of ``max_redraws`` again: where that draw needs
+    the pieces it takes them, the scene the pieces save is kept, and none fails for the rule."""
+    first, ball, _, _ = ball_in(bowl)
+    loads = {"bowl": first, "ball": ball}
+
+    def exact(oid: str) -> SceneObject:
+        return first.with_pieces(pieces.pieces, pieces.outward_error)
+
+    seed, at_once = nesting_seed(loads, exact)
+    config = NESTING.model_copy(update={"max_redraws": at_once.redraws})
+    assert config.hull_redraws >= 1
+    last = compose_scene(
+        ["ball", "bowl"], loads.__getitem__, config, TABLE_Z, np.random.default_rng(seed),
+        exact=exact, bound=BOUND,
+    )  # fmt: skip
+    assert last.hull_redraws == 0 and last.redraws == at_once.redraws
+    assert last.bodies == at_once.bodies and "pieces" in last.bodies
+    np.testing.assert_array_equal(last.T_world_object, at_once.T_world_object)
+
+
 def test_a_cold_and_a_warm_collision_cache_give_the_same_scene(bowl, tmp_path):
     """Which draw a scene keeps never depends on what a collision cache held before: the bowl's
     pieces made now (cold) and read back (warm) settle the same scene, to the byte."""

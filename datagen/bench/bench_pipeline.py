@@ -220,8 +220,14 @@ class Floors:
         store's bytes, and zero bytes in place of each chunk's CRC32C and each shard's index.
         Not in the floor: the checks, the depth's conversion, the CRC32C, the packing, the
         metadata's making, the store's folders and its write-then-rename."""
+        root = getattr(store, "root", None)
+        if root is None or not Path(root).is_dir():
+            raise TypeError(
+                "Floors.measure_store: a local store only (its files are read back from disk), "
+                f"not {type(store).__name__}"
+            )
         cpu = time.thread_time()
-        stored = _stored_files(Path(store.root), object_id)
+        stored = _stored_files(Path(root), object_id)
         inputs: list[list[np.ndarray]] = []  # per file of chunks to compress: their bytes
         plans: list[tuple[str, Any, int]] = []  # per file: kind, what it holds, framing bytes
         originals: list[list[bytes]] = []

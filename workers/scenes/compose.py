@@ -144,7 +144,9 @@ def compose_scene(
             ]
             if not unproven or not bridging or exact is None:
                 break
-            if deferred < config.hull_redraws:  # the same objects placed again: no pieces
+            # the same objects placed again, no pieces; never on the last draw, which the pieces
+            # may still save
+            if deferred < config.hull_redraws and redraws < config.max_redraws:
                 deferred += 1
                 log.debug("scene draw %d: placed again, not decomposed (%d)", redraws, deferred)
                 reason, kept, again = "hull_unproven", [], (count, ids)
