@@ -35,6 +35,12 @@ def main() -> None:
     args = parser.parse_args()
     if args.objects < 1 or args.repeats < 1:
         parser.error("--objects and --repeats must be at least 1")
+    if args.json is not None:  # checked now: the figures come at the end
+        from gpnet_datagen.datagen.arguments import file_problem
+
+        problem = file_problem(str(args.json))
+        if problem:
+            parser.error(f"--json {args.json}: {problem}")
     time.perf_counter = time.thread_time  # every clock below: the phases', the floors', ours
     import cv2
     import google_crc32c
@@ -45,11 +51,10 @@ def main() -> None:
     import gpnet_datagen.schemas.views as schema_views
     import gpnet_datagen.storage.encoded_views as encoded
     from gpnet_datagen.datagen.bench.bench import usable
-    from gpnet_datagen.datagen.bench.bench_pipeline import Floors, bench_id
+    from gpnet_datagen.datagen.bench.bench_pipeline import Floors, bench_record
     from gpnet_datagen.render.depth import RayCastRenderer
     from gpnet_datagen.schemas.config import RunConfig
     from gpnet_datagen.storage.writer import create_store, write_object
-    from gpnet_datagen.workers.annotate import annotate_object
 
     shares: dict[str, float] = {}
 
@@ -78,10 +83,7 @@ def main() -> None:
         extend=clocked(google_crc32c.extend, "CRC32C of the decoded images")
     )
     config = RunConfig()
-    records = [
-        annotate_object(p, config.annotation, 0, object_id=bench_id(p), exact_pieces=False)
-        for p in usable(args.objects)
-    ]
+    records = [bench_record(p, config, 0) for p in usable(args.objects)]
     renderer = RayCastRenderer()
     runs = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -51,6 +51,21 @@ def bench_id(path: Path) -> str:
     return path.parent.name if path.suffix == ".urdf" else path.stem
 
 
+def bench_record(
+    path: Path, config: RunConfig, seed: int, clock: dict[str, float] | None = None
+) -> ObjectAnnotation:
+    """``path`` annotated as a run's task annotates it, its id :func:`bench_id`; ``clock``
+    (optional) gathers the annotation's stage seconds."""
+    return annotate_object(
+        path,
+        config.annotation,
+        seed,
+        object_id=bench_id(path),
+        clock=clock,
+        exact_pieces=False,  # as the task: scenes make the pieces where their certificate fails
+    )
+
+
 def pipeline(
     path: Path,
     config: RunConfig,
@@ -63,14 +78,7 @@ def pipeline(
     encoding and ``write_object``), timed by their clock hooks; returns (seconds per phase,
     views). With ``floor``, every view's floors are measured too, apart from the clocks."""
     clock: dict[str, float] = {}
-    record = annotate_object(
-        path,
-        config.annotation,
-        seed,
-        object_id=bench_id(path),
-        clock=clock,
-        exact_pieces=False,  # as the task: scenes make the pieces where their certificate fails
-    )
+    record = bench_record(path, config, seed, clock)
     t, views = views_and_write(record, config, seed, store, renderer, floor, clock)
     return {
         "prepare": clock["prepare"],

@@ -90,6 +90,14 @@ class SceneConfig(FrozenModel):
         "times in a scene, before the pieces are made (ours: a draw costs a settle, 0.1-1 "
         "CPU-s; a decomposition 20-140 CPU-s). Counted among max_redraws.",
     )
+    max_holds: int = Field(
+        3,
+        ge=0,
+        description="Settles again with the objects that carry another on a bridging face of "
+        "their hull held as their exact meshes (SPEC §11a), at most this many times in a draw, "
+        "before the unproven objects' pieces (ours: each hold a settle; nesting one ball in a "
+        "bowl takes one).",
+    )
     views_per_scene: int = Field(20, gt=0, description="Views rendered per scene.")
     lookat_offset: float = Field(
         0.1, ge=0, description="Look-at point within ±this of the region centre in x and y, m."

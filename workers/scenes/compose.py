@@ -34,7 +34,6 @@ from gpnet_datagen.workers.scenes.scene_settle import (
 from gpnet_datagen.workers.scenes.site import Site, site_of
 
 log = logging.getLogger(__name__)
-MAX_HOLDS = 3  # settles again with more objects held, at most, before the pieces
 
 
 @dataclass(frozen=True)
@@ -111,7 +110,7 @@ def compose_scene(
             _log_certificate(redraws, placed, certificate)
             held = np.zeros(len(placed), bool)
             errors = certificate.worst.copy()
-            for _ in range(MAX_HOLDS):  # hold what carries a body on a bridging hull face
+            for _ in range(config.max_holds):  # hold what carries a body on a bridging hull face
                 holding = _holdable(placed, certificate, held, bound)
                 if holding is None:
                     break
