@@ -7,7 +7,7 @@ objects, annotated once, then rendered, encoded and written ``--repeats`` times,
 measured on the same views), with a clock around each named piece of the phase: the view
 record's build (and in it the depth's bounds, the check that an object pixel has a depth,
 the small matrices' checks), the depth's conversion to steps, the image chunks' encoding
-(blosc and its CRC32C), the CRC32C of the decoded images, and ``write_object``. Every clock
+(blosc and its CRC32C), the CRC32C of the stored chunks (commit digest), and ``write_object``. Every clock
 reads this thread's CPU time, OpenCV on this thread only. A piece's clock costs about a
 microsecond a call, inside the phase; "the rest" is the phase less the pieces above it (the
 view loop, the label rows kept, the generator's own work between clocks). Timings only.
@@ -80,7 +80,7 @@ def main() -> None:
     encoded.encode_depth = clocked(encoded.encode_depth, "depth to steps")
     encoded.encode_chunk = clocked(encoded.encode_chunk, "image chunks (blosc + CRC32C)")
     encoded.google_crc32c = types.SimpleNamespace(
-        extend=clocked(google_crc32c.extend, "CRC32C of the decoded images")
+        extend=clocked(google_crc32c.extend, "CRC32C of the stored chunks (commit digest)")
     )
     config = RunConfig()
     records = [bench_record(p, config, 0) for p in usable(args.objects)]
@@ -143,7 +143,7 @@ ORDER = (
     "  camera pose rigid",
     "depth to steps",
     "image chunks (blosc + CRC32C)",
-    "CRC32C of the decoded images",
+    "CRC32C of the stored chunks (commit digest)",
     "write_object",
     "the rest",
 )

@@ -17,7 +17,9 @@ from gpnet_datagen.schemas.sources import CatalogueInfo
 # 4: one commit model; every view in a scene group (an object's: one scene per stable pose)
 # 5: a group's small arrays packed into one array, its index in the group's attributes; a
 #    scene group's image stacks and label rows at its top (few keys an object)
-SCHEMA_VERSION = 5
+# 6: an image array's commit digest is the CRC32C of its stored chunks, not of its decoded
+#    bytes (one pass over a view's 27 kB, not its 1.2 MB)
+SCHEMA_VERSION = 6
 
 
 class SoftwareVersions(BaseModel):
@@ -84,20 +86,23 @@ class RunManifest(BaseModel):
 
 
 class ArrayDigest(BaseModel):
-    """Shape, dtype and a digest of one array's decoded bytes, to find silent corruption:
-    SHA-256 for the tables, CRC32C for the image arrays (each of their chunks carries its own
-    CRC32C too; a second cryptographic hash of every image would cost more than writing it)."""
+    """Shape, dtype and a digest of one array, to find silent corruption: SHA-256 of the
+    decoded bytes for the tables; for an image array the CRC32C of its stored chunks
+    (``stored_crc32c``: of each view's chunk as stored, its blosc bytes without the CRC32C
+    that ends it, view after view), which ties every chunk to its place without a second pass
+    over the decoded images (each chunk's own CRC32C, checked when it is read, covers the
+    bytes; this digest, that they are the ones the task wrote)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     shape: tuple[int, ...]
     dtype: str
     sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$")
-    crc32c: str | None = Field(None, pattern=r"^[0-9a-f]{8}$")
+    stored_crc32c: str | None = Field(None, pattern=r"^[0-9a-f]{8}$")
 
     @cross_check
     def _one(self) -> ArrayDigest:
-        if (self.sha256 is None) == (self.crc32c is None):
-            raise ValueError("an array digest holds exactly one of sha256 and crc32c")
+        if (self.sha256 is None) == (self.stored_crc32c is None):
+            raise ValueError("an array digest holds exactly one of sha256 and stored_crc32c")
         return self
 
     @model_serializer(mode="wrap")

@@ -54,7 +54,8 @@ class EncodedViews:
     """The views of one scene group, in order, each encoded when :meth:`add` takes it.
 
     Holds per view: the stored bytes of its depth (uint16 0.1 mm steps) and instance chunks,
-    a running CRC32C of each image array's decoded bytes (the commit's digest of the images),
+    a running CRC32C of each image array's stored chunks (the commit's digest of the images:
+    :class:`schemas.manifest.ArrayDigest`'s ``stored_crc32c``),
     its label rows (the record's read-only arrays, packed once for the whole group by
     :func:`pack_rows` when :meth:`arrays` is asked: two column stacks a group, not a view),
     and its small fields.
@@ -87,10 +88,10 @@ class EncodedViews:
             raise ValueError(f"{self.group_id}: views of different image sizes")
         steps = encode_depth(view.depth, view.depth_bounds[1])
         for name, image in zip(IMAGE_ARRAYS, (steps, view.instance), strict=True):
-            image = np.ascontiguousarray(image)
-            self.chunks[name].append(encode_chunk(image))
-            # the array's own buffer: tobytes() would copy each image once more to read it
-            self.crc32c[name] = google_crc32c.extend(self.crc32c[name], image.data)
+            chunk = encode_chunk(np.ascontiguousarray(image))
+            self.chunks[name].append(chunk)
+            # its blosc bytes, not its CRC32C: over both, a CRC32C is the same for any bytes
+            self.crc32c[name] = google_crc32c.extend(self.crc32c[name], memoryview(chunk)[:-4])
         self._labels.append(view.labels)
         self._intrinsics.append(view.intrinsics)
         self._poses.append(view.T_world_camera)

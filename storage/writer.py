@@ -472,7 +472,7 @@ def _write_group(
         if name in shards:
             files[f"{name}/c/0/0/0"] = shards[name]
         digests[f"{path}/{name}"] = ArrayDigest(
-            shape=specs[name][0], dtype="uint16", crc32c=f"{views.crc32c[name]:08x}"
+            shape=specs[name][0], dtype="uint16", stored_crc32c=f"{views.crc32c[name]:08x}"
         )
     for name, (table, chunks, shard_shape) in rows.items():
         files[f"{name}/zarr.json"] = metadata[f"{name}/zarr.json"]

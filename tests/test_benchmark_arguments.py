@@ -20,6 +20,8 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
         ("validate_write_shares.py", ["--json", "/nonexistent-folder/x.json"], "--json"),
         ("settle_rest_test.py", ["--json", "/nonexistent-folder/x.json"], "--json"),
         ("settle_rest_test.py", ["--piles", "0"], "--piles"),
+        ("scan_scene_floors.py", ["--json", "/nonexistent-folder/x.json"], "--json"),
+        ("scan_scene_floors.py", ["--scenes", "0"], "--scenes"),
     ],
 )
 def test_a_bad_argument_exits_2_with_one_line_before_any_work(script, args, named, tmp_path):

@@ -9,6 +9,7 @@ import re
 import uuid
 from pathlib import Path
 
+import google_crc32c
 import numpy as np
 import pytest
 
@@ -239,6 +240,37 @@ def test_validate_names_the_view_of_a_flipped_byte_and_a_truncated_shard(tmp_pat
     problems = validate_store(url)
     assert {p.group_id for p in problems} == {"001", "003"}
     assert any(p.group_id == "001" and p.view is not None for p in problems)
+
+
+def test_validate_finds_an_image_shard_whose_chunks_are_sound_but_not_the_committed_ones(
+    tmp_path, objects
+):
+    """Every chunk of the rewritten shard decodes, with a right CRC32C of its own, to the
+    committed view (here: view 0 recompressed at another blosc level), so no view's check
+    fails; only the commit's digest of the stored chunks tells the shard is not the one
+    the task wrote."""
+    from numcodecs import blosc
+
+    from gpnet_datagen.storage.chunks import shard as make_shard
+
+    url = tmp_path / "v.zarr"
+    write_all(url, objects[:1])
+    assert validate_store(url) == []
+    path = url / "scenes" / "001" / "depth" / "c" / "0" / "0" / "0"
+    data = path.read_bytes()
+    n = len(open_dataset(url))
+    index = np.frombuffer(data[-16 * n - 4 : -4], "<u8").reshape(n, 2)
+    chunks = [data[o : o + size] for o, size in index.tolist()]
+    steps = np.empty(int.from_bytes(chunks[0][4:8], "little") // 2, np.uint16)  # its nbytes
+    blosc.decompress(chunks[0][:-4], steps)
+    again = blosc.compress(steps, b"zstd", 5, blosc.SHUFFLE, blosc.AUTOBLOCKS, 2)
+    assert again != chunks[0][:-4]
+    chunks[0] = again + np.uint32(google_crc32c.value(again)).tobytes()
+    path.write_bytes(make_shard(chunks))
+    problems = validate_store(url)
+    assert [(p.group_id, p.view, p.message) for p in problems] == [
+        ("001", None, "depth: content differs from its commit")
+    ]
 
 
 def test_validate_finds_a_record_that_breaks_the_schema(tmp_path, objects):
@@ -554,13 +586,14 @@ def test_a_store_of_another_schema_is_refused(tmp_path):
         create_store(url, CONFIG, 0)
 
 
-@pytest.mark.parametrize("old", [3, 4])
+@pytest.mark.parametrize("old", [3, 4, 5])
 def test_a_store_of_an_older_schema_is_refused_by_every_reader_naming_both_versions(
     tmp_path, objects, old
 ):
-    """A 0.2 store (schema 3: views in the object's group, scenes' commits apart) or one of
-    schema 4 (every small array on its own: 93 keys an object) is not read as if it were this
-    layout: the loader, validate and a resumed run each name both schemas."""
+    """A 0.2 store (schema 3: views in the object's group, scenes' commits apart), one of
+    schema 4 (every small array on its own: 93 keys an object) or of schema 5 (its images'
+    digests of their decoded bytes) is not read as if it were this layout: the loader,
+    validate and a resumed run each name both schemas."""
     from gpnet_datagen.datagen.driver import check_output
     from gpnet_datagen.schemas.manifest import SCHEMA_VERSION
 

@@ -13,7 +13,7 @@ import numpy as np
 import zarr
 from pydantic import ValidationError
 
-from gpnet_datagen.schemas.manifest import SCHEMA_VERSION, ArrayDigest, Commit, RunManifest
+from gpnet_datagen.schemas.manifest import SCHEMA_VERSION, Commit, RunManifest
 from gpnet_datagen.schemas.scenes import SceneRecord
 from gpnet_datagen.storage.checks.sink import placed_depths, support_boxes
 from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, ROW_TABLES
@@ -33,7 +33,7 @@ from gpnet_datagen.storage.layout import (
 from gpnet_datagen.storage.packed import packed_arrays
 from gpnet_datagen.storage.reader import read_commits, unpack_rows
 from gpnet_datagen.storage.records import object_record, scene_records, view_record
-from gpnet_datagen.storage.store import list_prefix, open_store, read
+from gpnet_datagen.storage.store import get_bytes, list_prefix, open_store, read
 from gpnet_datagen.storage.writer import read_manifest, scalars_digest, scene_scalars
 
 
@@ -404,17 +404,12 @@ def _check_views(
         problems.append(Problem(gid, None, "label offsets disagree with the commit"))
         return problems
     path = scene_path(gid)
-    depth_hash, instance_hash = (
-        _ImageDigest(commit.arrays.get(f"{path}/{n}")) for n in IMAGE_ARRAYS
-    )
     for j in range(commit.views):
         try:
             steps, instance = read(group, DEPTH, j), read(group, INSTANCE, j)
         except Exception as err:
             problems.append(Problem(gid, j, f"image chunk cannot be read ({_brief(err)})"))
             continue
-        depth_hash.update(steps)
-        instance_hash.update(instance)
         rows = unpack_rows(ints[offsets[j] : offsets[j + 1]], floats[offsets[j] : offsets[j + 1]])
         try:
             view_record(
@@ -434,34 +429,32 @@ def _check_views(
         if check_rows is not None:
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
-        for name, h in ((DEPTH, depth_hash), (INSTANCE, instance_hash)):
-            if not h.matches():
+        for name in IMAGE_ARRAYS:
+            expected = commit.arrays.get(f"{path}/{name}")
+            stored = _stored_chunks_crc32c(group.store, f"{path}/{name}", commit.views)
+            if expected is None or stored != expected.stored_crc32c:
                 problems.append(Problem(gid, None, f"{name}: content differs from its commit"))
     return problems
 
 
-class _ImageDigest:
-    """The digest a commit gives of an image array, computed view by view: CRC32C (what
-    this version writes) or SHA-256 (earlier stores)."""
-
-    def __init__(self, expected: ArrayDigest | None) -> None:
-        self.expected = expected
-        self._sha = hashlib.sha256() if expected is not None and expected.sha256 else None
-        self._crc = 0
-
-    def update(self, image: np.ndarray) -> None:
-        data = np.ascontiguousarray(image).tobytes()
-        if self._sha is not None:
-            self._sha.update(data)
-        else:
-            self._crc = google_crc32c.extend(self._crc, data)
-
-    def matches(self) -> bool:
-        if self.expected is None:
-            return False
-        if self._sha is not None:
-            return self._sha.hexdigest() == self.expected.sha256
-        return f"{self._crc:08x}" == self.expected.crc32c
+def _stored_chunks_crc32c(store: Any, path: str, views: int) -> str | None:
+    """The CRC32C (8 hex digits) of the stored chunks of the image array at ``path``, view
+    after view, each chunk's blosc bytes without the CRC32C that ends it (over a chunk and
+    its own CRC32C, a CRC32C is the same for any content), as the writer computes it
+    (``schemas.manifest.ArrayDigest``); None where its one shard is missing or its index of
+    ``views`` (offset, size) pairs does not lie in it."""
+    if not views:
+        return f"{0:08x}"
+    data = get_bytes(store, f"{path}/c/0/0/0")
+    if data is None or len(data) < 16 * views + 4:
+        return None
+    index = np.frombuffer(data, "<u8", 2 * views, len(data) - 16 * views - 4).reshape(-1, 2)
+    crc, whole = 0, memoryview(data)
+    for offset, size in index.tolist():
+        if size < 4 or offset + size > len(data):
+            return None
+        crc = google_crc32c.extend(crc, whole[offset : offset + size - 4])
+    return f"{crc:08x}"
 
 
 def _check_row_depths(
