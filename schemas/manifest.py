@@ -17,7 +17,9 @@ from gpnet_datagen.schemas.sources import CatalogueInfo
 # 4: one commit model; every view in a scene group (an object's: one scene per stable pose)
 # 5: a group's small arrays packed into one array, its index in the group's attributes; a
 #    scene group's image stacks and label rows at its top (few keys an object)
-SCHEMA_VERSION = 5
+# 6: a scene group's two image stacks one array, images (N, 2, H, W) uint16: a view's depth
+#    steps and instance map one chunk (9 keys a scene group)
+SCHEMA_VERSION = 6
 
 
 class SoftwareVersions(BaseModel):

@@ -16,17 +16,16 @@ import numpy as np
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
 from gpnet_datagen.storage.chunks import encode_chunk, shard
 from gpnet_datagen.storage.layout import (
-    DEPTH,
     DEPTH_MAX,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
-    INSTANCE,
+    IMAGES,
     INT_COLUMNS,
     LABEL_FLOATS,
     LABEL_INTS,
 )
 
-IMAGE_ARRAYS = (DEPTH, INSTANCE)  # arrays of their own, one chunk a view
+IMAGE_ARRAYS = (IMAGES,)  # an array of its own, one chunk a view: its steps and instance map
 ROW_TABLES = (LABEL_INTS, LABEL_FLOATS)  # arrays of their own, chunks of rows
 
 
@@ -53,8 +52,9 @@ _STEPS_PER_METRE = np.float32(1.0 / DEPTH_UNIT)
 class EncodedViews:
     """The views of one scene group, in order, each encoded when :meth:`add` takes it.
 
-    Holds per view: the stored bytes of its depth (uint16 0.1 mm steps) and instance chunks,
-    a running CRC32C of each image array's decoded bytes (the commit's digest of the images),
+    Holds per view: the stored bytes of its images chunk (2, H, W) uint16 (its depth's 0.1 mm
+    steps, then its instance map), a running CRC32C of the image array's decoded bytes (the
+    commit's digest of the images),
     its label rows (the record's read-only arrays, packed once for the whole group by
     :func:`pack_rows` when :meth:`arrays` is asked: two column stacks a group, not a view),
     and its small fields.
@@ -86,11 +86,10 @@ class EncodedViews:
         elif view.depth.shape != self.shape:
             raise ValueError(f"{self.group_id}: views of different image sizes")
         steps = encode_depth(view.depth, view.depth_bounds[1])
-        for name, image in zip(IMAGE_ARRAYS, (steps, view.instance), strict=True):
-            image = np.ascontiguousarray(image)
-            self.chunks[name].append(encode_chunk(image))
-            # the array's own buffer: tobytes() would copy each image once more to read it
-            self.crc32c[name] = google_crc32c.extend(self.crc32c[name], image.data)
+        image = np.stack((steps, view.instance))  # (2, H, W): one chunk, one compression
+        self.chunks[IMAGES].append(encode_chunk(image))
+        # the array's own buffer: tobytes() would copy the images once more to read them
+        self.crc32c[IMAGES] = google_crc32c.extend(self.crc32c[IMAGES], image.data)
         self._labels.append(view.labels)
         self._intrinsics.append(view.intrinsics)
         self._poses.append(view.T_world_camera)
@@ -116,11 +115,12 @@ class EncodedViews:
         }
 
     def image_shape(self) -> tuple[int, int, int]:
+        """(N, H, W): the views and their image size (the images array is (N, 2, H, W))."""
         h, w = self.shape or (0, 0)
         return len(self), h, w
 
     def image_shards(self) -> dict[str, bytes]:
-        """The single shard of each image array (every view's chunk, in order)."""
+        """The single shard of the image array (every view's chunk, in order)."""
         return {name: shard(chunks) for name, chunks in self.chunks.items()}
 
     def arrays(self) -> dict[str, np.ndarray]:

@@ -22,7 +22,7 @@ objects/<object>/                  an object's annotation: three keys. attribute
     grasps/contacts, normals (G, 2, 3) f8, axes (G, 3) f8, widths, epsilon (G,) f8
     hinge/free (P, G, H) bool, region_medians_deg (P, G, H/2) f8, region_counts (P, G) i2,
           full_circle, collision_free, positive (P, G) bool
-scenes/<id>/                       a task's scene group, eleven keys: S scenes (an object's:
+scenes/<id>/                       a task's scene group, nine keys: S scenes (an object's:
                                    S = P, scene s its stable pose s; a clutter scene's: S = 1)
                                    and their views; attributes["scenes"] = each scene's scalar
                                    fields, in order, attributes["packed"] = the index of
@@ -39,9 +39,10 @@ scenes/<id>/                       a task's scene group, eleven keys: S scenes (
         views/pose_index, views/view_index (N,) i4   stable pose (0 in a clutter scene), view
         views/depth_rule_dropped (N,) i4    contacts dropped: the pixel shows a surface behind
         labels/offsets (N + 1,) i8  rows of view n are offsets[n]:offsets[n + 1] (CSR)
-    depth (N, H, W) u2         metres / 1e-4 (0.1 mm steps; 0 = no return), chunk = 1 view,
-                               one shard per group
-    instance (N, H, W) u2      0 = no object, k = the scene's k-th object, chunk = 1 view
+    images (N, 2, H, W) u2     chunk = 1 view (1, 2, H, W), one shard per group; channel
+                               DEPTH_CHANNEL (0): metres / 1e-4 (0.1 mm steps; 0 = no return),
+                               channel INSTANCE_CHANNEL (1): 0 = no object, k = the scene's
+                               k-th object
     label_ints (R, 4) i4       columns INT_COLUMNS (object_index k: the scene's k-th object)
     label_floats (R, 12) f4    columns FLOAT_COLUMNS; both in chunks of ROW_CHUNK rows, one
                                shard per group
@@ -65,8 +66,9 @@ SCENES = "scenes"
 ROOT_KEY = "gpnet_datagen"
 PACKED = "packed"  # a group's small arrays, packed into one (storage.packed)
 PACK_ATTRIBUTE = "packed"  # the group attribute that indexes them
-DEPTH = "depth"  # a scene group's arrays of their own: the two image stacks and the rows
-INSTANCE = "instance"
+IMAGES = "images"  # a scene group's arrays of their own: its images and its rows
+DEPTH_CHANNEL = 0  # images[n, 0]: view n's depth steps
+INSTANCE_CHANNEL = 1  # images[n, 1]: view n's instance map
 LABEL_INTS = "label_ints"
 LABEL_FLOATS = "label_floats"
 DEPTH_UNIT = 1e-4  # metres per stored depth step

@@ -20,10 +20,11 @@ from gpnet_datagen.storage.chunks import ChunkReader, rows, rows_now
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     COMMITS,
-    DEPTH,
+    DEPTH_CHANNEL,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
-    INSTANCE,
+    IMAGES,
+    INSTANCE_CHANNEL,
     INT_COLUMNS,
     LABEL_FLOATS,
     LABEL_INTS,
@@ -117,8 +118,7 @@ class _Views:
         self.single = [s["mode"] == "single" for s in scenes]
         tables = packed_arrays(group)  # one read: every small table of the group
         self.scene_index = tables["views/scene_index"]
-        self._depth = ChunkReader(store, array(group, DEPTH))
-        self._instance = ChunkReader(store, array(group, INSTANCE))
+        self._images = ChunkReader(store, array(group, IMAGES))  # a view's chunk: (1, 2, H, W)
         self._ints = ChunkReader(store, array(group, LABEL_INTS))
         self._floats = ChunkReader(store, array(group, LABEL_FLOATS))
         self.offsets = tables["labels/offsets"]
@@ -129,20 +129,20 @@ class _Views:
 
     def read(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Depth steps, instance map and packed rows of view ``j``: read directly from local
-        files, else fetched concurrently through the store."""
+        files, else fetched concurrently through the store. The two images are one chunk
+        (one range read): the steps and the instance map are its two channels."""
         a, b = int(self.offsets[j]), int(self.offsets[j + 1])
-        readers = (self._depth, self._instance, self._ints, self._floats)
+        readers = (self._images, self._ints, self._floats)
         if all(r.local for r in readers):
             ints, floats = rows_now((self._ints, self._floats), a, b, ROW_CHUNK)
-            return self._depth.chunk_now(j)[0], self._instance.chunk_now(j)[0], ints, floats
+            images = self._images.chunk_now(j)[0]
+            return images[DEPTH_CHANNEL], images[INSTANCE_CHANNEL], ints, floats
 
         async def fetch() -> tuple[Any, ...]:
-            depth, instance, labels = await asyncio.gather(
-                self._depth.chunk(j),
-                self._instance.chunk(j),
-                rows((self._ints, self._floats), a, b, ROW_CHUNK),
+            images, labels = await asyncio.gather(
+                self._images.chunk(j), rows((self._ints, self._floats), a, b, ROW_CHUNK)
             )
-            return depth[0], instance[0], labels[0], labels[1]
+            return images[0, DEPTH_CHANNEL], images[0, INSTANCE_CHANNEL], labels[0], labels[1]
 
         return sync(fetch())
 
@@ -273,7 +273,7 @@ class Dataset:
     def scene_group(self, group_id: str) -> zarr.Group:
         """The scene group of a committed task (an object's scenes, or a clutter scene's):
         its scenes' poses, grasp flags and views' small tables packed
-        (:func:`storage.packed.packed_arrays`), its image stacks and label rows."""
+        (:func:`storage.packed.packed_arrays`), its images (N, 2, H, W) and label rows."""
         return self._handle(scene_path(group_id)).group
 
     def split(
@@ -343,9 +343,9 @@ def check_schema(url: str | Path, manifest: RunManifest) -> None:
     if manifest.schema_version != SCHEMA_VERSION:
         raise StoreError(
             f"{url} holds store schema {manifest.schema_version}; this version of "
-            f"gpnet-datagen reads schema {SCHEMA_VERSION} (since schema 5 a group's small "
-            "arrays are packed into one): regenerate the store with this version, or read "
-            "it with the version that made it"
+            f"gpnet-datagen reads schema {SCHEMA_VERSION} (since schema 6 a view's depth and "
+            "instance map are one chunk of one array, images): regenerate the store with this "
+            "version, or read it with the version that made it"
         )
 
 

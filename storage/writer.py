@@ -429,8 +429,9 @@ def _write_group(
 ) -> dict[str, ArrayDigest]:
     """Write the group at ``path``: its scalars as one attribute, its own small ``arrays``
     and its views' small tables packed into one array (:mod:`storage.packed`, the index in
-    the group's attributes), and the views' image stacks and label rows as arrays of their
-    own, if any; the digest of each array, packed or not, by its path in the store.
+    the group's attributes), and the views' images and label rows as arrays of their
+    own, if any (the images (N, 2, H, W) uint16: a view's depth steps and instance map one
+    chunk); the digest of each array, packed or not, by its path in the store.
 
     Every array's files are the ones zarr would write (their metadata made by zarr, their
     chunks by :mod:`storage.chunks`), the group's ``zarr.json`` compact JSON, all written
@@ -447,10 +448,10 @@ def _write_group(
             row_shard = -(-max(len(table), 1) // ROW_CHUNK) * ROW_CHUNK
             rows[name] = (table, (ROW_CHUNK, table.shape[1]), (row_shard, table.shape[1]))
         small |= tables
-        n, h, w = views.image_shape()
-        image = ((1, max(h, 1), max(w, 1)), (max(n, 1), max(h, 1), max(w, 1)))
+        n, h, w = views.image_shape()  # the images: (N, 2, H, W), one chunk a view
+        image = ((1, 2, max(h, 1), max(w, 1)), (max(n, 1), 2, max(h, 1), max(w, 1)))
         for name in IMAGE_ARRAYS:
-            specs[name] = ((n, h, w), np.dtype(np.uint16), *image)
+            specs[name] = ((n, 2, h, w), np.dtype(np.uint16), *image)
     blob, index = pack(small)
     whole = _whole(blob)
     specs = {PACKED: (blob.shape, blob.dtype, whole[1], None)} | specs
@@ -470,7 +471,7 @@ def _write_group(
     for name in IMAGE_ARRAYS:
         files[f"{name}/zarr.json"] = metadata[f"{name}/zarr.json"]
         if name in shards:
-            files[f"{name}/c/0/0/0"] = shards[name]
+            files[f"{name}/c/0/0/0/0"] = shards[name]
         digests[f"{path}/{name}"] = ArrayDigest(
             shape=specs[name][0], dtype="uint16", crc32c=f"{views.crc32c[name]:08x}"
         )

@@ -369,7 +369,7 @@ def _print(f: dict, batched: float, looped: float, one: float, two: float, n: in
         (
             "keys per object / clutter scene",
             f"{f['keys_per_object']:.0f} / {f['keys_per_scene']:.0f}",
-            "<= 15 / 12 (schema 4: 93 / 42)",
+            "<= 13 / 10 (schema 5: 15 / 12)",
         ),
         (
             "loader, dense targets, random",

@@ -16,8 +16,8 @@ from gpnet_datagen.storage.reader import open_dataset
 
 def loader_rates(url: Path, reads: int) -> dict[str, float]:
     """Views per second with dense targets, one process: in random order and in store order;
-    and the floor, the same decoding alone in random order: blosc on the view's two image
-    chunks and on the blocks of its row chunks that hold its rows."""
+    and the floor, the same decoding alone in random order: blosc on the view's image chunk
+    (its depth steps and instance map) and on the blocks of its row chunks that hold its rows."""
     from numcodecs import blosc
 
     from gpnet_datagen.storage.chunks import decode_range, row_chunks
@@ -38,9 +38,7 @@ def loader_rates(url: Path, reads: int) -> dict[str, float]:
         k, j = ds._group_of(int(i))
         views = ds._handle(ds._groups[k][0])
         a, b = int(views.offsets[j]), int(views.offsets[j + 1])
-        images += [
-            (_stored_chunk(r, j), r.chunk_shape, r.dtype) for r in (views._depth, views._instance)
-        ]
+        images.append((_stored_chunk(views._images, j), views._images.chunk_shape, np.uint16))
         for r in (views._ints, views._floats):
             row = r.chunk_shape[1] * r.dtype.itemsize
             for c in row_chunks(a, b, ROW_CHUNK):

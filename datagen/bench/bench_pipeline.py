@@ -148,8 +148,9 @@ class Floors:
     :func:`storage.chunks.compress`) of every chunk of every array the phase stores, the
     same bytes in, and the raw write of all the files the store got, as many and as large,
     to the same disk. The images-only floor of before is kept beside it: the raw blosc
-    compression of each view's depth steps and instance map and the raw write of those
-    bytes, an object's in one file per image array (:meth:`flush` after each object).
+    compression of each view's images chunk (its depth steps and instance map, as the store
+    holds them) and the raw write of those bytes, an object's in one file per image array
+    (:meth:`flush` after each object).
     Sums in seconds; :meth:`ms_per_view` and :meth:`store_ms_per_view` average them.
     ``cpu`` is the CPU time of every measurement, rebuilding the rays and reading the store
     included: the end-to-end figure leaves it out. It is this thread's CPU time (the floors
@@ -194,9 +195,9 @@ class Floors:
             clock = time.perf_counter()
             caster.distances(rays[1], rays[2])
             self.seconds["render"] += time.perf_counter() - clock
-        steps = encode_depth(depth)
+        images = np.stack((encode_depth(depth), instance))  # the store's chunk (2, H, W)
         clock = time.perf_counter()
-        blobs = [compress(steps), compress(instance)]  # the store's codec
+        blobs = [compress(images)]  # the store's codec
         self.seconds["compress"] += time.perf_counter() - clock
         self._pending.append(blobs)
         self.views += 1

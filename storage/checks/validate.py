@@ -19,9 +19,10 @@ from gpnet_datagen.storage.checks.sink import placed_depths, support_boxes
 from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, ROW_TABLES
 from gpnet_datagen.storage.layout import (
     COMMITS,
-    DEPTH,
+    DEPTH_CHANNEL,
     DEPTH_UNIT,
-    INSTANCE,
+    IMAGES,
+    INSTANCE_CHANNEL,
     LABEL_FLOATS,
     LABEL_INTS,
     PACKED,
@@ -403,18 +404,16 @@ def _check_views(
     if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
         problems.append(Problem(gid, None, "label offsets disagree with the commit"))
         return problems
-    path = scene_path(gid)
-    depth_hash, instance_hash = (
-        _ImageDigest(commit.arrays.get(f"{path}/{n}")) for n in IMAGE_ARRAYS
-    )
+    image_hash = _ImageDigest(commit.arrays.get(f"{scene_path(gid)}/{IMAGES}"))
     for j in range(commit.views):
         try:
-            steps, instance = read(group, DEPTH, j), read(group, INSTANCE, j)
+            images = read(group, IMAGES, j)  # (2, H, W): the depth steps, the instance map
+            steps, instance = images[DEPTH_CHANNEL], images[INSTANCE_CHANNEL]
         except Exception as err:
-            problems.append(Problem(gid, j, f"image chunk cannot be read ({_brief(err)})"))
+            message = f"{IMAGES} chunk cannot be read ({_brief(err)})"
+            problems.append(Problem(gid, j, message))
             continue
-        depth_hash.update(steps)
-        instance_hash.update(instance)
+        image_hash.update(images)
         rows = unpack_rows(ints[offsets[j] : offsets[j + 1]], floats[offsets[j] : offsets[j + 1]])
         try:
             view_record(
@@ -434,9 +433,8 @@ def _check_views(
         if check_rows is not None:
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
-        for name, h in ((DEPTH, depth_hash), (INSTANCE, instance_hash)):
-            if not h.matches():
-                problems.append(Problem(gid, None, f"{name}: content differs from its commit"))
+        if not image_hash.matches():
+            problems.append(Problem(gid, None, f"{IMAGES}: content differs from its commit"))
     return problems
 
 
