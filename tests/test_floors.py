@@ -63,7 +63,7 @@ def test_store_floor_compresses_the_same_bytes_into_the_stored_chunks(written):
     store's decoded bytes) is byte for byte the chunk the store holds, CRC32C aside."""
     floor, _, _, views = written
     assert floor.differing_chunks == 0
-    assert [len(chunks) for chunks in floor._images.values()] == [views, views]
+    assert [len(chunks) for chunks in floor._images.values()] == [views]  # one images array
     store_floor, image_floor = floor.store_ms_per_view(), floor.ms_per_view()
     assert set(image_floor) == {"render", "compress", "write"}
     assert store_floor["compress_images"] == image_floor["compress"]

@@ -152,7 +152,7 @@ def test_plain_zarr_walk_lists_every_array_without_a_warning(tmp_path):
         root = zarr.open_group(str(url), mode="r")
         members = dict(root.members(max_depth=None))
     arrays = {name for name, node in members.items() if isinstance(node, zarr.Array)}
-    assert "scenes/001/depth" in arrays and "scenes/001/label_floats" in arrays
+    assert "scenes/001/images" in arrays and "scenes/001/label_floats" in arrays
     assert "objects/001/packed" in arrays and "scenes/001/packed" in arrays
     assert members["commits/001"].attrs["commit"]["status"] == "ok"
     assert members["commits/broken"].attrs["commit"]["reason"] == "no_faces"

@@ -88,6 +88,38 @@ def test_a_scene_run_validates_and_counts_its_scenes(reference, capsys):
     assert set(np.unique(first.labels["object_index"])) <= {1}
 
 
+def test_a_clutter_scene_is_ten_keys_and_an_object_thirteen(reference):
+    """Schema 6 on a real run: a clutter scene is its scene group's 9 keys (its zarr.json; a
+    zarr.json and one chunk or shard each of packed, images, label_ints and label_floats)
+    and its commit; an object the same and its annotation's 3 (13), whatever its views;
+    ``storage.info.task_keys`` (``benchmarks/store_keys.py``) counts the same."""
+    from gpnet_datagen.storage.info import task_keys
+
+    root = Path(reference)
+    group = {"zarr.json", "packed/zarr.json", "packed/c/0", "images/zarr.json"}
+    group |= {"images/c/0/0/0/0", "label_ints/zarr.json", "label_ints/c/0/0"}
+    group |= {"label_floats/zarr.json", "label_floats/c/0/0"}
+    ds = open_dataset(reference)
+    assert ds.scenes and ds.objects
+    for commit in ds.scenes + ds.objects:
+        scene = root / "scenes" / commit.id
+        files = {p.relative_to(scene).as_posix() for p in scene.rglob("*") if p.is_file()}
+        assert files == group
+        assert [p.name for p in (root / "commits" / commit.id).rglob("*")] == ["zarr.json"]
+        if commit.kind == "object":
+            annotation = root / "objects" / commit.id
+            found = {p.relative_to(annotation).as_posix() for p in annotation.rglob("*")}
+            assert {f for f in found if (annotation / f).is_file()} == {
+                "zarr.json",
+                "packed/zarr.json",
+                "packed/c/0",
+            }
+    keys = task_keys(reference)
+    assert (keys["scene"]["keys_min"], keys["scene"]["keys_max"]) == (10, 10)
+    assert (keys["object"]["keys_min"], keys["object"]["keys_max"]) == (13, 13)
+    assert keys["scene"]["tasks"] == len(ds.scenes) and keys["object"]["tasks"] == len(ds.objects)
+
+
 def test_two_workers_and_a_killed_scene_worker_give_the_same_bytes(
     catalogue, reference, tmp_path, monkeypatch, capsys
 ):

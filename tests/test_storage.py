@@ -220,22 +220,24 @@ def test_info_keys_counts_and_size(tmp_path, objects):
     assert info["grasps"] == sum(len(r.grasps) for r, _ in objects)
     assert info["bytes_per_view"] <= 250_000
     files = [p for f in ("objects", "scenes") for p in (url / f / "001").rglob("*") if p.is_file()]
-    assert len(files) == 14  # packed small arrays and shards: not growing with views or poses
+    assert len(files) == 12  # packed small arrays and shards: not growing with views or poses
 
 
 def test_validate_names_the_view_of_a_flipped_byte_and_a_truncated_shard(tmp_path, objects):
     url = tmp_path / "v.zarr"
     write_all(url, objects)
     assert validate_store(url) == []
-    shard = url / "scenes" / "003" / "depth" / "c" / "0" / "0" / "0"
+    shard = url / "scenes" / "003" / "images" / "c" / "0" / "0" / "0" / "0"
     data = bytearray(shard.read_bytes())
     data[len(data) // 2] ^= 0x40
     shard.write_bytes(bytes(data))
     problems = validate_store(url)
     assert problems and all(p.group_id == "003" for p in problems)
-    assert any(p.view is not None for p in problems)
-    mask = url / "scenes" / "001" / "instance" / "c" / "0" / "0" / "0"
-    mask.write_bytes(mask.read_bytes()[: mask.stat().st_size // 3])
+    flipped = [p for p in problems if p.view is not None]
+    message = "scenes/003/images: the view's chunk cannot be read (ValueError: Stored and computed"
+    assert flipped and all(p.message.startswith(message) for p in flipped)
+    other = url / "scenes" / "001" / "images" / "c" / "0" / "0" / "0" / "0"
+    other.write_bytes(other.read_bytes()[: other.stat().st_size // 3])
     problems = validate_store(url)
     assert {p.group_id for p in problems} == {"001", "003"}
     assert any(p.group_id == "001" and p.view is not None for p in problems)
@@ -368,7 +370,7 @@ def test_chunk_reader_falls_back_to_zarr_for_other_codecs(tmp_path):
 def test_a_corrupt_chunk_fails_loudly_in_the_loader(tmp_path, objects):
     url = tmp_path / "c.zarr"
     write_all(url, objects[:1])
-    shard = url / "scenes" / "001" / "depth" / "c" / "0" / "0" / "0"
+    shard = url / "scenes" / "001" / "images" / "c" / "0" / "0" / "0" / "0"
     data = bytearray(shard.read_bytes())
     data[100] ^= 0x01
     shard.write_bytes(bytes(data))
@@ -554,13 +556,14 @@ def test_a_store_of_another_schema_is_refused(tmp_path):
         create_store(url, CONFIG, 0)
 
 
-@pytest.mark.parametrize("old", [3, 4])
+@pytest.mark.parametrize("old", [3, 4, 5])
 def test_a_store_of_an_older_schema_is_refused_by_every_reader_naming_both_versions(
     tmp_path, objects, old
 ):
-    """A 0.2 store (schema 3: views in the object's group, scenes' commits apart) or one of
-    schema 4 (every small array on its own: 93 keys an object) is not read as if it were this
-    layout: the loader, validate and a resumed run each name both schemas."""
+    """A 0.2 store (schema 3: views in the object's group, scenes' commits apart), one of
+    schema 4 (every small array on its own: 93 keys an object) or of schema 5 (depth and
+    instance arrays of their own: 15 keys an object) is not read as if it were this layout:
+    the loader, validate, info and a resumed run each name both schemas."""
     from gpnet_datagen.datagen.driver import check_output
     from gpnet_datagen.schemas.manifest import SCHEMA_VERSION
 
@@ -872,7 +875,7 @@ def test_record_arrays_read_directly_are_zarrs_arrays(tmp_path, objects):
 
 
 def test_plain_zarr_and_numpy_read_every_packed_array_as_the_record_holds_it(tmp_path, objects):
-    """An object is 15 keys (its annotation's 3, its scene group's 11, its commit), whatever
+    """An object is 13 keys (its annotation's 3, its scene group's 9, its commit), whatever
     its views or poses; each packed member is its index's bytes of the group's ``packed``
     array, read with zarr and numpy only, and equals the record's array; a store read back
     gives the records written."""
@@ -885,7 +888,7 @@ def test_plain_zarr_and_numpy_read_every_packed_array_as_the_record_holds_it(tmp
     for record, views in objects:
         oid = record.object_id
         keys = [p for f in ("objects", "scenes", "commits") for p in (url / f / oid).rglob("*")]
-        assert len([p for p in keys if p.is_file()]) == 15
+        assert len([p for p in keys if p.is_file()]) == 13
         group = zarr.open_group(str(url), path=f"objects/{oid}", mode="r")
         raw = np.asarray(group["packed"][...])
         assert raw.dtype == np.uint8 and raw.ndim == 1
@@ -909,7 +912,8 @@ def test_plain_zarr_and_numpy_read_every_packed_array_as_the_record_holds_it(tmp
         np.testing.assert_array_equal(
             poses.reshape(entry["shape"]), np.stack([v.T_world_camera for v in views])
         )
-        assert scenes["depth"].shape[0] == len(views) and "views" not in scenes
+        assert scenes["images"].shape == (len(views), 2, *views[0].depth.shape)
+        assert "views" not in scenes and "depth" not in scenes and "instance" not in scenes
 
 
 def test_validate_catches_a_flipped_byte_inside_a_packed_array(tmp_path, objects):

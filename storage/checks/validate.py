@@ -404,13 +404,14 @@ def _check_views(
     if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
         problems.append(Problem(gid, None, "label offsets disagree with the commit"))
         return problems
-    image_hash = _ImageDigest(commit.arrays.get(f"{scene_path(gid)}/{IMAGES}"))
+    images_path = f"{scene_path(gid)}/{IMAGES}"
+    image_hash = _ImageDigest(commit.arrays.get(images_path))
     for j in range(commit.views):
         try:
             images = read(group, IMAGES, j)  # (2, H, W): the depth steps, the instance map
             steps, instance = images[DEPTH_CHANNEL], images[INSTANCE_CHANNEL]
         except Exception as err:
-            message = f"{IMAGES} chunk cannot be read ({_brief(err)})"
+            message = f"{images_path}: the view's chunk cannot be read ({_brief(err)})"
             problems.append(Problem(gid, j, message))
             continue
         image_hash.update(images)
@@ -434,7 +435,7 @@ def _check_views(
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
         if not image_hash.matches():
-            problems.append(Problem(gid, None, f"{IMAGES}: content differs from its commit"))
+            problems.append(Problem(gid, None, f"{images_path}: content differs from its commit"))
     return problems
 
 
