@@ -9,7 +9,9 @@ local store and into a fresh store on moto's S3 server (skipped where moto is no
 installed), and reports the median wall and CPU seconds per object (the encoding of its
 views included). Then ``--reads`` views of the new local store in a seeded random order
 through ``ds[i]``, ``--repeats`` times, as views per wall and per CPU second (CPU time is
-the fairer figure on a shared machine), and the keys per object (benchmarks/store_keys.py).
+the fairer figure on a shared machine; moto's server threads count as this process's), the
+same for a quarter as many views of the S3 store, twice (each of a view's range reads an
+HTTP request), and the keys per object (benchmarks/store_keys.py).
 Timings only, never a pass condition.
 """
 
@@ -83,10 +85,10 @@ def write_seconds(
     return out
 
 
-def loader_rate(url: str, reads: int) -> tuple[float, float]:
+def loader_rate(url: str, reads: int, **options: Any) -> tuple[float, float]:
     """Views per wall second and per CPU second of ``ds[i]`` in a seeded random order, the
-    groups' opening included."""
-    ds = open_dataset(url)
+    groups' opening included (``options``: the store's, an S3 endpoint's)."""
+    ds = open_dataset(url, **options)
     order = np.random.default_rng(0).integers(0, len(ds), reads)
     start, cpu = time.perf_counter(), time.process_time()
     for i in order:
@@ -154,6 +156,11 @@ def main() -> None:
             wall, cpu = medians(remote)
             found["write_s_per_object_s3"] = wall
             found["write_cpu_s_per_object_s3"] = cpu
+            reads = max(args.reads // 4, 1)  # each view's range reads are HTTP requests
+            rates = [loader_rate("s3://bench/w0.zarr", reads, **options) for _ in range(2)]
+            found["loader_reads_s3"] = reads
+            found["loader_views_per_second_s3"] = statistics.median(r[0] for r in rates)
+            found["loader_views_per_cpu_second_s3"] = statistics.median(r[1] for r in rates)
         finally:
             server.stop()
     print(json.dumps(found, indent=1))
