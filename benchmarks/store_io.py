@@ -7,8 +7,9 @@ Reads every committed object of STORE back (its annotation and its views, as the
 gives them), then writes each again with ``write_object``, ``--repeats`` times, into a fresh
 local store and into a fresh store on moto's S3 server (skipped where moto is not
 installed), and reports the median wall and CPU seconds per object (the encoding of its
-views included). Then ``--reads`` views of the new local store in a seeded random order
-through ``ds[i]``, ``--repeats`` times, as views per wall and per CPU second (CPU time is
+views included; the encoding alone too, as CPU ms a view, the least of at least 5 passes).
+Then ``--reads`` views of the new local store in a seeded random order through ``ds[i]``,
+``--repeats`` times, as views per wall and per CPU second (CPU time is
 the fairer figure on a shared machine; moto's server threads count as this process's), the
 same for a quarter as many views of the S3 store, twice (each of a view's range reads an
 HTTP request), and the keys per object (benchmarks/store_keys.py).
@@ -85,6 +86,22 @@ def write_seconds(
     return out
 
 
+def encode_ms(objects: list[tuple[Any, list[Any]]], repeats: int) -> float:
+    """The least, over ``repeats``, of this thread's CPU ms per view to encode every object's
+    views (``EncodedViews``: the depth's steps, the image chunks' blosc and CRC32C, nothing
+    written), the part of a write that is the same work in any layout."""
+    from gpnet_datagen.storage.encoded_views import EncodedViews
+
+    views = sum(len(v) for _, v in objects)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.thread_time()
+        for record, rendered in objects:
+            EncodedViews.of(record.object_id, rendered)
+        best = min(best, (time.thread_time() - start) * 1e3 / max(views, 1))
+    return best
+
+
 def loader_rate(url: str, reads: int, **options: Any) -> tuple[float, float]:
     """Views per wall second and per CPU second of ``ds[i]`` in a seeded random order, the
     groups' opening included (``options``: the store's, an S3 endpoint's)."""
@@ -118,6 +135,7 @@ def main() -> None:
     objects = objects_of(args.store)
     views = sum(len(v) for _, v in objects)
     found: dict[str, Any] = {"objects": len(objects), "views": views}
+    found["encode_cpu_ms_per_view"] = encode_ms(objects, max(args.repeats, 5))
     with tempfile.TemporaryDirectory() as folder:
         local = [
             write_seconds(f"{folder}/w{r}.zarr", objects, args.store) for r in range(args.repeats)
