@@ -7,10 +7,11 @@ objects, annotated once, then rendered, encoded and written ``--repeats`` times,
 measured on the same views), with a clock around each named piece of the phase: the view
 record's build (and in it the depth's bounds, the check that an object pixel has a depth,
 the small matrices' checks), the depth's conversion to steps, the image chunks' encoding
-(blosc and its CRC32C), the CRC32C of the stored chunks (commit digest), and ``write_object``. Every clock
-reads this thread's CPU time, OpenCV on this thread only. A piece's clock costs about a
-microsecond a call, inside the phase; "the rest" is the phase less the pieces above it (the
-view loop, the label rows kept, the generator's own work between clocks). Timings only.
+(blosc and its CRC32C), the CRC32C of the stored chunks (the commit's digest), and
+``write_object``. Every clock reads this thread's CPU time, OpenCV on this thread only. A
+piece's clock costs about a microsecond a call, inside the phase; "the rest" is the phase
+less the pieces above it (the view loop, the label rows kept, the generator's own work
+between clocks). Timings only.
 """
 
 from __future__ import annotations

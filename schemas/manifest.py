@@ -17,8 +17,10 @@ from gpnet_datagen.schemas.sources import CatalogueInfo
 # 4: one commit model; every view in a scene group (an object's: one scene per stable pose)
 # 5: a group's small arrays packed into one array, its index in the group's attributes; a
 #    scene group's image stacks and label rows at its top (few keys an object)
-# 6: an image array's commit digest is the CRC32C of its stored chunks, not of its decoded
-#    bytes (one pass over a view's 27 kB, not its 1.2 MB)
+# 6: a scene group's two image stacks one array, images (N, 2, H, W) uint16: a view's depth
+#    steps and instance map one chunk (9 keys a scene group); the image array's commit digest
+#    the CRC32C of its stored chunks, not of its decoded bytes (a pass over a view's 27 kB,
+#    not its 1.2 MB)
 SCHEMA_VERSION = 6
 
 

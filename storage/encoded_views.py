@@ -16,26 +16,31 @@ import numpy as np
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
 from gpnet_datagen.storage.chunks import encode_chunk, shard
 from gpnet_datagen.storage.layout import (
-    DEPTH,
+    DEPTH_CHANNEL,
     DEPTH_MAX,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
-    INSTANCE,
+    IMAGES,
+    INSTANCE_CHANNEL,
     INT_COLUMNS,
     LABEL_FLOATS,
     LABEL_INTS,
 )
 
-IMAGE_ARRAYS = (DEPTH, INSTANCE)  # arrays of their own, one chunk a view
+IMAGE_ARRAYS = (IMAGES,)  # an array of its own, one chunk a view: its steps and instance map
 ROW_TABLES = (LABEL_INTS, LABEL_FLOATS)  # arrays of their own, chunks of rows
 
 
-def encode_depth(depth: np.ndarray, most: float | None = None) -> np.ndarray:
+def encode_depth(
+    depth: np.ndarray, most: float | None = None, out: np.ndarray | None = None
+) -> np.ndarray:
     """Metres (..., H, W) float32 to 0.1 mm steps uint16; beyond 6.55 m becomes 0 (no return).
 
     ``most``: the largest depth, where the caller knows it (a view record's validation found
     it: :attr:`schemas.views.ViewRecord.depth_bounds`), which spares a pass over the steps:
-    the largest step is its step, float32 rounding being monotonic."""
+    the largest step is its step, float32 rounding being monotonic. ``out`` (optional): a
+    uint16 array of the depth's shape the steps are written into (a view's images chunk),
+    the same values as without it."""
     steps = np.multiply(depth, _STEPS_PER_METRE, dtype=np.float32)
     if most is None:
         top = steps.max() if steps.size else -np.inf
@@ -44,7 +49,10 @@ def encode_depth(depth: np.ndarray, most: float | None = None) -> np.ndarray:
     if steps.size and top > DEPTH_MAX / DEPTH_UNIT:  # rare: mask only then
         steps[steps > DEPTH_MAX / DEPTH_UNIT] = 0.0
     steps += np.float32(0.5)
-    return steps.astype(np.uint16)
+    if out is None:
+        return steps.astype(np.uint16)
+    np.copyto(out, steps, casting="unsafe")  # astype's truncation, into the caller's array
+    return out
 
 
 _STEPS_PER_METRE = np.float32(1.0 / DEPTH_UNIT)
@@ -53,9 +61,9 @@ _STEPS_PER_METRE = np.float32(1.0 / DEPTH_UNIT)
 class EncodedViews:
     """The views of one scene group, in order, each encoded when :meth:`add` takes it.
 
-    Holds per view: the stored bytes of its depth (uint16 0.1 mm steps) and instance chunks,
-    a running CRC32C of each image array's stored chunks (the commit's digest of the images:
-    :class:`schemas.manifest.ArrayDigest`'s ``stored_crc32c``),
+    Holds per view: the stored bytes of its images chunk (2, H, W) uint16 (its depth's 0.1 mm
+    steps, then its instance map), a running CRC32C of the image array's stored chunks (the
+    commit's digest of the images: :class:`schemas.manifest.ArrayDigest`'s ``stored_crc32c``),
     its label rows (the record's read-only arrays, packed once for the whole group by
     :func:`pack_rows` when :meth:`arrays` is asked: two column stacks a group, not a view),
     and its small fields.
@@ -86,12 +94,14 @@ class EncodedViews:
             self.shape = view.depth.shape
         elif view.depth.shape != self.shape:
             raise ValueError(f"{self.group_id}: views of different image sizes")
-        steps = encode_depth(view.depth, view.depth_bounds[1])
-        for name, image in zip(IMAGE_ARRAYS, (steps, view.instance), strict=True):
-            chunk = encode_chunk(np.ascontiguousarray(image))
-            self.chunks[name].append(chunk)
-            # its blosc bytes, not its CRC32C: over both, a CRC32C is the same for any bytes
-            self.crc32c[name] = google_crc32c.extend(self.crc32c[name], memoryview(chunk)[:-4])
+        # (2, H, W): one chunk, one compression; the steps written in place, not stacked
+        image = np.empty((2, *self.shape), np.uint16)
+        encode_depth(view.depth, view.depth_bounds[1], out=image[DEPTH_CHANNEL])
+        image[INSTANCE_CHANNEL] = view.instance
+        chunk = encode_chunk(image)
+        self.chunks[IMAGES].append(chunk)
+        # its blosc bytes, not its CRC32C: over both, a CRC32C is the same for any bytes
+        self.crc32c[IMAGES] = google_crc32c.extend(self.crc32c[IMAGES], memoryview(chunk)[:-4])
         self._labels.append(view.labels)
         self._intrinsics.append(view.intrinsics)
         self._poses.append(view.T_world_camera)
@@ -117,11 +127,12 @@ class EncodedViews:
         }
 
     def image_shape(self) -> tuple[int, int, int]:
+        """(N, H, W): the views and their image size (the images array is (N, 2, H, W))."""
         h, w = self.shape or (0, 0)
         return len(self), h, w
 
     def image_shards(self) -> dict[str, bytes]:
-        """The single shard of each image array (every view's chunk, in order)."""
+        """The single shard of the image array (every view's chunk, in order)."""
         return {name: shard(chunks) for name, chunks in self.chunks.items()}
 
     def arrays(self) -> dict[str, np.ndarray]:

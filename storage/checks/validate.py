@@ -19,9 +19,11 @@ from gpnet_datagen.storage.checks.sink import placed_depths, support_boxes
 from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, ROW_TABLES
 from gpnet_datagen.storage.layout import (
     COMMITS,
-    DEPTH,
+    DEPTH_CHANNEL,
     DEPTH_UNIT,
-    INSTANCE,
+    IMAGES,
+    IMAGES_SHARD,
+    INSTANCE_CHANNEL,
     LABEL_FLOATS,
     LABEL_INTS,
     PACKED,
@@ -403,12 +405,14 @@ def _check_views(
     if len(offsets) != commit.views + 1 or offsets[-1] != commit.label_rows:
         problems.append(Problem(gid, None, "label offsets disagree with the commit"))
         return problems
-    path = scene_path(gid)
+    images_path = f"{scene_path(gid)}/{IMAGES}"
     for j in range(commit.views):
         try:
-            steps, instance = read(group, DEPTH, j), read(group, INSTANCE, j)
+            images = read(group, IMAGES, j)  # (2, H, W): the depth steps, the instance map
+            steps, instance = images[DEPTH_CHANNEL], images[INSTANCE_CHANNEL]
         except Exception as err:
-            problems.append(Problem(gid, j, f"image chunk cannot be read ({_brief(err)})"))
+            message = f"{images_path}: the view's chunk cannot be read ({_brief(err)})"
+            problems.append(Problem(gid, j, message))
             continue
         rows = unpack_rows(ints[offsets[j] : offsets[j + 1]], floats[offsets[j] : offsets[j + 1]])
         try:
@@ -429,11 +433,10 @@ def _check_views(
         if check_rows is not None:
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
-        for name in IMAGE_ARRAYS:
-            expected = commit.arrays.get(f"{path}/{name}")
-            stored = _stored_chunks_crc32c(group.store, f"{path}/{name}", commit.views)
-            if expected is None or stored != expected.stored_crc32c:
-                problems.append(Problem(gid, None, f"{name}: content differs from its commit"))
+        expected = commit.arrays.get(images_path)
+        stored = _stored_chunks_crc32c(group.store, images_path, commit.views)
+        if expected is None or stored != expected.stored_crc32c:
+            problems.append(Problem(gid, None, f"{images_path}: content differs from its commit"))
     return problems
 
 
@@ -445,7 +448,7 @@ def _stored_chunks_crc32c(store: Any, path: str, views: int) -> str | None:
     ``views`` (offset, size) pairs does not lie in it."""
     if not views:
         return f"{0:08x}"
-    data = get_bytes(store, f"{path}/c/0/0/0")
+    data = get_bytes(store, f"{path}/{IMAGES_SHARD}")
     if data is None or len(data) < 16 * views + 4:
         return None
     index = np.frombuffer(data, "<u8", 2 * views, len(data) - 16 * views - 4).reshape(-1, 2)
