@@ -36,7 +36,9 @@ _EXPECTED_INDEX = ["bytes", "crc32c"]
 
 
 class ChunkReader:
-    """Reads chunk ``k`` along the first axis of a sharded array (one chunk = one item)."""
+    """Reads item ``k`` along the first axis of a sharded array: its chunk, or where the chunk
+    grid also splits axis 1 (the images: a view's depth steps and instance map, a chunk each),
+    its chunks along axis 1, which the writer lays end to end (one range read)."""
 
     def __init__(self, store: Store, array: zarr.Array) -> None:
         self.store = store
@@ -59,6 +61,12 @@ class ChunkReader:
         )
         self._per_shard_total = int(np.prod(self.per_shard))  # chunks a shard holds
         self._per_row = int(np.prod(self.per_shard[1:]))  # chunks a step along axis 0 spans
+        # a step along axis 0 (an item: a view) as it is read: every chunk of the shard's
+        # other axes, which may be split along axis 1 only (the images: a chunk a channel)
+        self.item_shape = (self.chunk_shape[0], *self.shard_shape[1:])
+        self.direct = self.direct and all(
+            c == s for c, s in zip(self.chunk_shape[2:], self.shard_shape[2:], strict=True)
+        )
         self.dtype = np.dtype(array.dtype).newbyteorder("<")
         self._index: dict[tuple[int, ...], np.ndarray] = {}
         # a local store's files are read here directly, without zarr's event loop
@@ -74,10 +82,67 @@ class ChunkReader:
 
     def chunk_now(self, k: int) -> np.ndarray:
         """:meth:`chunk` read synchronously from local files (only where :attr:`local`)."""
+        if self._per_row > 1:
+            return self._item(self.stored_item_now(k), self._located(k)[2])
         data = self.stored_now(k)
         if data is None:
             return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
         return _decoded(data, np.empty(self.chunk_shape, dtype=self.dtype), self._located(k)[2])
+
+    def _item(self, parts: list[bytes | None], key: str) -> np.ndarray:
+        """Item ``k``'s array of :attr:`item_shape` from its chunks' compressed bytes (None:
+        a chunk never written, the fill value), each decoded into its place along axis 1."""
+        out = np.empty(self.item_shape, dtype=self.dtype)
+        step = self.chunk_shape[1]
+        for c, data in enumerate(parts):
+            into = out[:, c * step : (c + 1) * step]
+            if data is None:
+                into[...] = self.array.fill_value
+            else:  # a chunk's place is contiguous: the grid splits axis 1 only
+                _decoded(data, into, key)
+        return out
+
+    def stored_item_now(self, k: int) -> list[bytes | None]:
+        """The compressed bytes (CRC32C checked and cut off; None where never written) of
+        every chunk of item ``k`` from local files: one read where they lie end to end in
+        the shard, as the writer lays them."""
+        shard, within, key = self._located(k)
+        fd = self._open(key)
+        try:
+            entries = self._index_now(fd, shard, key)[
+                within * self._per_row : (within + 1) * self._per_row
+            ].tolist()
+            written = [(o, n) for o, n in entries if o != int(_EMPTY)]
+            if not written:
+                return [None] * len(entries)
+            start = min(o for o, _ in written)
+            end = max(o + n for o, n in written)
+            data = os.pread(fd, end - start, start)
+        finally:
+            os.close(fd)
+        if len(data) != end - start:
+            raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
+        return [
+            None if o == int(_EMPTY) else _checked(data[o - start : o - start + n], key)
+            for o, n in entries
+        ]
+
+    def _open(self, key: str) -> int:
+        try:
+            return os.open(self._file(key), os.O_RDONLY)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"shard {key} is missing") from None
+
+    def _index_now(self, fd: int, shard: tuple[int, ...], key: str) -> np.ndarray:
+        """The (offset, size) pairs of a shard's chunks, read from its open file once."""
+        if shard not in self._index:
+            n = self._per_shard_total
+            size = os.fstat(fd).st_size
+            if size < 16 * n + 4:
+                raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
+            index = _checked(os.pread(fd, 16 * n + 4, size - 16 * n - 4), key)
+            self._index[shard] = np.frombuffer(index, "<u8").reshape(n, 2)
+        return self._index[shard]
 
     def items_now(self, k: int, start: int, stop: int) -> np.ndarray:
         """Items ``start:stop`` along axis 0 of chunk ``k``, read as :meth:`chunk_now` reads,
@@ -103,19 +168,9 @@ class ChunkReader:
         """The compressed bytes of chunk ``k`` from local files, their CRC32C checked and cut
         off; None where the chunk is empty (never written: the fill value)."""
         shard, within, key = self._located(k)
+        fd = self._open(key)
         try:
-            fd = os.open(self._file(key), os.O_RDONLY)
-        except FileNotFoundError:
-            raise FileNotFoundError(f"shard {key} is missing") from None
-        try:
-            if shard not in self._index:
-                n = self._per_shard_total
-                size = os.fstat(fd).st_size
-                if size < 16 * n + 4:
-                    raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
-                index = _checked(os.pread(fd, 16 * n + 4, size - 16 * n - 4), key)
-                self._index[shard] = np.frombuffer(index, "<u8").reshape(n, 2)
-            offset, nbytes = self._index[shard][within * self._per_row].tolist()
+            offset, nbytes = self._index_now(fd, shard, key)[within * self._per_row].tolist()
             if offset == int(_EMPTY):
                 return None
             data = os.pread(fd, nbytes, offset)
@@ -134,16 +189,27 @@ class ChunkReader:
             )
         shard, within, key = self._located(k)
         index = await self._shard_index(shard, key)
-        offset, nbytes = index[within * int(np.prod(self.per_shard[1:]))]
-        if offset == _EMPTY:
+        entries = index[within * self._per_row : (within + 1) * self._per_row].tolist()
+        written = [(o, n) for o, n in entries if o != int(_EMPTY)]
+        if not written:
+            if self._per_row > 1:
+                return self._item([None] * len(entries), key)
             return np.full(self.chunk_shape, self.array.fill_value, dtype=self.dtype)
-        raw = await self.store.get(
-            key, default_buffer_prototype(), RangeByteRequest(int(offset), int(offset + nbytes))
-        )
+        start, end = min(o for o, _ in written), max(o + n for o, n in written)
+        raw = await self.store.get(key, default_buffer_prototype(), RangeByteRequest(start, end))
         if raw is None:
             raise FileNotFoundError(f"shard {key} is missing")
-        data = _checked(raw.to_bytes(), key)
-        return _decoded(data, np.empty(self.chunk_shape, dtype=self.dtype), key)
+        data = raw.to_bytes()
+        if len(data) != end - start:
+            raise ValueError(f"{key} is truncated: the stored bytes are corrupt")
+        parts = [
+            None if o == int(_EMPTY) else _checked(data[o - start : o - start + n], key)
+            for o, n in entries
+        ]
+        if self._per_row > 1:  # one range read for the item's chunks, end to end
+            return self._item(parts, key)
+        assert parts[0] is not None
+        return _decoded(parts[0], np.empty(self.chunk_shape, dtype=self.dtype), key)
 
     def _located(self, k: int) -> tuple[tuple[int, ...], int, str]:
         """Chunk ``k``'s shard, its place along axis 0 in the shard, and the shard's key."""

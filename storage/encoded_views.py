@@ -16,31 +16,25 @@ import numpy as np
 from gpnet_datagen.schemas.views import LabelRows, ViewRecord
 from gpnet_datagen.storage.chunks import encode_chunk, shard
 from gpnet_datagen.storage.layout import (
-    DEPTH_CHANNEL,
     DEPTH_MAX,
     DEPTH_UNIT,
     FLOAT_COLUMNS,
     IMAGES,
-    INSTANCE_CHANNEL,
     INT_COLUMNS,
     LABEL_FLOATS,
     LABEL_INTS,
 )
 
-IMAGE_ARRAYS = (IMAGES,)  # an array of its own, one chunk a view: its steps and instance map
+IMAGE_ARRAYS = (IMAGES,)  # an array of its own, a chunk a view's steps and one its instance map
 ROW_TABLES = (LABEL_INTS, LABEL_FLOATS)  # arrays of their own, chunks of rows
 
 
-def encode_depth(
-    depth: np.ndarray, most: float | None = None, out: np.ndarray | None = None
-) -> np.ndarray:
+def encode_depth(depth: np.ndarray, most: float | None = None) -> np.ndarray:
     """Metres (..., H, W) float32 to 0.1 mm steps uint16; beyond 6.55 m becomes 0 (no return).
 
     ``most``: the largest depth, where the caller knows it (a view record's validation found
     it: :attr:`schemas.views.ViewRecord.depth_bounds`), which spares a pass over the steps:
-    the largest step is its step, float32 rounding being monotonic. ``out`` (optional): a
-    uint16 array of the depth's shape the steps are written into (a view's images chunk),
-    the same values as without it."""
+    the largest step is its step, float32 rounding being monotonic."""
     steps = np.multiply(depth, _STEPS_PER_METRE, dtype=np.float32)
     if most is None:
         top = steps.max() if steps.size else -np.inf
@@ -49,10 +43,7 @@ def encode_depth(
     if steps.size and top > DEPTH_MAX / DEPTH_UNIT:  # rare: mask only then
         steps[steps > DEPTH_MAX / DEPTH_UNIT] = 0.0
     steps += np.float32(0.5)
-    if out is None:
-        return steps.astype(np.uint16)
-    np.copyto(out, steps, casting="unsafe")  # astype's truncation, into the caller's array
-    return out
+    return steps.astype(np.uint16)
 
 
 _STEPS_PER_METRE = np.float32(1.0 / DEPTH_UNIT)
@@ -61,9 +52,10 @@ _STEPS_PER_METRE = np.float32(1.0 / DEPTH_UNIT)
 class EncodedViews:
     """The views of one scene group, in order, each encoded when :meth:`add` takes it.
 
-    Holds per view: the stored bytes of its images chunk (2, H, W) uint16 (its depth's 0.1 mm
-    steps, then its instance map), a running CRC32C of the image array's stored chunks (the
-    commit's digest of the images: :class:`schemas.manifest.ArrayDigest`'s ``stored_crc32c``),
+    Holds per view: the stored bytes of its two images chunks (H, W) uint16 (its depth's
+    0.1 mm steps, then its instance map: channels 0 and 1 of the images array), a running
+    CRC32C of the image array's stored chunks (the commit's digest of the images:
+    :class:`schemas.manifest.ArrayDigest`'s ``stored_crc32c``),
     its label rows (the record's read-only arrays, packed once for the whole group by
     :func:`pack_rows` when :meth:`arrays` is asked: two column stacks a group, not a view),
     and its small fields.
@@ -94,14 +86,13 @@ class EncodedViews:
             self.shape = view.depth.shape
         elif view.depth.shape != self.shape:
             raise ValueError(f"{self.group_id}: views of different image sizes")
-        # (2, H, W): one chunk, one compression; the steps written in place, not stacked
-        image = np.empty((2, *self.shape), np.uint16)
-        encode_depth(view.depth, view.depth_bounds[1], out=image[DEPTH_CHANNEL])
-        image[INSTANCE_CHANNEL] = view.instance
-        chunk = encode_chunk(image)
-        self.chunks[IMAGES].append(chunk)
-        # its blosc bytes, not its CRC32C: over both, a CRC32C is the same for any bytes
-        self.crc32c[IMAGES] = google_crc32c.extend(self.crc32c[IMAGES], memoryview(chunk)[:-4])
+        steps = encode_depth(view.depth, view.depth_bounds[1])
+        # a chunk a channel, the view's two end to end in the images' shard: no stacking
+        for image in (steps, view.instance):  # DEPTH_CHANNEL, then INSTANCE_CHANNEL
+            chunk = encode_chunk(np.ascontiguousarray(image))
+            self.chunks[IMAGES].append(chunk)
+            # its blosc bytes, not its CRC32C: over both, a CRC32C is the same for any bytes
+            self.crc32c[IMAGES] = google_crc32c.extend(self.crc32c[IMAGES], memoryview(chunk)[:-4])
         self._labels.append(view.labels)
         self._intrinsics.append(view.intrinsics)
         self._poses.append(view.T_world_camera)

@@ -39,7 +39,8 @@ scenes/<id>/                       a task's scene group, nine keys: S scenes (an
         views/pose_index, views/view_index (N,) i4   stable pose (0 in a clutter scene), view
         views/depth_rule_dropped (N,) i4    contacts dropped: the pixel shows a surface behind
         labels/offsets (N + 1,) i8  rows of view n are offsets[n]:offsets[n + 1] (CSR)
-    images (N, 2, H, W) u2     chunk = 1 view (1, 2, H, W), one shard per group; channel
+    images (N, 2, H, W) u2     chunk = 1 view's channel (1, 1, H, W), a view's two end to
+                               end in the group's one shard (one range read); channel
                                DEPTH_CHANNEL (0): metres / 1e-4 (0.1 mm steps; 0 = no return),
                                channel INSTANCE_CHANNEL (1): 0 = no object, k = the scene's
                                k-th object

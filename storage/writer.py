@@ -431,11 +431,15 @@ def _write_group(
     """Write the group at ``path``: its scalars as one attribute, its own small ``arrays``
     and its views' small tables packed into one array (:mod:`storage.packed`, the index in
     the group's attributes), and the views' images and label rows as arrays of their
-    own, if any (the images (N, 2, H, W) uint16: a view's depth steps and instance map one
-    chunk); the digest of each array, packed or not, by its path in the store.
+    own, if any (the images (N, 2, H, W) uint16: a view's depth steps and instance map a
+    chunk each, end to end in the one shard); the digest of each array, packed or not, by
+    its path in the store.
 
     Every array's files are the ones zarr would write (their metadata made by zarr, their
-    chunks by :mod:`storage.chunks`), the group's ``zarr.json`` compact JSON, all written
+    chunks by :mod:`storage.chunks`) but the images shard, whose chunks lie view by view (a
+    view's two end to end: one range read) where zarr-python would lay them in Morton
+    order; its index locates each, so zarr reads it the same. The group's ``zarr.json`` is
+    compact JSON, all written
     directly: the group's metadata with the packed array in one batch, then the views'
     arrays in another. ``on_array`` is called with each array's name (a packed one's
     too) once the array holding it is written."""
@@ -449,8 +453,8 @@ def _write_group(
             row_shard = -(-max(len(table), 1) // ROW_CHUNK) * ROW_CHUNK
             rows[name] = (table, (ROW_CHUNK, table.shape[1]), (row_shard, table.shape[1]))
         small |= tables
-        n, h, w = views.image_shape()  # the images: (N, 2, H, W), one chunk a view
-        image = ((1, 2, max(h, 1), max(w, 1)), (max(n, 1), 2, max(h, 1), max(w, 1)))
+        n, h, w = views.image_shape()  # the images: (N, 2, H, W), a chunk a view's channel
+        image = ((1, 1, max(h, 1), max(w, 1)), (max(n, 1), 2, max(h, 1), max(w, 1)))
         for name in IMAGE_ARRAYS:
             specs[name] = ((n, 2, h, w), np.dtype(np.uint16), *image)
     blob, index = pack(small)

@@ -63,7 +63,8 @@ def test_store_floor_compresses_the_same_bytes_into_the_stored_chunks(written):
     store's decoded bytes) is byte for byte the chunk the store holds, CRC32C aside."""
     floor, _, _, views = written
     assert floor.differing_chunks == 0
-    assert [len(chunks) for chunks in floor._images.values()] == [views]  # one images array
+    # one images array, a chunk a view's depth steps and one its instance map
+    assert [len(chunks) for chunks in floor._images.values()] == [2 * views]
     store_floor, image_floor = floor.store_ms_per_view(), floor.ms_per_view()
     assert set(image_floor) == {"render", "compress", "write"}
     assert store_floor["compress_images"] == image_floor["compress"]

@@ -248,8 +248,8 @@ def test_validate_finds_an_image_shard_whose_chunks_are_sound_but_not_the_commit
     tmp_path, objects
 ):
     """Every chunk of the rewritten shard decodes, with a right CRC32C of its own, to the
-    committed view (here: view 0 recompressed at another blosc level), so no view's check
-    fails; only the commit's digest of the stored chunks tells the shard is not the one
+    committed view (here: view 0's depth steps recompressed at another blosc level), so no
+    view's check fails; only the commit's digest of the stored chunks tells the shard is not the one
     the task wrote."""
     from numcodecs import blosc
 
@@ -260,7 +260,7 @@ def test_validate_finds_an_image_shard_whose_chunks_are_sound_but_not_the_commit
     assert validate_store(url) == []
     path = url / "scenes" / "001" / "images" / "c" / "0" / "0" / "0" / "0"
     data = path.read_bytes()
-    n = len(open_dataset(url))
+    n = 2 * len(open_dataset(url))  # chunks: a view's depth steps, then its instance map
     index = np.frombuffer(data[-16 * n - 4 : -4], "<u8").reshape(n, 2)
     chunks = [data[o : o + size] for o, size in index.tolist()]
     images = np.empty(int.from_bytes(chunks[0][4:8], "little") // 2, np.uint16)  # its nbytes
@@ -615,6 +615,36 @@ def test_a_store_of_an_older_schema_is_refused_by_every_reader_naming_both_versi
     assert re.search(both, problem.message) and "regenerate" in problem.message
     with pytest.raises(StoreError, match=both):  # info too: its commits would read as none
         store_info(str(url))
+
+
+def test_zarr_reads_the_images_shard_laid_view_by_view(tmp_path, objects):
+    """The images shard lays each view's two chunks (its depth steps, then its instance map)
+    end to end, view after view, where zarr-python's own writer would lay a shard's chunks
+    in Morton order; the shard's index locates every chunk, so plain zarr reads the array as
+    the loader does, and a view's two chunks are one range read."""
+    import zarr
+
+    from gpnet_datagen.storage.chunks import ChunkReader
+    from gpnet_datagen.storage.layout import DEPTH_CHANNEL, INSTANCE_CHANNEL
+
+    url = tmp_path / "z.zarr"
+    write_all(url, objects[:1])
+    images = zarr.open_array(url, path="scenes/001/images", mode="r")
+    assert images.chunks == (1, 1, *images.shape[2:]) and images.shards == images.shape
+    stack = images[...]
+    ds = open_dataset(url)
+    for j in range(len(ds)):
+        sample = ds[j]
+        np.testing.assert_array_equal(stack[j, INSTANCE_CHANNEL], sample.instance)
+        np.testing.assert_array_equal(
+            stack[j, DEPTH_CHANNEL].astype(np.float32) * np.float32(DEPTH_UNIT), sample.depth
+        )
+    reader = ChunkReader(open_store(str(url)), images)
+    index = np.frombuffer(
+        (url / "scenes/001/images/c/0/0/0/0").read_bytes()[-16 * 2 * len(ds) - 4 : -4], "<u8"
+    ).reshape(-1, 2)
+    assert (index[1:, 0] == index[:-1, 0] + index[:-1, 1]).all()  # end to end, in order
+    np.testing.assert_array_equal(reader.chunk_now(1)[0], stack[1])
 
 
 @pytest.mark.parametrize(

@@ -38,7 +38,8 @@ def loader_rates(url: Path, reads: int) -> dict[str, float]:
         k, j = ds._group_of(int(i))
         views = ds._handle(ds._groups[k][0])
         a, b = int(views.offsets[j]), int(views.offsets[j + 1])
-        images.append((_stored_chunk(views._images, j), views._images.chunk_shape, np.uint16))
+        reader = views._images  # a view's chunks: its depth steps, its instance map
+        images += [(c, reader.chunk_shape, np.uint16) for c in reader.stored_item_now(j)]
         for r in (views._ints, views._floats):
             row = r.chunk_shape[1] * r.dtype.itemsize
             for c in row_chunks(a, b, ROW_CHUNK):

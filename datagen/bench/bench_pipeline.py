@@ -195,9 +195,9 @@ class Floors:
             clock = time.perf_counter()
             caster.distances(rays[1], rays[2])
             self.seconds["render"] += time.perf_counter() - clock
-        images = np.stack((encode_depth(depth), instance))  # the store's chunk (2, H, W)
+        steps = encode_depth(depth)  # the store's two chunks of the view: steps, instance
         clock = time.perf_counter()
-        blobs = [compress(images)]  # the store's codec
+        blobs = [compress(steps), compress(instance)]  # the store's codec
         self.seconds["compress"] += time.perf_counter() - clock
         self._pending.append(blobs)
         self.views += 1
@@ -206,15 +206,15 @@ class Floors:
 
     def flush(self) -> None:
         """Write the bytes of the views measured since the last flush as the images-only
-        floor does: one file per image array of the object, each view's chunk after the
-        other. The chunks are kept for :meth:`measure_store`."""
+        floor does: one file per image array of the object, each view's chunks after the
+        other's. The chunks are kept for :meth:`measure_store`."""
         cpu = time.thread_time()
-        arrays = list(zip(*self._pending, strict=True))  # per image array: its views' chunks
+        (name,) = IMAGE_ARRAYS
+        chunks = [b for blobs in self._pending for b in blobs]  # view by view, channel by channel
         clock = time.perf_counter()
-        for k, blobs in enumerate(arrays):
-            (self.folder / f"floor-{k}").write_bytes(b"".join(blobs))
+        (self.folder / "floor-0").write_bytes(b"".join(chunks))
         self.seconds["write"] += time.perf_counter() - clock
-        self._images = {name: list(b) for name, b in zip(IMAGE_ARRAYS, arrays, strict=False)}
+        self._images = {name: chunks}
         self._pending = []
         self.cpu += time.thread_time() - cpu
 

@@ -434,24 +434,25 @@ def _check_views(
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
         expected = commit.arrays.get(images_path)
-        stored = _stored_chunks_crc32c(group.store, images_path, commit.views)
+        chunks = commit.views * (max(DEPTH_CHANNEL, INSTANCE_CHANNEL) + 1)  # a view's channels
+        stored = _stored_chunks_crc32c(group.store, images_path, chunks)
         if expected is None or stored != expected.stored_crc32c:
             problems.append(Problem(gid, None, f"{images_path}: content differs from its commit"))
     return problems
 
 
-def _stored_chunks_crc32c(store: Any, path: str, views: int) -> str | None:
-    """The CRC32C (8 hex digits) of the stored chunks of the image array at ``path``, view
-    after view, each chunk's blosc bytes without the CRC32C that ends it (over a chunk and
-    its own CRC32C, a CRC32C is the same for any content), as the writer computes it
-    (``schemas.manifest.ArrayDigest``); None where its one shard is missing or its index of
-    ``views`` (offset, size) pairs does not lie in it."""
-    if not views:
+def _stored_chunks_crc32c(store: Any, path: str, chunks: int) -> str | None:
+    """The CRC32C (8 hex digits) of the stored chunks of the image array at ``path``, in
+    their order (view by view, channel by channel), each chunk's blosc bytes without the
+    CRC32C that ends it (over a chunk and its own CRC32C, a CRC32C is the same for any
+    content), as the writer computes it (``schemas.manifest.ArrayDigest``); None where its
+    one shard is missing or its index of ``chunks`` (offset, size) pairs does not lie in it."""
+    if not chunks:
         return f"{0:08x}"
     data = get_bytes(store, f"{path}/{IMAGES_SHARD}")
-    if data is None or len(data) < 16 * views + 4:
+    if data is None or len(data) < 16 * chunks + 4:
         return None
-    index = np.frombuffer(data, "<u8", 2 * views, len(data) - 16 * views - 4).reshape(-1, 2)
+    index = np.frombuffer(data, "<u8", 2 * chunks, len(data) - 16 * chunks - 4).reshape(-1, 2)
     crc, whole = 0, memoryview(data)
     for offset, size in index.tolist():
         if size < 4 or offset + size > len(data):
