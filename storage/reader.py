@@ -118,7 +118,7 @@ class _Views:
         self.single = [s["mode"] == "single" for s in scenes]
         tables = packed_arrays(group)  # one read: every small table of the group
         self.scene_index = tables["views/scene_index"]
-        self._images = ChunkReader(store, array(group, IMAGES))  # a view's chunk: (1, 2, H, W)
+        self._images = ChunkReader(store, array(group, IMAGES))  # a view: (1, 2, H, W), 2 chunks
         self._ints = ChunkReader(store, array(group, LABEL_INTS))
         self._floats = ChunkReader(store, array(group, LABEL_FLOATS))
         self.offsets = tables["labels/offsets"]
