@@ -1,13 +1,14 @@
-"""A view's two images as one chunk (schema 6) against two chunks (schema 5), in one run.
+"""A view's two images stacked into one chunk against two chunks, in one run.
 
     python benchmarks/image_chunks.py STORE [--views 40] [--repeats 7] [--json FILE]
 
 Takes every ``len(ds) // --views``-th view of STORE (its depth steps and instance map, as the
 store holds them) and, ``--repeats`` times in alternation, encodes each as schema 5 did (one
-chunk per image, blosc and CRC32C each: :func:`storage.chunks.encode_chunk`) and as schema 6
-does (the two stacked into one (2, H, W) chunk, the stacking included), then decodes those
-chunks (blosc) both ways. Prints the least CPU ms per view of each, their ratio (schema 6
-over schema 5) and the stored bytes of each. The same bytes in, in one process, so the ratio
+chunk per image, blosc and CRC32C each: :func:`storage.chunks.encode_chunk`; schema 6 does
+the same, its two chunks end to end in one shard) and as schema 6's first form did (the two
+stacked into one (2, H, W) chunk, the stacking included), then decodes those chunks (blosc)
+both ways. Prints the least CPU ms per view of each, their ratio (stacked over two) and the
+stored bytes of each. The same bytes in, in one process, so the ratio
 holds on a loaded machine where wall times between runs do not. Timings only.
 """
 
@@ -21,12 +22,6 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-from numcodecs import blosc  # noqa: E402
-
-from gpnet_datagen.storage.chunks import encode_chunk  # noqa: E402
-from gpnet_datagen.storage.reader import open_dataset  # noqa: E402
-
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -37,6 +32,20 @@ def main() -> int:
     args = parser.parse_args()
     if args.views < 1 or args.repeats < 1:
         parser.error("--views and --repeats must be at least 1")
+    if not Path(args.store).is_dir():
+        parser.error(f"{args.store}: no store there (a folder made by datagen run)")
+    if args.json is not None:  # checked now: the figures come at the end
+        from gpnet_datagen.datagen.arguments import file_problem
+
+        problem = file_problem(str(args.json))
+        if problem:
+            parser.error(f"--json {args.json}: {problem}")
+    import numpy as np
+    from numcodecs import blosc
+
+    from gpnet_datagen.storage.chunks import encode_chunk
+    from gpnet_datagen.storage.reader import open_dataset
+
     ds = open_dataset(args.store)
     step = max(len(ds) // args.views, 1)
     images = [ds.stored_view(i)[:2] for i in range(0, len(ds), step)][: args.views]

@@ -57,7 +57,7 @@ def main() -> None:
         for name, read in (
             ("ds[i]", lambda i: ds[i]),
             ("dense_targets(i)", ds.dense_targets),
-            ("zarr generic (depth+instance+rows)", lambda i: _zarr_baseline(ds, i)),
+            ("zarr generic (images+rows)", lambda i: _zarr_baseline(ds, i)),
         ):
             start = time.perf_counter()
             for i in order:
@@ -72,7 +72,7 @@ def main() -> None:
         print(f"{name:<32}{rate:8.0f} views/s")
     print(
         f"dense targets: {rates['dense_targets(i)'] / 300:.2f} x the 300 views/s target; "
-        f"direct chunk reads {rates['ds[i]'] / rates['zarr generic (depth+instance+rows)']:.1f}x "
+        f"direct chunk reads {rates['ds[i]'] / rates['zarr generic (images+rows)']:.1f}x "
         "zarr's generic path"
     )
 
@@ -82,8 +82,7 @@ def _zarr_baseline(ds, i: int) -> None:
     k, j = ds._group_of(i)
     handle = ds._handle(ds._groups[k][0])
     a, b = int(handle.offsets[j]), int(handle.offsets[j + 1])
-    handle._depth.array[j]
-    handle._instance.array[j]
+    handle._images.array[j]
     handle._ints.array[a:b]
     handle._floats.array[a:b]
 

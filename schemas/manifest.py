@@ -18,7 +18,7 @@ from gpnet_datagen.schemas.sources import CatalogueInfo
 # 5: a group's small arrays packed into one array, its index in the group's attributes; a
 #    scene group's image stacks and label rows at its top (few keys an object)
 # 6: a scene group's two image stacks one array, images (N, 2, H, W) uint16: a view's depth
-#    steps and instance map one chunk (9 keys a scene group); the image array's commit digest
+#    steps and instance map two chunks end to end (9 keys a scene group); the images' digest
 #    the CRC32C of its stored chunks, not of its decoded bytes (a pass over a view's 27 kB,
 #    not its 1.2 MB)
 SCHEMA_VERSION = 6
@@ -90,10 +90,11 @@ class RunManifest(BaseModel):
 class ArrayDigest(BaseModel):
     """Shape, dtype and a digest of one array, to find silent corruption: SHA-256 of the
     decoded bytes for the tables; for an image array the CRC32C of its stored chunks
-    (``stored_crc32c``: of each view's chunk as stored, its blosc bytes without the CRC32C
-    that ends it, view after view), which ties every chunk to its place without a second pass
-    over the decoded images (each chunk's own CRC32C, checked when it is read, covers the
-    bytes; this digest, that they are the ones the task wrote)."""
+    (``stored_crc32c``: of each view's two chunks as stored, depth then instance, each its
+    blosc bytes without the CRC32C that ends it, view after view), which ties every chunk to
+    its place without a second pass over the decoded images (each chunk's own CRC32C,
+    checked when it is read, covers the bytes; this digest, that they are the ones the task
+    wrote)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     shape: tuple[int, ...]

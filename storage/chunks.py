@@ -64,8 +64,10 @@ class ChunkReader:
         # a step along axis 0 (an item: a view) as it is read: every chunk of the shard's
         # other axes, which may be split along axis 1 only (the images: a chunk a channel)
         self.item_shape = (self.chunk_shape[0], *self.shard_shape[1:])
-        self.direct = self.direct and all(
-            c == s for c, s in zip(self.chunk_shape[2:], self.shard_shape[2:], strict=True)
+        self.direct = self.direct and (
+            self._per_row == 1
+            or self.chunk_shape[0] == 1
+            and all(c == s for c, s in zip(self.chunk_shape[2:], self.shard_shape[2:], strict=True))
         )
         self.dtype = np.dtype(array.dtype).newbyteorder("<")
         self._index: dict[tuple[int, ...], np.ndarray] = {}
@@ -98,7 +100,7 @@ class ChunkReader:
             into = out[:, c * step : (c + 1) * step]
             if data is None:
                 into[...] = self.array.fill_value
-            else:  # a chunk's place is contiguous: the grid splits axis 1 only
+            else:  # contiguous: the grid splits axis 1 only, an item is one along axis 0
                 _decoded(data, into, key)
         return out
 
@@ -166,7 +168,9 @@ class ChunkReader:
 
     def stored_now(self, k: int) -> bytes | None:
         """The compressed bytes of chunk ``k`` from local files, their CRC32C checked and cut
-        off; None where the chunk is empty (never written: the fill value)."""
+        off; None where the chunk is empty (never written: the fill value). An array of one
+        chunk an item only (:meth:`stored_item_now` reads the others)."""
+        assert self._per_row == 1, "an item of several chunks: stored_item_now"
         shard, within, key = self._located(k)
         fd = self._open(key)
         try:

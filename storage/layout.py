@@ -70,6 +70,7 @@ PACK_ATTRIBUTE = "packed"  # the group attribute that indexes them
 IMAGES = "images"  # a scene group's arrays of their own: its images and its rows
 DEPTH_CHANNEL = 0  # images[n, 0]: view n's depth steps
 INSTANCE_CHANNEL = 1  # images[n, 1]: view n's instance map
+IMAGE_CHANNELS = 2  # a view's chunks in the images array: its depth steps, its instance map
 IMAGES_SHARD = "c/0/0/0/0"  # the images array's one shard, under its folder
 LABEL_INTS = "label_ints"
 LABEL_FLOATS = "label_floats"

@@ -129,8 +129,8 @@ class _Views:
 
     def read(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Depth steps, instance map and packed rows of view ``j``: read directly from local
-        files, else fetched concurrently through the store. The two images are one chunk
-        (one range read): the steps and the instance map are its two channels."""
+        files, else fetched concurrently through the store. The two images are two chunks of
+        one array, end to end in its shard (one range read): its channels 0 and 1."""
         a, b = int(self.offsets[j]), int(self.offsets[j + 1])
         readers = (self._images, self._ints, self._floats)
         if all(r.local for r in readers):
@@ -344,7 +344,7 @@ def check_schema(url: str | Path, manifest: RunManifest) -> None:
         raise StoreError(
             f"{url} holds store schema {manifest.schema_version}; this version of "
             f"gpnet-datagen reads schema {SCHEMA_VERSION} (since schema 6 a view's depth and "
-            "instance map are one chunk of one array, images): regenerate the store with this "
+            "instance map are one array, images): regenerate the store with this "
             "version, or read it with the version that made it"
         )
 

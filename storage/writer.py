@@ -38,6 +38,7 @@ from gpnet_datagen.storage.encoded_views import IMAGE_ARRAYS, ROW_TABLES, Encode
 from gpnet_datagen.storage.layout import (
     COMMIT_ATTRIBUTE,
     COMMITS,
+    IMAGE_CHANNELS,
     IMAGES_SHARD,
     LEASE_KEY,
     OBJECTS,
@@ -454,9 +455,10 @@ def _write_group(
             rows[name] = (table, (ROW_CHUNK, table.shape[1]), (row_shard, table.shape[1]))
         small |= tables
         n, h, w = views.image_shape()  # the images: (N, 2, H, W), a chunk a view's channel
-        image = ((1, 1, max(h, 1), max(w, 1)), (max(n, 1), 2, max(h, 1), max(w, 1)))
+        c = IMAGE_CHANNELS
+        image = ((1, 1, max(h, 1), max(w, 1)), (max(n, 1), c, max(h, 1), max(w, 1)))
         for name in IMAGE_ARRAYS:
-            specs[name] = ((n, 2, h, w), np.dtype(np.uint16), *image)
+            specs[name] = ((n, c, h, w), np.dtype(np.uint16), *image)
     blob, index = pack(small)
     whole = _whole(blob)
     specs = {PACKED: (blob.shape, blob.dtype, whole[1], None)} | specs

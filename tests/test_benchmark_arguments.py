@@ -22,6 +22,8 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
         ("settle_rest_test.py", ["--piles", "0"], "--piles"),
         ("scan_scene_floors.py", ["--json", "/nonexistent-folder/x.json"], "--json"),
         ("scan_scene_floors.py", ["--scenes", "0"], "--scenes"),
+        ("image_chunks.py", ["/nonexistent-store.zarr"], "no store there"),
+        ("image_chunks.py", [".", "--json", "/nonexistent-folder/x.json"], "--json"),
     ],
 )
 def test_a_bad_argument_exits_2_with_one_line_before_any_work(script, args, named, tmp_path):

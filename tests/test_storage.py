@@ -660,7 +660,7 @@ def test_zarr_reads_the_images_shard_laid_view_by_view(tmp_path, objects):
         (np.arange(30, dtype=np.int64).reshape(10, 3), (10, 3), None),
         (np.zeros((0, 4), np.int32), (4096, 4), (4096, 4)),
     ],
-    ids=["images", "padded-rows", "bool", "int64", "empty"],
+    ids=["a-chunk-an-item", "padded-rows", "bool", "int64", "empty"],
 )
 def test_the_writers_chunks_are_the_bytes_zarr_writes(tmp_path, array, chunks, shards):
     """Arrays are written without zarr's write path; every file, chunks and ``zarr.json``,

@@ -16,8 +16,9 @@ from gpnet_datagen.storage.reader import open_dataset
 
 def loader_rates(url: Path, reads: int) -> dict[str, float]:
     """Views per second with dense targets, one process: in random order and in store order;
-    and the floor, the same decoding alone in random order: blosc on the view's image chunk
-    (its depth steps and instance map) and on the blocks of its row chunks that hold its rows."""
+    and the floor, the same decoding alone in random order: blosc on the view's two image
+    chunks (its depth steps and instance map) and on the blocks of its row chunks that hold
+    its rows."""
     from numcodecs import blosc
 
     from gpnet_datagen.storage.chunks import decode_range, row_chunks

@@ -148,8 +148,8 @@ class Floors:
     :func:`storage.chunks.compress`) of every chunk of every array the phase stores, the
     same bytes in, and the raw write of all the files the store got, as many and as large,
     to the same disk. The images-only floor of before is kept beside it: the raw blosc
-    compression of each view's images chunk (its depth steps and instance map, as the store
-    holds them) and the raw write of those bytes, an object's in one file per image array
+    compression of each view's two images chunks (its depth steps and instance map, as the
+    store holds them) and the raw write of those bytes, an object's in one file per image array
     (:meth:`flush` after each object).
     Sums in seconds; :meth:`ms_per_view` and :meth:`store_ms_per_view` average them.
     ``cpu`` is the CPU time of every measurement, rebuilding the rays and reading the store

@@ -21,6 +21,7 @@ from gpnet_datagen.storage.layout import (
     COMMITS,
     DEPTH_CHANNEL,
     DEPTH_UNIT,
+    IMAGE_CHANNELS,
     IMAGES,
     IMAGES_SHARD,
     INSTANCE_CHANNEL,
@@ -434,7 +435,7 @@ def _check_views(
             problems += check_rows(j, instance, rows)
     if not any(p.view is not None for p in problems):
         expected = commit.arrays.get(images_path)
-        chunks = commit.views * (max(DEPTH_CHANNEL, INSTANCE_CHANNEL) + 1)  # a view's channels
+        chunks = commit.views * IMAGE_CHANNELS
         stored = _stored_chunks_crc32c(group.store, images_path, chunks)
         if expected is None or stored != expected.stored_crc32c:
             problems.append(Problem(gid, None, f"{images_path}: content differs from its commit"))
