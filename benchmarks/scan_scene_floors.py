@@ -35,7 +35,6 @@ import json
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -68,27 +67,16 @@ def main() -> None:
 
     import gpnet_datagen.datagen.bench.bench_scenes as bench_scenes
     from gpnet_datagen.datagen.bench.bench_scans import SCAN_COUNT, scan_meshes
+    from gpnet_datagen.datagen.bench.clocks import clocked
     from gpnet_datagen.render.raycaster import DepthCaster
     from gpnet_datagen.schemas.config import RunConfig
 
     spent = {"steps": 0.0, "rays": 0.0}
     counted = {"steps": 0}
 
-    def clocked(function, name):
-        def inner(*a, **k):
-            start = time.thread_time()
-            try:
-                return function(*a, **k)
-            finally:
-                spent[name] += time.thread_time() - start
-                if name == "steps":
-                    counted["steps"] += 1
-
-        return inner
-
-    pybullet.stepSimulation = clocked(pybullet.stepSimulation, "steps")
-    DepthCaster.hits = clocked(DepthCaster.hits, "rays")
-    DepthCaster.distances = clocked(DepthCaster.distances, "rays")
+    pybullet.stepSimulation = clocked(pybullet.stepSimulation, spent, "steps", counted)
+    DepthCaster.hits = clocked(DepthCaster.hits, spent, "rays")
+    DepthCaster.distances = clocked(DepthCaster.distances, spent, "rays")
     keep_usable = bench_scenes.Annotations.keep_usable
     in_annotation = {}
 

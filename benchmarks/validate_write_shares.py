@@ -53,6 +53,7 @@ def main() -> None:
     import gpnet_datagen.storage.encoded_views as encoded
     from gpnet_datagen.datagen.bench.bench import usable
     from gpnet_datagen.datagen.bench.bench_pipeline import Floors, bench_record
+    from gpnet_datagen.datagen.bench.clocks import clocked as clock_calls
     from gpnet_datagen.render.depth import RayCastRenderer
     from gpnet_datagen.schemas.config import RunConfig
     from gpnet_datagen.storage.writer import create_store, write_object
@@ -60,14 +61,7 @@ def main() -> None:
     shares: dict[str, float] = {}
 
     def clocked(function, name):
-        def inner(*a, **k):
-            start = time.thread_time()
-            try:
-                return function(*a, **k)
-            finally:
-                shares[name] = shares.get(name, 0.0) + time.thread_time() - start
-
-        return inner
+        return clock_calls(function, shares, name)
 
     # each piece where the phase looks it up (module globals), the floors' own untouched
     render_views.ViewRecord = clocked(render_views.ViewRecord, "view record (all its checks)")
