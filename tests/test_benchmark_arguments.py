@@ -23,6 +23,7 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
         ("scan_scene_floors.py", ["--json", "/nonexistent-folder/x.json"], "--json"),
         ("scan_scene_floors.py", ["--scenes", "0"], "--scenes"),
         ("image_chunks.py", ["/nonexistent-store.zarr"], "no store there"),
+        ("render_shares.py", ["--json", "/nonexistent-folder/x.json"], "--json"),
         ("image_chunks.py", [".", "--json", "/nonexistent-folder/x.json"], "--json"),
     ],
 )
