@@ -34,12 +34,9 @@ def main() -> int:
         parser.error("--views and --repeats must be at least 1")
     if not Path(args.store).is_dir():
         parser.error(f"{args.store}: no store there (a folder made by datagen run)")
-    if args.json is not None:  # checked now: the figures come at the end
-        from gpnet_datagen.datagen.arguments import file_problem
+    from gpnet_datagen.datagen.arguments import refuse_unwritable_json
 
-        problem = file_problem(str(args.json))
-        if problem:
-            parser.error(f"--json {args.json}: {problem}")
+    refuse_unwritable_json(parser, args.json)  # before any measurement
     import numpy as np
     from numcodecs import blosc
 

@@ -46,12 +46,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.objects < 1 or args.repeats < 1:
         parser.error("--objects and --repeats must be at least 1")
-    if args.json is not None:  # checked now: the figures come at the end
-        from gpnet_datagen.datagen.arguments import file_problem
+    from gpnet_datagen.datagen.arguments import refuse_unwritable_json
 
-        problem = file_problem(str(args.json))
-        if problem:
-            parser.error(f"--json {args.json}: {problem}")
+    refuse_unwritable_json(parser, args.json)  # before any measurement
     if args.cpu:
         time.perf_counter = time.thread_time  # every clock below: the phases' and the floors'
     import cv2

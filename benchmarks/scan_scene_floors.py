@@ -40,6 +40,9 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+TARGET = 25.0  # issue 46's scene views per core-second, the annotation counted
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=10, help="scenes to compose")
@@ -54,12 +57,9 @@ def main() -> None:
         parser.error("--what-if-drop-seconds must be above 0")
     if args.what_if_rolling_friction is not None and not args.what_if_rolling_friction >= 0:
         parser.error("--what-if-rolling-friction must be at least 0")
-    if args.json is not None:  # checked now: the figures come at the end
-        from gpnet_datagen.datagen.arguments import file_problem
+    from gpnet_datagen.datagen.arguments import refuse_unwritable_json
 
-        problem = file_problem(str(args.json))
-        if problem:
-            parser.error(f"--json {args.json}: {problem}")
+    refuse_unwritable_json(parser, args.json)  # before any measurement
     import cv2
     import pybullet
 
@@ -121,7 +121,7 @@ def main() -> None:
             "bound_views_per_core_second": views / fixed,
             # at the issue's 25 scene views per core-second: what is left for the annotation
             # and everything else once the SPEC's steps and rays are paid, against their now
-            "budget_at_25_cpu_seconds": views / 25 - steps - spent["rays"],
+            "budget_at_25_cpu_seconds": views / TARGET - steps - spent["rays"],
             "annotation_and_else_cpu_seconds": whole - steps - spent["rays"],
         }
         runs.append(run)

@@ -97,12 +97,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.piles < 1 or args.rounds < 1:
         parser.error("--piles and --rounds must be at least 1")
-    if args.json is not None:  # checked now: the figures come at the end
-        from gpnet_datagen.datagen.arguments import file_problem
+    from gpnet_datagen.datagen.arguments import refuse_unwritable_json
 
-        problem = file_problem(str(args.json))
-        if problem:
-            parser.error(f"--json {args.json}: {problem}")
+    refuse_unwritable_json(parser, args.json)  # before any measurement
     config = arranged(RunConfig(), "piled")
     with tempfile.TemporaryDirectory(prefix="settle-rest-") as name:
         paths = scan_meshes(Path(name), SCAN_COUNT)

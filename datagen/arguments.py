@@ -181,3 +181,13 @@ def bench_arguments(argv: list[str] | None) -> argparse.Namespace | int:
         print(f"datagen bench: {problem}", file=sys.stderr)
         return 2
     return args
+
+
+def refuse_unwritable_json(parser: argparse.ArgumentParser, path: Path | None) -> None:
+    """A benchmark's ``--json`` refused through ``parser`` (exit 2, one line) when no file
+    can be written there: checked before any measurement, since the figures come at the end."""
+    if path is None:
+        return
+    problem = file_problem(str(path))
+    if problem:
+        parser.error(f"--json {path}: {problem}")
