@@ -52,7 +52,7 @@ def main() -> None:
     shares: dict[str, float] = {}
     cast, set_up = DepthCaster.distances, depth.object_rays
     # each piece where the render looks it up (module globals, the class's method)
-    depth._table_depth = clocked(depth._table_depth, shares, "table depth (closed form)")
+    depth._table_depths = clocked(depth._table_depths, shares, "table depth (closed form)")
     depth.object_rays = clocked(depth.object_rays, shares, "rays' set-up")
     DepthCaster.distances = clocked(cast, shares, "embree inside the render")
     draw = views.sample_camera

@@ -28,6 +28,10 @@ class DepthRenderer(Protocol):
         self, scene: RenderWorld, camera: Camera
     ) -> tuple[np.ndarray, np.ndarray]: ...
 
+    def render_views(
+        self, scene: RenderWorld, cameras: list[Camera]
+    ) -> list[tuple[np.ndarray, np.ndarray]]: ...
+
 
 class RayCastRenderer:
     """Embree rays for the pixels inside the object's projected bounds; the table plane in
@@ -45,12 +49,28 @@ class RayCastRenderer:
         """depth (H, W) float32 and instance (H, W) uint16: 0 where the table or nothing is
         the nearest surface, else the instance of the triangle hit first (SPEC §9: from the
         hit geometry, never from comparing depths)."""
-        h, w = camera.height, camera.width
-        depth = _table_depth(scene, camera)
-        instance = np.zeros((h, w), dtype=np.uint16)
+        return self.render_views(scene, [camera])[0]
+
+    def render_views(
+        self, scene: RenderWorld, cameras: list[Camera]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`render_instances` of each camera (all of one image size), the same bytes:
+        the table's depth of all of them in one pass (:func:`_table_depths`; a view's images
+        are then slices of the batch's arrays), each view's rays cast and merged alone."""
+        depths = _table_depths(scene, cameras)
+        instances = np.zeros(depths.shape, dtype=np.uint16)
+        for camera, depth, instance in zip(cameras, depths, instances, strict=True):
+            self._merge_hits(scene, camera, depth, instance)
+        return list(zip(depths, instances, strict=True))
+
+    def _merge_hits(
+        self, scene: RenderWorld, camera: Camera, depth: np.ndarray, instance: np.ndarray
+    ) -> None:
+        """The camera's rays cast, and each hit nearer than the table written into ``depth``
+        (H, W) float32 (the table's) and ``instance`` (H, W) uint16 (zeros), in place."""
         rays = self.rays(scene, camera)
         if rays is None:
-            return depth, instance
+            return
         (v, u), origins, directions = rays
         # directions have camera z = 1 per unit of t: the hit's t is its depth
         caster = self.caster(scene.mesh)
@@ -58,17 +78,20 @@ class RayCastRenderer:
             z = caster.distances(origins, directions)
         else:
             z, triangle = caster.hits(origins, directions)
-        flat = v * w + u
-        under = depth.ravel()[flat]
-        nearer = np.isfinite(z) & ((under <= 0) | (z < under))
-        depth.ravel()[flat] = np.where(nearer, z, under)
+        flat = v * camera.width
+        flat += u
+        image = depth.ravel()
+        under = image[flat]
+        # a hit is nearer than the table where it is on the table (depth > 0), else wherever
+        # it hit (t < inf); the float32 table depth can round to <= 0 at the horizon
+        nearer = z < np.where(under > 0, under, np.float32(np.inf))
+        image[flat] = np.where(nearer, z, under)
         if scene.face_instance is None:
             instance.ravel()[flat] = nearer
         else:
             instance.ravel()[flat] = np.where(
                 nearer, scene.face_instance[np.maximum(triangle, 0)], 0
             )
-        return depth, instance
 
     def rays(
         self, scene: RenderWorld, camera: Camera
@@ -92,7 +115,8 @@ class RayCastRenderer:
         self.caster(scene.mesh)
         key = id(scene.mesh)
         if key not in self._vertex_groups:
-            faces, vertices = scene.mesh.faces, scene.mesh.vertices
+            # plain arrays: trimesh's TrackedArray runs Python hooks on every operation
+            faces, vertices = np.asarray(scene.mesh.faces), np.asarray(scene.mesh.vertices)
             if scene.face_instance is None:
                 groups = [hull_vertices(vertices)]
             else:
@@ -142,7 +166,8 @@ def object_rays(
     is lost): the rays outside it could only miss, and are not cast.
     """
     T_camera_object = camera.T_camera_world @ scene.T_world_object
-    shapes = [_outline(g, T_camera_object, camera) for g in groups or [scene.mesh.vertices]]
+    groups = groups or [np.asarray(scene.mesh.vertices)]
+    shapes = [_outline(g, T_camera_object, camera) for g in groups]
     shapes = [s for s in shapes if s is not None]
     if not shapes:
         return None
@@ -153,9 +178,11 @@ def object_rays(
     x = ((np.arange(camera.width) - k[0, 2]) / k[0, 0]).astype(np.float32)[u]
     y = ((np.arange(camera.height) - k[1, 2]) / k[1, 1]).astype(np.float32)[v]
     directions = np.empty((3, len(u)), np.float32)  # per axis, then seen as (n, 3)
+    term = np.empty(len(u), np.float32)
     for j in range(3):
         np.multiply(x, R[j, 0], out=directions[j])
-        directions[j] += y * R[j, 1]
+        np.multiply(y, R[j, 1], out=term)
+        directions[j] += term
         directions[j] += R[j, 2]
     origin = T_object_camera[:3, 3].astype(np.float32)
     return (v, u), np.broadcast_to(origin, (len(u), 3)), directions.T
@@ -172,16 +199,19 @@ def _outline(
     pixels scaled by 2**_SHIFT; an empty (0, 1, 2) array for the whole image (the camera is
     inside the group's extent); None when none is in front of the camera."""
     points = vertices @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
-    if np.all(points[:, 2] <= 0):
+    z = points[:, 2]
+    if z.max() <= 0:
         return None
-    if np.any(points[:, 2] <= 0):
+    if z.min() <= 0:
         return np.zeros((0, 1, 2), np.int32)
     uv = project(points, camera.intrinsics)
-    if np.abs(uv).max() > 8 * max(camera.height, camera.width):  # near the camera plane
+    if max(uv.max(), -uv.min()) > 8 * max(camera.height, camera.width):  # near the camera
         return np.zeros((0, 1, 2), np.int32)
     hull = cv2.convexHull(np.round(uv * (1 << _SHIFT)).astype(np.int32))
-    low, high = hull.min(axis=(0, 1)) >> _SHIFT, hull.max(axis=(0, 1)) >> _SHIFT
-    if np.any(high < -1) or low[0] > camera.width or low[1] > camera.height:
+    corners = hull.reshape(-1, 2)
+    low_u, low_v = (corners.min(axis=0) >> _SHIFT).tolist()
+    high_u, high_v = (corners.max(axis=0) >> _SHIFT).tolist()
+    if min(high_u, high_v) < -1 or low_u > camera.width or low_v > camera.height:
         return None  # wholly outside the image
     return hull
 
@@ -225,37 +255,60 @@ def _grown_spans(window: np.ndarray, v0: int, u0: int) -> tuple[np.ndarray, np.n
     """The pixels (v, u) of one filled convex shape in ``window`` (h, w) uint8, grown by one
     pixel: each row holds the span from the leftmost to the rightmost filled pixel of it and
     its two neighbour rows, one pixel wider on each side (a superset of the shape grown by a
-    3 x 3 square), generated span by span without a pass over the pixels."""
+    3 x 3 square), generated span by span without a pass over the pixels.
+
+    A convex shape's filled rows are one run: only they are searched (a shape whose rows are
+    not one run is taken as the union of hulls is, by :func:`_runs` of it grown)."""
     h, w = window.shape
     marked = window.view(bool)  # 0 / 1: numpy's argmax is much faster on bool than on uint8
-    filled = marked.any(axis=1)
-    first = np.where(filled, marked.argmax(axis=1), w)
-    last = np.where(filled, w - 1 - marked[:, ::-1].argmax(axis=1), -1)
-    pad_first, pad_last = np.full(h + 2, w), np.full(h + 2, -1)
-    pad_first[1:-1], pad_last[1:-1] = first, last
-    low = np.minimum(np.minimum(pad_first[:-2], pad_first[1:-1]), pad_first[2:]) - 1
-    high = np.maximum(np.maximum(pad_last[:-2], pad_last[1:-1]), pad_last[2:]) + 1
-    low, high = np.maximum(low, 0), np.minimum(high, w - 1)
-    rows = np.flatnonzero(high >= low)
-    counts = high[rows] - low[rows] + 1
-    return np.repeat(rows + v0, counts), span_indices(low[rows] + u0, counts)
+    filled = np.flatnonzero(marked.any(axis=1))
+    if not len(filled):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    top, bottom = int(filled[0]), int(filled[-1])
+    if bottom - top + 1 != len(filled):
+        return _runs(cv2.dilate(window, _GROW), v0, u0)
+    band = marked[top : bottom + 1]
+    # rows top - 1 .. bottom + 1: the filled rows' first and last pixels, padded with an
+    # empty row (first w, last -1) on either side, each row then taking its neighbours'
+    first, last = np.full(len(band) + 4, w), np.full(len(band) + 4, -1)
+    first[2:-2] = band.argmax(axis=1)
+    last[2:-2] = w - 1 - band[:, ::-1].argmax(axis=1)
+    low = np.minimum(np.minimum(first[:-2], first[1:-1]), first[2:])
+    high = np.maximum(np.maximum(last[:-2], last[1:-1]), last[2:])
+    cut_top, cut_bottom = int(top == 0), int(bottom == h - 1)  # grown rows outside the window
+    low = np.maximum(low[cut_top : len(low) - cut_bottom] - 1, 0)
+    high = np.minimum(high[cut_top : len(high) - cut_bottom] + 1, w - 1)
+    counts = high - low + 1
+    rows = np.arange(top - 1 + cut_top + v0, bottom + 2 - cut_bottom + v0)
+    return np.repeat(rows, counts), span_indices(low + u0, counts)
 
 
 def _table_depth(scene: RenderWorld, camera: Camera) -> np.ndarray:
-    """Depth (H, W) float32 of the table top alone, 0 off the table or above the horizon.
+    """Depth (H, W) float32 of the table top alone, 0 off the table or above the horizon."""
+    return _table_depths(scene, [camera])[0]
+
+
+def _table_depths(scene: RenderWorld, cameras: list[Camera]) -> np.ndarray:
+    """Depth (B, H, W) float32 of the table top alone from each of the B cameras (all of one
+    image size), 0 off the table or above the horizon.
 
     For the ray (x, y, 1) of pixel (u, v), 1 / depth and the hit's world x / depth and
     y / depth are affine in (u, v). Each condition for lying on the table top is then linear
-    in u along a row, so every row's table pixels are one interval, found per row.
+    in u along a row, so every row's table pixels are one interval, found per row. Every
+    step is elementwise per camera, so a batch gives each camera's bytes of a batch of one.
     """
-    k = camera.intrinsics
-    rotation, position = camera.T_world_camera[:3, :3], camera.T_world_camera[:3, 3]
-    height = scene.floor_z - position[2]  # < 0 for a camera above the table
+    h, w = cameras[0].height, cameras[0].width
+    if any((c.height, c.width) != (h, w) for c in cameras):
+        raise ValueError("cameras of one batch must share an image size")
+    k = np.stack([c.intrinsics for c in cameras])  # (B, 3, 3)
+    pose = np.stack([c.T_world_camera for c in cameras])  # (B, 4, 4)
+    rotation, position = pose[:, :3, :3], pose[:, :3, 3]
+    height = scene.floor_z - position[:, 2:3]  # (B, 1), < 0 for a camera above the table
     hx, hy = scene.floor_size[0] / 2, scene.floor_size[1] / 2
-    inverse = rotation[2] / height  # 1 / depth = inverse · (x, y, 1)
-    x_row = rotation[0] + position[0] * inverse  # world x / depth
-    y_row = rotation[1] + position[1] * inverse
-    # conditions g · (x, y, 1) >= 0: in front of the camera, and inside the table's edges
+    inverse = rotation[:, 2] / height  # (B, 3): 1 / depth = inverse · (x, y, 1)
+    x_row = rotation[:, 0] + position[:, 0:1] * inverse  # world x / depth
+    y_row = rotation[:, 1] + position[:, 1:2] * inverse
+    # conditions g · (x, y, 1) >= 0 (B, 5, 3): in front of the camera, inside the table's edges
     conditions = np.stack(
         [
             inverse,
@@ -263,34 +316,40 @@ def _table_depth(scene: RenderWorld, camera: Camera) -> np.ndarray:
             hx * inverse + x_row,
             hy * inverse - y_row,
             hy * inverse + y_row,
-        ]
+        ],
+        axis=1,
     )
-    y = (np.arange(camera.height) - k[1, 2]) / k[1, 1]
-    a = conditions[:, 0][:, None]  # coefficient of x, per condition
-    c = conditions[:, 1][:, None] * y[None] + conditions[:, 2][:, None]  # (5, H)
+    y = (np.arange(h) - k[:, 1, 2:3]) / k[:, 1, 1:2]  # (B, H)
+    a = conditions[:, :, 0:1]  # (B, 5, 1) coefficient of x, per condition
+    c = conditions[:, :, 1:2] * y[:, None] + conditions[:, :, 2:3]  # (B, 5, H)
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = -c / a
-    low = np.where(a > 0, bound, -np.inf).max(axis=0)
-    high = np.where(a < 0, bound, np.inf).min(axis=0)
-    flat_ok = np.where(a == 0, c >= 0, True).all(axis=0)
+    low = np.where(a > 0, bound, -np.inf).max(axis=1)  # (B, H)
+    high = np.where(a < 0, bound, np.inf).min(axis=1)
+    flat_ok = np.where(a == 0, c >= 0, True).all(axis=1)
     # pixel columns j with low <= (j - cx) / fx <= high
-    first = np.ceil(np.clip(low * k[0, 0] + k[0, 2], -1, camera.width + 1)).astype(int)
-    last = np.floor(np.clip(high * k[0, 0] + k[0, 2], -1, camera.width + 1)).astype(int)
-    first, last = np.maximum(first, 0), np.where(flat_ok, np.minimum(last, camera.width - 1), -1)
-    x = ((np.arange(camera.width) - k[0, 2]) / k[0, 0]).astype(np.float32)
+    fx, cx = k[:, 0, 0:1], k[:, 0, 2:3]  # (B, 1)
+    first = np.ceil(np.clip(low * fx + cx, -1, w + 1)).astype(int)
+    last = np.floor(np.clip(high * fx + cx, -1, w + 1)).astype(int)
+    first, last = np.maximum(first, 0), np.where(flat_ok, np.minimum(last, w - 1), -1)
+    x = ((np.arange(w) - cx) / fx).astype(np.float32)  # (B, W)
     # each row's constant plus the row vector, written once (the same float32 sums as
-    # filling the rows first and adding the vector after, one pass over the image fewer)
-    depth = np.empty((camera.height, camera.width), dtype=np.float32)
-    rows = (inverse[1] * y + inverse[2]).astype(np.float32)[:, None]
-    np.add(rows, np.float32(inverse[0]) * x, out=depth)
+    # filling the rows first and adding the vector after, one pass over the images fewer)
+    depth = np.empty((len(cameras), h, w), dtype=np.float32)
+    rows = (inverse[:, 1:2] * y + inverse[:, 2:3]).astype(np.float32)  # (B, H)
+    columns = inverse[:, 0:1].astype(np.float32) * x  # (B, W)
+    np.add(rows[:, :, None], columns[:, None, :], out=depth)
     with np.errstate(divide="ignore", over="ignore"):  # off the table: overwritten below
         np.divide(np.float32(1.0), depth, out=depth)
     # every pixel is divided (one vector pass), then the few off the table are zeroed
+    if first.max() == 0 and last.min() == w - 1:
+        return depth  # every row of every view wholly on the table
+    first, last = first.ravel(), last.ravel()  # rows of all the views, one after another
     span = last - first + 1
-    depth[span <= 0] = 0
-    cut = np.flatnonzero((span > 0) & ((first > 0) | (last < camera.width - 1)))
-    starts = np.concatenate([cut * camera.width, cut * camera.width + last[cut] + 1])
-    counts = np.concatenate([first[cut], camera.width - 1 - last[cut]])
+    depth.reshape(-1, w)[span <= 0] = 0
+    cut = np.flatnonzero((span > 0) & ((first > 0) | (last < w - 1)))
+    starts = np.concatenate([cut * w, cut * w + last[cut] + 1])
+    counts = np.concatenate([first[cut], w - 1 - last[cut]])
     depth.ravel()[span_indices(starts, counts)] = 0
     return depth
 

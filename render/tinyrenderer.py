@@ -64,6 +64,12 @@ class TinyRenderer:
         depth, mask = self.render(scene, camera)
         return depth, mask.astype(np.uint16)
 
+    def render_views(
+        self, scene: RenderWorld, cameras: list[Camera]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`render_instances` of each camera."""
+        return [self.render_instances(scene, camera) for camera in cameras]
+
     def projection(self, camera: Camera) -> np.ndarray:
         """OpenGL projection (4, 4) of the pinhole intrinsics.
 

@@ -35,6 +35,8 @@ from gpnet_datagen.workers.timing import timed
 log = logging.getLogger(__name__)
 
 CameraAt = Callable[[int], Camera]  # view index -> that view's camera
+# views rendered together (their table depth in one pass; 10 views' images are 18 MB)
+RENDER_BATCH = 10
 # (world, camera, depth, instance) of each view just rendered, outside the clock (the bench's
 # floors measure the same rays and images)
 Observer = Callable[[RenderWorld, Camera, np.ndarray, np.ndarray], None]
@@ -67,20 +69,22 @@ def scene_views(
         floor = (scene.support_z, config.table_size)
     world = render_world(scene, records, floor, mesh)
     objects = placed_grasps(scene, records)
-    for view_index in range(count):
+    for start in range(0, count, RENDER_BATCH):
+        indices = range(start, min(start + RENDER_BATCH, count))
         with timed(clock, "render"):
-            camera = camera_at(view_index)
-            depth, instance = renderer.render_instances(world, camera)
-        if observe is not None:
-            observe(world, camera, depth, instance)
-        with timed(clock, "labels"):
-            labels, dropped = scene_labels(objects, camera, depth, instance, config)
-        with timed(clock, "validate"):
-            view = rendered_view(
-                group_id, pose_index, view_index, camera, depth, instance, labels, dropped,
-                scene_index=pose_index,
-            )  # fmt: skip
-        yield view
+            cameras = [camera_at(view_index) for view_index in indices]
+            images = renderer.render_views(world, cameras)
+        for view_index, camera, (depth, instance) in zip(indices, cameras, images, strict=True):
+            if observe is not None:
+                observe(world, camera, depth, instance)
+            with timed(clock, "labels"):
+                labels, dropped = scene_labels(objects, camera, depth, instance, config)
+            with timed(clock, "validate"):
+                view = rendered_view(
+                    group_id, pose_index, view_index, camera, depth, instance, labels, dropped,
+                    scene_index=pose_index,
+                )  # fmt: skip
+            yield view
 
 
 def render_world(

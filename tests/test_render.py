@@ -138,6 +138,47 @@ def test_the_table_depth_is_every_pixel_ray_meeting_the_table_top():
     assert seen[3] == 0.0 and 0.05 < seen[4] < 0.95  # the plane is seen from below too
 
 
+def test_a_batch_of_views_is_each_view_rendered_alone_byte_for_byte():
+    """``render_views`` renders the table of a batch of cameras in one pass: each view's
+    depth and instances are the bytes of that camera rendered alone, for cameras that see
+    the table's edges, the horizon, only the sky and the table from below (rows cut off the
+    table), and for a pair of objects with their instances; cameras of two image sizes in one
+    batch are refused."""
+    data = Path(pybullet_data.getDataPath())
+    duck = trimesh.load(data / "duck.obj", force="mesh")
+    duck.apply_scale(0.08 / max(duck.extents))
+    pair = trimesh.util.concatenate([duck, duck.copy().apply_translation([0.09, 0.0, 0.0])])
+    instance_of = np.repeat([1, 2], len(duck.faces)).astype("u2")
+    lift = np.eye(4)
+    lift[2, 3] = -duck.bounds[0, 2]
+    k = np.array([[400.0, 0, 320], [0, 420.0, 240], [0, 0, 1]])
+    poses = [
+        look_at_pose(np.array([0.5, 0.2, 0.4]), np.array([0.2, 0.1, 0.0]), 0.7),
+        look_at_pose(np.array([-0.9, 0.1, 0.3]), np.array([0.0, 0.0, 0.1]), 0.2),
+        look_at_pose(np.array([0.0, 0.0, 0.5]), np.array([0.0, 0.0, 1.0]), 0.0),
+        look_at_pose(np.array([0.1, 0.0, -0.5]), np.zeros(3), 0.0),
+    ]
+    rng = np.random.default_rng(8)
+    cameras = [Camera(k, pose, 640, 480) for pose in poses]
+    cameras += [sample_camera(CAMERAS, rng, np.zeros(2), 0.0) for _ in range(4)]
+    for mesh, face_instance in ((duck, None), (pair, instance_of)):
+        scene = RenderWorld(mesh, lift, 0.0, (0.6, 0.5), face_instance)
+        renderer = RayCastRenderer()
+        batch = renderer.render_views(scene, cameras)
+        cut = 0
+        for camera, (depth, instance) in zip(cameras, batch, strict=True):
+            alone, alone_instance = RayCastRenderer().render_instances(scene, camera)
+            assert depth.tobytes() == alone.tobytes()
+            assert instance.tobytes() == alone_instance.tobytes()
+            cut += bool((depth == 0).any() and (depth > 0).any())
+        assert cut >= 3 and any(i.max() == 2 for _, i in batch) == (face_instance is not None)
+    small = Camera(k, poses[0], 320, 240)
+    with pytest.raises(ValueError, match="image size"):
+        RayCastRenderer().render_views(
+            RenderWorld(duck, lift, 0.0, (0.6, 0.5)), [cameras[0], small]
+        )
+
+
 def test_the_rays_left_out_of_a_view_all_miss():
     """The caster casts only the pixels inside the projected convex hull of each object's
     vertices: casting every pixel of the image gives the same depth and instances, for the
