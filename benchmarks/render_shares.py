@@ -11,7 +11,8 @@ outlines, their pixels, each ray's origin and direction) and embree's cast insid
 "the rest" is the render less those (the merge of the hits into the depth and instance
 images, the arrays' allocation). The floor ``datagen bench`` holds the render to is embree
 cast again on the same rays right after the render (its observer): ``embree again``, beside
-the render's own cast, says how much a warm cache helps the floor. OpenCV on this thread
+the render's own cast, says how much a warm cache helps the floor. As a task runs: freed
+memory kept for the next view (:func:`storage.allocator.keep_freed_memory`), OpenCV on this thread
 only. Timings only.
 """
 
@@ -37,9 +38,11 @@ def main() -> None:
     from gpnet_datagen.datagen.arguments import refuse_unwritable_json
 
     refuse_unwritable_json(parser, args.json)  # before any measurement
-    import cv2
+    from gpnet_datagen.storage.allocator import keep_freed_memory, opencv_threads
 
-    cv2.setNumThreads(1)
+    # as a task runs: freed memory kept for the next view, OpenCV on this thread only
+    keep_freed_memory()
+    opencv_threads(1)
 
     import gpnet_datagen.render.depth as depth
     import gpnet_datagen.render.views as views

@@ -43,7 +43,11 @@ def main() -> None:
     import cv2
     import google_crc32c
 
-    cv2.setNumThreads(1)
+    from gpnet_datagen.storage.allocator import keep_freed_memory, opencv_threads
+
+    # as a task runs: freed memory kept for the next view, OpenCV on this thread only
+    keep_freed_memory()
+    opencv_threads(1)
 
     import gpnet_datagen.render.views as render_views
     import gpnet_datagen.schemas.views as schema_views

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from gpnet_datagen.render.cameras import Camera, project
+from gpnet_datagen.render.cameras import Camera
 from gpnet_datagen.render.raycaster import DepthCaster
 from gpnet_datagen.render.world import RenderWorld
 
@@ -55,22 +55,29 @@ class RayCastRenderer:
         self, scene: RenderWorld, cameras: list[Camera]
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """:meth:`render_instances` of each camera (all of one image size), the same bytes:
-        the table's depth of all of them in one pass (:func:`_table_depths`; a view's images
-        are then slices of the batch's arrays), each view's rays cast and merged alone."""
+        the small arrays of the table's depth of all of them at once (:func:`_table_depths`),
+        each view's images arrays of their own, its rays cast and merged alone."""
         depths = _table_depths(scene, cameras)
-        instances = np.zeros(depths.shape, dtype=np.uint16)
-        for camera, depth, instance in zip(cameras, depths, instances, strict=True):
-            self._merge_hits(scene, camera, depth, instance)
+        instances = [np.zeros(depth.shape, dtype=np.uint16) for depth in depths]
+        rays = views_rays(scene, cameras, self._groups(scene))
+        for camera, view_rays, depth, instance in zip(
+            cameras, rays, depths, instances, strict=True
+        ):
+            if view_rays is not None:
+                self._merge_hits(scene, camera, view_rays, depth, instance)
         return list(zip(depths, instances, strict=True))
 
     def _merge_hits(
-        self, scene: RenderWorld, camera: Camera, depth: np.ndarray, instance: np.ndarray
+        self,
+        scene: RenderWorld,
+        camera: Camera,
+        rays: tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray],
+        depth: np.ndarray,
+        instance: np.ndarray,
     ) -> None:
-        """The camera's rays cast, and each hit nearer than the table written into ``depth``
-        (H, W) float32 (the table's) and ``instance`` (H, W) uint16 (zeros), in place."""
-        rays = self.rays(scene, camera)
-        if rays is None:
-            return
+        """The camera's ``rays`` (:func:`object_rays`) cast, and each hit nearer than the
+        table written into ``depth`` (H, W) float32 (the table's) and ``instance`` (H, W)
+        uint16 (zeros), in place."""
         (v, u), origins, directions = rays
         # directions have camera z = 1 per unit of t: the hit's t is its depth
         caster = self.caster(scene.mesh)
@@ -86,8 +93,8 @@ class RayCastRenderer:
         # it hit (t < inf); the float32 table depth can round to <= 0 at the horizon
         nearer = z < np.where(under > 0, under, np.float32(np.inf))
         image[flat] = np.where(nearer, z, under)
-        if scene.face_instance is None:
-            instance.ravel()[flat] = nearer
+        if scene.face_instance is None:  # as uint16: numpy scatters a bool with a slow cast
+            instance.ravel()[flat] = nearer.astype(np.uint16)
         else:
             instance.ravel()[flat] = np.where(
                 nearer, scene.face_instance[np.maximum(triangle, 0)], 0
@@ -165,55 +172,81 @@ def object_rays(
     the hull of their projections (grown by a pixel, so that no pixel centre on the boundary
     is lost): the rays outside it could only miss, and are not cast.
     """
-    T_camera_object = camera.T_camera_world @ scene.T_world_object
+    return views_rays(scene, [camera], groups)[0]
+
+
+def views_rays(
+    scene: RenderWorld, cameras: list[Camera], groups: list[np.ndarray] | None = None
+) -> list[tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | None]:
+    """:func:`object_rays` of each camera (all of one image size): the cameras' small
+    matrices and the groups' outlines made for all of them at once, each view's pixels and
+    rays alone (every step elementwise per camera: a view's rays are those it has alone)."""
+    h, w = cameras[0].height, cameras[0].width
     groups = groups or [np.asarray(scene.mesh.vertices)]
-    shapes = [_outline(g, T_camera_object, camera) for g in groups]
-    shapes = [s for s in shapes if s is not None]
-    if not shapes:
-        return None
-    v, u = _pixels(shapes, camera.height, camera.width)
-    k = camera.intrinsics
+    T_camera_object = np.stack([c.T_camera_world @ scene.T_world_object for c in cameras])
+    k = np.stack([c.intrinsics for c in cameras])  # (B, 3, 3)
+    outlines = [_outlines(g, T_camera_object, k, h, w) for g in groups]
     T_object_camera = np.linalg.inv(T_camera_object)
-    R = T_object_camera[:3, :3].astype(np.float32)  # camera axes, mesh frame
-    x = ((np.arange(camera.width) - k[0, 2]) / k[0, 0]).astype(np.float32)[u]
-    y = ((np.arange(camera.height) - k[1, 2]) / k[1, 1]).astype(np.float32)[v]
-    directions = np.empty((3, len(u)), np.float32)  # per axis, then seen as (n, 3)
-    term = np.empty(len(u), np.float32)
-    for j in range(3):
-        np.multiply(x, R[j, 0], out=directions[j])
-        np.multiply(y, R[j, 1], out=term)
-        directions[j] += term
-        directions[j] += R[j, 2]
-    origin = T_object_camera[:3, 3].astype(np.float32)
-    return (v, u), np.broadcast_to(origin, (len(u), 3)), directions.T
+    R = T_object_camera[:, :3, :3].astype(np.float32)  # camera axes, mesh frame
+    origins = T_object_camera[:, :3, 3].astype(np.float32)
+    columns = ((np.arange(w) - k[:, 0, 2:3]) / k[:, 0, 0:1]).astype(np.float32)  # (B, W)
+    rows = ((np.arange(h) - k[:, 1, 2:3]) / k[:, 1, 1:2]).astype(np.float32)  # (B, H)
+    out: list[tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | None] = []
+    for b in range(len(cameras)):
+        shapes = [o[b] for o in outlines if o[b] is not None]
+        if not shapes:
+            out.append(None)
+            continue
+        v, u = _pixels(shapes, h, w)
+        x, y = columns[b][u], rows[b][v]
+        directions = np.empty((3, len(u)), np.float32)  # per axis, then seen as (n, 3)
+        term = np.empty(len(u), np.float32)
+        for j in range(3):
+            np.multiply(x, R[b, j, 0], out=directions[j])
+            np.multiply(y, R[b, j, 1], out=term)
+            directions[j] += term
+            directions[j] += R[b, j, 2]
+        out.append(((v, u), np.broadcast_to(origins[b], (len(u), 3)), directions.T))
+    return out
 
 
 _GROW = np.ones((3, 3), np.uint8)
 _SHIFT = 4  # sub-pixel bits of the hull's corners
+_WHOLE = np.zeros((0, 1, 2), np.int32)  # an outline of the whole image
 
 
-def _outline(
-    vertices: np.ndarray, T_camera_object: np.ndarray, camera: Camera
-) -> np.ndarray | None:
-    """The projected convex hull (m, 1, 2) int32 of ``vertices`` (n, 3), object frame, in
-    pixels scaled by 2**_SHIFT; an empty (0, 1, 2) array for the whole image (the camera is
-    inside the group's extent); None when none is in front of the camera."""
-    points = vertices @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
-    z = points[:, 2]
-    if z.max() <= 0:
-        return None
-    if z.min() <= 0:
-        return np.zeros((0, 1, 2), np.int32)
-    uv = project(points, camera.intrinsics)
-    if max(uv.max(), -uv.min()) > 8 * max(camera.height, camera.width):  # near the camera
-        return np.zeros((0, 1, 2), np.int32)
-    hull = cv2.convexHull(np.round(uv * (1 << _SHIFT)).astype(np.int32))
-    corners = hull.reshape(-1, 2)
-    low_u, low_v = (corners.min(axis=0) >> _SHIFT).tolist()
-    high_u, high_v = (corners.max(axis=0) >> _SHIFT).tolist()
-    if min(high_u, high_v) < -1 or low_u > camera.width or low_v > camera.height:
-        return None  # wholly outside the image
-    return hull
+def _outlines(
+    vertices: np.ndarray, T_camera_object: np.ndarray, k: np.ndarray, h: int, w: int
+) -> list[np.ndarray | None]:
+    """For each of B cameras (T_camera_object (B, 4, 4), intrinsics k (B, 3, 3), images h x w),
+    the projected convex hull (m, 1, 2) int32 of ``vertices`` (n, 3), object frame, in pixels
+    scaled by 2**_SHIFT; an empty (0, 1, 2) array for the whole image (the camera is inside
+    the group's extent, or near its plane); None when none is in front of the camera or the
+    hull is wholly outside the image."""
+    points = np.matmul(vertices, T_camera_object[:, :3, :3].transpose(0, 2, 1))
+    points += T_camera_object[:, None, :3, 3]  # (B, n, 3), camera frames
+    z = points[:, :, 2]
+    front, behind = z.max(axis=1) > 0, z.min(axis=1) <= 0
+    with np.errstate(divide="ignore", invalid="ignore"):  # views behind: not projected
+        uvw = np.matmul(points, k.transpose(0, 2, 1))
+        uv = uvw[:, :, :2] / uvw[:, :, 2:3]
+        reach = np.abs(uv).max(axis=(1, 2))
+    near = reach > 8 * max(h, w)  # near the camera plane
+    out: list[np.ndarray | None] = []
+    for b in range(len(k)):
+        if not front[b]:
+            out.append(None)
+            continue
+        if behind[b] or near[b]:
+            out.append(_WHOLE)
+            continue
+        hull = cv2.convexHull(np.round(uv[b] * (1 << _SHIFT)).astype(np.int32))
+        corners = hull.reshape(-1, 2)
+        low_u, low_v = (corners.min(axis=0) >> _SHIFT).tolist()
+        high_u, high_v = (corners.max(axis=0) >> _SHIFT).tolist()
+        wholly_outside = min(high_u, high_v) < -1 or low_u > w or low_v > h
+        out.append(None if wholly_outside else hull)
+    return out
 
 
 def _pixels(shapes: list[np.ndarray], h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -288,8 +321,8 @@ def _table_depth(scene: RenderWorld, camera: Camera) -> np.ndarray:
     return _table_depths(scene, [camera])[0]
 
 
-def _table_depths(scene: RenderWorld, cameras: list[Camera]) -> np.ndarray:
-    """Depth (B, H, W) float32 of the table top alone from each of the B cameras (all of one
+def _table_depths(scene: RenderWorld, cameras: list[Camera]) -> list[np.ndarray]:
+    """Depth (H, W) float32 of the table top alone from each of the B cameras (all of one
     image size), 0 off the table or above the horizon.
 
     For the ray (x, y, 1) of pixel (u, v), 1 / depth and the hit's world x / depth and
@@ -334,24 +367,32 @@ def _table_depths(scene: RenderWorld, cameras: list[Camera]) -> np.ndarray:
     first, last = np.maximum(first, 0), np.where(flat_ok, np.minimum(last, w - 1), -1)
     x = ((np.arange(w) - cx) / fx).astype(np.float32)  # (B, W)
     # each row's constant plus the row vector, written once (the same float32 sums as
-    # filling the rows first and adding the vector after, one pass over the images fewer)
-    depth = np.empty((len(cameras), h, w), dtype=np.float32)
-    rows = (inverse[:, 1:2] * y + inverse[:, 2:3]).astype(np.float32)  # (B, H)
+    # filling the rows first and adding the vector after, one pass over the image fewer);
+    # each view's image an array of its own, that its record holds without a copy
+    rows = (inverse[:, 1:2] * y + inverse[:, 2:3]).astype(np.float32)[:, :, None]  # (B, H, 1)
     columns = inverse[:, 0:1].astype(np.float32) * x  # (B, W)
-    np.add(rows[:, :, None], columns[:, None, :], out=depth)
-    with np.errstate(divide="ignore", over="ignore"):  # off the table: overwritten below
-        np.divide(np.float32(1.0), depth, out=depth)
-    # every pixel is divided (one vector pass), then the few off the table are zeroed
-    if first.max() == 0 and last.min() == w - 1:
-        return depth  # every row of every view wholly on the table
-    first, last = first.ravel(), last.ravel()  # rows of all the views, one after another
+    whole = (first.max(axis=1) == 0) & (last.min(axis=1) == w - 1)  # rows all on the table
+    depths = []
+    for b in range(len(cameras)):
+        depth = np.add(rows[b], columns[b])
+        with np.errstate(divide="ignore", over="ignore"):  # off the table: overwritten below
+            np.divide(np.float32(1.0), depth, out=depth)
+        if not whole[b]:
+            _off_the_table(depth, first[b], last[b])
+        depths.append(depth)
+    return depths
+
+
+def _off_the_table(depth: np.ndarray, first: np.ndarray, last: np.ndarray) -> None:
+    """Zero, in place, the pixels of ``depth`` (H, W) outside each row's table columns
+    ``first`` .. ``last`` (H,) (a row with last < first is all off the table)."""
+    w = depth.shape[1]
     span = last - first + 1
-    depth.reshape(-1, w)[span <= 0] = 0
+    depth[span <= 0] = 0
     cut = np.flatnonzero((span > 0) & ((first > 0) | (last < w - 1)))
     starts = np.concatenate([cut * w, cut * w + last[cut] + 1])
     counts = np.concatenate([first[cut], w - 1 - last[cut]])
     depth.ravel()[span_indices(starts, counts)] = 0
-    return depth
 
 
 def span_indices(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:

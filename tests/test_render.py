@@ -142,8 +142,8 @@ def test_a_batch_of_views_is_each_view_rendered_alone_byte_for_byte():
     """``render_views`` renders the table of a batch of cameras in one pass: each view's
     depth and instances are the bytes of that camera rendered alone, for cameras that see
     the table's edges, the horizon, only the sky and the table from below (rows cut off the
-    table), and for a pair of objects with their instances; cameras of two image sizes in one
-    batch are refused."""
+    table), and for a pair of objects with their instances, each image an array of its own;
+    cameras of two image sizes in one batch are refused."""
     data = Path(pybullet_data.getDataPath())
     duck = trimesh.load(data / "duck.obj", force="mesh")
     duck.apply_scale(0.08 / max(duck.extents))
@@ -170,6 +170,8 @@ def test_a_batch_of_views_is_each_view_rendered_alone_byte_for_byte():
             alone, alone_instance = RayCastRenderer().render_instances(scene, camera)
             assert depth.tobytes() == alone.tobytes()
             assert instance.tobytes() == alone_instance.tobytes()
+            # arrays of their own: the view's record holds them without a copy
+            assert depth.base is None and instance.base is None
             cut += bool((depth == 0).any() and (depth > 0).any())
         assert cut >= 3 and any(i.max() == 2 for _, i in batch) == (face_instance is not None)
     small = Camera(k, poses[0], 320, 240)
