@@ -53,16 +53,16 @@ def main() -> None:
     from gpnet_datagen.schemas.config import RunConfig
 
     shares: dict[str, float] = {}
-    cast, set_up = DepthCaster.distances, depth.object_rays
+    cast, set_up = DepthCaster.distances, depth.views_rays
     # each piece where the render looks it up (module globals, the class's method)
     depth._table_depths = clocked(depth._table_depths, shares, "table depth (closed form)")
-    depth.object_rays = clocked(depth.object_rays, shares, "rays' set-up")
+    depth.views_rays = clocked(depth.views_rays, shares, "rays' set-up")  # a batch's, at once
     DepthCaster.distances = clocked(cast, shares, "embree inside the render")
     draw = views.sample_camera
     views.sample_camera = clocked(draw, shares, "camera draws")
 
     def again(renderer, world, camera, _depth, _instance) -> None:  # the bench's floor
-        rays = set_up(world, camera, renderer._groups(world))  # unclocked: the render's own
+        rays = set_up(world, [camera], renderer._groups(world))[0]  # unclocked: the render's
         if rays is not None:
             start = time.thread_time()
             cast(renderer.caster(world.mesh), rays[1], rays[2])
