@@ -18,26 +18,17 @@ only. Timings only.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import time
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--objects", type=int, default=3)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args()
-    if args.objects < 1 or args.repeats < 1:
-        parser.error("--objects and --repeats must be at least 1")
-    from gpnet_datagen.datagen.arguments import refuse_unwritable_json
+    from gpnet_datagen.datagen.arguments import shares_arguments
 
-    refuse_unwritable_json(parser, args.json)  # before any measurement
+    args = shares_arguments(__doc__.splitlines()[0])  # a bad one refused before any measurement
     from gpnet_datagen.storage.allocator import keep_freed_memory, opencv_threads
 
     # as a task runs: freed memory kept for the next view, OpenCV on this thread only

@@ -16,7 +16,6 @@ between clocks). Timings only.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import tempfile
@@ -29,16 +28,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--objects", type=int, default=3)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args()
-    if args.objects < 1 or args.repeats < 1:
-        parser.error("--objects and --repeats must be at least 1")
-    from gpnet_datagen.datagen.arguments import refuse_unwritable_json
+    from gpnet_datagen.datagen.arguments import shares_arguments
 
-    refuse_unwritable_json(parser, args.json)  # before any measurement
+    args = shares_arguments(__doc__.splitlines()[0])  # a bad one refused before any measurement
     time.perf_counter = time.thread_time  # every clock below: the phases', the floors', ours
     import cv2
     import google_crc32c

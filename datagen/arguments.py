@@ -191,3 +191,18 @@ def refuse_unwritable_json(parser: argparse.ArgumentParser, path: Path | None) -
     problem = file_problem(str(path))
     if problem:
         parser.error(f"--json {path}: {problem}")
+
+
+def shares_arguments(description: str, objects: int = 3, repeats: int = 3) -> argparse.Namespace:
+    """The arguments of a focused "shares" benchmark (``--objects``, ``--repeats``,
+    ``--json``), each bad one refused through the parser (exit 2, one line) before any
+    measurement."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--objects", type=int, default=objects)
+    parser.add_argument("--repeats", type=int, default=repeats)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    if args.objects < 1 or args.repeats < 1:
+        parser.error("--objects and --repeats must be at least 1")
+    refuse_unwritable_json(parser, args.json)
+    return args

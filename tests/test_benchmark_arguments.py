@@ -24,6 +24,8 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
         ("scan_scene_floors.py", ["--scenes", "0"], "--scenes"),
         ("image_chunks.py", ["/nonexistent-store.zarr"], "no store there"),
         ("render_shares.py", ["--json", "/nonexistent-folder/x.json"], "--json"),
+        ("render_shares.py", ["--objects", "0"], "--objects"),
+        ("validate_write_shares.py", ["--repeats", "0"], "--repeats"),
         ("image_chunks.py", [".", "--json", "/nonexistent-folder/x.json"], "--json"),
     ],
 )
