@@ -115,21 +115,29 @@ class Nodes:
         ]
 
     def start(self, *commands: list[str], extra: dict[str, str] | None = None) -> None:
-        """Run ``commands`` (node starts) side by side, with ``extra`` in their environment
-        (what the nodes' workers inherit); each must succeed."""
-        started = [
-            subprocess.Popen(
-                command,
-                env=self.env | (extra or {}),
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                text=True,
-            )
-            for command in commands
-        ]
-        for process in started:
-            out, _ = process.communicate(timeout=180)
-            assert process.returncode == 0, out
+        """Run ``commands`` (node starts) one after another, with ``extra`` in their
+        environment (what the nodes' workers inherit); each must succeed. A node that Ray
+        gives up on before it registered (a fixed 30 s, which a busy 2-core machine can pass)
+        has its processes stopped and is started once more."""
+        for command in commands:
+            for attempt in (1, 2):
+                done = subprocess.run(
+                    command,
+                    env=self.env | (extra or {}),
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT,
+                    text=True,
+                    timeout=180,
+                )
+                given_up = "timed out during startup" in done.stdout
+                if done.returncode == 0 or attempt == 2 or not given_up:
+                    break
+                kill_all([pid for temp in self._temps_in(command) for pid in processes_under(temp)])
+            assert done.returncode == 0, done.stdout
+
+    def _temps_in(self, command: list[str]) -> list[str]:
+        """The node temp folders that ``command`` names."""
+        return [temp for temp in self.temps.values() if any(temp in part for part in command)]
 
     def processes(self, ip: str | None = None) -> list[int]:
         """The processes of the node at ``ip``, or of every node (and any that names the

@@ -336,13 +336,21 @@ class LoopbackCluster:
         temp = tempfile.mkdtemp(prefix="rayb-", dir="/tmp")  # short: it holds unix sockets
         self._temps.append(temp)
         command += [f"--node-ip-address={ip}", f"--num-cpus={self.cpus}", f"--temp-dir={temp}"]
-        done = subprocess.run(
-            [*command, "--disable-usage-stats"],
-            env=self.env,
-            capture_output=True,
-            text=True,
-            timeout=180,
-        )
+        for attempt in (1, 2):
+            done = subprocess.run(
+                [*command, "--disable-usage-stats"],
+                env=self.env,
+                capture_output=True,
+                text=True,
+                timeout=180,
+            )
+            if done.returncode == 0 or attempt == 2:
+                break
+            if "timed out during startup" not in done.stdout + done.stderr:
+                break
+            # Ray waits a fixed 30 s for a node to register, which a busy machine can pass:
+            # the node's processes are stopped and it is started once more
+            _kill(processes_naming([temp]))
         if done.returncode != 0:
             tail = " ".join((done.stdout + done.stderr).split()[-40:])
             raise RuntimeError(f"ray start of the node at {ip} failed: {tail}")
@@ -357,14 +365,19 @@ class LoopbackCluster:
         """Stop every process of the cluster by its id (twice: one may start another while
         the first are stopped), then remove the nodes' folders."""
         for _ in range(2):
-            for pid in self.processes():
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+            _kill(self.processes())
             time.sleep(0.3)
         for temp in self._temps:
             shutil.rmtree(temp, ignore_errors=True)
+
+
+def _kill(pids: list[int]) -> None:
+    """SIGKILL each of ``pids`` that is still there."""
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
 
 
 def processes_naming(markers: list[str]) -> list[int]:
