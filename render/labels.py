@@ -9,7 +9,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gpnet_datagen.render.cameras import Camera, project
+from gpnet_datagen.render.cameras import Camera
 from gpnet_datagen.schemas.config import RenderConfig
 from gpnet_datagen.schemas.records import GraspTable, ObjectAnnotation
 from gpnet_datagen.schemas.views import LabelRows
@@ -73,103 +73,135 @@ def scene_labels(
     config: RenderConfig,
 ) -> tuple[LabelRows, int]:
     """The label rows of one view over every object in it, and how many contacts the depth
-    rule dropped.
+    rule dropped: :func:`views_labels` of a batch of one."""
+    ((rows, behind),) = views_labels(objects, [camera], [depth], [instance], config)
+    return rows, behind
 
-    depth : (H, W) float32, instance : (H, W) uint16 the rendered view. A contact is visible
-    when it projects into the image onto a pixel that shows its own object (another object in
-    front hides it) and the rendered depth there matches its own depth within
-    ``config.visibility_tolerance`` either way (SPEC §7a: GP-net reads the contact back from
-    the depth at its pixel, so a pixel that shows a surface behind the contact, on a rim or a
-    depth edge, cannot carry it); of two visible contacts the one whose depth matches best
-    anchors the row. One row per pixel: the highest ε × collision-free, then the lowest
-    (object, grasp). The count is of contacts on their object's pixels that the rule drops
-    because the pixel shows a surface behind them.
+
+def views_labels(
+    objects: list[PlacedGrasps],
+    cameras: list[Camera],
+    depths: list[np.ndarray],
+    instances: list[np.ndarray],
+    config: RenderConfig,
+) -> list[tuple[LabelRows, int]]:
+    """Per view, the label rows over every object in it and how many contacts the depth rule
+    dropped; the views of one batch (V cameras, their depths (H, W) float32 and instances
+    (H, W) uint16 as rendered) are worked together, each view's rows its own.
+
+    A contact is visible when it projects into the image onto a pixel that shows its own
+    object (another object in front hides it) and the rendered depth there matches its own
+    depth within ``config.visibility_tolerance`` either way (SPEC §7a: GP-net reads the
+    contact back from the depth at its pixel, so a pixel that shows a surface behind the
+    contact, on a rim or a depth edge, cannot carry it); of two visible contacts the one
+    whose depth matches best anchors the row. One row per pixel: the highest ε ×
+    collision-free, then the lowest (object, grasp). The count is of contacts on their
+    object's pixels that the rule drops because the pixel shows a surface behind them.
     """
-    parts = [_candidates(o, camera, depth, instance, config) for o in objects]
-    behind = sum(p.pop("behind") for p in parts)
+    T_camera_world = np.stack([c.T_camera_world for c in cameras])
+    parts = [_candidates(o, cameras, T_camera_world, depths, instances, config) for o in objects]
+    behind = np.sum([p.pop("behind") for p in parts], axis=0)  # (V,)
     # a lone object's candidates as they are: every column is gathered into fresh rows below
     cat = (
         parts[0]
         if len(parts) == 1
         else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     )
-    key = cat["uv"][:, 1].astype(np.int64) * camera.width + cat["uv"][:, 0]
-    order = np.lexsort((cat["grasp_id"], cat["object_index"], -cat["score"], key))
+    view = cat.pop("view")
+    width = np.array([c.width for c in cameras], dtype=np.int64)[view]
+    key = cat["uv"][:, 1].astype(np.int64) * width + cat["uv"][:, 0]
+    order = np.lexsort((cat["grasp_id"], cat["object_index"], -cat["score"], key, view))
     first = np.ones(len(order), dtype=bool)
-    first[1:] = key[order][1:] != key[order][:-1]
+    first[1:] = (key[order][1:] != key[order][:-1]) | (view[order][1:] != view[order][:-1])
     keep = order[first]
     fields = {k: v[keep] for k, v in cat.items() if k != "score"}
-    for column in fields.values():  # fresh arrays of this call: the record holds them as they are
-        column.flags.writeable = False
-    return LabelRows(**fields), int(behind)
+    ends = np.searchsorted(view[keep], np.arange(len(cameras) + 1))
+    out = []
+    for v in range(len(cameras)):
+        # a view's rows are slices of the batch's fresh columns (check_array copies those
+        # already of their stored type; it converts the rest into arrays of their own)
+        rows = {k: c[ends[v] : ends[v + 1]] for k, c in fields.items()}
+        out.append((LabelRows(**rows), int(behind[v])))
+    return out
 
 
 def _candidates(
     placed: PlacedGrasps,
-    camera: Camera,
-    depth: np.ndarray,
-    instance: np.ndarray,
+    cameras: list[Camera],
+    T_camera_world: np.ndarray,
+    depths: list[np.ndarray],
+    instances: list[np.ndarray],
     config: RenderConfig,
 ) -> dict:
-    """Every visible grasp of one object as candidate rows (with their ``score``), and the
-    count of contacts the depth rule drops (``behind``)."""
+    """Every visible grasp of one object in each of V views as candidate rows (with their
+    ``view`` and ``score``), and per view the count of contacts the depth rule drops
+    (``behind``, (V,)). ``T_camera_world`` (V, 4, 4), the cameras' own."""
     grasps = placed.grasps
-    T_camera_object = camera.T_camera_world @ placed.T_world_object
-    contacts = grasps.contacts @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]  # (G, 2, 3)
-    uv = project(contacts.reshape(-1, 3), camera.intrinsics).reshape(-1, 2, 2)
+    T_camera_object = T_camera_world @ placed.T_world_object  # (V, 4, 4)
+    R, t = T_camera_object[:, :3, :3], T_camera_object[:, :3, 3]
+    # each view's product the same as alone (a stack of the same small products)
+    contacts = grasps.contacts @ R.transpose(0, 2, 1)[:, None] + t[:, None, None]  # (V, G, 2, 3)
+    K = np.stack([c.intrinsics for c in cameras])
+    uvw = contacts.reshape(len(cameras), -1, 3) @ K.transpose(0, 2, 1)
+    uv = (uvw[..., :2] / uvw[..., 2:3]).reshape(*contacts.shape[:-1], 2)  # (V, G, 2, 2)
     pixel = np.round(uv).astype(np.int64)
     z = contacts[..., 2]
     unsigned = pixel.view(np.uint64)  # a negative coordinate wraps past the image's size
-    inside = (z > 0) & (unsigned[..., 0] < camera.width) & (unsigned[..., 1] < camera.height)
-    at = np.where(inside[..., None], pixel, 0)  # (G, 2, 2) pixels, (0, 0) for those outside
-    rendered = depth[at[..., 1], at[..., 0]]
-    on_object = inside & (instance[at[..., 1], at[..., 0]] == placed.index)
+    w = np.array([c.width for c in cameras], dtype=np.uint64)[:, None, None]
+    h = np.array([c.height for c in cameras], dtype=np.uint64)[:, None, None]
+    inside = (z > 0) & (unsigned[..., 0] < w) & (unsigned[..., 1] < h)
+    at = np.where(inside[..., None], pixel, 0)  # (V, G, 2, 2) pixels, (0, 0) for those outside
+    rendered = np.stack([d[a[..., 1], a[..., 0]] for d, a in zip(depths, at, strict=True)])
+    shown = np.stack([i[a[..., 1], a[..., 0]] for i, a in zip(instances, at, strict=True)])
+    on_object = inside & (shown == placed.index)
     tolerance = config.visibility_tolerance
     error = np.abs(rendered - z)
     visible = on_object & (error <= tolerance)
-    behind = int(np.count_nonzero(on_object & (rendered > z + tolerance)))
+    behind = np.count_nonzero(on_object & (rendered > z + tolerance), axis=(1, 2))
     mismatch = np.where(visible, error, np.inf)
-    anchor = np.argmin(mismatch, axis=1)  # (G,) 0 or 1
-    ids = np.flatnonzero(visible.any(axis=1))
-    anchor = anchor[ids]
+    view, ids = np.nonzero(visible.any(axis=2))  # by view, then grasp
+    anchor = np.argmin(mismatch[view, ids], axis=1)  # (n,) 0 or 1
 
-    approach = _approaches(placed, camera, ids)  # (n, 3) object frame
+    rays = np.stack([placed.T_world_object[:3, :3].T @ c.T_world_camera[:3, 2] for c in cameras])
+    approach = _approaches(placed, rays[view], ids)  # (n, 3) object frame
     x = grasps.axes[ids] * np.where(anchor == 0, 1.0, -1.0)[:, None]
     y = cross(approach, x)
     R_object_grasp = np.stack([x, y, approach], axis=-1)
-    R_camera_grasp = T_camera_object[:3, :3] @ R_object_grasp
+    R_camera_grasp = R[view] @ R_object_grasp
     # orthonormal by construction: no estimate of the nearest rotation (the same quaternions)
     quaternion = Rotation.from_matrix(R_camera_grasp, assume_valid=True).as_quat()[:, [3, 0, 1, 2]]
     quaternion *= np.where(quaternion[:, :1] < 0, -1.0, 1.0)
 
     collision_free = ~placed.approaches.blocked[ids]
-    centre = grasps.centres[ids] @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    centre = (grasps.centres[ids][:, None] @ R[view].transpose(0, 2, 1))[:, 0] + t[view]
+    tcp = centre[:, None] @ K[view].transpose(0, 2, 1)
     return {
-        "uv": pixel[ids, anchor],
+        "uv": pixel[view, ids, anchor],
         "q": placed.positive[ids].astype(np.uint8),
         "epsilon": grasps.epsilon[ids],
         "collision_free": collision_free,
         "quaternion": quaternion.reshape(-1, 4),
         "width": grasps.widths[ids],
-        "contact_depth": z[ids, anchor],
+        "contact_depth": z[view, ids, anchor],
         "grasp_id": ids,
         "object_index": np.full(len(ids), placed.index, dtype=np.int32),
-        "tcp_uv": project(centre, camera.intrinsics) if len(ids) else np.zeros((0, 2)),
+        "tcp_uv": tcp[:, 0, :2] / tcp[:, 0, 2:3],
         "tcp_depth": centre[:, 2],
         "score": grasps.epsilon[ids] * collision_free,
+        "view": view,
         "behind": behind,
     }
 
 
-def _approaches(placed: PlacedGrasps, camera: Camera, ids: np.ndarray) -> np.ndarray:
-    """Per grasp the collision-free approach (n, 3), object frame, most aligned with the
-    camera's principal ray: among region medians, or among all orientations when the whole
-    circle is free. Without a free orientation: the approach closest to straight down onto
-    the support (the authors' fallback for negatives)."""
+def _approaches(placed: PlacedGrasps, rays: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Per grasp ``ids`` (n,) the collision-free approach (n, 3), object frame, most aligned
+    with its view's principal ray ``rays`` (n, 3), object frame: among region medians, or
+    among all orientations when the whole circle is free. Without a free orientation: the
+    approach closest to straight down onto the support (the authors' fallback for
+    negatives)."""
     table = placed.approaches
-    ray = placed.T_world_object[:3, :3].T @ camera.T_world_camera[:3, 2]  # object frame
     directions = table.directions[ids]
-    alignment = np.where(table.candidate[ids], directions @ ray, -np.inf)
+    alignment = np.where(table.candidate[ids], (directions @ rays[:, :, None])[..., 0], -np.inf)
     best = directions[np.arange(len(ids)), np.argmax(alignment, axis=1)]
     return np.where(table.blocked[ids, None], table.down[ids], best)
 

@@ -21,7 +21,7 @@ import trimesh
 from gpnet_datagen.render.cameras import Camera, sample_camera
 from gpnet_datagen.render.depth import DepthRenderer, RayCastRenderer
 from gpnet_datagen.render.head_cameras import head_camera
-from gpnet_datagen.render.labels import PlacedGrasps, scene_labels
+from gpnet_datagen.render.labels import PlacedGrasps, views_labels
 from gpnet_datagen.render.tinyrenderer import TinyRenderer
 from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas.config import CameraConfig, FurnitureConfig, RenderConfig, SceneConfig
@@ -35,7 +35,8 @@ from gpnet_datagen.workers.timing import timed
 log = logging.getLogger(__name__)
 
 CameraAt = Callable[[int], Camera]  # view index -> that view's camera
-# views rendered together (their table depth in one pass; 10 views' images are 18 MB)
+# views rendered and labelled together (their table depth in one pass, their contacts
+# projected in one; 10 views' images are 18 MB)
 RENDER_BATCH = 10
 # (world, camera, depth, instance) of each view just rendered, outside the clock (the bench's
 # floors measure the same rays and images)
@@ -74,11 +75,15 @@ def scene_views(
         with timed(clock, "render"):
             cameras = [camera_at(view_index) for view_index in indices]
             images = renderer.render_views(world, cameras)
-        for view_index, camera, (depth, instance) in zip(indices, cameras, images, strict=True):
-            if observe is not None:
+        depths, instances = [d for d, _ in images], [i for _, i in images]
+        if observe is not None:
+            for camera, depth, instance in zip(cameras, depths, instances, strict=True):
                 observe(world, camera, depth, instance)
-            with timed(clock, "labels"):
-                labels, dropped = scene_labels(objects, camera, depth, instance, config)
+        with timed(clock, "labels"):
+            labelled = views_labels(objects, cameras, depths, instances, config)
+        for view_index, camera, depth, instance, (labels, dropped) in zip(
+            indices, cameras, depths, instances, labelled, strict=True
+        ):
             with timed(clock, "validate"):
                 view = rendered_view(
                     group_id, pose_index, view_index, camera, depth, instance, labels, dropped,

@@ -10,11 +10,12 @@ import trimesh
 
 from gpnet_datagen.render.cameras import Camera, look_at_pose, project
 from gpnet_datagen.render.depth import RayCastRenderer
-from gpnet_datagen.render.labels import scene_labels
+from gpnet_datagen.render.labels import scene_labels, views_labels
 from gpnet_datagen.render.views import placed_grasps, scene_mesh
 from gpnet_datagen.render.world import RenderWorld
 from gpnet_datagen.schemas.config import AnnotationConfig, GripperConfig, RenderConfig
 from gpnet_datagen.schemas.scenes import SceneRecord, pack_free, unpack_free
+from gpnet_datagen.schemas.views import LabelRows
 from gpnet_datagen.workers import annotate_object
 from gpnet_datagen.workers.grasps.gripper import box_corners, gripper_boxes
 from gpnet_datagen.workers.grasps.hinge import hinge_frames
@@ -177,6 +178,44 @@ def test_a_box_in_front_hides_the_contacts_behind_it(cube):
     targets = {tuple(pixels[g, c]) for g, c in zip(*np.nonzero(seen), strict=True)}
     on_image = [t for t in targets if 0 <= t[0] < 640 and 0 <= t[1] < 480]
     assert len(labelled & set(on_image)) >= 0.9 * len(on_image)
+
+
+def test_a_batch_of_views_is_each_view_labelled_alone_byte_for_byte(cube):
+    """``views_labels`` projects a batch's contacts together: each view's rows and count of
+    dropped contacts are the bytes of that view labelled alone, for a scene of two objects
+    seen from cameras of their own intrinsics, one twice in the batch (its pixels are the
+    other's: one row a pixel holds within a view, not across views) and one that sees
+    nothing of them."""
+    blocker = annotate_object(trimesh.creation.box((0.06, 0.06, 0.06)), CONFIG, seed=1)
+    s, b = side(cube), side(blocker)
+    tall = np.eye(4)
+    tall[:3, 3] = (0.12, 0.035, b / 2)
+    poses = np.stack([placed(cube, 0.0), tall])
+    scene = scene_of([cube, blocker], poses)
+    mesh, faces = scene_mesh([cube, blocker], poses)
+    world = RenderWorld(mesh, np.eye(4), 0.0, RENDER.table_size, faces)
+    front = camera((0.6, 0.0, 0.12), (0.0, 0.0, s / 2), azimuth=np.pi)
+    above = camera((0.05, 0.02, 0.5), (0.05, 0.0, 0.0))
+    wide = Camera(
+        np.array([[410.0, 0.0, 300.0], [0.0, 430.0, 250.0], [0.0, 0.0, 1.0]]),
+        look_at_pose(np.array([-0.3, -0.4, 0.35]), np.array([0.05, 0.0, 0.02]), 0.4),
+        640,
+        480,
+    )
+    away = camera((0.5, 0.0, 0.2), (1.5, 0.0, 0.2))
+    cameras = [front, above, wide, front, away]
+    images = RayCastRenderer().render_views(world, cameras)
+    objects = placed_grasps(scene, [cube, blocker])
+    batch = views_labels(objects, cameras, [d for d, _ in images], [i for _, i in images], RENDER)
+    for cam, (depth, instance), (rows, dropped) in zip(cameras, images, batch, strict=True):
+        alone, alone_dropped = scene_labels(objects, cam, depth, instance, RENDER)
+        assert dropped == alone_dropped
+        for name in LabelRows.model_fields:
+            mine, theirs = getattr(rows, name), getattr(alone, name)
+            assert mine.dtype == theirs.dtype and mine.tobytes() == theirs.tobytes(), name
+    counts = [len(rows) for rows, _ in batch]
+    assert min(counts[:4]) > 20 and counts[0] == counts[3] and counts[4] == 0
+    assert {1, 2} <= set(batch[2][0].object_index.tolist())  # both objects in one view
 
 
 def test_instances_come_from_the_geometry_at_a_depth_tie(cube):
