@@ -196,11 +196,10 @@ def descendants(pid: int) -> list[int]:
 
 
 def kill_all(pids: list[int]) -> None:
-    for pid in pids:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+    """SIGKILL each of ``pids`` that is still there."""
+    from gpnet_datagen.datagen.bench.bench_scaling import kill_all as kill
+
+    kill(pids)
 
 
 def installed_script(name: str) -> str:

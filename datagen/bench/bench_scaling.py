@@ -350,7 +350,7 @@ class LoopbackCluster:
                 break
             # Ray waits a fixed 30 s for a node to register, which a busy machine can pass:
             # the node's processes are stopped and it is started once more
-            _kill(processes_naming([temp]))
+            kill_all(processes_naming([temp]))
         if done.returncode != 0:
             tail = " ".join((done.stdout + done.stderr).split()[-40:])
             raise RuntimeError(f"ray start of the node at {ip} failed: {tail}")
@@ -365,14 +365,14 @@ class LoopbackCluster:
         """Stop every process of the cluster by its id (twice: one may start another while
         the first are stopped), then remove the nodes' folders."""
         for _ in range(2):
-            _kill(self.processes())
+            kill_all(self.processes())
             time.sleep(0.3)
         for temp in self._temps:
             shutil.rmtree(temp, ignore_errors=True)
 
 
-def _kill(pids: list[int]) -> None:
-    """SIGKILL each of ``pids`` that is still there."""
+def kill_all(pids: list[int]) -> None:
+    """SIGKILL each of ``pids`` that is still there (the tests' helper too)."""
     for pid in pids:
         try:
             os.kill(pid, signal.SIGKILL)
