@@ -171,7 +171,7 @@ def view_rows(sample: Any, placed: list[Any]) -> tuple[np.ndarray, np.ndarray]:
     from scipy.spatial.transform import Rotation
 
     from gpnet_datagen.render.cameras import Camera, project
-    from gpnet_datagen.render.labels import _approaches
+    from gpnet_datagen.render.labels import view_approaches
 
     labels = sample.labels
     height, width = sample.depth.shape
@@ -224,7 +224,7 @@ def view_rows(sample: Any, placed: list[Any]) -> tuple[np.ndarray, np.ndarray]:
         centre = grasps.centres[ids] @ R.T + t
         uv = np.round(project(centre, sample.intrinsics))
         uv = np.clip(uv, 0, [width - 1, height - 1])
-        approach = _approaches(p, camera, ids)  # object frame
+        approach = view_approaches(p, camera, ids)  # object frame
         x = grasps.axes[ids]
         frame = np.stack([x, np.cross(approach, x), approach], axis=-1)
         quaternion = Rotation.from_matrix(R @ frame, assume_valid=True).as_quat()[:, [3, 0, 1, 2]]

@@ -193,6 +193,14 @@ def _candidates(
     }
 
 
+def view_approaches(placed: PlacedGrasps, camera: Camera, ids: np.ndarray) -> np.ndarray:
+    """Per grasp ``ids`` (n,) the approach (n, 3), object frame, that a label row of it in
+    ``camera``'s view takes (the rule of :func:`views_labels`): for a reader, such as the
+    export, that orients grasps of one stored view."""
+    ray = placed.T_world_object[:3, :3].T @ camera.T_world_camera[:3, 2]  # object frame
+    return _approaches(placed, np.broadcast_to(ray, (len(ids), 3)), ids)
+
+
 def _approaches(placed: PlacedGrasps, rays: np.ndarray, ids: np.ndarray) -> np.ndarray:
     """Per grasp ``ids`` (n,) the collision-free approach (n, 3), object frame, most aligned
     with its view's principal ray ``rays`` (n, 3), object frame: among region medians, or
