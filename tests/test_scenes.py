@@ -213,6 +213,22 @@ def test_a_batch_of_views_is_each_view_labelled_alone_byte_for_byte(cube):
         for name in LabelRows.model_fields:
             mine, theirs = getattr(rows, name), getattr(alone, name)
             assert mine.dtype == theirs.dtype and mine.tobytes() == theirs.tobytes(), name
+        # and each row what SPEC §7/§7a ask of it, from the camera's own projection: its
+        # grasp's anchor contact lands on its pixel at its depth, the pixel shows its object
+        # at that depth within the tolerance, one row a pixel, rows in (v, u) order
+        by_index = {o.index: o for o in objects}
+        for r in range(len(rows)):
+            o = by_index[int(rows.object_index[r])]
+            T = cam.T_camera_world @ o.T_world_object
+            contacts = o.grasps.contacts[rows.grasp_id[r]] @ T[:3, :3].T + T[:3, 3]  # (2, 3)
+            hits = np.round(project(contacts, cam.intrinsics)) == rows.uv[r]
+            anchor = np.flatnonzero(hits.all(axis=1))
+            assert len(anchor) and np.isclose(contacts[anchor, 2], rows.contact_depth[r]).any()
+            u, v = rows.uv[r]
+            assert instance[v, u] == o.index
+            assert abs(depth[v, u] - rows.contact_depth[r]) <= RENDER.visibility_tolerance + 1e-6
+        key = rows.uv[:, 1].astype(np.int64) * cam.width + rows.uv[:, 0]
+        assert np.all(np.diff(key) > 0)
     counts = [len(rows) for rows, _ in batch]
     assert min(counts[:4]) > 20 and counts[0] == counts[3] and counts[4] == 0
     assert {1, 2} <= set(batch[2][0].object_index.tolist())  # both objects in one view
